@@ -1,0 +1,103 @@
+"""The NYU Depth V2 Kinect camera: calibration constants, crop and resize, intrinsics at each size.
+
+Single source of truth for every intrinsic, crop and size used by the pipeline, training and
+evaluation. Constants are the toolbox's `camera_params.m` (see SPEC §1).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+RAW_WIDTH, RAW_HEIGHT = 640, 480
+CROP = 16  # pixels removed from every side after undistortion: 640×480 → 608×448
+CROP_WIDTH, CROP_HEIGHT = RAW_WIDTH - 2 * CROP, RAW_HEIGHT - 2 * CROP
+TRAIN_WIDTH, TRAIN_HEIGHT = 320, 256  # network resolution (aspect ratio not preserved)
+
+# RGB camera (toolbox camera_params.m).
+RGB_FX = 5.1885790117450188e02
+RGB_FY = 5.1946961112127485e02
+RGB_CX = 3.2558244941119034e02
+RGB_CY = 2.5373616633400465e02
+# OpenCV order (k1, k2, p1, p2, k3).
+RGB_DIST = np.array(
+    [
+        2.0796615318809061e-01,
+        -5.8613825163911781e-01,
+        7.2231363135888329e-04,
+        1.0479627195765181e-03,
+        4.9856986684705107e-01,
+    ]
+)
+
+# Depth (IR) camera.
+DEPTH_FX = 5.8262448167737955e02
+DEPTH_FY = 5.8269103270988637e02
+DEPTH_CX = 3.1304475870804731e02
+DEPTH_CY = 2.3844389626620386e02
+DEPTH_DIST = np.array(
+    [
+        -9.9897236553084481e-02,
+        3.9065324602765344e-01,
+        1.9290592870229277e-03,
+        -1.9422022475975055e-03,
+        -5.1031725053400578e-01,
+    ]
+)
+
+# Depth → RGB extrinsics. The toolbox stores R0 in MATLAB column order, negated, and uses
+# R = inv(R0ᵀ); its translation vector is written [t_x; t_z; t_y] in `R*p + t`.
+_R0 = -np.array(
+    [
+        9.9997798940829263e-01,
+        5.0518419386157446e-03,
+        4.3011152014118693e-03,
+        -5.0359919480810989e-03,
+        9.9998051861143999e-01,
+        -3.6879781309514218e-03,
+        -4.3196624923060242e-03,
+        3.6662365748484798e-03,
+        9.9998394948385538e-01,
+    ]
+).reshape(3, 3, order="F")
+DEPTH_TO_RGB_R = np.linalg.inv(_R0.T)
+_T_X, _T_Z, _T_Y = 2.5031875059141302e-02, -2.9342312935846411e-04, 6.6238747008330102e-04
+DEPTH_TO_RGB_T = np.array([_T_X, _T_Z, _T_Y])
+
+# Raw Kinect disparity → metres: 351.3 / (1092.5 − d); 2047 = no reading.
+KINECT_DEPTH_NUM = 351.3
+KINECT_DEPTH_DEN = 1092.5
+KINECT_INVALID = 2047
+MAX_DEPTH_M = 10.0
+
+
+def intrinsics_matrix(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
+    """3×3 pinhole matrix, float64."""
+    return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+
+
+RGB_K = intrinsics_matrix(RGB_FX, RGB_FY, RGB_CX, RGB_CY)
+DEPTH_K = intrinsics_matrix(DEPTH_FX, DEPTH_FY, DEPTH_CX, DEPTH_CY)
+
+
+def crop_resize_intrinsics(
+    K: np.ndarray, crop: int = CROP, src_size: tuple[int, int] = (CROP_WIDTH, CROP_HEIGHT),
+    dst_size: tuple[int, int] = (TRAIN_WIDTH, TRAIN_HEIGHT),
+) -> np.ndarray:
+    """Intrinsics after cropping `crop` px per side and resizing src_size (W, H) to dst_size (W, H).
+
+    Uses the authors' convention (no half-pixel shift): fx·W'/W, (cx − crop)·W'/W.
+    """
+    sx = dst_size[0] / src_size[0]
+    sy = dst_size[1] / src_size[1]
+    return intrinsics_matrix(K[0, 0] * sx, K[1, 1] * sy, (K[0, 2] - crop) * sx, (K[1, 2] - crop) * sy)
+
+
+# K of every shard frame: fx 273.083, fy 296.840, cx 162.938, cy 135.849.
+TRAIN_K = crop_resize_intrinsics(RGB_K)
+
+
+def flip_intrinsics(K: np.ndarray, width: int) -> np.ndarray:
+    """Intrinsics of the horizontally flipped image: cx → W − cx (the authors' 1 − cx/W)."""
+    flipped = np.array(K, dtype=np.float64, copy=True)
+    flipped[0, 2] = width - K[0, 2]
+    return flipped

@@ -1,0 +1,176 @@
+"""`indoor-prep`: build, verify and merge the training shards from the raw NYU Depth V2 sequences."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from indoordepth.pipeline.build import BuildError, PrepConfig, RunOptions, build_shards
+from indoordepth.pipeline.lines import LineParams
+from indoordepth.pipeline.manifest import ManifestError, merge, verify
+from indoordepth.pipeline.planes import RESOLUTIONS, SuperpixelParams
+from indoordepth.pipeline.preview import write_preview
+from indoordepth.pipeline.rawio import RawDataError
+from indoordepth.pipeline.sampling import SamplingParams
+from indoordepth.pipeline.shards import COMPRESSIONS, ShardFormatError
+from indoordepth.splits import NYU_TEST_RAW_RGB, SplitFileError, read_scene_list
+
+USER_ERRORS = (BuildError, ManifestError, RawDataError, SplitFileError, ShardFormatError, ValueError)
+
+
+class _Formatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    pass
+
+
+def _partition(text: str) -> tuple[int, int]:
+    try:
+        index, count = (int(v) for v in text.split("/"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected I/N (e.g. 2/4), got {text!r}") from None
+    if not 1 <= index <= count:
+        raise argparse.ArgumentTypeError(f"expected 1 <= I <= N, got {text!r}")
+    return index, count
+
+
+def _non_negative(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="indoor-prep", formatter_class=_Formatter,
+        description="Offline data preparation for IndoorDepth: raw NYU Depth V2 sequences → verified HDF5 shards.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    b = sub.add_parser(
+        "build-shards", formatter_class=_Formatter, help="raw NYUv2 scenes → HDF5 shards + manifest.json",
+        description="Read the raw NYUv2 scenes under RAW_ROOT (scene folders, or part folders of scene "
+                    "folders), synchronise, sample targets and sources, undistort, crop, resize to 320×256, "
+                    "compute superpixel pseudo-planes and LSD lines, and write OUT_DIR/shards/*.h5 and "
+                    "OUT_DIR/manifest.json. Re-running on the same OUT_DIR reuses the shards that verify.")
+    b.add_argument("raw_root", type=Path, metavar="RAW_ROOT", help="root of the raw NYUv2 scene folders")
+    b.add_argument("out_dir", type=Path, metavar="OUT_DIR", help="output folder (shards/, manifest.json)")
+    b.add_argument("--scenes", type=Path, metavar="FILE", default=None,
+                   help="only the scenes named in FILE (e.g. data_manifests/nyu_train_scenes_284_hu.txt); "
+                        "default: every scene under RAW_ROOT")
+    b.add_argument("--exclude-scenes", metavar="FILE", default=str(NYU_TEST_RAW_RGB),
+                   help="leave out the scenes named in FILE; the default list holds the scenes of the 654 "
+                        "NYUv2 test images; 'none' excludes nothing")
+    b.add_argument("--stride", type=int, default=SamplingParams.stride,
+                   help="every STRIDE-th synchronised frame is a target")
+    b.add_argument("--source-offset", type=int, default=SamplingParams.source_offset,
+                   help="the sources are the frames OFFSET before and after the target")
+    b.add_argument("--with-depth", action="store_true",
+                   help="also store the synchronised Kinect depth, projected into the RGB camera (metres)")
+    b.add_argument("--compression", choices=COMPRESSIONS, default=PrepConfig.compression,
+                   help="HDF5 compression of frames, planes and depth (lzf: best build and read speed for "
+                        "its size, see benchmarks/prep_throughput.py)")
+    b.add_argument("--shard-frames", type=int, default=PrepConfig.shard_frames,
+                   help="close a shard once it holds this many frames (whole scenes per shard)")
+    b.add_argument("--superpixel-resolution", choices=sorted(RESOLUTIONS), default=SuperpixelParams.resolution,
+                   help="resolution of the Felzenszwalb segmentation: 320x256 with the area threshold scaled "
+                        "(~741 px), or the authors' 384x288 with 1000 px")
+    b.add_argument("--max-lines", type=int, default=LineParams.max_lines, help="keep at most this many segments, longest first")
+    b.add_argument("--workers", type=_non_negative, default=0, help="parallel processes over scenes; 0 = all cores")
+    b.add_argument("--partition", type=_partition, default=(1, 1), metavar="I/N",
+                   help="build only shards I, I+N, I+2N, … of the plan (1-based), for N machines; join with merge")
+    b.add_argument("--hash-inputs", action="store_true", help="record the sha256 of every raw file used")
+    b.add_argument("--strict", action="store_true",
+                   help="stop at the first bad file or scene instead of skipping and recording it")
+    b.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    v = sub.add_parser("verify", formatter_class=_Formatter, help="re-hash the shards and check them against the manifest",
+                       description="Re-hash every shard of OUT_DIR and check its schema and counts against "
+                                   "OUT_DIR/manifest.json; exits 1 naming the first mismatch.")
+    v.add_argument("out_dir", type=Path, metavar="OUT_DIR")
+
+    m = sub.add_parser("merge", formatter_class=_Formatter, help="join the partition builds of one plan",
+                       description="Join the manifests of the N partition builds (--partition I/N) of one plan "
+                                   "into one manifest in the first OUT_DIR (or --into), linking the shards there, "
+                                   "then verify the result.")
+    m.add_argument("out_dirs", type=Path, nargs="+", metavar="OUT_DIR")
+    m.add_argument("--into", type=Path, default=None, help="destination folder; default: the first OUT_DIR")
+
+    p = sub.add_parser("preview", formatter_class=_Formatter, help="draw a PNG of samples from the shards",
+                       description="Draw, for samples spread over the dataset in OUT_DIR, the source and target "
+                                   "frames, the pseudo-planes, the line segments and (with --with-depth) depth.")
+    p.add_argument("out_dir", type=Path, metavar="OUT_DIR")
+    p.add_argument("--out", type=Path, default=None, help="PNG to write; default: OUT_DIR/preview.png")
+    p.add_argument("--samples", type=int, default=4, help="number of samples (rows)")
+    return parser
+
+
+def _scene_set(value: str | Path | None) -> set[str] | None:
+    if value is None or str(value) == "none":
+        return None
+    return read_scene_list(Path(value))
+
+
+def run_build(args: argparse.Namespace) -> int:
+    config = PrepConfig(
+        sampling=SamplingParams(stride=args.stride, source_offset=args.source_offset),
+        superpixels=SuperpixelParams(resolution=args.superpixel_resolution),
+        lines=LineParams(max_lines=args.max_lines),
+        with_depth=args.with_depth, compression=args.compression, shard_frames=args.shard_frames)
+    options = RunOptions(workers=args.workers, partition=args.partition, hash_inputs=args.hash_inputs,
+                         strict=args.strict, progress=not args.no_progress)
+    include, exclude = _scene_set(args.scenes), _scene_set(args.exclude_scenes)
+    summary = build_shards(args.raw_root, args.out_dir, config, options, include, exclude)
+    m = summary.manifest
+    t = m["totals"]
+    print(f"{t['scenes']} scenes, {t['frames']} frames, {t['samples']} samples, {t['lines']} lines in "
+          f"{t['shards']} shard(s) ({summary.shards_written} written, {summary.shards_reused} reused), "
+          f"{t['bytes'] / 2**20:.1f} MiB, {summary.seconds:.1f} s")
+    if m["skipped"]:
+        print(f"skipped {len(m['skipped'])} item(s) (listed in the manifest):")
+        for item in m["skipped"][:10]:
+            print(f"  {item['item']}: {item['reason']}")
+        if len(m["skipped"]) > 10:
+            print(f"  … and {len(m['skipped']) - 10} more")
+    print(f"manifest: {summary.manifest_path}  dataset sha256: {m['dataset_sha256']}")
+    return 0
+
+
+def run_verify(args: argparse.Namespace) -> int:
+    m = verify(args.out_dir)
+    t = m["totals"]
+    print(f"OK: {t['shards']} shard(s), {t['frames']} frames, {t['samples']} samples match {args.out_dir / 'manifest.json'}"
+          f" (dataset sha256 {m['dataset_sha256']})")
+    return 0
+
+
+def run_merge(args: argparse.Namespace) -> int:
+    m = merge(args.out_dirs, args.into)
+    dest = args.into or args.out_dirs[0]
+    print(f"merged {len(args.out_dirs)} partition(s) into {dest / 'manifest.json'}: {m['totals']['shards']} shard(s), "
+          f"{m['totals']['samples']} samples (dataset sha256 {m['dataset_sha256']})")
+    return 0
+
+
+def run_preview(args: argparse.Namespace) -> int:
+    png = args.out or args.out_dir / "preview.png"
+    rows = write_preview(args.out_dir, png, args.samples)
+    print(f"wrote {png} ({rows} samples)")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    handlers = {"build-shards": run_build, "verify": run_verify, "merge": run_merge, "preview": run_preview}
+    try:
+        return handlers[args.command](args)
+    except USER_ERRORS as err:
+        print(f"indoor-prep {args.command}: error: {err}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"indoor-prep {args.command}: interrupted; run the same command again to resume", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,392 @@
+"""`indoor-prep build-shards`: raw NYUv2 scenes → planned samples → processed frames → shards + manifest.
+
+Stages:
+1. plan: discover and select scenes, list and synchronise each (file names only), choose the
+   sample triplets and so the frames to decode, group whole scenes into shards;
+2. process: per scene, in parallel, decode only the used frames, undistort, crop, resize,
+   superpixels, lines (and depth);
+3. write: append the scenes of each shard in order to `shards/<name>.h5.tmp`, rename when
+   complete, then record it in `.build/<name>.json`; the manifest is written last.
+
+A re-run skips the shards whose record and checksum still match, so a killed build resumes.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from joblib import Parallel, delayed
+from tqdm import tqdm
+
+from indoordepth.camera import RAW_HEIGHT, RAW_WIDTH
+from indoordepth.pipeline import manifest as manifest_mod
+from indoordepth.pipeline.frames import DepthToRgbProjector, RgbUndistorter, prepare_depth, prepare_rgb, to_gray
+from indoordepth.pipeline.lines import LineParams, compute_lines
+from indoordepth.pipeline.planes import SuperpixelParams, compute_planes
+from indoordepth.pipeline.rawio import FrameFile, RawDataError, discover_scenes, list_scene, read_pgm, read_ppm, synchronise
+from indoordepth.pipeline.sampling import SamplingParams, make_triplets
+from indoordepth.pipeline.shards import SCHEMA_VERSION, SceneArrays, ShardWriter, compression_filters
+from indoordepth.provenance import atomic_write_json, package_version, sha256_file, sha256_json
+from indoordepth.splits import scene_matches
+
+
+class BuildError(Exception):
+    """A problem that stops the build (bad arguments, a refused OUT_DIR, a --strict failure)."""
+
+
+@dataclass(frozen=True)
+class PrepConfig:
+    """Everything that determines the shards' contents (the paper's preprocessing by default)."""
+
+    sampling: SamplingParams = field(default_factory=SamplingParams)
+    superpixels: SuperpixelParams = field(default_factory=SuperpixelParams)
+    lines: LineParams = field(default_factory=LineParams)
+    with_depth: bool = False
+    compression: str = "lzf"
+    shard_frames: int = 2000
+
+    def __post_init__(self) -> None:
+        compression_filters(self.compression)
+        if self.shard_frames < 1:
+            raise ValueError(f"shard frames must be >= 1, got {self.shard_frames}")
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"schema_version": SCHEMA_VERSION, "package_version": package_version(), **asdict(self)}
+
+    def fingerprint(self) -> str:
+        return sha256_json(self.as_dict())
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """How to build, not what: these never change the shards' bytes."""
+
+    workers: int = 0  # 0 = all cores
+    partition: tuple[int, int] = (1, 1)  # (I, N), 1-based
+    hash_inputs: bool = False
+    strict: bool = False
+    progress: bool = True
+
+
+@dataclass(frozen=True)
+class PlannedFrame:
+    """One synchronised frame pair that some sample uses."""
+
+    rgb: FrameFile
+    depth: FrameFile
+
+
+@dataclass
+class ScenePlan:
+    name: str
+    path: Path
+    rel_path: str
+    frames: list[PlannedFrame]
+    samples: list[tuple[int, int, int]]  # indices into frames
+
+
+@dataclass
+class ShardPlan:
+    index: int
+    scenes: list[ScenePlan]
+
+    @property
+    def name(self) -> str:
+        return f"train-{self.index:05d}"
+
+    @property
+    def num_frames(self) -> int:
+        return sum(len(s.frames) for s in self.scenes)
+
+
+@dataclass
+class BuildPlan:
+    root: Path
+    scenes: list[ScenePlan]
+    shards: list[ShardPlan]
+    skipped: list[dict[str, str]]
+
+    def digest(self) -> str:
+        """Checksum of the shard plan: which frames of which scene go into which shard."""
+        return sha256_json([[sh.name, [[sc.name, [f.rgb.path.name for f in sc.frames]] for sc in sh.scenes]]
+                            for sh in self.shards])
+
+
+def skip_entry(item: str, reason: str) -> dict[str, str]:
+    return {"item": item, "reason": reason}
+
+
+# ---------------------------------------------------------------- plan
+
+
+def select_scenes(scene_dirs: list[Path], include: set[str] | None, exclude: set[str] | None) -> list[Path]:
+    """Scene folders named by `include` (all if None) and not by `exclude`."""
+    chosen = [p for p in scene_dirs if include is None or scene_matches(p.name, include)]
+    return [p for p in chosen if exclude is None or not scene_matches(p.name, exclude)]
+
+
+def plan_scene(path: Path, root: Path, sampling: SamplingParams, strict: bool) -> tuple[ScenePlan | None, list[dict]]:
+    """List and synchronise one scene and choose its samples; no image is read."""
+    listing = list_scene(path)
+    skipped = [skip_entry(f"{path.name}/{p.name}", reason) for p, reason in listing.problems]
+    if strict and listing.problems:
+        bad, reason = listing.problems[0]
+        raise BuildError(f"{bad}: {reason}")
+    pairs = synchronise(listing.depth, listing.rgb)
+    problem = None
+    if not listing.rgb or not listing.depth:
+        problem = f"no {'RGB' if not listing.rgb else 'depth'} frames"
+    elif len(pairs) < sampling.min_frames:
+        problem = f"too few frames: {len(pairs)} synchronised, a sample needs {sampling.min_frames}"
+    triplets = make_triplets(len(pairs), sampling) if problem is None else []
+    if problem is None and not triplets:
+        problem = "no target has both sources at this stride"
+    if problem is not None:
+        if strict:
+            raise BuildError(f"{path}: {problem}")
+        return None, skipped + [skip_entry(path.name, problem)]
+    used = sorted({i for t in triplets for i in t})
+    local = {pair_index: k for k, pair_index in enumerate(used)}
+    frames = [PlannedFrame(rgb=listing.rgb[pairs[i][1]], depth=listing.depth[pairs[i][0]]) for i in used]
+    samples = [(local[t], local[b], local[a]) for t, b, a in triplets]
+    return ScenePlan(path.name, path, path.relative_to(root).as_posix(), frames, samples), skipped
+
+
+def group_shards(scenes: list[ScenePlan], shard_frames: int) -> list[ShardPlan]:
+    """Consecutive whole scenes per shard; a shard closes once it holds `shard_frames` frames."""
+    shards: list[ShardPlan] = []
+    current: list[ScenePlan] = []
+    count = 0
+    for scene in scenes:
+        current.append(scene)
+        count += len(scene.frames)
+        if count >= shard_frames:
+            shards.append(ShardPlan(len(shards), current))
+            current, count = [], 0
+    if current:
+        shards.append(ShardPlan(len(shards), current))
+    return shards
+
+
+def make_plan(root: Path, config: PrepConfig, include: set[str] | None, exclude: set[str] | None,
+              strict: bool = False) -> BuildPlan:
+    """Plan a build over the selected scenes of `root` (a root of scene folders or of part folders)."""
+    root = Path(root)
+    scene_dirs = select_scenes(discover_scenes(root), include, exclude)
+    if not scene_dirs:
+        raise BuildError(f"{root}: no scene selected (check --scenes / --exclude-scenes)")
+    scenes, skipped = [], []
+    for path in scene_dirs:
+        scene, scene_skips = plan_scene(path, root, config.sampling, strict)
+        skipped += scene_skips
+        if scene is not None:
+            scenes.append(scene)
+    if not scenes:
+        raise BuildError(f"{root}: none of the {len(scene_dirs)} selected scenes gives a sample")
+    return BuildPlan(root, scenes, group_shards(scenes, config.shard_frames), skipped)
+
+
+# ---------------------------------------------------------------- process
+
+
+@dataclass
+class SceneResult:
+    arrays: SceneArrays | None
+    record: dict[str, Any]  # the scene's manifest entry
+    skipped: list[dict[str, str]]
+
+
+class FrameProcessor:
+    """Turns one raw frame pair into shard arrays; holds the precomputed undistortion and projection."""
+
+    def __init__(self, config: PrepConfig) -> None:
+        self.config = config
+        self.undistorter = RgbUndistorter()
+        self.projector = DepthToRgbProjector() if config.with_depth else None
+
+    def __call__(self, frame: PlannedFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+        """(rgb (256, 320, 3), planes (256, 320), lines (L, 4), depth (256, 320) or None); RawDataError if unreadable."""
+        prepared = prepare_rgb(read_ppm(frame.rgb.path, expected_size=(RAW_WIDTH, RAW_HEIGHT)), self.undistorter)
+        planes = compute_planes(prepared.crop, self.config.superpixels)
+        lines = compute_lines(to_gray(prepared.crop), self.config.lines)
+        depth = None
+        if self.projector is not None:
+            depth = prepare_depth(read_pgm(frame.depth.path, expected_size=(RAW_WIDTH, RAW_HEIGHT)), self.projector)
+        return prepared.small, planes, lines, depth
+
+
+def _file_entry(path: Path, hash_inputs: bool) -> dict[str, Any]:
+    entry: dict[str, Any] = {"name": path.name, "size": path.stat().st_size}
+    if hash_inputs:
+        entry["sha256"] = sha256_file(path)
+    return entry
+
+
+def process_scene(plan: ScenePlan, config: PrepConfig, hash_inputs: bool = False, strict: bool = False) -> SceneResult:
+    """Decode and process the frames of one planned scene; unreadable frames drop the samples using them."""
+    cv2.setNumThreads(1)  # one core per worker: parallelism is over scenes
+    process = FrameProcessor(config)
+    outputs: dict[int, tuple] = {}
+    skipped, files = [], []
+    for k, frame in enumerate(plan.frames):
+        try:
+            outputs[k] = process(frame)
+            files.append(_file_entry(frame.rgb.path, hash_inputs))
+            if config.with_depth:
+                files.append(_file_entry(frame.depth.path, hash_inputs))
+        except RawDataError as err:
+            if strict:
+                raise BuildError(str(err)) from err
+            skipped.append(skip_entry(f"{plan.name}/{err.path.name}", err.reason))
+    samples = [s for s in plan.samples if all(i in outputs for i in s)]
+    if len(samples) < len(plan.samples):
+        skipped.append(skip_entry(plan.name, f"{len(plan.samples) - len(samples)} of {len(plan.samples)} samples "
+                                             "dropped: a frame they use is unreadable"))
+    used = sorted({i for s in samples for i in s})
+    local = {k: j for j, k in enumerate(used)}
+    record = {"name": plan.name, "path": plan.rel_path, "num_frames": len(used), "num_samples": len(samples),
+              "files": files}
+    if not samples:
+        skipped.append(skip_entry(plan.name, "no sample left after unreadable frames"))
+        return SceneResult(None, record, skipped)
+    arrays = SceneArrays(
+        name=plan.name,
+        frame_names=[f"{plan.name}/{plan.frames[k].rgb.path.name}" for k in used],
+        frames=np.stack([outputs[k][0] for k in used]),
+        planes=np.stack([outputs[k][1] for k in used]),
+        lines=[outputs[k][2] for k in used],
+        samples=np.array([[local[i] for i in s] for s in samples], dtype=np.int32),
+        depth=np.stack([outputs[k][3] for k in used]) if config.with_depth else None,
+    )
+    return SceneResult(arrays, record, skipped)
+
+
+# ---------------------------------------------------------------- write
+
+
+def _record_path(out_dir: Path, shard: ShardPlan) -> Path:
+    return out_dir / ".build" / f"{shard.name}.json"
+
+
+def _shard_key(shard: ShardPlan, config: PrepConfig, hash_inputs: bool) -> str:
+    """What a shard's record must match to be reused: parameters, scenes, frames, input sizes."""
+    return sha256_json({"params": config.fingerprint(), "hash_inputs": hash_inputs,
+                        "scenes": [[s.name, [[f.rgb.path.name, f.depth.path.name] for f in s.frames]]
+                                   for s in shard.scenes]})
+
+
+def reusable_record(out_dir: Path, shard: ShardPlan, key: str) -> dict[str, Any] | None:
+    """The shard's record if the shard file on disk is complete and still matches it."""
+    record_path = _record_path(out_dir, shard)
+    if not record_path.is_file():
+        return None
+    try:
+        record = json.loads(record_path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    path = out_dir / record.get("file", "")
+    if record.get("key") != key or not path.is_file() or path.stat().st_size != record.get("bytes"):
+        return None
+    return record if sha256_file(path) == record.get("sha256") else None
+
+
+@dataclass
+class BuildSummary:
+    manifest_path: Path
+    manifest: dict[str, Any]
+    shards_written: int
+    shards_reused: int
+    seconds: float
+
+
+def _parallel_results(scenes: list[ScenePlan], config: PrepConfig, options: RunOptions) -> Iterator[SceneResult]:
+    workers = options.workers or os.cpu_count() or 1
+    if workers == 1 or len(scenes) == 1:
+        return (process_scene(s, config, options.hash_inputs, options.strict) for s in scenes)
+    return Parallel(n_jobs=workers, return_as="generator")(
+        delayed(process_scene)(s, config, options.hash_inputs, options.strict) for s in scenes)
+
+
+def write_shards(plan: BuildPlan, out_dir: Path, config: PrepConfig, options: RunOptions,
+                 log: Callable[[str], None] = print) -> tuple[list[dict], int, int]:
+    """Build this partition's shards (reusing verified ones); returns (records, written, reused)."""
+    index, count = options.partition
+    mine = [sh for sh in plan.shards if sh.index % count == index - 1]
+    shard_dir = out_dir / "shards"
+    shard_dir.mkdir(parents=True, exist_ok=True)
+    for stale in shard_dir.glob("*.h5.tmp"):
+        stale.unlink()
+    records: dict[int, dict] = {}
+    todo: list[ShardPlan] = []
+    for shard in mine:
+        record = reusable_record(out_dir, shard, _shard_key(shard, config, options.hash_inputs))
+        if record is not None:
+            records[shard.index] = record
+        else:
+            todo.append(shard)
+    if records:
+        log(f"reusing {len(records)} verified shard(s), building {len(todo)}")
+    scenes = [sc for sh in todo for sc in sh.scenes]
+    bar = tqdm(total=sum(len(sc.frames) for sc in scenes), unit="frame", disable=not options.progress,
+               desc="build-shards", dynamic_ncols=True)
+    results = _parallel_results(scenes, config, options)
+    done_scenes = 0
+    try:
+        for shard in todo:
+            final = shard_dir / f"{shard.name}.h5"
+            tmp = shard_dir / f"{shard.name}.h5.tmp"
+            scene_records, skipped = [], []
+            with ShardWriter(tmp, config.compression, config.with_depth, config.fingerprint()) as writer:
+                for scene in shard.scenes:
+                    result = next(results)
+                    if result.arrays is not None:
+                        writer.add_scene(result.arrays)
+                        scene_records.append({**result.record, "shard": final.name})
+                    skipped += result.skipped
+                    done_scenes += 1
+                    bar.set_postfix(scenes=f"{done_scenes}/{len(scenes)}", refresh=False)
+                    bar.update(len(scene.frames))
+            stats = manifest_mod.shard_counts(tmp)
+            os.replace(tmp, final)
+            record = {"file": f"shards/{final.name}", "index": shard.index, "key": _shard_key(shard, config, options.hash_inputs),
+                      "sha256": sha256_file(final), "bytes": final.stat().st_size, **stats,
+                      "scenes": scene_records, "skipped": skipped}
+            atomic_write_json(_record_path(out_dir, shard), record)
+            records[shard.index] = record
+    finally:
+        bar.close()
+        if hasattr(results, "close"):
+            results.close()
+    return [records[i] for i in sorted(records)], len(todo), len(mine) - len(todo)
+
+
+def build_shards(root: Path, out_dir: Path, config: PrepConfig, options: RunOptions,
+                 include: set[str] | None, exclude: set[str] | None,
+                 log: Callable[[str], None] = print) -> BuildSummary:
+    """Plan, process and write the shards of one partition, then its manifest (last)."""
+    start = time.perf_counter()
+    root, out_dir = Path(root), Path(out_dir)
+    index, count = options.partition
+    if not 1 <= index <= count:
+        raise BuildError(f"partition {index}/{count}: expected 1 <= I <= N")
+    if not root.is_dir():
+        raise BuildError(f"{root}: raw root does not exist or is not a folder")
+    manifest_path = out_dir / "manifest.json"
+    manifest_mod.refuse_foreign_manifest(manifest_path, root, config, options.partition)
+    plan = make_plan(root, config, include, exclude, options.strict)
+    manifest_mod.refuse_foreign_manifest(manifest_path, root, config, options.partition, plan.digest())
+    log(f"{len(plan.scenes)} scenes, {sum(len(s.samples) for s in plan.scenes)} planned samples, "
+        f"{sum(len(s.frames) for s in plan.scenes)} frames to decode, {len(plan.shards)} shard(s)"
+        + (f"; building partition {index}/{count}" if count > 1 else ""))
+    records, written, reused = write_shards(plan, out_dir, config, options, log)
+    manifest = manifest_mod.make_manifest(plan, config, options, records)
+    atomic_write_json(manifest_path, manifest)
+    return BuildSummary(manifest_path, manifest, written, reused, time.perf_counter() - start)

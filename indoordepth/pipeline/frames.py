@@ -1,0 +1,189 @@
+"""From raw NYU frames to network-size arrays: undistort, crop, resize; depth to the RGB camera.
+
+RGB chain (SPEC §1, preprocessing 1–3): undistort with K unchanged → crop 16 px per side
+(640×480 → 608×448) → area-resize to 320×256. Depth chain: raw disparity → metres → forward
+projection of the (distorted) depth image into the *undistorted* RGB camera → same crop →
+nearest resize. All constants come from `indoordepth.camera`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from indoordepth.camera import (
+    CROP,
+    DEPTH_DIST,
+    DEPTH_K,
+    DEPTH_TO_RGB_R,
+    DEPTH_TO_RGB_T,
+    KINECT_DEPTH_DEN,
+    KINECT_DEPTH_NUM,
+    KINECT_INVALID,
+    MAX_DEPTH_M,
+    RAW_HEIGHT,
+    RAW_WIDTH,
+    RGB_DIST,
+    RGB_K,
+    TRAIN_HEIGHT,
+    TRAIN_WIDTH,
+)
+
+RAW_SIZE = (RAW_WIDTH, RAW_HEIGHT)  # (W, H), OpenCV order
+TRAIN_SIZE = (TRAIN_WIDTH, TRAIN_HEIGHT)
+
+
+def _check_image(img: np.ndarray, shape: tuple[int, ...], what: str) -> None:
+    if img.shape != shape or img.dtype != np.uint8:
+        raise ValueError(f"{what} must be {shape} uint8, got {img.shape} {img.dtype}")
+
+
+class RgbUndistorter:
+    """Undistort raw 640×480 RGB with the toolbox RGB calibration, keeping K (no new camera matrix).
+
+    The remap tables are built once; each call is one `cv2.remap` (bilinear), equivalent to
+    `cv2.undistort(img, RGB_K, RGB_DIST)`. Pixels with no source are black (a 5–7 px border that
+    `crop` removes).
+    """
+
+    def __init__(self) -> None:
+        self._map1, self._map2 = cv2.initUndistortRectifyMap(
+            RGB_K, RGB_DIST, None, RGB_K, RAW_SIZE, cv2.CV_16SC2
+        )
+
+    def __call__(self, rgb: np.ndarray) -> np.ndarray:
+        """(480, 640, 3) uint8 raw RGB → (480, 640, 3) uint8 undistorted RGB."""
+        _check_image(rgb, (RAW_HEIGHT, RAW_WIDTH, 3), "raw RGB")
+        return cv2.remap(
+            rgb, self._map1, self._map2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+            borderValue=0,
+        )
+
+
+def crop(img: np.ndarray, c: int = CROP) -> np.ndarray:
+    """Remove `c` px from every side of (H, W, ...) `img` (640×480 → 608×448); returns a view."""
+    if c < 0 or 2 * c >= img.shape[0] or 2 * c >= img.shape[1]:
+        raise ValueError(f"cannot crop {c} px per side from an image of shape {img.shape}")
+    return img[c : img.shape[0] - c, c : img.shape[1] - c]
+
+
+def resize_rgb(img: np.ndarray, size: tuple[int, int] = TRAIN_SIZE) -> np.ndarray:
+    """Area (antialiased) resize of an image to `size` = (W, H)."""
+    return cv2.resize(img, size, interpolation=cv2.INTER_AREA)
+
+
+def resize_nearest(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Nearest-neighbour resize to `size` = (W, H), for depth and label maps (no value mixing).
+
+    Uses INTER_NEAREST_EXACT: each output pixel takes the source pixel under its centre, the
+    same pixel-centre mapping as INTER_AREA, so maps stay registered with the resized RGB
+    (plain INTER_NEAREST samples at the top-left corner, shifting them by up to half a pixel).
+    """
+    return cv2.resize(img, size, interpolation=cv2.INTER_NEAREST_EXACT)
+
+
+def to_gray(rgb: np.ndarray) -> np.ndarray:
+    """(H, W, 3) uint8 RGB → (H, W) uint8 luma (cv2.COLOR_RGB2GRAY)."""
+    return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+
+
+@dataclass
+class PreparedRgb:
+    """One RGB frame after undistortion and cropping, at crop and at network resolution."""
+
+    crop: np.ndarray  # (448, 608, 3) uint8, undistorted and cropped
+    small: np.ndarray  # (256, 320, 3) uint8, `crop` area-resized
+
+
+def prepare_rgb(raw_rgb: np.ndarray, undistorter: RgbUndistorter) -> PreparedRgb:
+    """Raw (480, 640, 3) uint8 RGB → undistort → crop 16 px → area-resize to 320×256."""
+    cropped = np.ascontiguousarray(crop(undistorter(raw_rgb)))
+    return PreparedRgb(crop=cropped, small=resize_rgb(cropped))
+
+
+def _metres_lut() -> np.ndarray:
+    """Raw disparity value (0..65535) → metres, float32; invalid readings → 0."""
+    d = np.arange(65536, dtype=np.float64)
+    metres = KINECT_DEPTH_NUM / (KINECT_DEPTH_DEN - d)  # never 0/0: d is an integer
+    metres[(metres <= 0) | (metres > MAX_DEPTH_M) | (d == KINECT_INVALID)] = 0.0
+    return metres.astype(np.float32)
+
+
+_METRES_LUT = _metres_lut()
+
+
+def raw_depth_to_metres(raw: np.ndarray) -> np.ndarray:
+    """Raw Kinect disparity (uint16, any shape) → float32 metres, 351.3 / (1092.5 − d).
+
+    0 marks no depth: d == 2047 (no reading), d ≥ 1093 (negative) and depths beyond 10 m
+    (1058 ≤ d ≤ 1092). The toolbox instead clamps > 10 m to 10; we keep them out of the data.
+    """
+    if raw.dtype != np.uint16:
+        raise ValueError(f"raw depth must be uint16, got {raw.dtype}")
+    return _METRES_LUT[raw]
+
+
+class DepthToRgbProjector:
+    """Forward-project a depth-camera depth map (metres) into the undistorted RGB camera.
+
+    Per depth pixel (u, v) the undistorted normalised ray is precomputed (cv2.undistortPoints with
+    the depth calibration), so each call is: X_d = z·ray, X_rgb = Q·X_d − t, pinhole projection
+    with RGB_K (no distortion: our RGB is undistorted with K kept), rounding to the nearest pixel,
+    and a z-buffer (nearest depth wins). RGB pixels that no point lands on are 0.
+
+    Extrinsics: the toolbox's R (`DEPTH_TO_RGB_R`) has determinant −1: it is −Q with Q a proper
+    rotation ≈ I. The toolbox's R·X + t therefore equals −(Q·X − t), which projects to the same
+    pixel as Q·X − t; we use Q·X − t so that depths stay positive. That puts the RGB camera
+    2.5 cm along +x of the depth camera, as on the Kinect, and is what aligns depth edges with
+    RGB edges on the real fixture (tests/test_frames.py).
+    """
+
+    def __init__(self) -> None:
+        u, v = np.meshgrid(
+            np.arange(RAW_WIDTH, dtype=np.float64), np.arange(RAW_HEIGHT, dtype=np.float64)
+        )
+        pixels = np.stack([u.ravel(), v.ravel()], axis=-1).reshape(-1, 1, 2)
+        normalised = cv2.undistortPoints(pixels, DEPTH_K, DEPTH_DIST).reshape(-1, 2)
+        rays = np.concatenate([normalised, np.ones((normalised.shape[0], 1))], axis=1)
+        rotation = -DEPTH_TO_RGB_R  # the proper rotation Q (see the class docstring)
+        # Homogeneous RGB pixel of depth pixel i at depth z: z·(K Q ray_i) − K t, so per call only
+        # three multiply-adds per point remain. float32 is ample: < 1e-4 px of rounding error.
+        k_rays = rays @ (RGB_K @ rotation).T  # (N, 3)
+        self._ku = np.ascontiguousarray(k_rays[:, 0], dtype=np.float32)
+        self._kv = np.ascontiguousarray(k_rays[:, 1], dtype=np.float32)
+        self._kz = np.ascontiguousarray(k_rays[:, 2], dtype=np.float32)
+        self._kt = (RGB_K @ DEPTH_TO_RGB_T).astype(np.float32)
+
+    def __call__(self, depth_m: np.ndarray) -> np.ndarray:
+        """(480, 640) float metres in the depth camera (0 = none) → (480, 640) float32 metres.
+
+        The output is Z in the undistorted RGB camera, 0 where no point lands; it is not
+        re-clipped to 10 m (Z changes by < 1 % in the transform).
+        """
+        if depth_m.shape != (RAW_HEIGHT, RAW_WIDTH):
+            raise ValueError(f"depth must be {(RAW_HEIGHT, RAW_WIDTH)}, got {depth_m.shape}")
+        z = depth_m.reshape(-1).astype(np.float32, copy=False)
+        valid = np.flatnonzero(z > 0)
+        z = z[valid]
+        z_rgb = z * self._kz[valid] - self._kt[2]
+        inv_z = 1.0 / z_rgb
+        # Round half up to the nearest pixel (MATLAB `round` for positive coordinates).
+        col = np.floor((z * self._ku[valid] - self._kt[0]) * inv_z + 0.5).astype(np.int64)
+        row = np.floor((z * self._kv[valid] - self._kt[1]) * inv_z + 0.5).astype(np.int64)
+        inside = (z_rgb > 0) & (col >= 0) & (col < RAW_WIDTH) & (row >= 0) & (row < RAW_HEIGHT)
+        out = np.full(RAW_HEIGHT * RAW_WIDTH, np.inf, dtype=np.float32)
+        # z-buffer: where several points land on one pixel the nearest wins.
+        np.minimum.at(out, row[inside] * RAW_WIDTH + col[inside], z_rgb[inside])
+        out[np.isinf(out)] = 0.0
+        return out.reshape(RAW_HEIGHT, RAW_WIDTH)
+
+
+def prepare_depth(raw_depth_uint16: np.ndarray, projector: DepthToRgbProjector) -> np.ndarray:
+    """Raw (480, 640) uint16 disparity → metres → RGB camera → crop 16 px → nearest 320×256.
+
+    Returns (256, 320) float32 metres, 0 = no depth.
+    """
+    projected = projector(raw_depth_to_metres(raw_depth_uint16))
+    return resize_nearest(np.ascontiguousarray(crop(projected)), TRAIN_SIZE)

@@ -1,0 +1,213 @@
+"""The dataset manifest: a versioned, checksummed index of the shards, written last; verify and merge.
+
+`OUT_DIR/manifest.json` records the schema and package version, the git commit, every parameter,
+the input root, per scene the raw files used, per shard its file, sha256, counts and scenes,
+every skipped item with its reason, and totals. `dataset_sha256` (over the shard checksums in
+order) names the dataset in one string: two runs trained on the same frames report the same one.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import h5py
+
+from indoordepth.pipeline.shards import SCHEMA_VERSION, ShardFormatError, check_shard_file
+from indoordepth.provenance import atomic_write_json, git_commit, package_version, sha256_file, sha256_json
+
+if TYPE_CHECKING:
+    from indoordepth.pipeline.build import BuildPlan, PrepConfig, RunOptions
+
+FORMAT = "indoordepth-shards"
+
+
+class ManifestError(Exception):
+    """A manifest that is missing, unreadable, of another format, or that its shards do not match."""
+
+
+def shard_counts(path: Path) -> dict[str, int]:
+    """Frame, sample and line counts of a shard file."""
+    with h5py.File(path, "r") as f:
+        return {"num_frames": int(f["frames"].shape[0]), "num_samples": int(f["samples"].shape[0]),
+                "num_lines": int(f["lines"].shape[0])}
+
+
+def dataset_digest(shards: list[dict[str, Any]]) -> str:
+    """One checksum for the whole dataset: sha256 over (file, sha256) of every shard in order."""
+    return sha256_json([[s["file"], s["sha256"]] for s in shards])
+
+
+def _totals(shards: list[dict[str, Any]], skipped: list[dict]) -> dict[str, int]:
+    return {"shards": len(shards), "scenes": sum(len(s["scenes"]) for s in shards),
+            "frames": sum(s["num_frames"] for s in shards), "samples": sum(s["num_samples"] for s in shards),
+            "lines": sum(s["num_lines"] for s in shards), "bytes": sum(s["bytes"] for s in shards),
+            "skipped": len(skipped)}
+
+
+def _dedupe(items: list[dict[str, str]]) -> list[dict[str, str]]:
+    seen, out = set(), []
+    for item in items:
+        key = (item["item"], item["reason"])
+        if key not in seen:
+            seen.add(key)
+            out.append(item)
+    return out
+
+
+def make_manifest(plan: "BuildPlan", config: "PrepConfig", options: "RunOptions",
+                  records: list[dict[str, Any]]) -> dict[str, Any]:
+    """The manifest of one partition (the whole dataset when the partition is 1/1)."""
+    shards = [{k: v for k, v in r.items() if k not in ("key", "skipped")} for r in records]
+    skipped = _dedupe(plan.skipped + [item for r in records for item in r["skipped"]])
+    index, count = options.partition
+    return {
+        "format": FORMAT,
+        "schema_version": SCHEMA_VERSION,
+        "package_version": package_version(),
+        "git_commit": git_commit(),
+        "input_root": str(Path(plan.root).resolve()),
+        "parameters": config.as_dict(),
+        "params_sha256": config.fingerprint(),
+        "hash_inputs": options.hash_inputs,
+        "plan": {"sha256": plan.digest(), "num_shards": len(plan.shards), "partition": [index, count],
+                 "shards": [sh.index for sh in plan.shards if sh.index % count == index - 1]},
+        "shards": shards,
+        "skipped": skipped,
+        "totals": _totals(shards, skipped),
+        "dataset_sha256": dataset_digest(shards),
+    }
+
+
+def load_manifest(out_dir: Path) -> dict[str, Any]:
+    """Read and check OUT_DIR/manifest.json (format and schema version)."""
+    path = Path(out_dir) / "manifest.json"
+    if not path.is_file():
+        raise ManifestError(f"{path}: no manifest (is this a build-shards OUT_DIR?)")
+    try:
+        manifest = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise ManifestError(f"{path}: unreadable manifest ({err})") from err
+    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
+        raise ManifestError(f"{path}: not an indoordepth shard manifest")
+    if manifest.get("schema_version") != SCHEMA_VERSION:
+        raise ManifestError(f"{path}: schema {manifest.get('schema_version')}, this version reads schema {SCHEMA_VERSION}")
+    return manifest
+
+
+def refuse_foreign_manifest(path: Path, root: Path, config: "PrepConfig", partition: tuple[int, int],
+                            plan_sha256: str | None = None) -> None:
+    """Refuse an OUT_DIR whose manifest describes another dataset (root, parameters, plan or partition)."""
+    if not path.exists():
+        return
+    try:
+        manifest = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise ManifestError(f"{path}: existing manifest is unreadable ({err}); use another OUT_DIR") from err
+    differences = []
+    if manifest.get("format") != FORMAT:
+        differences.append("it is not an indoordepth shard manifest")
+    else:
+        if manifest.get("input_root") != str(Path(root).resolve()):
+            differences.append(f"input root {manifest.get('input_root')}")
+        if manifest.get("params_sha256") != config.fingerprint():
+            differences.append("other parameters")
+        plan = manifest.get("plan", {})
+        if list(plan.get("partition", [])) != list(partition):
+            differences.append(f"partition {'/'.join(map(str, plan.get('partition', [])))}")
+        if plan_sha256 is not None and plan.get("sha256") != plan_sha256:
+            differences.append("another scene/frame selection")
+    if differences:
+        raise ManifestError(f"{path} describes another dataset ({'; '.join(differences)}); use another OUT_DIR")
+
+
+def verify(out_dir: Path) -> dict[str, Any]:
+    """Re-hash every shard and check its schema and counts against the manifest.
+
+    Raises ManifestError naming the first mismatch; returns the manifest when all match.
+    """
+    out_dir = Path(out_dir)
+    manifest = load_manifest(out_dir)
+    for entry in manifest.get("shards", []):
+        path = out_dir / entry["file"]
+        if not path.is_file():
+            raise ManifestError(f"{path}: shard listed in the manifest is missing")
+        size = path.stat().st_size
+        if size != entry["bytes"]:
+            raise ManifestError(f"{path}: {size} bytes, manifest says {entry['bytes']}")
+        digest = sha256_file(path)
+        if digest != entry["sha256"]:
+            raise ManifestError(f"{path}: sha256 {digest[:12]}…, manifest says {entry['sha256'][:12]}…")
+        try:
+            with h5py.File(path, "r") as f:
+                check_shard_file(f, path)
+                scenes = [s.decode() if isinstance(s, bytes) else s for s in f["scene_names"][:]]
+        except (OSError, ShardFormatError) as err:
+            raise ManifestError(str(err) if isinstance(err, ShardFormatError) else f"{path}: {err}") from err
+        counts = shard_counts(path)
+        for key, value in counts.items():
+            if value != entry[key]:
+                raise ManifestError(f"{path}: {key} = {value}, manifest says {entry[key]}")
+        if scenes != [s["name"] for s in entry["scenes"]]:
+            raise ManifestError(f"{path}: scenes differ from the manifest")
+    if manifest["totals"] != _totals(manifest["shards"], manifest["skipped"]):
+        raise ManifestError(f"{out_dir / 'manifest.json'}: totals do not add up")
+    if manifest.get("dataset_sha256") != dataset_digest(manifest["shards"]):
+        raise ManifestError(f"{out_dir / 'manifest.json'}: dataset_sha256 does not match the shard checksums")
+    return manifest
+
+
+def _link_or_copy(src: Path, dst: Path) -> None:
+    tmp = dst.with_name(dst.name + ".tmp")
+    tmp.unlink(missing_ok=True)
+    try:
+        os.link(src, tmp)
+    except OSError:
+        shutil.copyfile(src, tmp)
+    os.replace(tmp, dst)
+
+
+def merge(out_dirs: list[Path], dest: Path | None = None) -> dict[str, Any]:
+    """Join the manifests of all N partitions of one plan into one, in `dest` (default: the first).
+
+    Shards of the other folders are hard-linked (copied across file systems) into dest/shards;
+    the merged manifest is written last and verified.
+    """
+    out_dirs = [Path(d) for d in out_dirs]
+    dest = Path(dest) if dest is not None else out_dirs[0]
+    parts = [(d, verify(d)) for d in out_dirs]
+    first_dir, first = parts[0]
+    keys = ("input_root", "params_sha256", "hash_inputs")
+    for d, m in parts[1:]:
+        for key in keys:
+            if m.get(key) != first.get(key):
+                raise ManifestError(f"{d / 'manifest.json'}: {key} differs from {first_dir / 'manifest.json'}")
+        if m["plan"]["sha256"] != first["plan"]["sha256"]:
+            raise ManifestError(f"{d / 'manifest.json'}: built from another plan than {first_dir / 'manifest.json'}")
+    count = first["plan"]["partition"][1]
+    have = sorted(m["plan"]["partition"][0] for _, m in parts)
+    if any(m["plan"]["partition"][1] != count for _, m in parts) or len(set(have)) != len(have):
+        raise ManifestError("partitions overlap or come from different partition counts: "
+                            + ", ".join(f"{d} = {'/'.join(map(str, m['plan']['partition']))}" for d, m in parts))
+    missing = sorted(set(range(1, count + 1)) - set(have))
+    if missing:
+        raise ManifestError(f"missing partition(s) {', '.join(f'{i}/{count}' for i in missing)}")
+    (dest / "shards").mkdir(parents=True, exist_ok=True)
+    shards = []
+    for d, m in parts:
+        for entry in m["shards"]:
+            src, dst = d / entry["file"], dest / entry["file"]
+            if src.resolve() != dst.resolve():
+                _link_or_copy(src, dst)
+            shards.append(entry)
+    shards.sort(key=lambda e: e["index"])
+    skipped = _dedupe([item for _, m in parts for item in m["skipped"]])
+    merged = {**first, "git_commit": git_commit(), "shards": shards, "skipped": skipped,
+              "totals": _totals(shards, skipped), "dataset_sha256": dataset_digest(shards),
+              "plan": {**first["plan"], "partition": [1, 1], "shards": [e["index"] for e in shards],
+                       "merged_from": [str(d) for d in out_dirs]}}
+    atomic_write_json(dest / "manifest.json", merged)
+    return verify(dest)

@@ -1,0 +1,390 @@
+"""Raw NYU Depth V2 sequences: file names, scene discovery, strict PPM/PGM I/O, synchronisation.
+
+A raw scene folder holds `r-<t>-<k>.ppm` (RGB, `P6 640 480 255`), `d-<t>-<k>.pgm` (Kinect
+disparity, `P5 640 480 65535` with a *little-endian* payload), `a-<t>-<k>.dump` (accelerometer)
+and usually `INDEX.txt`; `<t>` is Unix time in seconds, `<k>` a device counter (SPEC §1).
+The full set is ~400 GB and has missing or truncated files, so every reader here raises
+`RawDataError` naming the bad file and the reason instead of returning garbage.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import tempfile
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+INDEX_NAME = "INDEX.txt"
+FRAME_EXTENSIONS = {"r": ".ppm", "d": ".pgm", "a": ".dump"}
+# The largest image side a header may claim; refused before anything is allocated.
+MAX_IMAGE_SIDE = 8192
+
+_FRAME_NAME = re.compile(r"^(?P<kind>[rda])-(?P<rest>.*)$")
+_FRAME_BODY = re.compile(r"^(?P<t>\d+(?:\.\d+)?)-(?P<k>\d+)(?P<ext>\.[A-Za-z0-9]+)$")
+# Netpbm whitespace: space, \t, \n, \v, \f, \r.
+_WHITESPACE = frozenset(b" \t\n\v\f\r")
+_MAX_HEADER_DIGITS = 10
+
+
+class RawDataError(Exception):
+    """A raw file or folder that cannot be used; `str(err)` is one line `"<path>: <reason>"`."""
+
+    def __init__(self, path: Path | str, reason: str) -> None:
+        self.path = Path(path)
+        self.reason = reason
+        super().__init__(f"{self.path}: {reason}")
+
+    def __reduce__(self) -> tuple[type[RawDataError], tuple[Path, str]]:
+        # Rebuild from (path, reason) so the error survives pickling to/from worker processes.
+        return (RawDataError, (self.path, self.reason))
+
+
+@dataclass(frozen=True)
+class FrameFile:
+    """One raw frame file: `kind` is 'r' (RGB), 'd' (depth) or 'a' (accelerometer)."""
+
+    kind: str
+    timestamp: float  # Unix time, seconds
+    counter: int  # device counter `<k>` of the name
+    path: Path
+
+    @property
+    def name(self) -> str:
+        return self.path.name
+
+
+def parse_frame_name(path: Path) -> FrameFile:
+    """Parse `r-<t>-<k>.ppm`, `d-<t>-<k>.pgm` or `a-<t>-<k>.dump`; anything else → RawDataError."""
+    path = Path(path)
+    head = _FRAME_NAME.match(path.name)
+    if head is None:
+        raise RawDataError(
+            path, "unparsable frame name (expected r-<t>-<k>.ppm, d-<t>-<k>.pgm or a-<t>-<k>.dump)"
+        )
+    kind = head["kind"]
+    body = _FRAME_BODY.match(head["rest"])
+    if body is None:
+        raise RawDataError(path, "unparsable frame name (unparsable timestamp or counter)")
+    if body["ext"] != FRAME_EXTENSIONS[kind]:
+        raise RawDataError(
+            path,
+            f"unparsable frame name (extension {body['ext']!r} does not match kind {kind!r}, "
+            f"expected {FRAME_EXTENSIONS[kind]!r})",
+        )
+    return FrameFile(kind=kind, timestamp=float(body["t"]), counter=int(body["k"]), path=path)
+
+
+@dataclass
+class SceneListing:
+    """The frame files of one scene folder, each stream sorted by its parsed float timestamp."""
+
+    name: str
+    path: Path
+    rgb: list[FrameFile] = field(default_factory=list)
+    depth: list[FrameFile] = field(default_factory=list)
+    accel: list[FrameFile] = field(default_factory=list)
+    problems: list[tuple[Path, str]] = field(default_factory=list)  # (file, reason) skipped
+
+
+def _scandir(folder: Path) -> list[os.DirEntry[str]]:
+    """All entries of `folder`, or RawDataError if it is missing or unreadable."""
+    try:
+        with os.scandir(folder) as it:
+            return list(it)
+    except FileNotFoundError:
+        raise RawDataError(folder, "no such folder") from None
+    except NotADirectoryError:
+        raise RawDataError(folder, "not a folder") from None
+    except OSError as err:
+        raise RawDataError(folder, f"cannot list folder: {err.strerror or err}") from None
+
+
+def _unique_sorted(frames: list[FrameFile], problems: list[tuple[Path, str]]) -> list[FrameFile]:
+    """Sort by timestamp; of files sharing a timestamp keep the first by name, report the rest."""
+    frames = sorted(frames, key=lambda f: (f.timestamp, f.name))
+    kept: list[FrameFile] = []
+    for frame in frames:
+        if kept and kept[-1].timestamp == frame.timestamp:
+            problems.append(
+                (frame.path, f"duplicate timestamp {frame.timestamp!r} (also {kept[-1].name})")
+            )
+        else:
+            kept.append(frame)
+    return kept
+
+
+def list_scene(scene_dir: Path) -> SceneListing:
+    """List one scene folder (a single scandir).
+
+    `INDEX.txt` and entries not starting with `r-`, `d-`, `a-` are ignored; frame-like names that
+    do not parse or are not regular files, and later duplicates of a timestamp, are skipped into
+    `problems`.
+    """
+    scene_dir = Path(scene_dir)
+    streams: dict[str, list[FrameFile]] = {"r": [], "d": [], "a": []}
+    problems: list[tuple[Path, str]] = []
+    for entry in _scandir(scene_dir):
+        name = entry.name
+        if name == INDEX_NAME or name[:2] not in ("r-", "d-", "a-"):
+            continue
+        path = scene_dir / name
+        if not entry.is_file():
+            problems.append((path, "cannot read: not a regular file (a folder or a broken link)"))
+            continue
+        try:
+            frame = parse_frame_name(path)
+        except RawDataError as err:
+            problems.append((path, err.reason))
+            continue
+        streams[frame.kind].append(frame)
+    listing = SceneListing(name=scene_dir.name, path=scene_dir, problems=problems)
+    listing.rgb = _unique_sorted(streams["r"], problems)
+    listing.depth = _unique_sorted(streams["d"], problems)
+    listing.accel = _unique_sorted(streams["a"], problems)
+    problems.sort(key=lambda p: p[0].name)
+    return listing
+
+
+def _is_scene_dir(folder: Path) -> bool:
+    """True if `folder` holds at least one `r-*.ppm` or `d-*.pgm` (stops at the first hit)."""
+    try:
+        with os.scandir(folder) as it:
+            for entry in it:
+                name = entry.name
+                if (name.startswith("r-") and name.endswith(".ppm")) or (
+                    name.startswith("d-") and name.endswith(".pgm")
+                ):
+                    return True
+    except OSError as err:
+        raise RawDataError(folder, f"cannot list folder: {err.strerror or err}") from None
+    return False
+
+
+def discover_scenes(root: Path) -> list[Path]:
+    """Scene folders under `root`, sorted by scene name.
+
+    `root` holds scene folders (`root/bedroom_0001`) or part folders
+    (`root/bedrooms_part1/bedroom_0001`), or a mix. A scene folder is one holding an `r-*.ppm` or
+    `d-*.pgm` file. Two scenes with the same name in different parts → RawDataError naming both.
+    Returns an empty list when no scene is found.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise RawDataError(root, "no such folder" if not root.exists() else "not a folder")
+    found: dict[str, Path] = {}
+    for entry in sorted(_scandir(root), key=lambda e: e.name):
+        if not entry.is_dir():
+            continue
+        child = root / entry.name
+        if _is_scene_dir(child):
+            candidates = [child]
+        else:
+            candidates = [
+                child / sub.name
+                for sub in sorted(_scandir(child), key=lambda e: e.name)
+                if sub.is_dir() and _is_scene_dir(child / sub.name)
+            ]
+        for scene in candidates:
+            if scene.name in found:
+                raise RawDataError(scene, f"duplicate scene name (also {found[scene.name]})")
+            found[scene.name] = scene
+    return [found[name] for name in sorted(found)]
+
+
+# ----------------------------------------------------------------------------------- PPM / PGM
+
+
+def _read_bytes(path: Path, max_bytes: int) -> bytes:
+    """The whole file in one read, refusing files larger than any valid image could be."""
+    try:
+        with open(path, "rb") as f:
+            size = os.fstat(f.fileno()).st_size
+            if size > max_bytes:
+                raise RawDataError(path, f"file is {size} bytes, larger than any allowed image")
+            data = f.read()
+    except OSError as err:
+        raise RawDataError(path, f"cannot read file: {err.strerror or err}") from None
+    if not data:
+        raise RawDataError(path, "empty file")
+    return data
+
+
+def _parse_header(path: Path, data: bytes, magic: bytes) -> tuple[int, int, int, int]:
+    """Parse a binary netpbm header → (width, height, maxval, payload offset).
+
+    Fields are separated by whitespace and `#` comments (to end of line); exactly one whitespace
+    byte follows maxval.
+    """
+    if data[:2] != magic:
+        raise RawDataError(path, f"not a {magic.decode()} file (magic {data[:2]!r})")
+    pos = 2
+    values: list[int] = []
+    names = ("width", "height", "maxval")
+    while len(values) < 3:
+        # Separator before each field: at least one whitespace byte, comments allowed.
+        start = pos
+        while pos < len(data) and (data[pos] in _WHITESPACE or data[pos] == ord("#")):
+            if data[pos] == ord("#"):
+                while pos < len(data) and data[pos] not in (ord("\n"), ord("\r")):
+                    pos += 1
+            else:
+                pos += 1
+        if pos >= len(data):
+            raise RawDataError(path, f"truncated header (no {names[len(values)]})")
+        if pos == start:
+            raise RawDataError(
+                path, f"malformed header (no whitespace before {names[len(values)]})"
+            )
+        digits_start = pos
+        limit = min(len(data), digits_start + _MAX_HEADER_DIGITS + 1)
+        while pos < limit and 48 <= data[pos] <= 57:  # ASCII digits
+            pos += 1
+        token = data[digits_start:pos]
+        if not token or pos - digits_start > _MAX_HEADER_DIGITS:
+            raise RawDataError(path, f"malformed header ({names[len(values)]} is not a number)")
+        values.append(int(token))
+    if pos >= len(data):
+        raise RawDataError(path, "truncated header (no whitespace after maxval)")
+    if data[pos] not in _WHITESPACE:
+        raise RawDataError(path, "malformed header (maxval not followed by whitespace)")
+    width, height, maxval = values
+    for name, side in (("width", width), ("height", height)):
+        if not 1 <= side <= MAX_IMAGE_SIDE:
+            raise RawDataError(path, f"image {name} {side} outside 1..{MAX_IMAGE_SIDE}")
+    return width, height, maxval, pos + 1
+
+
+def _read_netpbm(
+    path: Path, magic: bytes, channels: int, byteorder: str, expected_size: tuple[int, int] | None
+) -> np.ndarray:
+    """Decode a P5/P6 file to (H, W) or (H, W, 3) uint8 (maxval ≤ 255) or uint16."""
+    path = Path(path)
+    if byteorder not in ("<", ">"):
+        raise ValueError(f"byteorder must be '<' or '>', got {byteorder!r}")
+    data = _read_bytes(path, max_bytes=1024 + MAX_IMAGE_SIDE * MAX_IMAGE_SIDE * channels * 2)
+    width, height, maxval, offset = _parse_header(path, data, magic)
+    max_allowed = 255 if magic == b"P6" else 65535
+    if not 1 <= maxval <= max_allowed:
+        raise RawDataError(path, f"maxval {maxval} outside 1..{max_allowed} for {magic.decode()}")
+    if expected_size is not None and (width, height) != tuple(expected_size):
+        raise RawDataError(
+            path, f"image is {width}x{height}, expected {expected_size[0]}x{expected_size[1]}"
+        )
+    sample_bytes = 1 if maxval <= 255 else 2
+    expected = width * height * channels * sample_bytes
+    got = len(data) - offset
+    if got < expected:
+        raise RawDataError(path, f"truncated payload: {got} of {expected} bytes")
+    if got > expected:
+        raise RawDataError(path, f"{got - expected} unexpected trailing bytes")
+    dtype = np.dtype(np.uint8) if sample_bytes == 1 else np.dtype(f"{byteorder}u2")
+    shape = (height, width, channels) if channels > 1 else (height, width)
+    # Copy to a writeable, native-endian array (frombuffer over bytes is read-only).
+    image = np.frombuffer(data, dtype=dtype, count=expected // sample_bytes, offset=offset)
+    image = image.astype(dtype.newbyteorder("="), copy=True).reshape(shape)
+    if maxval < np.iinfo(image.dtype).max and int(image.max()) > maxval:
+        raise RawDataError(path, f"sample value {int(image.max())} exceeds maxval {maxval}")
+    return image
+
+
+def read_ppm(path: Path, expected_size: tuple[int, int] | None = None) -> np.ndarray:
+    """Read a binary PPM (P6, maxval 1..255) → (H, W, 3) uint8 RGB.
+
+    `expected_size` = (W, H) to check, e.g. (640, 480). Any defect → RawDataError naming the file.
+    """
+    return _read_netpbm(Path(path), b"P6", 3, "<", expected_size)
+
+
+def read_pgm(
+    path: Path, byteorder: str = "<", expected_size: tuple[int, int] | None = None
+) -> np.ndarray:
+    """Read a binary PGM (P5) → (H, W) uint16.
+
+    16-bit payloads (maxval > 255) are decoded with `byteorder`: '<' for raw NYU depth (the
+    toolbox byte-swaps, SPEC §1), '>' for standard PGMs. 8-bit payloads are widened to uint16.
+    `expected_size` = (W, H) to check. Any defect → RawDataError naming the file.
+    """
+    image = _read_netpbm(Path(path), b"P5", 1, byteorder, expected_size)
+    return image.astype(np.uint16, copy=False)
+
+
+def _atomic_write(path: Path, chunks: Iterable[bytes]) -> None:
+    """Write to a temporary file in the same folder, then os.replace onto `path`.
+
+    Readers never see a partial file; not fsynced (this writes test and synthetic data).
+    """
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            for chunk in chunks:
+                f.write(chunk)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_ppm(path: Path, rgb: np.ndarray) -> None:
+    """Write (H, W, 3) uint8 RGB as `P6 W H 255` (the raw NYU header layout), atomically."""
+    rgb = np.asarray(rgb)
+    if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise ValueError(f"write_ppm needs (H, W, 3) uint8, got {rgb.shape} {rgb.dtype}")
+    height, width = rgb.shape[:2]
+    header = f"P6 {width} {height} 255\n".encode()
+    _atomic_write(path, (header, np.ascontiguousarray(rgb).tobytes()))
+
+
+def write_pgm(path: Path, values_uint16: np.ndarray, byteorder: str = "<") -> None:
+    """Write (H, W) uint16 as `P5 W H 65535`, payload in `byteorder` ('<' = raw NYU), atomically."""
+    values = np.asarray(values_uint16)
+    if values.dtype != np.uint16 or values.ndim != 2:
+        raise ValueError(f"write_pgm needs (H, W) uint16, got {values.shape} {values.dtype}")
+    if byteorder not in ("<", ">"):
+        raise ValueError(f"byteorder must be '<' or '>', got {byteorder!r}")
+    height, width = values.shape
+    header = f"P5 {width} {height} 65535\n".encode()
+    _atomic_write(path, (header, values.astype(f"{byteorder}u2").tobytes()))
+
+
+def write_index(scene_dir: Path, names: Iterable[str]) -> None:
+    """Write `scene_dir/INDEX.txt`: one file name per line, like the raw set."""
+    text = "".join(f"{name}\n" for name in names)
+    _atomic_write(Path(scene_dir) / INDEX_NAME, (text.encode(),))
+
+
+# ------------------------------------------------------------------------------ synchronisation
+
+
+def synchronise(depth: list[FrameFile], rgb: list[FrameFile]) -> list[tuple[int, int]]:
+    """Pair every depth frame with an RGB frame: the toolbox `get_synched_frames.m` rule.
+
+    Depth is the primary stream. For each depth frame in time order the toolbox advances its RGB
+    pointer `jj` while the next RGB frame is *at least as close* in time (it breaks only on
+    `tmpDiff > tDiff`); the pointer never moves back. Both lists must be sorted by timestamp (as
+    `list_scene` returns them). Because depth times increase, this equals "the nearest RGB frame,
+    ties going to the later one", computed here with searchsorted. An RGB frame may be paired
+    with several depth frames (kept, as in the toolbox); RGB frames may go unused.
+
+    Returns (depth_index, rgb_index) pairs, one per depth frame; empty if there is no RGB frame.
+    """
+    if not rgb or not depth:
+        return []
+    td = np.array([f.timestamp for f in depth], dtype=np.float64)
+    tr = np.array([f.timestamp for f in rgb], dtype=np.float64)
+    if np.any(np.diff(td) < 0) or np.any(np.diff(tr) < 0):
+        raise ValueError("synchronise needs depth and RGB frames sorted by timestamp")
+    after = np.searchsorted(tr, td, side="right")  # first RGB strictly later than each depth
+    before = np.clip(after - 1, 0, len(tr) - 1)  # last RGB at or before (last of equal times)
+    later = np.clip(after, 0, len(tr) - 1)
+    # The toolbox walks past RGB frames with equal timestamps: take the last of a tie run.
+    later = np.searchsorted(tr, tr[later], side="right") - 1
+    d_before = np.abs(tr[before] - td)
+    d_later = np.abs(tr[later] - td)
+    use_later = (after == 0) | ((after < len(tr)) & (d_later <= d_before))
+    choice = np.where(use_later, later, before)
+    return [(i, int(j)) for i, j in enumerate(choice)]

@@ -1,0 +1,51 @@
+"""Writing scenes in the raw NYUv2 layout: timestamped `r-`/`d-`/`a-` files and INDEX.txt.
+
+Used by the tests and the demo to turn a handful of real frames into a raw-format scene, so the
+whole pipeline runs on the same kind of input as the 400 GB download.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from indoordepth.pipeline.rawio import write_index, write_pgm, write_ppm
+
+KINECT_FPS = 30.0
+
+
+def raw_name(kind: str, timestamp: float, counter: int) -> str:
+    """`r-1294851097.528505-2321469380.ppm` style name (microsecond timestamp)."""
+    ext = {"r": "ppm", "d": "pgm", "a": "dump"}[kind]
+    return f"{kind}-{timestamp:.6f}-{counter}.{ext}"
+
+
+def write_raw_scene(scene_dir: Path, rgb_frames: Sequence[np.ndarray], depth_frames: Sequence[np.ndarray],
+                    start_time: float = 1294851097.0, seed: int = 0, jitter_s: float = 0.003) -> list[str]:
+    """Write RGB (H, W, 3) uint8 and raw Kinect depth (H, W) uint16 frames as one raw scene.
+
+    The two streams run at ~30 Hz, asynchronously: depth lags RGB by ~5 ms and each timestamp
+    has uniform jitter of ±`jitter_s`; one accelerometer dump per depth frame. Returns the file
+    names written, as listed in INDEX.txt.
+    """
+    if len(rgb_frames) != len(depth_frames):
+        raise ValueError(f"{len(rgb_frames)} RGB frames but {len(depth_frames)} depth frames")
+    rng = np.random.default_rng(seed)
+    scene_dir = Path(scene_dir)
+    scene_dir.mkdir(parents=True, exist_ok=True)
+    names = []
+    counter = int(rng.integers(1_000_000, 2_000_000_000))
+    for i, (rgb, depth) in enumerate(zip(rgb_frames, depth_frames)):
+        t_rgb = start_time + i / KINECT_FPS + rng.uniform(-jitter_s, jitter_s)
+        t_depth = start_time + i / KINECT_FPS + 0.005 + rng.uniform(-jitter_s, jitter_s)
+        counter += int(rng.integers(30_000_000, 40_000_000))
+        r, d, a = raw_name("r", t_rgb, counter), raw_name("d", t_depth, counter + 1), raw_name("a", t_depth, counter + 2)
+        write_ppm(scene_dir / r, rgb)
+        write_pgm(scene_dir / d, depth)
+        (scene_dir / a).write_bytes(np.array([0.0, -9.81, 0.0, 0.0], dtype="<f8").tobytes())
+        names += [a, d, r]
+    names.sort()
+    write_index(scene_dir, names)
+    return names

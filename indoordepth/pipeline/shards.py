@@ -1,0 +1,255 @@
+"""HDF5 shards (schema 1): writing whole scenes into one file, and reading samples back lazily.
+
+Layout of one shard (M frames, N samples, L line segments, S scenes), all indices local to it:
+
+    frames        uint8   (M, 256, 320, 3)  RGB, one frame per chunk
+    samples       int32   (N, 3)            [target, source_before, source_after] rows into frames
+    planes        uint16  (M, 256, 320)     superpixel labels, 0 = no plane, one frame per chunk
+    lines         float32 (L, 4)            segment endpoints (x1, y1, x2, y2) in 320×256 pixels
+    line_offsets  int64   (M + 1)           segments of frame i: lines[line_offsets[i]:line_offsets[i+1]]
+    frame_names   str     (M,)              scene/r-<t>-<k>.ppm
+    scene_names   str     (S,)              the scenes, in order
+    scene_offsets int64   (S + 1)           frames of scene j: scene_offsets[j]:scene_offsets[j+1]
+    depth         float32 (M, 256, 320)     metres in the RGB camera, 0 = none (only with --with-depth)
+    attrs: schema_version, K (3×3 at 320×256), image_size (W, H), package_version, params_sha256
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from indoordepth import __version__
+from indoordepth.camera import TRAIN_HEIGHT, TRAIN_K, TRAIN_WIDTH
+
+SCHEMA_VERSION = 1
+COMPRESSIONS = ("none", "lzf", "gzip")
+GZIP_LEVEL = 4
+_STR = h5py.string_dtype("utf-8")
+
+
+class ShardFormatError(Exception):
+    """A shard that is not a schema-1 indoordepth shard at 320×256."""
+
+
+@dataclass
+class SceneArrays:
+    """One processed scene, ready to be appended to a shard. Sample indices are local to the scene."""
+
+    name: str
+    frame_names: list[str]
+    frames: np.ndarray  # (M, 256, 320, 3) uint8
+    planes: np.ndarray  # (M, 256, 320) uint16
+    lines: list[np.ndarray]  # M arrays (L_i, 4) float32
+    samples: np.ndarray  # (N, 3) int32
+    depth: np.ndarray | None = None  # (M, 256, 320) float32
+
+
+def compression_filters(compression: str) -> dict:
+    if compression not in COMPRESSIONS:
+        raise ValueError(f"compression must be one of {COMPRESSIONS}, got {compression!r}")
+    if compression == "none":
+        return {}
+    if compression == "gzip":
+        return {"compression": "gzip", "compression_opts": GZIP_LEVEL}
+    return {"compression": "lzf"}
+
+
+class ShardWriter:
+    """Appends whole scenes to a new shard file. Use as a context manager; call `close()` to finish.
+
+    The same scenes in the same order give a byte-identical file (no timestamps are stored).
+    """
+
+    def __init__(self, path: Path, compression: str = "lzf", with_depth: bool = False, params_sha256: str = "") -> None:
+        self.path = Path(path)
+        self.with_depth = with_depth
+        filters = compression_filters(compression)
+        h, w = TRAIN_HEIGHT, TRAIN_WIDTH
+        self._file = h5py.File(self.path, "w", libver="earliest", track_order=False)
+        f = self._file
+
+        def image_set(name: str, shape: tuple[int, ...], dtype: str) -> h5py.Dataset:
+            return f.create_dataset(name, shape=(0, *shape), maxshape=(None, *shape), chunks=(1, *shape),
+                                    dtype=dtype, track_times=False, **filters)
+
+        def table(name: str, shape: tuple[int, ...], dtype) -> h5py.Dataset:
+            return f.create_dataset(name, shape=(0, *shape), maxshape=(None, *shape), dtype=dtype,
+                                    chunks=(4096, *shape), track_times=False)
+
+        self._frames = image_set("frames", (h, w, 3), "u1")
+        self._planes = image_set("planes", (h, w), "u2")
+        self._depth = image_set("depth", (h, w), "f4") if with_depth else None
+        self._samples = table("samples", (3,), "i4")
+        self._lines = table("lines", (4,), "f4")
+        self._frame_names = table("frame_names", (), _STR)
+        self._scene_names = table("scene_names", (), _STR)
+        self._line_offsets = [0]
+        self._scene_offsets = [0]
+        f.attrs["schema_version"] = SCHEMA_VERSION
+        f.attrs["K"] = TRAIN_K
+        f.attrs["image_size"] = np.array([w, h], dtype=np.int64)
+        f.attrs["package_version"] = __version__
+        f.attrs["params_sha256"] = params_sha256
+
+    @property
+    def num_frames(self) -> int:
+        return self._frames.shape[0]
+
+    @staticmethod
+    def _append(dataset: h5py.Dataset, rows: np.ndarray) -> None:
+        start = dataset.shape[0]
+        dataset.resize(start + len(rows), axis=0)
+        if len(rows):
+            dataset[start:] = rows
+
+    def add_scene(self, scene: SceneArrays) -> None:
+        """Append one scene's frames, labels, lines and samples (re-indexed into this shard)."""
+        m = len(scene.frame_names)
+        if scene.frames.shape[0] != m or scene.planes.shape[0] != m or len(scene.lines) != m:
+            raise ValueError(f"scene {scene.name}: frames, planes, lines and names disagree in count")
+        if (scene.depth is not None) != self.with_depth:
+            raise ValueError(f"scene {scene.name}: depth presence does not match the shard")
+        base = self.num_frames
+        self._append(self._frames, scene.frames)
+        self._append(self._planes, scene.planes)
+        if self._depth is not None:
+            self._append(self._depth, scene.depth)
+        self._append(self._samples, scene.samples.astype(np.int32) + base)
+        self._append(self._lines, np.concatenate(scene.lines) if m else np.zeros((0, 4), np.float32))
+        for segs in scene.lines:
+            self._line_offsets.append(self._line_offsets[-1] + len(segs))
+        self._append(self._frame_names, np.array(scene.frame_names, dtype=object))
+        self._append(self._scene_names, np.array([scene.name], dtype=object))
+        self._scene_offsets.append(base + m)
+
+    def close(self) -> None:
+        """Write the offset tables and close the file."""
+        if self._file is None:
+            return
+        self._file.create_dataset("line_offsets", data=np.array(self._line_offsets, dtype=np.int64), track_times=False)
+        self._file.create_dataset("scene_offsets", data=np.array(self._scene_offsets, dtype=np.int64), track_times=False)
+        self._file.close()
+        self._file = None
+
+    def abort(self) -> None:
+        """Close without finishing; the caller removes the file."""
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+    def __enter__(self) -> "ShardWriter":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+
+@dataclass
+class ShardSample:
+    """One training sample: the three frames, the target's planes and lines, and K (all at 320×256)."""
+
+    target: np.ndarray  # (256, 320, 3) uint8
+    source_before: np.ndarray  # (256, 320, 3) uint8
+    source_after: np.ndarray  # (256, 320, 3) uint8
+    planes: np.ndarray  # (256, 320) uint16, target frame, 0 = no plane
+    lines: np.ndarray  # (L, 4) float32, target frame
+    K: np.ndarray  # (3, 3) float64
+    target_name: str
+    depth: np.ndarray | None = None  # (256, 320) float32 metres of the target, if the shard has depth
+
+
+def check_shard_file(f: h5py.File, path: Path) -> None:
+    """Raise ShardFormatError unless `f` is a schema-1 shard at 320×256 with every dataset present."""
+    version = f.attrs.get("schema_version")
+    if version is None:
+        raise ShardFormatError(f"{path}: not an indoordepth shard (no schema_version attribute)")
+    if int(version) != SCHEMA_VERSION:
+        raise ShardFormatError(f"{path}: shard schema {int(version)}, this version reads schema {SCHEMA_VERSION}")
+    size = tuple(int(v) for v in f.attrs.get("image_size", ()))
+    if size != (TRAIN_WIDTH, TRAIN_HEIGHT):
+        raise ShardFormatError(f"{path}: image size {size}, expected ({TRAIN_WIDTH}, {TRAIN_HEIGHT})")
+    for name in ("frames", "samples", "planes", "lines", "line_offsets", "frame_names", "scene_names", "scene_offsets"):
+        if name not in f:
+            raise ShardFormatError(f"{path}: missing dataset '{name}'")
+    m = f["frames"].shape[0]
+    if f["planes"].shape[0] != m or f["line_offsets"].shape[0] != m + 1 or f["frame_names"].shape[0] != m:
+        raise ShardFormatError(f"{path}: frames, planes, line_offsets and frame_names disagree in count")
+    if "depth" in f and f["depth"].shape[0] != m:
+        raise ShardFormatError(f"{path}: depth has {f['depth'].shape[0]} frames, expected {m}")
+
+
+class ShardReader:
+    """Lazy reader of one shard: the HDF5 handle is opened on first access, once per process.
+
+    Safe to hand to DataLoader workers: pickling drops the handle, and a handle inherited across
+    fork is never reused (each process opens its own).
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        self._file: h5py.File | None = None
+        self._pid: int | None = None
+        f = self._handle()
+        self.num_samples = int(f["samples"].shape[0])
+        self.num_frames = int(f["frames"].shape[0])
+        self.has_depth = "depth" in f
+        self.K = np.asarray(f.attrs["K"], dtype=np.float64)
+        self.close()
+
+    def _handle(self) -> h5py.File:
+        if self._file is None or self._pid != os.getpid():
+            try:
+                self._file = h5py.File(self.path, "r")
+            except OSError as err:
+                raise ShardFormatError(f"{self.path}: cannot open as HDF5 ({err})") from err
+            self._pid = os.getpid()
+            check_shard_file(self._file, self.path)
+        return self._file
+
+    def __len__(self) -> int:
+        return self.num_samples
+
+    def sample(self, index: int) -> ShardSample:
+        """Sample `index` (0 ≤ index < len(self))."""
+        if not 0 <= index < self.num_samples:
+            raise IndexError(f"{self.path}: sample {index} out of range 0..{self.num_samples - 1}")
+        f = self._handle()
+        t, b, a = (int(i) for i in f["samples"][index])
+        lo, hi = (int(i) for i in f["line_offsets"][t : t + 2])
+        name = f["frame_names"][t]
+        return ShardSample(
+            target=f["frames"][t],
+            source_before=f["frames"][b],
+            source_after=f["frames"][a],
+            planes=f["planes"][t],
+            lines=f["lines"][lo:hi],
+            K=self.K.copy(),
+            target_name=name.decode() if isinstance(name, bytes) else str(name),
+            depth=f["depth"][t] if self.has_depth else None,
+        )
+
+    def close(self) -> None:
+        if self._file is not None and self._pid == os.getpid():
+            self._file.close()
+        self._file = None
+        self._pid = None
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_file"] = None
+        state["_pid"] = None
+        return state
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:  # interpreter shutdown: h5py may already be gone
+            pass

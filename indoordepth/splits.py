@@ -1,0 +1,47 @@
+"""Scene lists: reading the committed split files and matching raw scene folders against them."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+# The committed lists live at the top of the source tree (data_manifests/).
+DATA_MANIFESTS = Path(__file__).resolve().parent.parent / "data_manifests"
+NYU_TEST_RAW_RGB = DATA_MANIFESTS / "nyu_test_654_raw_rgb.txt"
+
+_SUBCAPTURE = re.compile(r"^(.*\d)[a-z]$")
+
+
+class SplitFileError(Exception):
+    """A scene list that cannot be read."""
+
+
+def read_scene_list(path: Path) -> set[str]:
+    """Scene names of a list file: one entry per line, `scene` or `scene/<file>`; `#` comments.
+
+    The 654-test list names raw frames (`kitchen_0004/r-….ppm`): their scenes are taken.
+    """
+    try:
+        text = Path(path).read_text()
+    except OSError as err:
+        raise SplitFileError(f"{path}: cannot read scene list ({err.strerror or err})") from err
+    names = set()
+    for line in text.splitlines():
+        entry = line.split("#", 1)[0].strip()
+        if entry:
+            names.add(entry.split("/", 1)[0])
+    if not names:
+        raise SplitFileError(f"{path}: scene list is empty")
+    return names
+
+
+def scene_matches(scene: str, names: set[str]) -> bool:
+    """Whether a raw scene folder is named by a list.
+
+    An entry names its folder and that folder's sub-captures: `basement_0001` matches
+    `basement_0001` and `basement_0001a`, `…b`; `basement_0001a` matches only itself.
+    """
+    if scene in names:
+        return True
+    base = _SUBCAPTURE.match(scene)
+    return base is not None and base.group(1) in names

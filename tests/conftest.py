@@ -1,0 +1,43 @@
+"""Shared fixtures: real NYU frames (tests/data) and raw-format scenes written from them."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from indoordepth.pipeline.rawio import read_pgm
+from indoordepth.pipeline.rawscene import write_raw_scene
+
+DATA = Path(__file__).parent / "data"
+RAW_FRAME = DATA / "nyu_raw_frame"
+VIDEOS = DATA / "nyu_video"
+
+
+def video_frames(name: str) -> list[np.ndarray]:
+    """The 8 real RGB frames of tests/data/nyu_video/<name>, (480, 640, 3) uint8."""
+    return [cv2.cvtColor(cv2.imread(str(p)), cv2.COLOR_BGR2RGB) for p in sorted((VIDEOS / name).glob("*.png"))]
+
+
+@pytest.fixture(scope="session")
+def raw_depth() -> np.ndarray:
+    return read_pgm(RAW_FRAME / "NYU_depth.pgm")
+
+
+@pytest.fixture
+def make_raw_root(tmp_path: Path, raw_depth: np.ndarray) -> Callable[..., Path]:
+    """Write a raw NYUv2 root: {scene_name: (video, num_frames)}, frames cycling through the video."""
+
+    def make(scenes: dict[str, tuple[str, int]], parts: bool = False) -> Path:
+        root = tmp_path / "raw"
+        for k, (scene, (video, count)) in enumerate(sorted(scenes.items())):
+            frames = video_frames(video)
+            rgb = [frames[i % len(frames)] for i in range(count)]
+            folder = root / (f"{scene.split('_')[0]}s_part1" if parts else "") / scene
+            write_raw_scene(folder, rgb, [raw_depth] * count, start_time=1294851000.0 + 100 * k, seed=k)
+        return root
+
+    return make
