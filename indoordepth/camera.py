@@ -62,6 +62,13 @@ _R0 = -np.array(
 DEPTH_TO_RGB_R = np.linalg.inv(_R0.T)
 _T_X, _T_Z, _T_Y = 2.5031875059141302e-02, -2.9342312935846411e-04, 6.6238747008330102e-04
 DEPTH_TO_RGB_T = np.array([_T_X, _T_Z, _T_Y])
+# The toolbox's R has determinant −1: it is −Q with Q a proper rotation ≈ I, and R·X + t equals
+# −(Q·X − t), which projects to the same pixel. The rigid transform used everywhere here is
+# X_rgb = DEPTH_TO_RGB_ROTATION · X_depth + DEPTH_TO_RGB_TRANSLATION = Q·X − t (metres): the RGB
+# camera sits 2.5 cm along +x of the depth camera, and depth edges align with RGB edges on the
+# real fixture (tests/test_frames.py).
+DEPTH_TO_RGB_ROTATION = -DEPTH_TO_RGB_R
+DEPTH_TO_RGB_TRANSLATION = -DEPTH_TO_RGB_T
 
 # Raw Kinect disparity → metres: 351.3 / (1092.5 − d); 2047 = no reading.
 KINECT_DEPTH_NUM = 351.3

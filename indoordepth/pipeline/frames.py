@@ -17,8 +17,8 @@ from indoordepth.camera import (
     CROP,
     DEPTH_DIST,
     DEPTH_K,
-    DEPTH_TO_RGB_R,
-    DEPTH_TO_RGB_T,
+    DEPTH_TO_RGB_ROTATION,
+    DEPTH_TO_RGB_TRANSLATION,
     KINECT_DEPTH_DEN,
     KINECT_DEPTH_NUM,
     KINECT_INVALID,
@@ -133,11 +133,8 @@ class DepthToRgbProjector:
     with RGB_K (no distortion: our RGB is undistorted with K kept), rounding to the nearest pixel,
     and a z-buffer (nearest depth wins). RGB pixels that no point lands on are 0.
 
-    Extrinsics: the toolbox's R (`DEPTH_TO_RGB_R`) has determinant −1: it is −Q with Q a proper
-    rotation ≈ I. The toolbox's R·X + t therefore equals −(Q·X − t), which projects to the same
-    pixel as Q·X − t; we use Q·X − t so that depths stay positive. That puts the RGB camera
-    2.5 cm along +x of the depth camera, as on the Kinect, and is what aligns depth edges with
-    RGB edges on the real fixture (tests/test_frames.py).
+    Extrinsics: `camera.DEPTH_TO_RGB_ROTATION`/`TRANSLATION`, the proper rigid form (Q, −t) of
+    the toolbox's (R, t) with det R = −1 (see indoordepth.camera).
     """
 
     def __init__(self) -> None:
@@ -147,14 +144,14 @@ class DepthToRgbProjector:
         pixels = np.stack([u.ravel(), v.ravel()], axis=-1).reshape(-1, 1, 2)
         normalised = cv2.undistortPoints(pixels, DEPTH_K, DEPTH_DIST).reshape(-1, 2)
         rays = np.concatenate([normalised, np.ones((normalised.shape[0], 1))], axis=1)
-        rotation = -DEPTH_TO_RGB_R  # the proper rotation Q (see the class docstring)
+        rotation = DEPTH_TO_RGB_ROTATION
         # Homogeneous RGB pixel of depth pixel i at depth z: z·(K Q ray_i) − K t, so per call only
         # three multiply-adds per point remain. float32 is ample: < 1e-4 px of rounding error.
         k_rays = rays @ (RGB_K @ rotation).T  # (N, 3)
         self._ku = np.ascontiguousarray(k_rays[:, 0], dtype=np.float32)
         self._kv = np.ascontiguousarray(k_rays[:, 1], dtype=np.float32)
         self._kz = np.ascontiguousarray(k_rays[:, 2], dtype=np.float32)
-        self._kt = (RGB_K @ DEPTH_TO_RGB_T).astype(np.float32)
+        self._kt = (-RGB_K @ DEPTH_TO_RGB_TRANSLATION).astype(np.float32)
 
     def __call__(self, depth_m: np.ndarray) -> np.ndarray:
         """(480, 640) float metres in the depth camera (0 = none) → (480, 640) float32 metres.

@@ -1,0 +1,140 @@
+"""DepthNet: ResNet encoder + Monodepth2 decoder → per-pixel plane coefficients → disparity, depth.
+
+PLNet's parameterisation (paper eq. 1): the network predicts a plane coefficient vector co per
+pixel and 1/D = coᵀ K⁻¹p. Positivity follows PLNet ("the same processing", SPEC §2):
+co = f + p̂ |f|/|p̂| with p̂ = K⁻¹p, hence disp = f·p̂ + |f||p̂| ≥ 0 by Cauchy–Schwarz.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from indoordepth.model.geometry import norm_pix_coords
+from indoordepth.model.resnet import ResnetEncoder
+
+# depth = 1 / (disp + DISPARITY_EPS), the authors' constant; min/max depth is not applied.
+DISPARITY_EPS = 1e-7
+DECODER_CHANNELS = (16, 32, 64, 128, 256)
+# Encoder output stride: input sizes must be multiples of it for the skip connections to align.
+NETWORK_STRIDE = 32
+
+
+@dataclass(frozen=True)
+class DepthOutput:
+    """DepthNet output at the input resolution, float32.
+
+    coeff: (B, 3, H, W) plane coefficients co (after the positivity modulation);
+    disparity: (B, 1, H, W) = coᵀK⁻¹p ≥ 0, in 1/metres up to the unknown scale;
+    depth: (B, 1, H, W) = 1/(disparity + 1e-7).
+    """
+
+    coeff: Tensor
+    disparity: Tensor
+    depth: Tensor
+
+
+class Conv3x3(nn.Module):
+    """3×3 convolution after 1-px reflection padding (Monodepth2)."""
+
+    def __init__(self, in_channels: int, out_channels: int) -> None:
+        super().__init__()
+        self.pad = nn.ReflectionPad2d(1)
+        self.conv = nn.Conv2d(in_channels, out_channels, 3)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.conv(self.pad(x))
+
+
+class ConvBlock(nn.Module):
+    """Conv3x3 followed by ELU (Monodepth2)."""
+
+    def __init__(self, in_channels: int, out_channels: int) -> None:
+        super().__init__()
+        self.conv = Conv3x3(in_channels, out_channels)
+        self.nonlin = nn.ELU(inplace=True)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.nonlin(self.conv(x))
+
+
+class CoefficientDecoder(nn.Module):
+    """Monodepth2's depth decoder with one output scale: 3 raw plane features at full resolution.
+
+    Five stages from 1/32 to 1/1: ConvBlock, nearest ×2 upsampling, concatenation with the encoder
+    skip (not at the last stage), ConvBlock; channels 256, 128, 64, 32, 16; head Conv3x3 → 3.
+    """
+
+    def __init__(self, num_ch_enc: tuple[int, ...]) -> None:
+        super().__init__()
+        self.upconvs_0 = nn.ModuleList()
+        self.upconvs_1 = nn.ModuleList()
+        for i in range(4, -1, -1):
+            in_channels = num_ch_enc[-1] if i == 4 else DECODER_CHANNELS[i + 1]
+            self.upconvs_0.append(ConvBlock(in_channels, DECODER_CHANNELS[i]))
+            skip = num_ch_enc[i - 1] if i > 0 else 0
+            self.upconvs_1.append(ConvBlock(DECODER_CHANNELS[i] + skip, DECODER_CHANNELS[i]))
+        self.head = Conv3x3(DECODER_CHANNELS[0], 3)
+
+    def forward(self, features: list[Tensor]) -> Tensor:
+        x = features[-1]
+        for stage, (conv_0, conv_1) in enumerate(zip(self.upconvs_0, self.upconvs_1)):
+            i = 4 - stage
+            x = F.interpolate(conv_0(x), scale_factor=2, mode="nearest")
+            if i > 0:
+                x = torch.cat([x, features[i - 1]], dim=1)
+            x = conv_1(x)
+        return self.head(x)
+
+
+def coefficients_to_disparity(features: Tensor, norm_pix_coords: Tensor) -> tuple[Tensor, Tensor]:
+    """Plane coefficients and disparity from raw features (paper eq. 1 with PLNet's positivity).
+
+    features: (B, 3, H, W) raw network output f; norm_pix_coords: (B, 3, H, W) p̂ = K⁻¹p.
+    Returns coeff (B, 3, H, W) = f + p̂·|f|/|p̂| (norms over the 3 channels) and
+    disparity (B, 1, H, W) = Σ_c coeff·p̂ ≥ 0.
+    """
+    if features.ndim != 4 or features.shape[1] != 3 or features.shape != norm_pix_coords.shape:
+        raise ValueError(
+            f"features and norm_pix_coords must both be (B, 3, H, W), got "
+            f"{tuple(features.shape)} and {tuple(norm_pix_coords.shape)}"
+        )
+    feature_norm = torch.linalg.vector_norm(features, dim=1, keepdim=True)
+    ray_norm = torch.linalg.vector_norm(norm_pix_coords, dim=1, keepdim=True)
+    coeff = features + norm_pix_coords * (feature_norm / ray_norm)
+    # Exactly 0 when f is anti-parallel to p̂; rounding could make that a tiny negative number.
+    disparity = (coeff * norm_pix_coords).sum(dim=1, keepdim=True).clamp(min=0.0)
+    return coeff, disparity
+
+
+class DepthNet(nn.Module):
+    """Monocular depth from one image and its intrinsics.
+
+    forward(image (B, 3, H, W) in [0, 1], K_inv (B, 3, 3) at H×W) → DepthOutput. H and W must be
+    multiples of 32. The conversion to disparity runs in float32 even under autocast.
+    """
+
+    def __init__(self, num_layers: int = 18) -> None:
+        super().__init__()
+        self.encoder = ResnetEncoder(num_layers, num_input_images=1)
+        self.decoder = CoefficientDecoder(self.encoder.num_ch_enc)
+
+    def forward(self, image: Tensor, K_inv: Tensor) -> DepthOutput:
+        if image.ndim != 4 or image.shape[1] != 3:
+            raise ValueError(f"image must have shape (B, 3, H, W), got {tuple(image.shape)}")
+        batch, _, height, width = image.shape
+        if height % NETWORK_STRIDE or width % NETWORK_STRIDE:
+            raise ValueError(
+                f"image height and width must be multiples of {NETWORK_STRIDE}, got {height}×{width}"
+            )
+        if K_inv.shape != (batch, 3, 3):
+            raise ValueError(f"K_inv must have shape ({batch}, 3, 3), got {tuple(K_inv.shape)}")
+        features = self.decoder(self.encoder(image))
+        with torch.autocast(device_type=image.device.type, enabled=False):
+            rays = norm_pix_coords(K_inv, height, width)
+            coeff, disparity = coefficients_to_disparity(features.to(rays.dtype), rays)
+            depth = 1.0 / (disparity + DISPARITY_EPS)
+        return DepthOutput(coeff=coeff, disparity=disparity, depth=depth)
