@@ -103,8 +103,18 @@ def crop_resize_intrinsics(
 TRAIN_K = crop_resize_intrinsics(RGB_K)
 
 
-def flip_intrinsics(K: np.ndarray, width: int) -> np.ndarray:
-    """Intrinsics of the horizontally flipped image: cx → W − cx (the authors' 1 − cx/W)."""
+FLIP_CONVENTIONS = ("pixel", "authors")
+
+
+def flip_intrinsics(K: np.ndarray, width: int, convention: str = "pixel") -> np.ndarray:
+    """Intrinsics of the horizontally flipped W-wide image.
+
+    "pixel": cx → W − 1 − cx, exact for the array flip with pixel centres at integer columns (the
+    convention of the geometry here). "authors": cx → W − cx (their width-normalised 1 − cx/W),
+    one pixel off that flip.
+    """
+    if convention not in FLIP_CONVENTIONS:
+        raise ValueError(f"flip convention must be one of {FLIP_CONVENTIONS}, got {convention!r}")
     flipped = np.array(K, dtype=np.float64, copy=True)
-    flipped[0, 2] = width - K[0, 2]
+    flipped[0, 2] = (width - 1 if convention == "pixel" else width) - K[0, 2]
     return flipped

@@ -1,56 +1,152 @@
-"""`make demo`: the pipeline end to end on the small embedded set of real NYU frames.
+"""`make demo`: the whole chain end to end on a small synthetic NYU-format world, with a report.
 
-Writes two raw-format NYUv2 scenes (timestamped PPM/PGM, INDEX.txt) from the real frames in
-tests/data, builds the shards with the paper's sampling (every 5th frame, sources ±10) and depth,
-verifies them against the manifest, and draws a preview. Usage: python -m indoordepth.demo OUT
+    indoor-prep make-demo → build-shards → build-testset nyu → indoor-train → indoor-eval → report.md
+
+The world is rendered in the exact raw NYUv2 layout (distorted Kinect RGB, little-endian disparity
+PGMs, asynchronous timestamps) with exact ground truth, so every stage runs as on the real data.
+The defaults fit about 10 minutes on a 2-core CPU: 4 training scenes × 60 frames (32 samples),
+16 held-out test images, 300 steps of batch 4 at 160×128 (CPU-sized; the paper trains at 320×256).
+The report compares the trained model with a median-scaled constant depth on the same images.
+
+Usage: python -m indoordepth.demo OUT [--steps N] [--batch-size B] [--image-size WxH]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import shutil
 import sys
+import time
+from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
+import torch
 
-from indoordepth.cli.prep import main as prep
-from indoordepth.pipeline.rawio import read_pgm
-from indoordepth.pipeline.rawscene import write_raw_scene
+from indoordepth.cli.eval import main as eval_main
+from indoordepth.cli.prep import main as prep_main
+from indoordepth.cli.train import main as train_main
+from indoordepth.evaluate import evaluate
+from indoordepth.report import metrics_table, plot_training
 
-DATA = Path(__file__).resolve().parent.parent / "tests" / "data"
-FRAMES_PER_SCENE = 40  # the 8 real frames of each video, cycled: 4 targets per scene at stride 5, offset 10
+DEMO_STEPS = 300
+DEMO_BATCH = 4
+DEMO_SIZE = "160x128"
+PAPER_NYU = {"abs_rel": 0.126, "log10": 0.054, "rmse": 0.494, "a1": 0.845, "a2": 0.965, "a3": 0.991}
 
 
-def write_demo_raw_root(root: Path) -> None:
-    depth = read_pgm(DATA / "nyu_raw_frame" / "NYU_depth.pgm")
-    for k, (scene, video) in enumerate((("bedroom_0001", "nyu_0"), ("living_room_0001", "nyu_1"))):
-        frames = [cv2.cvtColor(cv2.imread(str(p)), cv2.COLOR_BGR2RGB)
-                  for p in sorted((DATA / "nyu_video" / video).glob("*.png"))]
-        rgb = [frames[i % len(frames)] for i in range(FRAMES_PER_SCENE)]
-        write_raw_scene(root / scene, rgb, [depth] * FRAMES_PER_SCENE, start_time=1294851000.0 + 100 * k, seed=k)
+class DemoError(Exception):
+    """A stage of the demo failed (its command printed why)."""
+
+
+def run_step(name: str, command, argv: list[str]) -> float:
+    """Run one CLI command in-process; returns its seconds, raises DemoError on a non-zero exit."""
+    print(f"\n$ {name} {' '.join(argv)}", flush=True)
+    start = time.perf_counter()
+    code = command(argv)
+    if code:
+        raise DemoError(f"{name} {argv[0]} failed with exit code {code}")
+    return time.perf_counter() - start
+
+
+@dataclass
+class World:
+    root: Path
+    shards: Path
+    testset: Path
+
+
+def prepare_world(out: Path, timings: dict[str, float], progress: bool = True) -> World:
+    """Render the synthetic world, build its shards (with depth) and its NYU-protocol test set."""
+    quiet = [] if progress else ["--no-progress"]
+    world = World(out / "world", out / "shards", out / "nyu_test.h5")
+    timings["make-demo"] = run_step("indoor-prep", prep_main, ["make-demo", str(world.root), *quiet])
+    timings["build-shards"] = run_step("indoor-prep", prep_main, ["build-shards", str(world.root / "raw"),
+                                                                  str(world.shards), "--with-depth", *quiet])
+    timings["build-testset"] = run_step("indoor-prep", prep_main, [
+        "build-testset", "nyu", "--labeled", str(world.root / "labeled" / "nyu_depth_v2_labeled.mat"),
+        "--splits", str(world.root / "labeled" / "splits.mat"), str(world.testset), *quiet])
+    timings["preview"] = run_step("indoor-prep", prep_main, ["preview", str(world.shards), "--out",
+                                                             str(out / "shards_preview.png")])
+    return world
+
+
+def train_and_evaluate(world: World, run_dir: Path, steps: int, batch_size: int, image_size: str,
+                       extra: list[str], timings: dict[str, float], label: str, progress: bool = True) -> dict:
+    """Train `steps` steps on the world's shards, then evaluate on its test set; returns the mean metrics."""
+    quiet = [] if progress else ["--no-progress"]
+    timings[f"train ({label})"] = run_step("indoor-train", train_main, [
+        str(world.shards), "--run", str(run_dir), "--image-size", image_size, "--batch-size", str(batch_size),
+        "--max-steps", str(steps), "--workers", "1", "--log-every", "10", "--val-every", str(max(steps // 4, 1)),
+        "--checkpoint-every", str(steps), *extra, *quiet])
+    eval_dir = run_dir / "eval"
+    timings[f"eval ({label})"] = run_step("indoor-eval", eval_main, [str(run_dir), str(world.testset), "--out",
+                                                                     str(eval_dir), "--save-vis", "3", *quiet])
+    return json.loads((eval_dir / "metrics.json").read_text())["means"]
+
+
+def constant_baseline(testset: Path) -> dict:
+    """Metrics of a constant depth, median-scaled per image like every prediction."""
+    result = evaluate(lambda images, K: torch.ones(images.shape[0], 1, *images.shape[2:]), testset, progress=False)
+    return result.means
+
+
+def write_report(out: Path, world: World, trained: dict, constant: dict, args: argparse.Namespace,
+                 timings: dict[str, float]) -> Path:
+    run_dir = out / "run"
+    plot_training(run_dir / "metrics.jsonl", out / "training_curves.png")
+    manifest = json.loads((world.shards / "manifest.json").read_text())
+    improvement = 1 - trained["abs_rel"] / constant["abs_rel"]
+    lines = [
+        "# indoordepth demo report", "",
+        f"A synthetic NYU-format world (`{world.root}`) → shards → {args.steps} training steps (batch "
+        f"{args.batch_size} at {args.image_size}, the paper's IndoorDepth loss and two residual pose blocks, "
+        f"no ImageNet weights) → the NYUv2 evaluation protocol on {world.testset.name}.", "",
+        "## Depth on the held-out test scene", "",
+        metrics_table([("trained IndoorDepth (this demo)", trained), ("constant depth, median-scaled", constant),
+                       ("IndoorDepth on real NYUv2 (paper)", PAPER_NYU)]), "",
+        f"AbsRel {improvement:+.0%} relative to the constant baseline"
+        f" ({'lower is better' if improvement > 0 else 'the model did not beat the baseline'}). The paper row is "
+        "real NYUv2 after 30 epochs from ImageNet weights, for scale only.", "",
+        "Worst and best test images by AbsRel (input | predicted depth | ground truth | error):", "",
+        "![worst](run/eval/vis/worst.png)", "", "![best](run/eval/vis/best.png)", "",
+        "## Training", "", "![training curves](training_curves.png)", "",
+        "## Data", "",
+        f"{manifest['totals']['scenes']} scenes, {manifest['totals']['frames']} frames, "
+        f"{manifest['totals']['samples']} samples; dataset sha256 `{manifest['dataset_sha256']}`.", "",
+        "Samples (source −, target, source +, pseudo-planes, lines, depth):", "",
+        "![shards](shards_preview.png)", "",
+        "## Time", "", "| stage | seconds |", "|---|---:|",
+        *[f"| {name} | {seconds:.1f} |" for name, seconds in timings.items()], "",
+    ]
+    report = out / "report.md"
+    report.write_text("\n".join(lines))
+    return report
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("out", type=Path, help="demo output folder (replaced)")
+    parser.add_argument("--steps", type=int, default=DEMO_STEPS, help="training steps")
+    parser.add_argument("--batch-size", type=int, default=DEMO_BATCH, help="training batch size")
+    parser.add_argument("--image-size", default=DEMO_SIZE, help="network resolution WxH (multiples of 32)")
     args = parser.parse_args(argv)
     if args.out.exists():
         shutil.rmtree(args.out)
-    raw, shards = args.out / "raw", args.out / "shards"
-    print(f"1/4 writing a raw-format NYUv2 root from the embedded real frames: {raw}")
-    write_demo_raw_root(raw)
-    print("2/4 indoor-prep build-shards")
-    steps = [["build-shards", str(raw), str(shards), "--with-depth"],
-             ["verify", str(shards)],
-             ["preview", str(shards), "--out", str(args.out / "preview.png"), "--samples", "4"]]
-    for number, step in enumerate(steps, start=2):
-        if number > 2:
-            print(f"{number}/4 indoor-prep {step[0]}")
-        code = prep(step)
-        if code:
-            return code
-    print(f"done: shards and manifest in {shards}, picture in {args.out / 'preview.png'}")
+    args.out.mkdir(parents=True)
+    timings: dict[str, float] = {}
+    try:
+        world = prepare_world(args.out, timings)
+        trained = train_and_evaluate(world, args.out / "run", args.steps, args.batch_size, args.image_size, [],
+                                     timings, "IndoorDepth")
+    except DemoError as err:
+        print(f"demo: error: {err}", file=sys.stderr)
+        return 1
+    constant = constant_baseline(world.testset)
+    report = write_report(args.out, world, trained, constant, args, timings)
+    print(f"\nAbsRel: trained {trained['abs_rel']:.3f}, constant baseline {constant['abs_rel']:.3f}; "
+          f"δ1: {trained['a1']:.3f} vs {constant['a1']:.3f}")
+    print(f"report: {report} ({sum(timings.values()):.0f} s)")
     return 0
 
 

@@ -15,9 +15,12 @@ from indoordepth.pipeline.preview import write_preview
 from indoordepth.pipeline.rawio import RawDataError
 from indoordepth.pipeline.sampling import SamplingParams
 from indoordepth.pipeline.shards import COMPRESSIONS, ShardFormatError
+from indoordepth.pipeline.testsets import SCANNET_TEST_LIST, TestSetError, build_nyu_testset, build_scannet_testset
 from indoordepth.splits import NYU_TEST_RAW_RGB, SplitFileError, read_scene_list
+from indoordepth.synthetic.world import (DEFAULT_FRAMES, DEFAULT_SCENES, DEFAULT_SEED, DEFAULT_TEST_FRAMES,
+                                         DEFAULT_TEST_SCENES, make_demo_world)
 
-USER_ERRORS = (BuildError, ManifestError, RawDataError, SplitFileError, ShardFormatError, ValueError)
+USER_ERRORS = (BuildError, ManifestError, RawDataError, SplitFileError, ShardFormatError, TestSetError, ValueError)
 
 
 class _Formatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
@@ -102,6 +105,46 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("out_dir", type=Path, metavar="OUT_DIR")
     p.add_argument("--out", type=Path, default=None, help="PNG to write; default: OUT_DIR/preview.png")
     p.add_argument("--samples", type=int, default=4, help="number of samples (rows)")
+
+    t = sub.add_parser("build-testset", formatter_class=_Formatter, help="NYUv2 or ScanNet test images → one HDF5",
+                       description="Write an evaluation test set (640×480 RGB, depth in metres, indices, names, "
+                                   "protocol and intrinsics) to OUT.h5 and its checksummed manifest to OUT.json.")
+    tsub = t.add_subparsers(dest="testset", required=True, metavar="TESTSET")
+    tn = tsub.add_parser("nyu", formatter_class=_Formatter, help="the 654 NYUv2 labeled test images",
+                         description="The testNdxs (1-based) images and depths of the labeled NYUv2 set, in "
+                                     "splits.mat order.")
+    tn.add_argument("--labeled", type=Path, required=True, default=argparse.SUPPRESS, metavar="MAT",
+                    help="nyu_depth_v2_labeled.mat (MATLAB v7.3); required")
+    tn.add_argument("--splits", type=Path, required=True, default=argparse.SUPPRESS, metavar="MAT",
+                    help="splits.mat (MATLAB v5, testNdxs); required")
+    ts = tsub.add_parser("scannet", formatter_class=_Formatter, help="the ScanNet test frames of a list",
+                         description="The frames named by --list under --root, laid out as scene/color/N.jpg + "
+                                     "scene/depth/N.png or flattened as scene_color_N.jpg + scene_depth_N.png "
+                                     "(depth uint16 mm, 640×480; 1296×968 colour is area-resized to 640×480).")
+    ts.add_argument("--root", type=Path, required=True, default=argparse.SUPPRESS, metavar="DIR",
+                    help="folder of the ScanNet frames; required")
+    ts.add_argument("--list", type=Path, default=SCANNET_TEST_LIST, metavar="FILE",
+                    help="entries scene/color/<frame>.jpg, one per line")
+    for q in (tn, ts):
+        q.add_argument("out", type=Path, metavar="OUT.h5", help="test set to write (manifest: OUT.json)")
+        q.add_argument("--compression", choices=COMPRESSIONS, default="lzf", help="HDF5 compression of images and depths")
+        q.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    d = sub.add_parser("make-demo", formatter_class=_Formatter, help="render a small synthetic NYUv2 (raw + labeled)",
+                       description="Render seeded box rooms by exact ray casting through the NYU Kinect calibration: "
+                                   "OUT/raw/<scene>/ as the raw download (distorted RGB PPM, little-endian Kinect "
+                                   "disparity PGM, asynchronous timestamps, INDEX.txt), held-out test scenes as "
+                                   "OUT/labeled/nyu_depth_v2_labeled.mat (v7.3) + splits.mat (v5), and "
+                                   "OUT/world.json. Then: build-shards OUT/raw …; build-testset nyu --labeled … "
+                                   "--splits ….")
+    d.add_argument("out", type=Path, metavar="OUT", help="output folder; must not exist or be empty")
+    d.add_argument("--scenes", type=int, default=DEFAULT_SCENES, help="training scenes (raw sequences)")
+    d.add_argument("--frames", type=int, default=DEFAULT_FRAMES, help="RGB and depth frames per training scene (30 Hz)")
+    d.add_argument("--test-scenes", type=int, default=DEFAULT_TEST_SCENES,
+                   help="held-out scenes of the labeled test set")
+    d.add_argument("--test-frames", type=int, default=DEFAULT_TEST_FRAMES, help="labeled test images per test scene")
+    d.add_argument("--seed", type=int, default=DEFAULT_SEED, help="world seed (same seed, same bytes)")
+    d.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
 
 
@@ -159,9 +202,29 @@ def run_preview(args: argparse.Namespace) -> int:
     return 0
 
 
+def run_build_testset(args: argparse.Namespace) -> int:
+    if args.testset == "nyu":
+        m = build_nyu_testset(args.labeled, args.splits, args.out, args.compression, not args.no_progress)
+    else:
+        m = build_scannet_testset(args.root, args.list, args.out, args.compression, not args.no_progress)
+    print(f"wrote {args.out}: {m['num_images']} {m['protocol']} test images, {m['bytes'] / 2**20:.1f} MiB, "
+          f"sha256 {m['sha256']}; manifest {args.out.with_suffix('.json')}")
+    return 0
+
+
+def run_make_demo(args: argparse.Namespace) -> int:
+    w = make_demo_world(args.out, args.scenes, args.frames, args.seed, args.test_scenes, args.test_frames,
+                        progress=not args.no_progress)
+    print(f"wrote {len(w.scenes)} raw scene(s) to {w.out / 'raw'}, {w.labeled_images} labeled images "
+          f"({len(w.test_scenes)} test scene(s)) to {w.out / 'labeled'}, {w.bytes / 2**20:.1f} MiB in "
+          f"{w.seconds:.1f} s ({w.seconds_per_scene:.1f} s per scene); description: {w.out / 'world.json'}")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    handlers = {"build-shards": run_build, "verify": run_verify, "merge": run_merge, "preview": run_preview}
+    handlers = {"build-shards": run_build, "verify": run_verify, "merge": run_merge, "preview": run_preview,
+                "build-testset": run_build_testset, "make-demo": run_make_demo}
     try:
         return handlers[args.command](args)
     except USER_ERRORS as err:

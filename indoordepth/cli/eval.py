@@ -1,0 +1,146 @@
+"""`indoor-eval`: score a trained model on a test set with the paper's protocol (SPEC §3).
+
+    indoor-eval CHECKPOINT TESTSET.h5 [--protocol nyu|scannet] [--out DIR] [--save-vis N] [--save-ply N]
+
+CHECKPOINT is a run folder (its checkpoints/last.pt), a training checkpoint, or a model written by
+`indoor-train export`; it loads without running code and must match this code exactly (a
+different encoder depth or missing weights is refused, naming the keys). TESTSET.h5 comes from
+`indoor-prep build-testset`; its protocol is used unless --protocol overrides it. The network sees
+320×256 inputs; every protocol choice is printed and saved. Per image the prediction is median-
+scaled to the ground truth (self-supervised depth has no scale of its own), then the metrics are
+averaged. Outputs in --out: metrics.json (means, protocol, test-set checksum, checkpoint path,
+step, config and training-data checksums), per_image.csv, vis/{worst,best}.png, ply/*.ply.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from functools import partial
+from pathlib import Path
+from typing import NoReturn
+
+from indoordepth.camera import TRAIN_HEIGHT, TRAIN_WIDTH
+from indoordepth.evaluate import PROTOCOLS, evaluate
+from indoordepth.pipeline.testsets import TestSet, TestSetError
+from indoordepth.predict import network_disparity, resolve_device
+from indoordepth.training.checkpoint import CheckpointError, load_depth_net, resolve_checkpoint
+
+PROG = "indoor-eval"
+
+
+class UsageError(ValueError):
+    """A command line argparse rejects (unknown option, bad value, missing argument)."""
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse whose errors raise UsageError, so that main prints one line and exits 1 (not usage + 2)."""
+
+    def error(self, message: str) -> NoReturn:
+        raise UsageError(f"{message} (see --help)")
+
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Shows defaults, except for flags and where the help text already says what the default is."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        if "default" in text or action.default is None or action.default is False:
+            return text
+        return super()._get_help_string(action)
+
+
+def non_negative_int(text: str) -> int:
+    """argparse type: an integer >= 0."""
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+USER_ERRORS = (CheckpointError, TestSetError, ValueError)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = OneLineParser(prog=PROG, formatter_class=HelpFormatter, description=__doc__)
+    add = parser.add_argument
+    add("checkpoint", type=Path, metavar="CHECKPOINT", help="run folder, training checkpoint or exported model (.pt)")
+    add("testset", type=Path, metavar="TESTSET.h5", help="test set written by indoor-prep build-testset")
+    add("--protocol", choices=sorted(PROTOCOLS), default=None,
+        help="evaluation protocol (default: the one the test set was built for)")
+    add("--out", type=Path, default=None, metavar="DIR",
+        help="output folder (default: <run folder or checkpoint folder>/eval-<test set stem>-<protocol>)")
+    add("--batch-size", type=positive_int, default=16, help="images per forward pass")
+    add("--device", default="auto", help="auto (CUDA if present), cpu, cuda or cuda:N")
+    add("--amp", action="store_true", help="bf16 autocast on CUDA (default: float32)")
+    add("--save-vis", type=non_negative_int, default=0, metavar="N",
+        help="vis/worst.png and vis/best.png: the N worst and N best images by AbsRel "
+             "(input | predicted depth | ground truth | AbsRel error)")
+    add("--save-ply", type=non_negative_int, default=0, metavar="N",
+        help="ply/*.ply: coloured point clouds of the median-scaled prediction of the first N images")
+    add("--no-progress", action="store_true", help="no progress bar")
+    return parser
+
+
+def default_out_dir(checkpoint: Path, testset: Path, protocol: str) -> Path:
+    """<base>/eval-<test set stem>-<protocol>; base = the run folder for RUN or RUN/checkpoints/X.pt, else X.pt's folder."""
+    checkpoint = Path(checkpoint)
+    if checkpoint.is_dir():
+        base = checkpoint
+    elif checkpoint.parent.name == "checkpoints":
+        base = checkpoint.parent.parent
+    else:
+        base = checkpoint.parent
+    return base / f"eval-{Path(testset).stem}-{protocol}"
+
+
+def run(args: argparse.Namespace) -> int:
+    device = resolve_device(args.device)
+    if args.amp and device.type != "cuda":
+        raise ValueError(f"--amp (bf16 autocast) is for CUDA; the device is {device}")
+    with TestSet(args.testset) as testset:  # checks the file before the model is loaded
+        protocol = args.protocol or testset.protocol
+    checkpoint = resolve_checkpoint(args.checkpoint)
+    net, config, state = load_depth_net(checkpoint, device)
+    out = args.out if args.out is not None else default_out_dir(args.checkpoint, args.testset, protocol)
+    print(f"checkpoint {checkpoint}: {state['format']}, step {state.get('step')}, ResNet-{config.num_layers} "
+          f"depth net; device {device}, {'bf16 autocast' if args.amp else 'float32'}")
+    network_size = (config.image_width, config.image_height)
+    if network_size != (TRAIN_WIDTH, TRAIN_HEIGHT):
+        print(f"note: the model was trained at {config.image_width}x{config.image_height}: the protocol's "
+              f"{TRAIN_WIDTH}x{TRAIN_HEIGHT} input is resized to that and the disparity back")
+    meta = {
+        "checkpoint": str(checkpoint.resolve()), "checkpoint_format": state["format"],
+        "step": state.get("step"), "epoch": state.get("epoch"), "config": config.to_dict(),
+        "dataset_sha256": state.get("dataset_sha256", []),
+        "checkpoint_package_version": state.get("package_version"), "checkpoint_git_commit": state.get("git_commit"),
+        "amp": "bf16" if args.amp else "off",
+    }
+    result = evaluate(partial(network_disparity, net, amp=args.amp, network_size=network_size), args.testset, protocol=args.protocol,
+                      batch_size=args.batch_size, device=device, out_dir=out, save_vis=args.save_vis,
+                      save_ply=args.save_ply, progress=not args.no_progress, meta=meta)
+    print(result.format_table())
+    written = ["metrics.json", "per_image.csv"] + (["vis/"] if args.save_vis else []) + (["ply/"] if args.save_ply else [])
+    print(f"{result.num_evaluated} images in {result.seconds:.1f} s; wrote {', '.join(written)} to {out}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    try:
+        return run(build_parser().parse_args(argv))
+    except USER_ERRORS as err:
+        print(f"{PROG}: error: {err}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

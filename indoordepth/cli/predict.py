@@ -1,0 +1,103 @@
+"""`indoor-predict`: depth maps for your own images, folders and videos.
+
+    indoor-predict CHECKPOINT INPUT... --out DIR [--intrinsics fx,fy,cx,cy] [--ply] [--every N]
+
+CHECKPOINT: a run folder, a training checkpoint or a model written by `indoor-train export`
+(loads on a machine without CUDA). INPUT: PNG/JPG images of any size, folders (their images,
+sorted), or video files (every frame, or every N-th with --every; frames are named
+<video stem>_<frame:06d>). The whole image is area-resized to 320×256 for the network (no crop)
+and the depth is resized back to the input's size. Per input, in DIR:
+
+    <name>_depth.png      uint16 millimetres, 0 = invalid or beyond --max-depth
+    <name>_depth.npy      float32 metres, every pixel
+    <name>_depth_vis.png  colourised depth (near = bright, black = 0 in the PNG)
+    <name>.ply            coloured point cloud (with --ply)
+
+SCALE: self-supervised monocular depth is known only up to one global factor. These "metres" are
+the network's own scale; without ground truth no median scaling is possible, so they are not
+calibrated metric depth (evaluation scales each image to its ground truth, indoor-eval).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from indoordepth.cli.eval import HelpFormatter, OneLineParser, positive_int
+from indoordepth.predict import (DEFAULT_MAX_DEPTH_M, MAX_PNG_DEPTH_M, InputError, iter_inputs, predict_inputs,
+                                 resolve_device)
+from indoordepth.training.checkpoint import CheckpointError, load_depth_net, resolve_checkpoint
+
+PROG = "indoor-predict"
+USER_ERRORS = (CheckpointError, InputError, ValueError)
+
+
+def intrinsics_arg(text: str) -> tuple[float, float, float, float]:
+    """argparse type: 'fx,fy,cx,cy' in pixels, fx and fy > 0."""
+    try:
+        fx, fy, cx, cy = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected fx,fy,cx,cy (4 numbers), got {text!r}") from None
+    if not (fx > 0 and fy > 0):
+        raise argparse.ArgumentTypeError(f"fx and fy must be > 0, got {text!r}")
+    return fx, fy, cx, cy
+
+
+def max_depth_arg(text: str) -> float:
+    """argparse type: metres in (0, 65.535], the range of a uint16 millimetre PNG."""
+    value = float(text)
+    if not 0 < value <= MAX_PNG_DEPTH_M:
+        raise argparse.ArgumentTypeError(f"must be in (0, {MAX_PNG_DEPTH_M}] m, got {text}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = OneLineParser(prog=PROG, formatter_class=HelpFormatter, description=__doc__)
+    add = parser.add_argument
+    add("checkpoint", type=Path, metavar="CHECKPOINT", help="run folder, training checkpoint or exported model (.pt)")
+    add("inputs", type=Path, nargs="+", metavar="INPUT", help="image files, folders of images, or video files")
+    add("--out", type=Path, required=True, metavar="DIR", help="output folder (created if needed)")
+    add("--intrinsics", type=intrinsics_arg, default=None, metavar="fx,fy,cx,cy",
+        help="camera intrinsics in pixels of the input's own resolution, for every input "
+             "(default: the NYU Kinect RGB camera scaled from 640x480 to each input's size)")
+    add("--ply", action="store_true", help="also write <name>.ply, the depth back-projected with the intrinsics")
+    add("--every", type=positive_int, default=1, metavar="N", help="videos: every N-th frame")
+    add("--batch-size", type=positive_int, default=8, help="images per forward pass")
+    add("--device", default="auto", help="auto (CUDA if present), cpu, cuda or cuda:N")
+    add("--max-depth", type=max_depth_arg, default=DEFAULT_MAX_DEPTH_M, metavar="METRES",
+        help="farther pixels are 0 (invalid) in the PNG, the colour map and the PLY (network scale)")
+    add("--no-progress", action="store_true", help="no progress bar")
+    return parser
+
+
+def run(args: argparse.Namespace) -> int:
+    device = resolve_device(args.device)
+    inputs = iter_inputs(args.inputs, args.every)  # checks every path before the model loads
+    checkpoint = resolve_checkpoint(args.checkpoint)
+    net, config, state = load_depth_net(checkpoint, device)
+    print(f"checkpoint {checkpoint}: {state['format']}, step {state.get('step')}, "
+          f"ResNet-{config.num_layers} depth net; device {device}")
+    print("intrinsics: " + ("fx={}, fy={}, cx={}, cy={} (given)".format(*args.intrinsics) if args.intrinsics
+                            else "NYU RGB camera scaled from 640x480 to each input's size (default)"))
+    summary = predict_inputs(net, inputs, args.out, intrinsics=args.intrinsics, batch_size=args.batch_size,
+                             device=device, max_depth=args.max_depth, ply=args.ply, progress=not args.no_progress,
+                             network_size=(config.image_width, config.image_height))
+    files = "_depth.png (uint16 mm), _depth.npy (float32 m), _depth_vis.png" + (", .ply" if summary.ply else "")
+    print(f"{len(summary.names)} image(s) → {summary.out_dir}: <name>{files}")
+    print("note: depth is in the network's own scale (self-supervised, up to one unknown factor); "
+          f"without ground truth no median scaling is possible. PNG/PLY keep depths up to {args.max_depth} m.")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    try:
+        return run(build_parser().parse_args(argv))
+    except USER_ERRORS as err:
+        print(f"{PROG}: error: {err}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,198 @@
+"""The two evaluation protocols of SPEC §3, every choice in one frozen dataclass.
+
+NYUv2 (the authors' protocol):
+  input   16-px crop of the 640×480 image (608×448), area-resized to 320×256; the network gets
+          the test set's K (`camera.RGB_K`) cropped and scaled the same way, i.e. `camera.TRAIN_K`;
+  output  the predicted *disparity* bilinearly resized to 608×448, depth = 1/disparity, placed
+          back into the crop region (rows 16:464, cols 16:624) of the 640×480 frame;
+  mask    0.01 < gt < 10 inside the eval window rows 44:471, cols 40:601 of 640×480 (0-based,
+          end-exclusive: the toolbox's 1-based mask(45:471, 41:601)). That window reaches 7 rows
+          past the prediction (rows 464–470 lie in the 16-px border). The authors apply it to the
+          608×448 crop as rows 28:455, cols 24:585, which numpy clips to the crop's 448 rows, so the
+          pixels actually evaluated are rows 44:464, cols 40:601 of 640×480 — `effective_window`.
+  scale   per image s = median(gt)/median(pred) over the masked pixels, then clamp to [0.01, 10].
+ScanNet:
+  input   no crop: the 640×480 image area-resized to 320×256; K = the test set's intrinsics
+          (ScanNet colour K scaled from 1296×968 to 640×480, `testsets.SCANNET_K`) scaled by
+          320/640, 256/480 (fx·sx, fy·sy, cx·sx, cy·sy, no half-pixel shift);
+  output  disparity resized to 640×480 with torch's 'nearest' (source pixel floor(x·in/out), the
+          same as cv2.INTER_NEAREST), depth = 1/disparity;
+  mask    gt > 0; scale by the median ratio, clamp to [0.1, 10].
+Metrics are computed per image on the masked pixels and then averaged (runner).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from indoordepth.camera import CROP, TRAIN_HEIGHT, TRAIN_WIDTH, crop_resize_intrinsics
+from indoordepth.evaluate.metrics import median_scale
+from indoordepth.pipeline.frames import crop, resize_rgb
+from indoordepth.pipeline.testsets import FRAME_SHAPE, PROTOCOL_NAMES, TestSet
+
+# torch.nn.functional.interpolate modes allowed for the disparity upsampling.
+UPSAMPLE_MODES = ("bilinear", "bicubic", "nearest", "nearest-exact")
+_ALIGNED_MODES = ("bilinear", "bicubic")  # the modes that take align_corners (False = cv2.resize's grid)
+
+# NYU eval window (SPEC §3): toolbox 1-based mask(45:471, 41:601) → 0-based, end-exclusive.
+NYU_EVAL_WINDOW = (44, 471, 40, 601)  # (top, bottom, left, right) in 640×480
+NYU_DEPTH_RANGE = (0.01, 10.0)  # metres: valid 0.01 < gt < 10, and the clamp of the prediction
+SCANNET_CLAMP = (0.1, 10.0)  # metres; ScanNet's valid mask is gt > 0 only
+
+Window = tuple[int, int, int, int]  # (top, bottom, left, right), 0-based, end-exclusive, in 640×480
+
+
+def _intersect(a: Window, b: Window) -> Window:
+    return max(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), min(a[3], b[3])
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """How a test set is fed to the network and scored. Frame = the stored 640×480 image.
+
+    input_crop: px removed from every side of the frame before the area resize to input_size (W, H);
+    upsample_mode: interpolation of the (B, 1, H, W) disparity back to the cropped frame size;
+    gt_min, gt_max: valid ground truth gt_min < gt (< gt_max unless None), metres;
+    eval_window: (top, bottom, left, right) of the frame scored (None = all of it);
+    median_scaling: multiply each prediction by median(gt)/median(pred) over its valid pixels;
+    clamp: (low, high) metres applied to the scaled prediction.
+    """
+
+    name: str
+    input_crop: int
+    upsample_mode: str
+    gt_min: float
+    gt_max: float | None
+    eval_window: Window | None
+    clamp: tuple[float, float]
+    median_scaling: bool = True
+    input_size: tuple[int, int] = (TRAIN_WIDTH, TRAIN_HEIGHT)
+
+    def __post_init__(self) -> None:
+        if self.name not in PROTOCOL_NAMES:
+            raise ValueError(f"protocol name must be one of {PROTOCOL_NAMES}, got {self.name!r}")
+        if self.upsample_mode not in UPSAMPLE_MODES:
+            raise ValueError(f"upsample_mode must be one of {UPSAMPLE_MODES}, got {self.upsample_mode!r}")
+        if not 0 <= self.input_crop < min(FRAME_SHAPE) // 2:
+            raise ValueError(f"input_crop must be in [0, {min(FRAME_SHAPE) // 2}), got {self.input_crop}")
+        if not 0 < self.clamp[0] < self.clamp[1]:
+            raise ValueError(f"clamp must be 0 < low < high, got {self.clamp}")
+
+    @property
+    def prediction_window(self) -> Window:
+        """The part of the frame the (upsampled) prediction covers: the input crop."""
+        c = self.input_crop
+        return c, FRAME_SHAPE[0] - c, c, FRAME_SHAPE[1] - c
+
+    @property
+    def prediction_size(self) -> tuple[int, int]:
+        """(W, H) the disparity is upsampled to: the cropped frame (NYU 608×448, ScanNet 640×480)."""
+        top, bottom, left, right = self.prediction_window
+        return right - left, bottom - top
+
+    @property
+    def effective_window(self) -> Window:
+        """The frame pixels actually scored: eval_window ∩ prediction_window (NYU: 44:464, 40:601)."""
+        full = (0, FRAME_SHAPE[0], 0, FRAME_SHAPE[1])
+        return _intersect(self.eval_window or full, self.prediction_window)
+
+    def prepare_input(self, rgb: np.ndarray) -> np.ndarray:
+        """(480, 640, 3) uint8 frame → crop → area resize → (H, W, 3) uint8 at input_size."""
+        if rgb.shape != (*FRAME_SHAPE, 3):
+            raise ValueError(f"expected a {(*FRAME_SHAPE, 3)} image, got {rgb.shape}")
+        cropped = crop(rgb, self.input_crop) if self.input_crop else rgb
+        return resize_rgb(np.ascontiguousarray(cropped), self.input_size)
+
+    def network_intrinsics(self, frame_K: np.ndarray) -> np.ndarray:
+        """3×3 K at input_size from the frame's K (crop, then scale; `camera.crop_resize_intrinsics`)."""
+        return crop_resize_intrinsics(frame_K, crop=self.input_crop, src_size=self.prediction_size,
+                                      dst_size=self.input_size)
+
+    def disparity_to_depth(self, disparity: Tensor) -> Tensor:
+        """(B, 1, h, w) predicted disparity → upsample to prediction_size → (B, H, W) depth = 1/disp.
+
+        Disparity ≤ 0 becomes the smallest positive float, so depth stays finite (the clamp then
+        sets it to the far limit).
+        """
+        if disparity.ndim != 4 or disparity.shape[1] != 1:
+            raise ValueError(f"disparity must be (B, 1, H, W), got {tuple(disparity.shape)}")
+        width, height = self.prediction_size
+        align = False if self.upsample_mode in _ALIGNED_MODES else None
+        up = F.interpolate(disparity.float(), size=(height, width), mode=self.upsample_mode, align_corners=align)
+        return 1.0 / up[:, 0].clamp_min(torch.finfo(torch.float32).tiny)
+
+    def frame_depth(self, depth: np.ndarray) -> np.ndarray:
+        """(H, W) depth at prediction_size → (480, 640) float32 frame, 0 outside the prediction window."""
+        top, bottom, left, right = self.prediction_window
+        if depth.shape != (bottom - top, right - left):
+            raise ValueError(f"expected a {(bottom - top, right - left)} depth map, got {depth.shape}")
+        frame = np.zeros(FRAME_SHAPE, dtype=np.float32)
+        frame[top:bottom, left:right] = depth
+        return frame
+
+    def valid_mask(self, gt: np.ndarray) -> np.ndarray:
+        """(480, 640) bool: gt_min < gt (< gt_max) inside the effective window."""
+        if gt.shape != FRAME_SHAPE:
+            raise ValueError(f"expected a {FRAME_SHAPE} depth map, got {gt.shape}")
+        valid = gt > self.gt_min
+        if self.gt_max is not None:
+            valid &= gt < self.gt_max
+        window = np.zeros(FRAME_SHAPE, dtype=bool)
+        top, bottom, left, right = self.effective_window
+        window[top:bottom, left:right] = True
+        return valid & window
+
+    def scale_and_clamp(self, gt: np.ndarray, pred: np.ndarray) -> tuple[np.ndarray, float]:
+        """Masked gt and pred (metres, same shape) → (pred·s clamped to `clamp`, s); s = 1 without median scaling."""
+        scale = median_scale(gt, pred) if self.median_scaling else 1.0
+        return np.clip(np.asarray(pred, dtype=np.float64) * scale, *self.clamp), scale
+
+    def as_dict(self) -> dict[str, Any]:
+        """Every choice, JSON-ready, with the derived windows and sizes spelled out."""
+        choices = asdict(self)
+        choices.update({
+            "input_resize": f"crop {self.input_crop} px per side, area resize to {self.input_size[0]}x{self.input_size[1]}",
+            "prediction_window": list(self.prediction_window),
+            "prediction_size": list(self.prediction_size),
+            "effective_window": list(self.effective_window),
+            "depth_from_disparity": f"disparity {self.upsample_mode}-resized to "
+                                    f"{self.prediction_size[0]}x{self.prediction_size[1]}, depth = 1/disparity",
+            "valid": f"{self.gt_min} < gt" + (f" < {self.gt_max}" if self.gt_max is not None else "")
+                     + " inside effective_window",
+            "windows": "(top, bottom, left, right) of the 640x480 frame, 0-based, end-exclusive",
+        })
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in choices.items()}
+
+    def describe(self) -> str:
+        """One line of the choices, for printing."""
+        d = self.as_dict()
+        top, bottom, left, right = self.effective_window
+        return (f"protocol {self.name}: input {d['input_resize']}; {d['depth_from_disparity']}; "
+                f"valid {d['valid']} = rows {top}:{bottom}, cols {left}:{right}; "
+                f"median scaling {'on' if self.median_scaling else 'off'}; clamp {d['clamp']} m")
+
+
+PROTOCOLS: dict[str, Protocol] = {
+    "nyu": Protocol(name="nyu", input_crop=CROP, upsample_mode="bilinear", gt_min=NYU_DEPTH_RANGE[0],
+                    gt_max=NYU_DEPTH_RANGE[1], eval_window=NYU_EVAL_WINDOW, clamp=NYU_DEPTH_RANGE),
+    "scannet": Protocol(name="scannet", input_crop=0, upsample_mode="nearest", gt_min=0.0, gt_max=None,
+                        eval_window=None, clamp=SCANNET_CLAMP),
+}
+
+
+def get_protocol(name: str) -> Protocol:
+    """The protocol called `name` ('nyu' | 'scannet')."""
+    if name not in PROTOCOLS:
+        raise ValueError(f"unknown protocol {name!r}; choose one of {', '.join(PROTOCOLS)}")
+    return PROTOCOLS[name]
+
+
+def protocol_for(testset: TestSet) -> Protocol:
+    """The protocol a test set was built for (its `protocol` attribute)."""
+    return get_protocol(testset.protocol)

@@ -1,0 +1,364 @@
+"""Evaluate a disparity predictor on a test set: batched inference, the SPEC §3 protocol, reports.
+
+`evaluate` runs the predictor over the test set in batches on any device, scores every image
+with its protocol (`indoordepth.evaluate.protocols`) and `compute_depth_metrics`, and averages the
+per-image metrics. With `out_dir` it writes `metrics.json`, `per_image.csv`, optionally
+`vis/worst.png` + `vis/best.png` (grids: input | predicted depth | ground truth | AbsRel error) and
+`ply/*.ply` (the predicted, median-scaled depth as a coloured point cloud).
+"""
+
+from __future__ import annotations
+
+import csv
+import heapq
+import io
+import re
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+from torch import Tensor
+from tqdm import tqdm
+
+from indoordepth.evaluate.metrics import METRIC_NAMES, compute_depth_metrics
+from indoordepth.evaluate.protocols import Protocol, get_protocol, protocol_for
+from indoordepth.pipeline.testsets import TestSet
+from indoordepth.provenance import atomic_write_bytes, atomic_write_json, git_commit, package_version
+
+# predict_disparity(images (B, 3, H, W) float in [0, 1], K (B, 3, 3) at H×W) → (B, 1, H, W) disparity.
+Predictor = Callable[[Tensor, Tensor], Tensor]
+
+FORMAT = "indoordepth-eval"
+# The paper's table columns in its order, then the two it does not report.
+TABLE_COLUMNS = (("abs_rel", "AbsRel"), ("log10", "Log10"), ("rmse", "RMS"), ("a1", "d<1.25"),
+                 ("a2", "d<1.25^2"), ("a3", "d<1.25^3"), ("sq_rel", "SqRel"), ("rmse_log", "RMSlog"))
+# IndoorDepth's rows of the paper's tables (SPEC §3); ScanNet: trained on NYUv2 only.
+PAPER_INDOORDEPTH: dict[str, dict[str, float]] = {
+    "nyu": {"abs_rel": 0.126, "log10": 0.054, "rmse": 0.494, "a1": 0.845, "a2": 0.965, "a3": 0.991},
+    "scannet": {"abs_rel": 0.153, "log10": 0.065, "rmse": 0.373, "a1": 0.786, "a2": 0.950, "a3": 0.988},
+}
+# AbsRel error maps share one fixed colour range so that rows and runs compare; ≥ 0.5 saturates.
+ERROR_VMAX = 0.5
+VIS_PANEL_SIZE = (320, 240)  # (W, H) of each grid panel: the 640×480 frame at half size
+PLY_FORMATS = ("binary", "ascii")
+
+
+@dataclass
+class ImageRow:
+    """The score of one test image; metrics and scale are None when it has no valid GT pixel."""
+
+    name: str
+    index: int
+    valid_pixels: int
+    scale: float | None
+    metrics: dict[str, float] | None
+
+
+@dataclass
+class EvalResult:
+    """Per-image rows, their means over the evaluated images, and where the numbers came from."""
+
+    protocol: dict[str, Any]
+    rows: list[ImageRow]
+    means: dict[str, float]
+    testset: dict[str, Any]
+    seconds: float
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def excluded(self) -> list[str]:
+        """Names of the images with no valid ground-truth pixel (not in the means)."""
+        return [row.name for row in self.rows if row.metrics is None]
+
+    @property
+    def num_evaluated(self) -> int:
+        return len(self.rows) - len(self.excluded)
+
+    def format_table(self) -> str:
+        """The paper's table row for these results with the paper's IndoorDepth row beneath."""
+        name = self.protocol["name"]
+        label = f"ours ({name}, {self.num_evaluated} img)"
+        paper = PAPER_INDOORDEPTH[name]
+        width = max(len(label), len("IndoorDepth (paper)"))
+        lines = [" " * width + "".join(f"{title:>10}" for _, title in TABLE_COLUMNS),
+                 f"{label:<{width}}" + "".join(f"{self.means[key]:>10.3f}" for key, _ in TABLE_COLUMNS),
+                 f"{'IndoorDepth (paper)':<{width}}"
+                 + "".join(f"{paper[key]:>10.3f}" if key in paper else f"{'-':>10}" for key, _ in TABLE_COLUMNS)]
+        if self.excluded:
+            lines.append(f"{len(self.excluded)} image(s) without valid ground truth excluded: "
+                         f"{', '.join(self.excluded[:10])}{' …' if len(self.excluded) > 10 else ''}")
+        return "\n".join(lines)
+
+    def as_dict(self) -> dict[str, Any]:
+        """The content of metrics.json."""
+        return {
+            "format": FORMAT,
+            "means": self.means,
+            "protocol": self.protocol,
+            "testset": self.testset,
+            "counts": {"images": len(self.rows), "evaluated": self.num_evaluated, "excluded": len(self.excluded)},
+            "excluded": self.excluded,
+            "paper_indoordepth": PAPER_INDOORDEPTH[self.protocol["name"]],
+            "seconds": self.seconds,
+            "package_version": package_version(),
+            "git_commit": git_commit(),
+            "run": self.meta,
+        }
+
+
+# ------------------------------------------------------------------------------------ point clouds
+
+
+def backproject(depth: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(H, W) depth in metres (0 = none) and its 3×3 K → ((M, 3) float32 camera points, (M,) flat pixel indices).
+
+    X = (u − cx)·z/fx, Y = (v − cy)·z/fy, Z = z at integer pixel coordinates (u right, v down):
+    OpenCV camera axes, x right, y down, z forward.
+    """
+    v, u = np.nonzero(depth > 0)
+    z = depth[v, u].astype(np.float64)
+    points = np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], axis=1)
+    return points.astype(np.float32), v * depth.shape[1] + u
+
+
+def write_ply(path: Path, points: np.ndarray, colours: np.ndarray, binary: bool = True) -> None:
+    """Write (M, 3) float points and (M, 3) uint8 RGB as a PLY point cloud, atomically.
+
+    binary: `binary_little_endian 1.0` (15 bytes per vertex), else `ascii 1.0`.
+    """
+    points = np.asarray(points, dtype=np.float32)
+    colours = np.asarray(colours, dtype=np.uint8)
+    if points.ndim != 2 or points.shape[1] != 3 or colours.shape != points.shape:
+        raise ValueError(f"points and colours must both be (M, 3), got {points.shape} and {colours.shape}")
+    header = ("ply\n" f"format {'binary_little_endian' if binary else 'ascii'} 1.0\n"
+              "comment written by indoordepth\n" f"element vertex {len(points)}\n"
+              "property float x\nproperty float y\nproperty float z\n"
+              "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n").encode("ascii")
+    if binary:
+        vertices = np.empty(len(points), dtype=[("xyz", "<f4", (3,)), ("rgb", "u1", (3,))])
+        vertices["xyz"], vertices["rgb"] = points, colours
+        body = vertices.tobytes()
+    else:
+        text = io.StringIO()
+        for (x, y, z), (r, g, b) in zip(points.tolist(), colours.tolist()):
+            text.write(f"{x:.6g} {y:.6g} {z:.6g} {r} {g} {b}\n")
+        body = text.getvalue().encode("ascii")
+    atomic_write_bytes(Path(path), header + body)
+
+
+# ------------------------------------------------------------------------------------ vis grids
+
+
+def _colourise(values: np.ndarray, valid: np.ndarray, vmin: float, vmax: float) -> np.ndarray:
+    """(H, W) values → (H, W, 3) uint8 RGB (viridis over [vmin, vmax], never black), black where not valid."""
+    scaled = np.clip((values - vmin) / max(vmax - vmin, 1e-12), 0.0, 1.0)
+    bgr = cv2.applyColorMap(np.round(scaled * 255).astype(np.uint8), cv2.COLORMAP_VIRIDIS)
+    rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    rgb[~valid] = 0
+    return rgb
+
+
+def _panel(rgb: np.ndarray, caption: str) -> np.ndarray:
+    small = cv2.resize(rgb, VIS_PANEL_SIZE, interpolation=cv2.INTER_AREA)
+    cv2.putText(small, caption, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 3, cv2.LINE_AA)
+    cv2.putText(small, caption, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
+    return small
+
+
+def render_row(rgb: np.ndarray, pred: np.ndarray, gt: np.ndarray, mask: np.ndarray, name: str,
+               abs_rel: float) -> np.ndarray:
+    """One grid row, (240, 1280, 3) uint8: input | predicted depth | GT | AbsRel error.
+
+    rgb (480, 640, 3) uint8; pred, gt (480, 640) metres (0 = none); mask: the scored pixels.
+    Prediction and GT share one colour range, [min, max] of both over the scored pixels.
+    """
+    vmin = float(min(gt[mask].min(), pred[mask].min()))
+    vmax = float(max(gt[mask].max(), pred[mask].max()))
+    error = np.zeros_like(gt)
+    error[mask] = np.abs(pred[mask] - gt[mask]) / gt[mask]
+    ascii_name = name.encode("ascii", "replace").decode()
+    return np.concatenate([
+        _panel(rgb, ascii_name),
+        _panel(_colourise(pred, pred > 0, vmin, vmax), f"pred {vmin:.2f}-{vmax:.2f} m"),
+        _panel(_colourise(gt, gt > 0, vmin, vmax), f"GT {vmin:.2f}-{vmax:.2f} m"),
+        _panel(_colourise(error, mask, 0.0, ERROR_VMAX), f"AbsRel {abs_rel:.3f} (0-{ERROR_VMAX})"),
+    ], axis=1)
+
+
+def _write_png(path: Path, rgb: np.ndarray) -> None:
+    ok, data = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    if not ok:
+        raise OSError(f"{path}: PNG encoding failed")
+    atomic_write_bytes(path, data.tobytes())
+
+
+class _Extremes:
+    """The n worst and n best images by AbsRel seen so far, with their scaled predictions."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self._worst: list[tuple[float, int]] = []  # min-heap of (abs_rel, i): the root is evicted first
+        self._best: list[tuple[float, int]] = []  # min-heap of (−abs_rel, i)
+        self.preds: dict[int, np.ndarray] = {}
+
+    def add(self, i: int, abs_rel: float, pred: np.ndarray) -> None:
+        if self.n == 0:
+            return
+        for heap, key in ((self._worst, abs_rel), (self._best, -abs_rel)):
+            if len(heap) < self.n:
+                heapq.heappush(heap, (key, i))
+            else:
+                heapq.heappushpop(heap, (key, i))
+        kept = {j for _, j in self._worst} | {j for _, j in self._best}
+        if i in kept:
+            self.preds[i] = pred
+        self.preds = {j: p for j, p in self.preds.items() if j in kept}
+
+    def worst(self) -> list[int]:
+        return [i for _, i in sorted(self._worst, reverse=True)]
+
+    def best(self) -> list[int]:
+        return [i for _, i in sorted(self._best, reverse=True)]
+
+
+def _write_grids(vis_dir: Path, testset: TestSet, protocol: Protocol, rows: list[ImageRow],
+                 extremes: _Extremes) -> None:
+    for title, order in (("worst", extremes.worst()), ("best", extremes.best())):
+        if not order:
+            continue
+        grid = []
+        for i in order:
+            gt = testset.depth(i)
+            grid.append(render_row(testset.image(i), extremes.preds[i], gt, protocol.valid_mask(gt),
+                                   rows[i].name, rows[i].metrics["abs_rel"]))
+        _write_png(vis_dir / f"{title}.png", np.concatenate(grid, axis=0))
+
+
+def _safe_name(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", name)
+
+
+def _write_csv(path: Path, rows: list[ImageRow]) -> None:
+    text = io.StringIO()
+    writer = csv.writer(text, lineterminator="\n")
+    writer.writerow(["name", "index", "valid_pixels", "scale", *METRIC_NAMES])
+    for row in rows:
+        values = [row.metrics[k] for k in METRIC_NAMES] if row.metrics else [""] * len(METRIC_NAMES)
+        writer.writerow([row.name, row.index, row.valid_pixels, "" if row.scale is None else repr(row.scale),
+                         *(repr(v) if v != "" else v for v in values)])
+    atomic_write_bytes(path, text.getvalue().encode())
+
+
+# ------------------------------------------------------------------------------------ evaluation
+
+
+def _resolve_protocol(protocol: Protocol | str | None, testset: TestSet) -> Protocol:
+    if protocol is None:
+        return protocol_for(testset)
+    return get_protocol(protocol) if isinstance(protocol, str) else protocol
+
+
+def _predict_depth(predict_disparity: Predictor, protocol: Protocol, images: np.ndarray, K: Tensor) -> np.ndarray:
+    """(B, 480, 640, 3) uint8 frames → network input on K's device → (B, H, W) float32 depth at prediction_size."""
+    prepared = torch.from_numpy(np.stack([protocol.prepare_input(im) for im in images]))
+    batch = prepared.to(K.device).permute(0, 3, 1, 2).float().div_(255.0)
+    width, height = protocol.input_size
+    with torch.inference_mode():
+        disparity = predict_disparity(batch, K.expand(len(batch), 3, 3).clone())
+        if tuple(disparity.shape) != (len(batch), 1, height, width):
+            raise ValueError(f"predict_disparity returned shape {tuple(disparity.shape)}, "
+                             f"expected {(len(batch), 1, height, width)}")
+        return protocol.disparity_to_depth(disparity).cpu().numpy()
+
+
+def evaluate(
+    predict_disparity: Predictor, testset_path: Path, protocol: Protocol | str | None = None,
+    batch_size: int = 16, device: str | torch.device = "cpu", out_dir: Path | None = None,
+    save_vis: int = 0, save_ply: int = 0, progress: bool = True, ply_format: str = "binary",
+    meta: Mapping[str, Any] | None = None,
+) -> EvalResult:
+    """Score `predict_disparity` on a test set built by `indoor-prep build-testset`.
+
+    predict_disparity(images, K): images (B, 3, 256, 320) float32 in [0, 1] on `device`, K
+    (B, 3, 3) float32 at 320×256 → (B, 1, 256, 320) disparity (depth = 1/disparity, any scale);
+    called under `torch.inference_mode()`. protocol: None = the test set's, or 'nyu' | 'scannet'
+    | a Protocol. save_vis = N: the N worst and N best images by AbsRel in vis/{worst,best}.png;
+    save_ply = N: point clouds of the first N evaluated images in ply/ (ply_format 'binary' |
+    'ascii'). meta: free-form run information (e.g. the checkpoint) stored in metrics.json.
+    The protocol line is printed; the table is `result.format_table()`.
+    """
+    if batch_size < 1 or save_vis < 0 or save_ply < 0:
+        raise ValueError(f"batch_size must be >= 1 and save_vis, save_ply >= 0, got {batch_size}, {save_vis}, {save_ply}")
+    if ply_format not in PLY_FORMATS:
+        raise ValueError(f"ply_format must be one of {PLY_FORMATS}, got {ply_format!r}")
+    if (save_vis or save_ply) and out_dir is None:
+        raise ValueError("save_vis and save_ply need out_dir")
+    start = time.perf_counter()
+    device = torch.device(device)
+    out_dir = Path(out_dir) if out_dir is not None else None
+    with TestSet(testset_path) as testset:
+        proto = _resolve_protocol(protocol, testset)
+        print(proto.describe())
+        if proto.name != testset.protocol:
+            print(f"note: protocol {proto.name!r} overrides the test set's {testset.protocol!r}")
+        K_net = proto.network_intrinsics(testset.intrinsics)
+        K_device = torch.as_tensor(K_net, dtype=torch.float32, device=device)
+        rows: list[ImageRow] = []
+        extremes = _Extremes(save_vis)
+        plys_left = save_ply
+        bar = tqdm(total=len(testset), unit="image", desc=f"eval {proto.name}", disable=not progress)
+        for first in range(0, len(testset), batch_size):
+            last = min(first + batch_size, len(testset))
+            images = testset.images[first:last]
+            gts = testset.depths[first:last]
+            depths = _predict_depth(predict_disparity, proto, images, K_device)
+            for b, i in enumerate(range(first, last)):
+                pred = proto.frame_depth(depths[b])
+                mask = proto.valid_mask(gts[b])
+                count = int(mask.sum())
+                if count == 0:
+                    rows.append(ImageRow(testset.names[i], int(testset.indices[i]), 0, None, None))
+                    continue
+                gt_valid = gts[b][mask]
+                pred_valid, scale = proto.scale_and_clamp(gt_valid, pred[mask])
+                metrics = compute_depth_metrics(gt_valid, pred_valid)
+                rows.append(ImageRow(testset.names[i], int(testset.indices[i]), count, scale, metrics))
+                if save_vis or plys_left:
+                    inside = pred > 0
+                    scaled = np.zeros_like(pred)
+                    scaled[inside] = np.clip(pred[inside] * scale, *proto.clamp)
+                    extremes.add(i, metrics["abs_rel"], scaled)
+                    if plys_left:
+                        points, pixels = backproject(scaled, testset.intrinsics)
+                        write_ply(out_dir / "ply" / f"{i:04d}_{_safe_name(testset.names[i])}.ply", points,
+                                  images[b].reshape(-1, 3)[pixels], binary=ply_format == "binary")
+                        plys_left -= 1
+            bar.update(last - first)
+        bar.close()
+        scored = [row.metrics for row in rows if row.metrics is not None]
+        if not scored:
+            raise ValueError(f"{testset_path}: no image has a valid ground-truth pixel under protocol {proto.name}")
+        means = {k: float(np.mean([m[k] for m in scored])) for k in METRIC_NAMES}
+        manifest = testset.manifest
+        if manifest is None:
+            print(f"note: {testset_path} has no manifest; metrics.json records no test-set checksum")
+        choices = proto.as_dict()
+        choices["network_K"] = K_net.tolist()
+        choices["frame_K"] = testset.intrinsics.tolist()
+        choices["batch_size"] = batch_size
+        choices["device"] = str(device)
+        info = {"path": str(Path(testset_path).resolve()), "protocol": testset.protocol,
+                "num_images": len(testset), "sha256": manifest["sha256"] if manifest else None}
+        result = EvalResult(protocol=choices, rows=rows, means=means, testset=info,
+                            seconds=time.perf_counter() - start, meta=dict(meta or {}))
+        if out_dir is not None:
+            if save_vis:
+                _write_grids(out_dir / "vis", testset, proto, rows, extremes)
+            _write_csv(out_dir / "per_image.csv", rows)
+            atomic_write_json(out_dir / "metrics.json", result.as_dict())
+    return result

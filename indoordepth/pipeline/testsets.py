@@ -1,0 +1,447 @@
+"""Evaluation test sets (SPEC §3): NYUv2's 654 labeled test images and ScanNet's 533, as one HDF5.
+
+Layout of `OUT.h5` (schema 1), N images, both sets stored at 640×480:
+
+    images   uint8   (N, 480, 640, 3)  RGB, one image per chunk
+    depths   float32 (N, 480, 640)     ground truth in metres, 0 = no depth
+    indices  int64   (N,)              NYU: the 1-based `testNdxs` into the labeled set;
+                                       ScanNet: 0-based position of the entry in the list file
+    names    str     (N,)              NYU: `nyu_labeled_<index>`; ScanNet: the list entry
+    attrs: format, schema_version, protocol ('nyu' | 'scannet'), intrinsics (fx, fy, cx, cy of
+           the stored 640×480 images, pixels), source (JSON: input paths), package_version
+
+`OUT.json` (the manifest, written after `OUT.h5`) records the sha256 and size of `OUT.h5`, the
+counts, the inputs (sha256 of the two .mat files; for ScanNet the list file's sha256 and the
+byte size of every colour and depth file), the package version and the git commit.
+
+Every input is checked before anything is written; the HDF5 goes to a temporary name in the
+output folder and is renamed when complete, so a failed build leaves nothing behind.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import tempfile
+from collections import Counter
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import h5py
+import numpy as np
+import scipy.io
+from tqdm import tqdm
+
+from indoordepth.camera import RAW_HEIGHT, RAW_WIDTH, RGB_K, crop_resize_intrinsics, intrinsics_matrix
+from indoordepth.pipeline.frames import resize_rgb
+from indoordepth.pipeline.shards import compression_filters
+from indoordepth.provenance import atomic_write_json, git_commit, package_version, sha256_file
+from indoordepth.splits import DATA_MANIFESTS
+
+FORMAT = "indoordepth-testset"
+SCHEMA_VERSION = 1
+PROTOCOL_NAMES = ("nyu", "scannet")
+# Both test sets are stored at the Kinect / ScanNet depth resolution.
+FRAME_SHAPE = (RAW_HEIGHT, RAW_WIDTH)  # (H, W)
+FRAME_SIZE = (RAW_WIDTH, RAW_HEIGHT)  # (W, H), OpenCV order
+_STR = h5py.string_dtype("utf-8")
+
+# NYUv2 labeled set (MATLAB v7.3): h5py sees MATLAB's column-major arrays transposed.
+NYU_IMAGES_SHAPE = (3, RAW_WIDTH, RAW_HEIGHT)  # per image; .transpose(2, 1, 0) → (480, 640, 3)
+NYU_DEPTHS_SHAPE = (RAW_WIDTH, RAW_HEIGHT)  # per image; .T → (480, 640)
+
+# ScanNet colour intrinsics (SPEC §3) for the 1296×968 colour camera. The 640×480 colour of the
+# test set (the authors' copy, or ours resized from 1296×968 with `resize_rgb`) has
+# fx·640/1296, fy·480/968, cx·640/1296, cy·480/968 (no half-pixel shift, like
+# `camera.crop_resize_intrinsics`): fx 573.704, fy 579.724, cx 324.959, cy 241.223.
+SCANNET_COLOR_SIZE = (1296, 968)  # (W, H)
+SCANNET_COLOR_K = intrinsics_matrix(1161.75, 1169.11, 658.042, 486.467)
+SCANNET_K = crop_resize_intrinsics(SCANNET_COLOR_K, crop=0, src_size=SCANNET_COLOR_SIZE, dst_size=FRAME_SIZE)
+SCANNET_MM_PER_M = 1000.0  # ScanNet depth PNGs are uint16 millimetres
+SCANNET_TEST_LIST = DATA_MANIFESTS / "scannet_test_533.txt"  # the authors' 533 test frames
+
+# A list entry: `scene0011_00/color/1860.jpg` (SPEC §3).
+_SCANNET_ENTRY = re.compile(r"^(?P<scene>[^/\s]+)/color/(?P<frame>[^/\s]+)\.jpg$")
+_MAX_LISTED = 10
+
+
+class TestSetError(Exception):
+    """An input or test-set file that is missing, malformed or inconsistent (message names it)."""
+
+    __test__ = False  # the name starts with "Test": keep pytest from collecting it
+
+
+@dataclass(frozen=True)
+class ScanNetFrame:
+    """One ScanNet list entry resolved on disk."""
+
+    entry: str  # the list entry, `scene/color/<frame>.jpg`
+    color: Path
+    depth: Path
+    layout: str  # 'nested' (scene/color/N.jpg) or 'flat' (scene_color_N.jpg)
+
+
+def manifest_path(out: Path) -> Path:
+    """The manifest of a test set: `OUT.h5` → `OUT.json`."""
+    return Path(out).with_suffix(".json")
+
+
+def _file_record(path: Path) -> dict[str, Any]:
+    return {"path": str(Path(path).resolve()), "bytes": Path(path).stat().st_size, "sha256": sha256_file(path)}
+
+
+def _intrinsics_vector(K: np.ndarray) -> list[float]:
+    return [float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])]
+
+
+def _write_testset(
+    out: Path, protocol: str, K: np.ndarray, source: dict[str, str], names: list[str], indices: np.ndarray,
+    frames: Iterator[tuple[np.ndarray, np.ndarray]], compression: str, progress: bool,
+) -> dict[str, Any]:
+    """Write `OUT.h5` through a temporary file and a rename; returns its size and sha256.
+
+    `frames` yields (480, 640, 3) uint8 RGB and (480, 640) float32 metres for each name in order.
+    """
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    filters = compression_filters(compression)
+    n = len(names)
+    fd, tmp_name = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the file the usual permissions
+        with h5py.File(tmp, "w", libver="earliest") as f:
+            images = f.create_dataset("images", shape=(n, *FRAME_SHAPE, 3), dtype="u1",
+                                      chunks=(1, *FRAME_SHAPE, 3), track_times=False, **filters)
+            depths = f.create_dataset("depths", shape=(n, *FRAME_SHAPE), dtype="f4",
+                                      chunks=(1, *FRAME_SHAPE), track_times=False, **filters)
+            f.create_dataset("indices", data=np.asarray(indices, dtype=np.int64), track_times=False)
+            f.create_dataset("names", data=np.array(names, dtype=object), dtype=_STR, track_times=False)
+            f.attrs["format"] = FORMAT
+            f.attrs["schema_version"] = SCHEMA_VERSION
+            f.attrs["protocol"] = protocol
+            f.attrs["intrinsics"] = np.array(_intrinsics_vector(K))
+            f.attrs["source"] = json.dumps(source, sort_keys=True)
+            f.attrs["package_version"] = package_version()
+            bar = tqdm(frames, total=n, unit="image", desc=f"{protocol} test set", disable=not progress)
+            for i, (rgb, depth) in enumerate(bar):
+                images[i] = rgb
+                depths[i] = depth
+        record = {"file": out.name, "bytes": tmp.stat().st_size, "sha256": sha256_file(tmp)}
+        # A manifest left from an earlier build must never describe the new file.
+        manifest_path(out).unlink(missing_ok=True)
+        os.replace(tmp, out)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return record
+
+
+def _write_manifest(out: Path, protocol: str, K: np.ndarray, names: list[str], record: dict[str, Any],
+                    inputs: dict[str, Any]) -> dict[str, Any]:
+    manifest = {
+        "format": FORMAT,
+        "schema_version": SCHEMA_VERSION,
+        "protocol": protocol,
+        **record,
+        "num_images": len(names),
+        "image_size": list(FRAME_SIZE),
+        "intrinsics": _intrinsics_vector(K),
+        "inputs": inputs,
+        "package_version": package_version(),
+        "git_commit": git_commit(),
+    }
+    atomic_write_json(manifest_path(out), manifest)
+    return manifest
+
+
+# ---------------------------------------------------------------------------------------- NYUv2
+
+
+def read_nyu_test_indices(splits: Path) -> np.ndarray:
+    """The 1-based `testNdxs` of a MATLAB v5 `splits.mat`, in file order, as (K,) int64."""
+    try:
+        mat = scipy.io.loadmat(str(splits))
+    except FileNotFoundError:
+        raise TestSetError(f"{splits}: file not found") from None
+    except (OSError, ValueError, NotImplementedError, scipy.io.matlab.MatReadError) as err:
+        raise TestSetError(f"{splits}: not a readable MATLAB v5 splits file ({err})") from None
+    if "testNdxs" not in mat:
+        keys = sorted(k for k in mat if not k.startswith("__"))
+        raise TestSetError(f"{splits}: no 'testNdxs' variable (found: {', '.join(keys) or 'none'})")
+    raw = np.asarray(mat["testNdxs"])
+    if raw.size == 0 or not np.issubdtype(raw.dtype, np.number) or sum(s > 1 for s in raw.shape) > 1:
+        raise TestSetError(f"{splits}: 'testNdxs' must be a non-empty numeric vector, got {raw.dtype} {raw.shape}")
+    values = raw.ravel().astype(np.float64)
+    if not np.all(values == np.round(values)):
+        raise TestSetError(f"{splits}: 'testNdxs' holds non-integer values")
+    indices = values.astype(np.int64)
+    unique, counts = np.unique(indices, return_counts=True)
+    if np.any(counts > 1):
+        raise TestSetError(f"{splits}: 'testNdxs' repeats indices {unique[counts > 1][:_MAX_LISTED].tolist()}")
+    return indices
+
+
+def _check_nyu_labeled(f: h5py.File, labeled: Path, indices: np.ndarray) -> None:
+    missing = [k for k in ("images", "depths") if not isinstance(f.get(k), h5py.Dataset)]
+    if missing:
+        raise TestSetError(f"{labeled}: no {' or '.join(repr(k) for k in missing)} dataset "
+                           f"(found: {', '.join(sorted(f.keys())) or 'none'})")
+    images, depths = f["images"], f["depths"]
+    if images.ndim != 4 or images.shape[1:] != NYU_IMAGES_SHAPE or images.dtype != np.uint8:
+        raise TestSetError(f"{labeled}: 'images' must be (N, {', '.join(map(str, NYU_IMAGES_SHAPE))}) uint8, "
+                           f"got {images.shape} {images.dtype}")
+    n = images.shape[0]
+    if depths.shape != (n, *NYU_DEPTHS_SHAPE) or depths.dtype.kind != "f":
+        raise TestSetError(f"{labeled}: 'depths' must be ({n}, {', '.join(map(str, NYU_DEPTHS_SHAPE))}) float "
+                           f"to match 'images', got {depths.shape} {depths.dtype}")
+    bad = indices[(indices < 1) | (indices > n)]
+    if bad.size:
+        raise TestSetError(f"{labeled}: {bad.size} test index(es) outside 1..{n}: {bad[:_MAX_LISTED].tolist()}")
+
+
+def build_nyu_testset(labeled: Path, splits: Path, out: Path, compression: str = "lzf",
+                      progress: bool = True) -> dict[str, Any]:
+    """NYUv2 labeled v7.3 `.mat` + v5 `splits.mat` → `OUT.h5` of the `testNdxs` images; returns the manifest.
+
+    images[i].transpose(2, 1, 0) is the (480, 640, 3) RGB and depths[i].T the (480, 640) metres of
+    labeled image i (0-based; `testNdxs` is 1-based). Intrinsics: `camera.RGB_K` (the labeled images
+    are undistorted with K kept).
+    """
+    labeled, splits, out = Path(labeled), Path(splits), Path(out)
+    indices = read_nyu_test_indices(splits)
+    if not labeled.is_file():
+        raise TestSetError(f"{labeled}: file not found")
+    try:
+        f = h5py.File(labeled, "r")
+    except OSError:
+        raise TestSetError(f"{labeled}: not a MATLAB v7.3 (HDF5) file") from None
+    with f:
+        _check_nyu_labeled(f, labeled, indices)
+        names = [f"nyu_labeled_{i}" for i in indices]
+
+        def frames() -> Iterator[tuple[np.ndarray, np.ndarray]]:
+            for i in indices:
+                rgb = np.ascontiguousarray(f["images"][i - 1].transpose(2, 1, 0))
+                depth = np.ascontiguousarray(f["depths"][i - 1].T, dtype=np.float32)
+                yield rgb, depth
+
+        source = {"labeled": str(labeled.resolve()), "splits": str(splits.resolve())}
+        record = _write_testset(out, "nyu", RGB_K, source, names, indices, frames(), compression, progress)
+    inputs = {"labeled": _file_record(labeled), "splits": _file_record(splits)}
+    return _write_manifest(out, "nyu", RGB_K, names, record, inputs)
+
+
+# -------------------------------------------------------------------------------------- ScanNet
+
+
+def read_scannet_list(list_file: Path) -> list[str]:
+    """Entries `scene/color/<frame>.jpg` of a ScanNet test list, in order (blank lines, `#` comments skipped)."""
+    try:
+        text = Path(list_file).read_text()
+    except OSError as err:
+        raise TestSetError(f"{list_file}: cannot read list ({err.strerror or err})") from None
+    entries = []
+    for number, line in enumerate(text.splitlines(), start=1):
+        entry = line.split("#", 1)[0].strip()
+        if not entry:
+            continue
+        if not _SCANNET_ENTRY.match(entry):
+            raise TestSetError(f"{list_file}:{number}: expected 'scene/color/<frame>.jpg', got {entry!r}")
+        entries.append(entry)
+    if not entries:
+        raise TestSetError(f"{list_file}: list is empty")
+    duplicates = sorted(e for e, count in Counter(entries).items() if count > 1)
+    if duplicates:
+        raise TestSetError(f"{list_file}: repeated entries {duplicates[:_MAX_LISTED]}")
+    return entries
+
+
+def resolve_scannet_frames(root: Path, entries: list[str], list_file: Path) -> list[ScanNetFrame]:
+    """Find every entry's colour and depth under `root`, nested or flat layout; all missing in one error.
+
+    nested: root/scene/color/N.jpg + root/scene/depth/N.png; flat (the authors' copy):
+    root/scene_color_N.jpg + root/scene_depth_N.png.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise TestSetError(f"{root}: not a folder")
+    frames, missing = [], []
+    for entry in entries:
+        m = _SCANNET_ENTRY.match(entry)
+        assert m is not None  # read_scannet_list only returns matching entries
+        scene, frame = m["scene"], m["frame"]
+        candidates = [
+            ("nested", root / scene / "color" / f"{frame}.jpg", root / scene / "depth" / f"{frame}.png"),
+            ("flat", root / f"{scene}_color_{frame}.jpg", root / f"{scene}_depth_{frame}.png"),
+        ]
+        found = next(((layout, c, d) for layout, c, d in candidates if c.is_file()), None)
+        if found is None:
+            missing.append(f"{entry} (colour)")
+        elif not found[2].is_file():
+            missing.append(f"{found[2].relative_to(root)} (depth)")
+        else:
+            frames.append(ScanNetFrame(entry, found[1], found[2], found[0]))
+    if missing:
+        more = f", … ({len(missing) - _MAX_LISTED} more)" if len(missing) > _MAX_LISTED else ""
+        raise TestSetError(f"{list_file}: {len(missing)} of {len(entries)} entries missing under {root}: "
+                           f"{', '.join(missing[:_MAX_LISTED])}{more}")
+    return frames
+
+
+def read_scannet_frame(frame: ScanNetFrame) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
+    """(480, 640, 3) uint8 RGB, (480, 640) float32 metres (0 = none), and the colour file's (W, H).
+
+    Colour must be 640×480 (the authors' copy) or 1296×968 (ScanNet's), the latter area-resized;
+    depth must be 640×480 uint16 millimetres.
+    """
+    depth_mm = cv2.imread(str(frame.depth), cv2.IMREAD_UNCHANGED)
+    if depth_mm is None:
+        raise TestSetError(f"{frame.depth}: cannot decode the depth image")
+    if depth_mm.shape != FRAME_SHAPE or depth_mm.dtype != np.uint16:
+        raise TestSetError(f"{frame.depth}: depth must be {FRAME_SIZE[0]}×{FRAME_SIZE[1]} uint16 mm, "
+                           f"got shape {depth_mm.shape} {depth_mm.dtype}")
+    bgr = cv2.imread(str(frame.color), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise TestSetError(f"{frame.color}: cannot decode the colour image")
+    size = (bgr.shape[1], bgr.shape[0])
+    if size not in (FRAME_SIZE, SCANNET_COLOR_SIZE):
+        raise TestSetError(f"{frame.color}: colour must be {FRAME_SIZE[0]}×{FRAME_SIZE[1]} or "
+                           f"{SCANNET_COLOR_SIZE[0]}×{SCANNET_COLOR_SIZE[1]}, got {size[0]}×{size[1]}")
+    rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    if size != FRAME_SIZE:
+        rgb = resize_rgb(rgb, FRAME_SIZE)
+    return rgb, (depth_mm.astype(np.float32) / np.float32(SCANNET_MM_PER_M)), size
+
+
+def build_scannet_testset(root: Path, list_file: Path, out: Path, compression: str = "lzf",
+                          progress: bool = True) -> dict[str, Any]:
+    """ScanNet frames named by `list_file` under `root` → `OUT.h5`; returns the manifest.
+
+    Intrinsics: `SCANNET_K` (ScanNet's colour intrinsics scaled from 1296×968 to 640×480).
+    """
+    root, list_file, out = Path(root), Path(list_file), Path(out)
+    entries = read_scannet_list(list_file)
+    frames = resolve_scannet_frames(root, entries, list_file)
+    files: list[dict[str, Any]] = []
+
+    def load() -> Iterator[tuple[np.ndarray, np.ndarray]]:
+        for frame in frames:
+            rgb, depth, size = read_scannet_frame(frame)
+            files.append({"entry": frame.entry, "layout": frame.layout, "color_size": list(size),
+                          "color": str(frame.color.relative_to(root)), "color_bytes": frame.color.stat().st_size,
+                          "depth": str(frame.depth.relative_to(root)), "depth_bytes": frame.depth.stat().st_size})
+            yield rgb, depth
+
+    source = {"root": str(root.resolve()), "list": str(list_file.resolve())}
+    record = _write_testset(out, "scannet", SCANNET_K, source, entries, np.arange(len(entries)), load(),
+                            compression, progress)
+    inputs = {"root": str(root.resolve()), "list": _file_record(list_file),
+              "layouts": sorted({frame.layout for frame in frames}), "files": files}
+    return _write_manifest(out, "scannet", SCANNET_K, entries, record, inputs)
+
+
+# --------------------------------------------------------------------------------------- reader
+
+
+class TestSet:
+    """A test set written by `build_*_testset`, read lazily (the HDF5 opens on first data access).
+
+    Attributes: path, protocol ('nyu' | 'scannet'), intrinsics (3×3 float64 at 640×480),
+    names (list[str]), indices ((N,) int64). `images`/`depths` are the h5py datasets
+    (N, 480, 640, 3) uint8 and (N, 480, 640) float32 metres; `image(i)`/`depth(i)` read one.
+    """
+
+    __test__ = False  # the name starts with "Test": keep pytest from collecting it
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        self._file: h5py.File | None = None
+        if not self.path.is_file():
+            raise TestSetError(f"{self.path}: file not found")
+        try:
+            f = h5py.File(self.path, "r")
+        except OSError:
+            raise TestSetError(f"{self.path}: not an HDF5 file") from None
+        with f:
+            self._check(f)
+            self.protocol = str(f.attrs["protocol"])
+            fx, fy, cx, cy = (float(v) for v in f.attrs["intrinsics"])
+            self.intrinsics = intrinsics_matrix(fx, fy, cx, cy)
+            self.names = [n.decode() if isinstance(n, bytes) else str(n) for n in f["names"][()]]
+            self.indices = np.asarray(f["indices"][()], dtype=np.int64)
+
+    def _check(self, f: h5py.File) -> None:
+        if f.attrs.get("format") != FORMAT:
+            raise TestSetError(f"{self.path}: not an {FORMAT} file (format attribute {f.attrs.get('format')!r})")
+        version = f.attrs.get("schema_version")
+        if version != SCHEMA_VERSION:
+            raise TestSetError(f"{self.path}: schema version {version}, this package reads {SCHEMA_VERSION}")
+        if f.attrs.get("protocol") not in PROTOCOL_NAMES:
+            raise TestSetError(f"{self.path}: protocol attribute {f.attrs.get('protocol')!r} not in {PROTOCOL_NAMES}")
+        missing = [k for k in ("images", "depths", "indices", "names") if k not in f]
+        if missing:
+            raise TestSetError(f"{self.path}: missing dataset(s) {', '.join(missing)}")
+        n = f["images"].shape[0]
+        expected = {"images": (n, *FRAME_SHAPE, 3), "depths": (n, *FRAME_SHAPE), "indices": (n,), "names": (n,)}
+        for key, shape in expected.items():
+            if f[key].shape != shape:
+                raise TestSetError(f"{self.path}: '{key}' has shape {f[key].shape}, expected {shape}")
+
+    def _h5(self) -> h5py.File:
+        if self._file is None:
+            self._file = h5py.File(self.path, "r")
+        return self._file
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    @property
+    def images(self) -> h5py.Dataset:
+        """(N, 480, 640, 3) uint8 RGB, read on slicing."""
+        return self._h5()["images"]
+
+    @property
+    def depths(self) -> h5py.Dataset:
+        """(N, 480, 640) float32 metres, 0 = no depth, read on slicing."""
+        return self._h5()["depths"]
+
+    def image(self, i: int) -> np.ndarray:
+        """(480, 640, 3) uint8 RGB of image i (0-based)."""
+        return self.images[i]
+
+    def depth(self, i: int) -> np.ndarray:
+        """(480, 640) float32 ground truth of image i in metres, 0 = no depth."""
+        return self.depths[i]
+
+    @property
+    def manifest(self) -> dict[str, Any] | None:
+        """The `OUT.json` written with the file, or None if there is none."""
+        path = manifest_path(self.path)
+        if not path.is_file():
+            return None
+        try:
+            manifest = json.loads(path.read_text())
+        except (OSError, ValueError) as err:
+            raise TestSetError(f"{path}: unreadable manifest ({err})") from None
+        if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
+            raise TestSetError(f"{path}: not an {FORMAT} manifest")
+        return manifest
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+    def __enter__(self) -> "TestSet":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,354 @@
+"""Depth for any image or video: read the inputs, run the DepthNet at 320×256, map the depth back.
+
+Network input (`prepare_input`, the one place for it): predict feeds the *whole* image — the W×H
+frame is area-resized to 320×256 and its intrinsics are scaled by 320/W, 256/H
+(`camera.crop_resize_intrinsics` with crop 0: the authors' convention, no half-pixel shift).
+The NYU evaluation protocol (`indoordepth.evaluate.protocols`) differs only in first cropping
+16 px per side, which removes the undistortion border of NYU frames; arbitrary photos have none.
+
+Output (`disparity_to_depth`): the (256, 320) disparity is bilinearly resized to W×H
+(align_corners=False, the pixel-centre grid of cv2.resize) and depth = 1/disparity, as the NYU
+protocol does.
+
+Scale: a self-supervised monocular network knows depth only up to one unknown factor. Evaluation
+fixes it per image by median scaling against ground truth; predict has no ground truth, so its
+"metres" are the network's own scale (close to metric only as far as training made it so).
+"""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+from tqdm import tqdm
+
+from indoordepth.camera import (RAW_HEIGHT, RAW_WIDTH, RGB_K, TRAIN_HEIGHT, TRAIN_WIDTH, crop_resize_intrinsics,
+                                intrinsics_matrix)
+from indoordepth.evaluate.runner import backproject, write_ply
+from indoordepth.pipeline.frames import resize_rgb
+from indoordepth.pipeline.preview import colour_depth
+from indoordepth.provenance import atomic_write_bytes
+
+NETWORK_SIZE = (TRAIN_WIDTH, TRAIN_HEIGHT)  # (W, H) the network sees, as in training and evaluation
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+VIDEO_SUFFIXES = (".avi", ".mp4", ".mov", ".mkv", ".m4v", ".webm")
+MM_PER_M = 1000.0  # the 16-bit PNG stores millimetres
+MAX_PNG_DEPTH_M = np.iinfo(np.uint16).max / MM_PER_M  # 65.535 m: the largest depth a uint16 mm PNG holds
+DEFAULT_MAX_DEPTH_M = 10.0  # NYU's range: farther pixels are 0 (invalid) in the PNG, the colour map and the PLY
+OUTPUT_SUFFIXES = ("_depth.png", "_depth.npy", "_depth_vis.png")  # + ".ply" with ply=True
+
+
+class InputError(Exception):
+    """An input path that is missing, of an unsupported type, or that cannot be decoded (names it)."""
+
+
+@dataclass(frozen=True)
+class PredictSummary:
+    """What `predict_inputs` wrote: one name per image or video frame, all in out_dir."""
+
+    names: list[str]
+    out_dir: Path
+    ply: bool
+
+
+# ------------------------------------------------------------------------------------ devices
+
+
+def resolve_device(name: str) -> torch.device:
+    """'auto' (CUDA if present, else CPU) | 'cpu' | 'cuda' | 'cuda:N' → torch.device; ValueError if unusable."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        device = torch.device(name)
+    except RuntimeError:
+        raise ValueError(f"unknown device {name!r}; use auto, cpu, cuda or cuda:N") from None
+    if device.type not in ("cpu", "cuda"):
+        raise ValueError(f"unsupported device {name!r}; use auto, cpu, cuda or cuda:N")
+    if device.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ValueError(f"device {name!r} asked for, but no CUDA device is available")
+        if device.index is not None and device.index >= torch.cuda.device_count():
+            raise ValueError(f"device {name!r}: only {torch.cuda.device_count()} CUDA device(s) present")
+    return device
+
+
+# ------------------------------------------------------------------------------------ geometry
+
+
+def default_intrinsics(width: int, height: int) -> np.ndarray:
+    """3×3 K for a W×H image without calibration: the NYU RGB camera `RGB_K` scaled from 640×480.
+
+    fx·W/640, fy·H/480, cx·W/640, cy·H/480 (no half-pixel shift); for other aspect ratios fx and
+    fy scale differently, i.e. the field of view of the Kinect RGB camera is kept.
+    """
+    return crop_resize_intrinsics(RGB_K, crop=0, src_size=(RAW_WIDTH, RAW_HEIGHT), dst_size=(width, height))
+
+
+def prepare_input(rgb: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(H, W, 3) uint8 RGB and its 3×3 K (pixels at W×H) → ((256, 320, 3) uint8, 3×3 K at 320×256).
+
+    The whole image, area-resized (no crop; see the module docstring).
+    """
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8 or min(rgb.shape[:2]) < 1:
+        raise ValueError(f"expected an (H, W, 3) uint8 RGB image, got {rgb.shape} {rgb.dtype}")
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape != (3, 3):
+        raise ValueError(f"K must be 3×3, got {K.shape}")
+    height, width = rgb.shape[:2]
+    small = resize_rgb(np.ascontiguousarray(rgb), NETWORK_SIZE)
+    return small, crop_resize_intrinsics(K, crop=0, src_size=(width, height), dst_size=NETWORK_SIZE)
+
+
+def network_disparity(net: nn.Module, images: Tensor, K: Tensor, amp: bool = False,
+                      network_size: tuple[int, int] | None = None) -> Tensor:
+    """DepthNet disparity: images (B, 3, H, W) float in [0, 1], K (B, 3, 3) at H×W → (B, 1, H, W) float32.
+
+    network_size (W, H): the resolution the model was trained at (its config's image size). When it
+    differs from the images', they are area-resized to it with K scaled, and the disparity is
+    resized back bilinearly. amp: bf16 autocast of the convolutions (the disparity itself is
+    computed in float32 by DepthNet). This is the `predict_disparity` that `evaluate` expects.
+    """
+    height, width = images.shape[-2:]
+    if network_size is not None and tuple(network_size) != (width, height):
+        net_w, net_h = network_size
+        scale = torch.diag(torch.tensor([net_w / width, net_h / height, 1.0], dtype=K.dtype, device=K.device))
+        small = F.interpolate(images, size=(net_h, net_w), mode="area")
+        disparity = network_disparity(net, small, scale @ K, amp)
+        return F.interpolate(disparity, size=(height, width), mode="bilinear", align_corners=False)
+    with torch.autocast(images.device.type, dtype=torch.bfloat16, enabled=amp):
+        return net(images, torch.linalg.inv(K)).disparity.float()
+
+
+def disparity_to_depth(disparity: Tensor, size: tuple[int, int]) -> Tensor:
+    """(1, h, w) or (B, 1, h, w) disparity → bilinear resize to size = (W, H) → (B, H, W) depth = 1/disp.
+
+    Disparity ≤ 0 becomes the smallest positive float32, so depth stays finite (and far).
+    """
+    if disparity.ndim == 3:
+        disparity = disparity[None]
+    if disparity.ndim != 4 or disparity.shape[1] != 1:
+        raise ValueError(f"disparity must be (B, 1, h, w), got {tuple(disparity.shape)}")
+    width, height = size
+    up = F.interpolate(disparity.float(), size=(height, width), mode="bilinear", align_corners=False)
+    return 1.0 / up[:, 0].clamp_min(torch.finfo(torch.float32).tiny)
+
+
+def predict_depth(net: nn.Module, images: Sequence[np.ndarray], K_list: Sequence[np.ndarray],
+                  device: torch.device | str = "cpu", batch_size: int = 8, amp: bool = False,
+                  network_size: tuple[int, int] | None = None) -> list[np.ndarray]:
+    """Depth of each (H_i, W_i, 3) uint8 RGB image with its 3×3 K at W_i×H_i → (H_i, W_i) float32.
+
+    Depth in the network's own scale (see the module docstring), at each input's size. Images of
+    any sizes may be mixed: each is resized to 320×256 for the network.
+    """
+    if len(images) != len(K_list):
+        raise ValueError(f"{len(images)} images but {len(K_list)} intrinsics")
+    if batch_size < 1:
+        raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+    device = torch.device(device)
+    depths: list[np.ndarray] = []
+    for first in range(0, len(images), batch_size):
+        prepared = [prepare_input(rgb, K) for rgb, K in zip(images[first:first + batch_size],
+                                                             K_list[first:first + batch_size])]
+        batch = torch.from_numpy(np.stack([small for small, _ in prepared])).to(device)
+        batch = batch.permute(0, 3, 1, 2).float().div_(255.0)
+        K_net = torch.as_tensor(np.stack([k for _, k in prepared]), dtype=torch.float32, device=device)
+        with torch.inference_mode():
+            disparity = network_disparity(net, batch, K_net, amp=amp, network_size=network_size)
+            for b, rgb in enumerate(images[first:first + batch_size]):
+                size = (rgb.shape[1], rgb.shape[0])
+                depths.append(disparity_to_depth(disparity[b], size)[0].cpu().numpy())
+    return depths
+
+
+# ------------------------------------------------------------------------------------ inputs
+
+
+def read_image(path: Path) -> np.ndarray:
+    """An image file → (H, W, 3) uint8 RGB (grey and 16-bit images converted, alpha dropped)."""
+    rgb = None
+    if path.is_file():
+        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        rgb = None if bgr is None else cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    if rgb is None:
+        raise InputError(f"{path}: cannot read or decode the image")
+    return rgb
+
+
+def iter_video(path: Path, every: int = 1) -> Iterator[tuple[str, np.ndarray]]:
+    """Frames 0, every, 2·every, … of a video as (`<stem>_<frame:06d>`, (H, W, 3) uint8 RGB)."""
+    capture = cv2.VideoCapture(str(path))
+    try:
+        if not capture.isOpened():
+            raise InputError(f"{path}: cannot open the video")
+        index = 0
+        yielded = 0
+        while True:
+            ok, bgr = capture.read()
+            if not ok:
+                break
+            if index % every == 0:
+                yield f"{path.stem}_{index:06d}", cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+                yielded += 1
+            index += 1
+        if yielded == 0:
+            raise InputError(f"{path}: no frame could be decoded from the video")
+    finally:
+        capture.release()
+
+
+def _kind(path: Path) -> str:
+    suffix = path.suffix.lower()
+    if suffix in IMAGE_SUFFIXES:
+        return "image"
+    if suffix in VIDEO_SUFFIXES:
+        return "video"
+    raise InputError(f"{path}: unsupported input type {path.suffix or '(no suffix)'!r} "
+                     f"(images: {' '.join(IMAGE_SUFFIXES)}; videos: {' '.join(VIDEO_SUFFIXES)}; or a folder)")
+
+
+def collect_inputs(paths: Sequence[Path]) -> list[tuple[Path, str]]:
+    """Expand the command-line inputs into (file, 'image' | 'video'), in order; folders → their images, sorted.
+
+    Raises InputError naming the path for a missing path, an unsupported file, a folder without
+    images, or two inputs with the same stem (their outputs would overwrite each other).
+    """
+    if not paths:
+        raise InputError("no input given")
+    files: list[tuple[Path, str]] = []
+    for path in map(Path, paths):
+        if path.is_dir():
+            images = sorted(p for p in path.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
+            if not images:
+                raise InputError(f"{path}: folder holds no {'/'.join(IMAGE_SUFFIXES)} image")
+            files.extend((p, "image") for p in images)
+        elif path.exists():
+            files.append((path, _kind(path)))
+        else:
+            raise InputError(f"{path}: no such file or folder")
+    seen: dict[str, Path] = {}
+    for file, _ in files:
+        if file.stem in seen:
+            raise InputError(f"{file}: same name as {seen[file.stem]}; their outputs would overwrite each other")
+        seen[file.stem] = file
+    return files
+
+
+def iter_inputs(paths: Sequence[Path], every: int = 1) -> Iterator[tuple[str, np.ndarray]]:
+    """(output name, (H, W, 3) uint8 RGB) for every image and every `every`-th video frame, in order.
+
+    Images are named by their stem, video frames `<video stem>_<frame:06d>`. The paths are checked
+    (`collect_inputs`) when this is called, before anything is decoded; decoding errors, raised
+    while iterating, name the file.
+    """
+    if every < 1:
+        raise ValueError(f"every must be >= 1, got {every}")
+    files = collect_inputs(paths)
+
+    def decode() -> Iterator[tuple[str, np.ndarray]]:
+        for path, kind in files:
+            if kind == "image":
+                yield path.stem, read_image(path)
+            else:
+                yield from iter_video(path, every)
+
+    return decode()
+
+
+# ------------------------------------------------------------------------------------ outputs
+
+
+def check_max_depth(max_depth: float) -> None:
+    """ValueError unless 0 < max_depth ≤ 65.535 m, the range of a uint16 millimetre PNG."""
+    if not 0 < max_depth <= MAX_PNG_DEPTH_M:
+        raise ValueError(f"max_depth must be in (0, {MAX_PNG_DEPTH_M}] m (uint16 millimetres), got {max_depth}")
+
+
+def depth_to_png_mm(depth: np.ndarray, max_depth: float = DEFAULT_MAX_DEPTH_M) -> np.ndarray:
+    """(H, W) metres → (H, W) uint16 millimetres round(depth·1000); 0 where depth > max_depth (invalid)."""
+    check_max_depth(max_depth)
+    valid = np.isfinite(depth) & (depth > 0) & (depth <= max_depth)
+    return np.where(valid, np.round(depth * MM_PER_M), 0).astype(np.uint16)
+
+
+def _encode_png(image: np.ndarray, path: Path) -> bytes:
+    ok, data = cv2.imencode(".png", image)
+    if not ok:
+        raise OSError(f"{path}: PNG encoding failed")
+    return data.tobytes()
+
+
+def write_prediction(out_dir: Path, name: str, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray,
+                     max_depth: float = DEFAULT_MAX_DEPTH_M, ply: bool = False) -> list[Path]:
+    """Write one prediction atomically; returns the paths written.
+
+    rgb (H, W, 3) uint8, depth (H, W) metres (network scale), K 3×3 at W×H.
+    `<name>_depth.png`: uint16 mm, 0 = invalid or beyond max_depth; `<name>_depth.npy`: float32
+    metres, every pixel; `<name>_depth_vis.png`: `colour_depth` over [0, max_depth] (near = bright,
+    black = 0 in the PNG); `<name>.ply` (ply=True): the PNG's valid pixels back-projected with K
+    (OpenCV camera axes: x right, y down, z forward), coloured by the image.
+    """
+    out_dir = Path(out_dir)
+    depth = np.asarray(depth, dtype=np.float32)
+    if depth.shape != rgb.shape[:2]:
+        raise ValueError(f"depth {depth.shape} and image {rgb.shape[:2]} sizes differ")
+    mm = depth_to_png_mm(depth, max_depth)
+    shown = np.where(mm > 0, depth, 0.0)
+    paths = [out_dir / f"{name}{suffix}" for suffix in OUTPUT_SUFFIXES]
+    atomic_write_bytes(paths[0], _encode_png(mm, paths[0]))
+    buffer = io.BytesIO()
+    np.save(buffer, depth)
+    atomic_write_bytes(paths[1], buffer.getvalue())
+    atomic_write_bytes(paths[2], _encode_png(cv2.cvtColor(colour_depth(shown, max_depth), cv2.COLOR_RGB2BGR), paths[2]))
+    if ply:
+        points, pixels = backproject(shown, np.asarray(K, dtype=np.float64))
+        paths.append(out_dir / f"{name}.ply")
+        write_ply(paths[-1], points, rgb.reshape(-1, 3)[pixels])
+    return paths
+
+
+def predict_inputs(
+    net: nn.Module, inputs: Iterable[tuple[str, np.ndarray]], out_dir: Path,
+    intrinsics: tuple[float, float, float, float] | None = None, batch_size: int = 8,
+    device: torch.device | str = "cpu", max_depth: float = DEFAULT_MAX_DEPTH_M, ply: bool = False,
+    progress: bool = True, network_size: tuple[int, int] | None = None,
+) -> PredictSummary:
+    """Predict and write (`write_prediction`) the depth of every (name, (H, W, 3) uint8 RGB) of `inputs`.
+
+    inputs: typically `iter_inputs(paths, every)`, consumed in batches of batch_size, so videos
+    need not fit in memory. intrinsics: (fx, fy, cx, cy) in pixels of each input's own
+    resolution, the same for all inputs; None = `default_intrinsics` of each input's size.
+    network_size: (W, H) the model was trained at (see `network_disparity`).
+    """
+    check_max_depth(max_depth)
+    if batch_size < 1:
+        raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+    names: list[str] = []
+    with tqdm(unit="image", desc="predict", disable=not progress) as bar:
+
+        def flush(batch: list[tuple[str, np.ndarray, np.ndarray]]) -> None:
+            depths = predict_depth(net, [rgb for _, rgb, _ in batch], [K for _, _, K in batch], device, batch_size,
+                                   network_size=network_size)
+            for (name, rgb, K), depth in zip(batch, depths):
+                write_prediction(out_dir, name, rgb, depth, K, max_depth, ply)
+                names.append(name)
+            bar.update(len(batch))
+
+        pending: list[tuple[str, np.ndarray, np.ndarray]] = []
+        for name, rgb in inputs:
+            height, width = rgb.shape[:2]
+            K = default_intrinsics(width, height) if intrinsics is None else intrinsics_matrix(*intrinsics)
+            pending.append((name, rgb, K))
+            if len(pending) == batch_size:
+                flush(pending)
+                pending = []
+        if pending:
+            flush(pending)
+    return PredictSummary(names=names, out_dir=Path(out_dir), ply=ply)

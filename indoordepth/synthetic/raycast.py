@@ -1,0 +1,443 @@
+"""Exact ray casting of a box room, procedural textures and Lambertian shading (numpy, CPU).
+
+Conventions. World frame: metres, z up; the room shell spans [0, W]×[0, D]×[0, H] (floor at
+z = 0). Camera frame: x right, y down, z forward; poses are 4×4 camera-to-world. A ray is given by
+its normalised image coordinates (x/z, y/z) in the camera, i.e. the camera-frame direction
+(x_n, y_n, 1); with that direction the ray parameter t of a hit *is* the z-depth in that camera.
+
+Boxes are oriented by a yaw about the world z axis. Their six faces are numbered
+2·axis + side (side 0 = the −axis face, 1 = the +axis face) in the box's own frame, so face 3 is
+the +y face (the front of a wall-mounted piece, see `room.py`). Each face has surface
+coordinates (u, v) in metres from the box's min corner: x-faces (u, v) = (y, z), y-faces (x, z),
+z-faces (x, y) — on vertical faces v is the height.
+
+Colour is a function of the surface point only (box, face, u, v) and the shading of the face
+normal only (fixed directional lights, no specular term, no shadows), so a 3-D point has the
+same colour in every view: brightness constancy holds exactly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from indoordepth.synthetic.room import Box, Material, Room
+
+NUM_FACES = 6
+# Furniture nearer than this along the camera z axis is not rendered (culling needs a near plane).
+# Nothing is ever that near: the camera keeps room.FURNITURE_CLEARANCE_M (z ≥ 0.54 m) from boxes.
+NEAR_PLANE_M = 0.25
+# Albedo and shading are combined in linear light and encoded with this display gamma.
+DISPLAY_GAMMA = 2.2
+
+
+@dataclass
+class Hits:
+    """The nearest surface along each of N rays."""
+
+    depth: np.ndarray  # (N,) float32 ray parameter = z-depth in the casting camera, metres
+    box: np.ndarray  # (N,) int16 box index: 0 = room shell, 1 + i = room.furniture[i]
+    face: np.ndarray  # (N,) int8 face 0..5 of that box (2·axis + side)
+    u: np.ndarray  # (N,) float32 surface coordinates on the face, metres from the box's min corner
+    v: np.ndarray  # (N,) float32
+
+
+def _rotation_z(yaw: float) -> np.ndarray:
+    """3×3 rotation about z by `yaw` radians (box frame → world frame)."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def box_corners(box: Box) -> np.ndarray:
+    """(8, 3) world coordinates of the box's corners, metres."""
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64)
+    return box.centre + (signs * box.half_size) @ _rotation_z(box.yaw).T
+
+
+class RayGrid:
+    """The rays of a camera's pixel grid, with per-tile bounds for culling.
+
+    normalised: (H·W, 2) float32 (x_n, y_n) per pixel, row-major. Pixels are grouped in
+    `tile`×`tile` tiles; for each tile the bounding rectangle of its rays' (x_n, y_n) is kept, so
+    a box is tested only against the rays of the tiles its image can touch.
+    """
+
+    def __init__(self, normalised: np.ndarray, width: int, height: int, tile: int = 16) -> None:
+        normalised = np.asarray(normalised, dtype=np.float32)
+        if normalised.shape != (width * height, 2):
+            raise ValueError(f"expected ({width * height}, 2) normalised coordinates, got {normalised.shape}")
+        if width % tile or height % tile:
+            raise ValueError(f"image {width}×{height} is not a whole number of {tile}-px tiles")
+        self.x = np.ascontiguousarray(normalised[:, 0])
+        self.y = np.ascontiguousarray(normalised[:, 1])
+        index = np.arange(width * height, dtype=np.int64).reshape(height // tile, tile, width // tile, tile)
+        self.tile_rays = np.ascontiguousarray(index.transpose(0, 2, 1, 3).reshape(-1, tile * tile))  # (T, tile²)
+        tile_x, tile_y = self.x[self.tile_rays], self.y[self.tile_rays]
+        self.tile_lo = np.stack([tile_x.min(axis=1), tile_y.min(axis=1)], axis=1)  # (T, 2)
+        self.tile_hi = np.stack([tile_x.max(axis=1), tile_y.max(axis=1)], axis=1)
+
+
+def ray_directions(camera_to_world: np.ndarray, rays: RayGrid) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """World directions of rays with camera-frame direction (x_n, y_n, 1): three (N,) float32 arrays.
+
+    The directions are not unit length: their camera z is 1, so the ray parameter of a point is its
+    z-depth. Kept as separate x, y, z arrays (contiguous gathers are several times faster than row
+    gathers of an (N, 3) array).
+    """
+    rotation = np.asarray(camera_to_world, dtype=np.float32)[:3, :3]
+    return tuple(rotation[a, 0] * rays.x + rotation[a, 1] * rays.y + rotation[a, 2] for a in range(3))
+
+
+# Box corner pairs joined by an edge (corner index = 4·x + 2·y + z sign bits, see box_corners).
+_BOX_EDGES = np.array([(i, i | bit) for bit in (1, 2, 4) for i in range(8) if not i & bit])
+
+
+def _cull(box: Box, camera_to_world: np.ndarray, rays: RayGrid) -> np.ndarray:
+    """Indices of the rays that can hit `box` in front of the near plane (tile by tile, unordered).
+
+    The part of the box at camera z ≥ NEAR_PLANE_M is the convex hull of its corners there and of
+    the points where its edges cross the plane, so its image lies inside the bounding rectangle of
+    their projections (normalised coordinates): rays of tiles outside it cannot hit that part.
+    """
+    rotation, centre = camera_to_world[:3, :3], camera_to_world[:3, 3]
+    corners = (box_corners(box) - centre) @ rotation  # (8, 3) in the camera frame
+    front = corners[:, 2] >= NEAR_PLANE_M
+    if not front.any():
+        return np.empty(0, dtype=np.int64)
+    points = [corners[front]]
+    first, second = corners[_BOX_EDGES[:, 0]], corners[_BOX_EDGES[:, 1]]
+    crossing = (first[:, 2] >= NEAR_PLANE_M) != (second[:, 2] >= NEAR_PLANE_M)
+    if crossing.any():
+        a, b = first[crossing], second[crossing]
+        weight = (NEAR_PLANE_M - a[:, 2]) / (b[:, 2] - a[:, 2])
+        points.append(a + weight[:, None] * (b - a))
+    hull = np.concatenate(points)
+    x = hull[:, 0] / hull[:, 2]
+    y = hull[:, 1] / hull[:, 2]
+    touching = ((rays.tile_hi[:, 0] >= x.min()) & (rays.tile_lo[:, 0] <= x.max())
+                & (rays.tile_hi[:, 1] >= y.min()) & (rays.tile_lo[:, 1] <= y.max()))
+    return rays.tile_rays[touching].ravel()
+
+
+def _slab(half_size: np.ndarray, origin: np.ndarray, direction: tuple[np.ndarray, ...]
+          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Ray–box intersection in the box frame (slab method) → (entry t, exit t, entry face) per ray.
+
+    half_size: (3,) box half-size; origin: (3,) ray origin in the box frame; direction: x, y, z
+    arrays (M,). A ray misses where entry > exit. The entry face is 2·axis + side of the last slab
+    entered (side 1 = the +axis face, entered by rays moving along −axis).
+    """
+    m = direction[0].shape[0]
+    near = np.full(m, -np.inf, dtype=np.float32)
+    far = np.full(m, np.inf, dtype=np.float32)
+    face = np.zeros(m, dtype=np.int8)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for a in range(3):
+            inverse = np.float32(1.0) / direction[a]
+            t1 = np.float32(-half_size[a] - origin[a]) * inverse
+            t2 = np.float32(half_size[a] - origin[a]) * inverse
+            entry = np.fmin(t1, t2)  # fmin/fmax skip the NaN of a ray parallel to and on a face plane
+            later = entry > near
+            np.copyto(face, (2 * a + (direction[a] < 0)).astype(np.int8), where=later)
+            near = np.fmax(near, entry)
+            far = np.fmin(far, np.fmax(t1, t2))
+    return near, far, face
+
+
+def cast(room: Room, camera_to_world: np.ndarray, rays: RayGrid) -> Hits:
+    """Nearest hit of each ray from the camera centre, exactly (slab method, no tessellation).
+
+    Exact for every surface beyond NEAR_PLANE_M along the camera axis (the only ones there are).
+
+    camera_to_world: (4, 4) pose of the casting camera, which must lie inside the room and outside
+    every furniture box. rays: the N rays of that camera.
+    """
+    camera_to_world = np.asarray(camera_to_world, dtype=np.float64)
+    origin = camera_to_world[:3, 3]
+    size = np.asarray(room.size, dtype=np.float64)
+    if np.any(origin <= 0) or np.any(origin >= size):
+        raise ValueError(f"camera centre {origin.round(3).tolist()} is outside the room {list(room.size)}")
+    directions = ray_directions(camera_to_world, rays)
+    n = directions[0].shape[0]
+
+    # Room shell: the ray starts inside, so per axis the exit is the positive one of the two plane
+    # distances (+inf along an axis it does not move on), and it leaves at the nearest exit.
+    depth = np.full(n, np.inf, dtype=np.float32)
+    face = np.zeros(n, dtype=np.int8)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for a in range(3):
+            inverse = np.float32(1.0) / directions[a]
+            leave = np.fmax(np.float32(-origin[a]) * inverse, np.float32(size[a] - origin[a]) * inverse)
+            nearer = leave < depth
+            np.copyto(face, (2 * a + (directions[a] > 0)).astype(np.int8), where=nearer)
+            depth = np.fmin(depth, leave)
+    box = np.zeros(n, dtype=np.int16)
+
+    won: list[np.ndarray] = []  # per furniture piece: the rays it was nearest for when cast
+    for index, piece in enumerate(room.furniture, start=1):
+        candidates = _cull(piece, camera_to_world, rays)
+        if candidates.size == 0:
+            won.append(candidates)
+            continue
+        world_dir = tuple(d[candidates] for d in directions)
+        c, s = np.float32(np.cos(piece.yaw)), np.float32(np.sin(piece.yaw))
+        local_dir = (c * world_dir[0] + s * world_dir[1], c * world_dir[1] - s * world_dir[0], world_dir[2])
+        local_origin = _rotation_z(piece.yaw).T @ (origin - piece.centre)
+        near, far, entry_face = _slab(piece.half_size, local_origin, local_dir)
+        hit = (near <= far) & (near >= NEAR_PLANE_M) & (near < depth[candidates])
+        winners = candidates[hit]
+        depth[winners] = near[hit]
+        box[winners] = index
+        face[winners] = entry_face[hit]
+        won.append(winners)
+
+    # Surface coordinates: shell faces everywhere first (the shell frame is the world frame with
+    # its min corner at the origin), then each piece's own rays in its frame.
+    u = np.empty(n, dtype=np.float32)
+    v = np.empty(n, dtype=np.float32)
+    _set_uv(u, v, slice(None), face, origin, directions, depth)
+    for index, (piece, winners) in enumerate(zip(room.furniture, won), start=1):
+        winners = winners[box[winners] == index]  # a later piece may have taken some
+        if winners.size == 0:
+            continue
+        rotation = _rotation_z(piece.yaw)
+        local_origin = rotation.T @ (origin - piece.centre) + piece.half_size
+        world_dir = tuple(d[winners] for d in directions)
+        local_dir = tuple(sum(np.float32(rotation[r, a]) * world_dir[r] for r in range(3)) for a in range(3))
+        _set_uv(u, v, winners, face, local_origin, local_dir, depth)
+    return Hits(depth=depth, box=box, face=face, u=u, v=v)
+
+
+def _set_uv(u: np.ndarray, v: np.ndarray, rays: np.ndarray | slice, face: np.ndarray, origin: np.ndarray,
+            direction: tuple[np.ndarray, ...], depth: np.ndarray) -> None:
+    """Write u[rays], v[rays] of the hits at `depth` on boxes whose frame (min corner at 0) has the
+    ray origin `origin` (3,) and ray directions `direction` (x, y, z arrays for `rays`)."""
+    t, axis = depth[rays], face[rays] // 2
+    x, y, z = (np.float32(origin[a]) + t * direction[a] for a in range(3))
+    u[rays] = np.where(axis == 0, y, x)
+    v[rays] = np.where(axis == 2, y, z)
+
+
+# ------------------------------------------------------------------------------------ textures
+
+
+_UINT32 = 0xFFFFFFFF
+
+
+def _lattice(x: np.ndarray) -> np.ndarray:
+    """Integer lattice coordinate floor(x) of float32 `x` as wrapping uint32 (for hashing)."""
+    return np.floor(x).astype(np.int32).view(np.uint32)
+
+
+def _mix(i: np.ndarray, j: np.ndarray, seed: int) -> np.ndarray:
+    """Deterministic pseudo-random float32 in [0, 1) per uint32 lattice point (i, j) of stream `seed`.
+
+    lowbias32 integer mixing (C. Wellons) of i·c1 ⊕ j·c2 ⊕ seed·c3, in wrapping uint32 arithmetic.
+    """
+    x = i * np.uint32(0x8DA6B343) ^ j * np.uint32(0xD8163841) ^ np.uint32((seed * 0xCB1AB31F) & _UINT32)
+    x ^= x >> np.uint32(16)
+    x *= np.uint32(0x7FEB352D)
+    x ^= x >> np.uint32(15)
+    x *= np.uint32(0x846CA68B)
+    x ^= x >> np.uint32(16)
+    return (x >> np.uint32(8)).astype(np.float32) * np.float32(1.0 / (1 << 24))
+
+
+def _hash(x: np.ndarray, y: np.ndarray, seed: int) -> np.ndarray:
+    """`_mix` of the lattice cells floor(x), floor(y) (float32 arrays, e.g. cell coordinates)."""
+    return _mix(_lattice(x), _lattice(y), seed)
+
+
+# Lattice values of the smooth noise: one fixed random 256×256 table (wrapping), each stream seed
+# reading it at its own offset. Table look-ups are ~3× faster than hashing the four corners.
+_NOISE_SIDE = 256
+_NOISE_TABLE = np.random.default_rng(0x1D0D).random(_NOISE_SIDE * _NOISE_SIDE, dtype=np.float32)
+
+
+def value_noise(u: np.ndarray, v: np.ndarray, scale: float, seed: int) -> np.ndarray:
+    """Smooth value noise in [0, 1] of surface coordinates (metres), lattice spacing `scale` metres.
+
+    Bilinear interpolation (smoothstep weights, C¹ across cells) of lattice values; the lattice
+    repeats every 256 cells, at an offset that depends on `seed`.
+    """
+    x, y = u * np.float32(1.0 / scale), v * np.float32(1.0 / scale)
+    i, j = np.floor(x), np.floor(y)
+    fx, fy = x - i, y - j
+    fx, fy = fx * fx * (3 - 2 * fx), fy * fy * (3 - 2 * fy)
+    mask = _NOISE_SIDE - 1
+    i = (i.astype(np.int32) + (((seed * 0x9E3779B1) & _UINT32) >> 24)) & mask
+    j = (j.astype(np.int32) + (((seed * 0x85EBCA77) & _UINT32) >> 24)) & mask
+    row, next_row = i * _NOISE_SIDE, ((i + 1) & mask) * _NOISE_SIDE
+    next_j = (j + 1) & mask
+    n00, n10 = _NOISE_TABLE[row + j], _NOISE_TABLE[next_row + j]
+    n01, n11 = _NOISE_TABLE[row + next_j], _NOISE_TABLE[next_row + next_j]
+    return (n00 + (n10 - n00) * fx) * (1 - fy) + (n01 + (n11 - n01) * fx) * fy
+
+
+def _palette_pick(material: Material, value: np.ndarray) -> np.ndarray:
+    """(M, 3) colours of `material.palette` chosen by `value` in [0, 1)."""
+    palette = np.asarray(material.palette, dtype=np.float32)
+    return palette[np.minimum((value * len(palette)).astype(np.int64), len(palette) - 1)]
+
+
+def _plain(m: Material, u: np.ndarray, v: np.ndarray, seed: int) -> np.ndarray:
+    """Large low-texture surface: the base colour with faint (±4 %) low-frequency noise."""
+    shade = (1 + 0.06 * (value_noise(u, v, m.scale, seed) - 0.5)
+             + 0.02 * (value_noise(u, v, m.scale / 6, seed + 1) - 0.5))
+    return np.asarray(m.colour, dtype=np.float32) * shade[:, None]
+
+
+def _planks(m: Material, u: np.ndarray, v: np.ndarray, seed: int) -> np.ndarray:
+    """Wooden floor: planks `scale` wide along u, 1.2 m long with staggered ends, dark 6 mm seams.
+
+    Grain: noise streaks ~0.3 m long along the plank and ~1.5 cm across.
+    """
+    width, length, seam = m.scale, np.float32(1.2), np.float32(0.006)
+    row = np.floor(v / width)
+    along = u + _hash(row, row, seed) * length  # stagger the plank ends per row
+    column = np.floor(along / length)
+    tone = 0.7 + 0.45 * _hash(row, column, seed + 1)
+    grain = 0.92 + 0.16 * value_noise(along * np.float32(0.0667), v * np.float32(1.333), 0.02, seed + 2)
+    at_seam = ((v - row * width) < seam) | ((along - column * length) < seam)
+    shade = np.where(at_seam, np.float32(0.35), tone * grain)
+    return np.asarray(m.colour, dtype=np.float32) * shade[:, None]
+
+
+def _tiles(m: Material, u: np.ndarray, v: np.ndarray, seed: int) -> np.ndarray:
+    """Tiled floor: square tiles `scale` wide in two alternating tones, light 8 mm grout."""
+    size, grout = m.scale, np.float32(0.008)
+    i, j = np.floor(u / size), np.floor(v / size)
+    tone = np.where((i + j) % 2 == 0, np.float32(1.0), np.float32(0.62)) * (0.9 + 0.2 * _hash(i, j, seed))
+    at_grout = ((u - i * size) < grout) | ((v - j * size) < grout)
+    albedo = np.asarray(m.colour, dtype=np.float32) * tone[:, None]
+    return np.where(at_grout[:, None], np.float32(0.85), albedo)
+
+
+def _wood(m: Material, u: np.ndarray, v: np.ndarray, seed: int) -> np.ndarray:
+    """Furniture wood: colour, medium-scale blotches and a soft grain along u (4 cm period)."""
+    grain = 0.5 + 0.5 * np.sin(np.float32(2 * np.pi / 0.04) * (u + 0.05 * value_noise(u, v, 0.1, seed)))
+    shade = 0.82 + 0.22 * value_noise(u, v, m.scale, seed + 1) + 0.08 * grain
+    return np.asarray(m.colour, dtype=np.float32) * shade[:, None]
+
+
+def _fabric(m: Material, u: np.ndarray, v: np.ndarray, seed: int) -> np.ndarray:
+    """Upholstery: colour with fine mottling (lattice `scale`)."""
+    shade = 0.85 + 0.25 * value_noise(u, v, m.scale, seed)
+    return np.asarray(m.colour, dtype=np.float32) * shade[:, None]
+
+
+def _poster(m: Material, u: np.ndarray, v: np.ndarray, seed: int) -> np.ndarray:
+    """High-contrast print inside a 3 cm white margin: checkers, stripes or coloured blocks.
+
+    The pattern (`m.pattern` 0, 1, 2) and the cell size `scale` are per poster; colours from its palette.
+    """
+    cell, margin = m.scale, np.float32(0.03)
+    width, height = np.float32(m.extent[0]), np.float32(m.extent[1])
+    i, j = np.floor(u / cell), np.floor(v / cell)
+    pattern = m.pattern
+    if pattern == 0:
+        pick = np.where((i + j) % 2 == 0, np.float32(0.1), np.float32(0.9))
+    elif pattern == 1:
+        pick = np.where(np.floor((u + v) / cell) % 2 == 0, np.float32(0.3), np.float32(0.8))
+    else:
+        pick = _hash(i, v / (1.6 * cell), seed)
+    albedo = _palette_pick(m, pick)
+    inside = (u > margin) & (u < width - margin) & (v > margin) & (v < height - margin)
+    return np.where(inside[:, None], albedo, np.float32(0.88))
+
+
+def _books(m: Material, u: np.ndarray, v: np.ndarray, seed: int) -> np.ndarray:
+    """Bookshelf front: levels `scale` high, 2.5 cm boards, book spines of random colour and height.
+
+    Spine width (2.5–5 cm) is per level; above a book the dark back of the shelf shows.
+    """
+    level_height, board = m.scale, np.float32(0.025)
+    level = np.floor(v / level_height)
+    height_in_level = v - level * level_height
+    spine_width = np.float32(0.025) + np.float32(0.025) * _hash(level, level, seed)
+    spine = np.floor(u / spine_width)
+    book_top = board + (level_height - board) * (0.6 + 0.35 * _hash(level, spine, seed + 1))
+    colour = _palette_pick(m, _hash(level, spine, seed + 2)) * (0.75 + 0.3 * _hash(spine, level, seed + 3))[:, None]
+    label = np.abs(height_in_level - 0.55 * book_top) < 0.015
+    colour = np.where((label & (_hash(spine, spine, seed + 4) > 0.5))[:, None], np.float32(0.85), colour)
+    wood = np.asarray(m.colour, dtype=np.float32)
+    out = np.where((height_in_level > book_top)[:, None], wood * np.float32(0.25), colour)
+    return np.where((height_in_level < board)[:, None], wood, out)
+
+
+def _door(m: Material, u: np.ndarray, v: np.ndarray, seed: int) -> np.ndarray:
+    """Door leaf: painted or wooden colour, two recessed panels outlined by 1.5 cm dark grooves."""
+    width, height = np.float32(m.extent[0]), np.float32(m.extent[1])
+    inset, groove = np.float32(0.12), np.float32(0.015)
+    split = np.float32(0.55) * height
+    albedo = _wood(m, u, v, seed)
+    # Panels: [inset, width-inset] × [inset, split-inset/2] and [split+inset/2, height-inset].
+    panels = ((inset, split - inset / 2), (split + inset / 2, height - inset))
+    dark = np.zeros(u.shape, dtype=bool)
+    for bottom, top in panels:
+        in_outer = (u > inset) & (u < width - inset) & (v > bottom) & (v < top)
+        in_inner = ((u > inset + groove) & (u < width - inset - groove)
+                    & (v > bottom + groove) & (v < top - groove))
+        dark |= in_outer & ~in_inner
+    return np.where(dark[:, None], albedo * np.float32(0.45), albedo)
+
+
+TEXTURES = {"plain": _plain, "planks": _planks, "tiles": _tiles, "wood": _wood, "fabric": _fabric,
+            "poster": _poster, "books": _books, "door": _door}
+
+
+_FACE_SEED_STRIDES = (7919, 104729)  # per box, per face: each face of each box has its own stream
+_GAMMA_LEVELS = 4096
+_GAMMA_TABLE = np.rint(255.0 * np.linspace(0.0, 1.0, _GAMMA_LEVELS) ** (1.0 / DISPLAY_GAMMA)).astype(np.uint8)
+
+
+def _face_keys(hits: Hits) -> np.ndarray:
+    """(N,) int32 index box·6 + face into the flattened per-face tables."""
+    return hits.box.astype(np.int32) * NUM_FACES + hits.face
+
+
+def albedo(room: Room, hits: Hits) -> np.ndarray:
+    """(3, N) float32 linear albedo in [0, 1] of each hit (channel-major), from its material and surface point.
+
+    The hits are sorted by face (one radix sort), each face textured over a contiguous slice with
+    its own hash stream (seed of its material + box and face: the four walls differ), and the
+    colours put back in ray order.
+    """
+    keys = _face_keys(hits).astype(np.int16)
+    order = np.argsort(keys, kind="stable")
+    sorted_keys = keys[order]
+    bounds = np.concatenate([[0], np.flatnonzero(np.diff(sorted_keys)) + 1, [keys.shape[0]]])
+    u, v = hits.u[order], hits.v[order]
+    materials = room.face_material_table().ravel()
+    colours = np.empty((keys.shape[0], 3), dtype=np.float32)
+    for start, stop in zip(bounds[:-1], bounds[1:]):
+        key = int(sorted_keys[start])
+        m = room.materials[materials[key]]
+        box, face = divmod(key, NUM_FACES)
+        seed = (m.seed + _FACE_SEED_STRIDES[0] * box + _FACE_SEED_STRIDES[1] * face) & _UINT32
+        colours[start:stop] = TEXTURES[m.kind](m, u[start:stop], v[start:stop], seed)
+    out = np.empty((3, keys.shape[0]), dtype=np.float32)
+    for channel in range(3):
+        out[channel, order] = colours[:, channel]
+    return np.clip(out, 0.0, 1.0, out=out)
+
+
+def irradiance_table(room: Room) -> np.ndarray:
+    """(boxes, 6) float32 Lambertian irradiance of every face: ambient + Σ intensity·max(0, n·l).
+
+    A face is flat and the lights directional, so this depends on the face only (view independent).
+    """
+    normals = room.face_normal_table()  # (boxes, 6, 3) world normals facing the room's free space
+    total = np.full(normals.shape[:2], room.ambient, dtype=np.float32)
+    for light in room.lights:
+        total += np.float32(light.intensity) * np.maximum(normals @ np.asarray(light.direction, dtype=np.float32), 0)
+    return total
+
+
+def shade(room: Room, hits: Hits) -> np.ndarray:
+    """(N, 3) uint8 display RGB: albedo × irradiance in linear light, clipped, gamma-encoded."""
+    irradiance = irradiance_table(room).ravel()[_face_keys(hits)]
+    linear = np.clip(albedo(room, hits) * irradiance, 0.0, 1.0)
+    levels = (linear * np.float32(_GAMMA_LEVELS - 1) + np.float32(0.5)).astype(np.int32)
+    return np.ascontiguousarray(_GAMMA_TABLE[levels].T)

@@ -1,0 +1,205 @@
+"""A hand-held Kinect's motion: smooth walking translation and frequent, larger rotations.
+
+The camera centre follows a closed smooth loop in the middle of the room (an ellipse with two
+small harmonics, a few centimetres of height wobble) at a speed that varies smoothly within
+TRANSLATION_SPEED_RANGE_M_S. Orientation is a level camera turned by yaw, tilted down by pitch
+and rolled a little. The yaw starts along a long sightline across the room (the best of a few
+random headings) and pans slowly back and forth around it, with a faster sweep and a small
+jitter on top, so the camera scans the room rather than staring at a near wall. Every angle is
+a smooth function of time with seeded random amplitudes, frequencies and phases: indoor
+ego-motion is rotation-heavy (tens of degrees per second) while translation stays below 1 m/s.
+
+Conventions: world z up, metres, seconds from the start of the sequence; camera frame x right,
+y down, z forward; poses are 4×4 camera-to-world.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from functools import cached_property
+
+import numpy as np
+
+TRANSLATION_SPEED_RANGE_M_S = (0.3, 1.0)
+WALL_CLEARANCE_M = 1.0  # camera loop to walls; the room must be wider than 2 × this
+CAMERA_HEIGHT_RANGE_M = (1.1, 1.6)
+# Bound on the angular speed by construction (the sampling ranges below): yaw ≤ 45·2π·0.08 +
+# 20·2π·0.3 + 5·2π·0.8 ≈ 86 °/s, pitch ≤ 8·2π·0.4 ≈ 20 °/s, roll ≤ 4·2π·0.6 ≈ 15 °/s.
+MAX_ANGULAR_SPEED_DEG_S = 120.0
+_ARC_SAMPLES = 4096  # samples of the loop for the arc-length table
+_HEADING_CANDIDATES = 6  # random initial headings; the one with the longest sightline is used
+
+
+def _sweep(t: np.ndarray, amplitude: np.ndarray, frequency: np.ndarray, phase: np.ndarray) -> np.ndarray:
+    """Σ_k amplitude_k·sin(2π·frequency_k·t + phase_k) for times t (T,) → (T,)."""
+    return np.sum(amplitude * np.sin(2 * np.pi * frequency * t[:, None] + phase), axis=1)
+
+
+@dataclass(frozen=True, eq=False)
+class HandheldTrajectory:
+    """A camera path; see the module docstring. Angles in radians, frequencies in Hz.
+
+    Loop: x(λ) = cx + a_x·cos λ + b_x·cos(2λ + φ_x), y(λ) = cy + a_y·sin λ + b_y·sin(3λ + φ_y),
+    z(λ) = height + wobble·sin(2λ + φ_z), travelled in the direction `direction` (±1) at the
+    speed `speed_mean + speed_amplitude·sin(2π·speed_frequency·t + speed_phase)` m/s.
+    """
+
+    centre: tuple[float, float]
+    radii: tuple[float, float]  # (a_x, a_y)
+    harmonics: tuple[float, float]  # (b_x, b_y)
+    loop_phases: tuple[float, float, float]  # (φ_x, φ_y, φ_z)
+    height: float
+    height_wobble: float
+    direction: int
+    start: float  # loop parameter λ at t = 0
+    speed_mean: float
+    speed_amplitude: float
+    speed_frequency: float
+    speed_phase: float
+    yaw_start: float  # heading at t = 0 minus the sweeps' value there
+    yaw_sweeps: tuple[tuple[float, float, float], ...]  # (amplitude, frequency, phase): pan, sweep, jitter
+    pitch_down: tuple[float, float, float, float]  # (mean, amplitude, frequency, phase); > 0 looks down
+    roll: tuple[float, float, float, float]  # (mean, amplitude, frequency, phase)
+
+    def loop(self, lam: np.ndarray) -> np.ndarray:
+        """(T, 3) world points of the loop at parameters λ (T,) (2π-periodic)."""
+        lam = np.asarray(lam, dtype=np.float64)
+        (cx, cy), (ax, ay), (bx, by) = self.centre, self.radii, self.harmonics
+        px, py, pz = self.loop_phases
+        return np.stack([cx + ax * np.cos(lam) + bx * np.cos(2 * lam + px),
+                         cy + ay * np.sin(lam) + by * np.sin(3 * lam + py),
+                         self.height + self.height_wobble * np.sin(2 * lam + pz)], axis=1)
+
+    @cached_property
+    def _arc_table(self) -> tuple[np.ndarray, np.ndarray]:
+        """(λ offsets (S+1,), cumulative arc length (S+1,)) from `start` along `direction`."""
+        offsets = np.linspace(0.0, 2 * np.pi, _ARC_SAMPLES + 1)
+        points = self.loop(self.start + self.direction * offsets)
+        lengths = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+        return offsets, lengths
+
+    @property
+    def perimeter(self) -> float:
+        """Length of the closed loop, metres."""
+        return float(self._arc_table[1][-1])
+
+    def distance(self, t: np.ndarray) -> np.ndarray:
+        """(T,) metres travelled along the loop at times t (T,) seconds: ∫ speed dt."""
+        t = np.asarray(t, dtype=np.float64)
+        w = 2 * np.pi * self.speed_frequency
+        return self.speed_mean * t + self.speed_amplitude / w * (
+            np.cos(self.speed_phase) - np.cos(w * t + self.speed_phase))
+
+    def position(self, t: np.ndarray) -> np.ndarray:
+        """(T, 3) camera centres, world metres, at times t (T,) seconds."""
+        offsets, lengths = self._arc_table
+        s = np.mod(self.distance(t), lengths[-1])
+        return self.loop(self.start + self.direction * np.interp(s, lengths, offsets))
+
+    def rotation(self, t: np.ndarray) -> np.ndarray:
+        """(T, 3, 3) camera-to-world rotations at times t (T,): columns are the camera x, y, z axes."""
+        t = np.asarray(t, dtype=np.float64)
+        sweeps = np.array(self.yaw_sweeps, dtype=np.float64).reshape(-1, 3)
+        yaw = self.yaw_start + _sweep(t, *sweeps.T)
+        pm, pa, pf, pp = self.pitch_down
+        rm, ra, rf, rp = self.roll
+        pitch = pm + pa * np.sin(2 * np.pi * pf * t + pp)
+        roll = rm + ra * np.sin(2 * np.pi * rf * t + rp)
+        cy, sy = np.cos(yaw), np.sin(yaw)
+        zeros, ones = np.zeros_like(t), np.ones_like(t)
+        # Level camera looking along (cos yaw, sin yaw, 0): x = (sin, −cos, 0), y = (0, 0, −1).
+        level = np.stack([np.stack([sy, zeros, cy], -1), np.stack([-cy, zeros, sy], -1),
+                          np.stack([zeros, -ones, zeros], -1)], axis=1)
+        # Tilt about the camera x axis (forward towards +y = down for pitch > 0), then roll about z.
+        cp, sp = np.cos(pitch), np.sin(pitch)
+        tilt = np.stack([np.stack([ones, zeros, zeros], -1), np.stack([zeros, cp, sp], -1),
+                         np.stack([zeros, -sp, cp], -1)], axis=1)
+        cr, sr = np.cos(roll), np.sin(roll)
+        spin = np.stack([np.stack([cr, -sr, zeros], -1), np.stack([sr, cr, zeros], -1),
+                         np.stack([zeros, zeros, ones], -1)], axis=1)
+        return level @ tilt @ spin
+
+    def pose(self, t: np.ndarray) -> np.ndarray:
+        """(T, 4, 4) float64 camera-to-world poses at times t (T,) seconds."""
+        t = np.atleast_1d(np.asarray(t, dtype=np.float64))
+        poses = np.tile(np.eye(4), (t.shape[0], 1, 1))
+        poses[:, :3, :3] = self.rotation(t)
+        poses[:, :3, 3] = self.position(t)
+        return poses
+
+    def loop_points(self, count: int = 512) -> np.ndarray:
+        """(count, 3) points spread over the whole closed loop: every place the camera ever is."""
+        return self.loop(np.linspace(0.0, 2 * np.pi, count, endpoint=False))
+
+
+def make_handheld_trajectory(room_size: np.ndarray, rng: np.random.Generator) -> HandheldTrajectory:
+    """A random hand-held path in a room of `room_size` (W, D, H) metres (shell at [0, W]×[0, D]×[0, H]).
+
+    The loop keeps WALL_CLEARANCE_M from every wall and its height is in CAMERA_HEIGHT_RANGE_M
+    (≥ 0.9 m below a ceiling of ≥ 2.5 m).
+    """
+    size = np.asarray(room_size, dtype=np.float64)
+    free = size[:2] / 2 - WALL_CLEARANCE_M
+    if np.any(free <= 0.2):
+        raise ValueError(f"room {size[:2].round(2).tolist()} m is too small for a camera loop "
+                         f"{WALL_CLEARANCE_M} m from the walls")
+    offset = rng.uniform(-0.25, 0.25, 2) * free
+    budget = free - np.abs(offset)  # a + b ≤ budget keeps the loop inside
+    radii = budget * rng.uniform(0.55, 0.85, 2)
+    harmonics = budget * rng.uniform(0.0, 0.15, 2)
+    speed_mean = rng.uniform(0.45, 0.75)
+    low, high = TRANSLATION_SPEED_RANGE_M_S
+    speed_amplitude = rng.uniform(0.0, 1.0) * min(0.25, speed_mean - low, high - speed_mean)
+    deg = np.pi / 180
+    yaw_sweeps = ((rng.uniform(25, 45) * deg, rng.uniform(0.03, 0.08), rng.uniform(0, 2 * np.pi)),
+                  (rng.uniform(8, 20) * deg, rng.uniform(0.1, 0.3), rng.uniform(0, 2 * np.pi)),
+                  (rng.uniform(2, 5) * deg, rng.uniform(0.4, 0.8), rng.uniform(0, 2 * np.pi)))
+    headings = rng.uniform(-np.pi, np.pi, _HEADING_CANDIDATES)
+    trajectory = HandheldTrajectory(
+        centre=tuple(float(x) for x in size[:2] / 2 + offset),
+        radii=tuple(float(x) for x in radii),
+        harmonics=tuple(float(x) for x in harmonics),
+        loop_phases=tuple(float(x) for x in rng.uniform(0, 2 * np.pi, 3)),
+        height=float(rng.uniform(CAMERA_HEIGHT_RANGE_M[0] + 0.05, CAMERA_HEIGHT_RANGE_M[1] - 0.05)),
+        height_wobble=float(rng.uniform(0.0, 0.05)),
+        direction=int(rng.choice([-1, 1])),
+        start=float(rng.uniform(0, 2 * np.pi)),
+        speed_mean=float(speed_mean),
+        speed_amplitude=float(speed_amplitude),
+        speed_frequency=float(rng.uniform(0.1, 0.4)),
+        speed_phase=float(rng.uniform(0, 2 * np.pi)),
+        yaw_start=0.0,
+        yaw_sweeps=tuple(tuple(float(x) for x in s) for s in yaw_sweeps),
+        pitch_down=(float(rng.uniform(5, 20) * deg), float(rng.uniform(3, 8) * deg),
+                    float(rng.uniform(0.1, 0.4)), float(rng.uniform(0, 2 * np.pi))),
+        roll=(float(rng.uniform(-3, 3) * deg), float(rng.uniform(1, 4) * deg),
+              float(rng.uniform(0.2, 0.6)), float(rng.uniform(0, 2 * np.pi))),
+    )
+    start = trajectory.position(np.zeros(1))[0]
+    heading = max(headings, key=lambda h: _sightline(start[:2], h, size[:2]))
+    sweeps_at_start = _sweep(np.zeros(1), *np.array(yaw_sweeps).T)[0]
+    return replace(trajectory, yaw_start=float(heading - sweeps_at_start))
+
+
+def _sightline(point: np.ndarray, heading: float, floor_size: np.ndarray) -> float:
+    """Horizontal distance (metres) from `point` (x, y) inside [0, W]×[0, D] to the walls along `heading`."""
+    direction = np.array([np.cos(heading), np.sin(heading)])
+    with np.errstate(divide="ignore"):
+        exits = np.maximum(-point / direction, (floor_size - point) / direction)
+    return float(exits.min())
+
+
+def motion_speeds(poses: np.ndarray, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Speeds between consecutive poses: (translation m/s (T−1,), rotation °/s (T−1,)).
+
+    poses: (T, 4, 4) camera-to-world; times: (T,) seconds, increasing. The rotation speed is the
+    angle of R_iᵀ·R_{i+1} over the time step.
+    """
+    poses, times = np.asarray(poses, dtype=np.float64), np.asarray(times, dtype=np.float64)
+    dt = np.diff(times)
+    if np.any(dt <= 0):
+        raise ValueError("motion_speeds needs strictly increasing times")
+    translation = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1) / dt
+    relative = np.einsum("tji,tjk->tik", poses[:-1, :3, :3], poses[1:, :3, :3])
+    cos_angle = np.clip((np.trace(relative, axis1=1, axis2=2) - 1) / 2, -1.0, 1.0)
+    return translation, np.degrees(np.arccos(cos_angle)) / dt

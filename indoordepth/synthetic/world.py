@@ -1,0 +1,413 @@
+"""A synthetic NYU Depth V2: rendered rooms written in the raw layout and the labeled .mat layout.
+
+`make_demo_world(OUT, …)` writes
+
+    OUT/raw/synthetic_0001/…       one raw scene per training scene, exactly as the Kinect download:
+                                   r-<t>-<k>.ppm  RGB through RGB_K *with RGB_DIST applied* (distorted)
+                                   d-<t>-<k>.pgm  Kinect disparity from the depth camera (DEPTH_K,
+                                                  DEPTH_DIST), little-endian, 2047 = no reading
+                                   a-<t>-<k>.dump, INDEX.txt
+    OUT/labeled/nyu_depth_v2_labeled.mat   MATLAB v7.3 (HDF5): images (N, 3, 640, 480) uint8,
+                                   depths (N, 640, 480) float32 metres, undistorted (pinhole RGB_K)
+    OUT/labeled/splits.mat         MATLAB v5: testNdxs, trainNdxs, 1-based (n, 1) float64
+    OUT/world.json                 what was generated (scenes, frames, speeds, labeled items)
+
+The labeled set holds frames of held-out test scenes (`synthetic_test_0001`, …; in testNdxs, never
+written to raw/) and LABELED_PER_TRAIN_SCENE frames of each training scene (in trainNdxs), in a
+seeded shuffled order like the real file. Its images have no white border (the real ones do; the
+evaluation crop removes it either way); its depths are the exact z-depth in the RGB camera, not
+clipped (the evaluation mask 0.01 < d < 10 m applies).
+
+The RGB and depth streams are asynchronous like the real Kinect: both at 30 Hz with ±2 ms jitter,
+depth a per-scene 3–12 ms after RGB (less than half a frame, so each depth frame pairs with the
+RGB frame of its index), and each frame is rendered at its own timestamp, i.e. its own pose.
+Everything is a function of (seed, scene index): train scene i draws from SeedSequence([seed, 0,
+i]), test scene i from SeedSequence([seed, 1, i]), so adding scenes never changes existing ones.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import tempfile
+import time
+from collections import Counter
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import cv2
+import h5py
+import numpy as np
+import scipy.io
+from tqdm import tqdm
+
+from indoordepth.camera import (
+    DEPTH_DIST,
+    DEPTH_K,
+    DEPTH_TO_RGB_ROTATION,
+    DEPTH_TO_RGB_TRANSLATION,
+    KINECT_DEPTH_DEN,
+    KINECT_DEPTH_NUM,
+    KINECT_INVALID,
+    MAX_DEPTH_M,
+    RAW_HEIGHT,
+    RAW_WIDTH,
+    RGB_DIST,
+    RGB_K,
+)
+from indoordepth.pipeline.rawscene import KINECT_FPS, write_raw_scene
+from indoordepth.provenance import atomic_write_json, package_version
+from indoordepth.synthetic.raycast import RayGrid, cast, shade
+from indoordepth.synthetic.room import Room, make_room, random_room_size
+from indoordepth.synthetic.trajectory import HandheldTrajectory, make_handheld_trajectory, motion_speeds
+
+FORMAT = "indoordepth-synthetic-world"
+SCHEMA_VERSION = 1
+DEFAULT_SCENES, DEFAULT_FRAMES = 4, 60
+DEFAULT_TEST_SCENES, DEFAULT_TEST_FRAMES = 1, 16
+DEFAULT_SEED = 0
+# The Kinect v1 returns nothing nearer than about 0.5 m; beyond MAX_DEPTH_M the pipeline drops
+# readings. Disparity of [0.5, 10] m is 390..1057, decoding back inside [0.5, 10] m.
+KINECT_MIN_DEPTH_M = 0.5
+TIMESTAMP_JITTER_S = 0.002
+DEPTH_DELAY_RANGE_S = (0.003, 0.012)  # + jitter stays < half a frame: depth i pairs with RGB i
+FIRST_FRAME_S = 0.01  # scene-relative time of frame 0 (keeps jittered times positive)
+SCENE_START_TIME = 1300000000.0  # Unix time of training scene 0; scenes are 1000 s apart
+LABELED_PER_TRAIN_SCENE = 2  # frames of each training scene in the labeled set (trainNdxs)
+LABELED_TEST_SPACING_S = 0.7  # time between the labeled frames of a test scene
+LABELED_NAME, SPLITS_NAME = "nyu_depth_v2_labeled.mat", "splits.mat"
+# MATLAB v7.3 = HDF5 with a 512-byte user block whose first 128 bytes are the MAT header.
+_MAT73_USERBLOCK = 512
+_MAT73_TEXT = b"MATLAB 7.3 MAT-file, Platform: GLNXA64, Created by: indoordepth synthetic world HDF5 schema 1.00 ."
+_MAT5_TEXT = b"MATLAB 5.0 MAT-file, Platform: posix, Created by: indoordepth synthetic world"
+
+
+# ------------------------------------------------------------------------------- NYU cameras
+
+
+def _pixel_grid() -> np.ndarray:
+    """(H·W, 2) float64 (u, v) pixel centres of a 640×480 image, row-major."""
+    u, v = np.meshgrid(np.arange(RAW_WIDTH, dtype=np.float64), np.arange(RAW_HEIGHT, dtype=np.float64))
+    return np.stack([u.ravel(), v.ravel()], axis=-1)
+
+
+@lru_cache(maxsize=None)
+def camera_rays(camera: str) -> RayGrid:
+    """The rays of every pixel of a 640×480 NYU camera (normalised coordinates (x/z, y/z), row-major).
+
+    camera: 'rgb_raw' (distorted NYU RGB: the undistorted ray of each distorted pixel,
+    cv2.undistortPoints with RGB_K, RGB_DIST), 'rgb_pinhole' (RGB_K, no distortion, as the
+    undistorted pipeline images and the labeled set) or 'depth_raw' (DEPTH_K, DEPTH_DIST).
+    Built once per camera and shared: do not modify.
+    """
+    pixels = _pixel_grid()
+    if camera == "rgb_pinhole":
+        normalised = (pixels - RGB_K[:2, 2]) / np.array([RGB_K[0, 0], RGB_K[1, 1]])
+    elif camera in ("rgb_raw", "depth_raw"):
+        K, dist = (RGB_K, RGB_DIST) if camera == "rgb_raw" else (DEPTH_K, DEPTH_DIST)
+        normalised = cv2.undistortPoints(pixels.reshape(-1, 1, 2), K, dist).reshape(-1, 2)
+    else:
+        raise ValueError(f"unknown camera {camera!r} (expected rgb_raw, rgb_pinhole or depth_raw)")
+    return RayGrid(normalised, RAW_WIDTH, RAW_HEIGHT)
+
+
+def depth_camera_pose(rgb_pose: np.ndarray) -> np.ndarray:
+    """(4, 4) camera-to-world pose of the depth camera of the Kinect whose RGB camera is at `rgb_pose`.
+
+    X_rgb = DEPTH_TO_RGB_ROTATION·X_depth + DEPTH_TO_RGB_TRANSLATION, so world ← depth is
+    (world ← rgb)·(rgb ← depth).
+    """
+    rgb_from_depth = np.eye(4)
+    rgb_from_depth[:3, :3] = DEPTH_TO_RGB_ROTATION
+    rgb_from_depth[:3, 3] = DEPTH_TO_RGB_TRANSLATION
+    return np.asarray(rgb_pose, dtype=np.float64) @ rgb_from_depth
+
+
+def encode_kinect_disparity(depth_m: np.ndarray) -> np.ndarray:
+    """z-depth in metres (any shape) → raw Kinect disparity uint16: round(1092.5 − 351.3 / z).
+
+    2047 (no reading) outside [KINECT_MIN_DEPTH_M, MAX_DEPTH_M] or where not finite. Decoding
+    (351.3 / (1092.5 − d)) is within half a disparity step: |351.3/z − 351.3/decoded| ≤ 0.5.
+    """
+    z = np.asarray(depth_m, dtype=np.float64)
+    valid = np.isfinite(z) & (z >= KINECT_MIN_DEPTH_M) & (z <= MAX_DEPTH_M)
+    disparity = np.full(z.shape, KINECT_INVALID, dtype=np.uint16)
+    disparity[valid] = np.rint(KINECT_DEPTH_DEN - KINECT_DEPTH_NUM / z[valid]).astype(np.uint16)
+    return disparity
+
+
+def render_raw_rgb(room: Room, rgb_pose: np.ndarray) -> np.ndarray:
+    """(480, 640, 3) uint8 raw NYU RGB (lens distortion applied) seen from camera-to-world `rgb_pose`."""
+    return shade(room, cast(room, rgb_pose, camera_rays("rgb_raw"))).reshape(RAW_HEIGHT, RAW_WIDTH, 3)
+
+
+def render_pinhole(room: Room, rgb_pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Undistorted RGB view through RGB_K: ((480, 640, 3) uint8, (480, 640) float32 z-depth, metres)."""
+    hits = cast(room, rgb_pose, camera_rays("rgb_pinhole"))
+    return shade(room, hits).reshape(RAW_HEIGHT, RAW_WIDTH, 3), hits.depth.reshape(RAW_HEIGHT, RAW_WIDTH)
+
+
+def render_raw_depth(room: Room, rgb_pose: np.ndarray) -> np.ndarray:
+    """(480, 640) uint16 raw Kinect disparity from the depth camera of the Kinect at `rgb_pose`."""
+    hits = cast(room, depth_camera_pose(rgb_pose), camera_rays("depth_raw"))
+    return encode_kinect_disparity(hits.depth.reshape(RAW_HEIGHT, RAW_WIDTH))
+
+
+# ------------------------------------------------------------------------------------ scenes
+
+
+@dataclass(frozen=True, eq=False)
+class SyntheticScene:
+    """One generated scene: its room, camera path and frame times (seconds from `start_time`)."""
+
+    name: str
+    split: str  # 'train' (raw sequence) or 'test' (labeled test frames only)
+    room: Room
+    trajectory: HandheldTrajectory
+    start_time: float  # Unix seconds of t = 0
+    rgb_times: np.ndarray  # (F,) seconds from start_time
+    depth_times: np.ndarray  # (F,) seconds from start_time
+    depth_delay: float  # mean delay of the depth stream behind RGB, seconds
+    files_seed: int  # seed of the raw file counters
+
+
+def make_scene(seed: int, index: int, frames: int, split: str = "train") -> SyntheticScene:
+    """Scene `index` (0-based) of `split` for `seed`, with `frames` RGB and `frames` depth times."""
+    if split not in ("train", "test"):
+        raise ValueError(f"split must be 'train' or 'test', got {split!r}")
+    if frames < 1:
+        raise ValueError(f"a scene needs at least 1 frame, got {frames}")
+    room_rng, path_rng, time_rng, files_rng = (
+        np.random.default_rng(s) for s in np.random.SeedSequence([seed, int(split == "test"), index]).spawn(4))
+    size = random_room_size(room_rng)
+    trajectory = make_handheld_trajectory(size, path_rng)
+    room = make_room(size, room_rng, trajectory.loop_points())
+    delay = float(time_rng.uniform(*DEPTH_DELAY_RANGE_S))
+    ticks = FIRST_FRAME_S + np.arange(frames) / KINECT_FPS
+    rgb_times = ticks + time_rng.uniform(-TIMESTAMP_JITTER_S, TIMESTAMP_JITTER_S, frames)
+    depth_times = ticks + delay + time_rng.uniform(-TIMESTAMP_JITTER_S, TIMESTAMP_JITTER_S, frames)
+    name = f"synthetic_{index + 1:04d}" if split == "train" else f"synthetic_test_{index + 1:04d}"
+    start = SCENE_START_TIME + 1000.0 * index + (500.0 if split == "test" else 0.0)
+    return SyntheticScene(name, split, room, trajectory, start, rgb_times, depth_times, delay,
+                          int(files_rng.integers(2**31)))
+
+
+class _RenderedFrames(Sequence[np.ndarray]):
+    """Frames rendered on access, so a scene is streamed to disk instead of held in memory."""
+
+    def __init__(self, render: Callable[[Room, np.ndarray], np.ndarray], room: Room, poses: np.ndarray,
+                 bar: tqdm) -> None:
+        self._render, self._room, self._poses, self._bar = render, room, poses, bar
+
+    def __len__(self) -> int:
+        return len(self._poses)
+
+    def __getitem__(self, i: int) -> np.ndarray:
+        if not 0 <= i < len(self._poses):
+            raise IndexError(i)
+        image = self._render(self._room, self._poses[i])
+        self._bar.update(1)
+        return image
+
+
+def write_scene(scene: SyntheticScene, raw_root: Path, bar: tqdm) -> list[str]:
+    """Render and write one training scene as `raw_root/<name>/`; returns the file names written."""
+    rgb = _RenderedFrames(render_raw_rgb, scene.room, scene.trajectory.pose(scene.rgb_times), bar)
+    depth = _RenderedFrames(render_raw_depth, scene.room, scene.trajectory.pose(scene.depth_times), bar)
+    return write_raw_scene(Path(raw_root) / scene.name, rgb, depth, start_time=scene.start_time,
+                           seed=scene.files_seed, rgb_times=list(scene.start_time + scene.rgb_times),
+                           depth_times=list(scene.start_time + scene.depth_times))
+
+
+# ---------------------------------------------------------------------------- labeled files
+
+
+@dataclass(frozen=True)
+class LabeledItem:
+    """One image of the labeled set: the pinhole view of `scene` at `time` seconds."""
+
+    scene: SyntheticScene
+    time: float
+    split: str
+
+
+def _temporary(path: Path) -> Path:
+    """An empty temporary file next to `path` with the usual permissions (mkstemp makes it 0600)."""
+    fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    umask = os.umask(0)
+    os.umask(umask)
+    os.fchmod(fd, 0o666 & ~umask)
+    os.close(fd)
+    return Path(name)
+
+
+def write_labeled_mat(path: Path, frames: Iterator[tuple[np.ndarray, np.ndarray]], count: int) -> None:
+    """Write a MATLAB v7.3 `nyu_depth_v2_labeled.mat` of `count` frames, atomically.
+
+    frames: (480, 640, 3) uint8 RGB and (480, 640) float32 metres each. Layout as MATLAB writes
+    the real file (column-major, so h5py sees it transposed): `images` (N, 3, 640, 480) uint8 with
+    images[i].transpose(2, 1, 0) the RGB image, `depths` (N, 640, 480) float32 with depths[i].T
+    the depth; MATLAB_class attributes 'uint8' and 'single'; gzip level 3 chunks of one frame.
+    """
+    path = Path(path)
+    tmp = _temporary(path)
+    try:
+        with h5py.File(tmp, "w", userblock_size=_MAT73_USERBLOCK, libver="earliest") as f:
+            images = f.create_dataset("images", shape=(count, 3, RAW_WIDTH, RAW_HEIGHT), dtype="u1",
+                                      chunks=(1, 3, RAW_WIDTH, RAW_HEIGHT), compression="gzip",
+                                      compression_opts=3, track_times=False)
+            depths = f.create_dataset("depths", shape=(count, RAW_WIDTH, RAW_HEIGHT), dtype="<f4",
+                                      chunks=(1, RAW_WIDTH, RAW_HEIGHT), compression="gzip",
+                                      compression_opts=3, track_times=False)
+            images.attrs.create("MATLAB_class", np.bytes_("uint8"))
+            depths.attrs.create("MATLAB_class", np.bytes_("single"))
+            written = 0
+            for rgb, depth in frames:
+                images[written] = rgb.transpose(2, 1, 0)
+                depths[written] = depth.T
+                written += 1
+            if written != count:
+                raise ValueError(f"{path}: got {written} labeled frames, expected {count}")
+        header = _MAT73_TEXT.ljust(116, b" ") + bytes(8) + np.uint16(0x0200).tobytes() + b"IM"
+        with open(tmp, "r+b") as f:
+            f.write(header)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def write_splits_mat(path: Path, test_indices: np.ndarray, train_indices: np.ndarray) -> None:
+    """Write a MATLAB v5 `splits.mat` with 1-based `testNdxs`, `trainNdxs` as (n, 1) float64, atomically.
+
+    The header's free text (scipy writes the creation time) is fixed so the file is reproducible.
+    """
+    buffer = io.BytesIO()
+    scipy.io.savemat(buffer, {"testNdxs": np.asarray(test_indices, dtype=np.float64).reshape(-1, 1),
+                              "trainNdxs": np.asarray(train_indices, dtype=np.float64).reshape(-1, 1)})
+    data = bytearray(buffer.getvalue())
+    data[:116] = _MAT5_TEXT.ljust(116, b" ")
+    path = Path(path)
+    tmp = _temporary(path)
+    try:
+        tmp.write_bytes(bytes(data))
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def labeled_items(train: list[SyntheticScene], test: list[SyntheticScene], test_frames: int,
+                  seed: int) -> list[LabeledItem]:
+    """The labeled set in file order: test frames every LABELED_TEST_SPACING_S s of each test scene,
+    LABELED_PER_TRAIN_SCENE raw RGB frames (evenly spread) of each training scene, shuffled by seed."""
+    items = [LabeledItem(s, LABELED_TEST_SPACING_S * (k + 0.5), "test") for s in test for k in range(test_frames)]
+    for s in train:
+        spread = np.linspace(0, len(s.rgb_times) - 1, LABELED_PER_TRAIN_SCENE + 2)[1:-1]
+        picks = np.unique(spread.round().astype(int))
+        items += [LabeledItem(s, float(s.rgb_times[k]), "train") for k in picks]
+    order = np.random.default_rng(np.random.SeedSequence([seed, 2])).permutation(len(items))
+    return [items[k] for k in order]
+
+
+# ------------------------------------------------------------------------------------- world
+
+
+@dataclass(frozen=True)
+class WorldSummary:
+    """What `make_demo_world` wrote and how long it took (timings are not part of world.json)."""
+
+    out: Path
+    scenes: list[str]
+    test_scenes: list[str]
+    labeled_images: int
+    bytes: int  # total size of the files under `out`
+    seconds: float
+    seconds_per_scene: float  # rendering and writing one raw training scene, mean
+
+
+def _speed_stats(values: np.ndarray) -> dict[str, float]:
+    return {"min": round(float(values.min()), 4), "mean": round(float(values.mean()), 4),
+            "max": round(float(values.max()), 4)}
+
+
+def _scene_record(scene: SyntheticScene) -> dict[str, Any]:
+    """world.json entry of a scene; camera speeds over its RGB frames (test scenes: 10 s at 30 Hz)."""
+    times = scene.rgb_times
+    if scene.split == "test" or len(times) < 2:
+        times = FIRST_FRAME_S + np.arange(0.0, 10.0, 1 / KINECT_FPS)
+    translation, rotation = motion_speeds(scene.trajectory.pose(times), times)
+    return {
+        "name": scene.name, "split": scene.split,
+        "frames": len(scene.rgb_times) if scene.split == "train" else 0,
+        "room_size_m": [round(x, 4) for x in scene.room.size],
+        "objects": dict(sorted(Counter(b.kind for b in scene.room.furniture).items())),
+        "start_time": scene.start_time,
+        "depth_delay_s": round(scene.depth_delay, 6),
+        "loop_perimeter_m": round(scene.trajectory.perimeter, 4),
+        "translation_speed_m_s": _speed_stats(translation),
+        "rotation_speed_deg_s": _speed_stats(rotation),
+    }
+
+
+def _folder_bytes(folder: Path) -> int:
+    return sum(p.stat().st_size for p in Path(folder).rglob("*") if p.is_file())
+
+
+def make_demo_world(out: Path, scenes: int = DEFAULT_SCENES, frames: int = DEFAULT_FRAMES, seed: int = DEFAULT_SEED,
+                    test_scenes: int = DEFAULT_TEST_SCENES, test_frames: int = DEFAULT_TEST_FRAMES,
+                    progress: bool = True) -> WorldSummary:
+    """Render `scenes` raw training scenes of `frames` frames and a labeled set into `out` (see module).
+
+    `out` must not exist or be empty (a half-overwritten world would mix scenes). Deterministic:
+    the same arguments give byte-identical files.
+    """
+    for name, value in (("scenes", scenes), ("frames", frames), ("test scenes", test_scenes),
+                        ("test frames", test_frames)):
+        if value < 1:
+            raise ValueError(f"number of {name} must be >= 1, got {value}")
+    out = Path(out)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise ValueError(f"{out}: exists and is not an empty folder; remove it or choose another")
+    started = time.perf_counter()
+    train = [make_scene(seed, i, frames, "train") for i in range(scenes)]
+    test = [make_scene(seed, i, 1, "test") for i in range(test_scenes)]
+    items = labeled_items(train, test, test_frames, seed)
+    (out / "labeled").mkdir(parents=True)
+    with tqdm(total=2 * frames * scenes + len(items), unit="frame", desc="synthetic world",
+              disable=not progress) as bar:
+        scene_started = time.perf_counter()
+        for scene in train:
+            write_scene(scene, out / "raw", bar)
+        scene_seconds = (time.perf_counter() - scene_started) / scenes
+
+        def labeled_frames() -> Iterator[tuple[np.ndarray, np.ndarray]]:
+            for item in items:
+                frame = render_pinhole(item.scene.room, item.scene.trajectory.pose([item.time])[0])
+                bar.update(1)
+                yield frame
+
+        write_labeled_mat(out / "labeled" / LABELED_NAME, labeled_frames(), len(items))
+    test_indices = [k + 1 for k, item in enumerate(items) if item.split == "test"]
+    train_indices = [k + 1 for k, item in enumerate(items) if item.split == "train"]
+    write_splits_mat(out / "labeled" / SPLITS_NAME, np.array(test_indices), np.array(train_indices))
+    atomic_write_json(out / "world.json", {
+        "format": FORMAT, "schema_version": SCHEMA_VERSION, "package_version": package_version(),
+        "seed": seed, "frames_per_scene": frames, "fps": KINECT_FPS, "timestamp_jitter_s": TIMESTAMP_JITTER_S,
+        "kinect_depth_range_m": [KINECT_MIN_DEPTH_M, MAX_DEPTH_M],
+        "cameras": {"raw_rgb": "RGB_K with RGB_DIST applied (distorted, as the Kinect delivers it)",
+                    "raw_depth": "depth camera DEPTH_K with DEPTH_DIST, pose = RGB pose · depth→RGB extrinsics",
+                    "labeled": "pinhole RGB_K (undistorted), exact z-depth in the RGB camera, no white border"},
+        "scenes": [_scene_record(s) for s in train + test],
+        "labeled": {"file": f"labeled/{LABELED_NAME}", "splits": f"labeled/{SPLITS_NAME}", "images": len(items),
+                    "test": len(test_indices), "train": len(train_indices),
+                    # time_s: seconds from the scene's start_time; index: 1-based, as in splits.mat
+                    "items": [{"index": k + 1, "scene": item.scene.name, "split": item.split,
+                               "time_s": round(item.time, 6)} for k, item in enumerate(items)]},
+    })
+    return WorldSummary(out=out, scenes=[s.name for s in train], test_scenes=[s.name for s in test],
+                        labeled_images=len(items), bytes=_folder_bytes(out),
+                        seconds=time.perf_counter() - started, seconds_per_scene=scene_seconds)

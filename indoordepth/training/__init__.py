@@ -1,0 +1,1 @@
+"""Training data path: key-set sampling, augmentation, and the shard dataset and loader."""

@@ -1,0 +1,341 @@
+"""The training dataset over verified shard folders, its typed batch, and a resumable loader.
+
+Randomness. Every random choice of a sample (flip, jitter, key sets) comes from its own
+generator, `np.random.SeedSequence([seed, epoch, index])`. A sample therefore depends only on the
+run seed, the epoch and its global index, never on the worker that loads it, the number of
+workers or the order of loading: stronger than per-worker streams, and no two samples or workers
+share a stream. The shuffle is `torch.randperm` seeded with seed + epoch (DistributedSampler's
+rule). No global RNG (numpy, random, torch) is used.
+
+Epochs and persistent workers. A persistent worker holds its own copy of the dataset, so
+`dataset.set_epoch` in the main process would not reach it. `ResumableSampler` therefore yields
+keys (epoch, index) from the main process; `ShardDataset[(epoch, index)]` uses the key's epoch,
+and `ShardDataset[index]` the dataset's own (`set_epoch`) for direct use.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, fields, replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from torch import Tensor
+from torch.utils.data import DataLoader, Dataset, Sampler, default_collate
+
+from indoordepth.pipeline.manifest import ManifestError, load_manifest, verify as verify_manifest
+from indoordepth.pipeline.shards import ShardFormatError, ShardReader
+from indoordepth.training.augment import AugmentConfig, Augmentation, hflip_sample, jitter
+from indoordepth.training.keysets import (NUM_LINE_SETS, NUM_PLANE_SETS, POINTS_PER_LINE_SET,
+                                          POINTS_PER_PLANE_SET, line_keysets, plane_keysets)
+
+SampleKey = tuple[int, int]  # (epoch, global sample index)
+
+
+class DatasetError(Exception):
+    """Shard folders that cannot be trained on: unverified, foreign, inconsistent or empty."""
+
+
+@dataclass
+class TrainSample:
+    """One training sample at H×W = 256×320. Images are RGB float32 in [0, 1].
+
+    `target`, `source_before`, `source_after` keep the original colours (for the losses);
+    the `*_aug` images are the network inputs, colour-jittered when `jittered` (otherwise the
+    very same tensors). Flipping (`flipped`) applies to all images, K, key sets and depth.
+    """
+
+    target: Tensor  # (3, H, W)
+    source_before: Tensor  # (3, H, W), the frame before the target
+    source_after: Tensor  # (3, H, W), the frame after the target
+    target_aug: Tensor  # (3, H, W)
+    source_before_aug: Tensor  # (3, H, W)
+    source_after_aug: Tensor  # (3, H, W)
+    K: Tensor  # (3, 3) float32 intrinsics at H×W
+    plane_keysets: Tensor  # (4, Kp) int64 flat target-pixel indices v·W + u
+    line_keysets: Tensor  # (3, Kl) int64
+    plane_valid: bool  # False: the target has no plane and the sets are degenerate (all pixel 0)
+    line_valid: bool  # False: the target has no segment, degenerate sets
+    flipped: bool
+    jittered: bool
+    index: int  # global sample index in the dataset
+    epoch: int
+    depth: Tensor | None = None  # (1, H, W) float32 metres, 0 = none; only from shards with depth
+
+
+@dataclass
+class TrainBatch:
+    """A batch of B samples: the fields of `TrainSample` stacked along a new first dimension."""
+
+    target: Tensor  # (B, 3, H, W)
+    source_before: Tensor  # (B, 3, H, W)
+    source_after: Tensor  # (B, 3, H, W)
+    target_aug: Tensor  # (B, 3, H, W)
+    source_before_aug: Tensor  # (B, 3, H, W)
+    source_after_aug: Tensor  # (B, 3, H, W)
+    K: Tensor  # (B, 3, 3) float32
+    plane_keysets: Tensor  # (B, 4, Kp) int64
+    line_keysets: Tensor  # (B, 3, Kl) int64
+    plane_valid: Tensor  # (B,) bool
+    line_valid: Tensor  # (B,) bool
+    flipped: Tensor  # (B,) bool
+    jittered: Tensor  # (B,) bool
+    index: Tensor  # (B,) int64
+    epoch: Tensor  # (B,) int64
+    depth: Tensor | None = None  # (B, 1, H, W) float32 metres
+
+    def __len__(self) -> int:
+        return self.target.shape[0]
+
+    def _map(self, fn: Callable[[Tensor], Tensor]) -> "TrainBatch":
+        return replace(self, **{f.name: fn(getattr(self, f.name)) for f in fields(self)
+                                if getattr(self, f.name) is not None})
+
+    def to(self, device: torch.device | str, non_blocking: bool = True) -> "TrainBatch":
+        """The batch on `device` (asynchronous copies from pinned memory when non_blocking)."""
+        return self._map(lambda t: t.to(device, non_blocking=non_blocking))
+
+    def pin_memory(self) -> "TrainBatch":
+        """The batch in page-locked memory; called by DataLoader(pin_memory=True)."""
+        return self._map(lambda t: t.pin_memory())
+
+
+def collate(samples: Sequence[TrainSample]) -> TrainBatch:
+    """Stack samples into a TrainBatch (depth present iff every sample has it)."""
+    if not samples:
+        raise ValueError("cannot collate an empty list of samples")
+    with_depth = sum(s.depth is not None for s in samples)
+    if with_depth not in (0, len(samples)):
+        raise ValueError(f"cannot collate {with_depth} samples with depth and {len(samples) - with_depth} without")
+
+    def stack(name: str) -> Tensor:
+        # default_collate stacks straight into shared memory inside a worker (one copy less).
+        return default_collate([getattr(s, name) for s in samples])
+
+    def flags(name: str, dtype: torch.dtype) -> Tensor:
+        return torch.tensor([getattr(s, name) for s in samples], dtype=dtype)
+
+    stacked = ("target", "source_before", "source_after", "target_aug", "source_before_aug",
+               "source_after_aug", "K", "plane_keysets", "line_keysets")
+    return TrainBatch(
+        **{name: stack(name) for name in stacked},
+        **{name: flags(name, torch.bool) for name in ("plane_valid", "line_valid", "flipped", "jittered")},
+        index=flags("index", torch.int64),
+        epoch=flags("epoch", torch.int64),
+        depth=stack("depth") if with_depth else None,
+    )
+
+
+def _image_tensors(frames: np.ndarray) -> list[Tensor]:
+    """(N, H, W, 3) uint8, or float32 in [0, 1] → N float32 tensors (3, H, W) in [0, 1], one block."""
+    # Transposing before the conversion moves a quarter of the bytes.
+    chw = np.ascontiguousarray(frames.transpose(0, 3, 1, 2))
+    if chw.dtype == np.uint8:
+        chw = chw.astype(np.float32)
+        chw /= np.float32(255.0)
+    return list(torch.from_numpy(chw).unbind(0))
+
+
+class ShardDataset(Dataset[TrainSample]):
+    """Training samples of one or more build-shards OUT_DIRs, in folder then manifest order.
+
+    folders: shard folders (each with manifest.json and shards/); seed ≥ 0: the run seed;
+    augment: flip and colour jitter as `augment_config` says; verify: re-hash every shard against
+    its manifest first (slow on the full set; False lists the shards from the manifest unchecked).
+    The HDF5 files are opened lazily, once per process (DataLoader worker).
+    """
+
+    def __init__(self, folders: Sequence[Path], seed: int, augment: bool = True,
+                 num_plane_sets: int = NUM_PLANE_SETS, num_line_sets: int = NUM_LINE_SETS,
+                 verify: bool = True, augment_config: AugmentConfig | None = None) -> None:
+        if seed < 0:
+            raise DatasetError(f"the seed must be >= 0, got {seed}")
+        if num_plane_sets < 0 or num_line_sets < 0:
+            raise DatasetError(f"key-set counts must be >= 0, got {num_plane_sets}, {num_line_sets}")
+        if not folders:
+            raise DatasetError("no shard folders given")
+        self.seed = seed
+        self.augment = augment
+        self.augment_config = augment_config or AugmentConfig()
+        self.num_plane_sets = num_plane_sets
+        self.num_line_sets = num_line_sets
+        self.epoch = 0
+        self.folders = [Path(f) for f in folders]
+        self.dataset_sha256: list[str] = []  # per folder, from its manifest: names the training data
+        self.readers: list[ShardReader] = []
+        seen: set[Path] = set()
+        for folder in self.folders:
+            try:
+                manifest = verify_manifest(folder) if verify else load_manifest(folder)
+            except ManifestError as err:
+                raise DatasetError(f"refusing shard folder {folder}: {err}") from err
+            if not manifest["shards"]:
+                raise DatasetError(f"refusing shard folder {folder}: no shards in its manifest")
+            self.dataset_sha256.append(str(manifest.get("dataset_sha256", "")))
+            for entry in manifest["shards"]:
+                path = (folder / entry["file"]).resolve()
+                if path in seen:
+                    raise DatasetError(f"shard {path} is listed twice (is a folder given twice?)")
+                seen.add(path)
+                try:
+                    reader = ShardReader(path)
+                except ShardFormatError as err:
+                    raise DatasetError(f"refusing shard folder {folder}: {err}") from err
+                if len(reader):
+                    self.readers.append(reader)
+        if not self.readers:
+            raise DatasetError(f"no samples in {', '.join(map(str, self.folders))}")
+        depth = {r.has_depth for r in self.readers}
+        if len(depth) > 1:
+            raise DatasetError("the shards mix frames with and without depth; use folders built alike")
+        self.has_depth = depth.pop()
+        # Global index i lives in shard s = searchsorted(ends, i, 'right') at i − starts[s].
+        self._ends = np.cumsum([len(r) for r in self.readers])
+        self._starts = self._ends - [len(r) for r in self.readers]
+
+    def __len__(self) -> int:
+        return int(self._ends[-1])
+
+    def set_epoch(self, epoch: int) -> None:
+        """The epoch used by integer indices (keys from ResumableSampler carry their own)."""
+        self.epoch = epoch
+
+    def generator(self, epoch: int, index: int) -> np.random.Generator:
+        """The random stream of sample `index` in `epoch` (see the module docstring)."""
+        return np.random.default_rng(np.random.SeedSequence([self.seed, epoch, index]))
+
+    def __getitem__(self, key: int | SampleKey) -> TrainSample:
+        epoch, index = (int(key[0]), int(key[1])) if isinstance(key, tuple) else (self.epoch, int(key))
+        if not 0 <= index < len(self):
+            raise IndexError(f"sample {index} out of range 0..{len(self) - 1}")
+        if epoch < 0:
+            raise IndexError(f"epoch must be >= 0, got {epoch}")
+        shard = int(np.searchsorted(self._ends, index, side="right"))
+        sample = self.readers[shard].sample(index - int(self._starts[shard]))
+        rng = self.generator(epoch, index)
+        augmentation = Augmentation.draw(rng, self.augment_config) if self.augment else Augmentation()
+        if augmentation.flip:
+            sample = hflip_sample(sample, self.augment_config.flip_cx)
+        frames = np.stack([sample.target, sample.source_before, sample.source_after])  # (3, H, W, 3) uint8
+        originals = _image_tensors(frames)
+        if augmentation.jitter is None:
+            inputs = originals
+        else:
+            inputs = _image_tensors(jitter(frames.astype(np.float32) / np.float32(255.0), augmentation.jitter))
+        height, width = sample.planes.shape
+        planes = plane_keysets(sample.planes, rng, self.num_plane_sets, POINTS_PER_PLANE_SET)
+        lines = line_keysets(sample.lines, width, height, rng, self.num_line_sets, POINTS_PER_LINE_SET)
+        return TrainSample(
+            target=originals[0], source_before=originals[1], source_after=originals[2],
+            target_aug=inputs[0], source_before_aug=inputs[1], source_after_aug=inputs[2],
+            K=torch.from_numpy(sample.K.astype(np.float32)),
+            plane_keysets=torch.from_numpy(planes.indices), line_keysets=torch.from_numpy(lines.indices),
+            plane_valid=planes.valid, line_valid=lines.valid,
+            flipped=augmentation.flip, jittered=augmentation.jitter is not None,
+            index=index, epoch=epoch,
+            depth=None if sample.depth is None else torch.from_numpy(np.ascontiguousarray(sample.depth))[None],
+        )
+
+
+class ResumableSampler(Sampler[SampleKey]):
+    """Per-epoch order of one rank as (epoch, index) keys, resumable mid-epoch.
+
+    The index order is exactly DistributedSampler's for the same seed, epoch, shuffle, drop_last,
+    rank and world_size (randperm seeded with seed + epoch; the tail padded by repetition or
+    dropped so every rank gets the same count). `set_epoch(e)` selects the epoch and clears the
+    skip; `skip(n)` then starts the epoch after this rank's first n samples, so a run resumed at
+    epoch e after n samples sees the same remaining order.
+    """
+
+    def __init__(self, num_samples: int, seed: int, shuffle: bool = True, drop_last: bool = False,
+                 rank: int = 0, world_size: int = 1) -> None:
+        if num_samples <= 0:
+            raise ValueError(f"num_samples must be > 0, got {num_samples}")
+        if world_size < 1 or not 0 <= rank < world_size:
+            raise ValueError(f"need 0 <= rank < world_size, got rank {rank}, world_size {world_size}")
+        self.dataset_size = num_samples
+        self.seed = seed
+        self.shuffle = shuffle
+        self.drop_last = drop_last
+        self.rank = rank
+        self.world_size = world_size
+        self.epoch = 0
+        self._skip = 0
+        if drop_last and num_samples % world_size:
+            self.samples_per_rank = math.ceil((num_samples - world_size) / world_size)
+        else:
+            self.samples_per_rank = math.ceil(num_samples / world_size)
+        if self.samples_per_rank == 0:
+            raise ValueError(f"{num_samples} samples leave none for each of {world_size} ranks with drop_last")
+
+    def set_epoch(self, epoch: int) -> None:
+        """Select the epoch of the next iteration, from its start."""
+        if epoch < 0:
+            raise ValueError(f"epoch must be >= 0, got {epoch}")
+        self.epoch = epoch
+        self._skip = 0
+
+    def skip(self, num_samples: int) -> None:
+        """Start the current epoch after this rank's first `num_samples` samples (batches × batch size)."""
+        if not 0 <= num_samples <= self.samples_per_rank:
+            raise ValueError(f"can skip 0..{self.samples_per_rank} samples of the epoch, got {num_samples}")
+        self._skip = num_samples
+
+    def indices(self) -> list[int]:
+        """This rank's full index order of the current epoch (no skip applied)."""
+        n = self.dataset_size
+        if self.shuffle:
+            generator = torch.Generator()
+            generator.manual_seed(self.seed + self.epoch)
+            order = torch.randperm(n, generator=generator).tolist()
+        else:
+            order = list(range(n))
+        total = self.samples_per_rank * self.world_size
+        if total > n:
+            order = (order * math.ceil(total / n))[:total]
+        else:
+            order = order[:total]
+        return order[self.rank:total:self.world_size]
+
+    def __iter__(self) -> Iterator[SampleKey]:
+        return iter([(self.epoch, i) for i in self.indices()[self._skip:]])
+
+    def __len__(self) -> int:
+        return self.samples_per_rank - self._skip
+
+
+def _init_worker(worker_id: int) -> None:
+    # One OpenCV thread per worker: the workers are the parallelism; a pool per worker oversubscribes.
+    # Safe only in a fresh process: in a forked child this call waits forever on the parent's pool.
+    cv2.setNumThreads(1)
+
+
+def make_loader(dataset: ShardDataset, batch_size: int, shuffle: bool, num_workers: int, seed: int,
+                drop_last: bool, rank: int = 0, world_size: int = 1, prefetch_factor: int = 4,
+                pin_memory: bool | None = None, start_method: str = "forkserver") -> DataLoader:
+    """A DataLoader of TrainBatch over `dataset` with a ResumableSampler (`loader.sampler`).
+
+    Call `loader.sampler.set_epoch(e)` before each epoch (and `skip(n)` to resume mid-epoch).
+    rank/world_size split the data as DistributedSampler does (world_size 1: one process).
+    drop_last drops the incomplete last batch, and with several ranks the tail that does not
+    divide evenly. Workers persist across epochs and prefetch `prefetch_factor` batches each;
+    memory is pinned by default when CUDA is available. Workers start by `start_method`
+    ("forkserver" or "spawn"; not "fork": forking a parent that runs threads — CUDA, OpenCV's
+    pool, the pin-memory thread — can deadlock the child, as OpenCV's pool does).
+    """
+    if batch_size < 1 or num_workers < 0:
+        raise ValueError(f"need batch_size >= 1 and num_workers >= 0, got {batch_size}, {num_workers}")
+    if start_method not in ("forkserver", "spawn"):
+        raise ValueError(f"start_method must be 'forkserver' or 'spawn', got {start_method!r}")
+    sampler = ResumableSampler(len(dataset), seed, shuffle=shuffle, drop_last=drop_last,
+                               rank=rank, world_size=world_size)
+    workers = {"persistent_workers": True, "prefetch_factor": prefetch_factor, "worker_init_fn": _init_worker,
+               "multiprocessing_context": start_method} if num_workers > 0 else {}
+    return DataLoader(
+        dataset, batch_size=batch_size, sampler=sampler, num_workers=num_workers, collate_fn=collate,
+        pin_memory=torch.cuda.is_available() if pin_memory is None else pin_memory, drop_last=drop_last,
+        generator=torch.Generator().manual_seed(seed), **workers,
+    )

@@ -1,0 +1,85 @@
+"""The self-supervised objective: DepthNet + PoseNet + the IndoorDepth loss on one batch.
+
+One module so that DDP wraps a single forward. The networks see the colour-jittered inputs;
+the photometric loss compares the *original* colours of the target and of the synthesized views.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from indoordepth.model.depth_net import DepthNet, DepthOutput
+from indoordepth.model.losses import IndoorDepthLoss, LossResult
+from indoordepth.model.pose_net import PoseNet
+from indoordepth.model.resnet import load_imagenet_weights
+from indoordepth.training.config import TrainConfig
+from indoordepth.training.dataset import TrainBatch
+
+
+class SelfSupervisedObjective(nn.Module):
+    """forward(batch) → LossResult (total + every term), for the config's model and loss."""
+
+    def __init__(self, config: TrainConfig) -> None:
+        super().__init__()
+        self.config = config
+        self.depth_net = DepthNet(config.num_layers)
+        self.pose_net = PoseNet(config.residual_blocks, config.num_layers)
+        self.loss = IndoorDepthLoss(config.loss_config())
+
+    def load_encoder_weights(self, path: str) -> None:
+        """ImageNet weights into both encoders (the pose encoder's first conv duplicated and halved)."""
+        load_imagenet_weights(self.depth_net.encoder, path)
+        load_imagenet_weights(self.pose_net.encoder, path)
+
+    def forward(self, batch: TrainBatch) -> LossResult:
+        K = batch.K
+        K_inv = torch.linalg.inv(K)
+        depth = self.depth_net(batch.target_aug, K_inv)
+        sources = (batch.source_before, batch.source_after)
+        source_inputs = (batch.source_before_aug, batch.source_after_aug)
+        chains = [self.pose_net(batch.target_aug, source_input, depth.depth, K, K_inv,
+                                self.config.pose_chain, source_colour=source)
+                  for source_input, source in zip(source_inputs, sources)]
+        return self.loss(batch.target, list(sources), [chain.synthesized for chain in chains], depth.coeff,
+                         depth.depth, K_inv, batch.plane_keysets, batch.line_keysets,
+                         batch.plane_valid, batch.line_valid)
+
+    @torch.no_grad()
+    def predict(self, image: Tensor, K: Tensor) -> DepthOutput:
+        """Depth of (B, 3, H, W) images in [0, 1] with intrinsics K (B, 3, 3) at H×W."""
+        return self.depth_net(image, torch.linalg.inv(K))
+
+
+def _resize_keysets(keysets: Tensor, src: tuple[int, int], dst: tuple[int, int]) -> Tensor:
+    """Flat pixel indices v·W + u at src (W, H) → nearest pixel at dst (W, H)."""
+    (sw, sh), (dw, dh) = src, dst
+    v, u = keysets // sw, keysets % sw
+    u = ((u.float() + 0.5) * dw / sw - 0.5).round().clamp(0, dw - 1).long()
+    v = ((v.float() + 0.5) * dh / sh - 0.5).round().clamp(0, dh - 1).long()
+    return v * dw + u
+
+
+def resize_batch(batch: TrainBatch, width: int, height: int) -> TrainBatch:
+    """The batch at another network resolution: area-resized images, scaled K, remapped key sets.
+
+    Shards are 320×256; a smaller size makes CPU runs (demo, tests) affordable. K follows the
+    shards' convention (fx·s, cx·s).
+    """
+    src = (batch.target.shape[-1], batch.target.shape[-2])
+    if src == (width, height):
+        return batch
+    scale = torch.diag(torch.tensor([width / src[0], height / src[1], 1.0], dtype=batch.K.dtype, device=batch.K.device))
+
+    def image(x: Tensor) -> Tensor:
+        return F.interpolate(x, size=(height, width), mode="area")
+
+    changes = {name: image(getattr(batch, name)) for name in
+               ("target", "source_before", "source_after", "target_aug", "source_before_aug", "source_after_aug")}
+    changes["K"] = scale @ batch.K
+    changes["plane_keysets"] = _resize_keysets(batch.plane_keysets, src, (width, height))
+    changes["line_keysets"] = _resize_keysets(batch.line_keysets, src, (width, height))
+    if batch.depth is not None:
+        changes["depth"] = F.interpolate(batch.depth, size=(height, width), mode="nearest")
+    return TrainBatch(**{**batch.__dict__, **changes})

@@ -1,0 +1,287 @@
+"""`build-testset nyu` / `scannet` on tiny real-data inputs: order, bit-exact arrays, manifest, errors.
+
+The helpers here also serve tests/test_eval_runner.py.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import h5py
+import numpy as np
+import pytest
+import scipy.io
+
+from indoordepth.camera import RGB_K
+from indoordepth.cli.prep import main as prep_main
+from indoordepth.pipeline.frames import resize_rgb
+from indoordepth.pipeline.testsets import (
+    SCANNET_K,
+    TestSet,
+    TestSetError,
+    build_nyu_testset,
+    build_scannet_testset,
+    manifest_path,
+)
+from indoordepth.provenance import sha256_file
+
+RGBD = Path(__file__).parent / "data" / "rgbd"
+NYU_FRAMES = ("1", "4")
+SUN3D_FRAMES = ("000000", "000116")
+
+
+def nyu_frame(name: str) -> tuple[np.ndarray, np.ndarray]:
+    """Real NYUv2 keyframe: (480, 640, 3) uint8 RGB, (480, 640) float32 metres (0 = none)."""
+    rgb = cv2.cvtColor(cv2.imread(str(RGBD / "nyuraw_slambook_1" / "color" / f"{name}.png")), cv2.COLOR_BGR2RGB)
+    depth = cv2.imread(str(RGBD / "nyuraw_slambook_1" / "depth" / f"{name}.pgm"), cv2.IMREAD_UNCHANGED)
+    return rgb, depth.astype(np.float32) / 1000
+
+
+def nyu_like_frames(count: int) -> tuple[np.ndarray, np.ndarray]:
+    """`count` distinct (rgb, depth) pairs from the two real frames (originals, then mirrored, …)."""
+    rgbs, depths = [], []
+    for k in range(count):
+        rgb, depth = nyu_frame(NYU_FRAMES[k % 2])
+        if k // 2 % 2:
+            rgb, depth = rgb[:, ::-1], depth[:, ::-1]
+        rgbs.append(np.roll(rgb, k // 4, axis=0))
+        depths.append(np.roll(depth, k // 4, axis=0))
+    return np.stack(rgbs), np.stack(depths)
+
+
+def write_labeled_mat(path: Path, rgbs: np.ndarray, depths: np.ndarray) -> Path:
+    """A MATLAB v7.3-layout labeled file: images (N, 3, 640, 480) uint8, depths (N, 640, 480) float32.
+
+    h5py sees MATLAB's column-major arrays transposed, so images[i].transpose(2, 1, 0) and
+    depths[i].T give back (480, 640, 3) and (480, 640). v7.3 files start with a 512-byte user block.
+    """
+    with h5py.File(path, "w", userblock_size=512) as f:
+        f["images"] = np.stack([rgb.transpose(2, 1, 0) for rgb in rgbs])
+        f["depths"] = np.stack([d.T for d in depths]).astype(np.float32)
+    return path
+
+
+def write_splits_mat(path: Path, test: list[int], train: list[int]) -> Path:
+    """A MATLAB v5 splits.mat with 1-based column vectors (MATLAB doubles)."""
+    scipy.io.savemat(path, {"testNdxs": np.array(test, dtype=np.float64)[:, None],
+                            "trainNdxs": np.array(train, dtype=np.float64)[:, None]})
+    return path
+
+
+def make_nyu_testset(tmp: Path, count: int = 5, test: tuple[int, ...] = (4, 1, 5)) -> tuple[Path, np.ndarray, np.ndarray]:
+    """Build a NYU test set from `count` labeled frames; returns (OUT.h5, all rgbs, all depths)."""
+    rgbs, depths = nyu_like_frames(count)
+    labeled = write_labeled_mat(tmp / "labeled.mat", rgbs, depths)
+    splits = write_splits_mat(tmp / "splits.mat", list(test), [i for i in range(1, count + 1) if i not in test])
+    out = tmp / "nyu_test.h5"
+    build_nyu_testset(labeled, splits, out, progress=False)
+    return out, rgbs, depths
+
+
+def sun3d_frame(name: str) -> tuple[np.ndarray, np.ndarray]:
+    """Real SUN3D frame: (480, 640, 3) uint8 RGB, (480, 640) uint16 millimetres."""
+    folder = RGBD / "sun3d_studyroom_1"
+    rgb = cv2.cvtColor(cv2.imread(str(folder / f"frame-{name}.color.png")), cv2.COLOR_BGR2RGB)
+    return rgb, cv2.imread(str(folder / f"frame-{name}.depth.png"), cv2.IMREAD_UNCHANGED)
+
+
+# (entry, sun3d frame, colour size): the third is stored at ScanNet's own 1296×968 colour size.
+SCANNET_ENTRIES = (("scene0011_00/color/1860.jpg", "000000", (640, 480)),
+                   ("scene0011_00/color/620.jpg", "000116", (640, 480)),
+                   ("scene0707_00/color/10.jpg", "000116", (1296, 968)))
+
+
+def make_scannet_root(root: Path, layout: str) -> tuple[Path, list[str]]:
+    """ScanNet frames in the 'nested' or 'flat' layout, JPG colour + uint16 mm PNG depth; returns (root, entries)."""
+    for entry, frame, size in SCANNET_ENTRIES:
+        scene, _, name = entry.split("/")
+        number = name.removesuffix(".jpg")
+        rgb, depth_mm = sun3d_frame(frame)
+        if size != (640, 480):
+            rgb = cv2.resize(rgb, size, interpolation=cv2.INTER_LINEAR)
+        if layout == "nested":
+            colour, depth = root / scene / "color" / f"{number}.jpg", root / scene / "depth" / f"{number}.png"
+        else:
+            colour, depth = root / f"{scene}_color_{number}.jpg", root / f"{scene}_depth_{number}.png"
+        colour.parent.mkdir(parents=True, exist_ok=True)
+        depth.parent.mkdir(parents=True, exist_ok=True)
+        cv2.imwrite(str(colour), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+        cv2.imwrite(str(depth), depth_mm)
+    return root, [entry for entry, _, _ in SCANNET_ENTRIES]
+
+
+def write_list(path: Path, entries: list[str]) -> Path:
+    path.write_text("# ScanNet test frames\n" + "\n".join(entries) + "\n\n")
+    return path
+
+
+def assert_only(folder: Path, names: set[str]) -> None:
+    """The folder holds exactly these files (no temporary leftovers)."""
+    assert {p.name for p in folder.iterdir()} == names
+
+
+# ---------------------------------------------------------------------------------------- NYUv2
+
+
+def test_nyu_testset_holds_the_test_images_in_splits_order(tmp_path: Path) -> None:
+    out, rgbs, depths = make_nyu_testset(tmp_path)
+    assert_only(tmp_path, {"labeled.mat", "splits.mat", "nyu_test.h5", "nyu_test.json"})
+    with TestSet(out) as ts:
+        assert len(ts) == 3 and ts.protocol == "nyu"
+        assert ts.names == ["nyu_labeled_4", "nyu_labeled_1", "nyu_labeled_5"]
+        assert ts.indices.tolist() == [4, 1, 5]
+        np.testing.assert_array_equal(ts.intrinsics, RGB_K)
+        for k, index in enumerate([4, 1, 5]):
+            np.testing.assert_array_equal(ts.image(k), rgbs[index - 1])
+            np.testing.assert_array_equal(ts.depth(k), depths[index - 1])
+        assert ts.images.shape == (3, 480, 640, 3) and ts.images.dtype == np.uint8
+        assert ts.depths.shape == (3, 480, 640) and ts.depths.dtype == np.float32
+    manifest = TestSet(out).manifest
+    assert manifest is not None
+    assert manifest["sha256"] == sha256_file(out) and manifest["bytes"] == out.stat().st_size
+    assert manifest["num_images"] == 3 and manifest["protocol"] == "nyu" and manifest["schema_version"] == 1
+    assert manifest["inputs"]["labeled"]["sha256"] == sha256_file(tmp_path / "labeled.mat")
+    assert manifest["inputs"]["splits"]["sha256"] == sha256_file(tmp_path / "splits.mat")
+    assert manifest["intrinsics"] == pytest.approx([RGB_K[0, 0], RGB_K[1, 1], RGB_K[0, 2], RGB_K[1, 2]])
+    assert manifest["git_commit"] and manifest["package_version"]
+
+
+def _nyu_inputs(tmp: Path, rgbs: np.ndarray, depths: np.ndarray, test: list[int]) -> tuple[Path, Path]:
+    labeled = write_labeled_mat(tmp / "labeled.mat", rgbs, depths)
+    return labeled, write_splits_mat(tmp / "splits.mat", test, [2])
+
+
+def test_nyu_bad_inputs_name_the_file_and_write_nothing(tmp_path: Path) -> None:
+    rgbs, depths = nyu_like_frames(3)
+    out = tmp_path / "out" / "nyu.h5"
+    labeled, splits = _nyu_inputs(tmp_path, rgbs, depths, [1, 3])
+
+    with h5py.File(tmp_path / "no_images.mat", "w") as f:
+        f["depths"] = np.stack([d.T for d in depths])
+    with pytest.raises(TestSetError, match=r"no_images\.mat: no 'images' dataset"):
+        build_nyu_testset(tmp_path / "no_images.mat", splits, out)
+
+    with h5py.File(tmp_path / "upright.mat", "w") as f:  # not transposed: (N, 3, 480, 640)
+        f["images"] = np.stack([rgb.transpose(2, 0, 1) for rgb in rgbs])
+        f["depths"] = np.stack([d.T for d in depths])
+    with pytest.raises(TestSetError, match=r"upright\.mat: 'images' must be \(N, 3, 640, 480\) uint8"):
+        build_nyu_testset(tmp_path / "upright.mat", splits, out)
+
+    with h5py.File(tmp_path / "short_depths.mat", "w") as f:
+        f["images"] = np.stack([rgb.transpose(2, 1, 0) for rgb in rgbs])
+        f["depths"] = np.stack([d.T for d in depths[:2]])
+    with pytest.raises(TestSetError, match=r"short_depths\.mat: 'depths' must be \(3, 640, 480\)"):
+        build_nyu_testset(tmp_path / "short_depths.mat", splits, out)
+
+    bad_splits = write_splits_mat(tmp_path / "bad_splits.mat", [0, 1, 4], [2])
+    with pytest.raises(TestSetError, match=r"labeled\.mat: 2 test index\(es\) outside 1\.\.3: \[0, 4\]"):
+        build_nyu_testset(labeled, bad_splits, out)
+
+    scipy.io.savemat(tmp_path / "no_test.mat", {"trainNdxs": np.array([[1.0]])})
+    with pytest.raises(TestSetError, match=r"no_test\.mat: no 'testNdxs' variable \(found: trainNdxs\)"):
+        build_nyu_testset(labeled, tmp_path / "no_test.mat", out)
+
+    (tmp_path / "junk.mat").write_bytes(b"junk")
+    with pytest.raises(TestSetError, match=r"junk\.mat: not a readable MATLAB v5"):
+        build_nyu_testset(labeled, tmp_path / "junk.mat", out)
+    with pytest.raises(TestSetError, match=r"splits\.mat: not a MATLAB v7\.3 \(HDF5\) file"):
+        build_nyu_testset(splits, splits, out)  # a v5 file where the v7.3 one belongs
+    assert not out.parent.exists()
+
+
+def test_nyu_cli_builds_and_reports_errors_in_one_line(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    rgbs, depths = nyu_like_frames(2)
+    labeled, splits = _nyu_inputs(tmp_path, rgbs, depths, [2])
+    out = tmp_path / "t.h5"
+    argv = ["build-testset", "nyu", "--labeled", str(labeled), "--splits", str(splits), "--no-progress"]
+    assert prep_main([*argv, str(out)]) == 0
+    assert "1 nyu test images" in capsys.readouterr().out
+    assert manifest_path(out).is_file()
+    assert prep_main(["build-testset", "nyu", "--labeled", str(tmp_path / "missing.mat"), "--splits", str(splits),
+                      str(tmp_path / "u.h5")]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("indoor-prep build-testset: error: ") and "missing.mat: file not found" in err
+    assert err.count("\n") == 1
+
+
+# -------------------------------------------------------------------------------------- ScanNet
+
+
+@pytest.fixture(scope="module")
+def scannet_sets(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """The same three frames built from the nested and from the flat layout."""
+    out = {}
+    for layout in ("nested", "flat"):
+        tmp = tmp_path_factory.mktemp(layout)
+        root, entries = make_scannet_root(tmp / "root", layout)
+        out[layout] = tmp / "scannet.h5"
+        build_scannet_testset(root, write_list(tmp / "list.txt", entries), out[layout], progress=False)
+    return out
+
+
+@pytest.mark.parametrize("layout", ["nested", "flat"])
+def test_scannet_testset_in_both_layouts(scannet_sets: dict[str, Path], layout: str) -> None:
+    path = scannet_sets[layout]
+    root = path.parent / "root"
+    with TestSet(path) as ts:
+        assert ts.protocol == "scannet" and len(ts) == 3
+        assert ts.names == [entry for entry, _, _ in SCANNET_ENTRIES]
+        assert ts.indices.tolist() == [0, 1, 2]
+        np.testing.assert_allclose(ts.intrinsics, SCANNET_K)
+        for k, (entry, frame, size) in enumerate(SCANNET_ENTRIES):
+            scene, _, name = entry.split("/")
+            number = name.removesuffix(".jpg")
+            colour = (root / scene / "color" / f"{number}.jpg" if layout == "nested"
+                      else root / f"{scene}_color_{number}.jpg")
+            decoded = cv2.cvtColor(cv2.imread(str(colour)), cv2.COLOR_BGR2RGB)
+            expected = decoded if size == (640, 480) else resize_rgb(decoded, (640, 480))
+            np.testing.assert_array_equal(ts.image(k), expected)
+            np.testing.assert_array_equal(ts.depth(k), sun3d_frame(frame)[1].astype(np.float32) / 1000)
+        manifest = ts.manifest
+    assert manifest["sha256"] == sha256_file(path) and manifest["inputs"]["layouts"] == [layout]
+    files = manifest["inputs"]["files"]
+    assert [f["color_size"] for f in files] == [list(size) for _, _, size in SCANNET_ENTRIES]
+    assert all(f["color_bytes"] == (root / f["color"]).stat().st_size for f in files)
+    assert all(f["depth_bytes"] == (root / f["depth"]).stat().st_size for f in files)
+
+
+def test_scannet_layouts_give_identical_arrays(scannet_sets: dict[str, Path]) -> None:
+    with TestSet(scannet_sets["nested"]) as a, TestSet(scannet_sets["flat"]) as b:
+        np.testing.assert_array_equal(a.images[:], b.images[:])
+        np.testing.assert_array_equal(a.depths[:], b.depths[:])
+
+
+def test_scannet_missing_entries_are_listed_in_one_line(tmp_path: Path) -> None:
+    root, entries = make_scannet_root(tmp_path / "root", "nested")
+    (root / "scene0011_00" / "depth" / "620.png").unlink()
+    entries = [*entries, "scene0999_00/color/5.jpg"]
+    out = tmp_path / "out.h5"
+    with pytest.raises(TestSetError) as err:
+        build_scannet_testset(root, write_list(tmp_path / "list.txt", entries), out, progress=False)
+    message = str(err.value)
+    assert "\n" not in message and "list.txt: 2 of 4 entries missing under" in message
+    assert "scene0011_00/depth/620.png (depth)" in message and "scene0999_00/color/5.jpg (colour)" in message
+    assert_only(tmp_path, {"root", "list.txt"})
+
+
+def test_scannet_bad_files_leave_nothing_half_written(tmp_path: Path) -> None:
+    root, entries = make_scannet_root(tmp_path / "root", "flat")
+    bad = root / "scene0707_00_depth_10.png"  # the last frame: found only while writing
+    cv2.imwrite(str(bad), np.zeros((480, 640), np.uint8))
+    out = tmp_path / "out.h5"
+    with pytest.raises(TestSetError, match=r"scene0707_00_depth_10\.png: depth must be 640×480 uint16 mm"):
+        build_scannet_testset(root, write_list(tmp_path / "list.txt", entries), out, progress=False)
+    assert_only(tmp_path, {"root", "list.txt"})
+    write_list(tmp_path / "list.txt", ["scene0011_00/depth/1860.png"])
+    with pytest.raises(TestSetError, match=r"list\.txt:2: expected 'scene/color/<frame>\.jpg'"):
+        build_scannet_testset(root, tmp_path / "list.txt", out, progress=False)
+
+
+def test_reader_refuses_other_files(tmp_path: Path) -> None:
+    with h5py.File(tmp_path / "other.h5", "w") as f:
+        f["images"] = np.zeros((1, 480, 640, 3), np.uint8)
+    with pytest.raises(TestSetError, match=r"other\.h5: not an indoordepth-testset file"):
+        TestSet(tmp_path / "other.h5")
+    with pytest.raises(TestSetError, match="file not found"):
+        TestSet(tmp_path / "none.h5")

@@ -1,0 +1,240 @@
+"""indoor-train on real shards (CPU): exact resume, DDP agreement, faults, config layering, export."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+from pathlib import Path
+
+import h5py
+import pytest
+import torch
+import torch.multiprocessing as mp
+
+from indoordepth.cli.prep import main as prep
+from indoordepth.cli.train import main as train_cli
+from indoordepth.pipeline.rawio import read_pgm
+from indoordepth.pipeline.rawscene import write_raw_scene
+from indoordepth.training import checkpoint as ckpt
+from indoordepth.training.config import ConfigError, TrainConfig, resolve_config
+from indoordepth.training.objective import SelfSupervisedObjective
+from indoordepth.training.trainer import TrainingError, train
+
+from conftest import RAW_FRAME, video_frames
+
+CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+# Tiny but real: 64×64 network input, batch 2, two residual blocks, few key sets.
+TINY = dict(image_width=64, image_height=64, batch_size=2, workers=0, log_every=1, num_plane_sets=16,
+            num_line_sets=8, verify_shards=False)
+
+
+@pytest.fixture(scope="module")
+def raw_root(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("raw")
+    depth = read_pgm(RAW_FRAME / "NYU_depth.pgm")
+    for k, video in enumerate(("nyu_0", "nyu_1")):
+        frames = video_frames(video)
+        write_raw_scene(root / f"scene_{k:04d}", [frames[i % 8] for i in range(12)], [depth] * 12,
+                        start_time=1294851000.0 + 100 * k, seed=k)
+    return root
+
+
+def _build(raw_root: Path, out: Path, *extra: str) -> Path:
+    assert prep(["build-shards", str(raw_root), str(out), "--stride", "2", "--source-offset", "2",
+                 "--no-progress", "--workers", "1", *extra]) == 0
+    return out  # 2 scenes × 4 samples
+
+
+@pytest.fixture(scope="module")
+def shards(raw_root, tmp_path_factory) -> Path:
+    return _build(raw_root, tmp_path_factory.mktemp("shards"))
+
+
+@pytest.fixture(scope="module")
+def depth_shards(raw_root, tmp_path_factory) -> Path:
+    return _build(raw_root, tmp_path_factory.mktemp("depth_shards"), "--with-depth")
+
+
+def tiny(shards: Path, **changes) -> TrainConfig:
+    return TrainConfig(shards=(str(shards),), **{**TINY, **changes})
+
+
+def parameters(run_dir: Path) -> dict[str, torch.Tensor]:
+    state = ckpt.load(ckpt.run_checkpoint_path(run_dir))
+    return {**{f"depth.{k}": v for k, v in state["depth_net"].items()},
+            **{f"pose.{k}": v for k, v in state["pose_net"].items()}}
+
+
+def test_resume_continues_exactly_like_an_uninterrupted_run(shards, tmp_path):
+    # 8 samples per epoch / batch 2 = 4 steps per epoch: 3 + 2 steps cross an epoch boundary.
+    straight = train(tiny(shards, max_steps=5), tmp_path / "straight", progress=False, log=lambda _: None)
+    assert straight.step == 5
+    first = train(tiny(shards, max_steps=3), tmp_path / "resumed", progress=False, log=lambda _: None)
+    assert first.stopped_by == "max_steps" and first.step == 3
+    second = train(tiny(shards, max_steps=5), tmp_path / "resumed", resume=True, progress=False, log=lambda _: None)
+    assert second.step == 5 and second.epoch == 1
+    a, b = parameters(tmp_path / "straight"), parameters(tmp_path / "resumed")
+    assert a.keys() == b.keys()
+    for key in a:
+        torch.testing.assert_close(a[key].float(), b[key].float(), rtol=0, atol=1e-6, msg=key)
+    lines = [json.loads(line) for line in (tmp_path / "resumed" / "metrics.jsonl").read_text().splitlines()]
+    assert [line["step"] for line in lines if "loss" in line] == [1, 2, 3, 4, 5]
+    terms = {"loss", "photometric_stage0", "photometric_stage1", "photometric_stage2", "smoothness", "plane",
+             "line", "lr", "samples_per_s"}
+    assert terms <= set(lines[0])
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _ddp_worker(rank: int, world_size: int, port: int, shards: str, out: str) -> None:
+    """One torchrun-like rank: train 2 steps under DDP (gloo) and save this rank's final parameters."""
+    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), LOCAL_RANK=str(rank),
+                      WORLD_SIZE=str(world_size))
+    torch.set_num_threads(1)
+    import indoordepth.training.trainer as trainer_mod
+
+    models = []
+
+    class Capturing(trainer_mod.SelfSupervisedObjective):  # keeps a handle on this rank's model
+        def __init__(self, config):
+            super().__init__(config)
+            models.append(self)
+
+    trainer_mod.SelfSupervisedObjective = Capturing
+    config = TrainConfig(shards=(shards,), **{**TINY, "batch_size": 1, "max_steps": 2})
+    train(config, Path(out) / "run", progress=False, log=lambda _: None)
+    trainer_mod.distributed_cleanup()
+    # Parameters, not buffers: each rank's last forward updates its own BatchNorm statistics.
+    torch.save({k: v.detach().clone() for k, v in models[0].named_parameters()}, Path(out) / f"rank{rank}.pt")
+
+
+def test_two_ddp_ranks_end_with_identical_parameters(shards, tmp_path):
+    mp.spawn(_ddp_worker, args=(2, _free_port(), str(shards), str(tmp_path)), nprocs=2, join=True)
+    rank0 = torch.load(tmp_path / "rank0.pt", weights_only=True)
+    rank1 = torch.load(tmp_path / "rank1.pt", weights_only=True)
+    torch.manual_seed(0)
+    initial = dict(SelfSupervisedObjective(tiny(shards)).named_parameters())
+    changed = False
+    for key in rank0:
+        torch.testing.assert_close(rank0[key], rank1[key], rtol=0, atol=0, msg=key)
+        changed |= not torch.equal(rank0[key], initial[key])
+    assert changed, "the ranks trained"
+    assert ckpt.run_checkpoint_path(tmp_path / "run").is_file()  # written by rank 0
+
+
+def test_nonfinite_losses_are_skipped_and_counted_then_stop_the_run(shards, tmp_path, monkeypatch):
+    calls = {"n": 0}
+    original = SelfSupervisedObjective.forward
+
+    def sometimes_nan(self, batch):
+        calls["n"] += 1
+        result = original(self, batch)
+        if calls["n"] == 2 or calls["n"] >= 4:
+            result.total.data.fill_(float("nan"))
+        return result
+
+    monkeypatch.setattr(SelfSupervisedObjective, "forward", sometimes_nan)
+    with pytest.raises(TrainingError, match="3 consecutive non-finite"):
+        train(tiny(shards, max_nonfinite=3, max_steps=8), tmp_path / "run", progress=False, log=lambda _: None)
+    state = ckpt.load(ckpt.run_checkpoint_path(tmp_path / "run"))
+    assert state["nonfinite_skipped"] == 4 and state["step"] == 6
+    logged = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert logged[-1]["nonfinite_skipped"] >= 1
+
+
+def test_sigterm_writes_a_checkpoint_and_stops(shards, tmp_path, monkeypatch):
+    calls = {"n": 0}
+    original = SelfSupervisedObjective.forward
+
+    def terminate_on_second_step(self, batch):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return original(self, batch)
+
+    monkeypatch.setattr(SelfSupervisedObjective, "forward", terminate_on_second_step)
+    summary = train(tiny(shards, max_steps=8), tmp_path / "run", progress=False, log=lambda _: None)
+    assert summary.stopped_by == "signal" and summary.step == 2
+    assert ckpt.load(ckpt.run_checkpoint_path(tmp_path / "run"))["step"] == 2
+
+
+def test_run_folder_records_config_provenance_and_validation(depth_shards, tmp_path):
+    shards = depth_shards
+    train(tiny(shards, max_steps=2), tmp_path / "run", progress=False, log=lambda _: None)
+    config = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert config["stage_weights"] == [0.0, 1.0, 1.0] and config["ssim_k"] == 5.0
+    run = json.loads((tmp_path / "run" / "run.json").read_text())
+    manifest = json.loads((shards / "manifest.json").read_text())
+    assert run["shards"][0]["dataset_sha256"] == manifest["dataset_sha256"]
+    assert {"package_version", "git_commit"} <= set(run)
+    validation = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()
+                  if "val_abs_rel" in line]
+    assert validation and 0 < validation[-1]["val_abs_rel"] < 10
+    assert list((tmp_path / "run" / "val").glob("step_*.png"))
+
+
+def test_bad_input_is_one_line_before_training(shards, tmp_path, capsys):
+    assert train_cli(["--run", str(tmp_path / "a")]) == 1
+    assert "no shard folder" in capsys.readouterr().err
+    assert train_cli([str(tmp_path / "missing"), "--run", str(tmp_path / "b")]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "missing" in err[0]
+    assert train_cli([str(shards), "--run", str(tmp_path / "c"), "--lr", "-1"]) == 1
+    assert "lr must be > 0" in capsys.readouterr().err
+    assert train_cli([str(shards), "--run", str(tmp_path / "d"), "--stage-weights", "1,1"]) == 1
+    assert "stage_weights needs 3" in capsys.readouterr().err
+    # A shard of another schema is refused by name.
+    other = tmp_path / "other"
+    other.mkdir()
+    for item in shards.iterdir():
+        if item.is_dir():
+            (other / item.name).mkdir()
+            for f in item.iterdir():
+                (other / item.name / f.name).write_bytes(f.read_bytes())
+        else:
+            (other / item.name).write_bytes(item.read_bytes())
+    shard = next((other / "shards").glob("*.h5"))
+    with h5py.File(shard, "r+") as f:
+        f.attrs["schema_version"] = 2
+    assert train_cli([str(other), "--run", str(tmp_path / "e"), "--no-verify-shards"]) == 1
+    err = capsys.readouterr().err
+    assert shard.name in err and "schema" in err
+
+
+def test_presets_layer_under_command_line_options():
+    for preset in sorted(CONFIGS.glob("*.yaml")):
+        config = resolve_config(preset)
+        assert len(config.loss_config().stage_weights) == config.residual_blocks + 1, preset.name
+    plnet = resolve_config(CONFIGS / "plnet.yaml", {"lr": 2e-4})
+    assert (plnet.residual_blocks, plnet.ssim_k, plnet.lr, plnet.batch_size) == (0, 1.0, 2e-4, 16)
+    assert resolve_config(CONFIGS / "indoordepth.yaml") == TrainConfig(stage_weights=(0.0, 1.0, 1.0))
+
+
+def test_config_file_errors_name_the_file(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("learning_rate: 0.1\n")
+    with pytest.raises(ConfigError, match="bad.yaml: unknown option"):
+        resolve_config(bad)
+    bad.write_text("residual_blocks: 7\n")
+    with pytest.raises(ConfigError, match="residual_blocks"):
+        resolve_config(bad)
+
+
+def test_export_holds_the_depth_net_and_loads_safely(shards, tmp_path):
+    train(tiny(shards, max_steps=1), tmp_path / "run", progress=False, log=lambda _: None)
+    assert train_cli(["export", str(tmp_path / "run"), str(tmp_path / "model.pt")]) == 0
+    net, config, state = ckpt.load_depth_net(tmp_path / "model.pt")
+    assert state["format"] == ckpt.EXPORT_FORMAT and "pose_net" not in state and "optimizer" not in state
+    trained = ckpt.load(ckpt.run_checkpoint_path(tmp_path / "run"))["depth_net"]
+    for key, value in net.state_dict().items():
+        torch.testing.assert_close(value, trained[key])
+    wrong = {**state, "depth_net": {k: v for k, v in state["depth_net"].items() if not k.startswith("decoder")}}
+    ckpt.save(tmp_path / "broken.pt", wrong)
+    with pytest.raises(ckpt.CheckpointError, match="missing"):
+        ckpt.load_depth_net(tmp_path / "broken.pt")
