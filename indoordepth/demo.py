@@ -4,9 +4,12 @@
 
 The world is rendered in the exact raw NYUv2 layout (distorted Kinect RGB, little-endian disparity
 PGMs, asynchronous timestamps) with exact ground truth, so every stage runs as on the real data.
-The defaults fit about 10 minutes on a 2-core CPU: 4 training scenes × 60 frames (32 samples),
-16 held-out test images, 300 steps of batch 4 at 160×128 (CPU-sized; the paper trains at 320×256).
-The report compares the trained model with a median-scaled constant depth on the same images.
+The defaults fit about 10 minutes on a 2-core CPU, so they are CPU-sized, not the paper's:
+4 training scenes × 60 frames with every frame a target and sources ±3 frames (216 samples; the
+paper's ±10 frames means 8° of rotation between views here, which a network trained from random
+weights for a few hundred steps cannot follow), 16 held-out test images, 360 steps of batch 4 at
+128×96 with Adam 1e-3 (the paper: 87,840 steps of batch 16 at 320×256 with 1e-4 from ImageNet
+weights). The report compares the model with a median-scaled constant depth on the same images.
 
 Usage: python -m indoordepth.demo OUT [--steps N] [--batch-size B] [--image-size WxH]
 """
@@ -29,9 +32,11 @@ from indoordepth.cli.train import main as train_main
 from indoordepth.evaluate import evaluate
 from indoordepth.report import metrics_table, plot_training
 
-DEMO_STEPS = 300
+DEMO_STEPS = 360
 DEMO_BATCH = 4
-DEMO_SIZE = "160x128"
+DEMO_SIZE = "128x96"
+DEMO_LR = "1e-3"
+DEMO_SAMPLING = ["--stride", "1", "--source-offset", "3"]
 PAPER_NYU = {"abs_rel": 0.126, "log10": 0.054, "rmse": 0.494, "a1": 0.845, "a2": 0.965, "a3": 0.991}
 
 
@@ -56,13 +61,14 @@ class World:
     testset: Path
 
 
-def prepare_world(out: Path, timings: dict[str, float], progress: bool = True) -> World:
+def prepare_world(out: Path, timings: dict[str, float], progress: bool = True, world_args: list[str] = ()) -> World:
     """Render the synthetic world, build its shards (with depth) and its NYU-protocol test set."""
     quiet = [] if progress else ["--no-progress"]
     world = World(out / "world", out / "shards", out / "nyu_test.h5")
-    timings["make-demo"] = run_step("indoor-prep", prep_main, ["make-demo", str(world.root), *quiet])
+    timings["make-demo"] = run_step("indoor-prep", prep_main, ["make-demo", str(world.root), *world_args, *quiet])
     timings["build-shards"] = run_step("indoor-prep", prep_main, ["build-shards", str(world.root / "raw"),
-                                                                  str(world.shards), "--with-depth", *quiet])
+                                                                  str(world.shards), "--with-depth", *DEMO_SAMPLING,
+                                                                  *quiet])
     timings["build-testset"] = run_step("indoor-prep", prep_main, [
         "build-testset", "nyu", "--labeled", str(world.root / "labeled" / "nyu_depth_v2_labeled.mat"),
         "--splits", str(world.root / "labeled" / "splits.mat"), str(world.testset), *quiet])
@@ -77,8 +83,9 @@ def train_and_evaluate(world: World, run_dir: Path, steps: int, batch_size: int,
     quiet = [] if progress else ["--no-progress"]
     timings[f"train ({label})"] = run_step("indoor-train", train_main, [
         str(world.shards), "--run", str(run_dir), "--image-size", image_size, "--batch-size", str(batch_size),
-        "--max-steps", str(steps), "--workers", "1", "--log-every", "10", "--val-every", str(max(steps // 4, 1)),
-        "--checkpoint-every", str(steps), *extra, *quiet])
+        "--lr", DEMO_LR, "--max-steps", str(steps), "--workers", "1", "--log-every", "10",
+        "--val-every", str(max(steps // 4, 1)), "--val-samples", "16", "--checkpoint-every", str(steps),
+        *extra, *quiet])
     eval_dir = run_dir / "eval"
     timings[f"eval ({label})"] = run_step("indoor-eval", eval_main, [str(run_dir), str(world.testset), "--out",
                                                                      str(eval_dir), "--save-vis", "3", *quiet])
@@ -99,15 +106,19 @@ def write_report(out: Path, world: World, trained: dict, constant: dict, args: a
     improvement = 1 - trained["abs_rel"] / constant["abs_rel"]
     lines = [
         "# indoordepth demo report", "",
-        f"A synthetic NYU-format world (`{world.root}`) → shards → {args.steps} training steps (batch "
-        f"{args.batch_size} at {args.image_size}, the paper's IndoorDepth loss and two residual pose blocks, "
-        f"no ImageNet weights) → the NYUv2 evaluation protocol on {world.testset.name}.", "",
+        f"A synthetic NYU-format world (`{world.root}`) → shards (every frame a target, sources ±3 frames) → "
+        f"{args.steps} training steps (batch {args.batch_size} at {args.image_size}, Adam {DEMO_LR}, the paper's "
+        f"IndoorDepth loss and two residual pose blocks, random initial weights) → the NYUv2 evaluation "
+        f"protocol on {world.testset.name}. These are CPU-sized settings (see `indoordepth/demo.py`); the paper "
+        "trains 87,840 steps of batch 16 at 320×256 from ImageNet weights.", "",
         "## Depth on the held-out test scene", "",
         metrics_table([("trained IndoorDepth (this demo)", trained), ("constant depth, median-scaled", constant),
                        ("IndoorDepth on real NYUv2 (paper)", PAPER_NYU)]), "",
-        f"AbsRel {improvement:+.0%} relative to the constant baseline"
-        f" ({'lower is better' if improvement > 0 else 'the model did not beat the baseline'}). The paper row is "
-        "real NYUv2 after 30 epochs from ImageNet weights, for scale only.", "",
+        (f"The trained model's AbsRel is {improvement:.0%} lower than the constant baseline's."
+         if improvement > 0 else
+         f"The trained model's AbsRel is {-improvement:.0%} higher than the constant baseline's: this short run "
+         "from random weights has not learnt depth yet (README, \"Does it learn?\")."),
+        "The paper row is real NYUv2 after 30 epochs from ImageNet weights, for scale only.", "",
         "Worst and best test images by AbsRel (input | predicted depth | ground truth | error):", "",
         "![worst](run/eval/vis/worst.png)", "", "![best](run/eval/vis/best.png)", "",
         "## Training", "", "![training curves](training_curves.png)", "",
@@ -130,13 +141,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=DEMO_STEPS, help="training steps")
     parser.add_argument("--batch-size", type=int, default=DEMO_BATCH, help="training batch size")
     parser.add_argument("--image-size", default=DEMO_SIZE, help="network resolution WxH (multiples of 32)")
+    parser.add_argument("--scenes", type=int, default=None, help="training scenes (default: make-demo's)")
+    parser.add_argument("--frames", type=int, default=None, help="frames per scene (default: make-demo's)")
     args = parser.parse_args(argv)
+    world_args = [*(["--scenes", str(args.scenes)] if args.scenes else []),
+                  *(["--frames", str(args.frames)] if args.frames else [])]
     if args.out.exists():
         shutil.rmtree(args.out)
     args.out.mkdir(parents=True)
     timings: dict[str, float] = {}
     try:
-        world = prepare_world(args.out, timings)
+        world = prepare_world(args.out, timings, world_args=world_args)
         trained = train_and_evaluate(world, args.out / "run", args.steps, args.batch_size, args.image_size, [],
                                      timings, "IndoorDepth")
     except DemoError as err:

@@ -312,3 +312,15 @@ def test_every_option_is_described_with_its_default(capsys):
                    "--hash-inputs", "--strict", "--into"):
         assert option in help_text
     assert "(default: 5)" in help_text and "(default: 10)" in help_text and "(default: lzf)" in help_text
+
+
+def test_hash_inputs_records_the_checksum_of_every_raw_file_used(two_scene_root, tmp_path):
+    out = tmp_path / "out"
+    assert build(two_scene_root, out, "--hash-inputs", "--with-depth") == 0
+    manifest = json.loads((out / "manifest.json").read_text())
+    scenes = [s for sh in manifest["shards"] for s in sh["scenes"]]
+    files = [(s["path"], f) for s in scenes for f in s["files"]]
+    assert len(files) == 2 * manifest["totals"]["frames"]  # an RGB and a depth file per frame
+    for scene_path, entry in files:
+        raw = two_scene_root / scene_path / entry["name"]
+        assert entry["size"] == raw.stat().st_size and entry["sha256"] == sha256_file(raw)

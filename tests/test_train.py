@@ -164,6 +164,12 @@ def test_sigterm_writes_a_checkpoint_and_stops(shards, tmp_path, monkeypatch):
     assert ckpt.load(ckpt.run_checkpoint_path(tmp_path / "run"))["step"] == 2
 
 
+def test_time_limit_stops_with_a_checkpoint(shards, tmp_path):
+    summary = train(tiny(shards, time_limit=1e-3), tmp_path / "run", progress=False, log=lambda _: None)
+    assert summary.stopped_by == "time_limit" and summary.step == 1
+    assert ckpt.load(ckpt.run_checkpoint_path(tmp_path / "run"))["step"] == 1
+
+
 def test_run_folder_records_config_provenance_and_validation(depth_shards, tmp_path):
     shards = depth_shards
     train(tiny(shards, max_steps=2), tmp_path / "run", progress=False, log=lambda _: None)

@@ -25,7 +25,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from indoordepth.cli.eval import HelpFormatter, OneLineParser, positive_int
+from indoordepth.cli.args import HelpFormatter, OneLineParser, positive_int
 from indoordepth.predict import (DEFAULT_MAX_DEPTH_M, MAX_PNG_DEPTH_M, InputError, iter_inputs, predict_inputs,
                                  resolve_device)
 from indoordepth.training.checkpoint import CheckpointError, load_depth_net, resolve_checkpoint

@@ -7,6 +7,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from indoordepth.cli.args import non_negative_int
 from indoordepth.pipeline.build import BuildError, PrepConfig, RunOptions, build_shards
 from indoordepth.pipeline.lines import LineParams
 from indoordepth.pipeline.manifest import ManifestError, merge, verify
@@ -35,13 +36,6 @@ def _partition(text: str) -> tuple[int, int]:
     if not 1 <= index <= count:
         raise argparse.ArgumentTypeError(f"expected 1 <= I <= N, got {text!r}")
     return index, count
-
-
-def _non_negative(text: str) -> int:
-    value = int(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
-    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -79,7 +73,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="resolution of the Felzenszwalb segmentation: 320x256 with the area threshold scaled "
                         "(~741 px), or the authors' 384x288 with 1000 px")
     b.add_argument("--max-lines", type=int, default=LineParams.max_lines, help="keep at most this many segments, longest first")
-    b.add_argument("--workers", type=_non_negative, default=0, help="parallel processes over scenes; 0 = all cores")
+    b.add_argument("--workers", type=non_negative_int, default=0, help="parallel processes over scenes; 0 = all cores")
     b.add_argument("--partition", type=_partition, default=(1, 1), metavar="I/N",
                    help="build only shards I, I+N, I+2N, … of the plan (1-based), for N machines; join with merge")
     b.add_argument("--hash-inputs", action="store_true", help="record the sha256 of every raw file used")

@@ -223,7 +223,7 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, progress: bo
     torch.manual_seed(config.seed)
     dataset = ShardDataset([Path(p) for p in config.shards], seed=config.seed, augment=config.augment,
                            num_plane_sets=config.num_plane_sets, num_line_sets=config.num_line_sets,
-                           verify=config.verify_shards)
+                           verify=config.verify_shards and runtime.is_main)  # one rank re-hashes; torchrun stops all if it fails
     val_folders = config.val_shards or (config.shards if dataset.has_depth else ())
     val_dataset = (ShardDataset([Path(p) for p in val_folders], seed=config.seed, augment=False,
                                 verify=config.verify_shards and bool(config.val_shards))
