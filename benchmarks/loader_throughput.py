@@ -55,7 +55,7 @@ def build_shards(root: Path, scenes: int, frames_per_scene: int) -> Path:
     out = root / "shards"
     with contextlib.redirect_stdout(sys.stderr):  # stdout carries the JSON report alone
         code = prep_main(["build-shards", str(root / "raw"), str(out), "--stride", "1", "--source-offset", "2",
-                          "--no-progress", "--workers", "0"])
+                          "--no-progress", "--workers", "0", "--exclude-scenes", "none"])
     if code != 0:
         raise SystemExit(f"build-shards failed with exit code {code}")
     return out

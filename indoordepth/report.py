@@ -72,7 +72,9 @@ def plot_training(metrics_jsonl: Path, png: Path) -> None:
     panels = [_panel({k: v for k, v in losses.items() if v}, "training loss (mean per logging interval)", (640, 360))]
     validation = {name: [(r["step"], r[f"val_{name}"]) for r in records if f"val_{name}" in r] for name in ("abs_rel", "a1")}
     if any(validation.values()):
-        panels.append(_panel({METRIC_LABELS[k]: v for k, v in validation.items() if v},
+        # OpenCV's Hershey fonts are ASCII only: no δ in the picture.
+        ascii_labels = {"abs_rel": "AbsRel", "a1": "d<1.25"}
+        panels.append(_panel({ascii_labels[k]: v for k, v in validation.items() if v},
                              "validation (median-scaled)", (480, 360)))
     image = np.concatenate(panels, axis=1)
     ok, encoded = cv2.imencode(".png", image[..., ::-1])
