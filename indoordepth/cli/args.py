@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import sys
+from collections.abc import Callable, Sequence
 from typing import NoReturn
 
 
@@ -41,3 +43,13 @@ def positive_int(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
     return value
+
+
+def run_command(prog: str, parser: argparse.ArgumentParser, run: Callable[[argparse.Namespace], int],
+                user_errors: tuple[type[BaseException], ...], argv: Sequence[str] | None) -> int:
+    """Parse `argv` and `run` it; a user error becomes one line `prog: error: …` on stderr and exit 1."""
+    try:
+        return run(parser.parse_args(argv))
+    except user_errors as err:
+        print(f"{prog}: error: {err}", file=sys.stderr)
+        return 1

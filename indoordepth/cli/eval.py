@@ -21,7 +21,7 @@ from functools import partial
 from pathlib import Path
 
 from indoordepth.camera import TRAIN_HEIGHT, TRAIN_WIDTH
-from indoordepth.cli.args import HelpFormatter, OneLineParser, non_negative_int, positive_int
+from indoordepth.cli.args import HelpFormatter, OneLineParser, non_negative_int, positive_int, run_command
 from indoordepth.evaluate import PROTOCOLS, evaluate
 from indoordepth.pipeline.testsets import TestSet, TestSetError
 from indoordepth.predict import network_disparity, resolve_device
@@ -98,11 +98,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    try:
-        return run(build_parser().parse_args(argv))
-    except USER_ERRORS as err:
-        print(f"{PROG}: error: {err}", file=sys.stderr)
-        return 1
+    return run_command(PROG, build_parser(), run, USER_ERRORS, argv)
 
 
 if __name__ == "__main__":

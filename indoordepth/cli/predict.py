@@ -25,7 +25,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from indoordepth.cli.args import HelpFormatter, OneLineParser, positive_int
+from indoordepth.cli.args import HelpFormatter, OneLineParser, positive_int, run_command
 from indoordepth.predict import (DEFAULT_MAX_DEPTH_M, MAX_PNG_DEPTH_M, InputError, iter_inputs, predict_inputs,
                                  resolve_device)
 from indoordepth.training.checkpoint import CheckpointError, load_depth_net, resolve_checkpoint
@@ -92,11 +92,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    try:
-        return run(build_parser().parse_args(argv))
-    except USER_ERRORS as err:
-        print(f"{PROG}: error: {err}", file=sys.stderr)
-        return 1
+    return run_command(PROG, build_parser(), run, USER_ERRORS, argv)
 
 
 if __name__ == "__main__":
