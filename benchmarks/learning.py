@@ -1,6 +1,6 @@
 """Does training learn depth? Train on the synthetic demo world for a fixed number of steps and evaluate.
 
-Prints one JSON object with AbsRel and δ1 on the held-out test scene (NYUv2 protocol, median
+Prints one JSON object with AbsRel and δ1 on the held-out test rooms (NYUv2 protocol, median
 scaling) of (a) the full IndoorDepth model, (b) the same steps with `--residual-blocks 0
 --ssim-k 1` (the PLNet baseline), (c) a median-scaled constant depth. Expected: (a) clearly below
 (c) — at least 30 % lower AbsRel in the demo budget — and better with more steps.

@@ -5,11 +5,12 @@
 The world is rendered in the exact raw NYUv2 layout (distorted Kinect RGB, little-endian disparity
 PGMs, asynchronous timestamps) with exact ground truth, so every stage runs as on the real data.
 The defaults fit about 10 minutes on a 2-core CPU, so they are CPU-sized, not the paper's:
-4 training scenes × 60 frames with every frame a target and sources ±3 frames (216 samples; the
-paper's ±10 frames means 8° of rotation between views here, which a network trained from random
-weights for a few hundred steps cannot follow), 16 held-out test images, 360 steps of batch 4 at
-128×96 with Adam 1e-3 (the paper: 87,840 steps of batch 16 at 320×256 with 1e-4 from ImageNet
-weights). The report compares the model with a median-scaled constant depth on the same images.
+64 training rooms × 12 frames with every frame a target and sources ±3 frames (384 samples; many
+short scenes so that depth has to generalise to unseen rooms; the paper's ±10 frames means 8° of
+rotation between views here, which a pose network trained from random weights for a few hundred
+steps cannot follow), 24 test images from 4 held-out rooms, 360 steps of batch 4 at 128×96 with
+Adam 1e-3 (the paper: 87,840 steps of batch 16 at 320×256 with 1e-4 from ImageNet weights). The
+report compares the model with a median-scaled constant depth on the same images.
 
 Usage: python -m indoordepth.demo OUT [--steps N] [--batch-size B] [--image-size WxH]
 """
@@ -111,7 +112,7 @@ def write_report(out: Path, world: World, trained: dict, constant: dict, args: a
         f"IndoorDepth loss and two residual pose blocks, random initial weights) → the NYUv2 evaluation "
         f"protocol on {world.testset.name}. These are CPU-sized settings (see `indoordepth/demo.py`); the paper "
         "trains 87,840 steps of batch 16 at 320×256 from ImageNet weights.", "",
-        "## Depth on the held-out test scene", "",
+        "## Depth on the held-out test rooms", "",
         metrics_table([("trained IndoorDepth (this demo)", trained), ("constant depth, median-scaled", constant),
                        ("IndoorDepth on real NYUv2 (paper)", PAPER_NYU)]), "",
         (f"The trained model's AbsRel is {improvement:.0%} lower than the constant baseline's."

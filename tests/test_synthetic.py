@@ -11,10 +11,12 @@ import h5py
 import numpy as np
 import pytest
 import scipy.io
+import torch
 
 from indoordepth.camera import CROP, KINECT_DEPTH_NUM, KINECT_INVALID, MAX_DEPTH_M, RAW_HEIGHT, RAW_WIDTH
 from indoordepth.cli.prep import main as prep
 from indoordepth.evaluate.protocols import NYU_EVAL_WINDOW
+from indoordepth.model.geometry import warp
 from indoordepth.pipeline.build import plan_scene
 from indoordepth.pipeline.frames import (
     TRAIN_SIZE,
@@ -47,6 +49,7 @@ from indoordepth.synthetic.world import (
     camera_rays,
     depth_camera_pose,
     encode_kinect_disparity,
+    ground_truth_pose,
     labeled_items,
     make_demo_world,
     make_scene,
@@ -230,11 +233,18 @@ def test_labeled_files_have_the_real_layout(tiny_world: Path, tmp_path: Path) ->
     assert manifest["num_images"] == TINY["test_frames"]
 
 
-def test_build_shards_with_depth_on_a_synthetic_scene(tmp_path: Path) -> None:
-    out = tmp_path / "world"
-    make_demo_world(out, scenes=1, frames=26, seed=SEED, test_scenes=1, test_frames=1, progress=False)
-    assert prep(["build-shards", str(out / "raw"), str(tmp_path / "shards"), "--with-depth", "--workers", "1",
+@pytest.fixture(scope="module")
+def world_shards(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 26-frame synthetic scene (default sampling: 6 frames, 2 samples) in shards with depth."""
+    root = tmp_path_factory.mktemp("shards_world")
+    make_demo_world(root / "world", scenes=1, frames=26, seed=SEED, test_scenes=1, test_frames=1, progress=False)
+    assert prep(["build-shards", str(root / "world" / "raw"), str(root / "shards"), "--with-depth", "--workers", "1",
                  "--no-progress"]) == 0
+    return root
+
+
+def test_build_shards_with_depth_on_a_synthetic_scene(world_shards: Path) -> None:
+    out, tmp_path = world_shards / "world", world_shards
     scene = make_scene(SEED, 0, 26)
     assert not scene_matches(scene.name, read_scene_list(NYU_TEST_RAW_RGB))  # not excluded as a test scene
     plan, _ = plan_scene(out / "raw" / scene.name, out / "raw", SamplingParams(), strict=True)
@@ -256,3 +266,32 @@ def test_build_shards_with_depth_on_a_synthetic_scene(tmp_path: Path) -> None:
         rgb = render_pinhole(scene.room, scene.trajectory.pose([frame.rgb.timestamp - scene.start_time])[0])[0]
         expected = resize_rgb(np.ascontiguousarray(crop(rgb)))
         assert np.abs(frames[k].astype(np.int16) - expected).mean() < 1.5
+
+
+def test_ground_truth_pose_and_depth_warp_the_source_onto_the_target(world_shards: Path) -> None:
+    shard = next((world_shards / "shards" / "shards").glob("*.h5"))
+    with h5py.File(shard, "r") as f:
+        names = [n.decode() for n in f["frame_names"][:]]
+        frames, depths, samples, K = f["frames"][:], f["depth"][:], f["samples"][:], f.attrs["K"]
+    K = torch.tensor(K, dtype=torch.float32)[None]
+
+    def image(i: int) -> torch.Tensor:
+        return torch.from_numpy(frames[i]).permute(2, 0, 1).float()[None] / 255
+
+    for target, before, after in samples:
+        depth = torch.from_numpy(depths[target])[None, None]
+        valid = (depth > 0).float()
+        for source in (before, after):
+            poses = {i: ground_truth_pose(names[i], SEED) for i in (target, source)}
+            errors = {}
+            for label, T in (("truth", np.linalg.inv(poses[source]) @ poses[target]), ("identity", np.eye(4)),
+                             ("inverse", np.linalg.inv(poses[target]) @ poses[source])):
+                synth = warp(image(source), depth.clamp(min=0.5), torch.tensor(T, dtype=torch.float32)[None], K,
+                             torch.linalg.inv(K))
+                errors[label] = float(((synth - image(target)).abs().mean(1, keepdim=True) * valid).sum() / valid.sum())
+            assert errors["truth"] < 0.02 and errors["truth"] < 0.25 * min(errors["identity"], errors["inverse"]), errors
+
+
+def test_ground_truth_pose_refuses_a_frame_that_is_not_synthetic() -> None:
+    with pytest.raises(ValueError, match="not a synthetic training RGB frame"):
+        ground_truth_pose("bedroom_0001/r-1294851097.528505-2321469380.ppm")

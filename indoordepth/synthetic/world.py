@@ -66,8 +66,10 @@ from indoordepth.synthetic.trajectory import HandheldTrajectory, make_handheld_t
 
 FORMAT = "indoordepth-synthetic-world"
 SCHEMA_VERSION = 1
-DEFAULT_SCENES, DEFAULT_FRAMES = 4, 60
-DEFAULT_TEST_SCENES, DEFAULT_TEST_FRAMES = 1, 16
+# Many short scenes rather than a few long ones: depth must generalise to unseen rooms, and
+# 4 test rooms make the held-out measure less noisy than 1 (benchmarks/learning_diagnostics.py).
+DEFAULT_SCENES, DEFAULT_FRAMES = 64, 12
+DEFAULT_TEST_SCENES, DEFAULT_TEST_FRAMES = 4, 6
 DEFAULT_SEED = 0
 # The Kinect v1 returns nothing nearer than about 0.5 m; beyond MAX_DEPTH_M the pipeline drops
 # readings. Disparity of [0.5, 10] m is 390..1057, decoding back inside [0.5, 10] m.
@@ -193,6 +195,25 @@ def make_scene(seed: int, index: int, frames: int, split: str = "train") -> Synt
     start = SCENE_START_TIME + 1000.0 * index + (500.0 if split == "test" else 0.0)
     return SyntheticScene(name, split, room, trajectory, start, rgb_times, depth_times, delay,
                           int(files_rng.integers(2**31)))
+
+
+@lru_cache(maxsize=256)
+def _training_scene(seed: int, index: int) -> SyntheticScene:
+    return make_scene(seed, index, 1)  # room, path and start time do not depend on the frame count
+
+
+def ground_truth_pose(frame_name: str, seed: int = DEFAULT_SEED) -> np.ndarray:
+    """Camera-to-world pose (4, 4) of a training RGB frame `synthetic_NNNN/r-<t>-<k>.ppm` of world `seed`.
+
+    The frame's timestamp names its time on the scene's camera path, so this is exact. The
+    target→source transform of a sample is inv(P_source) @ P_target.
+    """
+    folder, _, file = frame_name.partition("/")
+    number = folder.removeprefix("synthetic_")
+    if folder == number or not number.isdigit() or not file.startswith("r-"):
+        raise ValueError(f"{frame_name!r} is not a synthetic training RGB frame (synthetic_NNNN/r-<t>-<k>.ppm)")
+    scene = _training_scene(seed, int(number) - 1)
+    return scene.trajectory.pose([float(file.split("-")[1]) - scene.start_time])[0]
 
 
 class _RenderedFrames(Sequence[np.ndarray]):

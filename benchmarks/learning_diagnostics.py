@@ -1,0 +1,263 @@
+"""Where does a short CPU run lose depth? Each part of the self-supervised model, in the same budget.
+
+On the synthetic world every pose and depth is known, so the model can be taken apart. Every row
+trains for `--steps` steps of the demo's batch, size and learning rate, from random weights, on the
+demo world's shards, and is scored on its held-out test rooms (NYUv2 protocol, median scaling):
+
+  supervised     DepthNet trained on the ground-truth depth (scale-invariant log loss, λ = 0.85):
+                 the most this network learns of these rooms in the budget.
+  known_poses    DepthNet trained by the IndoorDepth loss (SSIM′ photometric, smoothness, plane,
+                 line) through the ground-truth poses instead of a PoseNet. A loss-sign, K or
+                 warp-direction bug fails here; "train_abs_rel" is its depth on training frames.
+  pose_net       PoseNet (no residual blocks) trained by the photometric loss through the
+                 ground-truth depth: its rotation error against the true rotation between the
+                 frames (predicting no motion scores exactly the true rotation).
+  layout_prior   no network: the per-pixel median of the training depth maps, each divided by its median.
+  constant       a median-scaled constant depth.
+
+Prints one JSON object. Run: `.venv/bin/python benchmarks/learning_diagnostics.py [--steps 300]`
+(~12 min on 2 cores at the defaults).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+import time
+import warnings
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import h5py
+import numpy as np
+import torch
+from torch import Tensor
+
+from indoordepth.demo import DEMO_BATCH, DEMO_LR, DEMO_SIZE, DEMO_STEPS, constant_baseline, prepare_world
+from indoordepth.evaluate import evaluate
+from indoordepth.model.geometry import warp
+from indoordepth.model.losses import photometric_error
+from indoordepth.predict import network_disparity
+from indoordepth.synthetic.world import ground_truth_pose
+from indoordepth.training.config import TrainConfig
+from indoordepth.training.dataset import ShardDataset, TrainBatch, collate, make_loader
+from indoordepth.training.objective import SelfSupervisedObjective, resize_batch
+
+@dataclass
+class Setup:
+    """What every row shares: the (augmented) training set, the same without augmentation, the test set,
+    the ground-truth transforms of every sample (before, after) and the training budget."""
+
+    dataset: ShardDataset
+    plain: ShardDataset
+    testset: Path
+    transforms: tuple[Tensor, Tensor]
+    config: TrainConfig
+    steps: int
+    batch_size: int
+    lr: float
+
+    @property
+    def size(self) -> tuple[int, int]:
+        return self.config.image_width, self.config.image_height
+
+
+MIRROR = torch.diag(torch.tensor([-1.0, 1.0, 1.0, 1.0]))  # x ↦ −x: a pose seen in flipped images
+EVAL_TRAIN_SAMPLES = 64
+POSE_EVAL_SAMPLES = 64
+
+
+def ground_truth_transforms(dataset: ShardDataset, seed: int) -> tuple[Tensor, Tensor]:
+    """T_{t→s} (N, 4, 4) of every sample's source before and after, in the dataset's sample order."""
+    before, after = [], []
+    for reader in dataset.readers:
+        with h5py.File(reader.path, "r") as f:
+            names = [n.decode() for n in f["frame_names"][:]]
+            for t, b, a in f["samples"][:]:
+                pose = {i: ground_truth_pose(names[i], seed) for i in (t, b, a)}
+                before.append(np.linalg.inv(pose[b]) @ pose[t])
+                after.append(np.linalg.inv(pose[a]) @ pose[t])
+    return torch.tensor(np.array(before), dtype=torch.float32), torch.tensor(np.array(after), dtype=torch.float32)
+
+
+def batch_transforms(table: Tensor, batch: TrainBatch) -> Tensor:
+    """The ground-truth transforms of a batch, mirrored where its samples are flipped."""
+    transforms = table[batch.index]
+    return torch.where(batch.flipped[:, None, None], MIRROR @ transforms @ MIRROR, transforms)
+
+
+def rotation_degrees(R: Tensor) -> Tensor:
+    """Rotation angles (B,) in degrees of rotation matrices (B, 3, 3)."""
+    cos = (R.diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2
+    return torch.rad2deg(torch.arccos(cos.clamp(-1.0, 1.0)))
+
+
+def train_steps(params: Iterable[Tensor], loss_fn: Callable[[TrainBatch], Tensor], setup: Setup) -> float:
+    """Adam on loss_fn over shuffled, augmented batches for the budget; returns the mean loss of the last 20 steps."""
+    loader = make_loader(setup.dataset, setup.batch_size, shuffle=True, num_workers=0, seed=setup.config.seed,
+                         drop_last=True)
+    optimiser = torch.optim.Adam(params, lr=setup.lr)
+    losses: list[float] = []
+    epoch = 0
+    while len(losses) < setup.steps:
+        setup.dataset.set_epoch(epoch)
+        loader.sampler.set_epoch(epoch)
+        for batch in loader:
+            loss = loss_fn(resize_batch(batch, *setup.size))
+            optimiser.zero_grad(set_to_none=True)
+            loss.backward()
+            optimiser.step()
+            losses.append(loss.item())
+            if len(losses) == setup.steps:
+                break
+        epoch += 1
+    return float(np.mean(losses[-20:]))
+
+
+def depth_metrics(depth_net: torch.nn.Module, setup: Setup, final_loss: float) -> dict[str, float]:
+    """Test-set AbsRel and δ1, AbsRel on training frames, and the final training loss."""
+    depth_net.eval()
+    result = evaluate(lambda images, K: network_disparity(depth_net, images, K, network_size=setup.size),
+                      setup.testset, progress=False)
+    depth_net.train()
+    return {"abs_rel": result.means["abs_rel"], "a1": result.means["a1"],
+            "train_abs_rel": train_frames_abs_rel(depth_net, setup), "final_loss": final_loss}
+
+
+def first_plain_batch(setup: Setup, count: int) -> TrainBatch:
+    return resize_batch(collate([setup.plain[i] for i in range(min(count, len(setup.plain)))]), *setup.size)
+
+
+@torch.no_grad()
+def train_frames_abs_rel(depth_net: torch.nn.Module, setup: Setup) -> float:
+    """Median-scaled AbsRel on the first training targets (no augmentation), where depth is known."""
+    depth_net.eval()
+    batch = first_plain_batch(setup, EVAL_TRAIN_SAMPLES)
+    depth = depth_net(batch.target, torch.linalg.inv(batch.K)).depth
+    errors = []
+    for pred, gt in zip(depth, batch.depth):
+        valid = gt > 0
+        pred, gt = pred[valid], gt[valid]
+        pred = pred * (gt.median() / pred.median())
+        errors.append(((pred - gt).abs() / gt).mean().item())
+    depth_net.train()
+    return float(np.mean(errors))
+
+
+def supervised(setup: Setup) -> dict:
+    torch.manual_seed(setup.config.seed)
+    model = SelfSupervisedObjective(setup.config)
+
+    def loss_fn(batch: TrainBatch) -> Tensor:
+        depth = model.depth_net(batch.target_aug, torch.linalg.inv(batch.K)).depth
+        valid = batch.depth > 0
+        log_ratio = torch.log(depth[valid].clamp(min=1e-3)) - torch.log(batch.depth[valid])
+        return (log_ratio ** 2).mean() - 0.85 * log_ratio.mean() ** 2
+
+    return depth_metrics(model.depth_net, setup, train_steps(model.depth_net.parameters(), loss_fn, setup))
+
+
+def known_poses(setup: Setup) -> dict:
+    torch.manual_seed(setup.config.seed)
+    model = SelfSupervisedObjective(setup.config)
+
+    def loss_fn(batch: TrainBatch) -> Tensor:
+        K_inv = torch.linalg.inv(batch.K)
+        depth = model.depth_net(batch.target_aug, K_inv)
+        sources = [batch.source_before, batch.source_after]
+        synthesized = [[warp(source, depth.depth, batch_transforms(table, batch), batch.K, K_inv)]
+                       for source, table in zip(sources, setup.transforms)]
+        return model.loss(batch.target, sources, synthesized, depth.coeff, depth.depth, K_inv, batch.plane_keysets,
+                          batch.line_keysets, batch.plane_valid, batch.line_valid).total
+
+    return depth_metrics(model.depth_net, setup, train_steps(model.depth_net.parameters(), loss_fn, setup))
+
+
+def pose_net(setup: Setup) -> dict:
+    torch.manual_seed(setup.config.seed)
+    model = SelfSupervisedObjective(setup.config)
+
+    def synthesized(batch: TrainBatch, source: Tensor, source_aug: Tensor) -> Tensor:
+        K_inv = torch.linalg.inv(batch.K)
+        chain = model.pose_net(batch.target_aug, source_aug, batch.depth.clamp(min=0.5), batch.K, K_inv,
+                               setup.config.pose_chain, source_colour=source)
+        return chain.synthesized[-1]
+
+    def loss_fn(batch: TrainBatch) -> Tensor:
+        valid = (batch.depth > 0).float()
+        return sum((photometric_error(synthesized(batch, s, s_aug), batch.target) * valid).mean()
+                   for s, s_aug in ((batch.source_before, batch.source_before_aug),
+                                    (batch.source_after, batch.source_after_aug)))
+
+    loss = train_steps(model.pose_net.parameters(), loss_fn, setup)
+    model.eval()
+    with torch.no_grad():
+        batch = first_plain_batch(setup, POSE_EVAL_SAMPLES)
+        K_inv = torch.linalg.inv(batch.K)
+        predicted = model.pose_net(batch.target, batch.source_after, batch.depth.clamp(min=0.5), batch.K, K_inv,
+                                   setup.config.pose_chain).transforms[0]
+        truth = batch_transforms(setup.transforms[1], batch)
+        error = rotation_degrees(predicted[:, :3, :3].transpose(1, 2) @ truth[:, :3, :3])
+        cosine = torch.nn.functional.cosine_similarity(predicted[:, :3, 3], truth[:, :3, 3], dim=1)
+    return {"true_rotation_deg": rotation_degrees(truth[:, :3, :3]).mean().item(),
+            "rotation_error_deg": error.mean().item(), "translation_direction_cosine": cosine.mean().item(),
+            "final_loss": loss}
+
+
+def layout_prior(dataset: ShardDataset, testset: Path) -> dict:
+    normalised = []
+    for reader in dataset.readers:
+        with h5py.File(reader.path, "r") as f:
+            for depth in f["depth"][:]:
+                valid = depth > 0
+                normalised.append(np.where(valid, depth / np.median(depth[valid]), np.nan))
+    with warnings.catch_warnings():  # pixels the depth camera never sees have no median: 1 there
+        warnings.simplefilter("ignore", RuntimeWarning)
+        prior = torch.from_numpy(np.nan_to_num(np.nanmedian(np.stack(normalised), axis=0), nan=1.0))
+    disparity = (1.0 / prior)[None, None].float()
+    result = evaluate(lambda images, K: disparity.expand(images.shape[0], 1, *images.shape[2:]), testset,
+                      progress=False)
+    return {k: result.means[k] for k in ("abs_rel", "a1")}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--steps", type=int, default=DEMO_STEPS, help="training steps of each row")
+    parser.add_argument("--batch-size", type=int, default=DEMO_BATCH)
+    parser.add_argument("--image-size", default=DEMO_SIZE)
+    parser.add_argument("--lr", type=float, default=float(DEMO_LR))
+    parser.add_argument("--out", type=Path, default=None, help="keep the world here (default: a temp dir)")
+    args = parser.parse_args()
+    size = tuple(int(v) for v in args.image_size.split("x"))
+    config = TrainConfig(image_width=size[0], image_height=size[1], residual_blocks=0)
+    start = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        out = args.out or Path(tmp)
+        out.mkdir(parents=True, exist_ok=True)
+        timings: dict[str, float] = {}
+        world = prepare_world(out, timings, progress=False)
+        world_seed = json.loads((world.root / "world.json").read_text())["seed"]
+        dataset = ShardDataset([world.shards], seed=config.seed, verify=False)
+        setup = Setup(dataset, ShardDataset([world.shards], seed=config.seed, augment=False, verify=False),
+                      world.testset, ground_truth_transforms(dataset, world_seed), config, args.steps,
+                      args.batch_size, args.lr)
+        rows = {}
+        for name, run in (("supervised", supervised), ("known_poses", known_poses), ("pose_net", pose_net)):
+            started = time.perf_counter()
+            rows[name] = run(setup)
+            timings[name] = time.perf_counter() - started
+        rows["layout_prior"] = layout_prior(dataset, world.testset)
+        constant = constant_baseline(world.testset)
+        rows["constant"] = {k: constant[k] for k in ("abs_rel", "a1")}
+    for name in ("supervised", "known_poses", "layout_prior"):
+        rows[name]["abs_rel_reduction_vs_constant"] = 1 - rows[name]["abs_rel"] / rows["constant"]["abs_rel"]
+    print(json.dumps({"benchmark": "learning_diagnostics", "steps": args.steps, "batch_size": args.batch_size,
+                      "image_size": args.image_size, "lr": args.lr, "cores": os.cpu_count(), **rows,
+                      "seconds": {**timings, "total": time.perf_counter() - start}}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
