@@ -12,11 +12,13 @@ demo world's shards, and is scored on its held-out test rooms (NYUv2 protocol, m
   pose_net       PoseNet (no residual blocks) trained by the photometric loss through the
                  ground-truth depth: its rotation error against the true rotation between the
                  frames (predicting no motion scores exactly the true rotation).
+  pose_net_supervised  the same PoseNet fitted directly to the ground-truth poses (squared error
+                 of [R | t]): whether the network can learn motion at all in the budget.
   layout_prior   no network: the per-pixel median of the training depth maps, each divided by its median.
   constant       a median-scaled constant depth.
 
 Prints one JSON object. Run: `.venv/bin/python benchmarks/learning_diagnostics.py [--steps 300]`
-(~12 min on 2 cores at the defaults).
+(~15 min on 2 cores at the defaults).
 """
 
 from __future__ import annotations
@@ -192,19 +194,35 @@ def pose_net(setup: Setup) -> dict:
                    for s, s_aug in ((batch.source_before, batch.source_before_aug),
                                     (batch.source_after, batch.source_after_aug)))
 
-    loss = train_steps(model.pose_net.parameters(), loss_fn, setup)
-    model.eval()
-    with torch.no_grad():
-        batch = first_plain_batch(setup, POSE_EVAL_SAMPLES)
-        K_inv = torch.linalg.inv(batch.K)
-        predicted = model.pose_net(batch.target, batch.source_after, batch.depth.clamp(min=0.5), batch.K, K_inv,
-                                   setup.config.pose_chain).transforms[0]
-        truth = batch_transforms(setup.transforms[1], batch)
-        error = rotation_degrees(predicted[:, :3, :3].transpose(1, 2) @ truth[:, :3, :3])
-        cosine = torch.nn.functional.cosine_similarity(predicted[:, :3, 3], truth[:, :3, 3], dim=1)
+    return pose_errors(model.pose_net, setup, train_steps(model.pose_net.parameters(), loss_fn, setup))
+
+
+def pose_net_supervised(setup: Setup) -> dict:
+    torch.manual_seed(setup.config.seed)
+    model = SelfSupervisedObjective(setup.config)
+
+    def loss_fn(batch: TrainBatch) -> Tensor:
+        return sum(((model.pose_net.forward_stage(batch.target_aug, source, 0) - batch_transforms(table, batch))[:, :3]
+                    ** 2).mean() for source, table in zip((batch.source_before_aug, batch.source_after_aug),
+                                                          setup.transforms))
+
+    return pose_errors(model.pose_net, setup, train_steps(model.pose_net.parameters(), loss_fn, setup))
+
+
+@torch.no_grad()
+def pose_errors(net: torch.nn.Module, setup: Setup, final_loss: float) -> dict[str, float]:
+    """Rotation error (degrees) and translation-direction cosine of the target→later-source pose on the
+    first training samples, against the true rotation (the error of predicting no motion)."""
+    net.eval()
+    batch = first_plain_batch(setup, POSE_EVAL_SAMPLES)
+    predicted = net.forward_stage(batch.target, batch.source_after, 0)
+    truth = batch_transforms(setup.transforms[1], batch)
+    error = rotation_degrees(predicted[:, :3, :3].transpose(1, 2) @ truth[:, :3, :3])
+    cosine = torch.nn.functional.cosine_similarity(predicted[:, :3, 3], truth[:, :3, 3], dim=1)
+    net.train()
     return {"true_rotation_deg": rotation_degrees(truth[:, :3, :3]).mean().item(),
             "rotation_error_deg": error.mean().item(), "translation_direction_cosine": cosine.mean().item(),
-            "final_loss": loss}
+            "final_loss": final_loss}
 
 
 def layout_prior(dataset: ShardDataset, testset: Path) -> dict:
@@ -245,7 +263,8 @@ def main() -> None:
                       world.testset, ground_truth_transforms(dataset, world_seed), config, args.steps,
                       args.batch_size, args.lr)
         rows = {}
-        for name, run in (("supervised", supervised), ("known_poses", known_poses), ("pose_net", pose_net)):
+        for name, run in (("supervised", supervised), ("known_poses", known_poses), ("pose_net", pose_net),
+                          ("pose_net_supervised", pose_net_supervised)):
             started = time.perf_counter()
             rows[name] = run(setup)
             timings[name] = time.perf_counter() - started
