@@ -17,8 +17,8 @@ demo world's shards, and is scored on its held-out test rooms (NYUv2 protocol, m
   layout_prior   no network: the per-pixel median of the training depth maps, each divided by its median.
   constant       a median-scaled constant depth.
 
-Prints one JSON object. Run: `.venv/bin/python benchmarks/learning_diagnostics.py [--steps 300]`
-(~15 min on 2 cores at the defaults).
+Prints one JSON object. Run: `.venv/bin/python benchmarks/learning_diagnostics.py [--steps N]
+[--preset learnable|nyu-like]` (~15 min on 2 cores at the defaults).
 """
 
 from __future__ import annotations
@@ -38,12 +38,12 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from indoordepth.demo import DEMO_BATCH, DEMO_LR, DEMO_SIZE, DEMO_STEPS, constant_baseline, prepare_world
+from indoordepth.demo import DEMO_BATCH, DEMO_LR, DEMO_SIZE, DEMO_STEPS, World, constant_baseline, prepare_world
 from indoordepth.evaluate import evaluate
 from indoordepth.model.geometry import warp
 from indoordepth.model.losses import photometric_error
 from indoordepth.predict import network_disparity
-from indoordepth.synthetic.world import ground_truth_pose
+from indoordepth.synthetic.world import DEFAULT_PRESET, PRESETS, ground_truth_pose
 from indoordepth.training.config import TrainConfig
 from indoordepth.training.dataset import ShardDataset, TrainBatch, collate, make_loader
 from indoordepth.training.objective import SelfSupervisedObjective, resize_batch
@@ -72,14 +72,14 @@ EVAL_TRAIN_SAMPLES = 64
 POSE_EVAL_SAMPLES = 64
 
 
-def ground_truth_transforms(dataset: ShardDataset, seed: int) -> tuple[Tensor, Tensor]:
+def ground_truth_transforms(dataset: ShardDataset, seed: int, preset: str) -> tuple[Tensor, Tensor]:
     """T_{t→s} (N, 4, 4) of every sample's source before and after, in the dataset's sample order."""
     before, after = [], []
     for reader in dataset.readers:
         with h5py.File(reader.path, "r") as f:
             names = [n.decode() for n in f["frame_names"][:]]
             for t, b, a in f["samples"][:]:
-                pose = {i: ground_truth_pose(names[i], seed) for i in (t, b, a)}
+                pose = {i: ground_truth_pose(names[i], seed, preset) for i in (t, b, a)}
                 before.append(np.linalg.inv(pose[b]) @ pose[t])
                 after.append(np.linalg.inv(pose[a]) @ pose[t])
     return torch.tensor(np.array(before), dtype=torch.float32), torch.tensor(np.array(after), dtype=torch.float32)
@@ -182,17 +182,17 @@ def pose_net(setup: Setup) -> dict:
     torch.manual_seed(setup.config.seed)
     model = SelfSupervisedObjective(setup.config)
 
-    def synthesized(batch: TrainBatch, source: Tensor, source_aug: Tensor) -> Tensor:
+    def synthesized(batch: TrainBatch, source: Tensor, source_aug: Tensor, before: bool) -> Tensor:
         K_inv = torch.linalg.inv(batch.K)
         chain = model.pose_net(batch.target_aug, source_aug, batch.depth.clamp(min=0.5), batch.K, K_inv,
-                               setup.config.pose_chain, source_colour=source)
+                               setup.config.pose_chain, source_colour=source, source_before=before)
         return chain.synthesized[-1]
 
     def loss_fn(batch: TrainBatch) -> Tensor:
         valid = (batch.depth > 0).float()
-        return sum((photometric_error(synthesized(batch, s, s_aug), batch.target) * valid).mean()
-                   for s, s_aug in ((batch.source_before, batch.source_before_aug),
-                                    (batch.source_after, batch.source_after_aug)))
+        return sum((photometric_error(synthesized(batch, s, s_aug, before), batch.target) * valid).mean()
+                   for s, s_aug, before in ((batch.source_before, batch.source_before_aug, True),
+                                            (batch.source_after, batch.source_after_aug, False)))
 
     return pose_errors(model.pose_net, setup, train_steps(model.pose_net.parameters(), loss_fn, setup))
 
@@ -202,9 +202,10 @@ def pose_net_supervised(setup: Setup) -> dict:
     model = SelfSupervisedObjective(setup.config)
 
     def loss_fn(batch: TrainBatch) -> Tensor:
-        return sum(((model.pose_net.forward_stage(batch.target_aug, source, 0) - batch_transforms(table, batch))[:, :3]
-                    ** 2).mean() for source, table in zip((batch.source_before_aug, batch.source_after_aug),
-                                                          setup.transforms))
+        return sum(((model.pose_net.forward_stage(batch.target_aug, source, 0, before)
+                     - batch_transforms(table, batch))[:, :3] ** 2).mean()
+                   for source, table, before in zip((batch.source_before_aug, batch.source_after_aug),
+                                                    setup.transforms, (True, False)))
 
     return pose_errors(model.pose_net, setup, train_steps(model.pose_net.parameters(), loss_fn, setup))
 
@@ -215,7 +216,7 @@ def pose_errors(net: torch.nn.Module, setup: Setup, final_loss: float) -> dict[s
     first training samples, against the true rotation (the error of predicting no motion)."""
     net.eval()
     batch = first_plain_batch(setup, POSE_EVAL_SAMPLES)
-    predicted = net.forward_stage(batch.target, batch.source_after, 0)
+    predicted = net.forward_stage(batch.target, batch.source_after, 0, source_before=False)
     truth = batch_transforms(setup.transforms[1], batch)
     error = rotation_degrees(predicted[:, :3, :3].transpose(1, 2) @ truth[:, :3, :3])
     cosine = torch.nn.functional.cosine_similarity(predicted[:, :3, 3], truth[:, :3, 3], dim=1)
@@ -238,7 +239,28 @@ def layout_prior(dataset: ShardDataset, testset: Path) -> dict:
     disparity = (1.0 / prior)[None, None].float()
     result = evaluate(lambda images, K: disparity.expand(images.shape[0], 1, *images.shape[2:]), testset,
                       progress=False)
-    return {k: result.means[k] for k in ("abs_rel", "a1")}
+    return {k: result.means[k] for k in ("abs_rel", "a1", "rmse", "log10")}
+
+
+ROWS = {"supervised": supervised, "known_poses": known_poses, "pose_net": pose_net,
+        "pose_net_supervised": pose_net_supervised}
+
+
+def diagnostic_rows(world: World, steps: int, batch_size: int, size: tuple[int, int], lr: float,
+                    timings: dict[str, float], names: tuple[str, ...] = ("known_poses", "supervised")) -> dict[str, dict]:
+    """The named rows (see the module docstring) on a prepared world, each in the same budget."""
+    description = json.loads((world.root / "world.json").read_text())
+    config = TrainConfig(image_width=size[0], image_height=size[1], residual_blocks=0)
+    dataset = ShardDataset([world.shards], seed=config.seed, verify=False)
+    setup = Setup(dataset, ShardDataset([world.shards], seed=config.seed, augment=False, verify=False),
+                  world.testset, ground_truth_transforms(dataset, description["seed"], description["preset"]),
+                  config, steps, batch_size, lr)
+    rows = {}
+    for name in names:
+        started = time.perf_counter()
+        rows[name] = ROWS[name](setup)
+        timings[name] = time.perf_counter() - started
+    return rows
 
 
 def main() -> None:
@@ -247,35 +269,26 @@ def main() -> None:
     parser.add_argument("--batch-size", type=int, default=DEMO_BATCH)
     parser.add_argument("--image-size", default=DEMO_SIZE)
     parser.add_argument("--lr", type=float, default=float(DEMO_LR))
+    parser.add_argument("--preset", choices=PRESETS, default=DEFAULT_PRESET, help="synthetic world")
     parser.add_argument("--out", type=Path, default=None, help="keep the world here (default: a temp dir)")
     args = parser.parse_args()
     size = tuple(int(v) for v in args.image_size.split("x"))
-    config = TrainConfig(image_width=size[0], image_height=size[1], residual_blocks=0)
     start = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out or Path(tmp)
         out.mkdir(parents=True, exist_ok=True)
         timings: dict[str, float] = {}
-        world = prepare_world(out, timings, progress=False)
-        world_seed = json.loads((world.root / "world.json").read_text())["seed"]
-        dataset = ShardDataset([world.shards], seed=config.seed, verify=False)
-        setup = Setup(dataset, ShardDataset([world.shards], seed=config.seed, augment=False, verify=False),
-                      world.testset, ground_truth_transforms(dataset, world_seed), config, args.steps,
-                      args.batch_size, args.lr)
-        rows = {}
-        for name, run in (("supervised", supervised), ("known_poses", known_poses), ("pose_net", pose_net),
-                          ("pose_net_supervised", pose_net_supervised)):
-            started = time.perf_counter()
-            rows[name] = run(setup)
-            timings[name] = time.perf_counter() - started
-        rows["layout_prior"] = layout_prior(dataset, world.testset)
+        world = prepare_world(out, timings, progress=False, world_args=["--preset", args.preset])
+        rows = diagnostic_rows(world, args.steps, args.batch_size, size, args.lr, timings, tuple(ROWS))
+        rows["layout_prior"] = layout_prior(ShardDataset([world.shards], seed=0, verify=False), world.testset)
         constant = constant_baseline(world.testset)
-        rows["constant"] = {k: constant[k] for k in ("abs_rel", "a1")}
+        rows["constant"] = {k: constant[k] for k in ("abs_rel", "a1", "rmse", "log10")}
     for name in ("supervised", "known_poses", "layout_prior"):
         rows[name]["abs_rel_reduction_vs_constant"] = 1 - rows[name]["abs_rel"] / rows["constant"]["abs_rel"]
-    print(json.dumps({"benchmark": "learning_diagnostics", "steps": args.steps, "batch_size": args.batch_size,
-                      "image_size": args.image_size, "lr": args.lr, "cores": os.cpu_count(), **rows,
-                      "seconds": {**timings, "total": time.perf_counter() - start}}, indent=1))
+    print(json.dumps({"benchmark": "learning_diagnostics", "preset": args.preset, "steps": args.steps,
+                      "batch_size": args.batch_size, "image_size": args.image_size, "lr": args.lr,
+                      "cores": os.cpu_count(), **rows, "seconds": {**timings, "total": time.perf_counter() - start}},
+                     indent=1))
 
 
 if __name__ == "__main__":

@@ -5,6 +5,9 @@ target and two sources, 512 plane and 128 line key sets) for several batch sizes
 residual pose blocks, on the CPU (threads = cores) and, when present, on CUDA with AMP (bfloat16
 where supported, else float16 with a gradient scaler). Each configuration runs in a fresh process
 so that its peak memory is its own. Prints one JSON object to stdout; progress goes to stderr.
+The step is the trainer's on a non-logging step: one back-projection shared by every warp and the
+plane/line terms, the logged-only stage-0 photometric term left out. --channels-last times the
+networks in that memory format (on the CPU it changes the convolutions' rounding).
 
     python benchmarks/model_step.py                        # defaults: batch 2 4 16, blocks 0 1 2
     python benchmarks/model_step.py --batch-sizes 2 4 --steps 2 --device cpu
@@ -28,6 +31,7 @@ import torch
 
 from indoordepth.camera import TRAIN_HEIGHT, TRAIN_K, TRAIN_WIDTH
 from indoordepth.model.depth_net import DepthNet
+from indoordepth.model.geometry import backproject
 from indoordepth.model.losses import IndoorDepthLoss, LossConfig, default_stage_weights
 from indoordepth.model.pose_net import POSE_CHAINS, PoseNet
 
@@ -50,6 +54,7 @@ class Config:
     num_layers: int
     pose_chain: str
     threads: int
+    channels_last: bool
 
 
 def get_args_parser() -> argparse.ArgumentParser:
@@ -65,6 +70,7 @@ def get_args_parser() -> argparse.ArgumentParser:
     parser.add_argument("--num-layers", type=int, choices=[18, 34, 50], default=18)
     parser.add_argument("--pose-chain", choices=POSE_CHAINS, default="rewarp")
     parser.add_argument("--threads", type=int, default=os.cpu_count() or 1, help="CPU threads")
+    parser.add_argument("--channels-last", action="store_true", help="networks and images in channels_last")
     return parser
 
 
@@ -88,17 +94,22 @@ def measure(config: Config) -> dict:
     scale = np.diag([w / TRAIN_WIDTH, h / TRAIN_HEIGHT, 1.0])
     K = torch.tensor(scale @ TRAIN_K, dtype=torch.float32, device=device).expand(b, 3, 3).contiguous()
     K_inv = torch.linalg.inv(K)
-    target = torch.rand(b, 3, h, w, device=device)
-    sources = [torch.rand(b, 3, h, w, device=device) for _ in range(2)]
+    memory_format = torch.channels_last if config.channels_last else torch.contiguous_format
+    depth_net.to(memory_format=memory_format)
+    pose_net.to(memory_format=memory_format)
+    target = torch.rand(b, 3, h, w, device=device).contiguous(memory_format=memory_format)
+    sources = [torch.rand(b, 3, h, w, device=device).contiguous(memory_format=memory_format) for _ in range(2)]
     plane_keysets = torch.randint(0, h * w, (b, 4, PLANE_SETS), device=device)
     line_keysets = torch.randint(0, h * w, (b, 3, LINE_SETS), device=device)
 
     def step() -> None:
         with torch.autocast(device_type=device.type, dtype=amp_dtype, enabled=amp):
             depth = depth_net(target, K_inv)
-            chains = [pose_net(target, s, depth.depth, K, K_inv, config.pose_chain) for s in sources]
+            points = backproject(depth.depth, K_inv)
+            chains = [pose_net(target, s, depth.depth, K, K_inv, config.pose_chain, target_points=points)
+                      for s in sources]
         result = loss_fn(target, sources, [c.synthesized for c in chains], depth.coeff, depth.depth,
-                         K_inv, plane_keysets, line_keysets)
+                         K_inv, plane_keysets, line_keysets, target_points=points, weightless_terms=False)
         scaler.scale(result.total).backward()
         scaler.step(optimizer)
         scaler.update()
@@ -216,7 +227,8 @@ def main(argv: list[str] | None = None) -> None:
                     print(f"model_step: {device} blocks={blocks} batch={batch_size} …",
                           file=sys.stderr, flush=True)
                     config = Config(device, blocks, batch_size, args.steps, args.warmup, args.height,
-                                    args.width, args.num_layers, args.pose_chain, args.threads)
+                                    args.width, args.num_layers, args.pose_chain, args.threads,
+                                    args.channels_last)
                     entry |= run_isolated(config)
                     if entry["status"] == "ok":
                         previous = (batch_size, entry["peak_memory_mib"])
@@ -233,6 +245,7 @@ def main(argv: list[str] | None = None) -> None:
         "width": args.width,
         "num_layers": args.num_layers,
         "pose_chain": args.pose_chain,
+        "channels_last": args.channels_last,
         "results": results,
     }
     print(json.dumps(report, indent=2))

@@ -4,3 +4,4 @@
 ssim_k: 5.0
 residual_blocks: 2
 stage_weights: [0.0, 1.0, 1.0]
+pose_input_order: temporal  # frames enter the pose encoder in time order, as in the authors' code

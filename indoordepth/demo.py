@@ -4,13 +4,15 @@
 
 The world is rendered in the exact raw NYUv2 layout (distorted Kinect RGB, little-endian disparity
 PGMs, asynchronous timestamps) with exact ground truth, so every stage runs as on the real data.
-The defaults fit about 10 minutes on a 2-core CPU, so they are CPU-sized, not the paper's:
-64 training rooms × 12 frames with every frame a target and sources ±3 frames (384 samples; many
-short scenes so that depth has to generalise to unseen rooms; the paper's ±10 frames means 8° of
-rotation between views here, which a pose network trained from random weights for a few hundred
-steps cannot follow), 24 test images from 4 held-out rooms, 360 steps of batch 4 at 128×96 with
-Adam 1e-3 (the paper: 87,840 steps of batch 16 at 320×256 with 1e-4 from ImageNet weights). The
-report compares the model with a median-scaled constant depth on the same images.
+It is the "learnable" preset: a steady walk (0.5–1 m/s, mostly forward, ≤ 15 °/s of rotation)
+through rooms with texture on every surface — the NYU-like preset's rotation-heavy hand-held
+motion and plain walls give a pose network trained from random weights nothing it can follow in
+a CPU budget (README, "Does it learn?"). The defaults fit about 10 minutes on a 2-core CPU, so
+they are CPU-sized, not the paper's: 64 training rooms × 16 frames, every frame with both sources
+±6 frames a target (256 samples; many short scenes so that depth has to generalise to unseen
+rooms), 24 test images from 4 held-out rooms, 480 steps of batch 4 at 96×64 with Adam 1e-3 (the
+paper: 87,840 steps of batch 16 at 320×256 with 1e-4 from ImageNet weights). The report compares
+the model with a median-scaled constant depth on the same images.
 
 Usage: python -m indoordepth.demo OUT [--steps N] [--batch-size B] [--image-size WxH]
 """
@@ -32,12 +34,16 @@ from indoordepth.cli.prep import main as prep_main
 from indoordepth.cli.train import main as train_main
 from indoordepth.evaluate import evaluate
 from indoordepth.report import metrics_table, plot_training
+from indoordepth.synthetic.world import PRESETS
 
-DEMO_STEPS = 360
+DEMO_STEPS = 480
 DEMO_BATCH = 4
-DEMO_SIZE = "128x96"
+DEMO_SIZE = "96x64"
 DEMO_LR = "1e-3"
-DEMO_SAMPLING = ["--stride", "1", "--source-offset", "3"]
+DEMO_PRESET = "learnable"
+DEMO_FRAMES = 16
+DEMO_SOURCE_OFFSET = 6
+DEMO_SAMPLING = ["--stride", "1", "--source-offset", str(DEMO_SOURCE_OFFSET)]
 PAPER_NYU = {"abs_rel": 0.126, "log10": 0.054, "rmse": 0.494, "a1": 0.845, "a2": 0.965, "a3": 0.991}
 
 
@@ -66,7 +72,9 @@ def prepare_world(out: Path, timings: dict[str, float], progress: bool = True, w
     """Render the synthetic world, build its shards (with depth) and its NYU-protocol test set."""
     quiet = [] if progress else ["--no-progress"]
     world = World(out / "world", out / "shards", out / "nyu_test.h5")
-    timings["make-demo"] = run_step("indoor-prep", prep_main, ["make-demo", str(world.root), *world_args, *quiet])
+    # The demo's frame count first: a --frames in world_args comes later and wins.
+    timings["make-demo"] = run_step("indoor-prep", prep_main, ["make-demo", str(world.root), "--frames",
+                                                               str(DEMO_FRAMES), *world_args, *quiet])
     timings["build-shards"] = run_step("indoor-prep", prep_main, ["build-shards", str(world.root / "raw"),
                                                                   str(world.shards), "--with-depth", *DEMO_SAMPLING,
                                                                   *quiet])
@@ -107,7 +115,8 @@ def write_report(out: Path, world: World, trained: dict, constant: dict, args: a
     improvement = 1 - trained["abs_rel"] / constant["abs_rel"]
     lines = [
         "# indoordepth demo report", "",
-        f"A synthetic NYU-format world (`{world.root}`) → shards (every frame a target, sources ±3 frames) → "
+        f"A synthetic NYU-format world (`{world.root}`, preset `{args.preset}`) → shards (every frame with both "
+        f"sources a target, sources ±{DEMO_SOURCE_OFFSET} frames) → "
         f"{args.steps} training steps (batch {args.batch_size} at {args.image_size}, Adam {DEMO_LR}, the paper's "
         f"IndoorDepth loss and two residual pose blocks, random initial weights) → the NYUv2 evaluation "
         f"protocol on {world.testset.name}. These are CPU-sized settings (see `indoordepth/demo.py`); the paper "
@@ -143,10 +152,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--batch-size", type=int, default=DEMO_BATCH, help="training batch size")
     parser.add_argument("--image-size", default=DEMO_SIZE, help="network resolution WxH (multiples of 32)")
     parser.add_argument("--scenes", type=int, default=None, help="training scenes (default: make-demo's)")
-    parser.add_argument("--frames", type=int, default=None, help="frames per scene (default: make-demo's)")
+    parser.add_argument("--frames", type=int, default=DEMO_FRAMES,
+                        help=f"frames per scene (at least 2 × {DEMO_SOURCE_OFFSET} + 1: sources ±{DEMO_SOURCE_OFFSET})")
+    parser.add_argument("--preset", choices=PRESETS, default=DEMO_PRESET, help="synthetic world (make-demo --preset)")
     args = parser.parse_args(argv)
-    world_args = [*(["--scenes", str(args.scenes)] if args.scenes else []),
-                  *(["--frames", str(args.frames)] if args.frames else [])]
+    world_args = ["--preset", args.preset, "--frames", str(args.frames),
+                  *(["--scenes", str(args.scenes)] if args.scenes else [])]
     if args.out.exists():
         shutil.rmtree(args.out)
     args.out.mkdir(parents=True)

@@ -13,13 +13,18 @@ protocol does.
 Scale: a self-supervised monocular network knows depth only up to one unknown factor. Evaluation
 fixes it per image by median scaling against ground truth; predict has no ground truth, so its
 "metres" are the network's own scale (close to metric only as far as training made it so).
+
+Faults: an input that cannot be decoded is skipped and reported, the others are written; depth
+that is not finite (a diverged model) is refused, naming the image; a write that fails (a full
+disk) removes what was written for that image and stops with one line.
 """
 
 from __future__ import annotations
 
 import io
+import math
 from collections.abc import Iterable, Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
@@ -31,10 +36,9 @@ from tqdm import tqdm
 
 from indoordepth.camera import (RAW_HEIGHT, RAW_WIDTH, RGB_K, TRAIN_HEIGHT, TRAIN_WIDTH, crop_resize_intrinsics,
                                 intrinsics_matrix)
-from indoordepth.evaluate.runner import backproject, write_ply
+from indoordepth.evaluate.runner import backproject, colourise, write_ply
 from indoordepth.pipeline.frames import resize_rgb
-from indoordepth.pipeline.preview import colour_depth
-from indoordepth.provenance import atomic_write_bytes
+from indoordepth.provenance import WriteError, atomic_write_bytes
 
 NETWORK_SIZE = (TRAIN_WIDTH, TRAIN_HEIGHT)  # (W, H) the network sees, as in training and evaluation
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
@@ -43,10 +47,17 @@ MM_PER_M = 1000.0  # the 16-bit PNG stores millimetres
 MAX_PNG_DEPTH_M = np.iinfo(np.uint16).max / MM_PER_M  # 65.535 m: the largest depth a uint16 mm PNG holds
 DEFAULT_MAX_DEPTH_M = 10.0  # NYU's range: farther pixels are 0 (invalid) in the PNG, the colour map and the PLY
 OUTPUT_SUFFIXES = ("_depth.png", "_depth.npy", "_depth_vis.png")  # + ".ply" with ply=True
+# The colour picture spans each image's 2nd–98th percentile of valid depth; a legend strip below.
+VIS_PERCENTILES = (2.0, 98.0)
+LEGEND_HEIGHT = 20
 
 
 class InputError(Exception):
     """An input path that is missing, of an unsupported type, or that cannot be decoded (names it)."""
+
+
+class PredictionError(Exception):
+    """A prediction that must not be written (non-finite depth), naming the image."""
 
 
 @dataclass(frozen=True)
@@ -241,25 +252,57 @@ def collect_inputs(paths: Sequence[Path]) -> list[tuple[Path, str]]:
     return files
 
 
-def iter_inputs(paths: Sequence[Path], every: int = 1) -> Iterator[tuple[str, np.ndarray]]:
-    """(output name, (H, W, 3) uint8 RGB) for every image and every `every`-th video frame, in order.
+@dataclass
+class Inputs:
+    """The decoded inputs: iterating gives (output name, (H, W, 3) uint8 RGB) in order.
+
+    An image or video that cannot be decoded is skipped; its one-line reason is added to
+    `skipped` and iteration goes on with the next input.
+    """
+
+    files: list[tuple[Path, str]]  # (file, 'image' | 'video'), from collect_inputs
+    every: int = 1
+    skipped: list[str] = field(default_factory=list)
+
+    @property
+    def total(self) -> int | None:
+        """Images and video frames to expect (a video that does not open counts none), or None where a
+        video does not say how many frames it has."""
+        count = 0
+        for path, kind in self.files:
+            if kind == "image":
+                count += 1
+                continue
+            capture = cv2.VideoCapture(str(path))
+            opened = capture.isOpened()
+            frames = int(capture.get(cv2.CAP_PROP_FRAME_COUNT)) if opened else 0
+            capture.release()
+            if opened and frames <= 0:
+                return None
+            count += math.ceil(frames / self.every)
+        return count
+
+    def __iter__(self) -> Iterator[tuple[str, np.ndarray]]:
+        for path, kind in self.files:
+            try:
+                if kind == "image":
+                    yield path.stem, read_image(path)
+                else:
+                    yield from iter_video(path, self.every)
+            except InputError as err:
+                self.skipped.append(str(err))
+
+
+def iter_inputs(paths: Sequence[Path], every: int = 1) -> Inputs:
+    """Every image and every `every`-th video frame of `paths`, in order (`Inputs`).
 
     Images are named by their stem, video frames `<video stem>_<frame:06d>`. The paths are checked
-    (`collect_inputs`) when this is called, before anything is decoded; decoding errors, raised
-    while iterating, name the file.
+    (`collect_inputs`) when this is called, before anything is decoded; an input that does not
+    decode is skipped while iterating and listed in `.skipped`, naming the file.
     """
     if every < 1:
         raise ValueError(f"every must be >= 1, got {every}")
-    files = collect_inputs(paths)
-
-    def decode() -> Iterator[tuple[str, np.ndarray]]:
-        for path, kind in files:
-            if kind == "image":
-                yield path.stem, read_image(path)
-            else:
-                yield from iter_video(path, every)
-
-    return decode()
+    return Inputs(collect_inputs(paths), every)
 
 
 # ------------------------------------------------------------------------------------ outputs
@@ -285,15 +328,44 @@ def _encode_png(image: np.ndarray, path: Path) -> bytes:
     return data.tobytes()
 
 
+def _legend_text(image: np.ndarray, text: str, x: int) -> None:
+    for colour, thickness in (((0, 0, 0), 3), ((255, 255, 255), 1)):
+        cv2.putText(image, text, (x, LEGEND_HEIGHT - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.4, colour, thickness, cv2.LINE_AA)
+
+
+def depth_picture(depth: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """(H, W) depth and its valid pixels → (H + LEGEND_HEIGHT, W, 3) uint8 RGB with a legend strip below.
+
+    The colours span this image's 2nd–98th percentile of valid depth (viridis, near = dark, far =
+    bright: the convention of indoor-eval's pictures), black where not valid; the strip shows the
+    colour bar with the range in the network's scale.
+    """
+    height, width = depth.shape
+    if valid.any():
+        near, far = (float(v) for v in np.percentile(depth[valid], VIS_PERCENTILES))
+    else:
+        near, far = 0.0, 1.0
+    far = max(far, near + 1e-6)
+    bar = np.broadcast_to(np.linspace(near, far, width, dtype=np.float32), (LEGEND_HEIGHT, width))
+    legend = colourise(bar, np.ones(bar.shape, dtype=bool), near, far)
+    _legend_text(legend, f"near {near:.2f}", 2)
+    text = f"{far:.2f} m far"
+    (text_width, _), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, 0.4, 1)
+    _legend_text(legend, text, max(width - text_width - 2, 2))
+    return np.concatenate([colourise(depth, valid, near, far), legend], axis=0)
+
+
 def write_prediction(out_dir: Path, name: str, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray,
                      max_depth: float = DEFAULT_MAX_DEPTH_M, ply: bool = False) -> list[Path]:
     """Write one prediction atomically; returns the paths written.
 
     rgb (H, W, 3) uint8, depth (H, W) metres (network scale), K 3×3 at W×H.
     `<name>_depth.png`: uint16 mm, 0 = invalid or beyond max_depth; `<name>_depth.npy`: float32
-    metres, every pixel; `<name>_depth_vis.png`: `colour_depth` over [0, max_depth] (near = bright,
-    black = 0 in the PNG); `<name>.ply` (ply=True): the PNG's valid pixels back-projected with K
-    (OpenCV camera axes: x right, y down, z forward), coloured by the image.
+    metres, every pixel; `<name>_depth_vis.png`: `depth_picture` of the PNG's valid pixels (their
+    2nd–98th percentile, near = dark as in indoor-eval's pictures, black = 0 in the PNG, a legend
+    strip below); `<name>.ply` (ply=True): the PNG's valid pixels back-projected with K (OpenCV
+    camera axes: x right, y down, z forward), coloured by the image. When a write fails
+    (WriteError), the files already written for this image are removed.
     """
     out_dir = Path(out_dir)
     depth = np.asarray(depth, dtype=np.float32)
@@ -301,16 +373,21 @@ def write_prediction(out_dir: Path, name: str, rgb: np.ndarray, depth: np.ndarra
         raise ValueError(f"depth {depth.shape} and image {rgb.shape[:2]} sizes differ")
     mm = depth_to_png_mm(depth, max_depth)
     shown = np.where(mm > 0, depth, 0.0)
-    paths = [out_dir / f"{name}{suffix}" for suffix in OUTPUT_SUFFIXES]
-    atomic_write_bytes(paths[0], _encode_png(mm, paths[0]))
+    paths = [out_dir / f"{name}{suffix}" for suffix in OUTPUT_SUFFIXES] + ([out_dir / f"{name}.ply"] if ply else [])
     buffer = io.BytesIO()
     np.save(buffer, depth)
-    atomic_write_bytes(paths[1], buffer.getvalue())
-    atomic_write_bytes(paths[2], _encode_png(cv2.cvtColor(colour_depth(shown, max_depth), cv2.COLOR_RGB2BGR), paths[2]))
-    if ply:
-        points, pixels = backproject(shown, np.asarray(K, dtype=np.float64))
-        paths.append(out_dir / f"{name}.ply")
-        write_ply(paths[-1], points, rgb.reshape(-1, 3)[pixels])
+    picture = cv2.cvtColor(depth_picture(shown, mm > 0), cv2.COLOR_RGB2BGR)
+    try:
+        atomic_write_bytes(paths[0], _encode_png(mm, paths[0]))
+        atomic_write_bytes(paths[1], buffer.getvalue())
+        atomic_write_bytes(paths[2], _encode_png(picture, paths[2]))
+        if ply:
+            points, pixels = backproject(shown, np.asarray(K, dtype=np.float64))
+            write_ply(paths[3], points, rgb.reshape(-1, 3)[pixels])
+    except WriteError:
+        for path in paths:
+            path.unlink(missing_ok=True)
+        raise
     return paths
 
 
@@ -318,24 +395,34 @@ def predict_inputs(
     net: nn.Module, inputs: Iterable[tuple[str, np.ndarray]], out_dir: Path,
     intrinsics: tuple[float, float, float, float] | None = None, batch_size: int = 8,
     device: torch.device | str = "cpu", max_depth: float = DEFAULT_MAX_DEPTH_M, ply: bool = False,
-    progress: bool = True, network_size: tuple[int, int] | None = None,
+    progress: bool = True, network_size: tuple[int, int] | None = None, total: int | None = None,
 ) -> PredictSummary:
     """Predict and write (`write_prediction`) the depth of every (name, (H, W, 3) uint8 RGB) of `inputs`.
 
     inputs: typically `iter_inputs(paths, every)`, consumed in batches of batch_size, so videos
     need not fit in memory. intrinsics: (fx, fy, cx, cy) in pixels of each input's own
     resolution, the same for all inputs; None = `default_intrinsics` of each input's size.
-    network_size: (W, H) the model was trained at (see `network_disparity`).
+    network_size: (W, H) the model was trained at (see `network_disparity`). total: the number
+    of inputs, for the progress bar's ETA. Depth that is not finite → PredictionError naming the
+    image, before anything of its batch is written.
     """
     check_max_depth(max_depth)
     if batch_size < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise InputError(f"{out_dir}: the output folder (--out) is a file")
     names: list[str] = []
-    with tqdm(unit="image", desc="predict", disable=not progress) as bar:
+    with tqdm(total=total, unit="image", desc="predict", disable=not progress, dynamic_ncols=True) as bar:
 
         def flush(batch: list[tuple[str, np.ndarray, np.ndarray]]) -> None:
             depths = predict_depth(net, [rgb for _, rgb, _ in batch], [K for _, _, K in batch], device, batch_size,
                                    network_size=network_size)
+            for (name, _, _), depth in zip(batch, depths):
+                bad = int(np.count_nonzero(~np.isfinite(depth)))
+                if bad:
+                    raise PredictionError(f"{name}: the model predicts non-finite depth (NaN or inf) at {bad} of "
+                                          f"{depth.size} pixels; nothing written for it (has the model diverged?)")
             for (name, rgb, K), depth in zip(batch, depths):
                 write_prediction(out_dir, name, rgb, depth, K, max_depth, ply)
                 names.append(name)
@@ -351,4 +438,4 @@ def predict_inputs(
                 pending = []
         if pending:
             flush(pending)
-    return PredictSummary(names=names, out_dir=Path(out_dir), ply=ply)
+    return PredictSummary(names=names, out_dir=out_dir, ply=ply)

@@ -60,7 +60,7 @@ def _panel(series: dict[str, list[tuple[float, float]]], title: str, size: tuple
             cv2.polylines(canvas, [pts], False, colour, 2, cv2.LINE_AA)
         elif len(pts):
             cv2.circle(canvas, tuple(int(v) for v in pts[0]), 3, colour, -1)
-        cv2.putText(canvas, name, (width - right - 170, top + 18 + 16 * i), font, 0.4, colour, 1, cv2.LINE_AA)
+        cv2.putText(canvas, name, (width - right - 230, top + 18 + 16 * i), font, 0.4, colour, 1, cv2.LINE_AA)
     return canvas
 
 
@@ -77,6 +77,24 @@ def plot_training(metrics_jsonl: Path, png: Path) -> None:
         panels.append(_panel({ascii_labels[k]: v for k, v in validation.items() if v},
                              "validation (median-scaled)", (480, 360)))
     image = np.concatenate(panels, axis=1)
+    ok, encoded = cv2.imencode(".png", image[..., ::-1])
+    if not ok:
+        raise ValueError(f"{png}: PNG encoding failed")
+    atomic_write_bytes(Path(png), encoded.tobytes())
+
+
+def write_curves(runs: dict[str, list[dict]], png: Path) -> None:
+    """Several runs side by side: photometric loss (left) and validation AbsRel (right) over the steps.
+
+    runs: name → the records of its metrics.jsonl (`read_metrics`).
+    """
+    photometric = {name: [(r["step"], r["photometric"]) for r in records if "photometric" in r]
+                   for name, records in runs.items()}
+    validation = {name: [(r["step"], r["val_abs_rel"]) for r in records if "val_abs_rel" in r]
+                  for name, records in runs.items()}
+    image = np.concatenate([_panel(photometric, "photometric loss (stages >= 1, both sources)", (640, 400)),
+                            _panel({k: v for k, v in validation.items() if v},
+                                   "validation AbsRel (training rooms, median-scaled)", (640, 400))], axis=1)
     ok, encoded = cv2.imencode(".png", image[..., ::-1])
     if not ok:
         raise ValueError(f"{png}: PNG encoding failed")

@@ -41,3 +41,27 @@ def make_raw_root(tmp_path: Path, raw_depth: np.ndarray) -> Callable[..., Path]:
         return root
 
     return make
+
+
+@pytest.fixture(scope="session")
+def tiny_raw_root(tmp_path_factory: pytest.TempPathFactory, raw_depth: np.ndarray) -> Path:
+    """Two raw scenes of 12 real frames each (read only: copy it to change it)."""
+    root = tmp_path_factory.mktemp("tiny_raw")
+    for k, video in enumerate(("nyu_0", "nyu_1")):
+        frames = video_frames(video)
+        write_raw_scene(root / f"scene_{k:04d}", [frames[i % 8] for i in range(12)], [raw_depth] * 12,
+                        start_time=1294851000.0 + 100 * k, seed=k)
+    return root
+
+
+TINY_BUILD = ["--stride", "2", "--source-offset", "2", "--no-progress", "--workers", "1"]
+
+
+@pytest.fixture(scope="session")
+def tiny_shards(tmp_path_factory: pytest.TempPathFactory, tiny_raw_root: Path) -> Path:
+    """build-shards of `tiny_raw_root`: one shard, 2 scenes × 4 samples (read only)."""
+    from indoordepth.cli.prep import main as prep
+
+    out = tmp_path_factory.mktemp("tiny_shards")
+    assert prep(["build-shards", str(tiny_raw_root), str(out), *TINY_BUILD]) == 0
+    return out

@@ -18,7 +18,7 @@ from indoordepth.pipeline.lines import LineParams
 from indoordepth.pipeline.manifest import ManifestError, verify
 from indoordepth.pipeline.planes import SuperpixelParams
 from indoordepth.pipeline.rawio import list_scene, synchronise
-from indoordepth.pipeline.shards import ShardReader
+from indoordepth.pipeline.shards import ShardReader, content_sha256
 from indoordepth.provenance import sha256_file
 
 # 10 frames a scene, targets every 2nd frame with sources ±2: targets 2, 4, 6 → 3 samples, 5 frames.
@@ -112,7 +112,8 @@ def test_checksums_do_not_depend_on_the_number_of_workers(two_scene_root, tmp_pa
     one, two = tmp_path / "w1", tmp_path / "w2"
     assert build(two_scene_root, one, "--shard-frames", "5") == 0
     assert main(["build-shards", str(two_scene_root), str(two), *SMALL, "--shard-frames", "5", "--workers", "2"]) == 0
-    assert [sha256_file(p) for p in shard_paths(one)] == [sha256_file(p) for p in shard_paths(two)]
+    # The arrays, not the lzf bytes (h5py's lzf filter leaves its hash table uninitialised).
+    assert [content_sha256(p) for p in shard_paths(one)] == [content_sha256(p) for p in shard_paths(two)]
     assert len(shard_paths(one)) == 2
     m1, m2 = (json.loads((d / "manifest.json").read_text()) for d in (one, two))
     assert m1["dataset_sha256"] == m2["dataset_sha256"]
@@ -151,7 +152,7 @@ def test_killed_build_leaves_no_partial_shard_and_resumes(two_scene_root, tmp_pa
     monkeypatch.setattr(build_mod, "process_scene", real)
     assert build(two_scene_root, out, "--shard-frames", "5") == 0
     assert not list((out / "shards").glob("*.tmp"))
-    assert [sha256_file(p) for p in shard_paths(out)] == [sha256_file(p) for p in shard_paths(reference)]
+    assert [content_sha256(p) for p in shard_paths(out)] == [content_sha256(p) for p in shard_paths(reference)]
 
 
 def test_rerun_reuses_verified_shards_and_rebuilds_damaged_ones(two_scene_root, tmp_path, capsys):

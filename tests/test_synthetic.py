@@ -36,6 +36,7 @@ from indoordepth.synthetic.room import FURNITURE_CLEARANCE_M
 from indoordepth.synthetic.trajectory import (
     MAX_ANGULAR_SPEED_DEG_S,
     TRANSLATION_SPEED_RANGE_M_S,
+    WALK_MAX_ANGULAR_SPEED_DEG_S,
     WALL_CLEARANCE_M,
     motion_speeds,
 )
@@ -78,7 +79,7 @@ def file_hashes(root: Path) -> dict[str, str]:
 
 @pytest.fixture(scope="module")
 def scene() -> SyntheticScene:
-    return make_scene(SEED, 0, 30)
+    return make_scene(SEED, 0, 30, preset="nyu-like")
 
 
 @pytest.fixture(scope="module")
@@ -153,7 +154,7 @@ def test_camera_motion_is_handheld_and_clear_of_the_scene() -> None:
     low, high = TRANSLATION_SPEED_RANGE_M_S
     medians = []
     for index in range(6):
-        s = make_scene(SEED, index, 2)
+        s = make_scene(SEED, index, 2, preset="nyu-like")
         poses = s.trajectory.pose(times)
         translation, rotation = motion_speeds(poses, times)
         assert low - 0.01 <= translation.min() and translation.max() <= high + 0.01
@@ -171,6 +172,47 @@ def test_camera_motion_is_handheld_and_clear_of_the_scene() -> None:
     # Rotation-heavy: typical rates of ten or more degrees per second.
     assert np.median(medians) > 10
     assert FURNITURE_CLEARANCE_M * np.cos(np.radians(40)) > KINECT_MIN_DEPTH_M
+
+
+def test_learnable_walk_translates_steadily_rotates_gently_and_stays_clear() -> None:
+    times = 0.01 + np.arange(0.0, 4.0, 1 / 30)
+    for index in range(6):
+        s = make_scene(SEED, index, 2, preset="learnable")
+        poses = s.trajectory.pose(times)
+        translation, rotation = motion_speeds(poses, times)
+        # Walking speed in the middle of the walk (the first 0.4 s, a demo scene's length).
+        assert np.all(translation[:12] >= 0.5 * np.sin(np.pi / 4) - 0.01) and translation.max() <= 1.0 + 0.01
+        assert rotation.max() <= WALK_MAX_ANGULAR_SPEED_DEG_S
+        # Translation dominates: the sideways/forward parallax of 10 cm beats a 15 °/s rotation's.
+        assert np.median(translation[:12]) / np.radians(np.median(rotation[:12])) > 2.0
+        positions = poses[:, :3, 3]
+        assert np.all(positions[:, :2] >= WALL_CLEARANCE_M - 1e-6)
+        assert np.all(positions[:, :2] <= np.array(s.room.size[:2]) - WALL_CLEARANCE_M + 1e-6)
+        for pose in poses[::40]:
+            for camera, p in (("rgb_raw", pose), ("depth_raw", depth_camera_pose(pose))):
+                assert cast(s.room, p, camera_rays(camera)).depth.min() > KINECT_MIN_DEPTH_M
+
+
+def test_learnable_rooms_are_textured_everywhere_and_furnished_in_the_open() -> None:
+    learnable, nyu_like = make_scene(SEED, 0, 1, preset="learnable"), make_scene(SEED, 0, 1, preset="nyu-like")
+    wall = learnable.room.materials[learnable.room.shell.face_materials[0]]
+    assert wall.kind == "wallpaper" and nyu_like.room.materials[nyu_like.room.shell.face_materials[0]].kind == "plain"
+    assert len(learnable.room.furniture) > len(nyu_like.room.furniture)
+    assert {"crate", "column", "stand"} & {b.kind for b in learnable.room.furniture}
+
+    def textureless(preset: str) -> float:
+        """Fraction of 32×32-pixel blocks whose grey levels vary by less than 2 (std), over 3 rooms."""
+        fractions = []
+        for index in range(3):
+            scene = make_scene(SEED, index, 1, preset=preset)
+            rgb, _ = render_pinhole(scene.room, scene.trajectory.pose([0.2])[0])
+            grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float32)
+            blocks = grey.reshape(15, 32, 20, 32).transpose(0, 2, 1, 3).reshape(300, -1)
+            fractions.append(float((blocks.std(axis=1) < 2.0).mean()))
+        return float(np.mean(fractions))
+
+    # Texture everywhere: plain wall and ceiling patches, common in the NYU-like rooms, are rare here.
+    assert textureless("learnable") < 0.5 * textureless("nyu-like")
 
 
 def test_streams_are_asynchronous_and_named_like_the_raw_set(tiny_world: Path) -> None:
@@ -237,7 +279,8 @@ def test_labeled_files_have_the_real_layout(tiny_world: Path, tmp_path: Path) ->
 def world_shards(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A 26-frame synthetic scene (default sampling: 6 frames, 2 samples) in shards with depth."""
     root = tmp_path_factory.mktemp("shards_world")
-    make_demo_world(root / "world", scenes=1, frames=26, seed=SEED, test_scenes=1, test_frames=1, progress=False)
+    make_demo_world(root / "world", scenes=1, frames=26, seed=SEED, test_scenes=1, test_frames=1, progress=False,
+                    preset="nyu-like")
     assert prep(["build-shards", str(root / "world" / "raw"), str(root / "shards"), "--with-depth", "--workers", "1",
                  "--no-progress"]) == 0
     return root
@@ -245,7 +288,7 @@ def world_shards(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def test_build_shards_with_depth_on_a_synthetic_scene(world_shards: Path) -> None:
     out, tmp_path = world_shards / "world", world_shards
-    scene = make_scene(SEED, 0, 26)
+    scene = make_scene(SEED, 0, 26, preset="nyu-like")
     assert not scene_matches(scene.name, read_scene_list(NYU_TEST_RAW_RGB))  # not excluded as a test scene
     plan, _ = plan_scene(out / "raw" / scene.name, out / "raw", SamplingParams(), strict=True)
     shard = next((tmp_path / "shards" / "shards").glob("*.h5"))
@@ -282,7 +325,7 @@ def test_ground_truth_pose_and_depth_warp_the_source_onto_the_target(world_shard
         depth = torch.from_numpy(depths[target])[None, None]
         valid = (depth > 0).float()
         for source in (before, after):
-            poses = {i: ground_truth_pose(names[i], SEED) for i in (target, source)}
+            poses = {i: ground_truth_pose(names[i], SEED, "nyu-like") for i in (target, source)}
             errors = {}
             for label, T in (("truth", np.linalg.inv(poses[source]) @ poses[target]), ("identity", np.eye(4)),
                              ("inverse", np.linalg.inv(poses[target]) @ poses[source])):

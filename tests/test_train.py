@@ -20,6 +20,8 @@ from indoordepth.pipeline.rawscene import write_raw_scene
 from indoordepth.training import checkpoint as ckpt
 from indoordepth.training.config import ConfigError, TrainConfig, resolve_config
 from indoordepth.training.objective import SelfSupervisedObjective
+from indoordepth.training import trainer
+from indoordepth.training.dataset import ShardDataset
 from indoordepth.training.trainer import TrainingError, train
 
 from conftest import RAW_FRAME, video_frames
@@ -132,9 +134,9 @@ def test_nonfinite_losses_are_skipped_and_counted_then_stop_the_run(shards, tmp_
     calls = {"n": 0}
     original = SelfSupervisedObjective.forward
 
-    def sometimes_nan(self, batch):
+    def sometimes_nan(self, batch, **options):
         calls["n"] += 1
-        result = original(self, batch)
+        result = original(self, batch, **options)
         if calls["n"] == 2 or calls["n"] >= 4:
             result.total.data.fill_(float("nan"))
         return result
@@ -148,15 +150,42 @@ def test_nonfinite_losses_are_skipped_and_counted_then_stop_the_run(shards, tmp_
     assert logged[-1]["nonfinite_skipped"] >= 1
 
 
+def test_no_value_is_read_back_from_the_device_between_logging_steps(shards, tmp_path, monkeypatch):
+    # A read (.item(), float(), bool(), …) during step k or before step k + 1 is step k's. On CUDA
+    # each would wait for the GPU; here the reads themselves are counted.
+    steps, reads = {"n": 0}, []
+    original = SelfSupervisedObjective.forward
+
+    def counting(self, batch, **options):
+        steps["n"] += 1
+        return original(self, batch, **options)
+
+    def recording(name):
+        read = getattr(torch.Tensor, name)
+
+        def recorded(self, *args, **kwargs):
+            reads.append((steps["n"], name))
+            return read(self, *args, **kwargs)
+        return recorded
+
+    monkeypatch.setattr(SelfSupervisedObjective, "forward", counting)
+    for name in ("item", "tolist", "__float__", "__int__", "__bool__", "__index__"):
+        monkeypatch.setattr(torch.Tensor, name, recording(name))
+    train(tiny(shards, max_steps=3, log_every=3), tmp_path / "run", progress=False, log=lambda _: None)
+    assert steps["n"] == 3
+    assert [read for read in reads if read[0] in (1, 2)] == []
+    assert any(step == 3 for step, _ in reads)  # the logging step reads its sums
+
+
 def test_sigterm_writes_a_checkpoint_and_stops(shards, tmp_path, monkeypatch):
     calls = {"n": 0}
     original = SelfSupervisedObjective.forward
 
-    def terminate_on_second_step(self, batch):
+    def terminate_on_second_step(self, batch, **options):
         calls["n"] += 1
         if calls["n"] == 2:
             os.kill(os.getpid(), signal.SIGTERM)
-        return original(self, batch)
+        return original(self, batch, **options)
 
     monkeypatch.setattr(SelfSupervisedObjective, "forward", terminate_on_second_step)
     summary = train(tiny(shards, max_steps=8), tmp_path / "run", progress=False, log=lambda _: None)
@@ -168,6 +197,21 @@ def test_time_limit_stops_with_a_checkpoint(shards, tmp_path):
     summary = train(tiny(shards, time_limit=1e-3), tmp_path / "run", progress=False, log=lambda _: None)
     assert summary.stopped_by == "time_limit" and summary.step == 1
     assert ckpt.load(ckpt.run_checkpoint_path(tmp_path / "run"))["step"] == 1
+
+
+def test_the_configs_flip_convention_reaches_the_training_samples(shards, tmp_path, monkeypatch):
+    conventions = []
+
+    class Recording(ShardDataset):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            conventions.append(self.augment_config.flip_cx)
+
+    monkeypatch.setattr(trainer, "ShardDataset", Recording)
+    train(tiny(shards, flip_cx="authors", max_steps=1), tmp_path / "run", progress=False, log=lambda _: None)
+    assert conventions[0] == "authors"
+    with pytest.raises(ConfigError, match="flip_cx"):
+        tiny(shards, flip_cx="half")
 
 
 def test_run_folder_records_config_provenance_and_validation(depth_shards, tmp_path):

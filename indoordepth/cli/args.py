@@ -45,11 +45,25 @@ def positive_int(text: str) -> int:
     return value
 
 
+def error_line(err: BaseException) -> str:
+    """The one line to print for a user error.
+
+    An error raised in a DataLoader worker comes back with torch's wrapper text ("Caught X in
+    DataLoader worker process 0. Original Traceback …"); its own message is the traceback's last
+    line, after the exception's name.
+    """
+    lines = [line for line in str(err).splitlines() if line.strip()]
+    if len(lines) > 1 and "Original Traceback" in str(err):
+        name, _, message = lines[-1].partition(": ")
+        return message if message and name.rsplit(".", 1)[-1] == type(err).__name__ else lines[-1]
+    return " ".join(lines)
+
+
 def run_command(prog: str, parser: argparse.ArgumentParser, run: Callable[[argparse.Namespace], int],
                 user_errors: tuple[type[BaseException], ...], argv: Sequence[str] | None) -> int:
     """Parse `argv` and `run` it; a user error becomes one line `prog: error: …` on stderr and exit 1."""
     try:
         return run(parser.parse_args(argv))
     except user_errors as err:
-        print(f"{prog}: error: {err}", file=sys.stderr)
+        print(f"{prog}: error: {error_line(err)}", file=sys.stderr)
         return 1

@@ -1,11 +1,12 @@
-"""`indoor-eval`: score a trained model on a test set with the paper's protocol (SPEC §3).
+"""`indoor-eval`: score a trained model on a test set with the paper's protocol (indoordepth/evaluate/protocols.py).
 
     indoor-eval CHECKPOINT TESTSET.h5 [--protocol nyu|scannet] [--out DIR] [--save-vis N] [--save-ply N]
 
 CHECKPOINT is a run folder (its checkpoints/last.pt), a training checkpoint, or a model written by
 `indoor-train export`; it loads without running code and must match this code exactly (a
 different encoder depth or missing weights is refused, naming the keys). TESTSET.h5 comes from
-`indoor-prep build-testset`; its protocol is used unless --protocol overrides it. The network sees
+`indoor-prep build-testset`, re-hashed against its manifest OUT.json (a changed file is refused);
+its protocol is used unless --protocol overrides it. The network sees
 320×256 inputs; every protocol choice is printed and saved. Per image the prediction is median-
 scaled to the ground truth (self-supervised depth has no scale of its own), then the metrics are
 averaged. Outputs in --out: metrics.json (means, protocol, test-set checksum, checkpoint path,
@@ -25,12 +26,13 @@ from indoordepth.cli.args import HelpFormatter, OneLineParser, non_negative_int,
 from indoordepth.evaluate import PROTOCOLS, evaluate
 from indoordepth.pipeline.testsets import TestSet, TestSetError
 from indoordepth.predict import network_disparity, resolve_device
+from indoordepth.provenance import WriteError
 from indoordepth.training.checkpoint import CheckpointError, load_depth_net, resolve_checkpoint
 
 PROG = "indoor-eval"
 
 
-USER_ERRORS = (CheckpointError, TestSetError, ValueError)
+USER_ERRORS = (CheckpointError, TestSetError, WriteError, ValueError)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -72,9 +74,11 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--amp (bf16 autocast) is for CUDA; the device is {device}")
     with TestSet(args.testset) as testset:  # checks the file before the model is loaded
         protocol = args.protocol or testset.protocol
+    out = args.out if args.out is not None else default_out_dir(args.checkpoint, args.testset, protocol)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{out}: the output folder (--out) is a file")
     checkpoint = resolve_checkpoint(args.checkpoint)
     net, config, state = load_depth_net(checkpoint, device)
-    out = args.out if args.out is not None else default_out_dir(args.checkpoint, args.testset, protocol)
     print(f"checkpoint {checkpoint}: {state['format']}, step {state.get('step')}, ResNet-{config.num_layers} "
           f"depth net; device {device}, {'bf16 autocast' if args.amp else 'float32'}")
     network_size = (config.image_width, config.image_height)
@@ -87,6 +91,7 @@ def run(args: argparse.Namespace) -> int:
         "dataset_sha256": state.get("dataset_sha256", []),
         "checkpoint_package_version": state.get("package_version"), "checkpoint_git_commit": state.get("git_commit"),
         "amp": "bf16" if args.amp else "off",
+        "checkpoint_source": state.get("source"),  # an `indoor-train import-authors` export: the files' sha256s
     }
     result = evaluate(partial(network_disparity, net, amp=args.amp, network_size=network_size), args.testset, protocol=args.protocol,
                       batch_size=args.batch_size, device=device, out_dir=out, save_vis=args.save_vis,

@@ -10,8 +10,11 @@ and the depth is resized back to the input's size. Per input, in DIR:
 
     <name>_depth.png      uint16 millimetres, 0 = invalid or beyond --max-depth
     <name>_depth.npy      float32 metres, every pixel
-    <name>_depth_vis.png  colourised depth (near = bright, black = 0 in the PNG)
+    <name>_depth_vis.png  colourised depth: the image's 2nd-98th percentile, near = dark, far = bright
+                          (as indoor-eval's pictures), black = 0 in the PNG; a legend strip below
     <name>.ply            coloured point cloud (with --ply)
+
+An input that cannot be decoded is skipped and listed; the others are written.
 
 SCALE: self-supervised monocular depth is known only up to one global factor. These "metres" are
 the network's own scale; without ground truth no median scaling is possible, so they are not
@@ -26,12 +29,13 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from indoordepth.cli.args import HelpFormatter, OneLineParser, positive_int, run_command
-from indoordepth.predict import (DEFAULT_MAX_DEPTH_M, MAX_PNG_DEPTH_M, InputError, iter_inputs, predict_inputs,
-                                 resolve_device)
+from indoordepth.predict import (DEFAULT_MAX_DEPTH_M, MAX_PNG_DEPTH_M, InputError, PredictionError, iter_inputs,
+                                 predict_inputs, resolve_device)
+from indoordepth.provenance import WriteError
 from indoordepth.training.checkpoint import CheckpointError, load_depth_net, resolve_checkpoint
 
 PROG = "indoor-predict"
-USER_ERRORS = (CheckpointError, InputError, ValueError)
+USER_ERRORS = (CheckpointError, InputError, PredictionError, WriteError, ValueError)
 
 
 def intrinsics_arg(text: str) -> tuple[float, float, float, float]:
@@ -75,6 +79,8 @@ def build_parser() -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     device = resolve_device(args.device)
     inputs = iter_inputs(args.inputs, args.every)  # checks every path before the model loads
+    if args.out.exists() and not args.out.is_dir():
+        raise InputError(f"{args.out}: the output folder (--out) is a file")
     checkpoint = resolve_checkpoint(args.checkpoint)
     net, config, state = load_depth_net(checkpoint, device)
     print(f"checkpoint {checkpoint}: {state['format']}, step {state.get('step')}, "
@@ -83,9 +89,16 @@ def run(args: argparse.Namespace) -> int:
                             else "NYU RGB camera scaled from 640x480 to each input's size (default)"))
     summary = predict_inputs(net, inputs, args.out, intrinsics=args.intrinsics, batch_size=args.batch_size,
                              device=device, max_depth=args.max_depth, ply=args.ply, progress=not args.no_progress,
-                             network_size=(config.image_width, config.image_height))
+                             network_size=(config.image_width, config.image_height),
+                             total=inputs.total if not args.no_progress else None)
+    if not summary.names:
+        raise InputError(f"no input could be decoded: {'; '.join(inputs.skipped)}")
     files = "_depth.png (uint16 mm), _depth.npy (float32 m), _depth_vis.png" + (", .ply" if summary.ply else "")
     print(f"{len(summary.names)} image(s) → {summary.out_dir}: <name>{files}")
+    if inputs.skipped:
+        print(f"skipped {len(inputs.skipped)} input(s) that could not be decoded:")
+        for reason in inputs.skipped:
+            print(f"  {reason}")
     print("note: depth is in the network's own scale (self-supervised, up to one unknown factor); "
           f"without ground truth no median scaling is possible. PNG/PLY keep depths up to {args.max_depth} m.")
     return 0

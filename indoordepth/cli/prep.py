@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
 
-from indoordepth.cli.args import non_negative_int
-from indoordepth.pipeline.build import BuildError, PrepConfig, RunOptions, build_shards
+from indoordepth.cli.args import OneLineParser, UsageError, error_line, non_negative_int, positive_int
+from indoordepth.pipeline.build import BuildError, PrepConfig, RunOptions, SceneFilter, build_shards
 from indoordepth.pipeline.lines import LineParams
 from indoordepth.pipeline.manifest import ManifestError, merge, verify
 from indoordepth.pipeline.planes import RESOLUTIONS, SuperpixelParams
@@ -17,11 +18,19 @@ from indoordepth.pipeline.rawio import RawDataError
 from indoordepth.pipeline.sampling import SamplingParams
 from indoordepth.pipeline.shards import COMPRESSIONS, ShardFormatError
 from indoordepth.pipeline.testsets import SCANNET_TEST_LIST, TestSetError, build_nyu_testset, build_scannet_testset
+from indoordepth.provenance import WriteError
 from indoordepth.splits import NYU_TEST_RAW_RGB, SplitFileError, read_scene_list
-from indoordepth.synthetic.world import (DEFAULT_FRAMES, DEFAULT_SCENES, DEFAULT_SEED, DEFAULT_TEST_FRAMES,
-                                         DEFAULT_TEST_SCENES, make_demo_world)
+from indoordepth.synthetic.world import (DEFAULT_FRAMES, DEFAULT_PRESET, DEFAULT_SCENES, DEFAULT_SEED,
+                                         DEFAULT_TEST_FRAMES, DEFAULT_TEST_SCENES, PRESETS, make_demo_world)
 
-USER_ERRORS = (BuildError, ManifestError, RawDataError, SplitFileError, ShardFormatError, TestSetError, ValueError)
+USER_ERRORS = (BuildError, ManifestError, RawDataError, SplitFileError, ShardFormatError, TestSetError, WriteError,
+               ValueError)
+# The build-shards options for a make-demo world of the default size. Its scenes are short, so
+# every frame is a target (--stride 1) with sources ±K frames, 2K + 1 ≤ frames per scene (the
+# defaults, every 5th frame with sources ±10, need 21 frames a scene); --with-depth keeps the
+# world's exact depth for validation.
+DEMO_SOURCE_OFFSET = 3
+DEMO_BUILD_OPTIONS = f"--with-depth --stride 1 --source-offset {DEMO_SOURCE_OFFSET}"
 
 
 class _Formatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
@@ -39,7 +48,7 @@ def _partition(text: str) -> tuple[int, int]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="indoor-prep", formatter_class=_Formatter,
         description="Offline data preparation for IndoorDepth: raw NYU Depth V2 sequences → verified HDF5 shards.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -73,8 +82,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="resolution of the Felzenszwalb segmentation: 320x256 with the area threshold scaled "
                         "(~741 px), or the authors' 384x288 with 1000 px")
     b.add_argument("--max-lines", type=int, default=LineParams.max_lines, help="keep at most this many segments, longest first")
-    b.add_argument("--workers", type=non_negative_int, default=0, help="parallel processes over scenes; 0 = all cores")
-    b.add_argument("--partition", type=_partition, default=(1, 1), metavar="I/N",
+    b.add_argument("--workers", type=non_negative_int, default=0,
+                   help="parallel processes over scenes; 0 = one per available CPU")
+    b.add_argument("--partition", type=_partition, default="1/1", metavar="I/N",
                    help="build only shards I, I+N, I+2N, … of the plan (1-based), for N machines; join with merge")
     b.add_argument("--hash-inputs", action="store_true", help="record the sha256 of every raw file used")
     b.add_argument("--strict", action="store_true",
@@ -98,7 +108,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "frames, the pseudo-planes, the line segments and (with --with-depth) depth.")
     p.add_argument("out_dir", type=Path, metavar="OUT_DIR")
     p.add_argument("--out", type=Path, default=None, help="PNG to write; default: OUT_DIR/preview.png")
-    p.add_argument("--samples", type=int, default=4, help="number of samples (rows)")
+    p.add_argument("--samples", type=positive_int, default=4, help="number of samples (rows)")
 
     t = sub.add_parser("build-testset", formatter_class=_Formatter, help="NYUv2 or ScanNet test images → one HDF5",
                        description="Write an evaluation test set (640×480 RGB, depth in metres, indices, names, "
@@ -129,8 +139,13 @@ def build_parser() -> argparse.ArgumentParser:
                                    "OUT/raw/<scene>/ as the raw download (distorted RGB PPM, little-endian Kinect "
                                    "disparity PGM, asynchronous timestamps, INDEX.txt), held-out test scenes as "
                                    "OUT/labeled/nyu_depth_v2_labeled.mat (v7.3) + splits.mat (v5), and "
-                                   "OUT/world.json. Then: build-shards OUT/raw …; build-testset nyu --labeled … "
-                                   "--splits ….")
+                                   "OUT/world.json. Then, for the default world: "
+                                   f"indoor-prep build-shards OUT/raw SHARDS {DEMO_BUILD_OPTIONS} (short scenes: "
+                                   "every frame a target, sources ±K frames with 2K + 1 ≤ --frames, here "
+                                   f"{DEFAULT_FRAMES}; the build-shards defaults need 21 frames a scene; `make "
+                                   "demo` sets its own --frames and K, see indoordepth/demo.py) "
+                                   "and indoor-prep build-testset nyu --labeled OUT/labeled/nyu_depth_v2_labeled.mat "
+                                   "--splits OUT/labeled/splits.mat TEST.h5.")
     d.add_argument("out", type=Path, metavar="OUT", help="output folder; must not exist or be empty")
     d.add_argument("--scenes", type=int, default=DEFAULT_SCENES, help="training scenes (raw sequences)")
     d.add_argument("--frames", type=int, default=DEFAULT_FRAMES, help="RGB and depth frames per training scene (30 Hz)")
@@ -138,14 +153,18 @@ def build_parser() -> argparse.ArgumentParser:
                    help="held-out scenes of the labeled test set")
     d.add_argument("--test-frames", type=int, default=DEFAULT_TEST_FRAMES, help="labeled test images per test scene")
     d.add_argument("--seed", type=int, default=DEFAULT_SEED, help="world seed (same seed, same bytes)")
+    d.add_argument("--preset", choices=PRESETS, default=DEFAULT_PRESET,
+                   help="learnable: a steady walk (0.5–1 m/s, ≤ 15 °/s) through richly textured rooms with "
+                        "free-standing furniture, what the demo trains on; nyu-like: hand-held, rotation-heavy "
+                        "motion in rooms of nearly plain walls, as the real NYUv2")
     d.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
 
 
-def _scene_set(value: str | Path | None) -> set[str] | None:
+def _scene_filter(value: str | Path | None, reason: str) -> SceneFilter | None:
     if value is None or str(value) == "none":
         return None
-    return read_scene_list(Path(value))
+    return SceneFilter(read_scene_list(Path(value)), reason)
 
 
 def run_build(args: argparse.Namespace) -> int:
@@ -156,13 +175,19 @@ def run_build(args: argparse.Namespace) -> int:
         with_depth=args.with_depth, compression=args.compression, shard_frames=args.shard_frames)
     options = RunOptions(workers=args.workers, partition=args.partition, hash_inputs=args.hash_inputs,
                          strict=args.strict, progress=not args.no_progress)
-    include, exclude = _scene_set(args.scenes), _scene_set(args.exclude_scenes)
+    include = _scene_filter(args.scenes, f"not in --scenes {args.scenes}")
+    exclude = _scene_filter(args.exclude_scenes, f"held out: in the 654 test list ({NYU_TEST_RAW_RGB.name})"
+                            if args.exclude_scenes == str(NYU_TEST_RAW_RGB) else f"in --exclude-scenes {args.exclude_scenes}")
     summary = build_shards(args.raw_root, args.out_dir, config, options, include, exclude)
     m = summary.manifest
     t = m["totals"]
     print(f"{t['scenes']} scenes, {t['frames']} frames, {t['samples']} samples, {t['lines']} lines in "
           f"{t['shards']} shard(s) ({summary.shards_written} written, {summary.shards_reused} reused), "
           f"{t['bytes'] / 2**20:.1f} MiB, {summary.seconds:.1f} s")
+    if m["excluded"]:
+        reasons = Counter(e["reason"] for e in m["excluded"])
+        print(f"excluded {len(m['excluded'])} scene(s) (listed in the manifest): "
+              + "; ".join(f"{n} {reason}" for reason, n in reasons.items()))
     if m["skipped"]:
         print(f"skipped {len(m['skipped'])} item(s) (listed in the manifest):")
         for item in m["skipped"][:10]:
@@ -208,7 +233,7 @@ def run_build_testset(args: argparse.Namespace) -> int:
 
 def run_make_demo(args: argparse.Namespace) -> int:
     w = make_demo_world(args.out, args.scenes, args.frames, args.seed, args.test_scenes, args.test_frames,
-                        progress=not args.no_progress)
+                        progress=not args.no_progress, preset=args.preset)
     print(f"wrote {len(w.scenes)} raw scene(s) to {w.out / 'raw'}, {w.labeled_images} labeled images "
           f"({len(w.test_scenes)} test scene(s)) to {w.out / 'labeled'}, {w.bytes / 2**20:.1f} MiB in "
           f"{w.seconds:.1f} s ({w.seconds_per_scene:.1f} s per scene); description: {w.out / 'world.json'}")
@@ -216,13 +241,17 @@ def run_make_demo(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except UsageError as err:
+        print(f"indoor-prep: error: {err}", file=sys.stderr)
+        return 1
     handlers = {"build-shards": run_build, "verify": run_verify, "merge": run_merge, "preview": run_preview,
                 "build-testset": run_build_testset, "make-demo": run_make_demo}
     try:
         return handlers[args.command](args)
     except USER_ERRORS as err:
-        print(f"indoor-prep {args.command}: error: {err}", file=sys.stderr)
+        print(f"indoor-prep {args.command}: error: {error_line(err)}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print(f"indoor-prep {args.command}: interrupted; run the same command again to resume", file=sys.stderr)

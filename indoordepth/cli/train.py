@@ -1,8 +1,11 @@
 """`indoor-train`: train IndoorDepth on shards, resume a run, or export its depth model.
 
     indoor-train SHARD_DIR... [--run RUN] [options]     train (defaults: the paper's model)
+    indoor-train SHARD_DIR... --init-from MODEL.pt      fine-tune: start from an export's or checkpoint's networks
     indoor-train --resume RUN [--max-steps N ...]       continue a run exactly where it stopped
     indoor-train export RUN OUT.pt                      depth net + config, for indoor-eval/predict
+    indoor-train import-authors FOLDER OUT.pt           the authors' save_model folder (encoder.pth, depth.pth,
+                                                        pose_*.pth) as an export, for indoor-eval/predict/--init-from
     torchrun --nproc_per_node 8 -m indoordepth.cli.train SHARD_DIR...   several GPUs (DDP)
 """
 
@@ -16,18 +19,27 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from indoordepth.camera import FLIP_CONVENTIONS
+from indoordepth.cli.args import error_line
 from indoordepth.pipeline.manifest import ManifestError
 from indoordepth.pipeline.shards import ShardFormatError
-from indoordepth.training.checkpoint import CheckpointError, export_depth_model, load, run_checkpoint_path
-from indoordepth.training.config import ConfigError, TrainConfig, config_from_dict, resolve_config
+from indoordepth.provenance import WriteError
+from indoordepth.training.authors import import_authors
+from indoordepth.training.checkpoint import (CheckpointError, checkpoint_config, export_depth_model, load,
+                                             run_checkpoint_path)
+from indoordepth.training.config import ConfigError, TrainConfig, read_config_file, resolve_config
 from indoordepth.training.dataset import DatasetError
 from indoordepth.training.trainer import TrainingError, distributed_cleanup, train
 
-USER_ERRORS = (CheckpointError, ConfigError, DatasetError, ManifestError, ShardFormatError, TrainingError, ValueError)
+USER_ERRORS = (CheckpointError, ConfigError, DatasetError, ManifestError, ShardFormatError, TrainingError, WriteError,
+               ValueError)
 DEFAULTS = TrainConfig()
-# Options that may change when resuming; everything else comes from the run's checkpoint.
+# Options that may change when resuming; the others may be given again only with the run's own value.
 RESUMABLE = {"max_steps", "time_limit", "workers", "device", "log_every", "checkpoint_every", "val_every",
-             "val_samples", "compile", "epochs"}
+             "val_samples", "compile", "epochs", "verify_shards"}
+# The command-line spelling of the config fields whose option is not --<field-name>.
+FLAGS = {"shards": "SHARD_DIR", "image_width": "--image-size", "image_height": "--image-size",
+         "verify_shards": "--no-verify-shards", "augment": "--no-augment", "channels_last": "--no-channels-last"}
 
 
 def _floats(text: str) -> tuple[float, ...]:
@@ -85,13 +97,20 @@ def build_parser() -> argparse.ArgumentParser:
                         f"(default: {DEFAULTS.image_width}x{DEFAULTS.image_height})")
     g.add_argument("--no-augment", dest="augment", action="store_false", default=None,
                    help="no colour jitter or flip (default: both, p = 0.5)")
+    option("--flip-cx", "flip_cx", "cx of a flipped sample: pixel = W − 1 − cx, exact for the array flip; "
+           "authors = W − cx, their code's, one pixel off", choices=FLIP_CONVENTIONS)
     g = parser.add_argument_group("model (Tables IV–VI ablations)")
     option("--num-layers", "num_layers", "ResNet depth of both encoders", type=int, choices=(18, 34, 50))
     option("--residual-blocks", "residual_blocks", "residual pose blocks", type=int, choices=(0, 1, 2, 3))
     option("--pose-chain", "pose_chain", "rewarp: the authors' re-warping; compose: T0·T1·T2, one resampling",
            choices=("rewarp", "compose"))
-    option("--encoder-weights", "encoder_weights", "torchvision ImageNet ResNet state dict (.pth) for both encoders",
-           metavar="PATH")
+    option("--pose-input-order", "pose_input_order", "temporal: frames in time order, the pose of a source before "
+           "the target inverted (the authors'); target-first: always (target, source)",
+           choices=("target-first", "temporal"))
+    option("--encoder-weights", "encoder_weights", "torchvision ImageNet ResNet state dict (.pth), or the authors' "
+           "encoder.pth, for both encoders", metavar="PATH")
+    option("--init-from", "init_from", "start from every network in this export (indoor-train export or import-authors) "
+           "or training checkpoint; a new run, not a resume", metavar="MODEL.pt")
     g = parser.add_argument_group("loss (eq. 21)")
     option("--ssim-k", "ssim_k", "k of SSIM′ (1 = plain SSIM)", type=float)
     option("--alpha", "alpha", "SSIM/L1 balance α", type=float)
@@ -120,7 +139,8 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--no-channels-last", dest="channels_last", action="store_false", default=None,
                    help="keep NCHW on CUDA (default: channels_last)")
     g.add_argument("--compile", dest="compile", action="store_true", default=None, help="torch.compile the model (default: off)")
-    option("--workers", "workers", "DataLoader worker processes", type=int)
+    option("--workers", "workers", "DataLoader worker processes; by default 4, at most one per available CPU",
+           type=int)
     option("--log-every", "log_every", "steps between metrics.jsonl lines", type=int)
     option("--checkpoint-every", "checkpoint_every", "steps between checkpoints (also at each epoch end)", type=int)
     option("--val-every", "val_every", "steps between validations (0: at each epoch end)", type=int)
@@ -132,9 +152,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _overrides(args: argparse.Namespace) -> dict[str, Any]:
-    fields = {f.name for f in dataclasses.fields(TrainConfig)}
+    fields = {f.name for f in dataclasses.fields(TrainConfig)} - {"shards"}
     values = {k: v for k, v in vars(args).items() if k in fields and v is not None}
-    if args.shards:
+    if args.shards:  # nargs="*": [] when none is given
         values["shards"] = tuple(args.shards)
     if args.image_size is not None:
         values["image_width"], values["image_height"] = args.image_size
@@ -145,16 +165,49 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
     return values
 
 
+def _flag(name: str) -> str:
+    """The option that sets config field `name`."""
+    return FLAGS.get(name, "--" + name.replace("_", "-"))
+
+
+def _same_folders(a: tuple[str, ...], b: tuple[str, ...]) -> bool:
+    return a == b or [Path(p).resolve() for p in a] == [Path(p).resolve() for p in b]
+
+
+def resume_config(args: argparse.Namespace, overrides: dict[str, Any]) -> TrainConfig:
+    """The run's own config with the RESUMABLE options given; any other option must repeat the run's value.
+
+    So the original command with `--resume RUN` added works: `--run RUN`, `--config FILE` and every
+    option may be given again unchanged. A real change raises ConfigError naming the option, the
+    run's value and the new one.
+    """
+    if args.run is not None and args.run.resolve() != args.resume.resolve():
+        raise ConfigError(f"--run {args.run} and --resume {args.resume} are different folders; a resumed run "
+                          "stays in its own folder")
+    path = run_checkpoint_path(args.resume)
+    recorded = checkpoint_config(load(path), path)
+    resumed = resolve_config(args.config, overrides, base=recorded)
+    given = sorted(set(overrides) | set(read_config_file(args.config) if args.config is not None else ()))
+    for name in given:
+        old, new = getattr(recorded, name), getattr(resumed, name)
+        if name in RESUMABLE or old == new or (name == "shards" and _same_folders(old, new)):
+            continue
+        if name in ("image_width", "image_height"):
+            old = f"{recorded.image_width}x{recorded.image_height}"
+            new = f"{resumed.image_width}x{resumed.image_height}"
+        elif name == "shards":
+            old, new = " ".join(old), " ".join(new)
+        raise ConfigError(f"cannot change {_flag(name)} when resuming {args.resume}: the run has {old}, given {new} "
+                          f"(options that may change: {', '.join(sorted(map(_flag, RESUMABLE)))})")
+    return resumed
+
+
 def run_train(args: argparse.Namespace) -> int:
     overrides = _overrides(args)
     if args.resume is not None:
-        if args.config is not None or args.run is not None:
-            raise ConfigError("--resume takes the run's own config and folder; drop --config/--run")
-        changed = sorted(set(overrides) - RESUMABLE)
-        if changed:
-            raise ConfigError(f"cannot change {', '.join(changed)} when resuming (only {', '.join(sorted(RESUMABLE))})")
-        state = load(run_checkpoint_path(args.resume))
-        config = config_from_dict(state["config"]).replace(**overrides)
+        if args.init_from is not None:
+            raise ConfigError("--init-from starts a new run from a model's weights; --resume continues a run: use one")
+        config = resume_config(args, overrides)
         run_dir = args.resume
     else:
         config = resolve_config(args.config, overrides)
@@ -175,15 +228,37 @@ def run_export(argv: Sequence[str]) -> int:
     return 0
 
 
+def run_import_authors(argv: Sequence[str]) -> int:
+    parser = argparse.ArgumentParser(prog="indoor-train import-authors", description="Convert a folder written by "
+                                     "the authors' save_model (fcntes/IndoorDepth) into an export OUT.pt for "
+                                     "indoor-eval, indoor-predict and --init-from. Reads encoder.pth and depth.pth, "
+                                     "and pose_encoder.pth, pose_rec.pth, pose.pth, pose_third.pth when present "
+                                     "(adam.pth is not needed).")
+    parser.add_argument("folder", type=Path, metavar="FOLDER", help="the authors' weights folder (e.g. models/weights_29)")
+    parser.add_argument("out", type=Path, metavar="OUT.pt")
+    args = parser.parse_args(argv)
+    result = import_authors(args.folder, args.out)
+    config = result.export["config"]
+    what = (f"depth net and pose net ({config['residual_blocks']} residual blocks, {config['pose_input_order']} "
+            f"pose input order)" if result.has_pose_net else
+            "depth net only (no pose_*.pth files: a depth-only export; --init-from starts only the depth net)")
+    print(f"imported the authors' ResNet-{config['num_layers']} {what}, trained at "
+          f"{config['image_width']}x{config['image_height']}, from {args.folder} to {args.out}")
+    return 0
+
+
+SUBCOMMANDS = {"export": run_export, "import-authors": run_import_authors}
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    command = "export" if argv[:1] == ["export"] else "train"
+    command = argv[0] if argv[:1] and argv[0] in SUBCOMMANDS else "train"
     try:
-        if command == "export":
-            return run_export(argv[1:])
+        if command in SUBCOMMANDS:
+            return SUBCOMMANDS[command](argv[1:])
         return run_train(build_parser().parse_args(argv))
     except USER_ERRORS as err:
-        print(f"indoor-train{' export' if command == 'export' else ''}: error: {err}", file=sys.stderr)
+        print(f"indoor-train{'' if command == 'train' else ' ' + command}: error: {error_line(err)}", file=sys.stderr)
         return 1
     finally:
         distributed_cleanup()

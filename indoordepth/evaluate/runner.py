@@ -154,9 +154,12 @@ def write_ply(path: Path, points: np.ndarray, colours: np.ndarray, binary: bool 
 # ------------------------------------------------------------------------------------ vis grids
 
 
-def _colourise(values: np.ndarray, valid: np.ndarray, vmin: float, vmax: float) -> np.ndarray:
-    """(H, W) values → (H, W, 3) uint8 RGB (viridis over [vmin, vmax], never black), black where not valid."""
-    scaled = np.clip((values - vmin) / max(vmax - vmin, 1e-12), 0.0, 1.0)
+def colourise(values: np.ndarray, valid: np.ndarray, vmin: float, vmax: float) -> np.ndarray:
+    """(H, W) values → (H, W, 3) uint8 RGB (viridis over [vmin, vmax], never black), black where not valid.
+
+    For depth: near (low) = dark purple, far (high) = yellow, in indoor-eval's and indoor-predict's pictures.
+    """
+    scaled = np.clip((np.asarray(values, dtype=np.float64) - vmin) / max(vmax - vmin, 1e-12), 0.0, 1.0)
     bgr = cv2.applyColorMap(np.round(scaled * 255).astype(np.uint8), cv2.COLORMAP_VIRIDIS)
     rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
     rgb[~valid] = 0
@@ -184,9 +187,9 @@ def render_row(rgb: np.ndarray, pred: np.ndarray, gt: np.ndarray, mask: np.ndarr
     ascii_name = name.encode("ascii", "replace").decode()
     return np.concatenate([
         _panel(rgb, ascii_name),
-        _panel(_colourise(pred, pred > 0, vmin, vmax), f"pred {vmin:.2f}-{vmax:.2f} m"),
-        _panel(_colourise(gt, gt > 0, vmin, vmax), f"GT {vmin:.2f}-{vmax:.2f} m"),
-        _panel(_colourise(error, mask, 0.0, ERROR_VMAX), f"AbsRel {abs_rel:.3f} (0-{ERROR_VMAX})"),
+        _panel(colourise(pred, pred > 0, vmin, vmax), f"pred {vmin:.2f}-{vmax:.2f} m"),
+        _panel(colourise(gt, gt > 0, vmin, vmax), f"GT {vmin:.2f}-{vmax:.2f} m"),
+        _panel(colourise(error, mask, 0.0, ERROR_VMAX), f"AbsRel {abs_rel:.3f} (0-{ERROR_VMAX})"),
     ], axis=1)
 
 
@@ -301,7 +304,10 @@ def evaluate(
     start = time.perf_counter()
     device = torch.device(device)
     out_dir = Path(out_dir) if out_dir is not None else None
+    if out_dir is not None and out_dir.exists() and not out_dir.is_dir():
+        raise ValueError(f"{out_dir}: the output folder (--out) is a file")
     with TestSet(testset_path) as testset:
+        manifest = testset.verify()  # the bytes scored are the ones its manifest (and metrics.json) name
         proto = _resolve_protocol(protocol, testset)
         print(proto.describe())
         if proto.name != testset.protocol:
@@ -344,7 +350,6 @@ def evaluate(
         if not scored:
             raise ValueError(f"{testset_path}: no image has a valid ground-truth pixel under protocol {proto.name}")
         means = {k: float(np.mean([m[k] for m in scored])) for k in METRIC_NAMES}
-        manifest = testset.manifest
         if manifest is None:
             print(f"note: {testset_path} has no manifest; metrics.json records no test-set checksum")
         choices = proto.as_dict()

@@ -102,8 +102,10 @@ def coefficients_to_disparity(features: Tensor, norm_pix_coords: Tensor) -> tupl
             f"features and norm_pix_coords must both be (B, 3, H, W), got "
             f"{tuple(features.shape)} and {tuple(norm_pix_coords.shape)}"
         )
-    feature_norm = torch.linalg.vector_norm(features, dim=1, keepdim=True)
-    ray_norm = torch.linalg.vector_norm(norm_pix_coords, dim=1, keepdim=True)
+    # Not torch.linalg.vector_norm: over 3 channels on the CPU it is 10–100× slower than this. Unlike
+    # it, sqrt has no gradient at f = 0 exactly (all three raw features 0), which training never meets.
+    feature_norm = (features * features).sum(dim=1, keepdim=True).sqrt()
+    ray_norm = (norm_pix_coords * norm_pix_coords).sum(dim=1, keepdim=True).sqrt()
     coeff = features + norm_pix_coords * (feature_norm / ray_norm)
     # Exactly 0 when f is anti-parallel to p̂; rounding could make that a tiny negative number.
     disparity = (coeff * norm_pix_coords).sum(dim=1, keepdim=True).clamp(min=0.0)

@@ -109,8 +109,8 @@ def pose_vector_to_matrix(axisangle: Tensor, translation: Tensor) -> Tensor:
     """Rigid transforms (B, 4, 4) [[R, t], [0, 1]] from axis-angle (B, 3) and translation (B, 3).
 
     X' = R X + t: rotation first, then translation (Monodepth2's
-    `transformation_from_parameters(..., invert=False)`). The pose network predicts T_{t→s}
-    directly from (target, source), so no inversion is ever needed.
+    `transformation_from_parameters(..., invert=False)`). With the "temporal" pose input order
+    the head's transform of a source before the target is inverted (`invert_transform`).
     """
     if translation.ndim != 2 or translation.shape[1] != 3:
         raise ValueError(f"translation must have shape (B, 3), got {tuple(translation.shape)}")
@@ -120,6 +120,18 @@ def pose_vector_to_matrix(axisangle: Tensor, translation: Tensor) -> Tensor:
         bottom = torch.zeros_like(top[:, :1, :])
         bottom[:, 0, 3] = 1.0
         return torch.cat([top, bottom], dim=1)
+
+
+def invert_transform(T: Tensor) -> Tensor:
+    """Inverse (B, 4, 4) of rigid transforms [[R, t], [0, 1]] (B, 4, 4): [[Rᵀ, −Rᵀt], [0, 1]].
+
+    The closed form Monodepth2's `transformation_from_parameters(..., invert=True)` builds.
+    """
+    if T.ndim != 3 or T.shape[-2:] != (4, 4):
+        raise ValueError(f"T must have shape (B, 4, 4), got {tuple(T.shape)}")
+    rotation = T[:, :3, :3].transpose(1, 2)
+    top = torch.cat([rotation, -rotation @ T[:, :3, 3:]], dim=2)
+    return torch.cat([top, T[:, 3:, :]], dim=1)
 
 
 def compose_transforms(transforms: Sequence[Tensor]) -> Tensor:
@@ -167,21 +179,41 @@ def pixels_to_grid(pixels: Tensor) -> Tensor:
     return (pixels * scale - 1.0).permute(0, 2, 3, 1)
 
 
+def warp_grid(points: Tensor, K: Tensor, T: Tensor) -> Tensor:
+    """`grid_sample` grid (B, H, W, 2) of the source pixels p_s ~ K T X seen by target points X (eq. 2).
+
+    points: (B, 3, H, W) from `backproject`, shared by every source and stage of a batch;
+    K: (B, 3, 3) source intrinsics; T: (B, 4, 4) target→source transform.
+    """
+    with _no_autocast(points):
+        return pixels_to_grid(project(points, K, T))
+
+
+def resample(source: Tensor, grid: Tensor) -> Tensor:
+    """The source (B, C, H, W) sampled at a `warp_grid` grid (B, H, W, 2): I_{s→t} (eq. 2).
+
+    Bilinear sampling with border padding: pixels that project outside the source repeat its edge.
+    """
+    if source.ndim != 4 or source.shape[2:] != grid.shape[1:3]:
+        raise ValueError(
+            f"source (B, C, H, W) and grid (B, H, W, 2) must share H, W, got "
+            f"{tuple(source.shape)} and {tuple(grid.shape)}"
+        )
+    with _no_autocast(source):
+        return F.grid_sample(_precise(source).to(grid.dtype), grid,
+                             mode="bilinear", padding_mode="border", align_corners=True)
+
+
 def warp(source: Tensor, depth: Tensor, T: Tensor, K: Tensor, K_inv: Tensor) -> Tensor:
     """Synthesize the source as seen from the target, I_{s→t} (B, C, H, W) (paper eq. 2).
 
     source: (B, C, H, W) image to resample; depth: (B, 1, H, W) target depth; T: (B, 4, 4)
-    target→source transform; K, K_inv: (B, 3, 3) intrinsics at H×W. Bilinear sampling with border
-    padding: pixels that project outside the source repeat its edge.
+    target→source transform; K, K_inv: (B, 3, 3) intrinsics at H×W. One back-projection per call:
+    code that warps several views with one depth shares `backproject` through `warp_grid`.
     """
     if source.ndim != 4 or source.shape[2:] != depth.shape[2:]:
         raise ValueError(
             f"source (B, C, H, W) and depth (B, 1, H, W) must share H, W, got "
             f"{tuple(source.shape)} and {tuple(depth.shape)}"
         )
-    with _no_autocast(source):
-        pixels = project(backproject(depth, K_inv), K, T)
-        return F.grid_sample(
-            _precise(source).to(pixels.dtype), pixels_to_grid(pixels),
-            mode="bilinear", padding_mode="border", align_corners=True,
-        )
+    return resample(source, warp_grid(backproject(depth, K_inv), K, T))

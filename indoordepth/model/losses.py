@@ -205,7 +205,8 @@ class LossConfig:
 class LossResult:
     """total: the scalar to minimise; terms: every unweighted term by name, for logging.
 
-    Term names: photometric_stage{i} (one per stage), photometric (the stage-weighted sum),
+    Term names: photometric_stage{i} (one per stage; for a weight-0 stage only when asked for),
+    photometric (the stage-weighted sum),
     smoothness, plane, line.
     """
 
@@ -232,6 +233,9 @@ class IndoorDepthLoss(nn.Module):
         line_keysets: Tensor,
         plane_valid: Tensor | None = None,
         line_valid: Tensor | None = None,
+        *,
+        target_points: Tensor | None = None,
+        weightless_terms: bool = True,
     ) -> LossResult:
         """Combine every term.
 
@@ -240,6 +244,9 @@ class IndoorDepthLoss(nn.Module):
         source s after pose stage i, (B, 3, H, W); coeff: (B, 3, H, W) and depth: (B, 1, H, W) from
         DepthNet; K_inv: (B, 3, 3); plane_keysets (B, 4, Kp), line_keysets (B, 3, Kl) int64 flat
         target-pixel indices; plane_valid, line_valid: optional bool (B,) or (B, K) masks.
+        target_points: `backproject(depth, K_inv)` when the caller has it (shared with the warps).
+        weightless_terms: also compute the photometric terms of weight-0 stages, which are logged
+        but never optimised (two SSIM maps per source); False leaves them out of `terms`.
         """
         config = self.config
         if len(synthesized) != len(sources) or not sources:
@@ -262,6 +269,8 @@ class IndoorDepthLoss(nn.Module):
             )
             photometric = target.new_zeros(())
             for stage, weight in enumerate(config.stage_weights):
+                if weight == 0.0 and not weightless_terms:
+                    continue
                 views = [_precise(chain[stage]) for chain in synthesized]
                 if weight == 0.0:
                     # Logged only: skip building a graph whose gradient would be multiplied by 0.
@@ -274,7 +283,8 @@ class IndoorDepthLoss(nn.Module):
             terms["photometric"] = photometric
             terms["smoothness"] = smoothness_loss(_precise(coeff), target)
             depth = _precise(depth)
-            points = normalize_points(backproject(depth, K_inv), depth)
+            cam_points = backproject(depth, K_inv) if target_points is None else _precise(target_points)
+            points = normalize_points(cam_points, depth)
             terms["plane"] = plane_loss(points, plane_keysets, plane_valid)
             terms["line"] = line_loss(points, line_keysets, line_valid)
             total = (

@@ -1,8 +1,15 @@
 """PoseNet with residual pose blocks (paper §III-C) and the multi-stage view synthesis.
 
-One shared 6-channel ResNet encoder takes cat([target, view]) — the target first — and 1 + n pose
-heads with separate weights predict T_{t→s} for each stage: stage 0 from (target, source), stage i
-from (target, stage i − 1's synthesized view), a residual transform.
+One shared 6-channel ResNet encoder takes a frame pair and 1 + n pose heads with separate weights
+predict T_{t→s} for each stage: stage 0 from (target, source), stage i from (target, stage i − 1's
+synthesized view), a residual transform.
+
+Input order ("pose_input_order"), the same at every stage:
+- "target-first": the encoder sees cat([target, view]) and the head's pose is T_{t→s}.
+- "temporal" (the authors' and Monodepth2's): the frames go in in time order. For a source before
+  the target the encoder sees cat([view, target]), the head's pose is read as T_{s→t} and inverted;
+  for a source after it cat([target, view]), not inverted. Weights trained one way are only
+  meaningful with that order.
 """
 
 from __future__ import annotations
@@ -13,11 +20,13 @@ from typing import Literal
 import torch
 from torch import Tensor, nn
 
-from indoordepth.model.geometry import pose_vector_to_matrix, warp
+from indoordepth.model.geometry import backproject, invert_transform, pose_vector_to_matrix, resample, warp_grid
 from indoordepth.model.resnet import ResnetEncoder
 
 PoseChain = Literal["rewarp", "compose"]
 POSE_CHAINS: tuple[str, ...] = ("rewarp", "compose")
+PoseInputOrder = Literal["target-first", "temporal"]
+POSE_INPUT_ORDERS: tuple[str, ...] = ("target-first", "temporal")
 # Monodepth2 scales the pose decoder's output by 0.01 so that initial poses are near identity.
 POSE_OUTPUT_SCALE = 0.01
 POSE_HEAD_CHANNELS = 256
@@ -60,12 +69,20 @@ class ViewSynthesis:
 
 
 class PoseNet(nn.Module):
-    """Shared 6-channel encoder + (1 + num_residual_blocks) pose heads (the paper: 2 blocks)."""
+    """Shared 6-channel encoder + (1 + num_residual_blocks) pose heads (the paper: 2 blocks).
 
-    def __init__(self, num_residual_blocks: int = 2, num_layers: int = 18) -> None:
+    input_order: "target-first" or "temporal" (see the module docstring). With "temporal" every
+    call must say whether the source is before the target (`source_before`).
+    """
+
+    def __init__(self, num_residual_blocks: int = 2, num_layers: int = 18,
+                 input_order: PoseInputOrder = "target-first") -> None:
         super().__init__()
         if num_residual_blocks < 0:
             raise ValueError(f"num_residual_blocks must be ≥ 0, got {num_residual_blocks}")
+        if input_order not in POSE_INPUT_ORDERS:
+            raise ValueError(f"input_order must be one of {POSE_INPUT_ORDERS}, got {input_order!r}")
+        self.input_order = input_order
         self.encoder = ResnetEncoder(num_layers, num_input_images=2)
         self.heads = nn.ModuleList(
             PoseHead(self.encoder.num_ch_enc[-1]) for _ in range(1 + num_residual_blocks)
@@ -75,10 +92,12 @@ class PoseNet(nn.Module):
     def num_stages(self) -> int:
         return len(self.heads)
 
-    def forward_stage(self, target: Tensor, view: Tensor, stage: int) -> Tensor:
+    def forward_stage(self, target: Tensor, view: Tensor, stage: int, source_before: bool | None = None) -> Tensor:
         """T (B, 4, 4) from the target camera into `view`'s camera, predicted by head `stage`.
 
-        target, view: (B, 3, H, W) in [0, 1]; the encoder sees cat([target, view]).
+        target, view: (B, 3, H, W) in [0, 1]. source_before: whether `view` comes from a frame
+        before the target; needed by the "temporal" input order (cat([view, target]) and the
+        inverse of the head's pose when True), no effect with "target-first".
         """
         if not 0 <= stage < self.num_stages:
             raise ValueError(f"stage must be in [0, {self.num_stages}), got {stage}")
@@ -87,13 +106,18 @@ class PoseNet(nn.Module):
                 f"target and view must both be (B, 3, H, W), got {tuple(target.shape)}, "
                 f"{tuple(view.shape)}"
             )
-        features = self.encoder(torch.cat([target, view], dim=1))
+        if self.input_order == "temporal" and source_before is None:
+            raise ValueError("the temporal pose input order needs source_before (is the source before the target?)")
+        swap = self.input_order == "temporal" and source_before
+        features = self.encoder(torch.cat([view, target] if swap else [target, view], dim=1))
         axisangle, translation = self.heads[stage](features[-1])
-        return pose_vector_to_matrix(axisangle, translation)
+        transform = pose_vector_to_matrix(axisangle, translation)
+        return invert_transform(transform) if swap else transform
 
     def forward(self, target: Tensor, source: Tensor, target_depth: Tensor, K: Tensor,
                 K_inv: Tensor, pose_chain: PoseChain = "rewarp",
-                source_colour: Tensor | None = None) -> ViewSynthesis:
+                source_colour: Tensor | None = None, source_before: bool | None = None,
+                target_points: Tensor | None = None) -> ViewSynthesis:
         """Run every stage for one source frame.
 
         target, source: (B, 3, H, W) in [0, 1]; target_depth: (B, 1, H, W); K, K_inv: (B, 3, 3).
@@ -105,25 +129,33 @@ class PoseNet(nn.Module):
         source_colour: the same source with its original colours when `target` and `source` are
         colour-jittered network inputs. The heads then see warps of the jittered source while
         `synthesized` holds the same warps of `source_colour`, for the photometric loss.
+        source_before: whether the source precedes the target in time (see `forward_stage`).
+        target_points: `backproject(target_depth, K_inv)` (B, 3, H, W) when the caller has it (the
+        objective back-projects once per batch for both sources and the loss); None computes it.
+        Each stage projects once and resamples both views with the same grid.
         """
         if pose_chain not in POSE_CHAINS:
             raise ValueError(f"pose_chain must be one of {POSE_CHAINS}, got {pose_chain!r}")
+        points = backproject(target_depth, K_inv) if target_points is None else target_points
         separate = source_colour is not None
         transforms: list[Tensor] = []
         synthesized: list[Tensor] = []
         view, colour_view = source, source_colour
         total: Tensor | None = None
         for stage in range(self.num_stages):
-            transform = self.forward_stage(target, view, stage)
+            transform = self.forward_stage(target, view, stage, source_before)
             transforms.append(transform)
             if pose_chain == "rewarp":
-                view = warp(view, target_depth, transform, K, K_inv)
-                if separate:
-                    colour_view = warp(colour_view, target_depth, transform, K, K_inv)
+                grid = warp_grid(points, K, transform)
+                view_input, colour_input = view, colour_view
             else:
                 total = transform if total is None else total @ transform
-                view = warp(source, target_depth, total, K, K_inv)
-                if separate:
-                    colour_view = warp(source_colour, target_depth, total, K, K_inv)
+                grid = warp_grid(points, K, total)
+                view_input, colour_input = source, source_colour
+            # With separate colours the last stage's jittered view would feed no head.
+            if not separate or stage + 1 < self.num_stages:
+                view = resample(view_input, grid)
+            if separate:
+                colour_view = resample(colour_input, grid)
             synthesized.append(colour_view if separate else view)
         return ViewSynthesis(transforms=transforms, synthesized=synthesized)

@@ -2,8 +2,9 @@
 
 The layers carry exactly torchvision's names (`conv1`, `bn1`, `layer1.0.conv1`, …,
 `layer2.0.downsample.0`), so an ImageNet state dict saved by torchvision loads with
-`load_imagenet_weights`. The classifier (`fc`) is not part of the encoder: its keys in such a file
-are the only ones skipped. Nothing is downloaded.
+`load_imagenet_weights`, and so does the authors' `encoder.pth` (fcntes/IndoorDepth, Monodepth2:
+the same names under `encoder.`, plus three ints). The classifier (`fc`) is not part of the
+encoder: its keys in such a file are the only ones skipped. Nothing is downloaded.
 """
 
 from __future__ import annotations
@@ -20,6 +21,10 @@ INPUT_STD = 0.225
 
 # torchvision's classifier; present in ImageNet files, unused by a dense-prediction encoder.
 CLASSIFIER_KEYS = ("fc.weight", "fc.bias")
+# The authors' save_model stores the training image size and a flag beside encoder.pth's weights.
+AUTHORS_ENCODER_EXTRAS = ("height", "width", "use_stereo")
+# ... and their ResnetEncoder holds torchvision's ResNet as `self.encoder`.
+AUTHORS_PREFIX = "encoder."
 
 
 class BasicBlock(nn.Module):
@@ -139,7 +144,9 @@ class ResnetEncoder(nn.Module):
 def load_imagenet_weights(model: ResnetEncoder, path: str | Path) -> None:
     """Load a torchvision ImageNet state dict (`.pth`, e.g. `resnet18-f37072fd.pth`) into `model`.
 
-    The file must hold every encoder parameter and BatchNorm statistic with matching shapes
+    The authors' `encoder.pth` works too: its `height`, `width`, `use_stereo` entries are dropped
+    and the `encoder.` prefix of its keys removed. The file must hold every encoder parameter and
+    BatchNorm statistic with matching shapes
     (`num_batches_tracked` may be absent, as in pre-0.4.1 files); `fc.*` is skipped, any other
     extra key is an error. For a multi-image encoder the first conv's RGB filters are
     repeated along input channels and divided by the number of images (Monodepth2).
@@ -153,6 +160,10 @@ def load_imagenet_weights(model: ResnetEncoder, path: str | Path) -> None:
         loaded = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as error:  # torch raises several types for corrupt or non-tensor files
         raise ValueError(f"{path} is not a loadable PyTorch state dict: {error}") from error
+    if isinstance(loaded, Mapping):
+        loaded = {name: value for name, value in loaded.items() if name not in AUTHORS_ENCODER_EXTRAS}
+        if loaded and all(isinstance(name, str) and name.startswith(AUTHORS_PREFIX) for name in loaded):
+            loaded = {name.removeprefix(AUTHORS_PREFIX): value for name, value in loaded.items()}
     if not isinstance(loaded, Mapping) or not all(isinstance(v, Tensor) for v in loaded.values()):
         raise ValueError(f"{path} does not hold a state dict (a mapping of names to tensors)")
 

@@ -5,36 +5,44 @@ Stages:
    sample triplets and so the frames to decode, group whole scenes into shards;
 2. process: per scene, in parallel, decode only the used frames, undistort, crop, resize,
    superpixels, lines (and depth);
-3. write: append the scenes of each shard in order to `shards/<name>.h5.tmp`, rename when
-   complete, then record it in `.build/<name>.json`; the manifest is written last.
+3. write: append the scenes of each shard in order to `shards/<name>.h5.tmp`, record it in
+   `.build/<name>.json` and rename it when complete; the manifest is written last.
 
-A re-run skips the shards whose record and checksum still match, so a killed build resumes.
+A re-run skips the shards whose record and checksum still match, so a killed build resumes. A
+shard file that no record of this folder describes is never overwritten. A write that fails (a
+full disk) removes the partial shard and stops with one line. The worker processes exit when the
+build process dies, even by kill -9.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import threading
 import time
+from collections import Counter, deque
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
+from itertools import islice
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
-from joblib import Parallel, delayed
+from joblib.externals.loky import ProcessPoolExecutor
 from tqdm import tqdm
 
 from indoordepth.camera import RAW_HEIGHT, RAW_WIDTH
+from indoordepth.machine import available_cpus
 from indoordepth.pipeline import manifest as manifest_mod
 from indoordepth.pipeline.frames import DepthToRgbProjector, RgbUndistorter, prepare_depth, prepare_rgb, to_gray
 from indoordepth.pipeline.lines import LineParams, compute_lines
 from indoordepth.pipeline.planes import SuperpixelParams, compute_planes
-from indoordepth.pipeline.rawio import FrameFile, RawDataError, discover_scenes, list_scene, read_pgm, read_ppm, synchronise
+from indoordepth.pipeline.rawio import (FrameFile, RawDataError, check_pgm, list_scene, read_pgm, read_ppm, scan_root,
+                                        synchronise)
 from indoordepth.pipeline.sampling import SamplingParams, make_triplets
-from indoordepth.pipeline.shards import SCHEMA_VERSION, SceneArrays, ShardWriter, compression_filters
-from indoordepth.provenance import atomic_write_json, package_version, sha256_file, sha256_json
+from indoordepth.pipeline.shards import SCHEMA_VERSION, SceneArrays, ShardWriter, compression_filters, content_sha256
+from indoordepth.provenance import WriteError, atomic_write_json, package_version, sha256_file, sha256_json
 from indoordepth.splits import scene_matches
 
 
@@ -69,7 +77,7 @@ class PrepConfig:
 class RunOptions:
     """How to build, not what: these never change the shards' bytes."""
 
-    workers: int = 0  # 0 = all cores
+    workers: int = 0  # 0 = one per available CPU (`available_cpus`)
     partition: tuple[int, int] = (1, 1)  # (I, N), 1-based
     hash_inputs: bool = False
     strict: bool = False
@@ -107,12 +115,21 @@ class ShardPlan:
         return sum(len(s.frames) for s in self.scenes)
 
 
+@dataclass(frozen=True)
+class SceneFilter:
+    """A scene list (`read_scene_list`) and why a scene it leaves out is left out."""
+
+    names: set[str]
+    reason: str  # e.g. "held out: in the 654 test list (…)"
+
+
 @dataclass
 class BuildPlan:
     root: Path
     scenes: list[ScenePlan]
     shards: list[ShardPlan]
     skipped: list[dict[str, str]]
+    excluded: list[dict[str, str]]  # {"scene", "reason"}: left out by --scenes / --exclude-scenes
 
     def digest(self) -> str:
         """Checksum of the shard plan: which frames of which scene go into which shard."""
@@ -127,10 +144,18 @@ def skip_entry(item: str, reason: str) -> dict[str, str]:
 # ---------------------------------------------------------------- plan
 
 
-def select_scenes(scene_dirs: list[Path], include: set[str] | None, exclude: set[str] | None) -> list[Path]:
-    """Scene folders named by `include` (all if None) and not by `exclude`."""
-    chosen = [p for p in scene_dirs if include is None or scene_matches(p.name, include)]
-    return [p for p in chosen if exclude is None or not scene_matches(p.name, exclude)]
+def select_scenes(scene_dirs: list[Path], include: SceneFilter | None,
+                  exclude: SceneFilter | None) -> tuple[list[Path], list[dict[str, str]]]:
+    """Scene folders named by `include` (all if None) and not by `exclude`, and the others with the reason."""
+    chosen, excluded = [], []
+    for path in scene_dirs:
+        if include is not None and not scene_matches(path.name, include.names):
+            excluded.append({"scene": path.name, "reason": include.reason})
+        elif exclude is not None and scene_matches(path.name, exclude.names):
+            excluded.append({"scene": path.name, "reason": exclude.reason})
+        else:
+            chosen.append(path)
+    return chosen, excluded
 
 
 def plan_scene(path: Path, root: Path, sampling: SamplingParams, strict: bool) -> tuple[ScenePlan | None, list[dict]]:
@@ -141,6 +166,12 @@ def plan_scene(path: Path, root: Path, sampling: SamplingParams, strict: bool) -
         bad, reason = listing.problems[0]
         raise BuildError(f"{bad}: {reason}")
     pairs = synchronise(listing.depth, listing.rgb)
+    unpaired = len(listing.rgb) - len({rgb for _, rgb in pairs})
+    if pairs and unpaired:
+        # Depth is the primary stream: an RGB frame no depth frame is paired with is never used.
+        skipped.append(skip_entry(path.name, f"{unpaired} of {len(listing.rgb)} RGB frames have no depth frame "
+                                             f"(missing d-*.pgm?) and are not used; samples are taken over the "
+                                             f"{len(pairs)} synchronised frames"))
     problem = None
     if not listing.rgb or not listing.depth:
         problem = f"no {'RGB' if not listing.rgb else 'depth'} frames"
@@ -176,14 +207,25 @@ def group_shards(scenes: list[ScenePlan], shard_frames: int) -> list[ShardPlan]:
     return shards
 
 
-def make_plan(root: Path, config: PrepConfig, include: set[str] | None, exclude: set[str] | None,
+def make_plan(root: Path, config: PrepConfig, include: SceneFilter | None, exclude: SceneFilter | None,
               strict: bool = False) -> BuildPlan:
     """Plan a build over the selected scenes of `root` (a root of scene folders or of part folders)."""
     root = Path(root)
-    scene_dirs = select_scenes(discover_scenes(root), include, exclude)
+    found = scan_root(root)
+    if not found.scenes:
+        raise BuildError(f"{root}: no scene folders found (a scene folder, e.g. bedroom_0001, holds the raw "
+                         "r-*.ppm and d-*.pgm files, directly in RAW_ROOT or in part folders like bedrooms_part1)")
+    scene_dirs, excluded = select_scenes(found.scenes, include, exclude)
     if not scene_dirs:
-        raise BuildError(f"{root}: no scene selected (check --scenes / --exclude-scenes)")
-    scenes, skipped = [], []
+        reasons = "; ".join(f"{n} {reason}" for reason, n in Counter(e["reason"] for e in excluded).items())
+        raise BuildError(f"{root}: no scene selected: all {len(found.scenes)} scene folders found are filtered out "
+                         f"({reasons}; check --scenes / --exclude-scenes)")
+    empty, _ = select_scenes(found.empty, include, exclude)
+    if strict and empty:
+        raise BuildError(f"{empty[0]}: empty scene folder (no r-*.ppm or d-*.pgm file)")
+    scenes = []
+    skipped = [skip_entry(p.relative_to(root).as_posix(), "empty scene folder: no r-*.ppm or d-*.pgm file")
+               for p in empty]
     for path in scene_dirs:
         scene, scene_skips = plan_scene(path, root, config.sampling, strict)
         skipped += scene_skips
@@ -191,7 +233,7 @@ def make_plan(root: Path, config: PrepConfig, include: set[str] | None, exclude:
             scenes.append(scene)
     if not scenes:
         raise BuildError(f"{root}: none of the {len(scene_dirs)} selected scenes gives a sample")
-    return BuildPlan(root, scenes, group_shards(scenes, config.shard_frames), skipped)
+    return BuildPlan(root, scenes, group_shards(scenes, config.shard_frames), skipped, excluded)
 
 
 # ---------------------------------------------------------------- process
@@ -213,7 +255,13 @@ class FrameProcessor:
         self.projector = DepthToRgbProjector() if config.with_depth else None
 
     def __call__(self, frame: PlannedFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
-        """(rgb (256, 320, 3), planes (256, 320), lines (L, 4), depth (256, 320) or None); RawDataError if unreadable."""
+        """(rgb (256, 320, 3), planes (256, 320), lines (L, 4), depth (256, 320) or None); RawDataError if unreadable.
+
+        Without depth the depth frame's header and size are still checked, so that a frame with a
+        damaged PGM is dropped either way and the samples do not depend on --with-depth.
+        """
+        if self.projector is None:
+            check_pgm(frame.depth.path, expected_size=(RAW_WIDTH, RAW_HEIGHT))
         prepared = prepare_rgb(read_ppm(frame.rgb.path, expected_size=(RAW_WIDTH, RAW_HEIGHT)), self.undistorter)
         planes = compute_planes(prepared.crop, self.config.superpixels)
         lines = compute_lines(to_gray(prepared.crop), self.config.lines)
@@ -284,7 +332,10 @@ def _shard_key(shard: ShardPlan, config: PrepConfig, hash_inputs: bool) -> str:
 
 
 def reusable_record(out_dir: Path, shard: ShardPlan, key: str) -> dict[str, Any] | None:
-    """The shard's record if the shard file on disk is complete and still matches it."""
+    """The shard's record if the shard file on disk is complete and still matches it.
+
+    A record written before shards had a `content_sha256` gets one (the arrays are hashed once).
+    """
     record_path = _record_path(out_dir, shard)
     if not record_path.is_file():
         return None
@@ -295,7 +346,12 @@ def reusable_record(out_dir: Path, shard: ShardPlan, key: str) -> dict[str, Any]
     path = out_dir / record.get("file", "")
     if record.get("key") != key or not path.is_file() or path.stat().st_size != record.get("bytes"):
         return None
-    return record if sha256_file(path) == record.get("sha256") else None
+    if sha256_file(path) != record.get("sha256"):
+        return None
+    if "content_sha256" not in record:
+        record["content_sha256"] = content_sha256(path)
+        atomic_write_json(record_path, record)
+    return record
 
 
 @dataclass
@@ -307,12 +363,39 @@ class BuildSummary:
     seconds: float
 
 
+def _exit_with_parent(parent: int) -> None:
+    """Worker initializer: a thread that ends the worker once the build process is gone (even by kill -9)."""
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.2)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
 def _parallel_results(scenes: list[ScenePlan], config: PrepConfig, options: RunOptions) -> Iterator[SceneResult]:
-    workers = options.workers or os.cpu_count() or 1
-    if workers == 1 or len(scenes) == 1:
-        return (process_scene(s, config, options.hash_inputs, options.strict) for s in scenes)
-    return Parallel(n_jobs=workers, return_as="generator")(
-        delayed(process_scene)(s, config, options.hash_inputs, options.strict) for s in scenes)
+    """The processed scenes in order; over worker processes, at most two per worker in flight."""
+    workers = min(options.workers or available_cpus(), len(scenes))
+    if workers <= 1:
+        yield from (process_scene(s, config, options.hash_inputs, options.strict) for s in scenes)
+        return
+    threads = str(max(available_cpus() // workers, 1))  # as joblib does: no BLAS/OpenMP oversubscription
+    env = {name: threads for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
+    executor = ProcessPoolExecutor(workers, initializer=_exit_with_parent, initargs=(os.getpid(),), env=env)
+    finished = False
+    try:
+        queue = iter(scenes)
+        pending = deque(executor.submit(process_scene, s, config, options.hash_inputs, options.strict)
+                        for s in islice(queue, 2 * workers))
+        while pending:
+            result = pending.popleft().result()
+            pending.extend(executor.submit(process_scene, s, config, options.hash_inputs, options.strict)
+                           for s in islice(queue, 1))
+            finished = not pending  # closed after the last result: the workers are idle, let them exit
+            yield result
+    finally:
+        executor.shutdown(wait=finished, kill_workers=not finished)
 
 
 def write_shards(plan: BuildPlan, out_dir: Path, config: PrepConfig, options: RunOptions,
@@ -322,8 +405,6 @@ def write_shards(plan: BuildPlan, out_dir: Path, config: PrepConfig, options: Ru
     mine = [sh for sh in plan.shards if sh.index % count == index - 1]
     shard_dir = out_dir / "shards"
     shard_dir.mkdir(parents=True, exist_ok=True)
-    for stale in shard_dir.glob("*.h5.tmp"):
-        stale.unlink()
     records: dict[int, dict] = {}
     todo: list[ShardPlan] = []
     for shard in mine:
@@ -332,6 +413,14 @@ def write_shards(plan: BuildPlan, out_dir: Path, config: PrepConfig, options: Ru
             records[shard.index] = record
         else:
             todo.append(shard)
+    for shard in todo:
+        existing = shard_dir / f"{shard.name}.h5"
+        if existing.exists() and not _record_path(out_dir, shard).is_file():
+            raise BuildError(f"{existing}: a shard file that no build of this OUT_DIR recorded "
+                             f"(no {_record_path(out_dir, shard).relative_to(out_dir)}); refusing to overwrite "
+                             "it: use another OUT_DIR")
+    for stale in shard_dir.glob("*.h5.tmp"):
+        stale.unlink()
     if records:
         log(f"reusing {len(records)} verified shard(s), building {len(todo)}")
     scenes = [sc for sh in todo for sc in sh.scenes]
@@ -344,22 +433,29 @@ def write_shards(plan: BuildPlan, out_dir: Path, config: PrepConfig, options: Ru
             final = shard_dir / f"{shard.name}.h5"
             tmp = shard_dir / f"{shard.name}.h5.tmp"
             scene_records, skipped = [], []
-            with ShardWriter(tmp, config.compression, config.with_depth, config.fingerprint()) as writer:
-                for scene in shard.scenes:
-                    result = next(results)
-                    if result.arrays is not None:
-                        writer.add_scene(result.arrays)
-                        scene_records.append({**result.record, "shard": final.name})
-                    skipped += result.skipped
-                    done_scenes += 1
-                    bar.set_postfix(scenes=f"{done_scenes}/{len(scenes)}", refresh=False)
-                    bar.update(len(scene.frames))
-            stats = manifest_mod.shard_counts(tmp)
-            os.replace(tmp, final)
-            record = {"file": f"shards/{final.name}", "index": shard.index, "key": _shard_key(shard, config, options.hash_inputs),
-                      "sha256": sha256_file(final), "bytes": final.stat().st_size, **stats,
-                      "scenes": scene_records, "skipped": skipped}
-            atomic_write_json(_record_path(out_dir, shard), record)
+            try:
+                with ShardWriter(tmp, config.compression, config.with_depth, config.fingerprint()) as writer:
+                    for scene in shard.scenes:
+                        result = next(results)
+                        if result.arrays is not None:
+                            writer.add_scene(result.arrays)
+                            scene_records.append({**result.record, "shard": final.name})
+                        skipped += result.skipped
+                        done_scenes += 1
+                        bar.set_postfix(scenes=f"{done_scenes}/{len(scenes)}", refresh=False)
+                        bar.update(len(scene.frames))
+                # The record first: a kill before the rename leaves a record without its file (rebuilt).
+                record = {"file": f"shards/{final.name}", "index": shard.index,
+                          "key": _shard_key(shard, config, options.hash_inputs), "sha256": sha256_file(tmp),
+                          "content_sha256": content_sha256(tmp), "bytes": tmp.stat().st_size,
+                          **manifest_mod.shard_counts(tmp), "scenes": scene_records, "skipped": skipped}
+                atomic_write_json(_record_path(out_dir, shard), record)
+                os.replace(tmp, final)
+            except BaseException as err:
+                tmp.unlink(missing_ok=True)
+                if isinstance(err, OSError) and not isinstance(err, WriteError):
+                    raise WriteError.from_os_error(final, err) from err
+                raise
             records[shard.index] = record
     finally:
         bar.close()
@@ -369,7 +465,7 @@ def write_shards(plan: BuildPlan, out_dir: Path, config: PrepConfig, options: Ru
 
 
 def build_shards(root: Path, out_dir: Path, config: PrepConfig, options: RunOptions,
-                 include: set[str] | None, exclude: set[str] | None,
+                 include: SceneFilter | None, exclude: SceneFilter | None,
                  log: Callable[[str], None] = print) -> BuildSummary:
     """Plan, process and write the shards of one partition, then its manifest (last)."""
     start = time.perf_counter()
@@ -379,6 +475,8 @@ def build_shards(root: Path, out_dir: Path, config: PrepConfig, options: RunOpti
         raise BuildError(f"partition {index}/{count}: expected 1 <= I <= N")
     if not root.is_dir():
         raise BuildError(f"{root}: raw root does not exist or is not a folder")
+    if out_dir.exists() and not out_dir.is_dir():
+        raise BuildError(f"{out_dir}: OUT_DIR is a file, not a folder")
     manifest_path = out_dir / "manifest.json"
     manifest_mod.refuse_foreign_manifest(manifest_path, root, config, options.partition)
     plan = make_plan(root, config, include, exclude, options.strict)

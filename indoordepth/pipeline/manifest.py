@@ -2,8 +2,10 @@
 
 `OUT_DIR/manifest.json` records the schema and package version, the git commit, every parameter,
 the input root, per scene the raw files used, per shard its file, sha256, counts and scenes,
-every skipped item with its reason, and totals. `dataset_sha256` (over the shard checksums in
-order) names the dataset in one string: two runs trained on the same frames report the same one.
+every skipped item with its reason, the scenes left out by the scene selection and why, and
+totals. `dataset_sha256` (over the shards' `content_sha256`, their decoded arrays, in order) names
+the dataset in one string: two runs trained on the same frames report the same one, whatever the
+compression and its bytes. The file `sha256` of each shard is for `verify`'s integrity check.
 """
 
 from __future__ import annotations
@@ -17,7 +19,8 @@ from typing import TYPE_CHECKING, Any
 import h5py
 
 from indoordepth.pipeline.shards import SCHEMA_VERSION, ShardFormatError, check_shard_file
-from indoordepth.provenance import atomic_write_json, git_commit, package_version, sha256_file, sha256_json
+from indoordepth.provenance import (atomic_write_bytes, atomic_write_json, git_commit, package_version, sha256_file,
+                                    sha256_json)
 
 if TYPE_CHECKING:
     from indoordepth.pipeline.build import BuildPlan, PrepConfig, RunOptions
@@ -37,8 +40,8 @@ def shard_counts(path: Path) -> dict[str, int]:
 
 
 def dataset_digest(shards: list[dict[str, Any]]) -> str:
-    """One checksum for the whole dataset: sha256 over (file, sha256) of every shard in order."""
-    return sha256_json([[s["file"], s["sha256"]] for s in shards])
+    """One checksum for the whole dataset: sha256 over (file, content_sha256) of every shard in order."""
+    return sha256_json([[s["file"], s["content_sha256"]] for s in shards])
 
 
 def _totals(shards: list[dict[str, Any]], skipped: list[dict]) -> dict[str, int]:
@@ -77,6 +80,7 @@ def make_manifest(plan: "BuildPlan", config: "PrepConfig", options: "RunOptions"
                  "shards": [sh.index for sh in plan.shards if sh.index % count == index - 1]},
         "shards": shards,
         "skipped": skipped,
+        "excluded": plan.excluded,
         "totals": _totals(shards, skipped),
         "dataset_sha256": dataset_digest(shards),
     }
@@ -155,6 +159,9 @@ def verify(out_dir: Path) -> dict[str, Any]:
             raise ManifestError(f"{path}: scenes differ from the manifest")
     if manifest["totals"] != _totals(manifest["shards"], manifest["skipped"]):
         raise ManifestError(f"{out_dir / 'manifest.json'}: totals do not add up")
+    if any("content_sha256" not in s for s in manifest["shards"]):
+        raise ManifestError(f"{out_dir / 'manifest.json'}: written by an older version (no content_sha256); "
+                            "re-run the same build-shards command, which reuses the shards")
     if manifest.get("dataset_sha256") != dataset_digest(manifest["shards"]):
         raise ManifestError(f"{out_dir / 'manifest.json'}: dataset_sha256 does not match the shard checksums")
     return manifest
@@ -173,8 +180,9 @@ def _link_or_copy(src: Path, dst: Path) -> None:
 def merge(out_dirs: list[Path], dest: Path | None = None) -> dict[str, Any]:
     """Join the manifests of all N partitions of one plan into one, in `dest` (default: the first).
 
-    Shards of the other folders are hard-linked (copied across file systems) into dest/shards;
-    the merged manifest is written last and verified.
+    Shards of the other folders are hard-linked (copied across file systems) into dest/shards,
+    their build records copied into dest/.build (a build of dest reuses them); the merged
+    manifest is written last and verified.
     """
     out_dirs = [Path(d) for d in out_dirs]
     dest = Path(dest) if dest is not None else out_dirs[0]
@@ -202,6 +210,10 @@ def merge(out_dirs: list[Path], dest: Path | None = None) -> dict[str, Any]:
             src, dst = d / entry["file"], dest / entry["file"]
             if src.resolve() != dst.resolve():
                 _link_or_copy(src, dst)
+                # Its build record too, so that build-shards on dest knows (and reuses) the shard.
+                record = d / ".build" / f"{Path(entry['file']).stem}.json"
+                if record.is_file():
+                    atomic_write_bytes(dest / ".build" / record.name, record.read_bytes())
             shards.append(entry)
     shards.sort(key=lambda e: e["index"])
     skipped = _dedupe([item for _, m in parts for item in m["skipped"]])

@@ -22,6 +22,9 @@ INDEX_NAME = "INDEX.txt"
 FRAME_EXTENSIONS = {"r": ".ppm", "d": ".pgm", "a": ".dump"}
 # The largest image side a header may claim; refused before anything is allocated.
 MAX_IMAGE_SIDE = 8192
+# The longest header (comments included) a PPM/PGM may have: the raw set's are 15-17 bytes, and a
+# depth frame's header and size are checked from this many first bytes (`check_pgm`).
+MAX_HEADER_BYTES = 1024
 
 _FRAME_NAME = re.compile(r"^(?P<kind>[rda])-(?P<rest>.*)$")
 _FRAME_BODY = re.compile(r"^(?P<t>\d+(?:\.\d+)?)-(?P<k>\d+)(?P<ext>\.[A-Za-z0-9]+)$")
@@ -149,7 +152,7 @@ def list_scene(scene_dir: Path) -> SceneListing:
     return listing
 
 
-def _is_scene_dir(folder: Path) -> bool:
+def _has_frames(folder: Path) -> bool:
     """True if `folder` holds at least one `r-*.ppm` or `d-*.pgm` (stops at the first hit)."""
     try:
         with os.scandir(folder) as it:
@@ -164,35 +167,52 @@ def _is_scene_dir(folder: Path) -> bool:
     return False
 
 
-def discover_scenes(root: Path) -> list[Path]:
-    """Scene folders under `root`, sorted by scene name.
+@dataclass
+class RootScan:
+    """What a raw root holds: its scene folders, sorted by name, and the folders without any frame."""
+
+    scenes: list[Path]
+    empty: list[Path]  # folders where a scene folder would be that hold no r-*.ppm or d-*.pgm, sorted
+
+
+def scan_root(root: Path) -> RootScan:
+    """Scene folders and frameless folders under `root` (hidden folders ignored).
 
     `root` holds scene folders (`root/bedroom_0001`) or part folders
     (`root/bedrooms_part1/bedroom_0001`), or a mix. A scene folder is one holding an `r-*.ppm` or
-    `d-*.pgm` file. Two scenes with the same name in different parts → RawDataError naming both.
-    Returns an empty list when no scene is found.
+    `d-*.pgm` file. A folder of `root` with neither frames nor scene folders, and a frameless
+    subfolder of a part folder, are `empty` (e.g. a scene whose files were not unpacked). Two
+    scenes with the same name in different parts → RawDataError naming both.
     """
     root = Path(root)
     if not root.is_dir():
         raise RawDataError(root, "no such folder" if not root.exists() else "not a folder")
     found: dict[str, Path] = {}
+    empty: list[Path] = []
     for entry in sorted(_scandir(root), key=lambda e: e.name):
         if not entry.is_dir():
             continue
+        if entry.name.startswith("."):
+            continue
         child = root / entry.name
-        if _is_scene_dir(child):
+        if _has_frames(child):
             candidates = [child]
         else:
-            candidates = [
-                child / sub.name
-                for sub in sorted(_scandir(child), key=lambda e: e.name)
-                if sub.is_dir() and _is_scene_dir(child / sub.name)
-            ]
+            subfolders = [child / sub.name for sub in sorted(_scandir(child), key=lambda e: e.name)
+                          if sub.is_dir() and not sub.name.startswith(".")]
+            candidates = [sub for sub in subfolders if _has_frames(sub)]
+            # A part folder's frameless subfolders, or a frameless folder without subfolders itself.
+            empty += [sub for sub in subfolders if sub not in candidates] if subfolders else [child]
         for scene in candidates:
             if scene.name in found:
                 raise RawDataError(scene, f"duplicate scene name (also {found[scene.name]})")
             found[scene.name] = scene
-    return [found[name] for name in sorted(found)]
+    return RootScan([found[name] for name in sorted(found)], sorted(empty, key=lambda p: (p.name, p)))
+
+
+def discover_scenes(root: Path) -> list[Path]:
+    """Scene folders under `root`, sorted by scene name (`scan_root`); empty when there is none."""
+    return scan_root(root).scenes
 
 
 # ----------------------------------------------------------------------------------- PPM / PGM
@@ -213,12 +233,20 @@ def _read_bytes(path: Path, max_bytes: int) -> bytes:
     return data
 
 
-def _parse_header(path: Path, data: bytes, magic: bytes) -> tuple[int, int, int, int]:
+def _parse_header(path: Path, data: bytes, magic: bytes, file_size: int) -> tuple[int, int, int, int]:
     """Parse a binary netpbm header → (width, height, maxval, payload offset).
 
-    Fields are separated by whitespace and `#` comments (to end of line); exactly one whitespace
-    byte follows maxval.
+    `data`: the file's first bytes (at least MAX_HEADER_BYTES of them, or the whole file), of a
+    file of `file_size` bytes. Fields are separated by whitespace and `#` comments (to end of
+    line); exactly one whitespace byte follows maxval; the header ends within MAX_HEADER_BYTES.
     """
+    data = data[:MAX_HEADER_BYTES]
+
+    def truncated(what: str) -> RawDataError:
+        if file_size > len(data):
+            return RawDataError(path, f"header longer than {MAX_HEADER_BYTES} bytes")
+        return RawDataError(path, f"truncated header ({what})")
+
     if data[:2] != magic:
         raise RawDataError(path, f"not a {magic.decode()} file (magic {data[:2]!r})")
     pos = 2
@@ -234,7 +262,7 @@ def _parse_header(path: Path, data: bytes, magic: bytes) -> tuple[int, int, int,
             else:
                 pos += 1
         if pos >= len(data):
-            raise RawDataError(path, f"truncated header (no {names[len(values)]})")
+            raise truncated(f"no {names[len(values)]}")
         if pos == start:
             raise RawDataError(
                 path, f"malformed header (no whitespace before {names[len(values)]})"
@@ -248,7 +276,7 @@ def _parse_header(path: Path, data: bytes, magic: bytes) -> tuple[int, int, int,
             raise RawDataError(path, f"malformed header ({names[len(values)]} is not a number)")
         values.append(int(token))
     if pos >= len(data):
-        raise RawDataError(path, "truncated header (no whitespace after maxval)")
+        raise truncated("no whitespace after maxval")
     if data[pos] not in _WHITESPACE:
         raise RawDataError(path, "malformed header (maxval not followed by whitespace)")
     width, height, maxval = values
@@ -258,15 +286,10 @@ def _parse_header(path: Path, data: bytes, magic: bytes) -> tuple[int, int, int,
     return width, height, maxval, pos + 1
 
 
-def _read_netpbm(
-    path: Path, magic: bytes, channels: int, byteorder: str, expected_size: tuple[int, int] | None
-) -> np.ndarray:
-    """Decode a P5/P6 file to (H, W) or (H, W, 3) uint8 (maxval ≤ 255) or uint16."""
-    path = Path(path)
-    if byteorder not in ("<", ">"):
-        raise ValueError(f"byteorder must be '<' or '>', got {byteorder!r}")
-    data = _read_bytes(path, max_bytes=1024 + MAX_IMAGE_SIDE * MAX_IMAGE_SIDE * channels * 2)
-    width, height, maxval, offset = _parse_header(path, data, magic)
+def _check_layout(path: Path, header: bytes, file_size: int, magic: bytes, channels: int,
+                  expected_size: tuple[int, int] | None) -> tuple[int, int, int, int, int]:
+    """Header, maxval, size and payload length of a P5/P6 file → (width, height, maxval, offset, sample bytes)."""
+    width, height, maxval, offset = _parse_header(path, header, magic, file_size)
     max_allowed = 255 if magic == b"P6" else 65535
     if not 1 <= maxval <= max_allowed:
         raise RawDataError(path, f"maxval {maxval} outside 1..{max_allowed} for {magic.decode()}")
@@ -276,11 +299,24 @@ def _read_netpbm(
         )
     sample_bytes = 1 if maxval <= 255 else 2
     expected = width * height * channels * sample_bytes
-    got = len(data) - offset
+    got = file_size - offset
     if got < expected:
         raise RawDataError(path, f"truncated payload: {got} of {expected} bytes")
     if got > expected:
         raise RawDataError(path, f"{got - expected} unexpected trailing bytes")
+    return width, height, maxval, offset, sample_bytes
+
+
+def _read_netpbm(
+    path: Path, magic: bytes, channels: int, byteorder: str, expected_size: tuple[int, int] | None
+) -> np.ndarray:
+    """Decode a P5/P6 file to (H, W) or (H, W, 3) uint8 (maxval ≤ 255) or uint16."""
+    path = Path(path)
+    if byteorder not in ("<", ">"):
+        raise ValueError(f"byteorder must be '<' or '>', got {byteorder!r}")
+    data = _read_bytes(path, max_bytes=MAX_HEADER_BYTES + MAX_IMAGE_SIDE * MAX_IMAGE_SIDE * channels * 2)
+    width, height, maxval, offset, sample_bytes = _check_layout(path, data, len(data), magic, channels, expected_size)
+    expected = width * height * channels * sample_bytes
     dtype = np.dtype(np.uint8) if sample_bytes == 1 else np.dtype(f"{byteorder}u2")
     shape = (height, width, channels) if channels > 1 else (height, width)
     # Copy to a writeable, native-endian array (frombuffer over bytes is read-only).
@@ -310,6 +346,24 @@ def read_pgm(
     """
     image = _read_netpbm(Path(path), b"P5", 1, byteorder, expected_size)
     return image.astype(np.uint16, copy=False)
+
+
+def check_pgm(path: Path, expected_size: tuple[int, int] | None = None) -> None:
+    """The checks of `read_pgm` that need only the header and the file size, without reading the payload.
+
+    RawDataError naming the file for a missing, empty or unreadable file, a bad header or maxval,
+    another size than `expected_size` (W, H), or a payload of the wrong length.
+    """
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            size = os.fstat(f.fileno()).st_size
+            header = f.read(MAX_HEADER_BYTES)
+    except OSError as err:
+        raise RawDataError(path, f"cannot read file: {err.strerror or err}") from None
+    if not header:
+        raise RawDataError(path, "empty file")
+    _check_layout(path, header, size, b"P5", 1, expected_size)
 
 
 def _atomic_write(path: Path, chunks: Iterable[bytes]) -> None:

@@ -12,10 +12,16 @@ Layout of one shard (M frames, N samples, L line segments, S scenes), all indice
     scene_offsets int64   (S + 1)           frames of scene j: scene_offsets[j]:scene_offsets[j+1]
     depth         float32 (M, 256, 320)     metres in the RGB camera, 0 = none (only with --with-depth)
     attrs: schema_version, K (3×3 at 320×256), image_size (W, H), package_version, params_sha256
+
+A shard's identity is `content_sha256`, over the decoded arrays: the compressed bytes need not
+agree between two builds (h5py's lzf filter leaves its hash table uninitialised, so its output
+depends on memory contents) while the arrays do.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +36,10 @@ SCHEMA_VERSION = 1
 COMPRESSIONS = ("none", "lzf", "gzip")
 GZIP_LEVEL = 4
 _STR = h5py.string_dtype("utf-8")
+# Attributes that describe the arrays (and so enter content_sha256); package_version and
+# params_sha256 say how they were made.
+CONTENT_ATTRIBUTES = ("schema_version", "K", "image_size")
+_HASH_BLOCK_BYTES = 1 << 24
 
 
 class ShardFormatError(Exception):
@@ -62,16 +72,26 @@ def compression_filters(compression: str) -> dict:
 class ShardWriter:
     """Appends whole scenes to a new shard file. Use as a context manager; call `close()` to finish.
 
-    The same scenes in the same order give a byte-identical file (no timestamps are stored).
+    The same scenes in the same order give the same arrays (`content_sha256`); no timestamps are
+    stored. The chunk cache is off: every chunk is written whole and once, so a write that fails
+    (a full disk) fails at once and the file can still be closed; with the cache on, HDF5 fails at
+    the flush and crashes when the file is closed.
     """
 
     def __init__(self, path: Path, compression: str = "lzf", with_depth: bool = False, params_sha256: str = "") -> None:
         self.path = Path(path)
         self.with_depth = with_depth
         filters = compression_filters(compression)
-        h, w = TRAIN_HEIGHT, TRAIN_WIDTH
-        self._file = h5py.File(self.path, "w", libver="earliest", track_order=False)
+        self._file = h5py.File(self.path, "w", libver="earliest", track_order=False, rdcc_nbytes=0)
+        try:
+            self._create_layout(filters, params_sha256)
+        except BaseException:
+            self.abort()
+            raise
+
+    def _create_layout(self, filters: dict, params_sha256: str) -> None:
         f = self._file
+        h, w = TRAIN_HEIGHT, TRAIN_WIDTH
 
         def image_set(name: str, shape: tuple[int, ...], dtype: str) -> h5py.Dataset:
             return f.create_dataset(name, shape=(0, *shape), maxshape=(None, *shape), chunks=(1, *shape),
@@ -83,13 +103,16 @@ class ShardWriter:
 
         self._frames = image_set("frames", (h, w, 3), "u1")
         self._planes = image_set("planes", (h, w), "u2")
-        self._depth = image_set("depth", (h, w), "f4") if with_depth else None
+        self._depth = image_set("depth", (h, w), "f4") if self.with_depth else None
         self._samples = table("samples", (3,), "i4")
         self._lines = table("lines", (4,), "f4")
         self._frame_names = table("frame_names", (), _STR)
         self._scene_names = table("scene_names", (), _STR)
-        self._line_offsets = [0]
-        self._scene_offsets = [0]
+        # The offset tables grow with the scenes too: nothing is created when the file closes.
+        self._line_offsets = table("line_offsets", (), "i8")
+        self._scene_offsets = table("scene_offsets", (), "i8")
+        self._append(self._line_offsets, np.zeros(1, np.int64))
+        self._append(self._scene_offsets, np.zeros(1, np.int64))
         f.attrs["schema_version"] = SCHEMA_VERSION
         f.attrs["K"] = TRAIN_K
         f.attrs["image_size"] = np.array([w, h], dtype=np.int64)
@@ -120,27 +143,33 @@ class ShardWriter:
         if self._depth is not None:
             self._append(self._depth, scene.depth)
         self._append(self._samples, scene.samples.astype(np.int32) + base)
+        line_base = self._lines.shape[0]
         self._append(self._lines, np.concatenate(scene.lines) if m else np.zeros((0, 4), np.float32))
-        for segs in scene.lines:
-            self._line_offsets.append(self._line_offsets[-1] + len(segs))
+        line_counts = np.array([len(segs) for segs in scene.lines], dtype=np.int64)
+        self._append(self._line_offsets, line_base + np.cumsum(line_counts))
         self._append(self._frame_names, np.array(scene.frame_names, dtype=object))
         self._append(self._scene_names, np.array([scene.name], dtype=object))
-        self._scene_offsets.append(base + m)
+        self._append(self._scene_offsets, np.array([base + m], dtype=np.int64))
 
     def close(self) -> None:
-        """Write the offset tables and close the file."""
+        """Close the finished file."""
         if self._file is None:
             return
-        self._file.create_dataset("line_offsets", data=np.array(self._line_offsets, dtype=np.int64), track_times=False)
-        self._file.create_dataset("scene_offsets", data=np.array(self._scene_offsets, dtype=np.int64), track_times=False)
-        self._file.close()
+        try:
+            self._file.close()
+        except BaseException:
+            self.abort()  # a file left to the garbage collector after a failed write crashes HDF5
+            raise
         self._file = None
 
     def abort(self) -> None:
         """Close without finishing; the caller removes the file."""
         if self._file is not None:
-            self._file.close()
-            self._file = None
+            file, self._file = self._file, None
+            try:
+                file.close()
+            except (OSError, RuntimeError):  # after a failed write; the file is removed anyway
+                pass
 
     def __enter__(self) -> "ShardWriter":
         return self
@@ -164,6 +193,38 @@ class ShardSample:
     K: np.ndarray  # (3, 3) float64
     target_name: str
     depth: np.ndarray | None = None  # (256, 320) float32 metres of the target, if the shard has depth
+
+
+def content_sha256(path: Path) -> str:
+    """Hex sha256 of a shard's arrays, independent of compression and file layout.
+
+    Over every dataset in name order (its name, dtype, shape and C-order bytes; strings as UTF-8,
+    each prefixed with its length), then the CONTENT_ATTRIBUTES in that order.
+    """
+    digest = hashlib.sha256()
+
+    def header(name: str, dtype: str, shape: tuple[int, ...]) -> None:
+        digest.update(json.dumps([name, dtype, list(shape)]).encode() + b"\n")
+
+    with h5py.File(path, "r") as f:
+        for name in sorted(f):
+            dataset = f[name]
+            strings = h5py.check_string_dtype(dataset.dtype) is not None
+            header(name, "utf-8" if strings else dataset.dtype.str, dataset.shape)
+            row_bytes = max(dataset.dtype.itemsize * int(np.prod(dataset.shape[1:])), 1)
+            step = max(_HASH_BLOCK_BYTES // row_bytes, 1)
+            for start in range(0, dataset.shape[0], step):
+                if strings:
+                    for text in dataset.asstr()[start:start + step]:
+                        encoded = text.encode()
+                        digest.update(len(encoded).to_bytes(8, "little") + encoded)
+                else:
+                    digest.update(np.ascontiguousarray(dataset[start:start + step]).tobytes())
+        for name in CONTENT_ATTRIBUTES:
+            value = np.asarray(f.attrs[name])
+            header(f"attrs/{name}", value.dtype.str, value.shape)
+            digest.update(np.ascontiguousarray(value).tobytes())
+    return digest.hexdigest()
 
 
 def check_shard_file(f: h5py.File, path: Path) -> None:
@@ -221,20 +282,29 @@ class ShardReader:
         """Sample `index` (0 ≤ index < len(self))."""
         if not 0 <= index < self.num_samples:
             raise IndexError(f"{self.path}: sample {index} out of range 0..{self.num_samples - 1}")
-        f = self._handle()
-        t, b, a = (int(i) for i in f["samples"][index])
-        lo, hi = (int(i) for i in f["line_offsets"][t : t + 2])
-        name = f["frame_names"][t]
+        t, b, a = (int(i) for i in self._read("samples", index))
+        lo, hi = (int(i) for i in self._read("line_offsets", slice(t, t + 2)))
+        name = self._read("frame_names", t)
         return ShardSample(
-            target=f["frames"][t],
-            source_before=f["frames"][b],
-            source_after=f["frames"][a],
-            planes=f["planes"][t],
-            lines=f["lines"][lo:hi],
+            target=self._read("frames", t),
+            source_before=self._read("frames", b),
+            source_after=self._read("frames", a),
+            planes=self._read("planes", t),
+            lines=self._read("lines", slice(lo, hi)),
             K=self.K.copy(),
             target_name=name.decode() if isinstance(name, bytes) else str(name),
-            depth=f["depth"][t] if self.has_depth else None,
+            depth=self._read("depth", t) if self.has_depth else None,
         )
+
+    def _read(self, name: str, rows: int | slice) -> np.ndarray:
+        """Rows of one dataset; a chunk that does not decode → ShardFormatError naming shard, dataset and rows."""
+        try:
+            return self._handle()[name][rows]
+        except OSError as err:
+            where = rows if isinstance(rows, int) else f"{rows.start}:{rows.stop}"
+            reason = str(err).splitlines()[0] if str(err) else type(err).__name__
+            raise ShardFormatError(f"{self.path}: dataset '{name}' [{where}] does not decode ({reason}); the file "
+                                   "is damaged: check it with indoor-prep verify and rebuild") from err
 
     def close(self) -> None:
         if self._file is not None and self._pid == os.getpid():

@@ -435,6 +435,21 @@ class TestSet:
             raise TestSetError(f"{path}: not an {FORMAT} manifest")
         return manifest
 
+    def verify(self) -> dict[str, Any] | None:
+        """The manifest, after re-hashing the file against it (TestSetError on a mismatch); None without one."""
+        manifest = self.manifest
+        if manifest is None:
+            return None
+        size = self.path.stat().st_size
+        digest = sha256_file(self.path) if size == manifest.get("bytes") else None
+        if digest != manifest.get("sha256"):
+            found = f"sha256 {digest[:12]}…" if digest else f"{size} bytes"
+            recorded = (f"sha256 {str(manifest.get('sha256'))[:12]}…" if digest
+                        else f"{manifest.get('bytes')} bytes")
+            raise TestSetError(f"{self.path}: {found}, its manifest {manifest_path(self.path)} says {recorded}: the "
+                               "file changed after build-testset (rebuild it)")
+        return manifest
+
     def close(self) -> None:
         if self._file is not None:
             self._file.close()

@@ -383,7 +383,28 @@ def _door(m: Material, u: np.ndarray, v: np.ndarray, seed: int) -> np.ndarray:
     return np.where(dark[:, None], albedo * np.float32(0.45), albedo)
 
 
-TEXTURES = {"plain": _plain, "planks": _planks, "tiles": _tiles, "wood": _wood, "fabric": _fabric,
+def _wallpaper(m: Material, u: np.ndarray, v: np.ndarray, seed: int) -> np.ndarray:
+    """Patterned wall of the learnable world: strong, coarse mottling (±25 %) over one of three patterns.
+
+    `m.pattern` 0: plaster (noise at 1.5·`scale` and `scale`/2 only), 1: vertical stripes `scale`
+    wide in two tones, 2: a staggered brick bond `scale` high with dark 1 cm joints.
+    """
+    shade = (0.75 + 0.35 * value_noise(u, v, 1.5 * m.scale, seed)
+             + 0.15 * (value_noise(u, v, m.scale / 2, seed + 1) - 0.5))
+    if m.pattern == 1:
+        shade = shade * np.where(np.floor(u / m.scale) % 2 == 0, np.float32(1.0), np.float32(0.72))
+    elif m.pattern == 2:
+        height, joint = np.float32(m.scale), np.float32(0.01)
+        row = np.floor(v / height)
+        along = u + (row % 2) * np.float32(1.0) * height
+        column = np.floor(along / (2 * height))
+        tone = 0.8 + 0.35 * _hash(row, column, seed + 2)
+        at_joint = ((v - row * height) < joint) | ((along - column * 2 * height) < joint)
+        shade = np.where(at_joint, np.float32(0.45), shade * tone)
+    return np.asarray(m.colour, dtype=np.float32) * shade[:, None]
+
+
+TEXTURES = {"plain": _plain, "wallpaper": _wallpaper, "planks": _planks, "tiles": _tiles, "wood": _wood, "fabric": _fabric,
             "poster": _poster, "books": _books, "door": _door}
 
 

@@ -231,8 +231,11 @@ class _RoomBuilder:
         return False
 
 
+ROOM_STYLES: tuple[str, ...] = ("nyu-like", "learnable")
+
+
 def make_room(size: np.ndarray, rng: np.random.Generator, keep_out: np.ndarray,
-              clearance: float = FURNITURE_CLEARANCE_M) -> Room:
+              clearance: float = FURNITURE_CLEARANCE_M, style: str = "nyu-like") -> Room:
     """A furnished room of `size` (W, D, H) metres, every piece ≥ `clearance` m from `keep_out`.
 
     keep_out: (P, 3) world points the camera passes through (the whole closed camera loop).
@@ -242,12 +245,23 @@ def make_room(size: np.ndarray, rng: np.random.Generator, keep_out: np.ndarray,
     Materials: pastel walls and a near-white ceiling with faint noise (low texture), a plank or
     tile floor (strong edges), high-contrast posters and book spines. Lighting: ambient 0.35,
     a key light from above, a fill from the side and a weak bounce from below (for the ceiling).
+
+    style "learnable" (the demo's world): the same furniture, plus patterned wallpaper and a
+    mottled ceiling (texture everywhere, for the photometric loss), twice the posters and shelves,
+    and free-standing pieces in the open floor (depth at several distances); see `_learnable_extras`.
     """
+    if style not in ROOM_STYLES:
+        raise ValueError(f"room style must be one of {ROOM_STYLES}, got {style!r}")
     size = np.asarray(size, dtype=np.float64)
     keep_out = np.asarray(keep_out, dtype=np.float64).reshape(-1, 3)
     b = _RoomBuilder(size, rng, keep_out, clearance)
-    wall = b.material("plain", _colour(rng, (0.05, 0.3), (0.6, 0.85)), 0.8)
-    ceiling = b.material("plain", _colour(rng, (0.0, 0.06), (0.8, 0.9)), 1.0)
+    if style == "learnable":
+        wall = b.material("wallpaper", _colour(rng, (0.1, 0.45), (0.45, 0.8)), rng.uniform(0.15, 0.3),
+                          pattern=int(rng.integers(3)))
+        ceiling = b.material("wallpaper", _colour(rng, (0.0, 0.1), (0.7, 0.85)), rng.uniform(0.3, 0.5), pattern=0)
+    else:
+        wall = b.material("plain", _colour(rng, (0.05, 0.3), (0.6, 0.85)), 0.8)
+        ceiling = b.material("plain", _colour(rng, (0.0, 0.06), (0.8, 0.9)), 1.0)
     if rng.uniform() < 0.6:
         floor = b.material("planks", _wood_colour(rng), rng.uniform(0.12, 0.2))
     else:
@@ -302,6 +316,9 @@ def make_room(size: np.ndarray, rng: np.random.Generator, keep_out: np.ndarray,
                 b.boxes.append(table)
                 break
 
+    if style == "learnable":
+        _learnable_extras(b)
+
     key = np.array([rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5), 1.0])
     side = rng.uniform(0, 2 * np.pi)
     fill = np.array([np.cos(side), np.sin(side), rng.uniform(-0.1, 0.4)])
@@ -310,3 +327,57 @@ def make_room(size: np.ndarray, rng: np.random.Generator, keep_out: np.ndarray,
                    for d, intensity in ((key, 0.45), (fill, 0.25), (bounce, 0.15)))
     return Room(size=tuple(float(x) for x in size), shell=shell, furniture=tuple(b.boxes),
                 materials=tuple(b.materials), lights=lights, ambient=0.35)
+
+
+# Free-standing pieces of the learnable world: (width, depth, height) ranges in metres.
+_FREE_PIECES = {
+    "crate": ((0.4, 0.8), (0.4, 0.8), (0.4, 0.9)),
+    "column": ((0.3, 0.5), (0.3, 0.5), (1.6, 2.4)),
+    "stand": ((0.6, 1.0), (0.3, 0.5), (1.0, 1.6)),
+}
+
+
+def _learnable_extras(b: _RoomBuilder) -> None:
+    """More texture and depth variety: 3–6 extra posters, 2–3 extra shelves, 3–7 free-standing pieces.
+
+    Their patterns are coarse (8–40 cm): at the demo's 96×64 a pixel spans ~3 cm at 2.5 m, and
+    texture finer than a few pixels gives the photometric loss a basin narrower than the motion
+    between two frames.
+
+    Free-standing pieces stand anywhere on the open floor at a random yaw (≥ the clearance from
+    the camera path, like all furniture), each face textured (wood, fabric, books or a print).
+    """
+    rng, size = b.rng, b.size
+    white = b.material("plain", (0.88, 0.88, 0.86), 0.5)
+    for _ in range(int(rng.integers(3, 7))):
+        width, height = rng.uniform(0.5, 1.2), rng.uniform(0.5, 1.0)
+        bottom = rng.uniform(0.8, 1.9 - height / 2)
+        print_ = b.material("poster", (1.0, 1.0, 1.0), rng.uniform(0.08, 0.2),
+                            palette=_palette(rng, int(rng.integers(3, 6))), extent=(float(width), float(height)),
+                            pattern=int(rng.integers(3)))
+        b.place_on_wall("poster", width, 0.01, height, 0.0, bottom, _faces(white, print_))
+    for _ in range(int(rng.integers(2, 4))):
+        width, depth, height = rng.uniform(0.6, 1.2), rng.uniform(0.2, 0.3), rng.uniform(0.3, 0.45)
+        board = b.material("wood", _wood_colour(rng), 0.15)
+        books = b.material("books", b.materials[board].colour, height, palette=_palette(rng, int(rng.integers(5, 9))))
+        b.place_on_wall("wall_shelf", width, depth, height, 0.0, rng.uniform(0.5, 1.8), _faces(board, books))
+    for _ in range(int(rng.integers(3, 8))):
+        kind = str(rng.choice(sorted(_FREE_PIECES)))
+        half = np.array([rng.uniform(*r) for r in _FREE_PIECES[kind]]) / 2
+        texture = str(rng.choice(["wood", "fabric", "books", "poster"]))
+        if texture == "books":
+            body = b.material("books", _wood_colour(rng), rng.uniform(0.25, 0.4), palette=_palette(rng, 6))
+        elif texture == "poster":
+            body = b.material("poster", (1.0, 1.0, 1.0), rng.uniform(0.08, 0.2), palette=_palette(rng, 4),
+                              extent=(float(2 * half.max()), float(2 * half[2])), pattern=int(rng.integers(3)))
+        elif texture == "fabric":
+            body = b.material("fabric", _colour(rng, (0.3, 0.8), (0.25, 0.75)), rng.uniform(0.1, 0.2))
+        else:
+            body = b.material("wood", _wood_colour(rng), rng.uniform(0.2, 0.4))
+        for _ in range(_PLACEMENT_TRIES):
+            centre = np.array([rng.uniform(0.3, size[0] - 0.3), rng.uniform(0.3, size[1] - 0.3), half[2]])
+            piece = Box(kind, centre, half, float(rng.uniform(-np.pi, np.pi)), _faces(body))
+            lo, hi = _world_aabb(piece)
+            if b.fits(piece) and np.all(lo[:2] > 0) and np.all(hi[:2] < size[:2]):
+                b.boxes.append(piece)
+                break

@@ -131,6 +131,14 @@ class HandheldTrajectory:
         """(count, 3) points spread over the whole closed loop: every place the camera ever is."""
         return self.loop(np.linspace(0.0, 2 * np.pi, count, endpoint=False))
 
+    def path_points(self) -> np.ndarray:
+        """Every place the camera ever is (the furniture keeps its clearance from these)."""
+        return self.loop_points()
+
+    @property
+    def path_length(self) -> float:
+        return self.perimeter
+
 
 def make_handheld_trajectory(room_size: np.ndarray, rng: np.random.Generator) -> HandheldTrajectory:
     """A random hand-held path in a room of `room_size` (W, D, H) metres (shell at [0, W]×[0, D]×[0, H]).
@@ -203,3 +211,139 @@ def motion_speeds(poses: np.ndarray, times: np.ndarray) -> tuple[np.ndarray, np.
     relative = np.einsum("tji,tjk->tik", poses[:-1, :3, :3], poses[1:, :3, :3])
     cos_angle = np.clip((np.trace(relative, axis1=1, axis2=2) - 1) / 2, -1.0, 1.0)
     return translation, np.degrees(np.arccos(cos_angle)) / dt
+
+
+# ------------------------------------------------------------------- the learnable world's walk
+
+WALK_SPEED_RANGE_M_S = (0.5, 1.0)
+# Bound by construction: yaw ≤ 10·2π·0.12 + 1.5·2π·0.5 ≈ 12 °/s, pitch ≤ 1.5·2π·0.2 ≈ 2 °/s,
+# roll ≤ 1.5·2π·0.3 ≈ 3 °/s: an order of magnitude below the hand-held sweep.
+WALK_MAX_ANGULAR_SPEED_DEG_S = 15.0
+# The camera looks up to this far off the walking direction, so the motion in the camera frame is
+# forward with a sideways part (up to sin 15° ≈ 26 %). A spread of ±50° was measured too
+# (README, "Does it learn?"): a pose network from random weights then learns only the mean
+# direction in the demo's budget (translation cosine 0.85, what a constant forward guess scores).
+WALK_HEADING_OFFSET_DEG = 15.0
+
+
+@dataclass(frozen=True, eq=False)
+class WalkTrajectory:
+    """A person walking across the room with a steady camera: translation-dominated motion.
+
+    The camera centre moves along the straight segment from `a` to `b` (world metres, at camera
+    height): p(t) = a + (b − a)·(1 − cos(π·s(t)/L))/2 with L = |b − a| and s(t) = s0 + (2/π)·∫speed,
+    so in the middle of the segment the speed is `speed` m/s (± `speed_wobble`) and the walk turns
+    back smoothly at the ends. The camera looks along the walking direction turned by
+    `heading_offset` (so the motion in the camera frame is forward *and* sideways), with a slow
+    yaw sway, a nearly level pitch and a little roll (`WALK_MAX_ANGULAR_SPEED_DEG_S`). Level, because
+    a camera pitched down while walking horizontally moves along its own −y as well, and a pose
+    network from random weights trades that component for a tilt of the depth map (measured:
+    predicted t_y −0.07 of |t| for a true −0.25, and depth anti-correlated with the truth).
+    Angles in radians, frequencies in Hz; same conventions as `HandheldTrajectory`.
+    """
+
+    a: tuple[float, float, float]
+    b: tuple[float, float, float]
+    start: float  # s0, metres along the cosine walk at t = 0
+    speed: float
+    speed_wobble: tuple[float, float, float]  # (amplitude m/s, frequency, phase)
+    heading_offset: float
+    yaw_sweeps: tuple[tuple[float, float, float], ...]  # (amplitude, frequency, phase)
+    pitch_down: tuple[float, float, float, float]  # (mean, amplitude, frequency, phase)
+    roll: tuple[float, float, float, float]
+
+    @property
+    def path_length(self) -> float:
+        """Length of the walked segment, metres."""
+        return float(np.linalg.norm(np.subtract(self.b, self.a)))
+
+    def distance(self, t: np.ndarray) -> np.ndarray:
+        """(T,) s(t): metres along the cosine walk at times t (T,) seconds."""
+        t = np.asarray(t, dtype=np.float64)
+        amplitude, frequency, phase = self.speed_wobble
+        w = 2 * np.pi * frequency
+        travelled = self.speed * t + amplitude / w * (np.cos(phase) - np.cos(w * t + phase))
+        return self.start + 2 / np.pi * travelled
+
+    def position(self, t: np.ndarray) -> np.ndarray:
+        """(T, 3) camera centres, world metres, at times t (T,) seconds."""
+        fraction = (1 - np.cos(np.pi * self.distance(t) / self.path_length)) / 2
+        return np.asarray(self.a) + fraction[:, None] * np.subtract(self.b, self.a)
+
+    def rotation(self, t: np.ndarray) -> np.ndarray:
+        """(T, 3, 3) camera-to-world rotations at times t (T,)."""
+        t = np.asarray(t, dtype=np.float64)
+        walk = np.subtract(self.b, self.a)
+        heading = np.arctan2(walk[1], walk[0]) + self.heading_offset
+        sweeps = np.array(self.yaw_sweeps, dtype=np.float64).reshape(-1, 3)
+        return _level_camera(heading + _sweep(t, *sweeps.T), _sinusoid(t, self.pitch_down), _sinusoid(t, self.roll))
+
+    def pose(self, t: np.ndarray) -> np.ndarray:
+        """(T, 4, 4) float64 camera-to-world poses at times t (T,) seconds."""
+        t = np.atleast_1d(np.asarray(t, dtype=np.float64))
+        poses = np.tile(np.eye(4), (t.shape[0], 1, 1))
+        poses[:, :3, :3] = self.rotation(t)
+        poses[:, :3, 3] = self.position(t)
+        return poses
+
+    def path_points(self, count: int = 128) -> np.ndarray:
+        """(count, 3) points along the whole segment: every place the camera ever is."""
+        return np.asarray(self.a) + np.linspace(0.0, 1.0, count)[:, None] * np.subtract(self.b, self.a)
+
+
+def _sinusoid(t: np.ndarray, params: tuple[float, float, float, float]) -> np.ndarray:
+    mean, amplitude, frequency, phase = params
+    return mean + amplitude * np.sin(2 * np.pi * frequency * t + phase)
+
+
+def _level_camera(yaw: np.ndarray, pitch: np.ndarray, roll: np.ndarray) -> np.ndarray:
+    """(T, 3, 3) camera-to-world rotations: a level camera looking along yaw, tilted down by pitch, rolled."""
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    zeros, ones = np.zeros_like(yaw), np.ones_like(yaw)
+    level = np.stack([np.stack([sy, zeros, cy], -1), np.stack([-cy, zeros, sy], -1),
+                      np.stack([zeros, -ones, zeros], -1)], axis=1)
+    cp, sp = np.cos(pitch), np.sin(pitch)
+    tilt = np.stack([np.stack([ones, zeros, zeros], -1), np.stack([zeros, cp, sp], -1),
+                     np.stack([zeros, -sp, cp], -1)], axis=1)
+    cr, sr = np.cos(roll), np.sin(roll)
+    spin = np.stack([np.stack([cr, -sr, zeros], -1), np.stack([sr, cr, zeros], -1),
+                     np.stack([zeros, zeros, ones], -1)], axis=1)
+    return level @ tilt @ spin
+
+
+def make_walk_trajectory(room_size: np.ndarray, rng: np.random.Generator) -> WalkTrajectory:
+    """A random walk across a room of `room_size` (W, D, H) metres, `WALL_CLEARANCE_M` from every wall.
+
+    The segment runs through a random point of the free floor along a random direction, as far as
+    the clearance allows on both sides; the walk starts at a random place in its middle half.
+    """
+    size = np.asarray(room_size, dtype=np.float64)
+    lo, hi = np.full(2, WALL_CLEARANCE_M), size[:2] - WALL_CLEARANCE_M
+    if np.any(hi - lo <= 0.4):
+        raise ValueError(f"room {size[:2].round(2).tolist()} m is too small for a walk "
+                         f"{WALL_CLEARANCE_M} m from the walls")
+    centre = lo + (hi - lo) * rng.uniform(0.3, 0.7, 2)
+    angle = rng.uniform(-np.pi, np.pi)
+    direction = np.array([np.cos(angle), np.sin(angle)])
+    with np.errstate(divide="ignore"):
+        forward = np.min(np.where(direction > 0, (hi - centre) / direction, (lo - centre) / direction))
+        backward = np.min(np.where(direction < 0, (hi - centre) / -direction, (lo - centre) / -direction))
+    height = rng.uniform(CAMERA_HEIGHT_RANGE_M[0] + 0.05, CAMERA_HEIGHT_RANGE_M[1] - 0.05)
+    a = np.append(centre - backward * direction, height)
+    b = np.append(centre + forward * direction, height)
+    length = float(np.linalg.norm(b - a))
+    speed = rng.uniform(0.6, 0.9)
+    deg = np.pi / 180
+    return WalkTrajectory(
+        a=tuple(float(x) for x in a), b=tuple(float(x) for x in b),
+        start=float(rng.uniform(0.25, 0.5) * length),
+        speed=float(speed),
+        speed_wobble=(float(rng.uniform(0.0, 0.1)), float(rng.uniform(0.2, 0.5)), float(rng.uniform(0, 2 * np.pi))),
+        heading_offset=float(rng.uniform(-WALK_HEADING_OFFSET_DEG, WALK_HEADING_OFFSET_DEG) * deg),
+        yaw_sweeps=((float(rng.uniform(4, 10) * deg), float(rng.uniform(0.05, 0.12)), float(rng.uniform(0, 2 * np.pi))),
+                    (float(rng.uniform(0.5, 1.5) * deg), float(rng.uniform(0.3, 0.5)), float(rng.uniform(0, 2 * np.pi)))),
+        pitch_down=(float(rng.uniform(-2, 4) * deg), float(rng.uniform(0.5, 1.5) * deg),
+                    float(rng.uniform(0.05, 0.2)), float(rng.uniform(0, 2 * np.pi))),
+        roll=(float(rng.uniform(-2, 2) * deg), float(rng.uniform(0.5, 1.5) * deg),
+              float(rng.uniform(0.1, 0.3)), float(rng.uniform(0, 2 * np.pi))),
+    )

@@ -62,7 +62,13 @@ from indoordepth.pipeline.rawscene import KINECT_FPS, write_raw_scene
 from indoordepth.provenance import atomic_write_json, package_version
 from indoordepth.synthetic.raycast import RayGrid, cast, shade
 from indoordepth.synthetic.room import Room, make_room, random_room_size
-from indoordepth.synthetic.trajectory import HandheldTrajectory, make_handheld_trajectory, motion_speeds
+from indoordepth.synthetic.trajectory import (
+    HandheldTrajectory,
+    WalkTrajectory,
+    make_handheld_trajectory,
+    make_walk_trajectory,
+    motion_speeds,
+)
 
 FORMAT = "indoordepth-synthetic-world"
 SCHEMA_VERSION = 1
@@ -71,6 +77,13 @@ SCHEMA_VERSION = 1
 DEFAULT_SCENES, DEFAULT_FRAMES = 64, 12
 DEFAULT_TEST_SCENES, DEFAULT_TEST_FRAMES = 4, 6
 DEFAULT_SEED = 0
+# "nyu-like": hand-held NYU motion (rotation-heavy, tens of °/s) in rooms of pastel, nearly
+# texture-free walls, as the real set. "learnable" (the default, the demo's): a steady walk
+# (0.5–1 m/s forward and sideways, ≤ 15 °/s of rotation) through rooms with texture on every
+# surface and free-standing furniture — parallax and gradients that a pose network trained from
+# random weights on a CPU budget can follow (README, "Does it learn?").
+PRESETS: tuple[str, ...] = ("learnable", "nyu-like")
+DEFAULT_PRESET = "learnable"
 # The Kinect v1 returns nothing nearer than about 0.5 m; beyond MAX_DEPTH_M the pipeline drops
 # readings. Disparity of [0.5, 10] m is 390..1057, decoding back inside [0.5, 10] m.
 KINECT_MIN_DEPTH_M = 0.5
@@ -168,7 +181,7 @@ class SyntheticScene:
     name: str
     split: str  # 'train' (raw sequence) or 'test' (labeled test frames only)
     room: Room
-    trajectory: HandheldTrajectory
+    trajectory: HandheldTrajectory | WalkTrajectory
     start_time: float  # Unix seconds of t = 0
     rgb_times: np.ndarray  # (F,) seconds from start_time
     depth_times: np.ndarray  # (F,) seconds from start_time
@@ -176,17 +189,23 @@ class SyntheticScene:
     files_seed: int  # seed of the raw file counters
 
 
-def make_scene(seed: int, index: int, frames: int, split: str = "train") -> SyntheticScene:
-    """Scene `index` (0-based) of `split` for `seed`, with `frames` RGB and `frames` depth times."""
+def make_scene(seed: int, index: int, frames: int, split: str = "train",
+               preset: str = DEFAULT_PRESET) -> SyntheticScene:
+    """Scene `index` (0-based) of `split` for `seed` and `preset`, with `frames` RGB and `frames` depth times."""
     if split not in ("train", "test"):
         raise ValueError(f"split must be 'train' or 'test', got {split!r}")
     if frames < 1:
         raise ValueError(f"a scene needs at least 1 frame, got {frames}")
+    if preset not in PRESETS:
+        raise ValueError(f"world preset must be one of {', '.join(PRESETS)}, got {preset!r}")
     room_rng, path_rng, time_rng, files_rng = (
         np.random.default_rng(s) for s in np.random.SeedSequence([seed, int(split == "test"), index]).spawn(4))
     size = random_room_size(room_rng)
-    trajectory = make_handheld_trajectory(size, path_rng)
-    room = make_room(size, room_rng, trajectory.loop_points())
+    if preset == "learnable":
+        trajectory = make_walk_trajectory(size, path_rng)
+    else:
+        trajectory = make_handheld_trajectory(size, path_rng)
+    room = make_room(size, room_rng, trajectory.path_points(), style=preset)
     delay = float(time_rng.uniform(*DEPTH_DELAY_RANGE_S))
     ticks = FIRST_FRAME_S + np.arange(frames) / KINECT_FPS
     rgb_times = ticks + time_rng.uniform(-TIMESTAMP_JITTER_S, TIMESTAMP_JITTER_S, frames)
@@ -198,12 +217,12 @@ def make_scene(seed: int, index: int, frames: int, split: str = "train") -> Synt
 
 
 @lru_cache(maxsize=256)
-def _training_scene(seed: int, index: int) -> SyntheticScene:
-    return make_scene(seed, index, 1)  # room, path and start time do not depend on the frame count
+def _training_scene(seed: int, index: int, preset: str) -> SyntheticScene:
+    return make_scene(seed, index, 1, preset=preset)  # room, path and start time do not depend on the frame count
 
 
-def ground_truth_pose(frame_name: str, seed: int = DEFAULT_SEED) -> np.ndarray:
-    """Camera-to-world pose (4, 4) of a training RGB frame `synthetic_NNNN/r-<t>-<k>.ppm` of world `seed`.
+def ground_truth_pose(frame_name: str, seed: int = DEFAULT_SEED, preset: str = DEFAULT_PRESET) -> np.ndarray:
+    """Camera-to-world pose (4, 4) of a training RGB frame `synthetic_NNNN/r-<t>-<k>.ppm` of world (`seed`, `preset`).
 
     The frame's timestamp names its time on the scene's camera path, so this is exact. The
     target→source transform of a sample is inv(P_source) @ P_target.
@@ -212,7 +231,7 @@ def ground_truth_pose(frame_name: str, seed: int = DEFAULT_SEED) -> np.ndarray:
     number = folder.removeprefix("synthetic_")
     if folder == number or not number.isdigit() or not file.startswith("r-"):
         raise ValueError(f"{frame_name!r} is not a synthetic training RGB frame (synthetic_NNNN/r-<t>-<k>.ppm)")
-    scene = _training_scene(seed, int(number) - 1)
+    scene = _training_scene(seed, int(number) - 1, preset)
     return scene.trajectory.pose([float(file.split("-")[1]) - scene.start_time])[0]
 
 
@@ -368,7 +387,7 @@ def _scene_record(scene: SyntheticScene) -> dict[str, Any]:
         "objects": dict(sorted(Counter(b.kind for b in scene.room.furniture).items())),
         "start_time": scene.start_time,
         "depth_delay_s": round(scene.depth_delay, 6),
-        "loop_perimeter_m": round(scene.trajectory.perimeter, 4),
+        "path_length_m": round(scene.trajectory.path_length, 4),
         "translation_speed_m_s": _speed_stats(translation),
         "rotation_speed_deg_s": _speed_stats(rotation),
     }
@@ -380,7 +399,7 @@ def _folder_bytes(folder: Path) -> int:
 
 def make_demo_world(out: Path, scenes: int = DEFAULT_SCENES, frames: int = DEFAULT_FRAMES, seed: int = DEFAULT_SEED,
                     test_scenes: int = DEFAULT_TEST_SCENES, test_frames: int = DEFAULT_TEST_FRAMES,
-                    progress: bool = True) -> WorldSummary:
+                    progress: bool = True, preset: str = DEFAULT_PRESET) -> WorldSummary:
     """Render `scenes` raw training scenes of `frames` frames and a labeled set into `out` (see module).
 
     `out` must not exist or be empty (a half-overwritten world would mix scenes). Deterministic:
@@ -394,8 +413,8 @@ def make_demo_world(out: Path, scenes: int = DEFAULT_SCENES, frames: int = DEFAU
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise ValueError(f"{out}: exists and is not an empty folder; remove it or choose another")
     started = time.perf_counter()
-    train = [make_scene(seed, i, frames, "train") for i in range(scenes)]
-    test = [make_scene(seed, i, 1, "test") for i in range(test_scenes)]
+    train = [make_scene(seed, i, frames, "train", preset) for i in range(scenes)]
+    test = [make_scene(seed, i, 1, "test", preset) for i in range(test_scenes)]
     items = labeled_items(train, test, test_frames, seed)
     (out / "labeled").mkdir(parents=True)
     with tqdm(total=2 * frames * scenes + len(items), unit="frame", desc="synthetic world",
@@ -417,7 +436,7 @@ def make_demo_world(out: Path, scenes: int = DEFAULT_SCENES, frames: int = DEFAU
     write_splits_mat(out / "labeled" / SPLITS_NAME, np.array(test_indices), np.array(train_indices))
     atomic_write_json(out / "world.json", {
         "format": FORMAT, "schema_version": SCHEMA_VERSION, "package_version": package_version(),
-        "seed": seed, "frames_per_scene": frames, "fps": KINECT_FPS, "timestamp_jitter_s": TIMESTAMP_JITTER_S,
+        "seed": seed, "preset": preset, "frames_per_scene": frames, "fps": KINECT_FPS, "timestamp_jitter_s": TIMESTAMP_JITTER_S,
         "kinect_depth_range_m": [KINECT_MIN_DEPTH_M, MAX_DEPTH_M],
         "cameras": {"raw_rgb": "RGB_K with RGB_DIST applied (distorted, as the Kinect delivers it)",
                     "raw_depth": "depth camera DEPTH_K with DEPTH_DIST, pose = RGB pose · depth→RGB extrinsics",

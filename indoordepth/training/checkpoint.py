@@ -2,13 +2,19 @@
 
 A training checkpoint (`RUN/checkpoints/last.pt`) holds both networks, optimiser, scheduler,
 grad scaler, epoch, step, the position inside the epoch, the RNG states, the resolved config and
-the data's checksums. An exported model (`indoor-train export`) holds the depth net and config
-only. Both load with `torch.load(weights_only=True)`: plain tensors and containers, no pickled code.
+the data's checksums. An exported model holds the depth net and config; `indoor-train export`
+writes nothing else, `indoor-train import-authors` (training/authors.py) adds the pose net when the
+authors' folder has one ("pose_net", optional) and a "source" entry with the files' sha256s. Both
+load with `torch.load(weights_only=True)`: plain tensors and containers, no pickled code.
 """
 
 from __future__ import annotations
 
 import io
+import pickle
+import zipfile
+import re
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -16,7 +22,7 @@ import torch
 from torch import nn
 
 from indoordepth.model.depth_net import DepthNet
-from indoordepth.provenance import atomic_write_bytes, git_commit, package_version
+from indoordepth.provenance import atomic_write_bytes, git_commit, package_version, sha256_file
 from indoordepth.training.config import ConfigError, TrainConfig, config_from_dict
 
 TRAINING_FORMAT = "indoordepth-training-checkpoint"
@@ -35,20 +41,75 @@ def save(path: Path, state: dict[str, Any]) -> None:
     atomic_write_bytes(Path(path), buffer.getvalue())
 
 
+def describe_load_error(err: Exception) -> str:
+    """One line for an exception of torch.load(weights_only=True) (torch's own messages span lines)."""
+    if isinstance(err, pickle.UnpicklingError):
+        found = re.search(r"Unsupported global: GLOBAL (\S+)", str(err))
+        return (f"it holds {found.group(1) if found else 'objects'} besides tensors and plain containers "
+                f"(refused by weights_only=True)")
+    text = " ".join(str(err).split()) or "no details"
+    return f"{type(err).__name__}: {text.split('. ')[0].rstrip('.')}"
+
+
 def load(path: Path) -> dict[str, Any]:
     """A checkpoint dict, loaded with weights_only=True onto the CPU."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"{path}: no such checkpoint")
+    if not zipfile.is_zipfile(path):  # every checkpoint this code writes is torch.save's zip archive
+        raise CheckpointError(f"{path}: not a checkpoint (not a file written by torch.save)")
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # unpickling errors of any kind: not a checkpoint we can trust
-        raise CheckpointError(f"{path}: not a loadable checkpoint ({type(err).__name__}: {err})") from err
+        raise CheckpointError(f"{path}: not a checkpoint this code can load ({describe_load_error(err)})") from err
     if not isinstance(state, dict) or state.get("format") not in (TRAINING_FORMAT, EXPORT_FORMAT):
         raise CheckpointError(f"{path}: not an indoordepth checkpoint")
     if state.get("version") != VERSION:
         raise CheckpointError(f"{path}: checkpoint version {state.get('version')}, this code reads {VERSION}")
     return state
+
+
+@dataclass
+class TrainState:
+    """What a run resumes from: both networks, optimiser, scheduler, grad scaler, the counters.
+
+    The RNG streams are not held here: `save_training` takes the process's, `load_training` sets
+    them. batches_done: batches of `epoch` already trained (the resume point inside the epoch).
+    """
+
+    depth_net: nn.Module
+    pose_net: nn.Module
+    optimizer: torch.optim.Optimizer
+    scheduler: torch.optim.lr_scheduler.LRScheduler
+    scaler: torch.amp.GradScaler
+    epoch: int = 0
+    batches_done: int = 0
+    step: int = 0
+    nonfinite_skipped: int = 0
+
+
+def save_training(path: Path, state: TrainState, config: TrainConfig, extras: dict[str, Any]) -> None:
+    """Write a training checkpoint of `state`, the RNG streams, `config` and `extras` (provenance)."""
+    save(path, {"format": TRAINING_FORMAT, "version": VERSION, "config": config.to_dict(),
+                "depth_net": state.depth_net.state_dict(), "pose_net": state.pose_net.state_dict(),
+                "optimizer": state.optimizer.state_dict(), "scheduler": state.scheduler.state_dict(),
+                "scaler": state.scaler.state_dict(), "epoch": state.epoch, "batches_done": state.batches_done,
+                "step": state.step, "nonfinite_skipped": state.nonfinite_skipped, "rng": rng_state(),
+                **extras, **provenance()})
+
+
+def load_training(checkpoint: dict[str, Any], state: TrainState, path: Path) -> None:
+    """Restore `state` and the RNG streams from a loaded training checkpoint (from `path`)."""
+    if checkpoint["format"] != TRAINING_FORMAT:
+        raise CheckpointError(f"{path}: an exported model, not a training checkpoint to resume")
+    load_state_strict(state.depth_net, checkpoint["depth_net"], "depth_net", path)
+    load_state_strict(state.pose_net, checkpoint["pose_net"], "pose_net", path)
+    state.optimizer.load_state_dict(checkpoint["optimizer"])
+    state.scheduler.load_state_dict(checkpoint["scheduler"])
+    state.scaler.load_state_dict(checkpoint["scaler"])
+    state.epoch, state.batches_done, state.step = checkpoint["epoch"], checkpoint["batches_done"], checkpoint["step"]
+    state.nonfinite_skipped = checkpoint["nonfinite_skipped"]
+    set_rng_state(checkpoint["rng"])
 
 
 def load_state_strict(module: nn.Module, state_dict: dict[str, torch.Tensor], what: str, path: Path) -> None:
@@ -92,6 +153,8 @@ def provenance() -> dict[str, str]:
 
 def export_depth_model(checkpoint: Path, out: Path) -> dict[str, Any]:
     """Write the depth net's weights and the config of a training checkpoint (loads anywhere, no CUDA)."""
+    if Path(out).is_dir():
+        raise CheckpointError(f"{out}: is a folder; give the file to write, e.g. {Path(out) / 'model.pt'}")
     state = load(checkpoint)
     if state["format"] != TRAINING_FORMAT:
         raise CheckpointError(f"{checkpoint}: already an exported model")
@@ -113,6 +176,38 @@ def load_depth_net(path: Path, device: torch.device | str = "cpu") -> tuple[Dept
     load_state_strict(net, state["depth_net"], "depth_net", path)
     net.eval().to(device)
     return net, config, state
+
+
+# Options that decide what a network's weights mean: a file's and the run's must agree.
+DEPTH_NET_OPTIONS = ("num_layers",)
+POSE_NET_OPTIONS = ("num_layers", "residual_blocks", "pose_input_order")
+
+
+def init_networks(path: Path, depth_net: nn.Module, pose_net: nn.Module, config: TrainConfig) -> dict[str, Any]:
+    """Load every network a training checkpoint or an export holds (strict shapes) for a new run.
+
+    The file's model options (`DEPTH_NET_OPTIONS`, and `POSE_NET_OPTIONS` when it holds a pose
+    net) must equal `config`'s. Returns what run.json records: path, sha256, format, networks and,
+    for an import of the authors' weights, its "source".
+    """
+    state = load(path)
+    file_config = checkpoint_config(state, path)
+    if "depth_net" not in state:
+        raise CheckpointError(f"{path}: no depth_net weights in the checkpoint")
+    networks = ["depth_net"] + (["pose_net"] if "pose_net" in state else [])
+    for name in DEPTH_NET_OPTIONS + (POSE_NET_OPTIONS if "pose_net" in state else ()):
+        theirs, ours = getattr(file_config, name), getattr(config, name)
+        if theirs != ours:
+            raise CheckpointError(f"{path}: its networks have {name} {theirs!r}, this run {ours!r} "
+                                  f"(set --{name.replace('_', '-')} {theirs})")
+    load_state_strict(depth_net, state["depth_net"], "depth_net", path)
+    if "pose_net" in state:
+        load_state_strict(pose_net, state["pose_net"], "pose_net", path)
+    record = {"path": str(Path(path).resolve()), "sha256": sha256_file(path), "format": state["format"],
+              "networks": networks}
+    if "source" in state:
+        record["source"] = state["source"]
+    return record
 
 
 def run_checkpoint_path(run_dir: Path) -> Path:

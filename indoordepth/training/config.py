@@ -8,12 +8,14 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from indoordepth.camera import FLIP_CONVENTIONS
+from indoordepth.machine import available_cpus
 from indoordepth.model.losses import LossConfig, default_stage_weights
-from indoordepth.model.pose_net import POSE_CHAINS
+from indoordepth.model.pose_net import POSE_CHAINS, POSE_INPUT_ORDERS
 
 
 class ConfigError(ValueError):
@@ -31,6 +33,9 @@ class TrainConfig:
     image_width: int = 320  # network resolution; shards are 320×256, smaller sizes resize on the fly
     image_height: int = 256
     augment: bool = True  # colour jitter and horizontal flip, p = 0.5 each
+    # cx of a flipped sample. "pixel": W − 1 − cx, exact for the array flip with pixel centres at
+    # integer columns, the geometry's convention; "authors": W − cx, their code's, one pixel off.
+    flip_cx: str = "pixel"
     num_plane_sets: int = 512
     num_line_sets: int = 128
 
@@ -38,7 +43,11 @@ class TrainConfig:
     num_layers: int = 18  # ResNet depth of both encoders
     residual_blocks: int = 2  # residual pose blocks n (the paper: 2)
     pose_chain: str = "rewarp"  # the authors' re-warping, or "compose" (one resampling)
+    # "temporal": frames enter the pose encoder in time order, a source before the target's pose is
+    # inverted (the authors', Monodepth2); "target-first": always cat(target, source), never inverted.
+    pose_input_order: str = "temporal"
     encoder_weights: str | None = None  # torchvision ImageNet resnet state dict (.pth); None = random init
+    init_from: str | None = None  # export or training checkpoint whose networks start the run (fine-tuning)
 
     # Loss (eq. 21).
     ssim_k: float = 5.0
@@ -64,7 +73,7 @@ class TrainConfig:
     amp: str = "auto"  # auto (bf16 where supported, else fp16 on CUDA; off on CPU) | bf16 | fp16 | off
     channels_last: bool = True  # on CUDA
     compile: bool = False
-    workers: int = 4
+    workers: int = field(default_factory=lambda: min(4, available_cpus()))  # DataLoader workers, ≤ the CPUs
     log_every: int = 50  # steps between metrics.jsonl lines
     checkpoint_every: int = 1000  # steps between last.pt writes (and at each epoch end)
     val_every: int = 0  # steps between validations; 0 = at each epoch end only
@@ -88,6 +97,8 @@ class TrainConfig:
             (self.num_layers in (18, 34, 50), "num_layers must be 18, 34 or 50"),
             (self.residual_blocks in (0, 1, 2, 3), "residual_blocks must be 0, 1, 2 or 3"),
             (self.pose_chain in POSE_CHAINS, f"pose_chain must be one of {POSE_CHAINS}"),
+            (self.pose_input_order in POSE_INPUT_ORDERS, f"pose_input_order must be one of {POSE_INPUT_ORDERS}"),
+            (self.flip_cx in FLIP_CONVENTIONS, f"flip_cx must be one of {FLIP_CONVENTIONS}"),
             (self.batch_size >= 1, "batch_size must be >= 1"),
             (self.epochs >= 1, "epochs must be >= 1"),
             (self.lr > 0, "lr must be > 0"),
@@ -179,6 +190,8 @@ def resolve_config(file: Path | None = None, overrides: dict[str, Any] | None = 
 def config_from_dict(values: dict[str, Any]) -> TrainConfig:
     """The config saved in a run folder or checkpoint."""
     known = {k: v for k, v in values.items() if k in FIELDS}
+    # Saved before the option existed: those pose nets were trained with the target first.
+    known.setdefault("pose_input_order", "target-first")
     return TrainConfig(**known)
 
 

@@ -103,6 +103,10 @@ class TrainBatch:
         return self._map(lambda t: t.pin_memory())
 
 
+# The (B, 3, H, W) image fields of a TrainBatch.
+IMAGE_FIELDS = ("target", "source_before", "source_after", "target_aug", "source_before_aug", "source_after_aug")
+
+
 def collate(samples: Sequence[TrainSample]) -> TrainBatch:
     """Stack samples into a TrainBatch (depth present iff every sample has it)."""
     if not samples:

@@ -11,11 +11,12 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from indoordepth.model.depth_net import DepthNet, DepthOutput
+from indoordepth.model.geometry import backproject
 from indoordepth.model.losses import IndoorDepthLoss, LossResult
 from indoordepth.model.pose_net import PoseNet
 from indoordepth.model.resnet import load_imagenet_weights
 from indoordepth.training.config import TrainConfig
-from indoordepth.training.dataset import TrainBatch
+from indoordepth.training.dataset import IMAGE_FIELDS, TrainBatch
 
 
 class SelfSupervisedObjective(nn.Module):
@@ -25,7 +26,7 @@ class SelfSupervisedObjective(nn.Module):
         super().__init__()
         self.config = config
         self.depth_net = DepthNet(config.num_layers)
-        self.pose_net = PoseNet(config.residual_blocks, config.num_layers)
+        self.pose_net = PoseNet(config.residual_blocks, config.num_layers, config.pose_input_order)
         self.loss = IndoorDepthLoss(config.loss_config())
 
     def load_encoder_weights(self, path: str) -> None:
@@ -33,18 +34,24 @@ class SelfSupervisedObjective(nn.Module):
         load_imagenet_weights(self.depth_net.encoder, path)
         load_imagenet_weights(self.pose_net.encoder, path)
 
-    def forward(self, batch: TrainBatch) -> LossResult:
+    def forward(self, batch: TrainBatch, weightless_terms: bool = True) -> LossResult:
+        """The loss of one batch; weightless_terms: also the logged-only terms of weight-0 stages."""
         K = batch.K
-        K_inv = torch.linalg.inv(K)
+        # inv_ex: linalg.inv's error check would wait for the GPU every step (and K is a camera's).
+        K_inv = torch.linalg.inv_ex(K).inverse
         depth = self.depth_net(batch.target_aug, K_inv)
+        # Every warp of both sources and the plane and line terms share one back-projection.
+        points = backproject(depth.depth, K_inv)
         sources = (batch.source_before, batch.source_after)
         source_inputs = (batch.source_before_aug, batch.source_after_aug)
         chains = [self.pose_net(batch.target_aug, source_input, depth.depth, K, K_inv,
-                                self.config.pose_chain, source_colour=source)
-                  for source_input, source in zip(source_inputs, sources)]
+                                self.config.pose_chain, source_colour=source, source_before=before,
+                                target_points=points)
+                  for source_input, source, before in zip(source_inputs, sources, (True, False))]
         return self.loss(batch.target, list(sources), [chain.synthesized for chain in chains], depth.coeff,
                          depth.depth, K_inv, batch.plane_keysets, batch.line_keysets,
-                         batch.plane_valid, batch.line_valid)
+                         batch.plane_valid, batch.line_valid, target_points=points,
+                         weightless_terms=weightless_terms)
 
     @torch.no_grad()
     def predict(self, image: Tensor, K: Tensor) -> DepthOutput:
@@ -75,8 +82,7 @@ def resize_batch(batch: TrainBatch, width: int, height: int) -> TrainBatch:
     def image(x: Tensor) -> Tensor:
         return F.interpolate(x, size=(height, width), mode="area")
 
-    changes = {name: image(getattr(batch, name)) for name in
-               ("target", "source_before", "source_after", "target_aug", "source_before_aug", "source_after_aug")}
+    changes = {name: image(getattr(batch, name)) for name in IMAGE_FIELDS}
     changes["K"] = scale @ batch.K
     changes["plane_keysets"] = _resize_keysets(batch.plane_keysets, src, (width, height))
     changes["line_keysets"] = _resize_keysets(batch.line_keysets, src, (width, height))

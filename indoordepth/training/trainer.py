@@ -2,7 +2,9 @@
 
 One explicit step (forward → loss → scaled backward → clip → step → update → zero_grad), on
 CUDA with mixed precision and channels_last where a GPU exists, on the CPU otherwise, and on
-several GPUs or machines under torchrun (DDP; rank 0 alone logs and writes checkpoints).
+several GPUs or machines under torchrun (DDP; rank 0 alone logs and writes checkpoints). The step
+(`train_step`) never waits for the device: loss sums and the non-finite guard stay there
+(`training/meter.py`) and are read on logging steps.
 """
 
 from __future__ import annotations
@@ -26,13 +28,13 @@ from tqdm import tqdm
 from indoordepth.evaluate.metrics import compute_depth_metrics, median_scale
 from indoordepth.pipeline.manifest import load_manifest
 from indoordepth.pipeline.preview import colour_depth
-from indoordepth.provenance import atomic_write_bytes, atomic_write_json, sha256_file
+from indoordepth.provenance import atomic_write_bytes, atomic_write_json, remove_stale_temporaries, sha256_file
 from indoordepth.training import checkpoint as ckpt
+from indoordepth.training.augment import AugmentConfig
 from indoordepth.training.config import TrainConfig
-from indoordepth.training.dataset import ShardDataset, TrainBatch, make_loader
+from indoordepth.training.dataset import IMAGE_FIELDS, ShardDataset, TrainBatch, make_loader
+from indoordepth.training.meter import StepMeter
 from indoordepth.training.objective import SelfSupervisedObjective, resize_batch
-
-IMAGE_FIELDS = ("target", "source_before", "source_after", "target_aug", "source_before_aug", "source_after_aug")
 
 
 class TrainingError(Exception):
@@ -117,6 +119,23 @@ def _dataset_provenance(folders: tuple[str, ...]) -> list[dict[str, str]]:
     return out
 
 
+def _check_same_data(run_dir: Path, folders: tuple[str, ...]) -> None:
+    """Refuse to resume on shards whose dataset_sha256 is not the one recorded in RUN/run.json."""
+    path = run_dir / "run.json"
+    try:
+        recorded = [entry["dataset_sha256"] for entry in json.loads(path.read_text())["shards"]]
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise TrainingError(f"{path}: unreadable ({type(err).__name__}: {err}), so the shards cannot be checked "
+                            "against the ones the run was trained on") from err
+    for k, folder in enumerate(folders):
+        now = load_manifest(Path(folder))["dataset_sha256"]
+        then = recorded[k] if k < len(recorded) else None
+        if now != then:
+            raise TrainingError(f"cannot resume {run_dir}: the shards in {folder} have dataset_sha256 {now[:12]}…, "
+                                f"the run was trained on {str(then)[:12]}… ({path}); rebuild the run's shards or "
+                                "start a new run")
+
+
 def _prepare(batch: TrainBatch, config: TrainConfig, runtime: Runtime) -> TrainBatch:
     batch = resize_batch(batch.to(runtime.device), config.image_width, config.image_height)
     if runtime.device.type == "cuda" and config.channels_last:
@@ -196,6 +215,28 @@ def validate(depth_net: nn.Module, dataset: ShardDataset, config: TrainConfig, r
     return {f"val_{k}": float(np.mean([r[k] for r in rows])) for k in rows[0]} | {"val_images": len(rows)}
 
 
+def train_step(forward: nn.Module, batch: TrainBatch, state: ckpt.TrainState, meter: StepMeter,
+               config: TrainConfig, runtime: Runtime, log_step: bool) -> None:
+    """One optimiser step without a host sync: forward → loss → scaled backward → clip → step → zero_grad.
+
+    A step whose loss is not finite (`meter.skip_flag`) changes no weight and no optimiser state.
+    The logged-only terms are computed on logging steps.
+    """
+    with torch.autocast(runtime.device.type, dtype=runtime.amp_dtype, enabled=runtime.amp_dtype is not None):
+        result = forward(batch, weightless_terms=log_step)
+    skip = meter.skip_flag(result.total, runtime.distributed)
+    # Multiplying by NaN on a skipped step makes the fp16 grad scaler see it skipped too.
+    state.scaler.scale(result.total * torch.where(skip > 0, math.nan, 1.0)).backward()
+    if config.grad_clip is not None:
+        state.scaler.unscale_(state.optimizer)
+        nn.utils.clip_grad_norm_([*state.depth_net.parameters(), *state.pose_net.parameters()], config.grad_clip)
+    state.optimizer.found_inf = skip  # read by the fused Adam step; the fp16 scaler sets its own
+    state.scaler.step(state.optimizer)
+    state.scaler.update()
+    meter.add({"loss": result.total, **result.terms})
+    state.optimizer.zero_grad(set_to_none=True)
+
+
 @dataclass
 class TrainSummary:
     run_dir: Path
@@ -214,14 +255,23 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, progress: bo
     last_path = ckpt.run_checkpoint_path(run_dir)
     if not config.shards:
         raise TrainingError("no shard folder given (indoor-train SHARD_DIR ...)")
+    if run_dir.exists() and not run_dir.is_dir():
+        raise TrainingError(f"{run_dir}: the run folder (--run) is a file")
     if not resume and last_path.exists():
         raise TrainingError(f"{run_dir} already holds a run; resume it with --resume {run_dir} or choose another --run")
+    if config.encoder_weights and not resume and not Path(config.encoder_weights).is_file():
+        raise TrainingError(f"{config.encoder_weights}: --encoder-weights file not found")
     state = ckpt.load(last_path) if resume else None
-    if resume and state is None:
-        raise TrainingError(f"{last_path}: nothing to resume")
+    if resume:
+        _check_same_data(run_dir, config.shards)
+    if runtime.is_main:  # what writes killed midway (kill -9, power loss) left behind
+        for path in (last_path, run_dir / "config.json", run_dir / "run.json", run_dir / "metrics.jsonl"):
+            for stale in remove_stale_temporaries(path):
+                log(f"removed {stale}, left by an interrupted write")
 
     torch.manual_seed(config.seed)
     dataset = ShardDataset([Path(p) for p in config.shards], seed=config.seed, augment=config.augment,
+                           augment_config=AugmentConfig(flip_cx=config.flip_cx),
                            num_plane_sets=config.num_plane_sets, num_line_sets=config.num_line_sets,
                            verify=config.verify_shards and runtime.is_main)  # one rank re-hashes; torchrun stops all if it fails
     val_folders = config.val_shards or (config.shards if dataset.has_depth else ())
@@ -234,22 +284,24 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, progress: bo
     objective = SelfSupervisedObjective(config)
     if config.encoder_weights and state is None:
         objective.load_encoder_weights(config.encoder_weights)
+    # Where the weights of a fine-tuning run came from; a resumed run keeps its checkpoint's record.
+    init_record = state.get("init_from") if state is not None else None
+    if config.init_from and state is None:
+        init_record = ckpt.init_networks(Path(config.init_from), objective.depth_net, objective.pose_net, config)
+        if config.encoder_weights and "pose_net" in init_record["networks"]:
+            raise TrainingError(f"--encoder-weights has no effect: {config.init_from} replaces both networks")
     objective.to(runtime.device)
     if runtime.device.type == "cuda" and config.channels_last:
         objective.to(memory_format=torch.channels_last)
-    optimizer = torch.optim.Adam(objective.parameters(), lr=config.lr)
+    # Fused: its step reads a device flag (`found_inf`) to skip a non-finite step without a host sync.
+    optimizer = torch.optim.Adam(objective.parameters(), lr=config.lr, fused=True)
     scheduler = torch.optim.lr_scheduler.MultiStepLR(optimizer, list(config.lr_decay_epochs), config.lr_decay)
     scaler = torch.amp.GradScaler(runtime.device.type, enabled=runtime.amp_dtype is torch.float16)
-    epoch, batches_done, step, nonfinite_total = 0, 0, 0, 0
+    train_state = ckpt.TrainState(objective.depth_net, objective.pose_net, optimizer, scheduler, scaler)
     if state is not None:
-        ckpt.load_state_strict(objective.depth_net, state["depth_net"], "depth_net", last_path)
-        ckpt.load_state_strict(objective.pose_net, state["pose_net"], "pose_net", last_path)
-        optimizer.load_state_dict(state["optimizer"])
-        scheduler.load_state_dict(state["scheduler"])
-        scaler.load_state_dict(state["scaler"])
-        epoch, batches_done, step = state["epoch"], state["batches_done"], state["step"]
-        nonfinite_total = state["nonfinite_skipped"]
-        ckpt.set_rng_state(state["rng"])
+        ckpt.load_training(state, train_state, last_path)
+    epoch, batches_done, step = train_state.epoch, train_state.batches_done, train_state.step
+    nonfinite_total = train_state.nonfinite_skipped
     model: nn.Module = objective
     if runtime.distributed:
         model = nn.parallel.DistributedDataParallel(
@@ -271,7 +323,7 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, progress: bo
     if runtime.is_main:
         (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
         atomic_write_json(run_dir / "config.json", config.to_dict())
-        atomic_write_json(run_dir / "run.json", {**ckpt.provenance(), "shards": provenance,
+        atomic_write_json(run_dir / "run.json", {**ckpt.provenance(), "shards": provenance, "init_from": init_record,
                                                  "device": str(runtime.device), "world_size": runtime.world_size,
                                                  "amp": str(runtime.amp_dtype).replace("torch.", "") if runtime.amp_dtype else "off",
                                                  "samples": len(dataset), "steps_per_epoch": steps_per_epoch,
@@ -285,12 +337,10 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, progress: bo
     def save_checkpoint(at_epoch: int, at_batches: int) -> None:
         if not runtime.is_main:
             return
-        ckpt.save(last_path, {
-            "format": ckpt.TRAINING_FORMAT, "version": ckpt.VERSION, "config": config.to_dict(),
-            "depth_net": objective.depth_net.state_dict(), "pose_net": objective.pose_net.state_dict(),
-            "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "scaler": scaler.state_dict(),
-            "epoch": at_epoch, "batches_done": at_batches, "step": step, "nonfinite_skipped": nonfinite_total,
-            "rng": ckpt.rng_state(), "dataset_sha256": [p["dataset_sha256"] for p in provenance], **ckpt.provenance()})
+        train_state.epoch, train_state.batches_done, train_state.step = at_epoch, at_batches, step
+        train_state.nonfinite_skipped = int(meter.skipped)
+        ckpt.save_training(last_path, train_state, config,
+                           {"dataset_sha256": [p["dataset_sha256"] for p in provenance], "init_from": init_record})
 
     def run_validation() -> dict[str, float]:
         if val_dataset is None or not runtime.is_main:
@@ -304,9 +354,8 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, progress: bo
 
     start_time = time.monotonic()
     stopped_by = "completed"
-    consecutive_nonfinite = 0
-    sums: dict[str, float] = {}
-    interval_start, interval_samples, interval_steps = time.perf_counter(), 0, 0
+    meter = StepMeter(runtime.device, config.max_nonfinite, nonfinite_total)
+    interval_start, interval_samples = time.perf_counter(), 0
     last_metrics: dict[str, float] = {}
     bar = tqdm(total=total_steps, initial=step, unit="step", disable=not (progress and runtime.is_main),
                dynamic_ncols=True, desc="indoor-train")
@@ -317,53 +366,40 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, progress: bo
                 loader.sampler.set_epoch(epoch)
                 loader.sampler.skip(batches_done * config.batch_size)
                 for batch in loader:
+                    # Values are read back from the device on logging steps only.
+                    log_step = (step + 1) % config.log_every == 0 or step + 1 == total_steps
                     batch = _prepare(batch, config, runtime)
-                    with torch.autocast(runtime.device.type, dtype=runtime.amp_dtype,
-                                        enabled=runtime.amp_dtype is not None):
-                        result = forward(batch)
-                    finite = _all_ranks_agree(bool(torch.isfinite(result.total).item()), runtime, any_=False)
-                    if finite:
-                        scaler.scale(result.total).backward()
-                        if config.grad_clip is not None:
-                            scaler.unscale_(optimizer)
-                            nn.utils.clip_grad_norm_(objective.parameters(), config.grad_clip)
-                        scaler.step(optimizer)
-                        scaler.update()
-                        consecutive_nonfinite = 0
-                        for name, value in [("loss", result.total), *result.terms.items()]:
-                            sums[name] = sums.get(name, 0.0) + float(value.detach())
-                        interval_steps += 1
-                    else:
-                        nonfinite_total += 1
-                        consecutive_nonfinite += 1
-                    optimizer.zero_grad(set_to_none=True)
+                    train_step(forward, batch, train_state, meter, config, runtime, log_step)
                     batches_done += 1
                     step += 1
                     interval_samples += len(batch) * runtime.world_size
                     bar.update(1)
-                    if consecutive_nonfinite >= config.max_nonfinite:
-                        save_checkpoint(epoch, batches_done)
-                        raise TrainingError(f"{consecutive_nonfinite} consecutive non-finite losses at step {step}; "
-                                            f"the last good state is in {last_path}")
-                    if runtime.is_main and (step % config.log_every == 0 or step == total_steps):
+                    if log_step:
+                        reading = meter.read()
+                        if reading.tripped:
+                            save_checkpoint(epoch, batches_done)
+                            raise TrainingError(f"{config.max_nonfinite} consecutive non-finite losses by step {step}; "
+                                                f"the last good state is in {last_path}")
+                    if runtime.is_main and log_step:
                         elapsed = time.perf_counter() - interval_start
-                        last_metrics = {k: v / max(interval_steps, 1) for k, v in sums.items()}
+                        last_metrics = reading.means
                         record = {"step": step, "epoch": epoch, "lr": optimizer.param_groups[0]["lr"],
                                   **last_metrics, "samples_per_s": interval_samples / max(elapsed, 1e-9),
-                                  "nonfinite_skipped": nonfinite_total}
+                                  "nonfinite_skipped": reading.nonfinite_skipped}
                         metrics_log.write(record)
                         bar.set_postfix(loss=f"{last_metrics.get('loss', math.nan):.4f}",
                                         samples_s=f"{record['samples_per_s']:.1f}", refresh=False)
-                        sums, interval_samples, interval_steps = {}, 0, 0
-                        interval_start = time.perf_counter()
+                        interval_samples, interval_start = 0, time.perf_counter()
                     if step % config.checkpoint_every == 0:
                         save_checkpoint(epoch, batches_done)
                     if config.val_every and step % config.val_every == 0:
                         run_validation()
                     out_of_time = config.time_limit is not None and time.monotonic() - start_time > config.time_limit
-                    if _all_ranks_agree(stop.signal is not None, runtime, any_=True):
+                    # Under DDP the ranks agree on stopping at logging steps only (an all-reduce each).
+                    may_stop = log_step or not runtime.distributed
+                    if may_stop and _all_ranks_agree(stop.signal is not None, runtime, any_=True):
                         stopped_by = "signal"
-                    elif _all_ranks_agree(out_of_time, runtime, any_=True):
+                    elif may_stop and _all_ranks_agree(out_of_time, runtime, any_=True):
                         stopped_by = "time_limit"
                     elif step >= total_steps and step < config.epochs * steps_per_epoch:
                         stopped_by = "max_steps"
@@ -383,6 +419,7 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, progress: bo
         bar.close()
         if metrics_log is not None:
             metrics_log.close()
+    nonfinite_total = int(meter.skipped)
     if runtime.is_main:
         message = {"completed": "training complete", "max_steps": f"stopped at --max-steps {config.max_steps}",
                    "time_limit": f"stopped at --time-limit {config.time_limit:g} s" if config.time_limit else "",

@@ -1,0 +1,188 @@
+"""Import the authors' weights (fcntes/IndoorDepth `save_model` folders) as an indoordepth export.
+
+The authors' `save_model` writes one state dict per network into a folder:
+
+    encoder.pth       depth encoder; also the ints `height`, `width`, `use_stereo`, and `encoder.fc.*`
+                      (torchvision's unused classifier) — all four are dropped
+    depth.pth         depth decoder: `decoder.{2s+w}.conv.conv.*` = up-convolution w of stage s
+                      (s = 0 at 1/32 … 4 at full resolution), `decoder.10.conv.*` = coefficient head
+    pose_encoder.pth  6-channel pose encoder (also `encoder.fc.*`, dropped)
+    pose_rec.pth      stage-0 pose head     } `net.0/1/2/3` = squeeze, conv1, conv2, out
+    pose.pth          stage-1 pose head     }
+    pose_third.pth    stage-2 pose head     }
+    adam.pth          optimiser state (not read)
+
+A folder with only encoder.pth and depth.pth (an evaluation-only release) gives a depth-only
+export. The encoders' keys are already this project's (`encoder.conv1.weight`, …). The export's
+config records the authors' pose input order ("temporal") and image size, and its "source" the
+sha256 of every file read. Every file loads with weights_only=True, zip or legacy (pre-1.6) format.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+from indoordepth.model.depth_net import DepthNet
+from indoordepth.model.pose_net import PoseNet
+from indoordepth.model.resnet import AUTHORS_ENCODER_EXTRAS
+from indoordepth.provenance import sha256_file
+from indoordepth.training.checkpoint import EXPORT_FORMAT, VERSION, CheckpointError, describe_load_error, provenance, save
+from indoordepth.training.config import ConfigError, TrainConfig
+
+ENCODER_FILE = "encoder.pth"
+DEPTH_FILE = "depth.pth"
+POSE_ENCODER_FILE = "pose_encoder.pth"
+POSE_HEAD_FILES = ("pose_rec.pth", "pose.pth", "pose_third.pth")  # stages 0, 1, 2
+POSE_FILES = (POSE_ENCODER_FILE,) + POSE_HEAD_FILES
+CLASSIFIER_PREFIX = "encoder.fc."
+# The authors' PoseDecoder keeps its convolutions in one ModuleList `net`, in this order.
+POSE_HEAD_LAYERS = ("squeeze", "conv1", "conv2", "out")
+# The released model: two residual pose blocks, frames in time order (their predict_poses_*).
+AUTHORS_RESIDUAL_BLOCKS = len(POSE_HEAD_FILES) - 1
+AUTHORS_POSE_INPUT_ORDER = "temporal"
+SOURCE_KIND = "fcntes/IndoorDepth save_model folder"
+
+
+@dataclass(frozen=True)
+class AuthorsImport:
+    """What `import_authors` wrote: the export dict and whether it holds a pose net."""
+
+    export: dict[str, Any]
+    has_pose_net: bool
+
+
+def read_authors_file(path: Path) -> dict[str, Any]:
+    """One of the authors' state dicts, loaded with weights_only=True onto the CPU."""
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such file")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # torch raises several types for truncated or foreign files
+        raise CheckpointError(f"{path}: not a loadable PyTorch state dict ({describe_load_error(err)})") from err
+    if not isinstance(state, Mapping) or not all(isinstance(k, str) for k in state):
+        raise CheckpointError(f"{path}: not a state dict (a mapping of names to tensors)")
+    return dict(state)
+
+
+def _encoder_layers(state: Mapping[str, Any]) -> int:
+    """ResNet depth of an authors' encoder state dict (checked key by key afterwards)."""
+    if "encoder.layer1.0.conv3.weight" in state:
+        return 50
+    return 34 if "encoder.layer3.5.conv1.weight" in state else 18
+
+
+def _depth_key(key: str, num_stages: int) -> str:
+    """The authors' depth-file key of a DepthNet key (their encoder keys are ours)."""
+    if key.startswith("encoder."):
+        return key
+    parts = key.split(".")  # decoder.upconvs_{w}.{s}.rest or decoder.head.rest
+    if parts[1] == "head":
+        return ".".join(["decoder", str(2 * num_stages), *parts[2:]])
+    which, stage = int(parts[1].removeprefix("upconvs_")), int(parts[2])
+    return ".".join(["decoder", str(2 * stage + which), *parts[3:]])
+
+
+def _pose_key(key: str) -> str:
+    """The authors' key of a PoseNet key, within its file (see `_pose_file`)."""
+    if key.startswith("encoder."):
+        return key
+    _, _, layer, param = key.split(".")  # heads.{stage}.{layer}.{param}
+    return f"net.{POSE_HEAD_LAYERS.index(layer)}.{param}"
+
+
+def _pose_file(key: str) -> str:
+    return POSE_ENCODER_FILE if key.startswith("encoder.") else POSE_HEAD_FILES[int(key.split(".")[1])]
+
+
+def _map_state(module: nn.Module, files: dict[str, dict[str, Any]], file_of: Callable[[str], str],
+               authors_key: Callable[[str], str], folder: Path) -> dict[str, Tensor]:
+    """The module's state dict from the authors' files: every key present, none left over, shapes equal."""
+    own = module.state_dict()
+    wanted: dict[str, dict[str, str]] = {name: {} for name in files}
+    for key in own:
+        wanted[file_of(key)][authors_key(key)] = key
+    out: dict[str, Tensor] = {}
+    for name, state in files.items():
+        path = folder / name
+        unexpected = sorted(k for k in state if k not in wanted[name])
+        if unexpected:
+            raise CheckpointError(f"{path}: unexpected key {unexpected[0]!r}"
+                                  + (f" (and {len(unexpected) - 1} more)" if len(unexpected) > 1 else ""))
+        missing = [k for k in wanted[name] if k not in state]
+        if missing:
+            raise CheckpointError(f"{path}: missing key {missing[0]!r}"
+                                  + (f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""))
+        for theirs, ours in wanted[name].items():
+            value = state[theirs]
+            if not isinstance(value, Tensor):
+                raise CheckpointError(f"{path}: key {theirs!r} holds a {type(value).__name__}, not a tensor")
+            if value.shape != own[ours].shape:
+                raise CheckpointError(f"{path}: key {theirs!r} has shape {tuple(value.shape)}, "
+                                      f"the model needs {tuple(own[ours].shape)}")
+            out[ours] = value
+    return out
+
+
+def _image_size(encoder: dict[str, Any], path: Path) -> tuple[int, int]:
+    """(width, height) the authors trained at, from encoder.pth's ints (TrainConfig checks their range)."""
+    for name in ("width", "height"):
+        value = encoder.get(name)
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise CheckpointError(f"{path}: key {name!r} must be an int (the training image size), got {value!r}")
+    return encoder["width"], encoder["height"]
+
+
+def import_authors(folder: Path, out: Path) -> AuthorsImport:
+    """Convert an authors' save_model folder into an export at `out` (atomic write).
+
+    The depth net always; the pose net when all of pose_encoder.pth, pose_rec.pth, pose.pth and
+    pose_third.pth are present (none of them: depth-only; some: an error naming the missing one).
+    Raises CheckpointError naming the file (and key) for anything missing, foreign or mis-shaped.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise CheckpointError(f"{folder}: not a folder (expected the authors' save_model folder)")
+    encoder_path = folder / ENCODER_FILE
+    encoder = read_authors_file(encoder_path)
+    width, height = _image_size(encoder, encoder_path)
+    encoder = {k: v for k, v in encoder.items() if k not in AUTHORS_ENCODER_EXTRAS and not k.startswith(CLASSIFIER_PREFIX)}
+    depth = read_authors_file(folder / DEPTH_FILE)
+    pose_present = [name for name in POSE_FILES if (folder / name).exists()]
+    if pose_present and len(pose_present) < len(POSE_FILES):
+        missing = next(name for name in POSE_FILES if name not in pose_present)
+        raise CheckpointError(f"{folder / missing}: no such file (the folder has {', '.join(pose_present)}: a pose net "
+                              f"needs all of {', '.join(POSE_FILES)}; without any of them the import is depth-only)")
+    try:
+        config = TrainConfig(num_layers=_encoder_layers(encoder), residual_blocks=AUTHORS_RESIDUAL_BLOCKS,
+                             pose_input_order=AUTHORS_POSE_INPUT_ORDER, image_width=width, image_height=height)
+    except ConfigError as err:
+        raise CheckpointError(f"{encoder_path}: {err}") from err
+
+    depth_net = DepthNet(config.num_layers)
+    num_stages = len(depth_net.decoder.upconvs_0)
+    export: dict[str, Any] = {
+        "format": EXPORT_FORMAT, "version": VERSION, "config": config.to_dict(),
+        "depth_net": _map_state(depth_net, {ENCODER_FILE: encoder, DEPTH_FILE: depth},
+                                lambda key: ENCODER_FILE if key.startswith("encoder.") else DEPTH_FILE,
+                                lambda key: _depth_key(key, num_stages), folder),
+        "step": None, "epoch": None, "dataset_sha256": [],
+    }
+    read = [ENCODER_FILE, DEPTH_FILE]
+    if pose_present:
+        pose_files = {name: read_authors_file(folder / name) for name in POSE_FILES}
+        pose_files[POSE_ENCODER_FILE] = {k: v for k, v in pose_files[POSE_ENCODER_FILE].items()
+                                         if not k.startswith(CLASSIFIER_PREFIX)}
+        pose_net = PoseNet(config.residual_blocks, config.num_layers, config.pose_input_order)
+        export["pose_net"] = _map_state(pose_net, pose_files, _pose_file, _pose_key, folder)
+        read += list(POSE_FILES)
+    export["source"] = {"kind": SOURCE_KIND, "folder": str(folder.resolve()),
+                        "sha256": {name: sha256_file(folder / name) for name in read}}
+    export.update(provenance())
+    save(Path(out), export)
+    return AuthorsImport(export=export, has_pose_net=bool(pose_present))

@@ -1,0 +1,61 @@
+"""Dependencies: pyproject.toml declares ranges (a user's own torch stays), constraints.txt pins what `make` installs."""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+
+from packaging.requirements import Requirement
+from packaging.utils import canonicalize_name
+from packaging.version import Version
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def declared() -> list[Requirement]:
+    project = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
+    extras = [r for group in project["optional-dependencies"].values() for r in group]
+    return [Requirement(r) for r in [*project["dependencies"], *extras]]
+
+
+def pins() -> dict[str, Version]:
+    found = {}
+    for line in (REPO / "constraints.txt").read_text().splitlines():
+        line = line.split("#", 1)[0].strip()
+        if line:
+            requirement = Requirement(line)
+            [specifier] = requirement.specifier
+            assert specifier.operator == "==", f"constraints.txt pins exact versions: {line}"
+            found[canonicalize_name(requirement.name)] = Version(specifier.version)
+    return found
+
+
+def test_pyproject_declares_ranges_that_the_pinned_versions_satisfy() -> None:
+    pinned = pins()
+    for requirement in declared():
+        assert all(s.operator not in ("==", "===") for s in requirement.specifier), f"a range, not a pin: {requirement}"
+        assert requirement.specifier, f"a lower bound the code needs: {requirement}"
+        name = canonicalize_name(requirement.name)
+        assert name in pinned, f"{requirement.name} is pinned in constraints.txt"
+        assert requirement.specifier.contains(pinned[name]), f"{requirement} admits the tested {pinned[name]}"
+    torch = next(r for r in declared() if r.name == "torch")
+    assert torch.specifier.contains("2.4.0") and not torch.specifier.contains("2.3.1"), torch
+
+
+def test_the_installed_versions_are_the_pinned_ones() -> None:
+    for name, pinned in pins().items():
+        try:
+            installed = Version(version(name))
+        except PackageNotFoundError:
+            assert name == "tensorboard", f"{name} (not an optional extra) is installed"
+            continue
+        assert installed.public == str(pinned), f"{name} {installed} installed, constraints.txt pins {pinned}"
+
+
+def test_make_installs_with_the_constraints_and_reinstalls_when_either_file_changes() -> None:
+    makefile = (REPO / "Makefile").read_text()
+    stamp = re.search(r"^\$\(STAMP\):([^|\n]*)", makefile, re.MULTILINE)
+    assert stamp and set(stamp.group(1).split()) == {"pyproject.toml", "constraints.txt"}
+    assert "pip install --quiet -c constraints.txt -e '.[dev]'" in makefile

@@ -1,0 +1,192 @@
+"""Faults: a full disk while writing shards, checkpoints and predictions; kill -9 of a build; stale temporaries."""
+
+from __future__ import annotations
+
+import errno
+import os
+import resource
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import cv2
+import pytest
+
+import indoordepth.provenance as provenance
+from indoordepth.cli.predict import main as predict_cli
+from indoordepth.cli.prep import main as prep_cli
+from indoordepth.cli.train import main as train_cli
+from indoordepth.pipeline.rawscene import write_raw_scene
+from indoordepth.training import checkpoint as ckpt
+from indoordepth.training.config import TrainConfig
+from indoordepth.training.trainer import TrainingError, train
+from test_eval_cli import random_depth_net, write_checkpoint
+from test_testsets import nyu_frame
+
+from conftest import TINY_BUILD, video_frames
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def one_line(stderr: str, prog: str) -> str:
+    err = stderr.strip()
+    assert "\n" not in err and err.startswith(f"{prog}: error: "), err
+    return err.removeprefix(f"{prog}: error: ")
+
+
+def build_with_file_size_limit(root: Path, out: Path, limit: int) -> subprocess.CompletedProcess:
+    """build-shards in a process that cannot write more than `limit` bytes to any file (EFBIG, as a full disk)."""
+
+    def limited() -> None:
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit fails instead of killing
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    return subprocess.run([sys.executable, "-m", "indoordepth.cli.prep", "build-shards", str(root), str(out),
+                           *TINY_BUILD], cwd=REPO, preexec_fn=limited, capture_output=True, text=True, timeout=300)
+
+
+def test_a_shard_write_that_fails_is_one_line_leaves_no_partial_file_and_does_not_crash(tiny_raw_root: Path,
+                                                                                      tiny_shards: Path,
+                                                                                      tmp_path: Path) -> None:
+    size = next((tiny_shards / "shards").glob("*.h5")).stat().st_size
+    # Early and late in the frames.
+    for limit in (size // 3, size * 9 // 10):
+        out = tmp_path / f"out_{limit}"
+        done = build_with_file_size_limit(tiny_raw_root, out, limit)
+        assert done.returncode == 1, (limit, done.returncode, done.stderr)  # -11 was a segmentation fault
+        shard = out / "shards" / "train-00000.h5"
+        assert one_line(done.stderr, "indoor-prep build-shards") == f"{shard}: cannot write (File too large)"
+        assert list((out / "shards").iterdir()) == [] and not (out / "manifest.json").exists()
+
+
+class FullDisk:
+    """os.fdopen for atomic_write_bytes whose writes fail with ENOSPC for the temporaries of one file name."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.real = os.fdopen
+        self.failed = 0
+
+    def __call__(self, fd: int, *args, **kwargs):
+        handle = self.real(fd, *args, **kwargs)
+        if not Path(os.readlink(f"/proc/self/fd/{fd}")).name.startswith(f".{self.name}."):
+            return handle
+        self.failed += 1
+
+        def write(data: bytes) -> int:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+        handle.write = write
+        return handle
+
+
+def test_a_full_disk_while_checkpointing_is_one_line_and_leaves_no_partial_checkpoint(
+        tiny_shards: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture) -> None:
+    full = FullDisk("last.pt")
+    monkeypatch.setattr(provenance.os, "fdopen", full)
+    run = tmp_path / "run"
+    assert train_cli([str(tiny_shards), "--run", str(run), "--image-size", "64x64", "--batch-size", "2",
+                      "--residual-blocks", "0", "--workers", "0", "--device", "cpu", "--max-steps", "1",
+                      "--no-progress"]) == 1
+    assert full.failed == 1
+    last = ckpt.run_checkpoint_path(run)
+    assert one_line(capsys.readouterr().err, "indoor-train") == f"{last}: cannot write (No space left on device)"
+    assert list(last.parent.iterdir()) == []
+
+
+def test_a_full_disk_while_predicting_is_one_line_and_leaves_no_file_of_that_image(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture) -> None:
+    model = write_checkpoint(tmp_path / "model.pt", random_depth_net())
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    for name in ("a", "b"):
+        assert cv2.imwrite(str(photos / f"{name}.png"), cv2.resize(nyu_frame("1")[0], (160, 120)))
+    full = FullDisk("b_depth.npy")
+    monkeypatch.setattr(provenance.os, "fdopen", full)
+    out = tmp_path / "out"
+    assert predict_cli([str(model), str(photos), "--out", str(out), "--batch-size", "1", "--no-progress"]) == 1
+    assert one_line(capsys.readouterr().err, "indoor-predict") == f"{out / 'b_depth.npy'}: cannot write (No space left on device)"
+    assert sorted(p.name for p in out.iterdir()) == ["a_depth.npy", "a_depth.png", "a_depth_vis.png"]
+
+
+def children(pid: int) -> list[int]:
+    """PIDs of the live processes whose parent is `pid` (Linux /proc)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid and fields[0] != "Z":
+                found.append(int(entry.name))
+    return found
+
+
+def alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def wait_for(condition: Callable[[], bool], seconds: float) -> bool:
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(0.1)
+    return condition()
+
+
+def test_kill_9_of_a_two_worker_build_leaves_no_worker_process(raw_depth, tmp_path: Path) -> None:
+    root = tmp_path / "raw"
+    for k, video in enumerate(("nyu_0", "nyu_1")):  # enough frames that the workers are busy when it dies
+        frames = video_frames(video)
+        write_raw_scene(root / f"scene_{k:04d}", [frames[i % 8] for i in range(40)], [raw_depth] * 40,
+                        start_time=1294851000.0 + 100 * k, seed=k)
+    build = subprocess.Popen([sys.executable, "-m", "indoordepth.cli.prep", "build-shards", str(root),
+                              str(tmp_path / "out"), "--stride", "1", "--source-offset", "1", "--no-progress",
+                              "--workers", "2"], cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        workers: list[int] = []
+
+        def started() -> bool:
+            workers[:] = [pid for pid in children(build.pid)
+                          if b"LokyProcess" in Path(f"/proc/{pid}/cmdline").read_bytes()]
+            return len(workers) == 2
+
+        assert wait_for(started, 120), "two worker processes start"
+        helpers = children(build.pid)  # the workers and their resource trackers
+        time.sleep(1.0)  # into the first scenes
+        assert build.poll() is None, "still building"
+        build.send_signal(signal.SIGKILL)
+        build.wait(timeout=30)
+        assert wait_for(lambda: not any(alive(pid) for pid in helpers), 20), \
+            [pid for pid in helpers if alive(pid)]
+    finally:
+        for pid in children(build.pid) if build.poll() is None else []:
+            os.kill(pid, signal.SIGKILL)
+
+
+def test_a_checkpoint_temporary_left_by_a_killed_write_is_removed_at_the_next_start(tiny_shards: Path,
+                                                                                   tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    # What atomic_write_bytes leaves when the process dies mid-write (kill -9: no handler runs).
+    fd, stale = tempfile.mkstemp(dir=run / "checkpoints", prefix=".last.pt.", suffix=".tmp")
+    os.write(fd, b"half a checkpoint")
+    os.close(fd)
+    messages: list[str] = []
+    # A start that stops before the first step (8 samples, no batch of 16): the removal comes first.
+    config = TrainConfig(shards=(str(tiny_shards),), image_width=64, image_height=64, batch_size=16,
+                         residual_blocks=0, workers=0, device="cpu")
+    with pytest.raises(TrainingError, match="no full batch of 16"):
+        train(config, run, progress=False, log=messages.append)
+    assert list((run / "checkpoints").iterdir()) == []
+    assert messages == [f"removed {stale}, left by an interrupted write"]
