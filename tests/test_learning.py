@@ -26,9 +26,12 @@ from indoordepth.training.objective import SelfSupervisedObjective, resize_batch
 SIZE = (64, 64)
 STEPS = 120
 SEED = 0
-# Measured at seed 0 (photometric loss: mean of the first 10 steps → the last 10; log-depth
-# correlation on the 24 training targets, eval-mode batch norm):
-#   photometric 0.955 → 0.537 (−44 %); correlation −0.370 → −0.305.
+# Measured (photometric loss: mean of the first 10 steps → the last 10; log-depth correlation on
+# the 24 training targets, eval-mode batch norm):
+#   seed 0: photometric 0.955 → 0.537 (−44 %), correlation −0.370 → −0.305 (+0.065)
+#   seed 1: photometric 0.948 → 0.484 (−49 %), correlation  0.118 →  0.144 (+0.026)
+# The loss falls fast (the pose network learns the walk); depth order improves only slowly in so
+# few steps, so its threshold is "better than at the start", the margin the seeds allow.
 PHOTOMETRIC_DROP = 0.25
 CORRELATION_GAIN = 0.0
 
