@@ -156,7 +156,7 @@ def main(argv: list[str] | None = None) -> int:
                         help=f"frames per scene (at least 2 × {DEMO_SOURCE_OFFSET} + 1: sources ±{DEMO_SOURCE_OFFSET})")
     parser.add_argument("--preset", choices=PRESETS, default=DEMO_PRESET, help="synthetic world (make-demo --preset)")
     args = parser.parse_args(argv)
-    world_args = ["--preset", args.preset, "--frames", str(args.frames),
+    world_args = ["--preset", args.preset, *(["--frames", str(args.frames)] if args.frames != DEMO_FRAMES else []),
                   *(["--scenes", str(args.scenes)] if args.scenes else [])]
     if args.out.exists():
         shutil.rmtree(args.out)
