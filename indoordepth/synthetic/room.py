@@ -234,6 +234,30 @@ class _RoomBuilder:
 ROOM_STYLES: tuple[str, ...] = ("nyu-like", "learnable")
 
 
+def _add_posters(b: "_RoomBuilder", count: tuple[int, int], width: tuple[float, float], lowest: float,
+                 cell: tuple[float, float], colours: tuple[int, int]) -> None:
+    """A random number in [count) of posters on the walls: a print of `colours` hues on a white board."""
+    rng = b.rng
+    white = b.material("plain", (0.88, 0.88, 0.86), 0.5)
+    for _ in range(int(rng.integers(*count))):
+        w, height = rng.uniform(*width), rng.uniform(0.5, 1.0)
+        bottom = rng.uniform(lowest, 1.9 - height / 2)
+        print_ = b.material("poster", (1.0, 1.0, 1.0), rng.uniform(*cell),
+                            palette=_palette(rng, int(rng.integers(*colours))), extent=(float(w), float(height)),
+                            pattern=int(rng.integers(3)))
+        b.place_on_wall("poster", w, 0.01, height, 0.0, bottom, _faces(white, print_))
+
+
+def _add_wall_shelves(b: "_RoomBuilder", count: tuple[int, int], bottom: tuple[float, float]) -> None:
+    """A random number in [count) of wall shelves with books, their underside at a height in `bottom`."""
+    rng = b.rng
+    for _ in range(int(rng.integers(*count))):
+        width, depth, height = rng.uniform(0.6, 1.2), rng.uniform(0.2, 0.3), rng.uniform(0.3, 0.45)
+        board = b.material("wood", _wood_colour(rng), 0.15)
+        books = b.material("books", b.materials[board].colour, height, palette=_palette(rng, int(rng.integers(5, 9))))
+        b.place_on_wall("wall_shelf", width, depth, height, 0.0, rng.uniform(*bottom), _faces(board, books))
+
+
 def make_room(size: np.ndarray, rng: np.random.Generator, keep_out: np.ndarray,
               clearance: float = FURNITURE_CLEARANCE_M, style: str = "nyu-like") -> Room:
     """A furnished room of `size` (W, D, H) metres, every piece ≥ `clearance` m from `keep_out`.
@@ -283,21 +307,8 @@ def make_room(size: np.ndarray, rng: np.random.Generator, keep_out: np.ndarray,
                                palette=_palette(rng, int(rng.integers(5, 9))))
         b.place_on_wall(kind, width, depth, height, rng.uniform(0.0, 0.05), 0.0, _faces(body, front))
 
-    white = b.material("plain", (0.88, 0.88, 0.86), 0.5)
-    for _ in range(int(rng.integers(2, 6))):
-        width, height = rng.uniform(0.4, 1.0), rng.uniform(0.5, 1.0)
-        bottom = rng.uniform(1.0, 1.9 - height / 2)
-        print_ = b.material("poster", (1.0, 1.0, 1.0), rng.uniform(0.04, 0.1),
-                            palette=_palette(rng, int(rng.integers(2, 6))), extent=(float(width), float(height)),
-                            pattern=int(rng.integers(3)))
-        b.place_on_wall("poster", width, 0.01, height, 0.0, bottom, _faces(white, print_))
-
-    for _ in range(int(rng.integers(1, 4))):
-        width, depth, height = rng.uniform(0.6, 1.2), rng.uniform(0.2, 0.3), rng.uniform(0.3, 0.45)
-        board = b.material("wood", _wood_colour(rng), 0.15)
-        books = b.material("books", b.materials[board].colour, height, palette=_palette(rng, int(rng.integers(5, 9))))
-        b.place_on_wall("wall_shelf", width, depth, height, 0.0, rng.uniform(0.9, 1.6),
-                        _faces(board, books))
+    _add_posters(b, count=(2, 6), width=(0.4, 1.0), lowest=1.0, cell=(0.04, 0.1), colours=(2, 6))
+    _add_wall_shelves(b, count=(1, 4), bottom=(0.9, 1.6))
 
     for _ in range(int(rng.integers(0, 3))):
         width, height = rng.uniform(0.8, 0.95), rng.uniform(2.0, 2.1)
@@ -348,19 +359,8 @@ def _learnable_extras(b: _RoomBuilder) -> None:
     the camera path, like all furniture), each face textured (wood, fabric, books or a print).
     """
     rng, size = b.rng, b.size
-    white = b.material("plain", (0.88, 0.88, 0.86), 0.5)
-    for _ in range(int(rng.integers(3, 7))):
-        width, height = rng.uniform(0.5, 1.2), rng.uniform(0.5, 1.0)
-        bottom = rng.uniform(0.8, 1.9 - height / 2)
-        print_ = b.material("poster", (1.0, 1.0, 1.0), rng.uniform(0.08, 0.2),
-                            palette=_palette(rng, int(rng.integers(3, 6))), extent=(float(width), float(height)),
-                            pattern=int(rng.integers(3)))
-        b.place_on_wall("poster", width, 0.01, height, 0.0, bottom, _faces(white, print_))
-    for _ in range(int(rng.integers(2, 4))):
-        width, depth, height = rng.uniform(0.6, 1.2), rng.uniform(0.2, 0.3), rng.uniform(0.3, 0.45)
-        board = b.material("wood", _wood_colour(rng), 0.15)
-        books = b.material("books", b.materials[board].colour, height, palette=_palette(rng, int(rng.integers(5, 9))))
-        b.place_on_wall("wall_shelf", width, depth, height, 0.0, rng.uniform(0.5, 1.8), _faces(board, books))
+    _add_posters(b, count=(3, 7), width=(0.5, 1.2), lowest=0.8, cell=(0.08, 0.2), colours=(3, 6))
+    _add_wall_shelves(b, count=(2, 4), bottom=(0.5, 1.8))
     for _ in range(int(rng.integers(3, 8))):
         kind = str(rng.choice(sorted(_FREE_PIECES)))
         half = np.array([rng.uniform(*r) for r in _FREE_PIECES[kind]]) / 2

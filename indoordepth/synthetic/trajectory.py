@@ -105,27 +105,11 @@ class HandheldTrajectory:
         rm, ra, rf, rp = self.roll
         pitch = pm + pa * np.sin(2 * np.pi * pf * t + pp)
         roll = rm + ra * np.sin(2 * np.pi * rf * t + rp)
-        cy, sy = np.cos(yaw), np.sin(yaw)
-        zeros, ones = np.zeros_like(t), np.ones_like(t)
-        # Level camera looking along (cos yaw, sin yaw, 0): x = (sin, −cos, 0), y = (0, 0, −1).
-        level = np.stack([np.stack([sy, zeros, cy], -1), np.stack([-cy, zeros, sy], -1),
-                          np.stack([zeros, -ones, zeros], -1)], axis=1)
-        # Tilt about the camera x axis (forward towards +y = down for pitch > 0), then roll about z.
-        cp, sp = np.cos(pitch), np.sin(pitch)
-        tilt = np.stack([np.stack([ones, zeros, zeros], -1), np.stack([zeros, cp, sp], -1),
-                         np.stack([zeros, -sp, cp], -1)], axis=1)
-        cr, sr = np.cos(roll), np.sin(roll)
-        spin = np.stack([np.stack([cr, -sr, zeros], -1), np.stack([sr, cr, zeros], -1),
-                         np.stack([zeros, zeros, ones], -1)], axis=1)
-        return level @ tilt @ spin
+        return _level_camera(yaw, pitch, roll)
 
     def pose(self, t: np.ndarray) -> np.ndarray:
         """(T, 4, 4) float64 camera-to-world poses at times t (T,) seconds."""
-        t = np.atleast_1d(np.asarray(t, dtype=np.float64))
-        poses = np.tile(np.eye(4), (t.shape[0], 1, 1))
-        poses[:, :3, :3] = self.rotation(t)
-        poses[:, :3, 3] = self.position(t)
-        return poses
+        return _poses(self, t)
 
     def loop_points(self, count: int = 512) -> np.ndarray:
         """(count, 3) points spread over the whole closed loop: every place the camera ever is."""
@@ -280,15 +264,20 @@ class WalkTrajectory:
 
     def pose(self, t: np.ndarray) -> np.ndarray:
         """(T, 4, 4) float64 camera-to-world poses at times t (T,) seconds."""
-        t = np.atleast_1d(np.asarray(t, dtype=np.float64))
-        poses = np.tile(np.eye(4), (t.shape[0], 1, 1))
-        poses[:, :3, :3] = self.rotation(t)
-        poses[:, :3, 3] = self.position(t)
-        return poses
+        return _poses(self, t)
 
     def path_points(self, count: int = 128) -> np.ndarray:
         """(count, 3) points along the whole segment: every place the camera ever is."""
         return np.asarray(self.a) + np.linspace(0.0, 1.0, count)[:, None] * np.subtract(self.b, self.a)
+
+
+def _poses(trajectory: HandheldTrajectory | WalkTrajectory, t: np.ndarray) -> np.ndarray:
+    """(T, 4, 4) float64 camera-to-world poses of `trajectory` at times t (T,) seconds."""
+    t = np.atleast_1d(np.asarray(t, dtype=np.float64))
+    poses = np.tile(np.eye(4), (t.shape[0], 1, 1))
+    poses[:, :3, :3] = trajectory.rotation(t)
+    poses[:, :3, 3] = trajectory.position(t)
+    return poses
 
 
 def _sinusoid(t: np.ndarray, params: tuple[float, float, float, float]) -> np.ndarray:
