@@ -65,3 +65,16 @@ def tiny_shards(tmp_path_factory: pytest.TempPathFactory, tiny_raw_root: Path) -
     out = tmp_path_factory.mktemp("tiny_shards")
     assert prep(["build-shards", str(tiny_raw_root), str(out), *TINY_BUILD]) == 0
     return out
+
+
+def synthetic_world_shards(root: Path, *, preset: str, scenes: int, frames: int, seed: int,
+                           build_options: list[str]) -> Path:
+    """Render a synthetic world into root/world (one labeled test image) and build root/shards with depth."""
+    from indoordepth.cli.prep import main as prep
+    from indoordepth.synthetic.world import make_demo_world
+
+    make_demo_world(root / "world", scenes=scenes, frames=frames, seed=seed, test_scenes=1, test_frames=1,
+                    progress=False, preset=preset)
+    assert prep(["build-shards", str(root / "world" / "raw"), str(root / "shards"), "--with-depth", *build_options,
+                 "--no-progress"]) == 0
+    return root / "shards"

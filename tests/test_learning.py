@@ -15,13 +15,14 @@ import numpy as np
 import pytest
 import torch
 
-from indoordepth.cli.prep import main as prep
 from indoordepth.model.geometry import warp
 from indoordepth.model.losses import photometric_error
-from indoordepth.synthetic.world import ground_truth_pose, make_demo_world
+from indoordepth.synthetic.world import ground_truth_pose
 from indoordepth.training.config import TrainConfig
 from indoordepth.training.dataset import ShardDataset, TrainBatch, collate, make_loader
 from indoordepth.training.objective import SelfSupervisedObjective, resize_batch
+
+from conftest import synthetic_world_shards
 
 SIZE = (64, 64)
 STEPS = 120
@@ -39,12 +40,8 @@ CORRELATION_GAIN = 0.0
 @pytest.fixture(scope="module")
 def shards(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """6 learnable rooms × 16 frames, every frame with both ±6 sources a target (the demo's sampling): 24 samples."""
-    root = tmp_path_factory.mktemp("learnable")
-    make_demo_world(root / "world", scenes=6, frames=16, seed=SEED, test_scenes=1, test_frames=1, progress=False,
-                    preset="learnable")
-    assert prep(["build-shards", str(root / "world" / "raw"), str(root / "shards"), "--with-depth", "--stride", "1",
-                 "--source-offset", "6", "--no-progress"]) == 0
-    return root / "shards"
+    return synthetic_world_shards(tmp_path_factory.mktemp("learnable"), preset="learnable", scenes=6, frames=16,
+                                  seed=SEED, build_options=["--stride", "1", "--source-offset", "6"])
 
 
 def training_batch(shards: Path) -> TrainBatch:

@@ -14,7 +14,6 @@ import scipy.io
 import torch
 
 from indoordepth.camera import CROP, KINECT_DEPTH_NUM, KINECT_INVALID, MAX_DEPTH_M, RAW_HEIGHT, RAW_WIDTH
-from indoordepth.cli.prep import main as prep
 from indoordepth.evaluate.protocols import NYU_EVAL_WINDOW
 from indoordepth.model.geometry import warp
 from indoordepth.pipeline.build import plan_scene
@@ -58,6 +57,8 @@ from indoordepth.synthetic.world import (
     render_raw_depth,
     render_raw_rgb,
 )
+
+from conftest import synthetic_world_shards
 
 SEED = 3
 TINY = dict(scenes=1, frames=3, test_scenes=1, test_frames=2, progress=False)
@@ -149,6 +150,16 @@ def test_pipeline_depth_projection_matches_the_rgb_camera_depth(view: dict[str, 
     assert (relative < 0.02).mean() >= 0.9
 
 
+def assert_clear_of_walls_and_surfaces(scene: SyntheticScene, positions: np.ndarray, checked: np.ndarray) -> None:
+    """Camera centres keep the wall clearance; from the `checked` poses the nearest surface seen by
+    either camera stays beyond the Kinect's minimum range."""
+    assert np.all(positions[:, :2] >= WALL_CLEARANCE_M - 1e-6)
+    assert np.all(positions[:, :2] <= np.array(scene.room.size[:2]) - WALL_CLEARANCE_M + 1e-6)
+    for pose in checked:
+        for camera, p in (("rgb_raw", pose), ("depth_raw", depth_camera_pose(pose))):
+            assert cast(scene.room, p, camera_rays(camera)).depth.min() > KINECT_MIN_DEPTH_M
+
+
 def test_camera_motion_is_handheld_and_clear_of_the_scene() -> None:
     times = 0.01 + np.arange(0.0, 10.0, 1 / 30)
     low, high = TRANSLATION_SPEED_RANGE_M_S
@@ -162,13 +173,7 @@ def test_camera_motion_is_handheld_and_clear_of_the_scene() -> None:
         medians.append(np.median(rotation))
         # The optical axis stays near horizontal, looking into the room: tilted down by at most 20° + 8°.
         assert np.all(np.abs(poses[:, 2, 2]) < np.sin(np.radians(28)))
-        positions = poses[:, :3, 3]
-        assert np.all(positions[:, :2] >= WALL_CLEARANCE_M - 1e-6)
-        assert np.all(positions[:, :2] <= np.array(s.room.size[:2]) - WALL_CLEARANCE_M + 1e-6)
-        # Nearest surface seen by either camera stays beyond the Kinect's minimum range.
-        for pose in poses[::75]:
-            for camera, p in (("rgb_raw", pose), ("depth_raw", depth_camera_pose(pose))):
-                assert cast(s.room, p, camera_rays(camera)).depth.min() > KINECT_MIN_DEPTH_M
+        assert_clear_of_walls_and_surfaces(s, poses[:, :3, 3], poses[::75])
     # Rotation-heavy: typical rates of ten or more degrees per second.
     assert np.median(medians) > 10
     assert FURNITURE_CLEARANCE_M * np.cos(np.radians(40)) > KINECT_MIN_DEPTH_M
@@ -185,12 +190,7 @@ def test_learnable_walk_translates_steadily_rotates_gently_and_stays_clear() -> 
         assert rotation.max() <= WALK_MAX_ANGULAR_SPEED_DEG_S
         # Translation dominates: the sideways/forward parallax of 10 cm beats a 15 °/s rotation's.
         assert np.median(translation[:12]) / np.radians(np.median(rotation[:12])) > 2.0
-        positions = poses[:, :3, 3]
-        assert np.all(positions[:, :2] >= WALL_CLEARANCE_M - 1e-6)
-        assert np.all(positions[:, :2] <= np.array(s.room.size[:2]) - WALL_CLEARANCE_M + 1e-6)
-        for pose in poses[::40]:
-            for camera, p in (("rgb_raw", pose), ("depth_raw", depth_camera_pose(pose))):
-                assert cast(s.room, p, camera_rays(camera)).depth.min() > KINECT_MIN_DEPTH_M
+        assert_clear_of_walls_and_surfaces(s, poses[:, :3, 3], poses[::40])
 
 
 def test_learnable_rooms_are_textured_everywhere_and_furnished_in_the_open() -> None:
@@ -279,10 +279,7 @@ def test_labeled_files_have_the_real_layout(tiny_world: Path, tmp_path: Path) ->
 def world_shards(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A 26-frame synthetic scene (default sampling: 6 frames, 2 samples) in shards with depth."""
     root = tmp_path_factory.mktemp("shards_world")
-    make_demo_world(root / "world", scenes=1, frames=26, seed=SEED, test_scenes=1, test_frames=1, progress=False,
-                    preset="nyu-like")
-    assert prep(["build-shards", str(root / "world" / "raw"), str(root / "shards"), "--with-depth", "--workers", "1",
-                 "--no-progress"]) == 0
+    synthetic_world_shards(root, preset="nyu-like", scenes=1, frames=26, seed=SEED, build_options=["--workers", "1"])
     return root
 
 
