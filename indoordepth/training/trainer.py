@@ -11,74 +11,30 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import signal
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 import torch.distributed as dist
 from torch import nn
 from tqdm import tqdm
 
-from indoordepth.evaluate.metrics import compute_depth_metrics, median_scale
 from indoordepth.pipeline.manifest import load_manifest
-from indoordepth.pipeline.preview import colour_depth
 from indoordepth.provenance import atomic_write_bytes, atomic_write_json, remove_stale_temporaries, sha256_file
 from indoordepth.training import checkpoint as ckpt
 from indoordepth.training.augment import AugmentConfig
 from indoordepth.training.config import TrainConfig
-from indoordepth.training.dataset import IMAGE_FIELDS, ShardDataset, TrainBatch, make_loader
+from indoordepth.training.dataset import ShardDataset, TrainBatch, make_loader
 from indoordepth.training.meter import StepMeter
-from indoordepth.training.objective import SelfSupervisedObjective, resize_batch
+from indoordepth.training.objective import SelfSupervisedObjective
+from indoordepth.training.runtime import Runtime, TrainingError, prepare_batch, setup_runtime
+from indoordepth.training.validation import validate
 
-
-class TrainingError(Exception):
-    """A run that cannot start or must stop (bad input, a foreign run folder, diverged losses)."""
-
-
-@dataclass
-class Runtime:
-    device: torch.device
-    amp_dtype: torch.dtype | None
-    rank: int = 0
-    world_size: int = 1
-    distributed: bool = False
-
-    @property
-    def is_main(self) -> bool:
-        return self.rank == 0
-
-
-def setup_runtime(config: TrainConfig) -> Runtime:
-    """Device, precision and (under torchrun) the process group."""
-    distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
-    rank = int(os.environ.get("RANK", "0"))
-    local_rank = int(os.environ.get("LOCAL_RANK", "0"))
-    if config.device == "auto":
-        device = torch.device(f"cuda:{local_rank}" if torch.cuda.is_available() else "cpu")
-    else:
-        device = torch.device(config.device)
-        if device.type == "cuda" and not torch.cuda.is_available():
-            raise TrainingError("--device cuda asked for, but no CUDA device is available")
-        if device.type == "cuda" and distributed and device.index is None:
-            device = torch.device(f"cuda:{local_rank}")
-    if device.type == "cuda":
-        torch.cuda.set_device(device)
-    if distributed and not dist.is_initialized():
-        dist.init_process_group(backend="nccl" if device.type == "cuda" else "gloo")
-    world_size = dist.get_world_size() if distributed else 1
-    amp = config.amp
-    if amp == "auto":
-        amp = ("bf16" if torch.cuda.is_bf16_supported() else "fp16") if device.type == "cuda" else "off"
-    amp_dtype = {"bf16": torch.bfloat16, "fp16": torch.float16, "off": None}[amp]
-    if amp_dtype is torch.float16 and device.type != "cuda":
-        raise TrainingError("--amp fp16 needs a CUDA device (use bf16 or off on the CPU)")
-    return Runtime(device, amp_dtype, rank, world_size, distributed)
+__all__ = ["TrainSummary", "TrainingError", "distributed_cleanup", "train", "train_step"]
 
 
 class StopFlag:
@@ -136,14 +92,6 @@ def _check_same_data(run_dir: Path, folders: tuple[str, ...]) -> None:
                                 "start a new run")
 
 
-def _prepare(batch: TrainBatch, config: TrainConfig, runtime: Runtime) -> TrainBatch:
-    batch = resize_batch(batch.to(runtime.device), config.image_width, config.image_height)
-    if runtime.device.type == "cuda" and config.channels_last:
-        batch = TrainBatch(**{**batch.__dict__, **{name: getattr(batch, name).contiguous(memory_format=torch.channels_last)
-                                                   for name in IMAGE_FIELDS}})
-    return batch
-
-
 class MetricsLog:
     """RUN/metrics.jsonl (one JSON line per logging step) and TensorBoard events when installed."""
 
@@ -174,45 +122,6 @@ class MetricsLog:
         self._file.close()
         if self._tensorboard is not None:
             self._tensorboard.close()
-
-
-@torch.no_grad()
-def validate(depth_net: nn.Module, dataset: ShardDataset, config: TrainConfig, runtime: Runtime,
-             png: Path | None) -> dict[str, float]:
-    """Depth metrics (median-scaled, valid = 0 < gt < 10 m) on the first `config.val_samples` samples, and a PNG strip."""
-    depth_net.eval()
-    loader = make_loader(dataset, batch_size=min(config.batch_size, 8, config.val_samples), shuffle=False, num_workers=0,
-                         seed=config.seed, drop_last=False)
-    loader.sampler.set_epoch(0)
-    rows, strip = [], []
-    for batch in loader:
-        batch = _prepare(batch, config, runtime)
-        with torch.autocast(runtime.device.type, dtype=runtime.amp_dtype, enabled=runtime.amp_dtype is not None):
-            pred = depth_net(batch.target, torch.linalg.inv(batch.K)).depth.float()
-        for i in range(len(batch)):
-            gt = batch.depth[i, 0].cpu().numpy()
-            p = pred[i, 0].cpu().numpy()
-            valid = (gt > 0) & (gt < 10)
-            if valid.sum() < 10:
-                continue
-            scaled = np.clip(p[valid] * median_scale(gt[valid], p[valid]), 1e-3, 10)
-            rows.append(compute_depth_metrics(gt[valid], scaled))
-            if len(strip) < 4:
-                image = (batch.target[i].permute(1, 2, 0).cpu().numpy() * 255).astype(np.uint8)
-                strip.append(np.concatenate([image, colour_depth(np.where(gt > 0, p * median_scale(gt[valid], p[valid]), 0)),
-                                             colour_depth(gt)], axis=1))
-        if len(rows) >= config.val_samples:
-            break
-    depth_net.train()
-    if png is not None and strip:
-        import cv2
-
-        ok, encoded = cv2.imencode(".png", np.concatenate(strip, axis=0)[..., ::-1])
-        if ok:
-            atomic_write_bytes(png, encoded.tobytes())
-    if not rows:
-        return {}
-    return {f"val_{k}": float(np.mean([r[k] for r in rows])) for k in rows[0]} | {"val_images": len(rows)}
 
 
 def train_step(forward: nn.Module, batch: TrainBatch, state: ckpt.TrainState, meter: StepMeter,
@@ -247,10 +156,154 @@ class TrainSummary:
     last_metrics: dict[str, float]
 
 
+@dataclass
+class Run:
+    """Everything the loop reads besides the batch: set up once by `setup_run`, used by `on_step_end`."""
+
+    config: TrainConfig
+    runtime: Runtime
+    run_dir: Path
+    state: ckpt.TrainState
+    objective: SelfSupervisedObjective
+    forward: nn.Module  # the objective, wrapped in DDP and/or compiled as configured
+    loader: torch.utils.data.DataLoader
+    val_dataset: ShardDataset | None
+    meter: StepMeter
+    metrics_log: MetricsLog | None  # rank 0 only
+    bar: tqdm
+    checkpoint_extras: dict[str, Any]  # provenance saved with every checkpoint
+    total_steps: int
+    log: Callable[[str], None]
+    start_time: float = field(default_factory=time.monotonic)
+    interval_start: float = field(default_factory=time.perf_counter)
+    interval_samples: int = 0
+    last_metrics: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def last_path(self) -> Path:
+        return ckpt.run_checkpoint_path(self.run_dir)
+
+    @property
+    def steps_per_epoch(self) -> int:
+        return len(self.loader)
+
+    def is_log_step(self) -> bool:
+        """Whether the step about to run is read back: every `log_every` steps and the last one."""
+        step = self.state.step + 1
+        return step % self.config.log_every == 0 or step == self.total_steps
+
+    def save_checkpoint(self) -> None:
+        if self.runtime.is_main:
+            self.state.nonfinite_skipped = int(self.meter.skipped)
+            ckpt.save_training(self.last_path, self.state, self.config, self.checkpoint_extras)
+
+    def validate(self) -> dict[str, float]:
+        if self.val_dataset is None or not self.runtime.is_main:
+            return {}
+        step = self.state.step
+        results = validate(self.objective.depth_net, self.val_dataset, self.config, self.runtime,
+                           self.run_dir / "val" / f"step_{step:07d}.png")
+        if results:
+            self.metrics_log.write({"step": step, "epoch": self.state.epoch, **results})
+            self.log(f"validation at step {step}: AbsRel {results['val_abs_rel']:.3f}, δ1 {results['val_a1']:.3f} "
+                     f"({results['val_images']} images)")
+        return results
+
+    def write_log(self) -> None:
+        """Read the meter (the one host sync), stop on a tripped guard, write metrics.jsonl and the bar."""
+        reading = self.meter.read()
+        state, config = self.state, self.config
+        if reading.tripped:
+            self.save_checkpoint()
+            raise TrainingError(f"{config.max_nonfinite} consecutive non-finite losses by step {state.step}; "
+                                f"the last good state is in {self.last_path}")
+        if not self.runtime.is_main:
+            return
+        elapsed = time.perf_counter() - self.interval_start
+        self.last_metrics = reading.means
+        record = {"step": state.step, "epoch": state.epoch, "lr": state.optimizer.param_groups[0]["lr"],
+                  **reading.means, "samples_per_s": self.interval_samples / max(elapsed, 1e-9),
+                  "nonfinite_skipped": reading.nonfinite_skipped}
+        self.metrics_log.write(record)
+        self.bar.set_postfix(loss=f"{reading.means.get('loss', math.nan):.4f}",
+                             samples_s=f"{record['samples_per_s']:.1f}", refresh=False)
+        self.interval_samples, self.interval_start = 0, time.perf_counter()
+
+    def on_step_end(self, log_step: bool, batch_size: int, stop: StopFlag) -> str | None:
+        """Count the step, then log / checkpoint / validate as scheduled; the reason to stop, if any."""
+        state, config, runtime = self.state, self.config, self.runtime
+        state.step += 1
+        state.batches_done += 1
+        self.interval_samples += batch_size * runtime.world_size
+        self.bar.update(1)
+        if log_step:
+            self.write_log()
+        if state.step % config.checkpoint_every == 0:
+            self.save_checkpoint()
+        if config.val_every and state.step % config.val_every == 0:
+            self.validate()
+        # Under DDP the ranks agree on stopping at logging steps only (an all-reduce each).
+        if log_step or not runtime.distributed:
+            if _all_ranks_agree(stop.signal is not None, runtime, any_=True):
+                return "signal"
+            out_of_time = config.time_limit is not None and time.monotonic() - self.start_time > config.time_limit
+            if _all_ranks_agree(out_of_time, runtime, any_=True):
+                return "time_limit"
+        if self.total_steps <= state.step < config.epochs * self.steps_per_epoch:
+            return "max_steps"
+        return None
+
+    def on_epoch_end(self) -> None:
+        """Next epoch: decay the learning rate, checkpoint, validate unless validation is by steps."""
+        self.state.epoch, self.state.batches_done = self.state.epoch + 1, 0
+        self.state.scheduler.step()
+        self.save_checkpoint()
+        if not self.config.val_every:
+            self.validate()
+
+
 def train(config: TrainConfig, run_dir: Path, resume: bool = False, progress: bool = True,
           log: Callable[[str], None] = print) -> TrainSummary:
     """Train (or resume) a run in `run_dir`; returns when done, at a limit, or after a signal."""
-    run_dir = Path(run_dir)
+    run = setup_run(config, Path(run_dir), resume, progress, log)
+    state = run.state
+    stopped_by: str | None = None
+    run.objective.train()
+    try:
+        with StopFlag() as stop:
+            while state.epoch < config.epochs and state.step < run.total_steps:
+                run.loader.sampler.set_epoch(state.epoch)
+                run.loader.sampler.skip(state.batches_done * config.batch_size)
+                for batch in run.loader:
+                    log_step = run.is_log_step()
+                    train_step(run.forward, prepare_batch(batch, config, run.runtime), state, run.meter, config,
+                               run.runtime, log_step)
+                    stopped_by = run.on_step_end(log_step, len(batch), stop)
+                    if stopped_by is not None:
+                        break
+                if stopped_by is not None:
+                    run.save_checkpoint()
+                    break
+                run.on_epoch_end()
+            if stopped_by in ("max_steps", "time_limit"):
+                run.validate()
+    finally:
+        run.bar.close()
+        if run.metrics_log is not None:
+            run.metrics_log.close()
+    stopped_by = stopped_by or "completed"
+    nonfinite = int(run.meter.skipped)
+    if run.runtime.is_main:
+        message = {"completed": "training complete", "max_steps": f"stopped at --max-steps {config.max_steps}",
+                   "time_limit": f"stopped at --time-limit {config.time_limit:g} s" if config.time_limit else "",
+                   "signal": "interrupted"}[stopped_by]
+        log(f"{message}: step {state.step}, epoch {state.epoch}; checkpoint {run.last_path}"
+            + (f"; {nonfinite} non-finite step(s) skipped" if nonfinite else ""))
+    return TrainSummary(run.run_dir, state.step, state.epoch, stopped_by, nonfinite, run.last_metrics)
+
+
+def setup_run(config: TrainConfig, run_dir: Path, resume: bool, progress: bool, log: Callable[[str], None]) -> Run:
+    """Check the run folder, open the shards, build networks, optimiser and loader, resume the TrainState."""
     runtime = setup_runtime(config)
     last_path = ckpt.run_checkpoint_path(run_dir)
     if not config.shards:
@@ -261,7 +314,7 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, progress: bo
         raise TrainingError(f"{run_dir} already holds a run; resume it with --resume {run_dir} or choose another --run")
     if config.encoder_weights and not resume and not Path(config.encoder_weights).is_file():
         raise TrainingError(f"{config.encoder_weights}: --encoder-weights file not found")
-    state = ckpt.load(last_path) if resume else None
+    checkpoint = ckpt.load(last_path) if resume else None
     if resume:
         _check_same_data(run_dir, config.shards)
     if runtime.is_main:  # what writes killed midway (kill -9, power loss) left behind
@@ -282,11 +335,11 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, progress: bo
         raise TrainingError(f"validation shards {', '.join(val_folders)} carry no depth (build them with --with-depth)")
 
     objective = SelfSupervisedObjective(config)
-    if config.encoder_weights and state is None:
+    if config.encoder_weights and checkpoint is None:
         objective.load_encoder_weights(config.encoder_weights)
     # Where the weights of a fine-tuning run came from; a resumed run keeps its checkpoint's record.
-    init_record = state.get("init_from") if state is not None else None
-    if config.init_from and state is None:
+    init_record = checkpoint.get("init_from") if checkpoint is not None else None
+    if config.init_from and checkpoint is None:
         init_record = ckpt.init_networks(Path(config.init_from), objective.depth_net, objective.pose_net, config)
         if config.encoder_weights and "pose_net" in init_record["networks"]:
             raise TrainingError(f"--encoder-weights has no effect: {config.init_from} replaces both networks")
@@ -297,16 +350,13 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, progress: bo
     optimizer = torch.optim.Adam(objective.parameters(), lr=config.lr, fused=True)
     scheduler = torch.optim.lr_scheduler.MultiStepLR(optimizer, list(config.lr_decay_epochs), config.lr_decay)
     scaler = torch.amp.GradScaler(runtime.device.type, enabled=runtime.amp_dtype is torch.float16)
-    train_state = ckpt.TrainState(objective.depth_net, objective.pose_net, optimizer, scheduler, scaler)
-    if state is not None:
-        ckpt.load_training(state, train_state, last_path)
-    epoch, batches_done, step = train_state.epoch, train_state.batches_done, train_state.step
-    nonfinite_total = train_state.nonfinite_skipped
+    state = ckpt.TrainState(objective.depth_net, objective.pose_net, optimizer, scheduler, scaler)
+    if checkpoint is not None:
+        ckpt.load_training(checkpoint, state, last_path)
     model: nn.Module = objective
     if runtime.distributed:
         model = nn.parallel.DistributedDataParallel(
             objective, device_ids=[runtime.device.index] if runtime.device.type == "cuda" else None)
-    forward = torch.compile(model) if config.compile else model
 
     loader = make_loader(dataset, config.batch_size, shuffle=True, num_workers=config.workers, seed=config.seed,
                          drop_last=True, rank=runtime.rank, world_size=runtime.world_size)
@@ -320,113 +370,27 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, progress: bo
     provenance = _dataset_provenance(config.shards)
 
     metrics_log = None
+    amp = str(runtime.amp_dtype).replace("torch.", "") if runtime.amp_dtype else "off"
     if runtime.is_main:
         (run_dir / "checkpoints").mkdir(parents=True, exist_ok=True)
         atomic_write_json(run_dir / "config.json", config.to_dict())
         atomic_write_json(run_dir / "run.json", {**ckpt.provenance(), "shards": provenance, "init_from": init_record,
                                                  "device": str(runtime.device), "world_size": runtime.world_size,
-                                                 "amp": str(runtime.amp_dtype).replace("torch.", "") if runtime.amp_dtype else "off",
-                                                 "samples": len(dataset), "steps_per_epoch": steps_per_epoch,
-                                                 "total_steps": total_steps})
-        metrics_log = MetricsLog(run_dir, step if state is not None else None)
+                                                 "amp": amp, "samples": len(dataset),
+                                                 "steps_per_epoch": steps_per_epoch, "total_steps": total_steps})
+        metrics_log = MetricsLog(run_dir, state.step if checkpoint is not None else None)
         log(f"{len(dataset)} samples, {steps_per_epoch} steps/epoch × {config.epochs} epochs "
-            f"(batch {config.batch_size} × {runtime.world_size} rank(s)) on {runtime.device}, "
-            f"amp {str(runtime.amp_dtype).replace('torch.', '') if runtime.amp_dtype else 'off'}"
-            + (f"; resuming at step {step} (epoch {epoch})" if state is not None else ""))
-
-    def save_checkpoint(at_epoch: int, at_batches: int) -> None:
-        if not runtime.is_main:
-            return
-        train_state.epoch, train_state.batches_done, train_state.step = at_epoch, at_batches, step
-        train_state.nonfinite_skipped = int(meter.skipped)
-        ckpt.save_training(last_path, train_state, config,
-                           {"dataset_sha256": [p["dataset_sha256"] for p in provenance], "init_from": init_record})
-
-    def run_validation() -> dict[str, float]:
-        if val_dataset is None or not runtime.is_main:
-            return {}
-        results = validate(objective.depth_net, val_dataset, config, runtime, run_dir / "val" / f"step_{step:07d}.png")
-        if results:
-            metrics_log.write({"step": step, "epoch": epoch, **results})
-            log(f"validation at step {step}: AbsRel {results['val_abs_rel']:.3f}, δ1 {results['val_a1']:.3f} "
-                f"({results['val_images']} images)")
-        return results
-
-    start_time = time.monotonic()
-    stopped_by = "completed"
-    meter = StepMeter(runtime.device, config.max_nonfinite, nonfinite_total)
-    interval_start, interval_samples = time.perf_counter(), 0
-    last_metrics: dict[str, float] = {}
-    bar = tqdm(total=total_steps, initial=step, unit="step", disable=not (progress and runtime.is_main),
+            f"(batch {config.batch_size} × {runtime.world_size} rank(s)) on {runtime.device}, amp {amp}"
+            + (f"; resuming at step {state.step} (epoch {state.epoch})" if checkpoint is not None else ""))
+    bar = tqdm(total=total_steps, initial=state.step, unit="step", disable=not (progress and runtime.is_main),
                dynamic_ncols=True, desc="indoor-train")
-    objective.train()
-    try:
-        with StopFlag() as stop:
-            while epoch < config.epochs and step < total_steps and stopped_by == "completed":
-                loader.sampler.set_epoch(epoch)
-                loader.sampler.skip(batches_done * config.batch_size)
-                for batch in loader:
-                    # Values are read back from the device on logging steps only.
-                    log_step = (step + 1) % config.log_every == 0 or step + 1 == total_steps
-                    batch = _prepare(batch, config, runtime)
-                    train_step(forward, batch, train_state, meter, config, runtime, log_step)
-                    batches_done += 1
-                    step += 1
-                    interval_samples += len(batch) * runtime.world_size
-                    bar.update(1)
-                    if log_step:
-                        reading = meter.read()
-                        if reading.tripped:
-                            save_checkpoint(epoch, batches_done)
-                            raise TrainingError(f"{config.max_nonfinite} consecutive non-finite losses by step {step}; "
-                                                f"the last good state is in {last_path}")
-                    if runtime.is_main and log_step:
-                        elapsed = time.perf_counter() - interval_start
-                        last_metrics = reading.means
-                        record = {"step": step, "epoch": epoch, "lr": optimizer.param_groups[0]["lr"],
-                                  **last_metrics, "samples_per_s": interval_samples / max(elapsed, 1e-9),
-                                  "nonfinite_skipped": reading.nonfinite_skipped}
-                        metrics_log.write(record)
-                        bar.set_postfix(loss=f"{last_metrics.get('loss', math.nan):.4f}",
-                                        samples_s=f"{record['samples_per_s']:.1f}", refresh=False)
-                        interval_samples, interval_start = 0, time.perf_counter()
-                    if step % config.checkpoint_every == 0:
-                        save_checkpoint(epoch, batches_done)
-                    if config.val_every and step % config.val_every == 0:
-                        run_validation()
-                    out_of_time = config.time_limit is not None and time.monotonic() - start_time > config.time_limit
-                    # Under DDP the ranks agree on stopping at logging steps only (an all-reduce each).
-                    may_stop = log_step or not runtime.distributed
-                    if may_stop and _all_ranks_agree(stop.signal is not None, runtime, any_=True):
-                        stopped_by = "signal"
-                    elif may_stop and _all_ranks_agree(out_of_time, runtime, any_=True):
-                        stopped_by = "time_limit"
-                    elif step >= total_steps and step < config.epochs * steps_per_epoch:
-                        stopped_by = "max_steps"
-                    if stopped_by != "completed":
-                        break
-                if stopped_by != "completed":
-                    save_checkpoint(epoch, batches_done)
-                    break
-                epoch, batches_done = epoch + 1, 0
-                scheduler.step()
-                save_checkpoint(epoch, batches_done)
-                if not config.val_every:
-                    run_validation()
-            if stopped_by in ("max_steps", "time_limit"):
-                run_validation()
-    finally:
-        bar.close()
-        if metrics_log is not None:
-            metrics_log.close()
-    nonfinite_total = int(meter.skipped)
-    if runtime.is_main:
-        message = {"completed": "training complete", "max_steps": f"stopped at --max-steps {config.max_steps}",
-                   "time_limit": f"stopped at --time-limit {config.time_limit:g} s" if config.time_limit else "",
-                   "signal": "interrupted"}[stopped_by]
-        log(f"{message}: step {step}, epoch {epoch}; checkpoint {last_path}"
-            + (f"; {nonfinite_total} non-finite step(s) skipped" if nonfinite_total else ""))
-    return TrainSummary(run_dir, step, epoch, stopped_by, nonfinite_total, last_metrics)
+    return Run(config=config, runtime=runtime, run_dir=run_dir, state=state, objective=objective,
+               forward=torch.compile(model) if config.compile else model, loader=loader, val_dataset=val_dataset,
+               meter=StepMeter(runtime.device, config.max_nonfinite, state.nonfinite_skipped),
+               metrics_log=metrics_log, bar=bar,
+               checkpoint_extras={"dataset_sha256": [p["dataset_sha256"] for p in provenance],
+                                  "init_from": init_record},
+               total_steps=total_steps, log=log)
 
 
 def distributed_cleanup() -> None:
