@@ -258,6 +258,8 @@ class ShardReader:
         self.path = Path(path)
         self._file: h5py.File | None = None
         self._pid: int | None = None
+        self._datasets: dict[str, h5py.Dataset] = {}
+        self._tables: dict[str, np.ndarray] = {}
         f = self._handle()
         self.num_samples = int(f["samples"].shape[0])
         self.num_frames = int(f["frames"].shape[0])
@@ -272,8 +274,23 @@ class ShardReader:
             except OSError as err:
                 raise ShardFormatError(f"{self.path}: cannot open as HDF5 ({err})") from err
             self._pid = os.getpid()
+            self._datasets, self._tables = {}, {}
             check_shard_file(self._file, self.path)
         return self._file
+
+    def _dataset(self, name: str) -> h5py.Dataset:
+        # h5py's name lookup costs as much as reading a row: look each dataset up once per handle.
+        f = self._handle()
+        if name not in self._datasets:
+            self._datasets[name] = f[name]
+        return self._datasets[name]
+
+    def _table(self, name: str) -> np.ndarray:
+        """A small per-frame or per-sample table (samples, line_offsets, frame_names), read whole once per handle."""
+        self._handle()
+        if name not in self._tables:
+            self._tables[name] = self._read(name, slice(0, self._dataset(name).shape[0]))
+        return self._tables[name]
 
     def __len__(self) -> int:
         return self.num_samples
@@ -282,9 +299,9 @@ class ShardReader:
         """Sample `index` (0 ≤ index < len(self))."""
         if not 0 <= index < self.num_samples:
             raise IndexError(f"{self.path}: sample {index} out of range 0..{self.num_samples - 1}")
-        t, b, a = (int(i) for i in self._read("samples", index))
-        lo, hi = (int(i) for i in self._read("line_offsets", slice(t, t + 2)))
-        name = self._read("frame_names", t)
+        t, b, a = (int(i) for i in self._table("samples")[index])
+        lo, hi = (int(i) for i in self._table("line_offsets")[t:t + 2])
+        name = self._table("frame_names")[t]
         return ShardSample(
             target=self._read("frames", t),
             source_before=self._read("frames", b),
@@ -299,7 +316,7 @@ class ShardReader:
     def _read(self, name: str, rows: int | slice) -> np.ndarray:
         """Rows of one dataset; a chunk that does not decode → ShardFormatError naming shard, dataset and rows."""
         try:
-            return self._handle()[name][rows]
+            return self._dataset(name)[rows]
         except OSError as err:
             where = rows if isinstance(rows, int) else f"{rows.start}:{rows.stop}"
             reason = str(err).splitlines()[0] if str(err) else type(err).__name__
@@ -311,11 +328,13 @@ class ShardReader:
             self._file.close()
         self._file = None
         self._pid = None
+        self._datasets, self._tables = {}, {}
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
         state["_file"] = None
         state["_pid"] = None
+        state["_datasets"], state["_tables"] = {}, {}
         return state
 
     def __del__(self) -> None:

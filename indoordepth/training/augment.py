@@ -166,11 +166,14 @@ def flip_lines(lines: np.ndarray, width: int) -> np.ndarray:
 
 
 def hflip_sample(sample: ShardSample, convention: str = "pixel") -> ShardSample:
-    """The sample mirrored left–right: the three frames, plane labels, lines, K and depth."""
+    """The sample mirrored left–right: the three frames, plane labels, lines, K and depth.
+
+    The images are mirrored views of the sample's arrays (no copy; every consumer copies them anyway).
+    """
     width = sample.planes.shape[1]
 
     def mirror(image: np.ndarray) -> np.ndarray:
-        return np.ascontiguousarray(image[:, ::-1])
+        return image[:, ::-1]
 
     return replace(
         sample,

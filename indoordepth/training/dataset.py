@@ -133,13 +133,19 @@ def collate(samples: Sequence[TrainSample]) -> TrainBatch:
     )
 
 
+def _unit_float(frames: np.ndarray, channels_first: bool) -> np.ndarray:
+    """(N, H, W, 3) uint8 (any strides, e.g. a flipped view) → float32 in [0, 1], C-contiguous (N, 3, H, W) or (N, H, W, 3)."""
+    out = (frames.transpose(0, 3, 1, 2) if channels_first else frames).astype(np.float32, order="C")
+    out /= np.float32(255.0)
+    return out
+
+
 def _image_tensors(frames: np.ndarray) -> list[Tensor]:
     """(N, H, W, 3) uint8, or float32 in [0, 1] → N float32 tensors (3, H, W) in [0, 1], one block."""
-    # Transposing before the conversion moves a quarter of the bytes.
-    chw = np.ascontiguousarray(frames.transpose(0, 3, 1, 2))
-    if chw.dtype == np.uint8:
-        chw = chw.astype(np.float32)
-        chw /= np.float32(255.0)
+    if frames.dtype == np.uint8:
+        chw = _unit_float(frames, channels_first=True)  # one pass: layout and type together
+    else:
+        chw = np.ascontiguousarray(frames.transpose(0, 3, 1, 2))
     return list(torch.from_numpy(chw).unbind(0))
 
 
@@ -228,7 +234,7 @@ class ShardDataset(Dataset[TrainSample]):
         if augmentation.jitter is None:
             inputs = originals
         else:
-            inputs = _image_tensors(jitter(frames.astype(np.float32) / np.float32(255.0), augmentation.jitter))
+            inputs = _image_tensors(jitter(_unit_float(frames, channels_first=False), augmentation.jitter))
         height, width = sample.planes.shape
         planes = plane_keysets(sample.planes, rng, self.num_plane_sets, POINTS_PER_PLANE_SET)
         lines = line_keysets(sample.lines, width, height, rng, self.num_line_sets, POINTS_PER_LINE_SET)
