@@ -40,9 +40,9 @@ from torch import Tensor
 
 from indoordepth.demo import DEMO_BATCH, DEMO_LR, DEMO_SIZE, DEMO_STEPS, World, constant_baseline, prepare_world
 from indoordepth.evaluate import evaluate
+from indoordepth.inference import network_disparity
 from indoordepth.model.geometry import warp
 from indoordepth.model.losses import photometric_error
-from indoordepth.predict import network_disparity
 from indoordepth.synthetic.world import DEFAULT_PRESET, PRESETS, ground_truth_pose
 from indoordepth.training.config import TrainConfig
 from indoordepth.training.dataset import ShardDataset, TrainBatch, collate, make_loader

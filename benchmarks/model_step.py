@@ -7,7 +7,8 @@ where supported, else float16 with a gradient scaler). Each configuration runs i
 so that its peak memory is its own. Prints one JSON object to stdout; progress goes to stderr.
 The step is the trainer's on a non-logging step: one back-projection shared by every warp and the
 plane/line terms, the logged-only stage-0 photometric term left out. --channels-last times the
-networks in that memory format (on the CPU it changes the convolutions' rounding).
+networks in that memory format (the trainer's default; it changes the convolutions' rounding),
+--amp off times CUDA in float32, --compile times torch.compile'd networks and loss.
 
     python benchmarks/model_step.py                        # defaults: batch 2 4 16, blocks 0 1 2
     python benchmarks/model_step.py --batch-sizes 2 4 --steps 2 --device cpu
@@ -34,8 +35,9 @@ from indoordepth.model.depth_net import DepthNet
 from indoordepth.model.geometry import backproject
 from indoordepth.model.losses import IndoorDepthLoss, LossConfig, default_stage_weights
 from indoordepth.model.pose_net import POSE_CHAINS, PoseNet
+from indoordepth.training.keysets import NUM_LINE_SETS, NUM_PLANE_SETS
 
-PLANE_SETS, LINE_SETS = 512, 128  # key sets per sample (SPEC §1)
+PLANE_SETS, LINE_SETS = NUM_PLANE_SETS, NUM_LINE_SETS  # key sets per sample (SPEC §1)
 LEARNING_RATE = 1e-4
 # A CPU configuration is skipped when its peak memory, extrapolated linearly in the batch size
 # from the previous one, would exceed this share of the available memory.
@@ -55,6 +57,8 @@ class Config:
     pose_chain: str
     threads: int
     channels_last: bool
+    amp: bool
+    compile: bool
 
 
 def get_args_parser() -> argparse.ArgumentParser:
@@ -71,6 +75,10 @@ def get_args_parser() -> argparse.ArgumentParser:
     parser.add_argument("--pose-chain", choices=POSE_CHAINS, default="rewarp")
     parser.add_argument("--threads", type=int, default=os.cpu_count() or 1, help="CPU threads")
     parser.add_argument("--channels-last", action="store_true", help="networks and images in channels_last")
+    parser.add_argument("--amp", choices=["on", "off"], default="on",
+                        help="CUDA mixed precision (bf16 where supported, else fp16 + grad scaler); the CPU runs float32")
+    parser.add_argument("--compile", action="store_true",
+                        help="torch.compile the depth net, pose net and loss (compilation happens in the warm-up)")
     return parser
 
 
@@ -86,7 +94,7 @@ def measure(config: Config) -> dict:
     pose_net = PoseNet(config.residual_blocks, config.num_layers).to(device)
     loss_fn = IndoorDepthLoss(LossConfig(stage_weights=default_stage_weights(config.residual_blocks)))
     optimizer = torch.optim.Adam([*depth_net.parameters(), *pose_net.parameters()], lr=LEARNING_RATE)
-    amp = device.type == "cuda"
+    amp = device.type == "cuda" and config.amp
     amp_dtype = torch.bfloat16 if amp and torch.cuda.is_bf16_supported() else torch.float16
     scaler = torch.amp.GradScaler(device.type, enabled=amp and amp_dtype == torch.float16)
 
@@ -99,6 +107,8 @@ def measure(config: Config) -> dict:
     pose_net.to(memory_format=memory_format)
     target = torch.rand(b, 3, h, w, device=device).contiguous(memory_format=memory_format)
     sources = [torch.rand(b, 3, h, w, device=device).contiguous(memory_format=memory_format) for _ in range(2)]
+    if config.compile:
+        depth_net, pose_net, loss_fn = torch.compile(depth_net), torch.compile(pose_net), torch.compile(loss_fn)
     plane_keysets = torch.randint(0, h * w, (b, 4, PLANE_SETS), device=device)
     line_keysets = torch.randint(0, h * w, (b, 3, LINE_SETS), device=device)
 
@@ -133,7 +143,7 @@ def measure(config: Config) -> dict:
         times.append(time.perf_counter() - start)
     memory = (
         {"peak_memory_mib": torch.cuda.max_memory_allocated(device) / 2**20,
-         "memory_kind": "cuda_max_allocated", "amp_dtype": str(amp_dtype).removeprefix("torch.")}
+         "memory_kind": "cuda_max_allocated", "amp_dtype": str(amp_dtype).removeprefix("torch.") if amp else "off"}
         if device.type == "cuda"
         else {"peak_memory_mib": _peak_rss_mib(), "memory_kind": "cpu_peak_rss",
               "rss_before_first_step_mib": model_rss_mib}
@@ -228,7 +238,7 @@ def main(argv: list[str] | None = None) -> None:
                           file=sys.stderr, flush=True)
                     config = Config(device, blocks, batch_size, args.steps, args.warmup, args.height,
                                     args.width, args.num_layers, args.pose_chain, args.threads,
-                                    args.channels_last)
+                                    args.channels_last, args.amp == "on", args.compile)
                     entry |= run_isolated(config)
                     if entry["status"] == "ok":
                         previous = (batch_size, entry["peak_memory_mib"])
@@ -246,6 +256,8 @@ def main(argv: list[str] | None = None) -> None:
         "num_layers": args.num_layers,
         "pose_chain": args.pose_chain,
         "channels_last": args.channels_last,
+        "amp": args.amp,
+        "compile": args.compile,
         "results": results,
     }
     print(json.dumps(report, indent=2))

@@ -74,6 +74,8 @@ DEPTH_TO_RGB_TRANSLATION = -DEPTH_TO_RGB_T
 KINECT_DEPTH_NUM = 351.3
 KINECT_DEPTH_DEN = 1092.5
 KINECT_INVALID = 2047
+# NYUv2's depth range, the one 10 m limit: the pipeline drops farther depth, the protocols' valid
+# range and clamp end here, predict writes farther pixels as 0 (invalid) in its PNG, picture and PLY.
 MAX_DEPTH_M = 10.0
 
 

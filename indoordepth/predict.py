@@ -6,7 +6,7 @@ frame is area-resized to 320×256 and its intrinsics are scaled by 320/W, 256/H
 The NYU evaluation protocol (`indoordepth.evaluate.protocols`) differs only in first cropping
 16 px per side, which removes the undistortion border of NYU frames; arbitrary photos have none.
 
-Output (`disparity_to_depth`): the (256, 320) disparity is bilinearly resized to W×H
+Output (`inference.disparity_to_depth`): the (256, 320) disparity is bilinearly resized to W×H
 (align_corners=False, the pixel-centre grid of cv2.resize) and depth = 1/disparity, as the NYU
 protocol does.
 
@@ -30,13 +30,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 import torch
-import torch.nn.functional as F
-from torch import Tensor, nn
+from torch import nn
 from tqdm import tqdm
 
-from indoordepth.camera import (RAW_HEIGHT, RAW_WIDTH, RGB_K, TRAIN_HEIGHT, TRAIN_WIDTH, crop_resize_intrinsics,
-                                intrinsics_matrix)
-from indoordepth.evaluate.runner import backproject, colourise, write_ply
+from indoordepth.camera import (MAX_DEPTH_M, RAW_HEIGHT, RAW_WIDTH, RGB_K, TRAIN_HEIGHT, TRAIN_WIDTH,
+                                crop_resize_intrinsics, intrinsics_matrix)
+from indoordepth.inference import backproject, colourise, disparity_to_depth, network_disparity, write_ply
 from indoordepth.pipeline.frames import resize_rgb
 from indoordepth.provenance import WriteError, atomic_write_bytes
 
@@ -45,7 +44,6 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 VIDEO_SUFFIXES = (".avi", ".mp4", ".mov", ".mkv", ".m4v", ".webm")
 MM_PER_M = 1000.0  # the 16-bit PNG stores millimetres
 MAX_PNG_DEPTH_M = np.iinfo(np.uint16).max / MM_PER_M  # 65.535 m: the largest depth a uint16 mm PNG holds
-DEFAULT_MAX_DEPTH_M = 10.0  # NYU's range: farther pixels are 0 (invalid) in the PNG, the colour map and the PLY
 OUTPUT_SUFFIXES = ("_depth.png", "_depth.npy", "_depth_vis.png")  # + ".ply" with ply=True
 # The colour picture spans each image's 2nd–98th percentile of valid depth; a legend strip below.
 VIS_PERCENTILES = (2.0, 98.0)
@@ -67,27 +65,6 @@ class PredictSummary:
     names: list[str]
     out_dir: Path
     ply: bool
-
-
-# ------------------------------------------------------------------------------------ devices
-
-
-def resolve_device(name: str) -> torch.device:
-    """'auto' (CUDA if present, else CPU) | 'cpu' | 'cuda' | 'cuda:N' → torch.device; ValueError if unusable."""
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    try:
-        device = torch.device(name)
-    except RuntimeError:
-        raise ValueError(f"unknown device {name!r}; use auto, cpu, cuda or cuda:N") from None
-    if device.type not in ("cpu", "cuda"):
-        raise ValueError(f"unsupported device {name!r}; use auto, cpu, cuda or cuda:N")
-    if device.type == "cuda":
-        if not torch.cuda.is_available():
-            raise ValueError(f"device {name!r} asked for, but no CUDA device is available")
-        if device.index is not None and device.index >= torch.cuda.device_count():
-            raise ValueError(f"device {name!r}: only {torch.cuda.device_count()} CUDA device(s) present")
-    return device
 
 
 # ------------------------------------------------------------------------------------ geometry
@@ -117,47 +94,14 @@ def prepare_input(rgb: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarra
     return small, crop_resize_intrinsics(K, crop=0, src_size=(width, height), dst_size=NETWORK_SIZE)
 
 
-def network_disparity(net: nn.Module, images: Tensor, K: Tensor, amp: bool = False,
-                      network_size: tuple[int, int] | None = None) -> Tensor:
-    """DepthNet disparity: images (B, 3, H, W) float in [0, 1], K (B, 3, 3) at H×W → (B, 1, H, W) float32.
-
-    network_size (W, H): the resolution the model was trained at (its config's image size). When it
-    differs from the images', they are area-resized to it with K scaled, and the disparity is
-    resized back bilinearly. amp: bf16 autocast of the convolutions (the disparity itself is
-    computed in float32 by DepthNet). This is the `predict_disparity` that `evaluate` expects.
-    """
-    height, width = images.shape[-2:]
-    if network_size is not None and tuple(network_size) != (width, height):
-        net_w, net_h = network_size
-        scale = torch.diag(torch.tensor([net_w / width, net_h / height, 1.0], dtype=K.dtype, device=K.device))
-        small = F.interpolate(images, size=(net_h, net_w), mode="area")
-        disparity = network_disparity(net, small, scale @ K, amp)
-        return F.interpolate(disparity, size=(height, width), mode="bilinear", align_corners=False)
-    with torch.autocast(images.device.type, dtype=torch.bfloat16, enabled=amp):
-        return net(images, torch.linalg.inv(K)).disparity.float()
-
-
-def disparity_to_depth(disparity: Tensor, size: tuple[int, int]) -> Tensor:
-    """(1, h, w) or (B, 1, h, w) disparity → bilinear resize to size = (W, H) → (B, H, W) depth = 1/disp.
-
-    Disparity ≤ 0 becomes the smallest positive float32, so depth stays finite (and far).
-    """
-    if disparity.ndim == 3:
-        disparity = disparity[None]
-    if disparity.ndim != 4 or disparity.shape[1] != 1:
-        raise ValueError(f"disparity must be (B, 1, h, w), got {tuple(disparity.shape)}")
-    width, height = size
-    up = F.interpolate(disparity.float(), size=(height, width), mode="bilinear", align_corners=False)
-    return 1.0 / up[:, 0].clamp_min(torch.finfo(torch.float32).tiny)
-
-
 def predict_depth(net: nn.Module, images: Sequence[np.ndarray], K_list: Sequence[np.ndarray],
-                  device: torch.device | str = "cpu", batch_size: int = 8, amp: bool = False,
+                  device: torch.device | str = "cpu", batch_size: int = 8, amp_dtype: torch.dtype | None = None,
                   network_size: tuple[int, int] | None = None) -> list[np.ndarray]:
     """Depth of each (H_i, W_i, 3) uint8 RGB image with its 3×3 K at W_i×H_i → (H_i, W_i) float32.
 
     Depth in the network's own scale (see the module docstring), at each input's size. Images of
-    any sizes may be mixed: each is resized to 320×256 for the network.
+    any sizes may be mixed: each is resized to 320×256 for the network. amp_dtype, network_size:
+    see `inference.network_disparity`.
     """
     if len(images) != len(K_list):
         raise ValueError(f"{len(images)} images but {len(K_list)} intrinsics")
@@ -172,10 +116,10 @@ def predict_depth(net: nn.Module, images: Sequence[np.ndarray], K_list: Sequence
         batch = batch.permute(0, 3, 1, 2).float().div_(255.0)
         K_net = torch.as_tensor(np.stack([k for _, k in prepared]), dtype=torch.float32, device=device)
         with torch.inference_mode():
-            disparity = network_disparity(net, batch, K_net, amp=amp, network_size=network_size)
+            disparity = network_disparity(net, batch, K_net, amp_dtype, network_size)
             for b, rgb in enumerate(images[first:first + batch_size]):
                 size = (rgb.shape[1], rgb.shape[0])
-                depths.append(disparity_to_depth(disparity[b], size)[0].cpu().numpy())
+                depths.append(disparity_to_depth(disparity[b:b + 1], size)[0].cpu().numpy())
     return depths
 
 
@@ -314,7 +258,7 @@ def check_max_depth(max_depth: float) -> None:
         raise ValueError(f"max_depth must be in (0, {MAX_PNG_DEPTH_M}] m (uint16 millimetres), got {max_depth}")
 
 
-def depth_to_png_mm(depth: np.ndarray, max_depth: float = DEFAULT_MAX_DEPTH_M) -> np.ndarray:
+def depth_to_png_mm(depth: np.ndarray, max_depth: float = MAX_DEPTH_M) -> np.ndarray:
     """(H, W) metres → (H, W) uint16 millimetres round(depth·1000); 0 where depth > max_depth (invalid)."""
     check_max_depth(max_depth)
     valid = np.isfinite(depth) & (depth > 0) & (depth <= max_depth)
@@ -356,7 +300,7 @@ def depth_picture(depth: np.ndarray, valid: np.ndarray) -> np.ndarray:
 
 
 def write_prediction(out_dir: Path, name: str, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray,
-                     max_depth: float = DEFAULT_MAX_DEPTH_M, ply: bool = False) -> list[Path]:
+                     max_depth: float = MAX_DEPTH_M, ply: bool = False) -> list[Path]:
     """Write one prediction atomically; returns the paths written.
 
     rgb (H, W, 3) uint8, depth (H, W) metres (network scale), K 3×3 at W×H.
@@ -394,7 +338,7 @@ def write_prediction(out_dir: Path, name: str, rgb: np.ndarray, depth: np.ndarra
 def predict_inputs(
     net: nn.Module, inputs: Iterable[tuple[str, np.ndarray]], out_dir: Path,
     intrinsics: tuple[float, float, float, float] | None = None, batch_size: int = 8,
-    device: torch.device | str = "cpu", max_depth: float = DEFAULT_MAX_DEPTH_M, ply: bool = False,
+    device: torch.device | str = "cpu", max_depth: float = MAX_DEPTH_M, ply: bool = False,
     progress: bool = True, network_size: tuple[int, int] | None = None, total: int | None = None,
 ) -> PredictSummary:
     """Predict and write (`write_prediction`) the depth of every (name, (H, W, 3) uint8 RGB) of `inputs`.

@@ -1,7 +1,9 @@
-"""Dependencies: pyproject.toml declares ranges (a user's own torch stays), constraints.txt pins what `make` installs."""
+"""Dependencies: pyproject.toml declares ranges (a user's own torch stays), constraints.txt pins what `make` installs;
+between modules, the layering that keeps import cycles out."""
 
 from __future__ import annotations
 
+import ast
 import re
 import tomllib
 from importlib.metadata import PackageNotFoundError, version
@@ -59,3 +61,21 @@ def test_make_installs_with_the_constraints_and_reinstalls_when_either_file_chan
     stamp = re.search(r"^\$\(STAMP\):([^|\n]*)", makefile, re.MULTILINE)
     assert stamp and set(stamp.group(1).split()) == {"pyproject.toml", "constraints.txt"}
     assert "pip install --quiet -c constraints.txt -e '.[dev]'" in makefile
+
+
+def imported_modules(path: Path) -> set[str]:
+    """Every module a Python file imports from, at any level (TYPE_CHECKING blocks included)."""
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom) and node.module:
+            found.add(node.module)
+        elif isinstance(node, ast.Import):
+            found.update(alias.name for alias in node.names)
+    return found
+
+
+def test_predict_does_not_reach_into_evaluate_nor_the_manifest_into_build() -> None:
+    package = REPO / "indoordepth"
+    assert not {m for m in imported_modules(package / "predict.py") if m.startswith("indoordepth.evaluate")}
+    manifest = imported_modules(package / "pipeline" / "manifest.py")
+    assert not {m for m in manifest if m.startswith("indoordepth.pipeline.build")}

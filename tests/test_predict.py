@@ -170,8 +170,8 @@ def test_bad_inputs_name_the_file(model: Path, tmp_path: Path, capsys: pytest.Ca
 def test_a_model_trained_at_another_size_sees_its_own_resolution():
     import torch
 
+    from indoordepth.inference import network_disparity
     from indoordepth.model.depth_net import DepthNet
-    from indoordepth.predict import network_disparity
 
     torch.manual_seed(0)
     net = DepthNet(18).eval()

@@ -1,4 +1,4 @@
-"""The NYUv2 and ScanNet protocols: input preparation, K, upsampling, mask windows, scaling."""
+"""The NYUv2, ScanNet and shards protocols: input preparation, K, upsampling, mask windows, scaling, scores."""
 
 from __future__ import annotations
 
@@ -10,7 +10,8 @@ import pytest
 import torch
 
 from indoordepth.camera import RGB_K, TRAIN_K
-from indoordepth.evaluate import PROTOCOLS, Protocol, get_protocol
+from indoordepth.evaluate import PROTOCOLS, Protocol, compute_depth_metrics, get_protocol
+from indoordepth.evaluate.protocols import Score, shards_protocol
 from indoordepth.pipeline.frames import resize_rgb
 from indoordepth.pipeline.testsets import SCANNET_K
 
@@ -134,3 +135,29 @@ def test_bad_protocols() -> None:
     with pytest.raises(ValueError, match="clamp"):
         Protocol(name="nyu", input_crop=16, upsample_mode="bilinear", gt_min=0.01, gt_max=10.0,
                  eval_window=None, clamp=(10.0, 1.0))
+
+
+def test_shards_protocol_scores_the_whole_frame_in_nyus_range() -> None:
+    shards = shards_protocol((64, 48))
+    assert shards.frame_shape == (48, 64) and shards.prediction_size == (64, 48)
+    assert shards.effective_window == (0, 48, 0, 64)
+    assert shards.clamp == NYU.clamp and (shards.gt_min, shards.gt_max) == (NYU.gt_min, NYU.gt_max)
+    gt = np.full((48, 64), 2.0, dtype=np.float32)
+    gt[0, 0], gt[0, 1], gt[47, 63] = 0.01, 10.0, 9.99
+    mask = shards.valid_mask(gt)
+    assert mask.sum() == 48 * 64 - 2 and not mask[0, 0] and not mask[0, 1] and mask[47, 63]
+    disp = torch.rand(2, 1, 48, 64) + 0.1
+    torch.testing.assert_close(shards.disparity_to_depth(disp), 1.0 / disp[:, 0])  # at the frame size: no resize
+    assert "valid 0.01 < gt < 10.0 inside effective_window = rows 0:48, cols 0:64" in shards.describe()
+    with pytest.raises(ValueError, match="unknown protocol"):
+        get_protocol("shards")  # not a test-set protocol: indoor-eval does not offer it
+
+
+def test_score_is_mask_scale_clamp_then_the_metrics() -> None:
+    rng = np.random.default_rng(2)
+    gt = rng.uniform(0.0, 12.0, (480, 640)).astype(np.float32)
+    pred = rng.uniform(0.5, 4.0, (480, 640)).astype(np.float32)
+    mask = NYU.valid_mask(gt)
+    scaled, scale = NYU.scale_and_clamp(gt[mask], pred[mask])
+    assert NYU.score(gt, pred) == Score(int(mask.sum()), scale, compute_depth_metrics(gt[mask], scaled))
+    assert NYU.score(np.zeros((480, 640), dtype=np.float32), pred) == Score(0, None, None)

@@ -21,11 +21,13 @@ from collections.abc import Sequence
 from functools import partial
 from pathlib import Path
 
+import torch
+
 from indoordepth.camera import TRAIN_HEIGHT, TRAIN_WIDTH
 from indoordepth.cli.args import HelpFormatter, OneLineParser, non_negative_int, positive_int, run_command
 from indoordepth.evaluate import PROTOCOLS, evaluate
+from indoordepth.inference import network_disparity, resolve_device
 from indoordepth.pipeline.testsets import TestSet, TestSetError
-from indoordepth.predict import network_disparity, resolve_device
 from indoordepth.provenance import WriteError
 from indoordepth.training.checkpoint import CheckpointError, load_depth_net, resolve_checkpoint
 
@@ -93,7 +95,8 @@ def run(args: argparse.Namespace) -> int:
         "amp": "bf16" if args.amp else "off",
         "checkpoint_source": state.get("source"),  # an `indoor-train import-authors` export: the files' sha256s
     }
-    result = evaluate(partial(network_disparity, net, amp=args.amp, network_size=network_size), args.testset, protocol=args.protocol,
+    result = evaluate(partial(network_disparity, net, amp_dtype=torch.bfloat16 if args.amp else None,
+                              network_size=network_size), args.testset, protocol=args.protocol,
                       batch_size=args.batch_size, device=device, out_dir=out, save_vis=args.save_vis,
                       save_ply=args.save_ply, progress=not args.no_progress, meta=meta)
     print(result.format_table())

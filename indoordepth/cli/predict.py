@@ -28,9 +28,10 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from indoordepth.camera import MAX_DEPTH_M
 from indoordepth.cli.args import HelpFormatter, OneLineParser, positive_int, run_command
-from indoordepth.predict import (DEFAULT_MAX_DEPTH_M, MAX_PNG_DEPTH_M, InputError, PredictionError, iter_inputs,
-                                 predict_inputs, resolve_device)
+from indoordepth.inference import resolve_device
+from indoordepth.predict import MAX_PNG_DEPTH_M, InputError, PredictionError, iter_inputs, predict_inputs
 from indoordepth.provenance import WriteError
 from indoordepth.training.checkpoint import CheckpointError, load_depth_net, resolve_checkpoint
 
@@ -70,7 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
     add("--every", type=positive_int, default=1, metavar="N", help="videos: every N-th frame")
     add("--batch-size", type=positive_int, default=8, help="images per forward pass")
     add("--device", default="auto", help="auto (CUDA if present), cpu, cuda or cuda:N")
-    add("--max-depth", type=max_depth_arg, default=DEFAULT_MAX_DEPTH_M, metavar="METRES",
+    add("--max-depth", type=max_depth_arg, default=MAX_DEPTH_M, metavar="METRES",
         help="farther pixels are 0 (invalid) in the PNG, the colour map and the PLY (network scale)")
     add("--no-progress", action="store_true", help="no progress bar")
     return parser

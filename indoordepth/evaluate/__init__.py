@@ -2,9 +2,9 @@
 
 from indoordepth.evaluate.metrics import METRIC_NAMES, compute_depth_metrics, median_scale
 from indoordepth.evaluate.protocols import PROTOCOLS, Protocol, get_protocol, protocol_for
-from indoordepth.evaluate.runner import PAPER_INDOORDEPTH, EvalResult, ImageRow, Predictor, evaluate, write_ply
+from indoordepth.evaluate.runner import PAPER_INDOORDEPTH, EvalResult, ImageRow, Predictor, evaluate
 
 __all__ = [
     "METRIC_NAMES", "PAPER_INDOORDEPTH", "PROTOCOLS", "EvalResult", "ImageRow", "Predictor", "Protocol",
-    "compute_depth_metrics", "evaluate", "get_protocol", "median_scale", "protocol_for", "write_ply",
+    "compute_depth_metrics", "evaluate", "get_protocol", "median_scale", "protocol_for",
 ]

@@ -1,4 +1,4 @@
-"""The two evaluation protocols of SPEC §3, every choice in one frozen dataclass.
+"""The two evaluation protocols of SPEC §3 and the validation one of shards, every choice in one frozen dataclass.
 
 NYUv2 (the authors' protocol):
   input   16-px crop of the 640×480 image (608×448), area-resized to 320×256; the network gets
@@ -18,50 +18,60 @@ ScanNet:
   output  disparity resized to 640×480 with torch's 'nearest' (source pixel floor(x·in/out), the
           same as cv2.INTER_NEAREST), depth = 1/disparity;
   mask    gt > 0; scale by the median ratio, clamp to [0.1, 10].
-Metrics are computed per image on the masked pixels and then averaged (runner).
+Shards (training's validation, `shards_protocol`):
+  input   the shards' target frames, already cropped and resized to the network size: no crop, no
+          resize (the frame is the (H, W) batch at the run's image size), K = the shard's;
+  output  the disparity at the frame size, depth = 1/disparity;
+  mask    NYU's range 0.01 < gt < 10 over the whole frame; scale by the median ratio, clamp to [0.01, 10].
+Metrics are computed per image on the masked pixels (`Protocol.score`) and then averaged (runner, validation).
 """
 
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
-import torch
-import torch.nn.functional as F
 from torch import Tensor
 
-from indoordepth.camera import CROP, TRAIN_HEIGHT, TRAIN_WIDTH, crop_resize_intrinsics
-from indoordepth.evaluate.metrics import median_scale
+from indoordepth.camera import CROP, MAX_DEPTH_M, TRAIN_HEIGHT, TRAIN_WIDTH, crop_resize_intrinsics
+from indoordepth.evaluate.metrics import compute_depth_metrics, median_scale
+from indoordepth.inference import UPSAMPLE_MODES, disparity_to_depth
 from indoordepth.pipeline.frames import crop, resize_rgb
 from indoordepth.pipeline.testsets import FRAME_SHAPE, PROTOCOL_NAMES, TestSet
 
-# torch.nn.functional.interpolate modes allowed for the disparity upsampling.
-UPSAMPLE_MODES = ("bilinear", "bicubic", "nearest", "nearest-exact")
-_ALIGNED_MODES = ("bilinear", "bicubic")  # the modes that take align_corners (False = cv2.resize's grid)
-
 # NYU eval window (SPEC §3): toolbox 1-based mask(45:471, 41:601) → 0-based, end-exclusive.
 NYU_EVAL_WINDOW = (44, 471, 40, 601)  # (top, bottom, left, right) in 640×480
-NYU_DEPTH_RANGE = (0.01, 10.0)  # metres: valid 0.01 < gt < 10, and the clamp of the prediction
-SCANNET_CLAMP = (0.1, 10.0)  # metres; ScanNet's valid mask is gt > 0 only
+NYU_DEPTH_RANGE = (0.01, MAX_DEPTH_M)  # metres: valid 0.01 < gt < 10, and the clamp of the prediction
+SCANNET_CLAMP = (0.1, MAX_DEPTH_M)  # metres; ScanNet's valid mask is gt > 0 only
+SHARDS_PROTOCOL = "shards"  # training's validation on shards with depth; not a test-set protocol
 
-Window = tuple[int, int, int, int]  # (top, bottom, left, right), 0-based, end-exclusive, in 640×480
+Window = tuple[int, int, int, int]  # (top, bottom, left, right), 0-based, end-exclusive, in the frame
 
 
 def _intersect(a: Window, b: Window) -> Window:
     return max(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), min(a[3], b[3])
 
 
+class Score(NamedTuple):
+    """One image's score: its valid pixels, the scale applied and the metrics; None, None without a valid pixel."""
+
+    valid_pixels: int
+    scale: float | None
+    metrics: dict[str, float] | None
+
+
 @dataclass(frozen=True)
 class Protocol:
-    """How a test set is fed to the network and scored. Frame = the stored 640×480 image.
+    """How a test set (or validation shards) is fed to the network and scored. Frame = the stored image.
 
     input_crop: px removed from every side of the frame before the area resize to input_size (W, H);
     upsample_mode: interpolation of the (B, 1, H, W) disparity back to the cropped frame size;
     gt_min, gt_max: valid ground truth gt_min < gt (< gt_max unless None), metres;
     eval_window: (top, bottom, left, right) of the frame scored (None = all of it);
     median_scaling: multiply each prediction by median(gt)/median(pred) over its valid pixels;
-    clamp: (low, high) metres applied to the scaled prediction.
+    clamp: (low, high) metres applied to the scaled prediction;
+    frame_shape: (H, W) of the frames (test sets: 640×480).
     """
 
     name: str
@@ -73,14 +83,16 @@ class Protocol:
     clamp: tuple[float, float]
     median_scaling: bool = True
     input_size: tuple[int, int] = (TRAIN_WIDTH, TRAIN_HEIGHT)
+    frame_shape: tuple[int, int] = FRAME_SHAPE
 
     def __post_init__(self) -> None:
-        if self.name not in PROTOCOL_NAMES:
-            raise ValueError(f"protocol name must be one of {PROTOCOL_NAMES}, got {self.name!r}")
+        names = (*PROTOCOL_NAMES, SHARDS_PROTOCOL)
+        if self.name not in names:
+            raise ValueError(f"protocol name must be one of {names}, got {self.name!r}")
         if self.upsample_mode not in UPSAMPLE_MODES:
             raise ValueError(f"upsample_mode must be one of {UPSAMPLE_MODES}, got {self.upsample_mode!r}")
-        if not 0 <= self.input_crop < min(FRAME_SHAPE) // 2:
-            raise ValueError(f"input_crop must be in [0, {min(FRAME_SHAPE) // 2}), got {self.input_crop}")
+        if not 0 <= self.input_crop < min(self.frame_shape) // 2:
+            raise ValueError(f"input_crop must be in [0, {min(self.frame_shape) // 2}), got {self.input_crop}")
         if not 0 < self.clamp[0] < self.clamp[1]:
             raise ValueError(f"clamp must be 0 < low < high, got {self.clamp}")
 
@@ -88,24 +100,24 @@ class Protocol:
     def prediction_window(self) -> Window:
         """The part of the frame the (upsampled) prediction covers: the input crop."""
         c = self.input_crop
-        return c, FRAME_SHAPE[0] - c, c, FRAME_SHAPE[1] - c
+        return c, self.frame_shape[0] - c, c, self.frame_shape[1] - c
 
     @property
     def prediction_size(self) -> tuple[int, int]:
-        """(W, H) the disparity is upsampled to: the cropped frame (NYU 608×448, ScanNet 640×480)."""
+        """(W, H) the disparity is upsampled to: the cropped frame (NYU 608×448; ScanNet and shards: all of it)."""
         top, bottom, left, right = self.prediction_window
         return right - left, bottom - top
 
     @property
     def effective_window(self) -> Window:
         """The frame pixels actually scored: eval_window ∩ prediction_window (NYU: 44:464, 40:601)."""
-        full = (0, FRAME_SHAPE[0], 0, FRAME_SHAPE[1])
+        full = (0, self.frame_shape[0], 0, self.frame_shape[1])
         return _intersect(self.eval_window or full, self.prediction_window)
 
     def prepare_input(self, rgb: np.ndarray) -> np.ndarray:
-        """(480, 640, 3) uint8 frame → crop → area resize → (H, W, 3) uint8 at input_size."""
-        if rgb.shape != (*FRAME_SHAPE, 3):
-            raise ValueError(f"expected a {(*FRAME_SHAPE, 3)} image, got {rgb.shape}")
+        """(*frame_shape, 3) uint8 frame → crop → area resize → (H, W, 3) uint8 at input_size."""
+        if rgb.shape != (*self.frame_shape, 3):
+            raise ValueError(f"expected a {(*self.frame_shape, 3)} image, got {rgb.shape}")
         cropped = crop(rgb, self.input_crop) if self.input_crop else rgb
         return resize_rgb(np.ascontiguousarray(cropped), self.input_size)
 
@@ -115,35 +127,30 @@ class Protocol:
                                       dst_size=self.input_size)
 
     def disparity_to_depth(self, disparity: Tensor) -> Tensor:
-        """(B, 1, h, w) predicted disparity → upsample to prediction_size → (B, H, W) depth = 1/disp.
+        """(B, 1, h, w) predicted disparity → upsample_mode to prediction_size → (B, H, W) depth = 1/disp.
 
-        Disparity ≤ 0 becomes the smallest positive float, so depth stays finite (the clamp then
-        sets it to the far limit).
+        `inference.disparity_to_depth`: disparity ≤ 0 becomes far but finite depth, which the clamp
+        then sets to the far limit.
         """
-        if disparity.ndim != 4 or disparity.shape[1] != 1:
-            raise ValueError(f"disparity must be (B, 1, H, W), got {tuple(disparity.shape)}")
-        width, height = self.prediction_size
-        align = False if self.upsample_mode in _ALIGNED_MODES else None
-        up = F.interpolate(disparity.float(), size=(height, width), mode=self.upsample_mode, align_corners=align)
-        return 1.0 / up[:, 0].clamp_min(torch.finfo(torch.float32).tiny)
+        return disparity_to_depth(disparity, self.prediction_size, self.upsample_mode)
 
     def frame_depth(self, depth: np.ndarray) -> np.ndarray:
-        """(H, W) depth at prediction_size → (480, 640) float32 frame, 0 outside the prediction window."""
+        """(H, W) depth at prediction_size → frame_shape float32 frame, 0 outside the prediction window."""
         top, bottom, left, right = self.prediction_window
         if depth.shape != (bottom - top, right - left):
             raise ValueError(f"expected a {(bottom - top, right - left)} depth map, got {depth.shape}")
-        frame = np.zeros(FRAME_SHAPE, dtype=np.float32)
+        frame = np.zeros(self.frame_shape, dtype=np.float32)
         frame[top:bottom, left:right] = depth
         return frame
 
     def valid_mask(self, gt: np.ndarray) -> np.ndarray:
-        """(480, 640) bool: gt_min < gt (< gt_max) inside the effective window."""
-        if gt.shape != FRAME_SHAPE:
-            raise ValueError(f"expected a {FRAME_SHAPE} depth map, got {gt.shape}")
+        """frame_shape bool: gt_min < gt (< gt_max) inside the effective window."""
+        if gt.shape != self.frame_shape:
+            raise ValueError(f"expected a {self.frame_shape} depth map, got {gt.shape}")
         valid = gt > self.gt_min
         if self.gt_max is not None:
             valid &= gt < self.gt_max
-        window = np.zeros(FRAME_SHAPE, dtype=bool)
+        window = np.zeros(self.frame_shape, dtype=bool)
         top, bottom, left, right = self.effective_window
         window[top:bottom, left:right] = True
         return valid & window
@@ -152,6 +159,16 @@ class Protocol:
         """Masked gt and pred (metres, same shape) → (pred·s clamped to `clamp`, s); s = 1 without median scaling."""
         scale = median_scale(gt, pred) if self.median_scaling else 1.0
         return np.clip(np.asarray(pred, dtype=np.float64) * scale, *self.clamp), scale
+
+    def score(self, gt: np.ndarray, pred: np.ndarray) -> Score:
+        """gt and pred (metres, frame_shape) → `compute_depth_metrics` of the valid pixels, scaled and clamped."""
+        mask = self.valid_mask(gt)
+        count = int(mask.sum())
+        if count == 0:
+            return Score(0, None, None)
+        gt_valid = gt[mask]
+        pred_valid, scale = self.scale_and_clamp(gt_valid, pred[mask])
+        return Score(count, scale, compute_depth_metrics(gt_valid, pred_valid))
 
     def as_dict(self) -> dict[str, Any]:
         """Every choice, JSON-ready, with the derived windows and sizes spelled out."""
@@ -165,7 +182,8 @@ class Protocol:
                                     f"{self.prediction_size[0]}x{self.prediction_size[1]}, depth = 1/disparity",
             "valid": f"{self.gt_min} < gt" + (f" < {self.gt_max}" if self.gt_max is not None else "")
                      + " inside effective_window",
-            "windows": "(top, bottom, left, right) of the 640x480 frame, 0-based, end-exclusive",
+            "windows": f"(top, bottom, left, right) of the {self.frame_shape[1]}x{self.frame_shape[0]} frame, "
+                       "0-based, end-exclusive",
         })
         return {k: list(v) if isinstance(v, tuple) else v for k, v in choices.items()}
 
@@ -186,8 +204,16 @@ PROTOCOLS: dict[str, Protocol] = {
 }
 
 
+def shards_protocol(size: tuple[int, int] = (TRAIN_WIDTH, TRAIN_HEIGHT)) -> Protocol:
+    """Validation on shards with depth whose frames are (W, H) = size: no crop, NYU's depth range and clamp."""
+    width, height = size
+    return Protocol(name=SHARDS_PROTOCOL, input_crop=0, upsample_mode="bilinear", gt_min=NYU_DEPTH_RANGE[0],
+                    gt_max=NYU_DEPTH_RANGE[1], eval_window=None, clamp=NYU_DEPTH_RANGE, input_size=(width, height),
+                    frame_shape=(height, width))
+
+
 def get_protocol(name: str) -> Protocol:
-    """The protocol called `name` ('nyu' | 'scannet')."""
+    """The test-set protocol called `name` ('nyu' | 'scannet'); the shards' is `shards_protocol`."""
     if name not in PROTOCOLS:
         raise ValueError(f"unknown protocol {name!r}; choose one of {', '.join(PROTOCOLS)}")
     return PROTOCOLS[name]

@@ -25,8 +25,9 @@ import torch
 from torch import Tensor
 from tqdm import tqdm
 
-from indoordepth.evaluate.metrics import METRIC_NAMES, compute_depth_metrics
+from indoordepth.evaluate.metrics import METRIC_NAMES
 from indoordepth.evaluate.protocols import Protocol, get_protocol, protocol_for
+from indoordepth.inference import backproject, colourise, write_ply
 from indoordepth.pipeline.testsets import TestSet
 from indoordepth.provenance import atomic_write_bytes, atomic_write_json, git_commit, package_version
 
@@ -111,59 +112,7 @@ class EvalResult:
         }
 
 
-# ------------------------------------------------------------------------------------ point clouds
-
-
-def backproject(depth: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(H, W) depth in metres (0 = none) and its 3×3 K → ((M, 3) float32 camera points, (M,) flat pixel indices).
-
-    X = (u − cx)·z/fx, Y = (v − cy)·z/fy, Z = z at integer pixel coordinates (u right, v down):
-    OpenCV camera axes, x right, y down, z forward.
-    """
-    v, u = np.nonzero(depth > 0)
-    z = depth[v, u].astype(np.float64)
-    points = np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], axis=1)
-    return points.astype(np.float32), v * depth.shape[1] + u
-
-
-def write_ply(path: Path, points: np.ndarray, colours: np.ndarray, binary: bool = True) -> None:
-    """Write (M, 3) float points and (M, 3) uint8 RGB as a PLY point cloud, atomically.
-
-    binary: `binary_little_endian 1.0` (15 bytes per vertex), else `ascii 1.0`.
-    """
-    points = np.asarray(points, dtype=np.float32)
-    colours = np.asarray(colours, dtype=np.uint8)
-    if points.ndim != 2 or points.shape[1] != 3 or colours.shape != points.shape:
-        raise ValueError(f"points and colours must both be (M, 3), got {points.shape} and {colours.shape}")
-    header = ("ply\n" f"format {'binary_little_endian' if binary else 'ascii'} 1.0\n"
-              "comment written by indoordepth\n" f"element vertex {len(points)}\n"
-              "property float x\nproperty float y\nproperty float z\n"
-              "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n").encode("ascii")
-    if binary:
-        vertices = np.empty(len(points), dtype=[("xyz", "<f4", (3,)), ("rgb", "u1", (3,))])
-        vertices["xyz"], vertices["rgb"] = points, colours
-        body = vertices.tobytes()
-    else:
-        text = io.StringIO()
-        for (x, y, z), (r, g, b) in zip(points.tolist(), colours.tolist()):
-            text.write(f"{x:.6g} {y:.6g} {z:.6g} {r} {g} {b}\n")
-        body = text.getvalue().encode("ascii")
-    atomic_write_bytes(Path(path), header + body)
-
-
 # ------------------------------------------------------------------------------------ vis grids
-
-
-def colourise(values: np.ndarray, valid: np.ndarray, vmin: float, vmax: float) -> np.ndarray:
-    """(H, W) values → (H, W, 3) uint8 RGB (viridis over [vmin, vmax], never black), black where not valid.
-
-    For depth: near (low) = dark purple, far (high) = yellow, in indoor-eval's and indoor-predict's pictures.
-    """
-    scaled = np.clip((np.asarray(values, dtype=np.float64) - vmin) / max(vmax - vmin, 1e-12), 0.0, 1.0)
-    bgr = cv2.applyColorMap(np.round(scaled * 255).astype(np.uint8), cv2.COLORMAP_VIRIDIS)
-    rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-    rgb[~valid] = 0
-    return rgb
 
 
 def _panel(rgb: np.ndarray, caption: str) -> np.ndarray:
@@ -325,20 +274,15 @@ def evaluate(
             depths = _predict_depth(predict_disparity, proto, images, K_device)
             for b, i in enumerate(range(first, last)):
                 pred = proto.frame_depth(depths[b])
-                mask = proto.valid_mask(gts[b])
-                count = int(mask.sum())
-                if count == 0:
-                    rows.append(ImageRow(testset.names[i], int(testset.indices[i]), 0, None, None))
+                score = proto.score(gts[b], pred)
+                rows.append(ImageRow(testset.names[i], int(testset.indices[i]), *score))
+                if score.metrics is None:
                     continue
-                gt_valid = gts[b][mask]
-                pred_valid, scale = proto.scale_and_clamp(gt_valid, pred[mask])
-                metrics = compute_depth_metrics(gt_valid, pred_valid)
-                rows.append(ImageRow(testset.names[i], int(testset.indices[i]), count, scale, metrics))
                 if save_vis or plys_left:
                     inside = pred > 0
                     scaled = np.zeros_like(pred)
-                    scaled[inside] = np.clip(pred[inside] * scale, *proto.clamp)
-                    extremes.add(i, metrics["abs_rel"], scaled)
+                    scaled[inside] = np.clip(pred[inside] * score.scale, *proto.clamp)
+                    extremes.add(i, score.metrics["abs_rel"], scaled)
                     if plys_left:
                         points, pixels = backproject(scaled, testset.intrinsics)
                         write_ply(out_dir / "ply" / f"{i:04d}_{_safe_name(testset.names[i])}.ply", points,

@@ -464,6 +464,16 @@ def write_shards(plan: BuildPlan, out_dir: Path, config: PrepConfig, options: Ru
     return [records[i] for i in sorted(records)], len(todo), len(mine) - len(todo)
 
 
+def manifest_input(plan: BuildPlan, config: PrepConfig, options: RunOptions) -> manifest_mod.ManifestInput:
+    """What the manifest of this partition records about the build besides its shards."""
+    index, count = options.partition
+    return manifest_mod.ManifestInput(
+        input_root=str(Path(plan.root).resolve()), parameters=config.as_dict(), params_sha256=config.fingerprint(),
+        hash_inputs=options.hash_inputs, plan_sha256=plan.digest(), num_shards=len(plan.shards),
+        partition=options.partition, partition_shards=[sh.index for sh in plan.shards if sh.index % count == index - 1],
+        skipped=plan.skipped, excluded=plan.excluded)
+
+
 def build_shards(root: Path, out_dir: Path, config: PrepConfig, options: RunOptions,
                  include: SceneFilter | None, exclude: SceneFilter | None,
                  log: Callable[[str], None] = print) -> BuildSummary:
@@ -478,13 +488,13 @@ def build_shards(root: Path, out_dir: Path, config: PrepConfig, options: RunOpti
     if out_dir.exists() and not out_dir.is_dir():
         raise BuildError(f"{out_dir}: OUT_DIR is a file, not a folder")
     manifest_path = out_dir / "manifest.json"
-    manifest_mod.refuse_foreign_manifest(manifest_path, root, config, options.partition)
+    manifest_mod.refuse_foreign_manifest(manifest_path, root, config.fingerprint(), options.partition)
     plan = make_plan(root, config, include, exclude, options.strict)
-    manifest_mod.refuse_foreign_manifest(manifest_path, root, config, options.partition, plan.digest())
+    manifest_mod.refuse_foreign_manifest(manifest_path, root, config.fingerprint(), options.partition, plan.digest())
     log(f"{len(plan.scenes)} scenes, {sum(len(s.samples) for s in plan.scenes)} planned samples, "
         f"{sum(len(s.frames) for s in plan.scenes)} frames to decode, {len(plan.shards)} shard(s)"
         + (f"; building partition {index}/{count}" if count > 1 else ""))
     records, written, reused = write_shards(plan, out_dir, config, options, log)
-    manifest = manifest_mod.make_manifest(plan, config, options, records)
+    manifest = manifest_mod.make_manifest(manifest_input(plan, config, options), records)
     atomic_write_json(manifest_path, manifest)
     return BuildSummary(manifest_path, manifest, written, reused, time.perf_counter() - start)

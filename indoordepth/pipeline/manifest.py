@@ -13,8 +13,9 @@ from __future__ import annotations
 import json
 import os
 import shutil
+from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import h5py
 
@@ -22,14 +23,27 @@ from indoordepth.pipeline.shards import SCHEMA_VERSION, ShardFormatError, check_
 from indoordepth.provenance import (atomic_write_bytes, atomic_write_json, git_commit, package_version, sha256_file,
                                     sha256_json)
 
-if TYPE_CHECKING:
-    from indoordepth.pipeline.build import BuildPlan, PrepConfig, RunOptions
-
 FORMAT = "indoordepth-shards"
 
 
 class ManifestError(Exception):
     """A manifest that is missing, unreadable, of another format, or that its shards do not match."""
+
+
+@dataclass(frozen=True)
+class ManifestInput:
+    """What a build tells its manifest besides the shard records: its input, parameters and plan."""
+
+    input_root: str  # the raw root, resolved
+    parameters: dict[str, Any]  # every parameter that determines the shards' contents
+    params_sha256: str  # their checksum
+    hash_inputs: bool
+    plan_sha256: str  # checksum of the plan: which frames of which scene go into which shard
+    num_shards: int  # of the whole plan
+    partition: tuple[int, int]  # (I, N), 1-based
+    partition_shards: list[int]  # the shard indices this partition builds
+    skipped: list[dict[str, str]]  # {"item", "reason"} found while planning
+    excluded: list[dict[str, str]]  # {"scene", "reason"}: left out by the scene selection
 
 
 def shard_counts(path: Path) -> dict[str, int]:
@@ -61,26 +75,24 @@ def _dedupe(items: list[dict[str, str]]) -> list[dict[str, str]]:
     return out
 
 
-def make_manifest(plan: "BuildPlan", config: "PrepConfig", options: "RunOptions",
-                  records: list[dict[str, Any]]) -> dict[str, Any]:
+def make_manifest(build: ManifestInput, records: list[dict[str, Any]]) -> dict[str, Any]:
     """The manifest of one partition (the whole dataset when the partition is 1/1)."""
     shards = [{k: v for k, v in r.items() if k not in ("key", "skipped")} for r in records]
-    skipped = _dedupe(plan.skipped + [item for r in records for item in r["skipped"]])
-    index, count = options.partition
+    skipped = _dedupe(build.skipped + [item for r in records for item in r["skipped"]])
     return {
         "format": FORMAT,
         "schema_version": SCHEMA_VERSION,
         "package_version": package_version(),
         "git_commit": git_commit(),
-        "input_root": str(Path(plan.root).resolve()),
-        "parameters": config.as_dict(),
-        "params_sha256": config.fingerprint(),
-        "hash_inputs": options.hash_inputs,
-        "plan": {"sha256": plan.digest(), "num_shards": len(plan.shards), "partition": [index, count],
-                 "shards": [sh.index for sh in plan.shards if sh.index % count == index - 1]},
+        "input_root": build.input_root,
+        "parameters": build.parameters,
+        "params_sha256": build.params_sha256,
+        "hash_inputs": build.hash_inputs,
+        "plan": {"sha256": build.plan_sha256, "num_shards": build.num_shards, "partition": list(build.partition),
+                 "shards": build.partition_shards},
         "shards": shards,
         "skipped": skipped,
-        "excluded": plan.excluded,
+        "excluded": build.excluded,
         "totals": _totals(shards, skipped),
         "dataset_sha256": dataset_digest(shards),
     }
@@ -102,7 +114,7 @@ def load_manifest(out_dir: Path) -> dict[str, Any]:
     return manifest
 
 
-def refuse_foreign_manifest(path: Path, root: Path, config: "PrepConfig", partition: tuple[int, int],
+def refuse_foreign_manifest(path: Path, root: Path, params_sha256: str, partition: tuple[int, int],
                             plan_sha256: str | None = None) -> None:
     """Refuse an OUT_DIR whose manifest describes another dataset (root, parameters, plan or partition)."""
     if not path.exists():
@@ -117,7 +129,7 @@ def refuse_foreign_manifest(path: Path, root: Path, config: "PrepConfig", partit
     else:
         if manifest.get("input_root") != str(Path(root).resolve()):
             differences.append(f"input root {manifest.get('input_root')}")
-        if manifest.get("params_sha256") != config.fingerprint():
+        if manifest.get("params_sha256") != params_sha256:
             differences.append("other parameters")
         plan = manifest.get("plan", {})
         if list(plan.get("partition", [])) != list(partition):

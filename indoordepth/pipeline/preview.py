@@ -7,6 +7,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from indoordepth.inference import colour_depth
 from indoordepth.pipeline.manifest import load_manifest
 from indoordepth.pipeline.shards import ShardReader, ShardSample
 from indoordepth.provenance import atomic_write_bytes
@@ -26,13 +27,6 @@ def draw_lines(image: np.ndarray, lines: np.ndarray) -> np.ndarray:
     for x1, y1, x2, y2 in lines:
         cv2.line(canvas, (round(x1), round(y1)), (round(x2), round(y2)), (255, 255, 0), 1, cv2.LINE_AA)
     return canvas
-
-
-def colour_depth(depth: np.ndarray, max_depth: float = 10.0) -> np.ndarray:
-    """(H, W) metres → (H, W, 3) RGB with a fixed colour map (near = bright); 0 = black."""
-    scaled = np.clip(depth / max_depth, 0, 1)
-    mapped = cv2.applyColorMap((255 * (1 - scaled)).astype(np.uint8), cv2.COLORMAP_MAGMA)[..., ::-1]
-    return np.where(depth[..., None] > 0, mapped, 0).astype(np.uint8)
 
 
 def _label(image: np.ndarray, text: str) -> np.ndarray:

@@ -12,10 +12,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from indoordepth.camera import FLIP_CONVENTIONS
+from indoordepth.camera import FLIP_CONVENTIONS, TRAIN_HEIGHT, TRAIN_WIDTH
 from indoordepth.machine import available_cpus
 from indoordepth.model.losses import LossConfig, default_stage_weights
 from indoordepth.model.pose_net import POSE_CHAINS, POSE_INPUT_ORDERS
+from indoordepth.training.keysets import NUM_LINE_SETS, NUM_PLANE_SETS
 
 
 class ConfigError(ValueError):
@@ -30,14 +31,14 @@ class TrainConfig:
     shards: tuple[str, ...] = ()
     val_shards: tuple[str, ...] = ()  # validation folders with depth (--with-depth); default: none
     verify_shards: bool = True  # re-hash every shard against its manifest before training
-    image_width: int = 320  # network resolution; shards are 320×256, smaller sizes resize on the fly
-    image_height: int = 256
+    image_width: int = TRAIN_WIDTH  # network resolution; shards are 320×256, smaller sizes resize on the fly
+    image_height: int = TRAIN_HEIGHT
     augment: bool = True  # colour jitter and horizontal flip, p = 0.5 each
     # cx of a flipped sample. "pixel": W − 1 − cx, exact for the array flip with pixel centres at
     # integer columns, the geometry's convention; "authors": W − cx, their code's, one pixel off.
     flip_cx: str = "pixel"
-    num_plane_sets: int = 512
-    num_line_sets: int = 128
+    num_plane_sets: int = NUM_PLANE_SETS
+    num_line_sets: int = NUM_LINE_SETS
 
     # Model.
     num_layers: int = 18  # ResNet depth of both encoders
@@ -71,7 +72,7 @@ class TrainConfig:
     seed: int = 0
     device: str = "auto"  # auto | cpu | cuda | cuda:N
     amp: str = "auto"  # auto (bf16 where supported, else fp16 on CUDA; off on CPU) | bf16 | fp16 | off
-    channels_last: bool = True  # on CUDA
+    channels_last: bool = True  # networks and images in channels_last (faster convolutions; rounding only)
     compile: bool = False
     workers: int = field(default_factory=lambda: min(4, available_cpus()))  # DataLoader workers, ≤ the CPUs
     log_every: int = 50  # steps between metrics.jsonl lines

@@ -24,7 +24,7 @@ STRIP_ROWS = 4  # the PNG strip: image | median-scaled prediction | ground truth
 @torch.no_grad()
 def validate(depth_net: nn.Module, dataset: ShardDataset, config: TrainConfig, runtime: Runtime,
              png: Path | None) -> dict[str, float]:
-    """Mean `shards_protocol` metrics of the first `config.val_samples` samples (`val_abs_rel`, …), and a PNG strip."""
+    """Mean `shards_protocol` metrics of the first `config.val_samples` samples (`val_abs_rel`, …) and a PNG strip."""
     protocol = shards_protocol((config.image_width, config.image_height))
     depth_net.eval()
     loader = make_loader(dataset, batch_size=min(config.batch_size, MAX_BATCH_SIZE, config.val_samples),
