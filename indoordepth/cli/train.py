@@ -137,7 +137,7 @@ def build_parser() -> argparse.ArgumentParser:
     option("--amp", "amp", "mixed precision: auto = bf16 (fp16 + grad scaler without bf16) on CUDA, off on CPU",
            choices=("auto", "bf16", "fp16", "off"))
     g.add_argument("--no-channels-last", dest="channels_last", action="store_false", default=None,
-                   help="keep the networks and images in NCHW (default: channels_last, faster on CPU and CUDA)")
+                   help="keep NCHW on CUDA (default: channels_last)")
     g.add_argument("--compile", dest="compile", action="store_true", default=None, help="torch.compile the model (default: off)")
     option("--workers", "workers", "DataLoader worker processes; by default 4, at most one per available CPU",
            type=int)

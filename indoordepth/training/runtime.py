@@ -58,9 +58,9 @@ def setup_runtime(config: TrainConfig) -> Runtime:
 
 
 def prepare_batch(batch: TrainBatch, config: TrainConfig, runtime: Runtime) -> TrainBatch:
-    """The batch on the run's device at the configured size (channels_last images when asked)."""
+    """The batch on the run's device at the configured size (channels_last images on CUDA when asked)."""
     batch = resize_batch(batch.to(runtime.device), config.image_width, config.image_height)
-    if config.channels_last:
+    if runtime.device.type == "cuda" and config.channels_last:
         batch = TrainBatch(**{**batch.__dict__, **{name: getattr(batch, name).contiguous(memory_format=torch.channels_last)
                                                    for name in IMAGE_FIELDS}})
     return batch

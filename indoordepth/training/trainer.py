@@ -1,7 +1,7 @@
 """`indoor-train`: the training loop — shards → loader → objective → Adam → checkpoint → validation.
 
-One explicit step (forward → loss → scaled backward → clip → step → update → zero_grad), in
-channels_last, on CUDA with mixed precision where a GPU exists, on the CPU otherwise, and on
+One explicit step (forward → loss → scaled backward → clip → step → update → zero_grad), on
+CUDA with mixed precision and channels_last where a GPU exists, on the CPU otherwise, and on
 several GPUs or machines under torchrun (DDP; rank 0 alone logs and writes checkpoints). The step
 (`train_step`) never waits for the device: loss sums and the non-finite guard stay there
 (`training/meter.py`) and are read on logging steps.
@@ -344,7 +344,7 @@ def setup_run(config: TrainConfig, run_dir: Path, resume: bool, progress: bool, 
         if config.encoder_weights and "pose_net" in init_record["networks"]:
             raise TrainingError(f"--encoder-weights has no effect: {config.init_from} replaces both networks")
     objective.to(runtime.device)
-    if config.channels_last:  # faster convolutions on the CPU (oneDNN) and on CUDA (cuDNN)
+    if runtime.device.type == "cuda" and config.channels_last:
         objective.to(memory_format=torch.channels_last)
     # Fused: its step reads a device flag (`found_inf`) to skip a non-finite step without a host sync.
     optimizer = torch.optim.Adam(objective.parameters(), lr=config.lr, fused=True)
