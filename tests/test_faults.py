@@ -18,7 +18,6 @@ import pytest
 
 import indoordepth.provenance as provenance
 from indoordepth.cli.predict import main as predict_cli
-from indoordepth.cli.prep import main as prep_cli
 from indoordepth.cli.train import main as train_cli
 from indoordepth.pipeline.rawscene import write_raw_scene
 from indoordepth.training import checkpoint as ckpt

@@ -72,7 +72,7 @@ class TrainConfig:
     seed: int = 0
     device: str = "auto"  # auto | cpu | cuda | cuda:N
     amp: str = "auto"  # auto (bf16 where supported, else fp16 on CUDA; off on CPU) | bf16 | fp16 | off
-    channels_last: bool = True  # networks and images in channels_last (faster convolutions; rounding only)
+    channels_last: bool = True  # on CUDA (on the CPU it measured no faster here and changes rounding)
     compile: bool = False
     workers: int = field(default_factory=lambda: min(4, available_cpus()))  # DataLoader workers, ≤ the CPUs
     log_every: int = 50  # steps between metrics.jsonl lines
