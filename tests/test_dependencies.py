@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import ast
 import re
+import subprocess
+import sys
 import tomllib
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -79,3 +81,10 @@ def test_predict_does_not_reach_into_evaluate_nor_the_manifest_into_build() -> N
     assert not {m for m in imported_modules(package / "predict.py") if m.startswith("indoordepth.evaluate")}
     manifest = imported_modules(package / "pipeline" / "manifest.py")
     assert not {m for m in manifest if m.startswith("indoordepth.pipeline.build")}
+
+
+def test_indoor_prep_starts_without_loading_torch() -> None:
+    """build-shards runs on machines without a GPU stack: only `preview` pulls in torch (via inference)."""
+    code = "import sys, indoordepth.cli.prep; print('torch' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "False"

@@ -13,7 +13,6 @@ from indoordepth.pipeline.build import BuildError, PrepConfig, RunOptions, Scene
 from indoordepth.pipeline.lines import LineParams
 from indoordepth.pipeline.manifest import ManifestError, merge, verify
 from indoordepth.pipeline.planes import RESOLUTIONS, SuperpixelParams
-from indoordepth.pipeline.preview import write_preview
 from indoordepth.pipeline.rawio import RawDataError
 from indoordepth.pipeline.sampling import SamplingParams
 from indoordepth.pipeline.shards import COMPRESSIONS, ShardFormatError
@@ -215,6 +214,9 @@ def run_merge(args: argparse.Namespace) -> int:
 
 
 def run_preview(args: argparse.Namespace) -> int:
+    # Imported here: the preview's colour maps live with inference, which loads torch; build-shards does not need it.
+    from indoordepth.pipeline.preview import write_preview
+
     png = args.out or args.out_dir / "preview.png"
     rows = write_preview(args.out_dir, png, args.samples)
     print(f"wrote {png} ({rows} samples)")
