@@ -288,3 +288,27 @@ def test_export_holds_the_depth_net_and_loads_safely(shards, tmp_path):
     ckpt.save(tmp_path / "broken.pt", wrong)
     with pytest.raises(ckpt.CheckpointError, match="missing"):
         ckpt.load_depth_net(tmp_path / "broken.pt")
+
+
+def test_compile_loss_through_the_cli_gives_the_eager_losses(shards, tmp_path):
+    def first_losses(name: str, *extra: str) -> tuple[dict, list[float]]:
+        run = tmp_path / name
+        args = [str(shards), "--run", str(run), "--image-size", "64x64", "--batch-size", "2", "--workers", "0",
+                "--log-every", "1", "--max-steps", "2", "--no-verify-shards", "--no-progress", *extra]
+        assert train_cli(args) == 0
+        lines = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+        return json.loads((run / "config.json").read_text()), [line["loss"] for line in lines if "loss" in line]
+
+    config, compiled = first_losses("compiled", "--compile", "loss")
+    assert config["compile"] == "loss"
+    _, eager = first_losses("eager")
+    assert compiled == pytest.approx(eager, rel=1e-5)
+    with pytest.raises(SystemExit):
+        train_cli([str(shards), "--compile", "everything"])
+
+
+def test_configs_saved_with_a_boolean_compile_still_load():
+    from indoordepth.training.config import config_from_dict
+
+    assert config_from_dict({"compile": True}).compile == "all"
+    assert config_from_dict({"compile": False}).compile == "off"

@@ -27,7 +27,7 @@ from indoordepth.provenance import WriteError
 from indoordepth.training.authors import import_authors
 from indoordepth.training.checkpoint import (CheckpointError, checkpoint_config, export_depth_model, load,
                                              run_checkpoint_path)
-from indoordepth.training.config import ConfigError, TrainConfig, read_config_file, resolve_config
+from indoordepth.training.config import COMPILE_MODES, ConfigError, TrainConfig, read_config_file, resolve_config
 from indoordepth.training.dataset import DatasetError
 from indoordepth.training.trainer import TrainingError, distributed_cleanup, train
 
@@ -138,7 +138,9 @@ def build_parser() -> argparse.ArgumentParser:
            choices=("auto", "bf16", "fp16", "off"))
     g.add_argument("--no-channels-last", dest="channels_last", action="store_false", default=None,
                    help="keep NCHW on CUDA (default: channels_last)")
-    g.add_argument("--compile", dest="compile", action="store_true", default=None, help="torch.compile the model (default: off)")
+    g.add_argument("--compile", dest="compile", nargs="?", const="all", choices=COMPILE_MODES, default=None,
+                   help="torch.compile: 'loss' the photometric error map (CPU step ≈ 0.93×, ~1 min to compile), "
+                        "'all' (or --compile alone) the whole objective (default: off)")
     option("--workers", "workers", "DataLoader worker processes; by default 4, at most one per available CPU",
            type=int)
     option("--log-every", "log_every", "steps between metrics.jsonl lines", type=int)

@@ -6,7 +6,7 @@ E[x²] − μ² cancel catastrophically in half precision.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import torch
@@ -220,6 +220,8 @@ class IndoorDepthLoss(nn.Module):
     def __init__(self, config: LossConfig | None = None) -> None:
         super().__init__()
         self.config = config or LossConfig()
+        # The per-pixel error map (eq. 17); the trainer swaps in a torch.compile'd copy with --compile loss.
+        self.photometric_error: Callable[..., Tensor] = photometric_error
 
     def forward(
         self,
@@ -264,7 +266,7 @@ class IndoorDepthLoss(nn.Module):
             target = _precise(target)
             terms: dict[str, Tensor] = {}
             identity_errors = (
-                [photometric_error(_precise(s), target, config.ssim_k, config.alpha) for s in sources]
+                [self.photometric_error(_precise(s), target, config.ssim_k, config.alpha) for s in sources]
                 if config.automask else []
             )
             photometric = target.new_zeros(())
@@ -300,7 +302,7 @@ class IndoorDepthLoss(nn.Module):
     ) -> Tensor:
         """One stage's photometric term over all sources, a scalar."""
         config = self.config
-        errors = [photometric_error(view, target, config.ssim_k, config.alpha) for view in views]
+        errors = [self.photometric_error(view, target, config.ssim_k, config.alpha) for view in views]
         if not config.min_reprojection:
             return torch.stack([error.mean() for error in errors]).sum()
         # The minimum's value does not depend on how ties are broken, so unlike Monodepth2 no

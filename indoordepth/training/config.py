@@ -19,6 +19,9 @@ from indoordepth.model.pose_net import POSE_CHAINS, POSE_INPUT_ORDERS
 from indoordepth.training.keysets import NUM_LINE_SETS, NUM_PLANE_SETS
 
 
+COMPILE_MODES = ("off", "loss", "all")
+
+
 class ConfigError(ValueError):
     """A configuration value or file that cannot be used."""
 
@@ -73,7 +76,7 @@ class TrainConfig:
     device: str = "auto"  # auto | cpu | cuda | cuda:N
     amp: str = "auto"  # auto (bf16 where supported, else fp16 on CUDA; off on CPU) | bf16 | fp16 | off
     channels_last: bool = True  # on CUDA (on the CPU it measured no faster here and changes rounding)
-    compile: bool = False
+    compile: str = "off"  # off | loss (the photometric error map, ≈ 0.93× CPU step) | all (the whole objective)
     workers: int = field(default_factory=lambda: min(4, available_cpus()))  # DataLoader workers, ≤ the CPUs
     log_every: int = 50  # steps between metrics.jsonl lines
     checkpoint_every: int = 1000  # steps between last.pt writes (and at each epoch end)
@@ -107,6 +110,7 @@ class TrainConfig:
             (all(e >= 1 for e in self.lr_decay_epochs), "lr_decay_epochs must be >= 1"),
             (self.grad_clip is None or self.grad_clip > 0, "grad_clip must be > 0"),
             (self.amp in ("auto", "bf16", "fp16", "off"), "amp must be auto, bf16, fp16 or off"),
+            (self.compile in COMPILE_MODES, f"compile must be one of {COMPILE_MODES}"),
             (self.workers >= 0, "workers must be >= 0"),
             (self.log_every >= 1, "log_every must be >= 1"),
             (self.checkpoint_every >= 1, "checkpoint_every must be >= 1"),
@@ -193,6 +197,8 @@ def config_from_dict(values: dict[str, Any]) -> TrainConfig:
     known = {k: v for k, v in values.items() if k in FIELDS}
     # Saved before the option existed: those pose nets were trained with the target first.
     known.setdefault("pose_input_order", "target-first")
+    if isinstance(known.get("compile"), bool):  # saved when --compile compiled the whole objective or nothing
+        known["compile"] = "all" if known["compile"] else "off"
     return TrainConfig(**known)
 
 

@@ -23,6 +23,7 @@ import torch.distributed as dist
 from torch import nn
 from tqdm import tqdm
 
+from indoordepth.model.losses import photometric_error
 from indoordepth.pipeline.manifest import load_manifest
 from indoordepth.provenance import atomic_write_bytes, atomic_write_json, remove_stale_temporaries, sha256_file
 from indoordepth.training import checkpoint as ckpt
@@ -343,6 +344,8 @@ def setup_run(config: TrainConfig, run_dir: Path, resume: bool, progress: bool, 
         init_record = ckpt.init_networks(Path(config.init_from), objective.depth_net, objective.pose_net, config)
         if config.encoder_weights and "pose_net" in init_record["networks"]:
             raise TrainingError(f"--encoder-weights has no effect: {config.init_from} replaces both networks")
+    if config.compile == "loss":  # SSIM′'s pooling and element-wise maps fused; the networks stay eager
+        objective.loss.photometric_error = torch.compile(photometric_error)
     objective.to(runtime.device)
     if runtime.device.type == "cuda" and config.channels_last:
         objective.to(memory_format=torch.channels_last)
@@ -385,7 +388,7 @@ def setup_run(config: TrainConfig, run_dir: Path, resume: bool, progress: bool, 
     bar = tqdm(total=total_steps, initial=state.step, unit="step", disable=not (progress and runtime.is_main),
                dynamic_ncols=True, desc="indoor-train")
     return Run(config=config, runtime=runtime, run_dir=run_dir, state=state, objective=objective,
-               forward=torch.compile(model) if config.compile else model, loader=loader, val_dataset=val_dataset,
+               forward=torch.compile(model) if config.compile == "all" else model, loader=loader, val_dataset=val_dataset,
                meter=StepMeter(runtime.device, config.max_nonfinite, state.nonfinite_skipped),
                metrics_log=metrics_log, bar=bar,
                checkpoint_extras={"dataset_sha256": [p["dataset_sha256"] for p in provenance],
