@@ -1,9 +1,11 @@
 """`indoor-train`: the training loop — shards → loader → objective → Adam → checkpoint → validation.
 
-One explicit step (forward → loss → scaled backward → clip → step → update → zero_grad), on
-CUDA with mixed precision and channels_last where a GPU exists, on the CPU otherwise, and on
-several GPUs or machines under torchrun (DDP; rank 0 alone logs and writes checkpoints). The step
-(`train_step`) never waits for the device: loss sums and the non-finite guard stay there
+`train` reads top to bottom: `setup_run` (run folder, shards, networks, optimiser, the resumed
+`TrainState`), then for each batch `train_step` (forward → loss → scaled backward → clip → step →
+update → zero_grad) and `Run.on_step_end` (count, log, checkpoint, validate, decide to stop), and
+`Run.on_epoch_end`. On CUDA with mixed precision and channels_last where a GPU exists, on the CPU
+otherwise, and on several GPUs or machines under torchrun (DDP; rank 0 alone logs and writes
+checkpoints). The step never waits for the device: loss sums and the non-finite guard stay there
 (`training/meter.py`) and are read on logging steps.
 """
 
