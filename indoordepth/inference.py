@@ -125,6 +125,12 @@ def write_ply(path: Path, points: np.ndarray, colours: np.ndarray, binary: bool 
 # ------------------------------------------------------------------------------------ colour maps
 
 
+def draw_caption(image: np.ndarray, text: str, origin: tuple[int, int] = (4, 14)) -> None:
+    """In place: white text outlined in black at `origin` (x, y of the baseline), readable on any picture."""
+    for colour, thickness in (((0, 0, 0), 3), ((255, 255, 255), 1)):
+        cv2.putText(image, text, origin, cv2.FONT_HERSHEY_SIMPLEX, 0.4, colour, thickness, cv2.LINE_AA)
+
+
 def _colour_map(levels: np.ndarray, valid: np.ndarray, colormap: int) -> np.ndarray:
     """(H, W) uint8 levels → (H, W, 3) uint8 RGB through an OpenCV colour map, black where not valid."""
     rgb = cv2.cvtColor(cv2.applyColorMap(levels, colormap), cv2.COLOR_BGR2RGB)

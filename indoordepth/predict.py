@@ -35,7 +35,8 @@ from tqdm import tqdm
 
 from indoordepth.camera import (MAX_DEPTH_M, RAW_HEIGHT, RAW_WIDTH, RGB_K, TRAIN_HEIGHT, TRAIN_WIDTH,
                                 crop_resize_intrinsics, intrinsics_matrix)
-from indoordepth.inference import backproject, colourise, disparity_to_depth, network_disparity, write_ply
+from indoordepth.inference import (backproject, colourise, disparity_to_depth, draw_caption, network_disparity,
+                                   write_ply)
 from indoordepth.pipeline.frames import resize_rgb
 from indoordepth.provenance import WriteError, atomic_write_bytes
 
@@ -272,11 +273,6 @@ def _encode_png(image: np.ndarray, path: Path) -> bytes:
     return data.tobytes()
 
 
-def _legend_text(image: np.ndarray, text: str, x: int) -> None:
-    for colour, thickness in (((0, 0, 0), 3), ((255, 255, 255), 1)):
-        cv2.putText(image, text, (x, LEGEND_HEIGHT - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.4, colour, thickness, cv2.LINE_AA)
-
-
 def depth_picture(depth: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """(H, W) depth and its valid pixels → (H + LEGEND_HEIGHT, W, 3) uint8 RGB with a legend strip below.
 
@@ -292,10 +288,10 @@ def depth_picture(depth: np.ndarray, valid: np.ndarray) -> np.ndarray:
     far = max(far, near + 1e-6)
     bar = np.broadcast_to(np.linspace(near, far, width, dtype=np.float32), (LEGEND_HEIGHT, width))
     legend = colourise(bar, np.ones(bar.shape, dtype=bool), near, far)
-    _legend_text(legend, f"near {near:.2f}", 2)
+    draw_caption(legend, f"near {near:.2f}", (2, LEGEND_HEIGHT - 6))
     text = f"{far:.2f} m far"
     (text_width, _), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, 0.4, 1)
-    _legend_text(legend, text, max(width - text_width - 2, 2))
+    draw_caption(legend, text, (max(width - text_width - 2, 2), LEGEND_HEIGHT - 6))
     return np.concatenate([colourise(depth, valid, near, far), legend], axis=0)
 
 

@@ -27,7 +27,7 @@ from tqdm import tqdm
 
 from indoordepth.evaluate.metrics import METRIC_NAMES
 from indoordepth.evaluate.protocols import Protocol, get_protocol, protocol_for
-from indoordepth.inference import backproject, colourise, write_ply
+from indoordepth.inference import backproject, colourise, draw_caption, write_ply
 from indoordepth.pipeline.testsets import TestSet
 from indoordepth.provenance import atomic_write_bytes, atomic_write_json, git_commit, package_version
 
@@ -117,8 +117,7 @@ class EvalResult:
 
 def _panel(rgb: np.ndarray, caption: str) -> np.ndarray:
     small = cv2.resize(rgb, VIS_PANEL_SIZE, interpolation=cv2.INTER_AREA)
-    cv2.putText(small, caption, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 3, cv2.LINE_AA)
-    cv2.putText(small, caption, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
+    draw_caption(small, caption)
     return small
 
 

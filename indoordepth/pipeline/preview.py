@@ -7,7 +7,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from indoordepth.inference import colour_depth
+from indoordepth.inference import colour_depth, draw_caption
 from indoordepth.pipeline.manifest import load_manifest
 from indoordepth.pipeline.shards import ShardReader, ShardSample
 from indoordepth.provenance import atomic_write_bytes
@@ -31,8 +31,7 @@ def draw_lines(image: np.ndarray, lines: np.ndarray) -> np.ndarray:
 
 def _label(image: np.ndarray, text: str) -> np.ndarray:
     out = image.copy()
-    cv2.putText(out, text, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 3, cv2.LINE_AA)
-    cv2.putText(out, text, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
+    draw_caption(out, text)
     return out
 
 
