@@ -1,29 +1,25 @@
-"""Does the self-supervised model learn depth? Every row on the same held-out test rooms, in the demo's budget.
+"""Does the self-supervised model learn depth? The demo's recipe against the floors, across seeds and rooms.
 
-On the learnable synthetic world (`make-demo --preset learnable`, the demo's) each row trains for
-`--steps` steps of the demo's batch, size, learning rate and sampling, from random weights, and is
-scored on the world's held-out test rooms (NYUv2 protocol, per-image median scaling):
+Every trained row is the full model (DepthNet + PoseNet with two residual pose blocks, random
+initial weights, the demo's recipe `indoordepth.demo.DEMO_TRAINING`) trained for `--steps` steps
+and scored with the NYUv2 protocol (per-image median scaling) on held-out test rooms:
 
-  indoordepth_seed0, indoordepth_seed1   the full model (DepthNet + PoseNet with 2 residual pose
-                     blocks, the IndoorDepth loss, the authors' temporal pose input order), two seeds
-  indoordepth_target_first               the same, seed 0, with the target-first pose input order
-  plnet              the PLNet baseline: --residual-blocks 0 --ssim-k 1
-  known_poses        DepthNet trained by the same loss through the ground-truth poses (the ceiling of
-                     the pose network's part; benchmarks/learning_diagnostics.py)
-  supervised         DepthNet trained on the ground-truth depth (the ceiling of the network in the budget)
-  layout_prior       no network: the per-pixel median of the training depth maps
-  constant           a median-scaled constant depth
+  seeds study (`--study seeds`, the demo's world: `make-demo` defaults, world seed `--world-seed`)
+    seed{S}_threads{T}   training seed S with T torch threads, for --seeds × --threads
+    paper_recipe         the paper's optimisation and loss at the demo's batch, size and steps
+                         (Adam 1e-4, no warm-up, the step schedule, rewarp, stage weights 0,1,1,
+                         the smoothness, plane and line terms; seed 0)
+    layout_prior, constant   no network (indoordepth/evaluate/baselines.py)
 
-No ground truth reaches the self-supervised rows' loss. Then the NYU-like world (`--preset
-nyu-like`, hand-held rotation-heavy motion, low-texture walls), with the same settings: the full
-model, PLNet, the layout prior and the constant (`--no-nyu-like` skips it).
+  rooms study (`--study rooms`: `--room-frames` frames a room, 64 rooms rendered once)
+    rooms{N}             trained on the first N rooms only, for --rooms (1 4 16 64): AbsRel on its
+                         own training frames ("train_abs_rel", the run's last validation on its
+                         shards, with the constant's on the same frames) and on the held-out rooms
 
-Target: the full model's AbsRel at least 30 % below the constant's and below the layout prior's,
-for both seeds, on the learnable world. Prints one JSON object; writes `--png` (training curves of
-every trained row: photometric loss and validation AbsRel on training rooms).
-Run: `.venv/bin/python benchmarks/learning.py [--steps N] [--rows ...] [--out DIR] [--png learning_curves.png]`
-(about 50 minutes on 2 cores at the defaults). With `--out DIR`, a rerun reuses the worlds and every
-row already trained with the same settings, so rows can also be run in separate processes.
+No ground truth reaches a trained row's loss. Prints one JSON object (every row with its AbsRel
+reduction against the constant). With `--out DIR` the worlds and finished rows are kept and a
+rerun skips them. Run: `.venv/bin/python benchmarks/learning.py --study seeds|rooms [--out DIR]`
+(about 7 minutes a row on 2 idle cores at the defaults).
 """
 
 from __future__ import annotations
@@ -31,137 +27,131 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+import torch
 
-from learning_diagnostics import diagnostic_rows, layout_prior  # noqa: E402
-
-from indoordepth.demo import (  # noqa: E402
-    DEMO_BATCH,
-    DEMO_LR,
-    DEMO_SIZE,
-    DEMO_STEPS,
-    World,
-    constant_baseline,
-    prepare_world,
-    train_and_evaluate,
-)
-from indoordepth.report import read_metrics, write_curves  # noqa: E402
-from indoordepth.training.dataset import ShardDataset  # noqa: E402
+from indoordepth.cli.prep import main as prep_main
+from indoordepth.demo import DEMO_BATCH, DEMO_SIZE, DEMO_STEPS, World, prepare_world, run_step, train_and_evaluate
+from indoordepth.evaluate.baselines import constant_baseline, layout_prior
+from indoordepth.report import read_metrics
+from indoordepth.synthetic.world import DEMO_BUILD_OPTIONS
 
 PICK = ("abs_rel", "a1", "rmse", "log10")
+# The paper's settings for every option the demo's recipe changes (the demo's --lr-warmup-steps,
+# --lr-schedule, --stage-weights, --pose-chain, --pose-input-downsample and loss weights).
+PAPER_RECIPE = ["--lr", "1e-4", "--lr-warmup-steps", "0", "--lr-schedule", "step", "--stage-weights", "0,1,1",
+                "--pose-chain", "rewarp", "--pose-input-downsample", "1", "--smoothness-weight", "0.2",
+                "--plane-weight", "2.0", "--line-weight", "0.5"]
 
 
-OPTIONS = {"indoordepth_seed0": {"seed": 0}, "indoordepth_seed1": {"seed": 1},
-           "indoordepth_target_first": {"seed": 0, "pose_input_order": "target-first"},
-           "plnet": {"seed": 0, "residual_blocks": 0, "ssim_k": 1.0}}
-DIAGNOSTIC = ("known_poses", "supervised")
-ROWS = (*OPTIONS, *DIAGNOSTIC)
+def picked(metrics: dict) -> dict:
+    return {k: metrics[k] for k in PICK}
 
 
-def finished_run(run_dir: Path, expected: dict) -> dict | None:
-    """The metrics of a run already trained and evaluated with the same settings (a rerun skips it)."""
-    metrics, config = run_dir / "eval" / "metrics.json", run_dir / "config.json"
-    if not (metrics.is_file() and config.is_file()):
-        return None
-    saved = json.loads(config.read_text())
-    if any(saved.get(key) != value for key, value in expected.items()):
-        return None
-    return json.loads(metrics.read_text())["means"]
+def trained_row(world: World, run_dir: Path, args: argparse.Namespace, extra: list[str], threads: int,
+                timings: dict[str, float]) -> dict:
+    """Train and evaluate one row (reused when run_dir already holds its evaluation)."""
+    metrics = run_dir / "eval" / "metrics.json"
+    if not metrics.is_file():
+        torch.set_num_threads(threads)
+        train_and_evaluate(world, run_dir, args.steps, args.batch_size, args.image_size, extra, timings,
+                           run_dir.name, progress=False)
+    row = picked(json.loads(metrics.read_text())["means"])
+    validations = [line for line in read_metrics(run_dir / "metrics.jsonl") if "val_abs_rel" in line]
+    if validations:
+        row["train_abs_rel"] = validations[-1]["val_abs_rel"]
+    return row
 
 
-def self_supervised_rows(world: World, out: Path, names: list[str], args: argparse.Namespace,
-                         weights: list[str], timings: dict[str, float]) -> dict[str, dict]:
-    """Train and evaluate each named self-supervised row; returns name → metrics."""
-    width, height = (int(v) for v in args.image_size.split("x"))
+def world_in(folder: Path, world_args: list[str], timings: dict[str, float]) -> World:
+    world = World(folder / "world", folder / "shards", folder / "nyu_test.h5")
+    if (world.shards / "manifest.json").is_file() and world.testset.is_file():
+        return world
+    return prepare_world(folder, timings, progress=False, world_args=world_args)
+
+
+def seeds_study(out: Path, args: argparse.Namespace, timings: dict[str, float]) -> dict[str, dict]:
+    world = world_in(out / f"world{args.world_seed}", ["--seed", str(args.world_seed)], timings)
     rows = {}
-    for name in names:
-        options = {"residual_blocks": 2, "ssim_k": 5.0, "pose_input_order": "temporal", **OPTIONS[name]}
-        expected = {**options, "max_steps": args.steps, "batch_size": args.batch_size, "image_width": width,
-                    "image_height": height, "lr": float(DEMO_LR),
-                    "encoder_weights": str(args.encoder_weights) if weights else None}
-        metrics = finished_run(out / name, expected)
-        if metrics is None:
-            flags = [item for key, value in options.items() for item in (f"--{key.replace('_', '-')}", str(value))]
-            metrics = train_and_evaluate(world, out / name, args.steps, args.batch_size, args.image_size,
-                                         [*flags, *weights], timings, name, progress=False)
-        rows[name] = {k: metrics[k] for k in PICK}
+    for threads in args.threads:
+        for seed in args.seeds:
+            name = f"seed{seed}_threads{threads}"
+            rows[name] = trained_row(world, out / f"world{args.world_seed}" / name, args, ["--seed", str(seed)],
+                                     threads, timings)
+    if not args.no_paper_recipe:
+        rows["paper_recipe"] = trained_row(world, out / f"world{args.world_seed}" / "paper_recipe", args,
+                                           ["--seed", "0", *PAPER_RECIPE], max(args.threads), timings)
+    rows["layout_prior"] = picked(layout_prior([world.shards], world.testset).means)
+    rows["constant"] = picked(constant_baseline(world.testset).means)
     return rows
 
 
-def world_of(folder: Path, preset: str, timings: dict[str, float]) -> World:
-    """The world in `folder`: built by an earlier run of this benchmark, else rendered and prepared now."""
-    world = World(folder / "world", folder / "shards", folder / "nyu_test.h5")
-    built = (world.root / "world.json").is_file() and (world.shards / "manifest.json").is_file() and world.testset.is_file()
-    if built and json.loads((world.root / "world.json").read_text()).get("preset") == preset:
-        return world
-    return prepare_world(folder, timings, progress=False, world_args=["--preset", preset])
+def rooms_study(out: Path, args: argparse.Namespace, timings: dict[str, float]) -> dict[str, dict]:
+    folder = out / f"rooms_world{args.world_seed}"
+    world = world_in(folder, ["--seed", str(args.world_seed), "--scenes", str(max(args.rooms)),
+                              "--frames", str(args.room_frames)], timings)
+    rows = {"constant": picked(constant_baseline(world.testset).means)}
+    for count in args.rooms:
+        shards = folder / f"shards_{count}rooms"
+        if not (shards / "manifest.json").is_file():
+            names = folder / f"rooms_{count}.txt"
+            names.write_text("".join(f"synthetic_{i:04d}\n" for i in range(1, count + 1)))
+            timings[f"build-shards ({count} rooms)"] = run_step("indoor-prep", prep_main, [
+                "build-shards", str(world.root / "raw"), str(shards), "--scenes", str(names), *DEMO_BUILD_OPTIONS,
+                "--no-progress"])
+        subset = World(world.root, shards, world.testset)
+        row = trained_row(subset, folder / f"rooms{count}", args,
+                          ["--seed", "0", "--val-samples", "64", "--val-shards", str(shards)], max(args.threads),
+                          timings)
+        row["train_constant_abs_rel"] = constant_on_shards(shards)
+        rows[f"rooms{count}"] = row
+    return rows
 
 
-def baselines(world: World) -> dict[str, dict]:
-    constant = constant_baseline(world.testset)
-    prior = layout_prior(ShardDataset([world.shards], seed=0, verify=False), world.testset)
-    return {"layout_prior": prior, "constant": {k: constant[k] for k in PICK}}
+def constant_on_shards(shards: Path) -> float:
+    """The median-scaled constant's AbsRel on the first 64 training targets (what the run's validation scores)."""
+    from indoordepth.training.dataset import ShardDataset
 
-
-def with_reductions(rows: dict[str, dict]) -> dict[str, dict]:
-    """Each row plus its AbsRel reduction against the constant (positive = better than the constant)."""
-    constant = rows["constant"]["abs_rel"]
-    return {name: {**row, "abs_rel_reduction_vs_constant": 1 - row["abs_rel"] / constant}
-            for name, row in rows.items()}
+    dataset = ShardDataset([shards], seed=0, augment=False, verify=False)
+    errors = []
+    for i in range(min(len(dataset), 64)):
+        depth = dataset[i].depth
+        valid = (depth > 0.01) & (depth < 10)
+        gt = depth[valid]
+        errors.append(((gt.median() - gt).abs() / gt).mean().item())
+    return sum(errors) / len(errors)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--study", choices=("seeds", "rooms"), required=True)
     parser.add_argument("--steps", type=int, default=DEMO_STEPS, help="training steps of every trained row")
     parser.add_argument("--batch-size", type=int, default=DEMO_BATCH)
     parser.add_argument("--image-size", default=DEMO_SIZE)
-    parser.add_argument("--encoder-weights", type=Path, default=None,
-                        help="torchvision resnet18 ImageNet state dict (.pth) for both encoders (default: random init)")
-    parser.add_argument("--rows", nargs="+", choices=ROWS, default=list(ROWS),
-                        help="learnable-world rows to train (the baselines are always computed)")
-    parser.add_argument("--no-nyu-like", action="store_true", help="skip the NYU-like world's rows")
+    parser.add_argument("--world-seed", type=int, default=0)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--threads", type=int, nargs="+", default=[2, 1])
+    parser.add_argument("--no-paper-recipe", action="store_true", help="skip the paper_recipe row")
+    parser.add_argument("--rooms", type=int, nargs="+", default=[1, 4, 16, 64])
+    parser.add_argument("--room-frames", type=int, default=12, help="frames a room in the rooms study")
     parser.add_argument("--out", type=Path, default=None, help="keep the worlds and runs here (default: a temp dir)")
-    parser.add_argument("--png", type=Path, default=Path("learning_curves.png"), help="training curves picture")
     args = parser.parse_args()
-    weights = ["--encoder-weights", str(args.encoder_weights)] if args.encoder_weights else []
     start = time.perf_counter()
     timings: dict[str, float] = {}
-    report: dict = {"benchmark": "learning", "steps": args.steps, "batch_size": args.batch_size,
-                    "image_size": args.image_size, "lr": float(DEMO_LR), "cores": os.cpu_count(),
-                    "encoder_weights": str(args.encoder_weights) if args.encoder_weights else None}
     with tempfile.TemporaryDirectory() as tmp:
         out = args.out or Path(tmp)
         out.mkdir(parents=True, exist_ok=True)
-        learnable = world_of(out / "learnable", "learnable", timings)
-        trained = [name for name in args.rows if name in OPTIONS]
-        rows = self_supervised_rows(learnable, out / "learnable", trained, args, weights, timings)
-        size = tuple(int(v) for v in args.image_size.split("x"))
-        diagnostics = tuple(name for name in args.rows if name in DIAGNOSTIC)
-        if diagnostics:
-            rows |= diagnostic_rows(learnable, args.steps, args.batch_size, size, float(DEMO_LR), timings, diagnostics)
-        rows |= baselines(learnable)
-        report["learnable"] = with_reductions(rows)
-        curves = {name: read_metrics(out / "learnable" / name / "metrics.jsonl") for name in trained}
-        if not args.no_nyu_like:
-            nyu_like = world_of(out / "nyu_like", "nyu-like", timings)
-            rows = self_supervised_rows(nyu_like, out / "nyu_like", ["indoordepth_seed0", "plnet"], args, weights,
-                                        timings)
-            report["nyu_like"] = with_reductions(rows | baselines(nyu_like))
-            curves["nyu-like indoordepth_seed0"] = read_metrics(out / "nyu_like" / "indoordepth_seed0" / "metrics.jsonl")
-        write_curves(curves, args.png)
-    full = [report["learnable"][name] for name in ("indoordepth_seed0", "indoordepth_seed1") if name in report["learnable"]]
-    report["target"] = {
-        "abs_rel_reduction_vs_constant": 0.30,
-        "met": len(full) == 2 and all(row["abs_rel_reduction_vs_constant"] >= 0.30
-                                      and row["abs_rel"] < report["learnable"]["layout_prior"]["abs_rel"] for row in full)}
-    report["png"] = str(args.png)
-    report["seconds"] = {**timings, "total": time.perf_counter() - start}
-    print(json.dumps(report, indent=1))
+        rows = (seeds_study if args.study == "seeds" else rooms_study)(out, args, timings)
+    constant = rows["constant"]["abs_rel"]
+    for row in rows.values():
+        row["abs_rel_reduction_vs_constant"] = 1 - row["abs_rel"] / constant
+    print(json.dumps({"benchmark": "learning", "study": args.study, "world_seed": args.world_seed,
+                      "steps": args.steps, "batch_size": args.batch_size, "image_size": args.image_size,
+                      "cores": os.cpu_count(), "rows": rows,
+                      "seconds": {**timings, "total": time.perf_counter() - start}}, indent=1))
 
 
 if __name__ == "__main__":

@@ -28,7 +28,6 @@ import json
 import os
 import tempfile
 import time
-import warnings
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,8 +37,9 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from indoordepth.demo import DEMO_BATCH, DEMO_LR, DEMO_SIZE, DEMO_STEPS, World, constant_baseline, prepare_world
+from indoordepth.demo import DEMO_BATCH, DEMO_LR, DEMO_SIZE, DEMO_STEPS, World, prepare_world
 from indoordepth.evaluate import evaluate
+from indoordepth.evaluate.baselines import constant_baseline, layout_prior
 from indoordepth.inference import network_disparity
 from indoordepth.model.geometry import warp
 from indoordepth.model.losses import photometric_error
@@ -226,22 +226,6 @@ def pose_errors(net: torch.nn.Module, setup: Setup, final_loss: float) -> dict[s
             "final_loss": final_loss}
 
 
-def layout_prior(dataset: ShardDataset, testset: Path) -> dict:
-    normalised = []
-    for reader in dataset.readers:
-        with h5py.File(reader.path, "r") as f:
-            for depth in f["depth"][:]:
-                valid = depth > 0
-                normalised.append(np.where(valid, depth / np.median(depth[valid]), np.nan))
-    with warnings.catch_warnings():  # pixels the depth camera never sees have no median: 1 there
-        warnings.simplefilter("ignore", RuntimeWarning)
-        prior = torch.from_numpy(np.nan_to_num(np.nanmedian(np.stack(normalised), axis=0), nan=1.0))
-    disparity = (1.0 / prior)[None, None].float()
-    result = evaluate(lambda images, K: disparity.expand(images.shape[0], 1, *images.shape[2:]), testset,
-                      progress=False)
-    return {k: result.means[k] for k in ("abs_rel", "a1", "rmse", "log10")}
-
-
 ROWS = {"supervised": supervised, "known_poses": known_poses, "pose_net": pose_net,
         "pose_net_supervised": pose_net_supervised}
 
@@ -280,9 +264,9 @@ def main() -> None:
         timings: dict[str, float] = {}
         world = prepare_world(out, timings, progress=False, world_args=["--preset", args.preset])
         rows = diagnostic_rows(world, args.steps, args.batch_size, size, args.lr, timings, tuple(ROWS))
-        rows["layout_prior"] = layout_prior(ShardDataset([world.shards], seed=0, verify=False), world.testset)
-        constant = constant_baseline(world.testset)
-        rows["constant"] = {k: constant[k] for k in ("abs_rel", "a1", "rmse", "log10")}
+        pick = ("abs_rel", "a1", "rmse", "log10")
+        rows["layout_prior"] = {k: layout_prior([world.shards], world.testset).means[k] for k in pick}
+        rows["constant"] = {k: constant_baseline(world.testset).means[k] for k in pick}
     for name in ("supervised", "known_poses", "layout_prior"):
         rows[name]["abs_rel_reduction_vs_constant"] = 1 - rows[name]["abs_rel"] / rows["constant"]["abs_rel"]
     print(json.dumps({"benchmark": "learning_diagnostics", "preset": args.preset, "steps": args.steps,

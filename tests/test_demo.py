@@ -1,4 +1,4 @@
-"""`make demo` end to end on a tiny world: every stage runs and the report names the figures."""
+"""`make demo` end to end on a tiny world: every stage runs, the report and summary name the figures."""
 
 from __future__ import annotations
 
@@ -7,13 +7,23 @@ import json
 from indoordepth.demo import main
 
 
-def test_demo_runs_every_stage_and_writes_the_report(tmp_path):
+def test_demo_runs_every_stage_and_writes_the_report_and_summary(tmp_path, capsys):
     out = tmp_path / "demo"
-    assert main([str(out), "--scenes", "1", "--frames", "16", "--steps", "2", "--image-size", "64x64"]) == 0
+    assert main([str(out), "--scenes", "2", "--steps", "2", "--batch-size", "2", "--image-size", "64x64",
+                 "--seed", "3", "--world-seed", "5"]) == 0
     report = (out / "report.md").read_text()
     assert "constant depth, median-scaled" in report and "IndoorDepth on real NYUv2 (paper)" in report
+    assert "layout prior" in report
     for picture in ("training_curves.png", "shards_preview.png", "run/eval/vis/worst.png", "run/eval/vis/best.png"):
         assert (out / picture).is_file(), picture
         assert f"]({picture})" in report
     metrics = json.loads((out / "run" / "eval" / "metrics.json").read_text())
-    assert 0 < metrics["means"]["abs_rel"] < 10
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["seed"] == 3 and summary["world_seed"] == 5 and summary["steps"] == 2
+    assert summary["trained"]["abs_rel"] == metrics["means"]["abs_rel"]
+    assert summary["abs_rel_reduction_vs_constant"] == 1 - summary["trained"]["abs_rel"] / summary["constant"]["abs_rel"]
+    # A median-scaled constant on these rooms is off by tens of percent, never by ten times.
+    assert 0.01 < summary["constant"]["abs_rel"] < 1 and 0.01 < summary["layout_prior"]["abs_rel"] < 1
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    assert last == (f"AbsRel: trained {summary['trained']['abs_rel']:.3f}, constant baseline "
+                    f"{summary['constant']['abs_rel']:.3f}, layout prior {summary['layout_prior']['abs_rel']:.3f}")

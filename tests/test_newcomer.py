@@ -13,9 +13,7 @@ from indoordepth.cli.eval import main as eval_cli
 from indoordepth.cli.predict import main as predict_cli
 from indoordepth.cli.prep import main as prep_cli
 from indoordepth.cli.train import main as train_cli
-from indoordepth.cli.prep import DEMO_SOURCE_OFFSET
-from indoordepth.demo import DEMO_FRAMES, DEMO_SAMPLING
-from indoordepth.synthetic.world import DEFAULT_FRAMES
+from indoordepth.synthetic.world import DEFAULT_FRAMES, DEMO_BUILD_OPTIONS, DEMO_SOURCE_OFFSET
 from indoordepth.training.config import TrainConfig
 
 REPO = Path(__file__).resolve().parent.parent
@@ -52,12 +50,12 @@ def test_the_default_number_of_loader_workers_is_at_most_the_cpu_count(monkeypat
 
 def test_make_demo_help_gives_the_build_shards_options_its_worlds_need(capsys: pytest.CaptureFixture) -> None:
     text = help_text(prep_cli, ["make-demo"], capsys)
-    assert f"indoor-prep build-shards OUT/raw SHARDS --with-depth --stride 1 --source-offset {DEMO_SOURCE_OFFSET}" in text
+    assert f"indoor-prep build-shards OUT/raw SHARDS {' '.join(DEMO_BUILD_OPTIONS)}" in text
     assert 2 * DEMO_SOURCE_OFFSET + 1 <= DEFAULT_FRAMES, "a sample in every scene of the default world"
     # The rule it states covers what `make demo` runs.
     assert "sources ±K frames with 2K + 1 ≤ --frames" in text
-    stride, offset = (int(DEMO_SAMPLING[DEMO_SAMPLING.index(flag) + 1]) for flag in ("--stride", "--source-offset"))
-    assert stride == 1 and 2 * offset + 1 <= DEMO_FRAMES
+    stride, offset = (int(DEMO_BUILD_OPTIONS[DEMO_BUILD_OPTIONS.index(flag) + 1]) for flag in ("--stride", "--source-offset"))
+    assert stride == 1 and offset == DEMO_SOURCE_OFFSET
     assert ("indoor-prep build-testset nyu --labeled OUT/labeled/nyu_depth_v2_labeled.mat --splits "
             "OUT/labeled/splits.mat") in text
     assert "…" not in text

@@ -61,7 +61,8 @@ from indoordepth.synthetic.world import (
 from conftest import synthetic_world_shards
 
 SEED = 3
-TINY = dict(scenes=1, frames=3, test_scenes=1, test_frames=2, progress=False)
+# Every frame of the 30 Hz stream, rendered at full resolution (the demo's defaults drop frames and render at half).
+TINY = dict(scenes=1, frames=3, test_scenes=1, test_frames=2, progress=False, frame_step=1, render_step=1)
 
 
 def depth_edges(depth: np.ndarray, grow: int = 3) -> np.ndarray:
@@ -228,6 +229,21 @@ def test_streams_are_asynchronous_and_named_like_the_raw_set(tiny_world: Path) -
     assert sorted(index) == sorted(f.name for f in listing.rgb + listing.depth + listing.accel)
     assert read_ppm(listing.rgb[0].path, expected_size=(RAW_WIDTH, RAW_HEIGHT)).dtype == np.uint8
     assert read_pgm(listing.depth[0].path, expected_size=(RAW_WIDTH, RAW_HEIGHT)).max() <= KINECT_INVALID
+
+
+def test_a_frame_step_keeps_every_kth_frame_of_the_stream_and_half_resolution_rendering_stays_close(
+        tmp_path: Path) -> None:
+    make_demo_world(tmp_path / "w", seed=SEED, **{**TINY, "frame_step": 6, "render_step": 2})
+    listing = list_scene(tmp_path / "w" / "raw" / "synthetic_0001")
+    rgb_t = np.array([f.timestamp for f in listing.rgb])
+    assert np.all(np.abs(np.diff(rgb_t) - 6 / 30) <= 2 * TIMESTAMP_JITTER_S + 1e-5)
+    scene = make_scene(SEED, 0, 3, frame_step=6)
+    pose = scene.trajectory.pose([0.2])[0]
+    full, half = render_raw_rgb(scene.room, pose).astype(float), render_raw_rgb(scene.room, pose, step=2).astype(float)
+    assert full.shape == half.shape and np.abs(full - half).mean() < 8  # textures blur; the geometry stays
+    depth_full, depth_half = render_raw_depth(scene.room, pose), render_raw_depth(scene.room, pose, step=2)
+    valid = (depth_full < KINECT_INVALID) & (depth_half < KINECT_INVALID)
+    assert np.median(np.abs(depth_full[valid].astype(float) - depth_half[valid])) <= 2
 
 
 def test_same_seed_same_bytes_and_other_seed_other_world(tiny_world: Path, tmp_path: Path) -> None:

@@ -173,8 +173,9 @@ def test_no_value_is_read_back_from_the_device_between_logging_steps(shards, tmp
         monkeypatch.setattr(torch.Tensor, name, recording(name))
     train(tiny(shards, max_steps=3, log_every=3), tmp_path / "run", progress=False, log=lambda _: None)
     assert steps["n"] == 3
-    assert [read for read in reads if read[0] in (1, 2)] == []
-    assert any(step == 3 for step, _ in reads)  # the logging step reads its sums
+    # Logging steps: the first (the health statistics before any update) and every log_every-th.
+    assert [read for read in reads if read[0] == 2] == []
+    assert any(step == 1 for step, _ in reads) and any(step == 3 for step, _ in reads)
 
 
 def test_sigterm_writes_a_checkpoint_and_stops(shards, tmp_path, monkeypatch):

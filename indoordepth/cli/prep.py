@@ -19,17 +19,12 @@ from indoordepth.pipeline.shards import COMPRESSIONS, ShardFormatError
 from indoordepth.pipeline.testsets import SCANNET_TEST_LIST, TestSetError, build_nyu_testset, build_scannet_testset
 from indoordepth.provenance import WriteError
 from indoordepth.splits import NYU_TEST_RAW_RGB, SplitFileError, read_scene_list
-from indoordepth.synthetic.world import (DEFAULT_FRAMES, DEFAULT_PRESET, DEFAULT_SCENES, DEFAULT_SEED,
-                                         DEFAULT_TEST_FRAMES, DEFAULT_TEST_SCENES, PRESETS, make_demo_world)
+from indoordepth.synthetic.world import (DEFAULT_FRAME_STEP, DEFAULT_FRAMES, DEFAULT_PRESET, DEFAULT_RENDER_STEP,
+                                         DEFAULT_SCENES, DEFAULT_SEED, DEFAULT_TEST_FRAMES, DEFAULT_TEST_SCENES,
+                                         DEMO_BUILD_OPTIONS, PRESETS, RENDER_STEPS, make_demo_world)
 
 USER_ERRORS = (BuildError, ManifestError, RawDataError, SplitFileError, ShardFormatError, TestSetError, WriteError,
                ValueError)
-# The build-shards options for a make-demo world of the default size. Its scenes are short, so
-# every frame is a target (--stride 1) with sources ±K frames, 2K + 1 ≤ frames per scene (the
-# defaults, every 5th frame with sources ±10, need 21 frames a scene); --with-depth keeps the
-# world's exact depth for validation.
-DEMO_SOURCE_OFFSET = 3
-DEMO_BUILD_OPTIONS = f"--with-depth --stride 1 --source-offset {DEMO_SOURCE_OFFSET}"
 
 
 class _Formatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
@@ -79,7 +74,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="close a shard once it holds this many frames (whole scenes per shard)")
     b.add_argument("--superpixel-resolution", choices=sorted(RESOLUTIONS), default=SuperpixelParams.resolution,
                    help="resolution of the Felzenszwalb segmentation: 320x256 with the area threshold scaled "
-                        "(~741 px), or the authors' 384x288 with 1000 px")
+                        "(~741 px), the authors' 384x288 with 1000 px, or 160x128 (5× faster, for networks at "
+                        "160x128 or less)")
     b.add_argument("--max-lines", type=int, default=LineParams.max_lines, help="keep at most this many segments, longest first")
     b.add_argument("--workers", type=non_negative_int, default=0,
                    help="parallel processes over scenes; 0 = one per available CPU")
@@ -139,23 +135,29 @@ def build_parser() -> argparse.ArgumentParser:
                                    "disparity PGM, asynchronous timestamps, INDEX.txt), held-out test scenes as "
                                    "OUT/labeled/nyu_depth_v2_labeled.mat (v7.3) + splits.mat (v5), and "
                                    "OUT/world.json. Then, for the default world: "
-                                   f"indoor-prep build-shards OUT/raw SHARDS {DEMO_BUILD_OPTIONS} (short scenes: "
-                                   "every frame a target, sources ±K frames with 2K + 1 ≤ --frames, here "
-                                   f"{DEFAULT_FRAMES}; the build-shards defaults need 21 frames a scene; `make "
-                                   "demo` sets its own --frames and K, see indoordepth/demo.py) "
+                                   f"indoor-prep build-shards OUT/raw SHARDS {' '.join(DEMO_BUILD_OPTIONS)} (short "
+                                   "scenes: every frame a target, sources ±K frames with 2K + 1 ≤ --frames, here "
+                                   f"{DEFAULT_FRAMES}; the build-shards defaults need 21 frames a scene; these "
+                                   "defaults are `make demo`'s world) "
                                    "and indoor-prep build-testset nyu --labeled OUT/labeled/nyu_depth_v2_labeled.mat "
                                    "--splits OUT/labeled/splits.mat TEST.h5.")
     d.add_argument("out", type=Path, metavar="OUT", help="output folder; must not exist or be empty")
     d.add_argument("--scenes", type=int, default=DEFAULT_SCENES, help="training scenes (raw sequences)")
-    d.add_argument("--frames", type=int, default=DEFAULT_FRAMES, help="RGB and depth frames per training scene (30 Hz)")
+    d.add_argument("--frames", type=int, default=DEFAULT_FRAMES, help="RGB and depth frames per training scene (every --frame-step-th of the 30 Hz stream)")
     d.add_argument("--test-scenes", type=int, default=DEFAULT_TEST_SCENES,
                    help="held-out scenes of the labeled test set")
     d.add_argument("--test-frames", type=int, default=DEFAULT_TEST_FRAMES, help="labeled test images per test scene")
     d.add_argument("--seed", type=int, default=DEFAULT_SEED, help="world seed (same seed, same bytes)")
     d.add_argument("--preset", choices=PRESETS, default=DEFAULT_PRESET,
-                   help="learnable: a steady walk (0.5–1 m/s, ≤ 15 °/s) through richly textured rooms with "
-                        "free-standing furniture, what the demo trains on; nyu-like: hand-held, rotation-heavy "
-                        "motion in rooms of nearly plain walls, as the real NYUv2")
+                   help="oblique: a steady walk (0.5–1 m/s, ≤ 15 °/s) through richly textured rooms with "
+                        "free-standing furniture, the camera turned 35–55° off the walk (what the demo trains "
+                        "on); learnable: the same walk looking ahead (±15°); nyu-like: hand-held, "
+                        "rotation-heavy motion in rooms of nearly plain walls, as the real NYUv2")
+    d.add_argument("--frame-step", type=positive_int, default=DEFAULT_FRAME_STEP,
+                   help="render every N-th frame of the 30 Hz stream (fewer frames for the same motion)")
+    d.add_argument("--render-step", type=int, choices=RENDER_STEPS, default=DEFAULT_RENDER_STEP,
+                   help="raw training frames: one ray per pixel (1) or per 2×2 block, upsampled (2: 4× faster)")
+    d.add_argument("--workers", type=positive_int, default=None, help="rendering processes (default: one per CPU)")
     d.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
 
@@ -235,7 +237,8 @@ def run_build_testset(args: argparse.Namespace) -> int:
 
 def run_make_demo(args: argparse.Namespace) -> int:
     w = make_demo_world(args.out, args.scenes, args.frames, args.seed, args.test_scenes, args.test_frames,
-                        progress=not args.no_progress, preset=args.preset)
+                        progress=not args.no_progress, preset=args.preset, frame_step=args.frame_step,
+                        render_step=args.render_step, workers=args.workers)
     print(f"wrote {len(w.scenes)} raw scene(s) to {w.out / 'raw'}, {w.labeled_images} labeled images "
           f"({len(w.test_scenes)} test scene(s)) to {w.out / 'labeled'}, {w.bytes / 2**20:.1f} MiB in "
           f"{w.seconds:.1f} s ({w.seconds_per_scene:.1f} s per scene); description: {w.out / 'world.json'}")

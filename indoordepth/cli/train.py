@@ -27,8 +27,9 @@ from indoordepth.provenance import WriteError
 from indoordepth.training.authors import import_authors
 from indoordepth.training.checkpoint import (CheckpointError, checkpoint_config, export_depth_model, load,
                                              run_checkpoint_path)
-from indoordepth.training.config import COMPILE_MODES, ConfigError, TrainConfig, read_config_file, resolve_config
+from indoordepth.training.config import COMPILE_MODES, LR_SCHEDULES, ConfigError, TrainConfig, read_config_file, resolve_config
 from indoordepth.training.dataset import DatasetError
+from indoordepth.training.health import COLLAPSE_ACTIONS
 from indoordepth.training.trainer import TrainingError, distributed_cleanup, train
 
 USER_ERRORS = (CheckpointError, ConfigError, DatasetError, ManifestError, ShardFormatError, TrainingError, WriteError,
@@ -36,7 +37,7 @@ USER_ERRORS = (CheckpointError, ConfigError, DatasetError, ManifestError, ShardF
 DEFAULTS = TrainConfig()
 # Options that may change when resuming; the others may be given again only with the run's own value.
 RESUMABLE = {"max_steps", "time_limit", "workers", "device", "log_every", "checkpoint_every", "val_every",
-             "val_samples", "compile", "epochs", "verify_shards"}
+             "val_samples", "compile", "epochs", "verify_shards", "on_collapse"}
 # The command-line spelling of the config fields whose option is not --<field-name>.
 FLAGS = {"shards": "SHARD_DIR", "image_width": "--image-size", "image_height": "--image-size",
          "verify_shards": "--no-verify-shards", "augment": "--no-augment", "channels_last": "--no-channels-last"}
@@ -107,6 +108,8 @@ def build_parser() -> argparse.ArgumentParser:
     option("--pose-input-order", "pose_input_order", "temporal: frames in time order, the pose of a source before "
            "the target inverted (the authors'); target-first: always (target, source)",
            choices=("target-first", "temporal"))
+    option("--pose-input-downsample", "pose_input_downsample", "average the frame pairs over k×k pixels before the "
+           "pose encoder (2: its work ÷ 4; the warps stay at full resolution)", type=int, choices=(1, 2))
     option("--encoder-weights", "encoder_weights", "torchvision ImageNet ResNet state dict (.pth), or the authors' "
            "encoder.pth, for both encoders", metavar="PATH")
     option("--init-from", "init_from", "start from every network in this export (indoor-train export or import-authors) "
@@ -128,8 +131,11 @@ def build_parser() -> argparse.ArgumentParser:
     option("--batch-size", "batch_size", "samples per step and rank", type=int)
     option("--epochs", "epochs", "epochs", type=int)
     option("--lr", "lr", "Adam learning rate", type=float)
+    option("--lr-schedule", "lr_schedule", "step: lr ×= --lr-decay after each of --lr-decay-epochs (the paper); "
+           "cosine: from lr down to lr × --lr-decay over the run", choices=LR_SCHEDULES)
     option("--lr-decay-epochs", "lr_decay_epochs", "epochs after which lr ×= --lr-decay", type=_ints)
     option("--lr-decay", "lr_decay", "learning-rate decay factor", type=float)
+    option("--lr-warmup-steps", "lr_warmup_steps", "linear learning-rate warm-up over this many steps", type=int)
     option("--grad-clip", "grad_clip", "clip the global gradient norm", type=float)
     g = parser.add_argument_group("runtime")
     option("--seed", "seed", "run seed (model init, shuffle, augmentation, key sets)", type=int)
@@ -150,6 +156,8 @@ def build_parser() -> argparse.ArgumentParser:
     option("--max-steps", "max_steps", "stop after this many steps (a checkpoint is written)", type=int)
     option("--time-limit", "time_limit", "stop after this many seconds (a checkpoint is written)", type=float)
     option("--max-nonfinite", "max_nonfinite", "consecutive non-finite losses that stop the run", type=int)
+    option("--on-collapse", "on_collapse", "a sign of scale collapse (depth or pose scale running away, degenerate "
+           "views; logged on every --log-every step): warn, or stop with a checkpoint", choices=COLLAPSE_ACTIONS)
     return parser
 
 

@@ -297,6 +297,10 @@ class IndoorDepthLoss(nn.Module):
             )
         return LossResult(total=total, terms=terms)
 
+    def error_map(self, pred: Tensor, target: Tensor) -> Tensor:
+        """The per-pixel photometric error (B, 1, H, W) (eq. 17) with this loss's k and α."""
+        return self.photometric_error(_precise(pred), _precise(target), self.config.ssim_k, self.config.alpha)
+
     def _photometric(
         self, target: Tensor, views: list[Tensor], identity_errors: list[Tensor]
     ) -> Tensor:

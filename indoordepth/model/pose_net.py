@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from indoordepth.model.geometry import backproject, invert_transform, pose_vector_to_matrix, resample, warp_grid
@@ -30,6 +31,9 @@ POSE_INPUT_ORDERS: tuple[str, ...] = ("target-first", "temporal")
 # Monodepth2 scales the pose decoder's output by 0.01 so that initial poses are near identity.
 POSE_OUTPUT_SCALE = 0.01
 POSE_HEAD_CHANNELS = 256
+# The frame pairs enter the pose encoder at the network resolution (1, the paper's) or averaged
+# over 2×2 pixels (2: the encoder's work ÷ 4; the warps stay at full resolution).
+POSE_INPUT_DOWNSAMPLES: tuple[int, ...] = (1, 2)
 
 
 class PoseHead(nn.Module):
@@ -76,8 +80,11 @@ class PoseNet(nn.Module):
     """
 
     def __init__(self, num_residual_blocks: int = 2, num_layers: int = 18,
-                 input_order: PoseInputOrder = "target-first") -> None:
+                 input_order: PoseInputOrder = "target-first", input_downsample: int = 1) -> None:
         super().__init__()
+        if input_downsample not in POSE_INPUT_DOWNSAMPLES:
+            raise ValueError(f"input_downsample must be one of {POSE_INPUT_DOWNSAMPLES}, got {input_downsample}")
+        self.input_downsample = input_downsample
         if num_residual_blocks < 0:
             raise ValueError(f"num_residual_blocks must be ≥ 0, got {num_residual_blocks}")
         if input_order not in POSE_INPUT_ORDERS:
@@ -109,7 +116,10 @@ class PoseNet(nn.Module):
         if self.input_order == "temporal" and source_before is None:
             raise ValueError("the temporal pose input order needs source_before (is the source before the target?)")
         swap = self.input_order == "temporal" and source_before
-        features = self.encoder(torch.cat([view, target] if swap else [target, view], dim=1))
+        pair = torch.cat([view, target] if swap else [target, view], dim=1)
+        if self.input_downsample > 1:
+            pair = F.avg_pool2d(pair, self.input_downsample)
+        features = self.encoder(pair)
         axisangle, translation = self.heads[stage](features[-1])
         transform = pose_vector_to_matrix(axisangle, translation)
         return invert_transform(transform) if swap else transform

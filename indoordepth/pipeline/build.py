@@ -23,6 +23,7 @@ import time
 from collections import Counter, deque
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
+from functools import lru_cache
 from itertools import islice
 from pathlib import Path
 from typing import Any
@@ -271,6 +272,12 @@ class FrameProcessor:
         return prepared.small, planes, lines, depth
 
 
+@lru_cache(maxsize=1)
+def _frame_processor(config: PrepConfig) -> FrameProcessor:
+    """One processor per worker process and config: its tables take ~0.1 s to build, a short scene a second."""
+    return FrameProcessor(config)
+
+
 def _file_entry(path: Path, hash_inputs: bool) -> dict[str, Any]:
     entry: dict[str, Any] = {"name": path.name, "size": path.stat().st_size}
     if hash_inputs:
@@ -281,7 +288,7 @@ def _file_entry(path: Path, hash_inputs: bool) -> dict[str, Any]:
 def process_scene(plan: ScenePlan, config: PrepConfig, hash_inputs: bool = False, strict: bool = False) -> SceneResult:
     """Decode and process the frames of one planned scene; unreadable frames drop the samples using them."""
     cv2.setNumThreads(1)  # one core per worker: parallelism is over scenes
-    process = FrameProcessor(config)
+    process = _frame_processor(config)
     outputs: dict[int, tuple] = {}
     skipped, files = [], []
     for k, frame in enumerate(plan.frames):

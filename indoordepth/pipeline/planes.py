@@ -22,7 +22,10 @@ from indoordepth.camera import TRAIN_HEIGHT, TRAIN_WIDTH
 
 AUTHORS_SIZE = (384, 288)  # (W, H) at which the authors segment
 AUTHORS_MIN_AREA = 1000  # px at AUTHORS_SIZE
-RESOLUTIONS = {"320x256": (TRAIN_WIDTH, TRAIN_HEIGHT), "384x288": AUTHORS_SIZE}
+# "160x128": 5× faster than 320×256 on the synthetic demo frames (0.07 s against 0.34 s), for
+# networks trained at a quarter of the shards' resolution or less (the demo's 96×64).
+RESOLUTIONS = {"160x128": (TRAIN_WIDTH // 2, TRAIN_HEIGHT // 2), "320x256": (TRAIN_WIDTH, TRAIN_HEIGHT),
+               "384x288": AUTHORS_SIZE}
 
 
 @dataclass(frozen=True)

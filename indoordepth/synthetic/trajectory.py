@@ -203,11 +203,16 @@ WALK_SPEED_RANGE_M_S = (0.5, 1.0)
 # Bound by construction: yaw ≤ 10·2π·0.12 + 1.5·2π·0.5 ≈ 12 °/s, pitch ≤ 1.5·2π·0.2 ≈ 2 °/s,
 # roll ≤ 1.5·2π·0.3 ≈ 3 °/s: an order of magnitude below the hand-held sweep.
 WALK_MAX_ANGULAR_SPEED_DEG_S = 15.0
-# The camera looks up to this far off the walking direction, so the motion in the camera frame is
-# forward with a sideways part (up to sin 15° ≈ 26 %). A spread of ±50° was measured too
-# (README, "Does it learn?"): a pose network from random weights then learns only the mean
-# direction in the demo's budget (translation cosine 0.85, what a constant forward guess scores).
-WALK_HEADING_OFFSET_DEG = 15.0
+# How far the camera looks off the walking direction, in degrees, per walk style:
+# "forward" (the learnable preset): uniform in ±15°, the motion in the camera frame is forward with
+#   a sideways part (up to sin 15° ≈ 26 %). A spread of ±50° was measured too (docs/learning.md):
+#   a pose network from random weights then learns only the mean direction.
+# "oblique" (the demo's preset): 35–55° to a random side. The focus of expansion is then outside
+#   the image (NYU's half field of view is 32°), so every pixel has parallax, and the view sweeps
+#   along a side wall rather than looking down the room at its far wall (a constant depth fits
+#   that poorly: median-scaled constant AbsRel 0.12 forward against 0.2 oblique).
+WALK_HEADING_OFFSETS_DEG: dict[str, tuple[float, float]] = {"forward": (-15.0, 15.0), "oblique": (35.0, 55.0)}
+WALK_STYLES: tuple[str, ...] = tuple(WALK_HEADING_OFFSETS_DEG)
 
 
 @dataclass(frozen=True, eq=False)
@@ -300,12 +305,16 @@ def _level_camera(yaw: np.ndarray, pitch: np.ndarray, roll: np.ndarray) -> np.nd
     return level @ tilt @ spin
 
 
-def make_walk_trajectory(room_size: np.ndarray, rng: np.random.Generator) -> WalkTrajectory:
+def make_walk_trajectory(room_size: np.ndarray, rng: np.random.Generator, style: str = "forward") -> WalkTrajectory:
     """A random walk across a room of `room_size` (W, D, H) metres, `WALL_CLEARANCE_M` from every wall.
 
     The segment runs through a random point of the free floor along a random direction, as far as
     the clearance allows on both sides; the walk starts at a random place in its middle half.
+    style: how far the camera looks off the walk (`WALK_HEADING_OFFSETS_DEG`); "oblique" picks the
+    side at random with one more draw, after all of "forward"'s (whose walks stay as they were).
     """
+    if style not in WALK_STYLES:
+        raise ValueError(f"walk style must be one of {WALK_STYLES}, got {style!r}")
     size = np.asarray(room_size, dtype=np.float64)
     lo, hi = np.full(2, WALL_CLEARANCE_M), size[:2] - WALL_CLEARANCE_M
     if np.any(hi - lo <= 0.4):
@@ -323,12 +332,12 @@ def make_walk_trajectory(room_size: np.ndarray, rng: np.random.Generator) -> Wal
     length = float(np.linalg.norm(b - a))
     speed = rng.uniform(0.6, 0.9)
     deg = np.pi / 180
-    return WalkTrajectory(
+    walk = WalkTrajectory(
         a=tuple(float(x) for x in a), b=tuple(float(x) for x in b),
         start=float(rng.uniform(0.25, 0.5) * length),
         speed=float(speed),
         speed_wobble=(float(rng.uniform(0.0, 0.1)), float(rng.uniform(0.2, 0.5)), float(rng.uniform(0, 2 * np.pi))),
-        heading_offset=float(rng.uniform(-WALK_HEADING_OFFSET_DEG, WALK_HEADING_OFFSET_DEG) * deg),
+        heading_offset=float(rng.uniform(*WALK_HEADING_OFFSETS_DEG[style]) * deg),
         yaw_sweeps=((float(rng.uniform(4, 10) * deg), float(rng.uniform(0.05, 0.12)), float(rng.uniform(0, 2 * np.pi))),
                     (float(rng.uniform(0.5, 1.5) * deg), float(rng.uniform(0.3, 0.5)), float(rng.uniform(0, 2 * np.pi)))),
         pitch_down=(float(rng.uniform(-2, 4) * deg), float(rng.uniform(0.5, 1.5) * deg),
@@ -336,3 +345,6 @@ def make_walk_trajectory(room_size: np.ndarray, rng: np.random.Generator) -> Wal
         roll=(float(rng.uniform(-2, 2) * deg), float(rng.uniform(0.5, 1.5) * deg),
               float(rng.uniform(0.1, 0.3)), float(rng.uniform(0, 2 * np.pi))),
     )
+    if style == "oblique" and rng.uniform() < 0.5:
+        walk = replace(walk, heading_offset=-walk.heading_offset)
+    return walk

@@ -42,6 +42,7 @@ import cv2
 import h5py
 import numpy as np
 import scipy.io
+from joblib import Parallel, delayed
 from tqdm import tqdm
 
 from indoordepth.camera import (
@@ -58,6 +59,7 @@ from indoordepth.camera import (
     RGB_DIST,
     RGB_K,
 )
+from indoordepth.machine import available_cpus
 from indoordepth.pipeline.rawscene import KINECT_FPS, write_raw_scene
 from indoordepth.provenance import atomic_write_json, package_version
 from indoordepth.synthetic.raycast import RayGrid, cast, shade
@@ -72,26 +74,47 @@ from indoordepth.synthetic.trajectory import (
 
 FORMAT = "indoordepth-synthetic-world"
 SCHEMA_VERSION = 1
-# Many short scenes rather than a few long ones: depth must generalise to unseen rooms, and
-# 4 test rooms make the held-out measure less noisy than 1 (benchmarks/learning_diagnostics.py).
-DEFAULT_SCENES, DEFAULT_FRAMES = 64, 12
-DEFAULT_TEST_SCENES, DEFAULT_TEST_FRAMES = 4, 6
+# The defaults are the demo's world. Many short scenes rather than a few long ones: depth must
+# generalise to unseen rooms, and a frame rendered is a frame trained on. Each scene is 3 frames
+# 0.2 s apart (every 6th of the 30 Hz stream), one sample with sources ±1 frame; 8 test rooms of 6
+# images make the held-out measure less noisy than 4 (docs/learning.md).
+DEFAULT_SCENES, DEFAULT_FRAMES, DEFAULT_FRAME_STEP = 256, 3, 6
+DEFAULT_TEST_SCENES, DEFAULT_TEST_FRAMES = 8, 6
 DEFAULT_SEED = 0
 # "nyu-like": hand-held NYU motion (rotation-heavy, tens of °/s) in rooms of pastel, nearly
 # texture-free walls, as the real set. "learnable" (the default, the demo's): a steady walk
 # (0.5–1 m/s forward and sideways, ≤ 15 °/s of rotation) through rooms with texture on every
 # surface and free-standing furniture — parallax and gradients that a pose network trained from
 # random weights on a CPU budget can follow (README, "Does it learn?").
-PRESETS: tuple[str, ...] = ("learnable", "nyu-like")
-DEFAULT_PRESET = "learnable"
+# "oblique" (the demo's): the learnable world's rooms and walk, the camera turned 35–55° off the
+# walking direction to a random side (`trajectory.WALK_HEADING_OFFSETS_DEG`).
+PRESETS: tuple[str, ...] = ("oblique", "learnable", "nyu-like")
+DEFAULT_PRESET = "oblique"
+# preset → (camera path: a walk style or "handheld", room style)
+_PRESET_PARTS = {"oblique": ("oblique", "learnable"), "learnable": ("forward", "learnable"),
+                 "nyu-like": ("handheld", "nyu-like")}
 # The Kinect v1 returns nothing nearer than about 0.5 m; beyond MAX_DEPTH_M the pipeline drops
 # readings. Disparity of [0.5, 10] m is 390..1057, decoding back inside [0.5, 10] m.
 KINECT_MIN_DEPTH_M = 0.5
 TIMESTAMP_JITTER_S = 0.002
+# Raw training frames rendered with one ray per pixel (1) or per 2×2 block (2, then upsampled). The
+# pipeline reduces 608×448 to 320×256 and the demo trains at 96×64, so a 2×2 block is still several
+# rays per training pixel; the labeled test images are always rendered at every pixel.
+RENDER_STEPS = (1, 2)
+DEFAULT_RENDER_STEP = 2
+# build-shards options for a world of the defaults: every frame with both sources a target, sources
+# ±1 frame; superpixels at 160×128 (5× faster, ample for the demo's 96×64); the exact depth kept
+# for validation and the layout prior.
+DEMO_SOURCE_OFFSET = 1
+DEMO_BUILD_OPTIONS = ("--with-depth", "--stride", "1", "--source-offset", str(DEMO_SOURCE_OFFSET),
+                      "--superpixel-resolution", "160x128")
 DEPTH_DELAY_RANGE_S = (0.003, 0.012)  # + jitter stays < half a frame: depth i pairs with RGB i
 FIRST_FRAME_S = 0.01  # scene-relative time of frame 0 (keeps jittered times positive)
 SCENE_START_TIME = 1300000000.0  # Unix time of training scene 0; scenes are 1000 s apart
 LABELED_PER_TRAIN_SCENE = 2  # frames of each training scene in the labeled set (trainNdxs)
+# Training scenes with labeled frames: like the real file's trainNdxs nothing reads them, and each
+# costs a full-resolution render, so a world of many short scenes labels only its first ones.
+LABELED_TRAIN_SCENES = 16
 LABELED_TEST_SPACING_S = 0.7  # time between the labeled frames of a test scene
 LABELED_NAME, SPLITS_NAME = "nyu_depth_v2_labeled.mat", "splits.mat"
 # MATLAB v7.3 = HDF5 with a 512-byte user block whose first 128 bytes are the MAT header.
@@ -103,22 +126,27 @@ _MAT5_TEXT = b"MATLAB 5.0 MAT-file, Platform: posix, Created by: indoordepth syn
 # ------------------------------------------------------------------------------- NYU cameras
 
 
-def _pixel_grid() -> np.ndarray:
-    """(H·W, 2) float64 (u, v) pixel centres of a 640×480 image, row-major."""
-    u, v = np.meshgrid(np.arange(RAW_WIDTH, dtype=np.float64), np.arange(RAW_HEIGHT, dtype=np.float64))
+def _pixel_grid(step: int = 1) -> np.ndarray:
+    """(H·W / step², 2) float64 (u, v) 640×480 pixel coordinates of the centres of step×step blocks, row-major."""
+    offset = (step - 1) / 2
+    u, v = np.meshgrid(np.arange(0, RAW_WIDTH, step, dtype=np.float64) + offset,
+                       np.arange(0, RAW_HEIGHT, step, dtype=np.float64) + offset)
     return np.stack([u.ravel(), v.ravel()], axis=-1)
 
 
 @lru_cache(maxsize=None)
-def camera_rays(camera: str) -> RayGrid:
-    """The rays of every pixel of a 640×480 NYU camera (normalised coordinates (x/z, y/z), row-major).
+def camera_rays(camera: str, step: int = 1) -> RayGrid:
+    """The rays of a 640×480 NYU camera (normalised coordinates (x/z, y/z), row-major).
 
     camera: 'rgb_raw' (distorted NYU RGB: the undistorted ray of each distorted pixel,
     cv2.undistortPoints with RGB_K, RGB_DIST), 'rgb_pinhole' (RGB_K, no distortion, as the
     undistorted pipeline images and the labeled set) or 'depth_raw' (DEPTH_K, DEPTH_DIST).
+    step: one ray per step×step block of pixels, through the block's centre (1: every pixel).
     Built once per camera and shared: do not modify.
     """
-    pixels = _pixel_grid()
+    if step not in RENDER_STEPS:
+        raise ValueError(f"render step must be one of {RENDER_STEPS}, got {step}")
+    pixels = _pixel_grid(step)
     if camera == "rgb_pinhole":
         normalised = (pixels - RGB_K[:2, 2]) / np.array([RGB_K[0, 0], RGB_K[1, 1]])
     elif camera in ("rgb_raw", "depth_raw"):
@@ -126,7 +154,7 @@ def camera_rays(camera: str) -> RayGrid:
         normalised = cv2.undistortPoints(pixels.reshape(-1, 1, 2), K, dist).reshape(-1, 2)
     else:
         raise ValueError(f"unknown camera {camera!r} (expected rgb_raw, rgb_pinhole or depth_raw)")
-    return RayGrid(normalised, RAW_WIDTH, RAW_HEIGHT)
+    return RayGrid(normalised, RAW_WIDTH // step, RAW_HEIGHT // step)
 
 
 def depth_camera_pose(rgb_pose: np.ndarray) -> np.ndarray:
@@ -154,9 +182,14 @@ def encode_kinect_disparity(depth_m: np.ndarray) -> np.ndarray:
     return disparity
 
 
-def render_raw_rgb(room: Room, rgb_pose: np.ndarray) -> np.ndarray:
-    """(480, 640, 3) uint8 raw NYU RGB (lens distortion applied) seen from camera-to-world `rgb_pose`."""
-    return shade(room, cast(room, rgb_pose, camera_rays("rgb_raw"))).reshape(RAW_HEIGHT, RAW_WIDTH, 3)
+def render_raw_rgb(room: Room, rgb_pose: np.ndarray, step: int = 1) -> np.ndarray:
+    """(480, 640, 3) uint8 raw NYU RGB (lens distortion applied) seen from camera-to-world `rgb_pose`.
+
+    step 2: one ray per 2×2 block, bilinearly upsampled (4× faster; see RENDER_STEPS).
+    """
+    image = shade(room, cast(room, rgb_pose, camera_rays("rgb_raw", step)))
+    image = image.reshape(RAW_HEIGHT // step, RAW_WIDTH // step, 3)
+    return image if step == 1 else cv2.resize(image, (RAW_WIDTH, RAW_HEIGHT), interpolation=cv2.INTER_LINEAR)
 
 
 def render_pinhole(room: Room, rgb_pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -165,10 +198,14 @@ def render_pinhole(room: Room, rgb_pose: np.ndarray) -> tuple[np.ndarray, np.nda
     return shade(room, hits).reshape(RAW_HEIGHT, RAW_WIDTH, 3), hits.depth.reshape(RAW_HEIGHT, RAW_WIDTH)
 
 
-def render_raw_depth(room: Room, rgb_pose: np.ndarray) -> np.ndarray:
-    """(480, 640) uint16 raw Kinect disparity from the depth camera of the Kinect at `rgb_pose`."""
-    hits = cast(room, depth_camera_pose(rgb_pose), camera_rays("depth_raw"))
-    return encode_kinect_disparity(hits.depth.reshape(RAW_HEIGHT, RAW_WIDTH))
+def render_raw_depth(room: Room, rgb_pose: np.ndarray, step: int = 1) -> np.ndarray:
+    """(480, 640) uint16 raw Kinect disparity from the depth camera of the Kinect at `rgb_pose`.
+
+    step 2: one ray per 2×2 block, its disparity repeated over the block.
+    """
+    hits = cast(room, depth_camera_pose(rgb_pose), camera_rays("depth_raw", step))
+    disparity = encode_kinect_disparity(hits.depth.reshape(RAW_HEIGHT // step, RAW_WIDTH // step))
+    return disparity if step == 1 else np.repeat(np.repeat(disparity, step, axis=0), step, axis=1)
 
 
 # ------------------------------------------------------------------------------------ scenes
@@ -190,24 +227,31 @@ class SyntheticScene:
 
 
 def make_scene(seed: int, index: int, frames: int, split: str = "train",
-               preset: str = DEFAULT_PRESET) -> SyntheticScene:
-    """Scene `index` (0-based) of `split` for `seed` and `preset`, with `frames` RGB and `frames` depth times."""
+               preset: str = DEFAULT_PRESET, frame_step: int = 1) -> SyntheticScene:
+    """Scene `index` (0-based) of `split` for `seed` and `preset`, with `frames` RGB and `frames` depth times.
+
+    frame_step: the frames are every `frame_step`-th of the Kinect's 30 Hz stream (the raw download
+    drops frames too), so a scene of few frames spans more motion.
+    """
     if split not in ("train", "test"):
         raise ValueError(f"split must be 'train' or 'test', got {split!r}")
     if frames < 1:
         raise ValueError(f"a scene needs at least 1 frame, got {frames}")
+    if frame_step < 1:
+        raise ValueError(f"frame step must be >= 1, got {frame_step}")
     if preset not in PRESETS:
         raise ValueError(f"world preset must be one of {', '.join(PRESETS)}, got {preset!r}")
     room_rng, path_rng, time_rng, files_rng = (
         np.random.default_rng(s) for s in np.random.SeedSequence([seed, int(split == "test"), index]).spawn(4))
     size = random_room_size(room_rng)
-    if preset == "learnable":
-        trajectory = make_walk_trajectory(size, path_rng)
-    else:
+    path, style = _PRESET_PARTS[preset]
+    if path == "handheld":
         trajectory = make_handheld_trajectory(size, path_rng)
-    room = make_room(size, room_rng, trajectory.path_points(), style=preset)
+    else:
+        trajectory = make_walk_trajectory(size, path_rng, path)
+    room = make_room(size, room_rng, trajectory.path_points(), style=style)
     delay = float(time_rng.uniform(*DEPTH_DELAY_RANGE_S))
-    ticks = FIRST_FRAME_S + np.arange(frames) / KINECT_FPS
+    ticks = FIRST_FRAME_S + np.arange(frames) * frame_step / KINECT_FPS
     rgb_times = ticks + time_rng.uniform(-TIMESTAMP_JITTER_S, TIMESTAMP_JITTER_S, frames)
     depth_times = ticks + delay + time_rng.uniform(-TIMESTAMP_JITTER_S, TIMESTAMP_JITTER_S, frames)
     name = f"synthetic_{index + 1:04d}" if split == "train" else f"synthetic_test_{index + 1:04d}"
@@ -238,9 +282,9 @@ def ground_truth_pose(frame_name: str, seed: int = DEFAULT_SEED, preset: str = D
 class _RenderedFrames(Sequence[np.ndarray]):
     """Frames rendered on access, so a scene is streamed to disk instead of held in memory."""
 
-    def __init__(self, render: Callable[[Room, np.ndarray], np.ndarray], room: Room, poses: np.ndarray,
-                 bar: tqdm) -> None:
-        self._render, self._room, self._poses, self._bar = render, room, poses, bar
+    def __init__(self, render: Callable[[Room, np.ndarray, int], np.ndarray], room: Room, poses: np.ndarray,
+                 step: int) -> None:
+        self._render, self._room, self._poses, self._step = render, room, poses, step
 
     def __len__(self) -> int:
         return len(self._poses)
@@ -248,18 +292,20 @@ class _RenderedFrames(Sequence[np.ndarray]):
     def __getitem__(self, i: int) -> np.ndarray:
         if not 0 <= i < len(self._poses):
             raise IndexError(i)
-        image = self._render(self._room, self._poses[i])
-        self._bar.update(1)
-        return image
+        return self._render(self._room, self._poses[i], self._step)
 
 
-def write_scene(scene: SyntheticScene, raw_root: Path, bar: tqdm) -> list[str]:
+def write_scene(scene: SyntheticScene, raw_root: Path, render_step: int = 1) -> list[str]:
     """Render and write one training scene as `raw_root/<name>/`; returns the file names written."""
-    rgb = _RenderedFrames(render_raw_rgb, scene.room, scene.trajectory.pose(scene.rgb_times), bar)
-    depth = _RenderedFrames(render_raw_depth, scene.room, scene.trajectory.pose(scene.depth_times), bar)
+    rgb = _RenderedFrames(render_raw_rgb, scene.room, scene.trajectory.pose(scene.rgb_times), render_step)
+    depth = _RenderedFrames(render_raw_depth, scene.room, scene.trajectory.pose(scene.depth_times), render_step)
     return write_raw_scene(Path(raw_root) / scene.name, rgb, depth, start_time=scene.start_time,
                            seed=scene.files_seed, rgb_times=list(scene.start_time + scene.rgb_times),
                            depth_times=list(scene.start_time + scene.depth_times))
+
+
+def _render_labeled(item: "LabeledItem") -> tuple[np.ndarray, np.ndarray]:
+    return render_pinhole(item.scene.room, item.scene.trajectory.pose([item.time])[0])
 
 
 # ---------------------------------------------------------------------------- labeled files
@@ -343,9 +389,10 @@ def write_splits_mat(path: Path, test_indices: np.ndarray, train_indices: np.nda
 def labeled_items(train: list[SyntheticScene], test: list[SyntheticScene], test_frames: int,
                   seed: int) -> list[LabeledItem]:
     """The labeled set in file order: test frames every LABELED_TEST_SPACING_S s of each test scene,
-    LABELED_PER_TRAIN_SCENE raw RGB frames (evenly spread) of each training scene, shuffled by seed."""
+    LABELED_PER_TRAIN_SCENE raw RGB frames (evenly spread) of each of the first LABELED_TRAIN_SCENES
+    training scenes, shuffled by seed."""
     items = [LabeledItem(s, LABELED_TEST_SPACING_S * (k + 0.5), "test") for s in test for k in range(test_frames)]
-    for s in train:
+    for s in train[:LABELED_TRAIN_SCENES]:
         spread = np.linspace(0, len(s.rgb_times) - 1, LABELED_PER_TRAIN_SCENE + 2)[1:-1]
         picks = np.unique(spread.round().astype(int))
         items += [LabeledItem(s, float(s.rgb_times[k]), "train") for k in picks]
@@ -399,34 +446,40 @@ def _folder_bytes(folder: Path) -> int:
 
 def make_demo_world(out: Path, scenes: int = DEFAULT_SCENES, frames: int = DEFAULT_FRAMES, seed: int = DEFAULT_SEED,
                     test_scenes: int = DEFAULT_TEST_SCENES, test_frames: int = DEFAULT_TEST_FRAMES,
-                    progress: bool = True, preset: str = DEFAULT_PRESET) -> WorldSummary:
+                    progress: bool = True, preset: str = DEFAULT_PRESET, frame_step: int = DEFAULT_FRAME_STEP,
+                    render_step: int = DEFAULT_RENDER_STEP, workers: int | None = None) -> WorldSummary:
     """Render `scenes` raw training scenes of `frames` frames and a labeled set into `out` (see module).
 
+    frame_step: every frame_step-th frame of the 30 Hz stream (`make_scene`); render_step: rays per
+    pixel of the raw frames (`RENDER_STEPS`); workers: rendering processes (None: one per CPU).
     `out` must not exist or be empty (a half-overwritten world would mix scenes). Deterministic:
-    the same arguments give byte-identical files.
+    the same arguments give byte-identical files, for any number of workers.
     """
     for name, value in (("scenes", scenes), ("frames", frames), ("test scenes", test_scenes),
-                        ("test frames", test_frames)):
+                        ("test frames", test_frames), ("frame step", frame_step)):
         if value < 1:
             raise ValueError(f"number of {name} must be >= 1, got {value}")
+    if render_step not in RENDER_STEPS:
+        raise ValueError(f"render step must be one of {RENDER_STEPS}, got {render_step}")
     out = Path(out)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise ValueError(f"{out}: exists and is not an empty folder; remove it or choose another")
     started = time.perf_counter()
-    train = [make_scene(seed, i, frames, "train", preset) for i in range(scenes)]
+    train = [make_scene(seed, i, frames, "train", preset, frame_step) for i in range(scenes)]
     test = [make_scene(seed, i, 1, "test", preset) for i in range(test_scenes)]
     items = labeled_items(train, test, test_frames, seed)
     (out / "labeled").mkdir(parents=True)
+    # Scenes are independent and seeded by their index: any worker count writes the same bytes.
+    parallel = Parallel(n_jobs=workers or available_cpus(), return_as="generator")
     with tqdm(total=2 * frames * scenes + len(items), unit="frame", desc="synthetic world",
               disable=not progress) as bar:
         scene_started = time.perf_counter()
-        for scene in train:
-            write_scene(scene, out / "raw", bar)
+        for _ in parallel(delayed(write_scene)(scene, out / "raw", render_step) for scene in train):
+            bar.update(2 * frames)
         scene_seconds = (time.perf_counter() - scene_started) / scenes
 
         def labeled_frames() -> Iterator[tuple[np.ndarray, np.ndarray]]:
-            for item in items:
-                frame = render_pinhole(item.scene.room, item.scene.trajectory.pose([item.time])[0])
+            for frame in parallel(delayed(_render_labeled)(item) for item in items):
                 bar.update(1)
                 yield frame
 
@@ -436,7 +489,8 @@ def make_demo_world(out: Path, scenes: int = DEFAULT_SCENES, frames: int = DEFAU
     write_splits_mat(out / "labeled" / SPLITS_NAME, np.array(test_indices), np.array(train_indices))
     atomic_write_json(out / "world.json", {
         "format": FORMAT, "schema_version": SCHEMA_VERSION, "package_version": package_version(),
-        "seed": seed, "preset": preset, "frames_per_scene": frames, "fps": KINECT_FPS, "timestamp_jitter_s": TIMESTAMP_JITTER_S,
+        "seed": seed, "preset": preset, "frames_per_scene": frames, "fps": KINECT_FPS, "frame_step": frame_step,
+        "render_step": render_step, "timestamp_jitter_s": TIMESTAMP_JITTER_S,
         "kinect_depth_range_m": [KINECT_MIN_DEPTH_M, MAX_DEPTH_M],
         "cameras": {"raw_rgb": "RGB_K with RGB_DIST applied (distorted, as the Kinect delivers it)",
                     "raw_depth": "depth camera DEPTH_K with DEPTH_DIST, pose = RGB pose · depth→RGB extrinsics",

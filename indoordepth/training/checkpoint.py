@@ -1,7 +1,6 @@
 """Checkpoints: one complete, atomically written dict, loaded without running code.
 
-A training checkpoint (`RUN/checkpoints/last.pt`) holds both networks, optimiser, scheduler,
-grad scaler, epoch, step, the position inside the epoch, the RNG states, the resolved config and
+A training checkpoint (`RUN/checkpoints/last.pt`) holds both networks, optimiser, grad scaler, epoch, step, the position inside the epoch, the RNG states, the resolved config and
 the data's checksums. An exported model holds the depth net and config; `indoor-train export`
 writes nothing else, `indoor-train import-authors` (training/authors.py) adds the pose net when the
 authors' folder has one ("pose_net", optional) and a "source" entry with the files' sha256s. Both
@@ -71,7 +70,8 @@ def load(path: Path) -> dict[str, Any]:
 
 @dataclass
 class TrainState:
-    """What a run resumes from: both networks, optimiser, scheduler, grad scaler, the counters.
+    """What a run resumes from: both networks, optimiser, grad scaler, the counters (the learning rate
+    is a function of them, `training/schedule.py`).
 
     The RNG streams are not held here: `save_training` takes the process's, `load_training` sets
     them. batches_done: batches of `epoch` already trained (the resume point inside the epoch).
@@ -80,7 +80,6 @@ class TrainState:
     depth_net: nn.Module
     pose_net: nn.Module
     optimizer: torch.optim.Optimizer
-    scheduler: torch.optim.lr_scheduler.LRScheduler
     scaler: torch.amp.GradScaler
     epoch: int = 0
     batches_done: int = 0
@@ -92,7 +91,7 @@ def save_training(path: Path, state: TrainState, config: TrainConfig, extras: di
     """Write a training checkpoint of `state`, the RNG streams, `config` and `extras` (provenance)."""
     save(path, {"format": TRAINING_FORMAT, "version": VERSION, "config": config.to_dict(),
                 "depth_net": state.depth_net.state_dict(), "pose_net": state.pose_net.state_dict(),
-                "optimizer": state.optimizer.state_dict(), "scheduler": state.scheduler.state_dict(),
+                "optimizer": state.optimizer.state_dict(),
                 "scaler": state.scaler.state_dict(), "epoch": state.epoch, "batches_done": state.batches_done,
                 "step": state.step, "nonfinite_skipped": state.nonfinite_skipped, "rng": rng_state(),
                 **extras, **provenance()})
@@ -105,7 +104,6 @@ def load_training(checkpoint: dict[str, Any], state: TrainState, path: Path) -> 
     load_state_strict(state.depth_net, checkpoint["depth_net"], "depth_net", path)
     load_state_strict(state.pose_net, checkpoint["pose_net"], "pose_net", path)
     state.optimizer.load_state_dict(checkpoint["optimizer"])
-    state.scheduler.load_state_dict(checkpoint["scheduler"])
     state.scaler.load_state_dict(checkpoint["scaler"])
     state.epoch, state.batches_done, state.step = checkpoint["epoch"], checkpoint["batches_done"], checkpoint["step"]
     state.nonfinite_skipped = checkpoint["nonfinite_skipped"]

@@ -15,11 +15,13 @@ from typing import Any
 from indoordepth.camera import FLIP_CONVENTIONS, TRAIN_HEIGHT, TRAIN_WIDTH
 from indoordepth.machine import available_cpus
 from indoordepth.model.losses import LossConfig, default_stage_weights
-from indoordepth.model.pose_net import POSE_CHAINS, POSE_INPUT_ORDERS
+from indoordepth.model.pose_net import POSE_CHAINS, POSE_INPUT_DOWNSAMPLES, POSE_INPUT_ORDERS
+from indoordepth.training.health import COLLAPSE_ACTIONS
 from indoordepth.training.keysets import NUM_LINE_SETS, NUM_PLANE_SETS
 
 
 COMPILE_MODES = ("off", "loss", "all")
+LR_SCHEDULES = ("step", "cosine")
 
 
 class ConfigError(ValueError):
@@ -50,6 +52,7 @@ class TrainConfig:
     # "temporal": frames enter the pose encoder in time order, a source before the target's pose is
     # inverted (the authors', Monodepth2); "target-first": always cat(target, source), never inverted.
     pose_input_order: str = "temporal"
+    pose_input_downsample: int = 1  # frame pairs averaged over k×k pixels before the pose encoder (the paper: 1)
     encoder_weights: str | None = None  # torchvision ImageNet resnet state dict (.pth); None = random init
     init_from: str | None = None  # export or training checkpoint whose networks start the run (fine-tuning)
 
@@ -67,8 +70,10 @@ class TrainConfig:
     batch_size: int = 16
     epochs: int = 30
     lr: float = 1e-4
+    lr_schedule: str = "step"  # step: ×lr_decay after each of lr_decay_epochs (the paper); cosine: lr → lr·lr_decay
     lr_decay_epochs: tuple[int, ...] = (20,)  # ×lr_decay after each
     lr_decay: float = 0.1
+    lr_warmup_steps: int = 0  # linear warm-up from lr/lr_warmup_steps (the paper: none)
     grad_clip: float | None = None  # max global grad norm; None = no clipping (the paper)
 
     # Runtime.
@@ -85,6 +90,7 @@ class TrainConfig:
     max_steps: int | None = None  # stop after this many optimiser steps
     time_limit: float | None = None  # stop (with a checkpoint) after this many seconds
     max_nonfinite: int = 10  # consecutive non-finite losses that stop the run
+    on_collapse: str = "warn"  # a sign of scale collapse (training/health.py): warn, or stop with a checkpoint
 
     def __post_init__(self) -> None:
         for name in ("shards", "val_shards", "lr_decay_epochs"):
@@ -102,11 +108,15 @@ class TrainConfig:
             (self.residual_blocks in (0, 1, 2, 3), "residual_blocks must be 0, 1, 2 or 3"),
             (self.pose_chain in POSE_CHAINS, f"pose_chain must be one of {POSE_CHAINS}"),
             (self.pose_input_order in POSE_INPUT_ORDERS, f"pose_input_order must be one of {POSE_INPUT_ORDERS}"),
+            (self.pose_input_downsample in POSE_INPUT_DOWNSAMPLES,
+             f"pose_input_downsample must be one of {POSE_INPUT_DOWNSAMPLES}"),
             (self.flip_cx in FLIP_CONVENTIONS, f"flip_cx must be one of {FLIP_CONVENTIONS}"),
             (self.batch_size >= 1, "batch_size must be >= 1"),
             (self.epochs >= 1, "epochs must be >= 1"),
             (self.lr > 0, "lr must be > 0"),
             (0 < self.lr_decay <= 1, "lr_decay must be in (0, 1]"),
+            (self.lr_schedule in LR_SCHEDULES, f"lr_schedule must be one of {LR_SCHEDULES}"),
+            (self.lr_warmup_steps >= 0, "lr_warmup_steps must be >= 0"),
             (all(e >= 1 for e in self.lr_decay_epochs), "lr_decay_epochs must be >= 1"),
             (self.grad_clip is None or self.grad_clip > 0, "grad_clip must be > 0"),
             (self.amp in ("auto", "bf16", "fp16", "off"), "amp must be auto, bf16, fp16 or off"),
@@ -119,6 +129,7 @@ class TrainConfig:
             (self.max_steps is None or self.max_steps >= 1, "max_steps must be >= 1"),
             (self.time_limit is None or self.time_limit > 0, "time_limit must be > 0"),
             (self.max_nonfinite >= 1, "max_nonfinite must be >= 1"),
+            (self.on_collapse in COLLAPSE_ACTIONS, f"on_collapse must be one of {COLLAPSE_ACTIONS}"),
             (self.num_plane_sets >= 1 and self.num_line_sets >= 1, "num_plane_sets and num_line_sets must be >= 1"),
             (self.device == "auto" or self.device == "cpu" or self.device.startswith("cuda"),
              "device must be auto, cpu, cuda or cuda:N"),

@@ -6,17 +6,30 @@ the photometric loss compares the *original* colours of the target and of the sy
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
 from indoordepth.model.depth_net import DepthNet, DepthOutput
 from indoordepth.model.geometry import backproject
-from indoordepth.model.losses import IndoorDepthLoss, LossResult
+from indoordepth.model.losses import IndoorDepthLoss
 from indoordepth.model.pose_net import PoseNet
 from indoordepth.model.resnet import load_imagenet_weights
 from indoordepth.training.config import TrainConfig
 from indoordepth.training.dataset import IMAGE_FIELDS, TrainBatch
+from indoordepth.training.health import health_stats
+
+
+@dataclass(frozen=True)
+class ObjectiveResult:
+    """total: the scalar to minimise; terms: the loss terms (`LossResult.terms`); health: the
+    statistics of `health_stats` on logging steps, else empty."""
+
+    total: Tensor
+    terms: dict[str, Tensor]
+    health: dict[str, Tensor]
 
 
 class SelfSupervisedObjective(nn.Module):
@@ -26,7 +39,8 @@ class SelfSupervisedObjective(nn.Module):
         super().__init__()
         self.config = config
         self.depth_net = DepthNet(config.num_layers)
-        self.pose_net = PoseNet(config.residual_blocks, config.num_layers, config.pose_input_order)
+        self.pose_net = PoseNet(config.residual_blocks, config.num_layers, config.pose_input_order,
+                                config.pose_input_downsample)
         self.loss = IndoorDepthLoss(config.loss_config())
 
     def load_encoder_weights(self, path: str) -> None:
@@ -34,8 +48,9 @@ class SelfSupervisedObjective(nn.Module):
         load_imagenet_weights(self.depth_net.encoder, path)
         load_imagenet_weights(self.pose_net.encoder, path)
 
-    def forward(self, batch: TrainBatch, weightless_terms: bool = True) -> LossResult:
-        """The loss of one batch; weightless_terms: also the logged-only terms of weight-0 stages."""
+    def forward(self, batch: TrainBatch, weightless_terms: bool = True) -> ObjectiveResult:
+        """The loss of one batch; weightless_terms (logging steps): also the logged-only terms of
+        weight-0 stages and the health statistics (`training/health.py`)."""
         K = batch.K
         # inv_ex: linalg.inv's error check would wait for the GPU every step (and K is a camera's).
         K_inv = torch.linalg.inv_ex(K).inverse
@@ -48,10 +63,13 @@ class SelfSupervisedObjective(nn.Module):
                                 self.config.pose_chain, source_colour=source, source_before=before,
                                 target_points=points)
                   for source_input, source, before in zip(source_inputs, sources, (True, False))]
-        return self.loss(batch.target, list(sources), [chain.synthesized for chain in chains], depth.coeff,
+        loss = self.loss(batch.target, list(sources), [chain.synthesized for chain in chains], depth.coeff,
                          depth.depth, K_inv, batch.plane_keysets, batch.line_keysets,
                          batch.plane_valid, batch.line_valid, target_points=points,
                          weightless_terms=weightless_terms)
+        health = (health_stats(depth.depth, chains, batch.target, sources, self.loss.error_map)
+                  if weightless_terms else {})
+        return ObjectiveResult(loss.total, loss.terms, health)
 
     @torch.no_grad()
     def predict(self, image: Tensor, K: Tensor) -> DepthOutput:

@@ -32,9 +32,11 @@ from indoordepth.training import checkpoint as ckpt
 from indoordepth.training.augment import AugmentConfig
 from indoordepth.training.config import TrainConfig
 from indoordepth.training.dataset import ShardDataset, TrainBatch, make_loader
+from indoordepth.training.health import CollapseDetector
 from indoordepth.training.meter import StepMeter
 from indoordepth.training.objective import SelfSupervisedObjective
 from indoordepth.training.runtime import Runtime, TrainingError, prepare_batch, setup_runtime
+from indoordepth.training.schedule import learning_rate
 from indoordepth.training.validation import validate
 
 __all__ = ["TrainSummary", "TrainingError", "distributed_cleanup", "train", "train_step"]
@@ -145,7 +147,7 @@ def train_step(forward: nn.Module, batch: TrainBatch, state: ckpt.TrainState, me
     state.optimizer.found_inf = skip  # read by the fused Adam step; the fp16 scaler sets its own
     state.scaler.step(state.optimizer)
     state.scaler.update()
-    meter.add({"loss": result.total, **result.terms})
+    meter.add({"loss": result.total, **result.terms, **result.health})
     state.optimizer.zero_grad(set_to_none=True)
 
 
@@ -172,6 +174,7 @@ class Run:
     loader: torch.utils.data.DataLoader
     val_dataset: ShardDataset | None
     meter: StepMeter
+    collapse: CollapseDetector
     metrics_log: MetricsLog | None  # rank 0 only
     bar: tqdm
     checkpoint_extras: dict[str, Any]  # provenance saved with every checkpoint
@@ -181,6 +184,7 @@ class Run:
     interval_start: float = field(default_factory=time.perf_counter)
     interval_samples: int = 0
     last_metrics: dict[str, float] = field(default_factory=dict)
+    validated_step: int | None = None  # a stop right after a scheduled validation does not repeat it
 
     @property
     def last_path(self) -> Path:
@@ -191,9 +195,15 @@ class Run:
         return len(self.loader)
 
     def is_log_step(self) -> bool:
-        """Whether the step about to run is read back: every `log_every` steps and the last one."""
+        """Whether the step about to run is read back: the first, every `log_every`-th and the last one."""
         step = self.state.step + 1
-        return step % self.config.log_every == 0 or step == self.total_steps
+        return step == 1 or step % self.config.log_every == 0 or step == self.total_steps
+
+    def set_learning_rate(self) -> None:
+        """The schedule's rate for the step about to run (`training/schedule.py`)."""
+        lr = learning_rate(self.config, self.state.step, self.state.epoch, self.total_steps)
+        for group in self.state.optimizer.param_groups:
+            group["lr"] = lr
 
     def save_checkpoint(self) -> None:
         if self.runtime.is_main:
@@ -201,9 +211,10 @@ class Run:
             ckpt.save_training(self.last_path, self.state, self.config, self.checkpoint_extras)
 
     def validate(self) -> dict[str, float]:
-        if self.val_dataset is None or not self.runtime.is_main:
-            return {}
         step = self.state.step
+        if self.val_dataset is None or not self.runtime.is_main or step == self.validated_step:
+            return {}
+        self.validated_step = step
         results = validate(self.objective.depth_net, self.val_dataset, self.config, self.runtime,
                            self.run_dir / "val" / f"step_{step:07d}.png")
         if results:
@@ -220,6 +231,12 @@ class Run:
             self.save_checkpoint()
             raise TrainingError(f"{config.max_nonfinite} consecutive non-finite losses by step {state.step}; "
                                 f"the last good state is in {self.last_path}")
+        for line in self.collapse.check(state.step, reading.means):
+            if config.on_collapse == "stop":
+                self.save_checkpoint()
+                raise TrainingError(f"{line} (stopped by --on-collapse stop; the state is in {self.last_path})")
+            if self.runtime.is_main:
+                self.log(f"warning: {line}")
         if not self.runtime.is_main:
             return
         elapsed = time.perf_counter() - self.interval_start
@@ -229,6 +246,7 @@ class Run:
                   "nonfinite_skipped": reading.nonfinite_skipped}
         self.metrics_log.write(record)
         self.bar.set_postfix(loss=f"{reading.means.get('loss', math.nan):.4f}",
+                             depth=f"{reading.means.get('depth_median', math.nan):.3g}",
                              samples_s=f"{record['samples_per_s']:.1f}", refresh=False)
         self.interval_samples, self.interval_start = 0, time.perf_counter()
 
@@ -259,7 +277,6 @@ class Run:
     def on_epoch_end(self) -> None:
         """Next epoch: decay the learning rate, checkpoint, validate unless validation is by steps."""
         self.state.epoch, self.state.batches_done = self.state.epoch + 1, 0
-        self.state.scheduler.step()
         self.save_checkpoint()
         if not self.config.val_every:
             self.validate()
@@ -279,6 +296,7 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, progress: bo
                 run.loader.sampler.skip(state.batches_done * config.batch_size)
                 for batch in run.loader:
                     log_step = run.is_log_step()
+                    run.set_learning_rate()
                     train_step(run.forward, prepare_batch(batch, config, run.runtime), state, run.meter, config,
                                run.runtime, log_step)
                     stopped_by = run.on_step_end(log_step, len(batch), stop)
@@ -353,9 +371,8 @@ def setup_run(config: TrainConfig, run_dir: Path, resume: bool, progress: bool, 
         objective.to(memory_format=torch.channels_last)
     # Fused: its step reads a device flag (`found_inf`) to skip a non-finite step without a host sync.
     optimizer = torch.optim.Adam(objective.parameters(), lr=config.lr, fused=True)
-    scheduler = torch.optim.lr_scheduler.MultiStepLR(optimizer, list(config.lr_decay_epochs), config.lr_decay)
     scaler = torch.amp.GradScaler(runtime.device.type, enabled=runtime.amp_dtype is torch.float16)
-    state = ckpt.TrainState(objective.depth_net, objective.pose_net, optimizer, scheduler, scaler)
+    state = ckpt.TrainState(objective.depth_net, objective.pose_net, optimizer, scaler)
     if checkpoint is not None:
         ckpt.load_training(checkpoint, state, last_path)
     model: nn.Module = objective
@@ -392,6 +409,7 @@ def setup_run(config: TrainConfig, run_dir: Path, resume: bool, progress: bool, 
     return Run(config=config, runtime=runtime, run_dir=run_dir, state=state, objective=objective,
                forward=torch.compile(model) if config.compile == "all" else model, loader=loader, val_dataset=val_dataset,
                meter=StepMeter(runtime.device, config.max_nonfinite, state.nonfinite_skipped),
+               collapse=CollapseDetector(config.residual_blocks + 1),
                metrics_log=metrics_log, bar=bar,
                checkpoint_extras={"dataset_sha256": [p["dataset_sha256"] for p in provenance],
                                   "init_from": init_record},

@@ -1,0 +1,62 @@
+"""The floors every trained model is measured against, scored like a model by `evaluate`.
+
+- constant: one depth everywhere; with the per-image median scaling of the protocols this is
+  the best constant for each image.
+- layout prior: no network, one depth map for every image: the per-pixel median of the training
+  shards' ground-truth depth maps, each divided by its own median. It captures whatever the
+  camera path makes typical (the floor at the bottom, the walk's usual view), so a model must see
+  the image to beat it.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Sequence
+from pathlib import Path
+
+import h5py
+import numpy as np
+import torch
+
+from indoordepth.evaluate.runner import EvalResult, evaluate
+from indoordepth.pipeline.manifest import load_manifest
+
+
+class BaselineError(Exception):
+    """A baseline that cannot be computed from the given data."""
+
+
+def constant_baseline(testset: Path) -> EvalResult:
+    """A constant depth on every test image, median-scaled per image."""
+    return evaluate(lambda images, K: torch.ones(images.shape[0], 1, *images.shape[2:]), testset, progress=False)
+
+
+def layout_prior_map(shard_folders: Sequence[Path]) -> np.ndarray:
+    """(256, 320) float32: the per-pixel median of the training depth maps, each divided by its median.
+
+    Shards must carry depth (`build-shards --with-depth`); pixels no map sees are 1.
+    """
+    normalised = []
+    for folder in shard_folders:
+        manifest = load_manifest(Path(folder))
+        for entry in manifest["shards"]:
+            with h5py.File(Path(folder) / entry["file"], "r") as f:
+                if "depth" not in f:
+                    raise BaselineError(f"{folder}: the shards carry no depth (build them with --with-depth)")
+                for depth in f["depth"][:]:
+                    valid = depth > 0
+                    if valid.any():
+                        normalised.append(np.where(valid, depth / np.median(depth[valid]), np.nan))
+    if not normalised:
+        raise BaselineError(f"{', '.join(map(str, shard_folders))}: no depth map with a valid pixel")
+    with warnings.catch_warnings():  # all-NaN pixels (never seen) warn; they become 1
+        warnings.simplefilter("ignore", RuntimeWarning)
+        prior = np.nanmedian(np.stack(normalised), axis=0)
+    return np.nan_to_num(prior, nan=1.0).astype(np.float32)
+
+
+def layout_prior(shard_folders: Sequence[Path], testset: Path) -> EvalResult:
+    """The layout prior of the training shards on every test image."""
+    disparity = torch.from_numpy(1.0 / layout_prior_map(shard_folders))[None, None]
+    return evaluate(lambda images, K: disparity.expand(images.shape[0], 1, *images.shape[2:]), testset,
+                    progress=False)
