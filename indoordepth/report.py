@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -65,11 +66,19 @@ def _panel(series: dict[str, list[tuple[float, float]]], title: str, size: tuple
 
 
 def plot_training(metrics_jsonl: Path, png: Path) -> None:
-    """Loss terms (left) and validation AbsRel / δ1 (right, when validated) over the steps of a run."""
+    """Loss terms, training health (depth median, relative translation) and validation AbsRel / δ1
+    (when validated) over the steps of a run, side by side."""
     records = read_metrics(metrics_jsonl)
     losses = {name: [(r["step"], r[name]) for r in records if name in r and "loss" in r]
               for name in ("loss", "photometric", "smoothness", "plane", "line")}
     panels = [_panel({k: v for k, v in losses.items() if v}, "training loss (mean per logging interval)", (640, 360))]
+    # Training health on a log scale, where a scale collapse shows as a dive of the depth and a
+    # jump of the camera's motion relative to it (training/health.py).
+    health = {label: [(r["step"], math.log10(r[name])) for r in records if r.get(name, 0) > 0]
+              for name, label in (("depth_median", "log10 depth median (m)"),
+                                  ("relative_translation", "log10 |t| / depth"))}
+    if any(health.values()):
+        panels.append(_panel({k: v for k, v in health.items() if v}, "training health", (480, 360)))
     validation = {name: [(r["step"], r[f"val_{name}"]) for r in records if f"val_{name}" in r] for name in ("abs_rel", "a1")}
     if any(validation.values()):
         # OpenCV's Hershey fonts are ASCII only: no δ in the picture.
@@ -77,24 +86,6 @@ def plot_training(metrics_jsonl: Path, png: Path) -> None:
         panels.append(_panel({ascii_labels[k]: v for k, v in validation.items() if v},
                              "validation (median-scaled)", (480, 360)))
     image = np.concatenate(panels, axis=1)
-    ok, encoded = cv2.imencode(".png", image[..., ::-1])
-    if not ok:
-        raise ValueError(f"{png}: PNG encoding failed")
-    atomic_write_bytes(Path(png), encoded.tobytes())
-
-
-def write_curves(runs: dict[str, list[dict]], png: Path) -> None:
-    """Several runs side by side: photometric loss (left) and validation AbsRel (right) over the steps.
-
-    runs: name → the records of its metrics.jsonl (`read_metrics`).
-    """
-    photometric = {name: [(r["step"], r["photometric"]) for r in records if "photometric" in r]
-                   for name, records in runs.items()}
-    validation = {name: [(r["step"], r["val_abs_rel"]) for r in records if "val_abs_rel" in r]
-                  for name, records in runs.items()}
-    image = np.concatenate([_panel(photometric, "photometric loss (stages >= 1, both sources)", (640, 400)),
-                            _panel({k: v for k, v in validation.items() if v},
-                                   "validation AbsRel (training rooms, median-scaled)", (640, 400))], axis=1)
     ok, encoded = cv2.imencode(".png", image[..., ::-1])
     if not ok:
         raise ValueError(f"{png}: PNG encoding failed")

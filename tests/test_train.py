@@ -236,8 +236,9 @@ def test_bad_input_is_one_line_before_training(shards, tmp_path, capsys):
     assert train_cli([str(tmp_path / "missing"), "--run", str(tmp_path / "b")]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "missing" in err[0]
-    assert train_cli([str(shards), "--run", str(tmp_path / "c"), "--lr", "-1"]) == 1
-    assert "lr must be > 0" in capsys.readouterr().err
+    for lr in ("-1", "nan", "inf"):
+        assert train_cli([str(shards), "--run", str(tmp_path / "c"), "--lr", lr]) == 1
+        assert "lr must be a finite number > 0" in capsys.readouterr().err
     assert train_cli([str(shards), "--run", str(tmp_path / "d"), "--stage-weights", "1,1"]) == 1
     assert "stage_weights needs 3" in capsys.readouterr().err
     # A shard of another schema is refused by name.

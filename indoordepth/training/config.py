@@ -113,7 +113,7 @@ class TrainConfig:
             (self.flip_cx in FLIP_CONVENTIONS, f"flip_cx must be one of {FLIP_CONVENTIONS}"),
             (self.batch_size >= 1, "batch_size must be >= 1"),
             (self.epochs >= 1, "epochs must be >= 1"),
-            (self.lr > 0, "lr must be > 0"),
+            (0 < self.lr < float("inf"), "lr must be a finite number > 0"),
             (0 < self.lr_decay <= 1, "lr_decay must be in (0, 1]"),
             (self.lr_schedule in LR_SCHEDULES, f"lr_schedule must be one of {LR_SCHEDULES}"),
             (self.lr_warmup_steps >= 0, "lr_warmup_steps must be >= 0"),
