@@ -33,7 +33,7 @@ class ObjectiveResult:
 
 
 class SelfSupervisedObjective(nn.Module):
-    """forward(batch) → LossResult (total + every term), for the config's model and loss."""
+    """forward(batch) → ObjectiveResult (total, every term, health statistics), for the config's model and loss."""
 
     def __init__(self, config: TrainConfig) -> None:
         super().__init__()
