@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import socket
@@ -15,6 +16,7 @@ import torch.multiprocessing as mp
 
 from indoordepth.cli.prep import main as prep
 from indoordepth.cli.train import main as train_cli
+from indoordepth.model.geometry import resample
 from indoordepth.pipeline.rawio import read_pgm
 from indoordepth.pipeline.rawscene import write_raw_scene
 from indoordepth.training import checkpoint as ckpt
@@ -314,3 +316,23 @@ def test_configs_saved_with_a_boolean_compile_still_load():
 
     assert config_from_dict({"compile": True}).compile == "all"
     assert config_from_dict({"compile": False}).compile == "off"
+
+
+def test_a_diverging_run_stops_with_the_non_finite_error_instead_of_crashing(shards, tmp_path):
+    # At lr 1e4 the second step's depth and pose are not finite; grid_sample's CPU backward used to
+    # crash the process (exit 139) on the NaN sampling grid.
+    with pytest.raises(TrainingError, match="consecutive non-finite losses"):
+        train(tiny(shards, lr=1e4, max_steps=12, max_nonfinite=2, log_every=1), tmp_path / "run", progress=False,
+              log=lambda _: None)
+    assert ckpt.run_checkpoint_path(tmp_path / "run").is_file()
+
+
+def test_resampling_a_non_finite_grid_gives_the_edge_and_finite_gradients() -> None:
+    source = torch.rand(1, 3, 4, 5, requires_grad=True)
+    grid = torch.zeros(1, 4, 5, 2)
+    grid[0, 0, 0] = torch.tensor([math.nan, math.inf])
+    grid.requires_grad_(True)
+    out = resample(source, grid)
+    out.sum().backward()
+    assert torch.isfinite(out).all() and torch.isfinite(source.grad).all() and torch.isfinite(grid.grad).all()
+    assert torch.equal(out[0, :, 0, 0], source[0, :, -1, -1])  # (2, 2) in grid units: the bottom-right edge

@@ -189,16 +189,23 @@ def warp_grid(points: Tensor, K: Tensor, T: Tensor) -> Tensor:
         return pixels_to_grid(project(points, K, T))
 
 
+# Where a non-finite grid entry samples: outside [−1, 1], so border padding gives the edge pixel.
+OUTSIDE_GRID = 2.0
+
+
 def resample(source: Tensor, grid: Tensor) -> Tensor:
     """The source (B, C, H, W) sampled at a `warp_grid` grid (B, H, W, 2): I_{s→t} (eq. 2).
 
     Bilinear sampling with border padding: pixels that project outside the source repeat its edge.
+    A non-finite grid entry (a diverged depth or pose) samples the edge too: `grid_sample`'s CPU
+    backward crashes the process on a NaN grid, and such a step is skipped by the trainer anyway.
     """
     if source.ndim != 4 or source.shape[2:] != grid.shape[1:3]:
         raise ValueError(
             f"source (B, C, H, W) and grid (B, H, W, 2) must share H, W, got "
             f"{tuple(source.shape)} and {tuple(grid.shape)}"
         )
+    grid = torch.nan_to_num(grid, nan=OUTSIDE_GRID, posinf=OUTSIDE_GRID, neginf=-OUTSIDE_GRID)
     with _no_autocast(source):
         return F.grid_sample(_precise(source).to(grid.dtype), grid,
                              mode="bilinear", padding_mode="border", align_corners=True)
