@@ -46,6 +46,7 @@ from indoordepth.model.losses import photometric_error
 from indoordepth.synthetic.world import DEFAULT_PRESET, PRESETS, ground_truth_pose
 from indoordepth.training.config import TrainConfig
 from indoordepth.training.dataset import ShardDataset, TrainBatch, collate, make_loader
+from indoordepth.training.health import rotation_degrees
 from indoordepth.training.objective import SelfSupervisedObjective, resize_batch
 
 @dataclass
@@ -89,12 +90,6 @@ def batch_transforms(table: Tensor, batch: TrainBatch) -> Tensor:
     """The ground-truth transforms of a batch, mirrored where its samples are flipped."""
     transforms = table[batch.index]
     return torch.where(batch.flipped[:, None, None], MIRROR @ transforms @ MIRROR, transforms)
-
-
-def rotation_degrees(R: Tensor) -> Tensor:
-    """Rotation angles (B,) in degrees of rotation matrices (B, 3, 3)."""
-    cos = (R.diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2
-    return torch.rad2deg(torch.arccos(cos.clamp(-1.0, 1.0)))
 
 
 def train_steps(params: Iterable[Tensor], loss_fn: Callable[[TrainBatch], Tensor], setup: Setup) -> float:

@@ -31,7 +31,7 @@ from indoordepth.cli.prep import main as prep_main
 from indoordepth.cli.train import main as train_main
 from indoordepth.evaluate.baselines import constant_baseline, layout_prior
 from indoordepth.provenance import atomic_write_json
-from indoordepth.report import metrics_table, plot_training
+from indoordepth.report import metrics_table, plot_training, read_metrics
 from indoordepth.synthetic.world import DEFAULT_PRESET, DEMO_BUILD_OPTIONS, DEMO_SOURCE_OFFSET, PRESETS
 
 DEMO_STEPS = 300
@@ -103,12 +103,35 @@ def baselines(world: World) -> dict[str, dict]:
             "layout_prior": layout_prior([world.shards], world.testset).means}
 
 
+def last_health(metrics_jsonl: Path) -> dict[str, float]:
+    """The training health of the run's last logging step (`training/health.py`): depth range, pose
+    and photometric loss per stage. A median-scaled metric alone hides a collapsed scale."""
+    logged = [record for record in read_metrics(metrics_jsonl) if "depth_median" in record]
+    return {key: value for key, value in logged[-1].items()
+            if key == "step" or key.startswith(("depth_", "pose_", "photometric_", "relative_"))} if logged else {}
+
+
+def health_line(health: dict[str, float]) -> str:
+    """One line: depth p05/median/p95, |t| and rotation per stage, each stage's photometric loss."""
+    stages = sorted(int(k.removeprefix("pose_t_stage")) for k in health if k.startswith("pose_t_stage"))
+
+    def by_stage(prefix: str, spec: str) -> str:
+        return ", ".join(format(health[f"{prefix}{i}"], spec) for i in stages)
+
+    return (f"step {health['step']}: depth {health['depth_p05']:.3g} / {health['depth_median']:.3g} / "
+            f"{health['depth_p95']:.3g} m (p05 / median / p95); |t| by stage {by_stage('pose_t_stage', '.3g')}; "
+            f"rotation by stage {by_stage('pose_rot_deg_stage', '.2f')} deg; photometric by stage "
+            f"{by_stage('photometric_stage', '.3f')} (unwarped {health['photometric_identity']:.3f}); "
+            f"relative translation {health['relative_translation']:.3g}")
+
+
 def write_report(out: Path, world: World, rows: dict[str, dict], args: argparse.Namespace,
                  timings: dict[str, float]) -> Path:
     run_dir = out / "run"
     plot_training(run_dir / "metrics.jsonl", out / "training_curves.png")
     manifest = json.loads((world.shards / "manifest.json").read_text())
     trained, constant, prior = rows["trained"], rows["constant"], rows["layout_prior"]
+    health = last_health(run_dir / "metrics.jsonl")
     improvement = 1 - trained["abs_rel"] / constant["abs_rel"]
     lines = [
         "# indoordepth demo report", "",
@@ -128,6 +151,8 @@ def write_report(out: Path, world: World, rows: dict[str, dict], args: argparse.
          f"The trained model's AbsRel is {-improvement:.0%} higher than the constant baseline's"),
         f"and {'below' if trained['abs_rel'] < prior['abs_rel'] else 'not below'} the layout prior's. "
         "The paper row is real NYUv2 after 30 epochs from ImageNet weights, for scale only.", "",
+        f"Training health at the end (the networks' own scale; median scaling hides it): "
+        f"{health_line(health)}." if health else "", "",
         "Worst and best test images by AbsRel (input | predicted depth | ground truth | error):", "",
         "![worst](run/eval/vis/worst.png)", "", "![best](run/eval/vis/best.png)", "",
         "## Training", "", "![training curves](training_curves.png)", "",
@@ -183,9 +208,13 @@ def main(argv: list[str] | None = None) -> int:
                "batch_size": args.batch_size, "image_size": args.image_size, "training_options": DEMO_TRAINING,
                **{name: {k: row[k] for k in PICK} for name, row in rows.items()},
                "abs_rel_reduction_vs_constant": 1 - trained["abs_rel"] / rows["constant"]["abs_rel"],
+               "training_health": last_health(args.out / "run" / "metrics.jsonl"),
                "seconds": {**timings, "total": sum(timings.values())}}
     atomic_write_json(args.out / "summary.json", summary)
     print(f"\nreport: {report}, summary: {args.out / 'summary.json'} ({sum(timings.values()):.0f} s)")
+    health = summary["training_health"]
+    if health:
+        print(f"training health at {health_line(health)}")
     print(f"AbsRel: trained {trained['abs_rel']:.3f}, constant baseline {rows['constant']['abs_rel']:.3f}, "
           f"layout prior {rows['layout_prior']['abs_rel']:.3f}")
     return 0

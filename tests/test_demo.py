@@ -24,6 +24,10 @@ def test_demo_runs_every_stage_and_writes_the_report_and_summary(tmp_path, capsy
     assert summary["abs_rel_reduction_vs_constant"] == 1 - summary["trained"]["abs_rel"] / summary["constant"]["abs_rel"]
     # A median-scaled constant on these rooms is off by tens of percent, never by ten times.
     assert 0.01 < summary["constant"]["abs_rel"] < 1 and 0.01 < summary["layout_prior"]["abs_rel"] < 1
+    # The learning figure comes with the run's health: depth range, pose and loss per stage.
+    health = summary["training_health"]
+    assert health["step"] == 2 and 0 < health["depth_p05"] <= health["depth_median"] <= health["depth_p95"]
+    assert {f"photometric_stage{i}" for i in range(3)} <= set(health) and "Training health at the end" in report
     last = capsys.readouterr().out.strip().splitlines()[-1]
     assert last == (f"AbsRel: trained {summary['trained']['abs_rel']:.3f}, constant baseline "
                     f"{summary['constant']['abs_rel']:.3f}, layout prior {summary['layout_prior']['abs_rel']:.3f}")

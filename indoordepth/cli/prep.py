@@ -19,6 +19,7 @@ from indoordepth.pipeline.shards import COMPRESSIONS, ShardFormatError
 from indoordepth.pipeline.testsets import SCANNET_TEST_LIST, TestSetError, build_nyu_testset, build_scannet_testset
 from indoordepth.provenance import WriteError
 from indoordepth.splits import NYU_TEST_RAW_RGB, SplitFileError, read_scene_list
+from indoordepth.machine import available_cpus
 from indoordepth.synthetic.world import (DEFAULT_FRAME_STEP, DEFAULT_FRAMES, DEFAULT_PRESET, DEFAULT_RENDER_STEP,
                                          DEFAULT_SCENES, DEFAULT_SEED, DEFAULT_TEST_FRAMES, DEFAULT_TEST_SCENES,
                                          DEMO_BUILD_OPTIONS, PRESETS, RENDER_STEPS, make_demo_world)
@@ -157,7 +158,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="render every N-th frame of the 30 Hz stream (fewer frames for the same motion)")
     d.add_argument("--render-step", type=int, choices=RENDER_STEPS, default=DEFAULT_RENDER_STEP,
                    help="raw training frames: one ray per pixel (1) or per 2×2 block, upsampled (2: 4× faster)")
-    d.add_argument("--workers", type=positive_int, default=None, help="rendering processes (default: one per CPU)")
+    d.add_argument("--workers", type=positive_int, default=available_cpus(), help="rendering processes (one per CPU)")
     d.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
 

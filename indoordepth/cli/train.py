@@ -132,7 +132,8 @@ def build_parser() -> argparse.ArgumentParser:
     option("--epochs", "epochs", "epochs", type=int)
     option("--lr", "lr", "Adam learning rate", type=float)
     option("--lr-schedule", "lr_schedule", "step: lr ×= --lr-decay after each of --lr-decay-epochs (the paper); "
-           "cosine: from lr down to lr × --lr-decay over the run", choices=LR_SCHEDULES)
+           "cosine: from lr down to lr × --lr-decay over the run's steps (--max-steps, else every epoch; a resume "
+           "with another --max-steps reshapes the rest of the curve)", choices=LR_SCHEDULES)
     option("--lr-decay-epochs", "lr_decay_epochs", "epochs after which lr ×= --lr-decay", type=_ints)
     option("--lr-decay", "lr_decay", "learning-rate decay factor", type=float)
     option("--lr-warmup-steps", "lr_warmup_steps", "linear learning-rate warm-up over this many steps", type=int)
