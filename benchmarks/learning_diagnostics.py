@@ -41,13 +41,15 @@ from indoordepth.demo import DEMO_BATCH, DEMO_LR, DEMO_SIZE, DEMO_STEPS, World, 
 from indoordepth.evaluate import evaluate
 from indoordepth.evaluate.baselines import constant_baseline, layout_prior
 from indoordepth.inference import network_disparity
-from indoordepth.model.geometry import warp
-from indoordepth.model.losses import photometric_error
+from indoordepth.model.geometry import backproject, warp
+from indoordepth.model.losses import LossFrames, photometric_error
+from indoordepth.model.view_synthesis import ViewSynthesis, synthesize_views
 from indoordepth.synthetic.world import DEFAULT_PRESET, PRESETS, ground_truth_pose
 from indoordepth.training.config import TrainConfig
-from indoordepth.training.dataset import ShardDataset, TrainBatch, collate, make_loader
+from indoordepth.training.batch import TrainBatch, collate, resize_batch
+from indoordepth.training.dataset import ShardDataset, make_loader
 from indoordepth.training.health import rotation_degrees
-from indoordepth.training.objective import SelfSupervisedObjective, resize_batch
+from indoordepth.training.objective import SelfSupervisedObjective
 
 @dataclass
 class Setup:
@@ -65,7 +67,7 @@ class Setup:
 
     @property
     def size(self) -> tuple[int, int]:
-        return self.config.image_width, self.config.image_height
+        return self.config.data.image_width, self.config.data.image_height
 
 
 MIRROR = torch.diag(torch.tensor([-1.0, 1.0, 1.0, 1.0]))  # x ↦ −x: a pose seen in flipped images
@@ -94,7 +96,7 @@ def batch_transforms(table: Tensor, batch: TrainBatch) -> Tensor:
 
 def train_steps(params: Iterable[Tensor], loss_fn: Callable[[TrainBatch], Tensor], setup: Setup) -> float:
     """Adam on loss_fn over shuffled, augmented batches for the budget; returns the mean loss of the last 20 steps."""
-    loader = make_loader(setup.dataset, setup.batch_size, shuffle=True, num_workers=0, seed=setup.config.seed,
+    loader = make_loader(setup.dataset, setup.batch_size, shuffle=True, num_workers=0, seed=setup.config.runtime.seed,
                          drop_last=True)
     optimiser = torch.optim.Adam(params, lr=setup.lr)
     losses: list[float] = []
@@ -145,7 +147,7 @@ def train_frames_abs_rel(depth_net: torch.nn.Module, setup: Setup) -> float:
 
 
 def supervised(setup: Setup) -> dict:
-    torch.manual_seed(setup.config.seed)
+    torch.manual_seed(setup.config.runtime.seed)
     model = SelfSupervisedObjective(setup.config)
 
     def loss_fn(batch: TrainBatch) -> Tensor:
@@ -158,29 +160,32 @@ def supervised(setup: Setup) -> dict:
 
 
 def known_poses(setup: Setup) -> dict:
-    torch.manual_seed(setup.config.seed)
+    torch.manual_seed(setup.config.runtime.seed)
     model = SelfSupervisedObjective(setup.config)
 
     def loss_fn(batch: TrainBatch) -> Tensor:
         K_inv = torch.linalg.inv(batch.K)
         depth = model.depth_net(batch.target_aug, K_inv)
-        sources = [batch.source_before, batch.source_after]
-        synthesized = [[warp(source, depth.depth, batch_transforms(table, batch), batch.K, K_inv)]
-                       for source, table in zip(sources, setup.transforms)]
-        return model.loss(batch.target, sources, synthesized, depth.coeff, depth.depth, K_inv, batch.plane_keysets,
-                          batch.line_keysets, batch.plane_valid, batch.line_valid).total
+        frames = LossFrames(target=batch.target, sources=(batch.source_before, batch.source_after),
+                            plane_keysets=batch.plane_keysets, line_keysets=batch.line_keysets,
+                            plane_valid=batch.plane_valid, line_valid=batch.line_valid)
+        transforms = [batch_transforms(table, batch) for table in setup.transforms]
+        chains = [ViewSynthesis(transforms=[T], synthesized=[warp(source, depth.depth, T, batch.K, K_inv)])
+                  for source, T in zip(frames.sources, transforms)]
+        return model.loss(frames, depth, chains, backproject(depth.depth, K_inv)).total
 
     return depth_metrics(model.depth_net, setup, train_steps(model.depth_net.parameters(), loss_fn, setup))
 
 
 def pose_net(setup: Setup) -> dict:
-    torch.manual_seed(setup.config.seed)
+    torch.manual_seed(setup.config.runtime.seed)
     model = SelfSupervisedObjective(setup.config)
 
     def synthesized(batch: TrainBatch, source: Tensor, source_aug: Tensor, before: bool) -> Tensor:
         K_inv = torch.linalg.inv(batch.K)
-        chain = model.pose_net(batch.target_aug, source_aug, batch.depth.clamp(min=0.5), batch.K, K_inv,
-                               setup.config.pose_chain, source_colour=source, source_before=before)
+        points = backproject(batch.depth.clamp(min=0.5), K_inv)
+        chain = synthesize_views(model.pose_net, batch.target_aug, source_aug, points, batch.K,
+                                 setup.config.model.pose_chain, source_colour=source, source_before=before)
         return chain.synthesized[-1]
 
     def loss_fn(batch: TrainBatch) -> Tensor:
@@ -193,11 +198,11 @@ def pose_net(setup: Setup) -> dict:
 
 
 def pose_net_supervised(setup: Setup) -> dict:
-    torch.manual_seed(setup.config.seed)
+    torch.manual_seed(setup.config.runtime.seed)
     model = SelfSupervisedObjective(setup.config)
 
     def loss_fn(batch: TrainBatch) -> Tensor:
-        return sum(((model.pose_net.forward_stage(batch.target_aug, source, 0, before)
+        return sum(((model.pose_net(batch.target_aug, source, 0, before)
                      - batch_transforms(table, batch))[:, :3] ** 2).mean()
                    for source, table, before in zip((batch.source_before_aug, batch.source_after_aug),
                                                     setup.transforms, (True, False)))
@@ -211,7 +216,7 @@ def pose_errors(net: torch.nn.Module, setup: Setup, final_loss: float) -> dict[s
     first training samples, against the true rotation (the error of predicting no motion)."""
     net.eval()
     batch = first_plain_batch(setup, POSE_EVAL_SAMPLES)
-    predicted = net.forward_stage(batch.target, batch.source_after, 0, source_before=False)
+    predicted = net(batch.target, batch.source_after, 0, source_before=False)
     truth = batch_transforms(setup.transforms[1], batch)
     error = rotation_degrees(predicted[:, :3, :3].transpose(1, 2) @ truth[:, :3, :3])
     cosine = torch.nn.functional.cosine_similarity(predicted[:, :3, 3], truth[:, :3, 3], dim=1)
@@ -229,9 +234,9 @@ def diagnostic_rows(world: World, steps: int, batch_size: int, size: tuple[int, 
                     timings: dict[str, float], names: tuple[str, ...] = ("known_poses", "supervised")) -> dict[str, dict]:
     """The named rows (see the module docstring) on a prepared world, each in the same budget."""
     description = json.loads((world.root / "world.json").read_text())
-    config = TrainConfig(image_width=size[0], image_height=size[1], residual_blocks=0)
-    dataset = ShardDataset([world.shards], seed=config.seed, verify=False)
-    setup = Setup(dataset, ShardDataset([world.shards], seed=config.seed, augment=False, verify=False),
+    config = TrainConfig.of(image_width=size[0], image_height=size[1], residual_blocks=0)
+    dataset = ShardDataset([world.shards], seed=config.runtime.seed, verify=False)
+    setup = Setup(dataset, ShardDataset([world.shards], seed=config.runtime.seed, augment=False, verify=False),
                   world.testset, ground_truth_transforms(dataset, description["seed"], description["preset"]),
                   config, steps, batch_size, lr)
     rows = {}

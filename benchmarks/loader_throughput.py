@@ -27,7 +27,8 @@ import torch
 from indoordepth.cli.prep import main as prep_main
 from indoordepth.pipeline.rawio import read_pgm
 from indoordepth.pipeline.rawscene import write_raw_scene
-from indoordepth.training.dataset import ShardDataset, collate, make_loader
+from indoordepth.training.batch import collate
+from indoordepth.training.dataset import ShardDataset, make_loader
 
 DATA = Path(__file__).resolve().parent.parent / "tests" / "data"
 GOAL_SAMPLES_PER_S = 500

@@ -33,11 +33,12 @@ import torch
 from indoordepth.camera import TRAIN_HEIGHT, TRAIN_K, TRAIN_WIDTH
 from indoordepth.model.depth_net import DepthNet
 from indoordepth.model.geometry import backproject
-from indoordepth.model.losses import IndoorDepthLoss, LossConfig, default_stage_weights
-from indoordepth.model.pose_net import POSE_CHAINS, PoseNet
+from indoordepth.model.losses import IndoorDepthLoss, LossConfig, LossFrames, default_stage_weights
+from indoordepth.model.pose_net import PoseNet
+from indoordepth.model.view_synthesis import POSE_CHAINS, synthesize_views
 from indoordepth.training.keysets import NUM_LINE_SETS, NUM_PLANE_SETS
 
-PLANE_SETS, LINE_SETS = NUM_PLANE_SETS, NUM_LINE_SETS  # key sets per sample (SPEC §1)
+PLANE_SETS, LINE_SETS = NUM_PLANE_SETS, NUM_LINE_SETS  # key sets per sample (docs/model.md, "Key sets")
 LEARNING_RATE = 1e-4
 # A CPU configuration is skipped when its peak memory, extrapolated linearly in the batch size
 # from the previous one, would exceed this share of the available memory.
@@ -109,17 +110,17 @@ def measure(config: Config) -> dict:
     sources = [torch.rand(b, 3, h, w, device=device).contiguous(memory_format=memory_format) for _ in range(2)]
     if config.compile:
         depth_net, pose_net, loss_fn = torch.compile(depth_net), torch.compile(pose_net), torch.compile(loss_fn)
-    plane_keysets = torch.randint(0, h * w, (b, 4, PLANE_SETS), device=device)
-    line_keysets = torch.randint(0, h * w, (b, 3, LINE_SETS), device=device)
+    frames = LossFrames(target=target, sources=tuple(sources),
+                        plane_keysets=torch.randint(0, h * w, (b, 4, PLANE_SETS), device=device),
+                        line_keysets=torch.randint(0, h * w, (b, 3, LINE_SETS), device=device))
 
     def step() -> None:
         with torch.autocast(device_type=device.type, dtype=amp_dtype, enabled=amp):
             depth = depth_net(target, K_inv)
             points = backproject(depth.depth, K_inv)
-            chains = [pose_net(target, s, depth.depth, K, K_inv, config.pose_chain, target_points=points)
-                      for s in sources]
-        result = loss_fn(target, sources, [c.synthesized for c in chains], depth.coeff, depth.depth,
-                         K_inv, plane_keysets, line_keysets, target_points=points, weightless_terms=False)
+            chains = [synthesize_views(pose_net, target, s, points, K, config.pose_chain, source_before=before)
+                      for s, before in zip(sources, (True, False))]
+        result = loss_fn(frames, depth, chains, points, weightless_terms=False)
         scaler.scale(result.total).backward()
         scaler.step(optimizer)
         scaler.update()

@@ -47,7 +47,7 @@ def loader_rate(shards: Path, batch: int, workers: int, batches: int) -> float:
 def train_rate(shards: Path, device: str, amp: str, batch: int, steps: int, warmup: int, workers: int,
                residual_blocks: int) -> dict:
     with tempfile.TemporaryDirectory() as run:
-        config = TrainConfig(shards=(str(shards),), device=device, amp=amp, batch_size=batch, workers=workers,
+        config = TrainConfig.of(shards=(str(shards),), device=device, amp=amp, batch_size=batch, workers=workers,
                              max_steps=warmup + steps, log_every=1, verify_shards=False,
                              residual_blocks=residual_blocks, checkpoint_every=10**9)
         start = time.perf_counter()

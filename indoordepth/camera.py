@@ -1,7 +1,7 @@
 """The NYU Depth V2 Kinect camera: calibration constants, crop and resize, intrinsics at each size.
 
 Single source of truth for every intrinsic, crop and size used by the pipeline, training and
-evaluation. Constants are the toolbox's `camera_params.m` (see SPEC §1).
+evaluation. Constants are the toolbox's `camera_params.m` (docs/shards.md, "Camera constants").
 """
 
 from __future__ import annotations

@@ -29,8 +29,9 @@ import torch
 from indoordepth.cli.eval import main as eval_main
 from indoordepth.cli.prep import main as prep_main
 from indoordepth.cli.train import main as train_main
+from indoordepth.errors import IndoorDepthError
 from indoordepth.evaluate.baselines import constant_baseline, layout_prior
-from indoordepth.provenance import atomic_write_json
+from indoordepth.files import atomic_write_json
 from indoordepth.report import metrics_table, plot_training, read_metrics
 from indoordepth.synthetic.world import DEFAULT_PRESET, DEMO_BUILD_OPTIONS, DEMO_SOURCE_OFFSET, PRESETS
 
@@ -45,7 +46,7 @@ PAPER_NYU = {"abs_rel": 0.126, "log10": 0.054, "rmse": 0.494, "a1": 0.845, "a2":
 PICK = ("abs_rel", "a1", "rmse", "log10")
 
 
-class DemoError(Exception):
+class DemoError(IndoorDepthError):
     """A stage of the demo failed (its command printed why)."""
 
 

@@ -35,10 +35,13 @@ from tqdm import tqdm
 
 from indoordepth.camera import (MAX_DEPTH_M, RAW_HEIGHT, RAW_WIDTH, RGB_K, TRAIN_HEIGHT, TRAIN_WIDTH,
                                 crop_resize_intrinsics, intrinsics_matrix)
-from indoordepth.inference import (backproject, colourise, disparity_to_depth, draw_caption, network_disparity,
-                                   write_ply)
+from indoordepth.errors import IndoorDepthError
+from indoordepth.files import WriteError, atomic_write_bytes
+from indoordepth.inference import disparity_to_depth, network_disparity
+from indoordepth.network_input import to_unit_float
+from indoordepth.pictures import colourise, draw_caption
 from indoordepth.pipeline.frames import resize_rgb
-from indoordepth.provenance import WriteError, atomic_write_bytes
+from indoordepth.point_cloud import depth_to_points, write_ply
 
 NETWORK_SIZE = (TRAIN_WIDTH, TRAIN_HEIGHT)  # (W, H) the network sees, as in training and evaluation
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
@@ -51,11 +54,11 @@ VIS_PERCENTILES = (2.0, 98.0)
 LEGEND_HEIGHT = 20
 
 
-class InputError(Exception):
+class InputError(IndoorDepthError):
     """An input path that is missing, of an unsupported type, or that cannot be decoded (names it)."""
 
 
-class PredictionError(Exception):
+class PredictionError(IndoorDepthError):
     """A prediction that must not be written (non-finite depth), naming the image."""
 
 
@@ -113,8 +116,7 @@ def predict_depth(net: nn.Module, images: Sequence[np.ndarray], K_list: Sequence
     for first in range(0, len(images), batch_size):
         prepared = [prepare_input(rgb, K) for rgb, K in zip(images[first:first + batch_size],
                                                              K_list[first:first + batch_size])]
-        batch = torch.from_numpy(np.stack([small for small, _ in prepared])).to(device)
-        batch = batch.permute(0, 3, 1, 2).float().div_(255.0)
+        batch = to_unit_float(torch.from_numpy(np.stack([small for small, _ in prepared])).to(device))
         K_net = torch.as_tensor(np.stack([k for _, k in prepared]), dtype=torch.float32, device=device)
         with torch.inference_mode():
             disparity = network_disparity(net, batch, K_net, amp_dtype, network_size)
@@ -322,7 +324,7 @@ def write_prediction(out_dir: Path, name: str, rgb: np.ndarray, depth: np.ndarra
         atomic_write_bytes(paths[1], buffer.getvalue())
         atomic_write_bytes(paths[2], _encode_png(picture, paths[2]))
         if ply:
-            points, pixels = backproject(shown, np.asarray(K, dtype=np.float64))
+            points, pixels = depth_to_points(shown, np.asarray(K, dtype=np.float64))
             write_ply(paths[3], points, rgb.reshape(-1, 3)[pixels])
     except WriteError:
         for path in paths:

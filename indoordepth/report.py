@@ -10,7 +10,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from indoordepth.provenance import atomic_write_bytes
+from indoordepth.pictures import write_png
 
 METRIC_ORDER = ("abs_rel", "log10", "rmse", "a1", "a2", "a3", "sq_rel", "rmse_log")
 METRIC_LABELS = {"abs_rel": "AbsRel", "log10": "Log10", "rmse": "RMS", "a1": "δ<1.25", "a2": "δ<1.25²",
@@ -85,11 +85,7 @@ def plot_training(metrics_jsonl: Path, png: Path) -> None:
         ascii_labels = {"abs_rel": "AbsRel", "a1": "d<1.25"}
         panels.append(_panel({ascii_labels[k]: v for k, v in validation.items() if v},
                              "validation (median-scaled)", (480, 360)))
-    image = np.concatenate(panels, axis=1)
-    ok, encoded = cv2.imencode(".png", image[..., ::-1])
-    if not ok:
-        raise ValueError(f"{png}: PNG encoding failed")
-    atomic_write_bytes(Path(png), encoded.tobytes())
+    write_png(Path(png), np.concatenate(panels, axis=1))
 
 
 def metrics_table(rows: Sequence[tuple[str, dict[str, float]]]) -> str:

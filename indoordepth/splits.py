@@ -5,6 +5,8 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+from indoordepth.errors import IndoorDepthError
+
 # The committed lists live at the top of the source tree (data_manifests/).
 DATA_MANIFESTS = Path(__file__).resolve().parent.parent / "data_manifests"
 NYU_TEST_RAW_RGB = DATA_MANIFESTS / "nyu_test_654_raw_rgb.txt"
@@ -12,8 +14,21 @@ NYU_TEST_RAW_RGB = DATA_MANIFESTS / "nyu_test_654_raw_rgb.txt"
 _SUBCAPTURE = re.compile(r"^(.*\d)[a-z]$")
 
 
-class SplitFileError(Exception):
+class SplitFileError(IndoorDepthError):
     """A scene list that cannot be read."""
+
+
+def list_entries(path: Path, error: type[IndoorDepthError], what: str) -> list[tuple[int, str]]:
+    """(line number, entry) of a text list file, blank lines and `#` comments skipped; `error` names
+    the file when it cannot be read or is not text (`what`: e.g. "scene list")."""
+    try:
+        text = Path(path).read_text()
+    except OSError as err:
+        raise error(f"{path}: cannot read {what} ({err.strerror or err})") from None
+    except UnicodeDecodeError:
+        raise error(f"{path}: not a text file (a {what} holds one entry per line)") from None
+    lines = ((number, line.split("#", 1)[0].strip()) for number, line in enumerate(text.splitlines(), start=1))
+    return [(number, entry) for number, entry in lines if entry]
 
 
 def read_scene_list(path: Path) -> set[str]:
@@ -21,15 +36,7 @@ def read_scene_list(path: Path) -> set[str]:
 
     The 654-test list names raw frames (`kitchen_0004/r-….ppm`): their scenes are taken.
     """
-    try:
-        text = Path(path).read_text()
-    except OSError as err:
-        raise SplitFileError(f"{path}: cannot read scene list ({err.strerror or err})") from err
-    names = set()
-    for line in text.splitlines():
-        entry = line.split("#", 1)[0].strip()
-        if entry:
-            names.add(entry.split("/", 1)[0])
+    names = {entry.split("/", 1)[0] for _, entry in list_entries(path, SplitFileError, "scene list")}
     if not names:
         raise SplitFileError(f"{path}: scene list is empty")
     return names

@@ -10,7 +10,7 @@ import pytest
 from indoordepth.camera import TRAIN_HEIGHT as H, TRAIN_K, TRAIN_WIDTH as W, flip_intrinsics
 from indoordepth.pipeline.shards import ShardSample
 from indoordepth.training.augment import (JITTER_OPERATIONS, AugmentConfig, Augmentation, ColorJitterParams,
-                                          flip_cx, grayscale, hflip_sample, jitter)
+                                          grayscale, hflip_sample, jitter)
 from indoordepth.training.keysets import line_keysets
 
 
@@ -138,7 +138,6 @@ def test_flip_keeps_frames_labels_lines_and_K_consistent():
 def test_the_authors_cx_flip_is_one_pixel_off_the_array_flip():
     u, v = 40, 100
     point = 2.0 * np.linalg.solve(TRAIN_K, [u, v, 1.0]) * [-1.0, 1.0, 1.0]
-    authors = flip_cx(TRAIN_K, W, "authors")
-    np.testing.assert_array_equal(authors, flip_intrinsics(TRAIN_K, W, "authors"))
+    authors = flip_intrinsics(TRAIN_K, W, "authors")
     assert project(authors, point)[0] == pytest.approx(W - 1 - u + 1.0)
     assert hflip_sample(marked_sample(u, v), "authors").K[0, 2] == pytest.approx(W - TRAIN_K[0, 2])

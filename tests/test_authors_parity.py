@@ -27,9 +27,12 @@ from torch import Tensor
 from authors_files import authors_weights, load_golden, weights_checksum, write_authors_folder
 from indoordepth.model import geometry, losses
 from indoordepth.model.losses import photometric_error
+from indoordepth.model.view_synthesis import ViewSynthesis, synthesize_views
+from indoordepth.model.weights import load_state_strict
 from indoordepth.training import checkpoint as ckpt
+from indoordepth.training import objective as training_objective
 from indoordepth.training.authors import import_authors
-from indoordepth.training.dataset import TrainBatch
+from indoordepth.training.batch import TrainBatch
 from indoordepth.training.objective import SelfSupervisedObjective
 
 SOURCES = ("m2", "p2")  # frame −2 (before the target) and +2 (after)
@@ -108,7 +111,7 @@ def golden_batch(golden: dict[str, Any]) -> TrainBatch:
         index=torch.arange(count), epoch=torch.zeros(count, dtype=torch.int64))
 
 
-# The authors' arithmetic where the project deliberately differs (SPEC §2, docs/model.md).
+# The authors' arithmetic where the project deliberately differs (docs/model.md, "Deliberate differences").
 def authors_project(points: Tensor, K: Tensor, T: Tensor) -> Tensor:
     camera = K @ (T[:, :3, :3] @ points.flatten(2) + T[:, :3, 3:])
     pixels = camera[:, :2] / (camera[:, 2:3] + 1e-7)
@@ -139,8 +142,8 @@ def run_pass(export: dict[str, Any], batch: TrainBatch, *, backward: bool) -> di
     variance each pose-encoder call gave its first BatchNorm, in call order.
     """
     objective = SelfSupervisedObjective(ckpt.checkpoint_config(export, Path("export"))).double()
-    ckpt.load_state_strict(objective.depth_net, export["depth_net"], "depth_net", Path("export"))
-    ckpt.load_state_strict(objective.pose_net, export["pose_net"], "pose_net", Path("export"))
+    load_state_strict(objective.depth_net, export["depth_net"], "export: depth_net")
+    load_state_strict(objective.pose_net, export["pose_net"], "export: pose_net")
     record: dict[str, Any] = {"objective": objective, "heads": [], "chains": {}, "pose_bn_stats": []}
     if backward:
         objective.eval()
@@ -148,10 +151,11 @@ def run_pass(export: dict[str, Any], batch: TrainBatch, *, backward: bool) -> di
             record["disp_eval"] = objective.depth_net(batch.target_aug, torch.linalg.inv(batch.K)).disparity
     objective.train()
 
-    def on_pose_net(module: Any, args: Any, kwargs: dict[str, Any], output: Any) -> None:
-        source = "m2" if kwargs["source_before"] else "p2"
-        record["chains"][source] = (record["heads"], output)
+    def recorded_views(*args: Any, **kwargs: Any) -> ViewSynthesis:
+        chain = synthesize_views(*args, **kwargs)
+        record["chains"]["m2" if kwargs["source_before"] else "p2"] = (record["heads"], chain)
         record["heads"] = []
+        return chain
 
     def on_bn1(module: Any, args: tuple[Tensor, ...]) -> None:
         x = args[0].detach()
@@ -159,12 +163,12 @@ def run_pass(export: dict[str, Any], batch: TrainBatch, *, backward: bool) -> di
 
     hooks = [head.register_forward_hook(lambda module, args, output: record["heads"].append(output))
              for head in objective.pose_net.heads]
-    hooks.append(objective.pose_net.register_forward_hook(on_pose_net, with_kwargs=True))
     hooks.append(objective.pose_net.encoder.bn1.register_forward_pre_hook(on_bn1))
     hooks.append(objective.depth_net.register_forward_hook(lambda module, args, output: record.update(depth=output)))
     hooks.append(objective.depth_net.encoder.register_forward_hook(
         lambda module, args, output: record.update(features=[f.detach() for f in output])))
-    with torch.set_grad_enabled(backward):
+    with torch.set_grad_enabled(backward), pytest.MonkeyPatch.context() as patch:
+        patch.setattr(training_objective, "synthesize_views", recorded_views)
         record["loss"] = objective(batch)
         if backward:
             record["loss"].total.backward()
@@ -222,8 +226,8 @@ def test_import_carries_every_authors_tensor_bit_for_bit(weights: dict[str, dict
     left = {(model, key) for model, state in weights.items() for key in state} - used
     assert left == {(model, f"encoder.fc.{p}") for model in ("encoder", "pose_encoder") for p in ("weight", "bias")}
     config = export["config"]
-    assert config["pose_input_order"] == "temporal" and config["residual_blocks"] == 2
-    assert (config["image_width"], config["image_height"]) == (320, 256)
+    assert config["model"]["pose_input_order"] == "temporal" and config["model"]["residual_blocks"] == 2
+    assert (config["data"]["image_width"], config["data"]["image_height"]) == (320, 256)
 
 
 def test_depth_network_matches_to_1e_10(golden: dict[str, Any], aligned: dict[str, Any]) -> None:

@@ -150,6 +150,7 @@ def test_killed_build_leaves_no_partial_shard_and_resumes(two_scene_root, tmp_pa
     with pytest.raises(ManifestError):
         verify(out)
     monkeypatch.setattr(build_mod, "process_scene", real)
+    (out / "shards" / ".train-00001.h5.k9x2m1.tmp").write_bytes(b"half")  # what a kill -9 mid-write leaves
     assert build(two_scene_root, out, "--shard-frames", "5") == 0
     assert not list((out / "shards").glob("*.tmp"))
     assert [content_sha256(p) for p in shard_paths(out)] == [content_sha256(p) for p in shard_paths(reference)]

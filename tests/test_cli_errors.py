@@ -1,9 +1,14 @@
-"""User mistakes end in one line naming the file and the problem, exit 1, never a traceback (and touch nothing)."""
+"""User mistakes end in one line naming the file and the problem, exit 1 (and touch nothing); bugs keep a traceback."""
 
 from __future__ import annotations
 
+import argparse
+import importlib
+import pkgutil
 import shutil
+from collections.abc import Callable
 from pathlib import Path
+from typing import NoReturn
 
 import cv2
 import h5py
@@ -11,10 +16,12 @@ import numpy as np
 import pytest
 import torch
 
-from indoordepth.cli.eval import main as eval_cli
-from indoordepth.cli.predict import main as predict_cli
-from indoordepth.cli.prep import main as prep_cli
+import indoordepth
+from indoordepth.cli.eval import build_parser as eval_parser, main as eval_cli, run as eval_run
+from indoordepth.cli.predict import build_parser as predict_parser, main as predict_cli, run as predict_run
+from indoordepth.cli.prep import build_parser as prep_parser, main as prep_cli, run_subcommand
 from indoordepth.cli.train import main as train_cli
+from indoordepth.errors import IndoorDepthError
 from indoordepth.training.checkpoint import TRAINING_FORMAT
 from test_eval_cli import random_depth_net, write_checkpoint
 from test_testsets import make_nyu_testset, nyu_frame
@@ -203,3 +210,110 @@ def test_a_test_set_whose_bytes_changed_after_build_testset_is_refused(model: Pa
     err = one_line(capsys, "indoor-eval")
     assert err.startswith(f"{changed}: sha256 ") and f"its manifest {changed.with_suffix('.json')} says" in err
     assert "changed after build-testset" in err and not out.exists()
+
+
+def test_every_error_class_of_the_project_is_an_indoordepth_error() -> None:
+    """So that the commands, which catch IndoorDepthError alone, print each as one line."""
+    found = []
+    for module in pkgutil.walk_packages(indoordepth.__path__, "indoordepth."):
+        members = vars(importlib.import_module(module.name)).values()
+        found += [c for c in members if isinstance(c, type) and issubclass(c, BaseException)
+                  and c.__module__ == module.name and c is not IndoorDepthError]
+    assert len(found) >= 15, [c.__name__ for c in found]
+    assert [c.__qualname__ for c in found if not issubclass(c, IndoorDepthError)] == []
+
+
+def internal_bug(*_args: object, **_kwargs: object) -> NoReturn:
+    raise ValueError("internal")
+
+
+@pytest.mark.parametrize(("cli", "target", "argv"), [
+    (prep_cli, "indoordepth.cli.prep.verify", ["verify", "OUT_DIR"]),
+    (eval_cli, "indoordepth.cli.eval.resolve_device", ["model.pt", "nyu.h5"]),
+    (predict_cli, "indoordepth.cli.predict.resolve_device", ["model.pt", "room.png", "--out", "out"]),
+], ids=["prep", "eval", "predict"])
+def test_a_bug_inside_a_command_propagates_with_its_traceback(cli: Callable[[list[str]], int], target: str,
+                                                              argv: list[str], monkeypatch: pytest.MonkeyPatch,
+                                                              capsys: pytest.CaptureFixture) -> None:
+    monkeypatch.setattr(target, internal_bug)
+    with pytest.raises(ValueError, match="internal"):
+        cli(argv)
+    assert "error:" not in capsys.readouterr().err
+
+
+def refused(main: Callable[[list[str]], int], run: Callable[[argparse.Namespace], int],
+            parser: argparse.ArgumentParser, argv: list[str], prog: str, capsys: pytest.CaptureFixture) -> str:
+    """The one error line of `main(argv)` (exit 1), checked to come from a project error, not a bare ValueError."""
+    with pytest.raises(IndoorDepthError):
+        run(parser.parse_args(argv))
+    assert main(argv) == 1
+    return one_line(capsys, prog)
+
+
+def test_amp_without_cuda_is_a_one_line_usage_error(model: Path, nyu_set: Path, capsys: pytest.CaptureFixture) -> None:
+    argv = [str(model), str(nyu_set), "--amp", "--device", "cpu", "--no-progress"]
+    assert refused(eval_cli, eval_run, eval_parser(), argv, "indoor-eval", capsys) == (
+        "--amp (bf16 autocast) is for CUDA; the device is cpu")
+
+
+def test_an_unknown_device_is_one_line(model: Path, image: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    argv = [str(model), str(image), "--out", str(tmp_path / "out"), "--device", "tpu", "--no-progress"]
+    assert "--device tpu" in refused(predict_cli, predict_run, predict_parser(), argv, "indoor-predict", capsys)
+    assert not (tmp_path / "out").exists()
+
+
+def test_make_demo_into_a_folder_in_use_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    (tmp_path / "mine.txt").write_text("mine")
+    argv = ["make-demo", str(tmp_path), "--no-progress"]
+    assert refused(prep_cli, run_subcommand, prep_parser(), argv, "indoor-prep make-demo", capsys) == (
+        f"{tmp_path}: exists and is not an empty folder; remove it or choose another")
+    assert [p.name for p in tmp_path.iterdir()] == ["mine.txt"]
+
+
+def test_a_scene_list_that_is_not_text_is_named(tiny_raw_root: Path, tmp_path: Path,
+                                                capsys: pytest.CaptureFixture) -> None:
+    listing = tmp_path / "scenes.txt"
+    listing.write_bytes(b"\xff\xfe\x00binary")
+    argv = ["build-shards", str(tiny_raw_root), str(tmp_path / "out"), "--scenes", str(listing), *TINY_BUILD]
+    assert refused(prep_cli, run_subcommand, prep_parser(), argv, "indoor-prep build-shards", capsys) == (
+        f"{listing}: not a text file (a scene list holds one entry per line)")
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(("option", "value", "reason"), [
+    ("--stride", "0", "must be >= 1, got 0"), ("--source-offset", "0", "must be >= 1, got 0"),
+    ("--shard-frames", "0", "must be >= 1, got 0"), ("--max-lines", "-1", "must be >= 0, got -1"),
+])
+def test_a_build_option_out_of_range_is_a_usage_error_before_anything_is_read(
+        tmp_path: Path, capsys: pytest.CaptureFixture, option: str, value: str, reason: str) -> None:
+    assert prep_cli(["build-shards", str(tmp_path / "missing"), str(tmp_path / "out"), option, value]) == 1
+    assert one_line(capsys, "indoor-prep") == (
+        f"argument {option}: {reason} (see indoor-prep build-shards --help)")
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("option", ["--scenes", "--frames", "--test-scenes", "--test-frames", "--seed"])
+def test_a_make_demo_count_out_of_range_is_a_usage_error(tmp_path: Path, capsys: pytest.CaptureFixture,
+                                                         option: str) -> None:
+    assert prep_cli(["make-demo", str(tmp_path / "world"), option, "-1"]) == 1
+    assert one_line(capsys, "indoor-prep").startswith(f"argument {option}: must be >= ")
+    assert not (tmp_path / "world").exists()
+
+
+@pytest.mark.parametrize(("cli", "argv", "prog"), [
+    (eval_cli, ["model.pt", "nyu.h5", "--bogus"], "indoor-eval"),
+    (predict_cli, ["model.pt", "room.png", "--out", "out", "--bogus"], "indoor-predict"),
+    (prep_cli, ["verify", "OUT_DIR", "--bogus"], "indoor-prep"),
+], ids=["eval", "predict", "prep"])
+def test_an_unknown_option_is_one_line_and_exit_1(cli: Callable[[list[str]], int], argv: list[str], prog: str,
+                                                  capsys: pytest.CaptureFixture) -> None:
+    assert cli(argv) == 1
+    assert one_line(capsys, prog) == f"unrecognized arguments: --bogus (see {prog} --help)"
+
+
+def test_a_usage_error_in_a_subcommand_names_that_subcommands_help(tmp_path: Path,
+                                                                   capsys: pytest.CaptureFixture) -> None:
+    assert prep_cli(["preview", str(tmp_path), "--samples", "x"]) == 1
+    assert one_line(capsys, "indoor-prep").endswith("(see indoor-prep preview --help)")
+    assert prep_cli(["build-testset", "nyu", str(tmp_path / "t.h5")]) == 1
+    assert one_line(capsys, "indoor-prep").endswith("(see indoor-prep build-testset nyu --help)")

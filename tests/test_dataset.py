@@ -17,8 +17,9 @@ from torch.utils.data._utils.pin_memory import pin_memory as loader_pin_memory
 from indoordepth.camera import TRAIN_HEIGHT as H, TRAIN_K, TRAIN_WIDTH as W
 from indoordepth.cli.prep import main
 from indoordepth.pipeline.shards import ShardReader
-from indoordepth.training.dataset import (DatasetError, ResumableSampler, ShardDataset, TrainBatch, collate,
-                                          make_loader)
+from indoordepth.training.augment import Augmentation, hflip_sample, jitter
+from indoordepth.training.batch import IMAGE_FIELDS, TrainBatch, collate
+from indoordepth.training.dataset import DatasetError, ResumableSampler, ShardDataset, make_loader
 
 SMALL = ["--stride", "2", "--source-offset", "2", "--no-progress", "--workers", "1"]
 TWO_SCENES = {"bedroom_0001": ("nyu_0", 10), "living_room_0001": ("nyu_1", 10)}
@@ -231,3 +232,25 @@ def test_foreign_inconsistent_and_empty_folders_are_refused(shards, make_raw_roo
         ShardDataset([empty], seed=0, verify=False)
     with pytest.raises(DatasetError, match="seed"):
         ShardDataset([shards], seed=-1)
+
+
+def test_sample_images_are_the_bytes_over_255_and_the_inputs_their_jitter_exactly(shards):
+    """Originals = uint8 / 255 exactly, jittered inputs = `jitter` of those; collated batches are contiguous NCHW."""
+    dataset = ShardDataset([shards], seed=0, verify=False)
+    names = ("target", "source_before", "source_after")
+    seen_jitter = False
+    for epoch in range(3):
+        for index in range(len(dataset)):
+            sample = dataset[(epoch, index)]
+            augmentation = Augmentation.draw(dataset.generator(epoch, index), dataset.augment_config)
+            raw = ShardReader(shard_paths(shards)[index // 3]).sample(index % 3)
+            raw = hflip_sample(raw, dataset.augment_config.flip_cx) if augmentation.flip else raw
+            frames = np.stack([getattr(raw, name) for name in names]).astype(np.float32) / np.float32(255.0)
+            inputs = frames if augmentation.jitter is None else jitter(frames, augmentation.jitter)
+            seen_jitter |= augmentation.jitter is not None
+            for i, name in enumerate(names):
+                np.testing.assert_array_equal(getattr(sample, name).permute(1, 2, 0).numpy(), frames[i])
+                np.testing.assert_array_equal(getattr(sample, f"{name}_aug").permute(1, 2, 0).numpy(), inputs[i])
+    assert seen_jitter
+    batch = collate([dataset[i] for i in range(len(dataset))])
+    assert all(getattr(batch, name).is_contiguous() for name in IMAGE_FIELDS)

@@ -84,7 +84,15 @@ def test_predict_does_not_reach_into_evaluate_nor_the_manifest_into_build() -> N
 
 
 def test_indoor_prep_starts_without_loading_torch() -> None:
-    """build-shards runs on machines without a GPU stack: only `preview` pulls in torch (via inference)."""
+    """build-shards runs on machines without a GPU stack."""
     code = "import sys, indoordepth.cli.prep; print('torch' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"
+
+
+def test_the_preview_pictures_and_point_clouds_import_no_torch() -> None:
+    """The shards' preview draws with `pictures`, not with the network code (inference.py loads torch)."""
+    code = ("import sys, indoordepth.pipeline.preview, indoordepth.pictures, indoordepth.point_cloud; "
+            "assert 'torch' not in sys.modules, 'torch imported'")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr

@@ -34,9 +34,9 @@ def random_depth_net(seed: int = 0) -> DepthNet:
 
 
 def write_checkpoint(path: Path, net: DepthNet, fmt: str = EXPORT_FORMAT, step: int = 0, **config: object) -> Path:
-    """An exported model (default) or a training checkpoint holding `net`'s weights and TrainConfig(**config)."""
+    """An exported model (default) or a training checkpoint holding `net`'s weights and TrainConfig.of(**config)."""
     state: dict[str, object] = {
-        "format": fmt, "version": VERSION, "config": TrainConfig(**config).to_dict(), "depth_net": net.state_dict(),
+        "format": fmt, "version": VERSION, "config": TrainConfig.of(**config).to_dict(), "depth_net": net.state_dict(),
         "step": step, "epoch": 0, "dataset_sha256": DATA_SHA, "package_version": "0.1.0", "git_commit": "test"}
     if fmt == TRAINING_FORMAT:
         state["batches_done"] = 0
@@ -62,7 +62,7 @@ def model(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def expected_abs_rel(net: DepthNet, rgb: np.ndarray, gt: np.ndarray) -> float:
-    """AbsRel of one NYU image, the SPEC §3 protocol written out independently of indoordepth.evaluate."""
+    """AbsRel of one NYU image, docs/evaluation.md's protocol written out independently of indoordepth.evaluate."""
     small = resize_rgb(np.ascontiguousarray(crop(rgb, 16)), (320, 256))
     image = torch.from_numpy(small).permute(2, 0, 1)[None].float() / 255
     K_inv = torch.linalg.inv(torch.as_tensor(TRAIN_K, dtype=torch.float32))[None]

@@ -16,7 +16,7 @@ from pathlib import Path
 import cv2
 import pytest
 
-import indoordepth.provenance as provenance
+import indoordepth.files as files
 from indoordepth.cli.predict import main as predict_cli
 from indoordepth.cli.train import main as train_cli
 from indoordepth.pipeline.rawscene import write_raw_scene
@@ -63,16 +63,15 @@ def test_a_shard_write_that_fails_is_one_line_leaves_no_partial_file_and_does_no
 
 
 class FullDisk:
-    """os.fdopen for atomic_write_bytes whose writes fail with ENOSPC for the temporaries of one file name."""
+    """open() for files.py (atomic_write_bytes) whose writes fail with ENOSPC for the temporaries of one file name."""
 
     def __init__(self, name: str) -> None:
         self.name = name
-        self.real = os.fdopen
         self.failed = 0
 
-    def __call__(self, fd: int, *args, **kwargs):
-        handle = self.real(fd, *args, **kwargs)
-        if not Path(os.readlink(f"/proc/self/fd/{fd}")).name.startswith(f".{self.name}."):
+    def __call__(self, file: Path, mode: str = "r", *args, **kwargs):
+        handle = open(file, mode, *args, **kwargs)
+        if "w" not in mode or not Path(file).name.startswith(f".{self.name}."):
             return handle
         self.failed += 1
 
@@ -86,7 +85,7 @@ class FullDisk:
 def test_a_full_disk_while_checkpointing_is_one_line_and_leaves_no_partial_checkpoint(
         tiny_shards: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture) -> None:
     full = FullDisk("last.pt")
-    monkeypatch.setattr(provenance.os, "fdopen", full)
+    monkeypatch.setattr(files, "open", full, raising=False)
     run = tmp_path / "run"
     assert train_cli([str(tiny_shards), "--run", str(run), "--image-size", "64x64", "--batch-size", "2",
                       "--residual-blocks", "0", "--workers", "0", "--device", "cpu", "--max-steps", "1",
@@ -105,7 +104,7 @@ def test_a_full_disk_while_predicting_is_one_line_and_leaves_no_file_of_that_ima
     for name in ("a", "b"):
         assert cv2.imwrite(str(photos / f"{name}.png"), cv2.resize(nyu_frame("1")[0], (160, 120)))
     full = FullDisk("b_depth.npy")
-    monkeypatch.setattr(provenance.os, "fdopen", full)
+    monkeypatch.setattr(files, "open", full, raising=False)
     out = tmp_path / "out"
     assert predict_cli([str(model), str(photos), "--out", str(out), "--batch-size", "1", "--no-progress"]) == 1
     assert one_line(capsys.readouterr().err, "indoor-predict") == f"{out / 'b_depth.npy'}: cannot write (No space left on device)"
@@ -183,7 +182,7 @@ def test_a_checkpoint_temporary_left_by_a_killed_write_is_removed_at_the_next_st
     os.close(fd)
     messages: list[str] = []
     # A start that stops before the first step (8 samples, no batch of 16): the removal comes first.
-    config = TrainConfig(shards=(str(tiny_shards),), image_width=64, image_height=64, batch_size=16,
+    config = TrainConfig.of(shards=(str(tiny_shards),), image_width=64, image_height=64, batch_size=16,
                          residual_blocks=0, workers=0, device="cpu")
     with pytest.raises(TrainingError, match="no full batch of 16"):
         train(config, run, progress=False, log=messages.append)

@@ -206,7 +206,7 @@ def test_geometry_rejects_bad_shapes() -> None:
     with pytest.raises(ValueError, match="depth"):
         backproject(torch.ones(2, 2, HEIGHT, WIDTH), K_inv)
     identity = torch.eye(4).expand(2, 4, 4)
-    with pytest.raises(ValueError, match="share H, W"):
+    with pytest.raises(ValueError, match=r"depth must have shape \(B, 1, H, W\) with B=2, H=\d+, W=\d+, got"):
         warp(torch.ones(2, 3, HEIGHT, WIDTH), torch.ones(2, 1, HEIGHT, WIDTH + 1), identity, K, K_inv)
     with pytest.raises(ValueError, match="axisangle"):
         axis_angle_to_matrix(torch.zeros(2, 4))

@@ -9,7 +9,7 @@ import torch
 
 from indoordepth.model.geometry import pose_vector_to_matrix
 from indoordepth.model.losses import photometric_error
-from indoordepth.model.pose_net import ViewSynthesis
+from indoordepth.model.view_synthesis import ViewSynthesis
 from indoordepth.training.config import TrainConfig
 from indoordepth.training.health import (MAX_RELATIVE_TRANSLATION, CollapseDetector, health_stats,
                                          rotation_degrees)
@@ -91,15 +91,15 @@ def test_a_non_finite_reading_is_a_collapse() -> None:
 
 
 def test_the_paper_s_schedule_decays_after_epoch_twenty() -> None:
-    config = TrainConfig(lr=1e-4)
-    assert learning_rate(config, 0, 0, 1000) == 1e-4
-    assert learning_rate(config, 900, 19, 1000) == 1e-4
-    assert learning_rate(config, 901, 20, 1000) == pytest.approx(1e-5)
+    config = TrainConfig.of(lr=1e-4)
+    assert learning_rate(config.optim, 0, 0, 1000) == 1e-4
+    assert learning_rate(config.optim, 900, 19, 1000) == 1e-4
+    assert learning_rate(config.optim, 901, 20, 1000) == pytest.approx(1e-5)
 
 
 def test_the_cosine_schedule_warms_up_then_falls_to_lr_times_decay() -> None:
-    config = TrainConfig(lr=1e-3, lr_schedule="cosine", lr_warmup_steps=10, lr_decay=0.1)
-    rates = [learning_rate(config, step, 0, 100) for step in range(100)]
+    config = TrainConfig.of(lr=1e-3, lr_schedule="cosine", lr_warmup_steps=10, lr_decay=0.1)
+    rates = [learning_rate(config.optim, step, 0, 100) for step in range(100)]
     assert rates[0] == pytest.approx(1e-4) and rates[0] < rates[5] < rates[9]
     assert all(a >= b for a, b in zip(rates[10:], rates[11:]))
     assert rates[-1] == pytest.approx(1e-4)

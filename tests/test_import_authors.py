@@ -83,7 +83,7 @@ def error_line(capsys: pytest.CaptureFixture, prog: str) -> str:
 def test_import_writes_an_export_with_both_networks_and_their_provenance(folder: Path, imported: Path) -> None:
     state = ckpt.load(imported)
     assert state["format"] == ckpt.EXPORT_FORMAT and {"depth_net", "pose_net"} <= set(state)
-    assert state["config"]["pose_input_order"] == "temporal" and state["config"]["residual_blocks"] == 2
+    assert state["config"]["model"]["pose_input_order"] == "temporal" and state["config"]["model"]["residual_blocks"] == 2
     assert state["source"]["sha256"] == {name: sha256_file(folder / name)
                                          for name in ("encoder.pth", "depth.pth", *POSE_FILES)}
     objective = SelfSupervisedObjective(ckpt.checkpoint_config(state, imported))
@@ -105,7 +105,15 @@ def test_indoor_eval_and_predict_run_on_an_imported_export(imported: Path, tmp_p
     assert "AbsRel" in capsys.readouterr().out
     image = VIDEOS / "nyu_0" / "000.png"
     assert predict_cli([str(imported), str(image), "--out", str(tmp_path / "depth"), "--device", "cpu"]) == 0
-    assert np.load(tmp_path / "depth" / "000_depth.npy").shape == (480, 640)
+    # The depth written is the imported network's own prediction (its weights, not a fresh net's).
+    from indoordepth.predict import default_intrinsics, predict_depth, read_image
+
+    net, _, _ = ckpt.load_depth_net(imported)
+    rgb = read_image(image)
+    expected = predict_depth(net.eval(), [rgb], [default_intrinsics(640, 480)])[0]
+    np.testing.assert_allclose(np.load(tmp_path / "depth" / "000_depth.npy"), expected, rtol=1e-5)
+    fresh = predict_depth(type(net)().eval(), [rgb], [default_intrinsics(640, 480)])[0]
+    assert not np.allclose(fresh, expected, rtol=1e-3)
 
 
 def test_legacy_serialisation_imports_the_same_tensors(weights: dict[str, dict[str, np.ndarray]], imported: Path,
@@ -128,7 +136,7 @@ def test_a_depth_only_folder_gives_a_depth_only_export_and_says_so(folder: Path,
     state = ckpt.load(tmp_path / "depth.pt")
     assert "pose_net" not in state and set(state["source"]["sha256"]) == {"encoder.pth", "depth.pth"}
     net, config, _ = ckpt.load_depth_net(tmp_path / "depth.pt")
-    assert isinstance(net, DepthNet) and config.num_layers == 18
+    assert isinstance(net, DepthNet) and config.model.num_layers == 18
 
 
 @pytest.mark.parametrize("damage", ["truncated", "foreign", "text"])
@@ -145,7 +153,7 @@ def test_a_truncated_or_foreign_file_is_one_line_naming_it(folder: Path, tmp_pat
         (broken / "pose.pth").write_text("not weights\n")
     assert train_cli(["import-authors", str(broken), str(tmp_path / "out.pt")]) == 1
     err = error_line(capsys, "indoor-train import-authors")
-    assert f"{broken / 'pose.pth'}: not a loadable PyTorch state dict" in err
+    assert err.endswith(f"error: {broken / 'pose.pth'}: not a PyTorch weights file (not a file written by torch.save)")
     assert not (tmp_path / "out.pt").exists()
 
 
@@ -159,11 +167,13 @@ def edited(folder: Path, target: Path, name: str, change: Any) -> Path:
 
 
 @pytest.mark.parametrize("name, change, message", [
-    ("depth.pth", lambda s: s.update({"decoder.11.conv.weight": torch.zeros(1)}), "unexpected key 'decoder.11.conv.weight'"),
-    ("depth.pth", lambda s: s.pop("decoder.3.conv.conv.bias"), "missing key 'decoder.3.conv.conv.bias'"),
+    ("depth.pth", lambda s: s.update({"decoder.11.conv.weight": torch.zeros(1)}),
+     "does not match the DepthNet — unexpected: decoder.11.conv.weight"),
+    ("depth.pth", lambda s: s.pop("decoder.3.conv.conv.bias"), "missing: decoder.3.conv.conv.bias"),
     ("pose.pth", lambda s: s.update({"net.3.weight": torch.zeros(12, 256, 1, 1)}),
-     "key 'net.3.weight' has shape (12, 256, 1, 1), the model needs (6, 256, 1, 1)"),
-    ("encoder.pth", lambda s: s.pop("encoder.layer4.1.bn2.running_var"), "missing key 'encoder.layer4.1.bn2.running_var'"),
+     "shape mismatch: net.3.weight (12, 256, 1, 1) in the file, (6, 256, 1, 1) in the model"),
+    ("pose.pth", lambda s: s.update({"net.3.weight": 6}), "not tensors: net.3.weight"),
+    ("encoder.pth", lambda s: s.pop("encoder.layer4.1.bn2.running_var"), "missing: encoder.layer4.1.bn2.running_var"),
     ("encoder.pth", lambda s: s.update({"width": "320"}), "key 'width' must be an int"),
     ("encoder.pth", lambda s: s.update({"width": 300}), "image_width must be a positive multiple of 32"),
 ])
@@ -178,7 +188,7 @@ def test_a_wrong_key_or_shape_is_one_line_naming_file_and_key(folder: Path, tmp_
 def test_a_missing_file_is_one_line_naming_it(folder: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     no_depth = linked_folder(folder, tmp_path / "no_depth", ("encoder.pth",))
     assert train_cli(["import-authors", str(no_depth), str(tmp_path / "out.pt")]) == 1
-    assert f"{no_depth / 'depth.pth'}: no such file" in error_line(capsys, "indoor-train import-authors")
+    assert f"{no_depth / 'depth.pth'}: no such PyTorch weights file" in error_line(capsys, "indoor-train import-authors")
     partial = linked_folder(folder, tmp_path / "partial", ("encoder.pth", "depth.pth", "pose_encoder.pth",
                                                             "pose_rec.pth", "pose.pth"))
     assert train_cli(["import-authors", str(partial), str(tmp_path / "out.pt")]) == 1
@@ -218,7 +228,7 @@ def test_init_from_starts_training_from_the_files_weights(imported: Path, shards
     record = json.loads((run / "run.json").read_text())["init_from"]
     assert record["path"] == str(imported.resolve()) and record["sha256"] == sha256_file(imported)
     assert record["networks"] == ["depth_net", "pose_net"] and record["source"]["kind"].startswith("fcntes/IndoorDepth")
-    assert json.loads((run / "config.json").read_text())["init_from"] == str(imported)
+    assert json.loads((run / "config.json").read_text())["model"]["init_from"] == str(imported)
     assert ckpt.load(ckpt.run_checkpoint_path(run))["init_from"] == record
 
 

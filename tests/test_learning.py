@@ -17,12 +17,14 @@ from torch import Tensor
 
 from indoordepth.cli.train import main as train_cli
 from indoordepth.demo import DEMO_TRAINING
-from indoordepth.model.geometry import warp
+from indoordepth.model.geometry import backproject, warp
+from indoordepth.model.view_synthesis import synthesize_views
 from indoordepth.synthetic.world import DEMO_BUILD_OPTIONS, ground_truth_pose
 from indoordepth.training import checkpoint
 from indoordepth.training.config import TrainConfig
-from indoordepth.training.dataset import ShardDataset, TrainBatch, collate
-from indoordepth.training.objective import SelfSupervisedObjective, resize_batch
+from indoordepth.training.batch import TrainBatch, collate, resize_batch
+from indoordepth.training.dataset import ShardDataset
+from indoordepth.training.objective import SelfSupervisedObjective
 from indoordepth.training.trainer import TrainingError, train
 
 from conftest import synthetic_world_shards
@@ -47,7 +49,7 @@ def two_rooms(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_the_detector_stops_a_run_whose_scale_collapses_at_lr_1e_3(two_rooms: Path, tmp_path: Path) -> None:
     # Measured (96×64, two threads): at step 10 the camera moves 1.4e3× the median depth between
     # frames and the depth median has fallen from 5.06 to 0.002 (at 64×64 the same run does not collapse).
-    config = TrainConfig(shards=(str(two_rooms),), lr=1e-3, max_steps=20, on_collapse="stop", **TINY)
+    config = TrainConfig.of(shards=(str(two_rooms),), lr=1e-3, max_steps=20, on_collapse="stop", **TINY)
     with pytest.raises(TrainingError, match=r"scale collapse at step (5|10): .*stopped by --on-collapse stop"):
         train(config, tmp_path / "run", progress=False, log=lambda line: None)
     assert (tmp_path / "run" / "checkpoints" / "last.pt").is_file()
@@ -57,7 +59,7 @@ def test_the_paper_s_learning_rate_trains_the_same_rooms_without_a_sign_of_colla
                                                                                      tmp_path: Path) -> None:
     # Measured: relative translation 0.0003 → 0.029 over 20 steps (the truth ≈ 0.07), depth median 5.06 → 1.02.
     lines: list[str] = []
-    config = TrainConfig(shards=(str(two_rooms),), lr=1e-4, max_steps=20, on_collapse="stop", **TINY)
+    config = TrainConfig.of(shards=(str(two_rooms),), lr=1e-4, max_steps=20, on_collapse="stop", **TINY)
     summary = train(config, tmp_path / "run", progress=False, log=lines.append)
     assert summary.stopped_by == "max_steps" and not [line for line in lines if "collapse" in line]
     assert 0 < summary.last_metrics["relative_translation"] < 0.2
@@ -124,8 +126,8 @@ def test_the_demo_recipe_learns_one_room_s_motion_and_moves_its_depth_toward_the
         learnt, true, unwarped = [], [], []
         for source, before, T in zip((batch.source_before, batch.source_after), (True, False),
                                      ground_truth_transforms(one_room, batch)):
-            chain = model.pose_net(batch.target, source, depth, batch.K, K_inv, config.pose_chain,
-                                   source_colour=source, source_before=before)
+            chain = synthesize_views(model.pose_net, batch.target, source, backproject(depth, K_inv), batch.K,
+                                     config.model.pose_chain, source_before=before)
             learnt.append(masked_mean(model.loss.error_map(chain.synthesized[-1], batch.target), valid))
             true.append(masked_mean(model.loss.error_map(warp(source, batch.depth.clamp(min=0.1), T, batch.K, K_inv),
                                                          batch.target), valid))

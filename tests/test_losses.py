@@ -5,10 +5,13 @@ import pytest
 import torch
 
 from indoordepth.camera import TRAIN_HEIGHT, TRAIN_K, TRAIN_WIDTH
+from indoordepth.model.depth_net import DepthOutput
 from indoordepth.model.geometry import backproject
 from indoordepth.model.losses import (
     IndoorDepthLoss,
     LossConfig,
+    LossFrames,
+    LossResult,
     default_stage_weights,
     line_loss,
     normalize_points,
@@ -16,6 +19,7 @@ from indoordepth.model.losses import (
     plane_loss,
     smoothness_loss,
 )
+from indoordepth.model.view_synthesis import ViewSynthesis
 
 HEIGHT, WIDTH = 32, 48
 PIXELS = HEIGHT * WIDTH
@@ -55,6 +59,17 @@ def scene(batch: int = 2, seed: int = 0) -> dict:
         "plane_keysets": keysets(batch, 4, 32, seed),
         "line_keysets": keysets(batch, 3, 16, seed + 1),
     }
+
+
+def combined(loss: IndoorDepthLoss, inputs: dict) -> LossResult:
+    """The loss of `scene`'s inputs, the depth back-projected once as the objective does."""
+    frames = LossFrames(target=inputs["target"], sources=tuple(inputs["sources"]),
+                        plane_keysets=inputs["plane_keysets"], line_keysets=inputs["line_keysets"])
+    depth = DepthOutput(coeff=inputs["coeff"], disparity=1.0 / inputs["depth"], depth=inputs["depth"])
+    identity = torch.eye(4, dtype=inputs["depth"].dtype).expand(len(inputs["target"]), 4, 4)
+    chains = [ViewSynthesis(transforms=[identity] * len(views), synthesized=list(views))
+              for views in inputs["synthesized"]]
+    return loss(frames, depth, chains, backproject(inputs["depth"], inputs["K_inv"]))
 
 
 def test_plane_loss_is_zero_for_coplanar_points_and_positive_otherwise() -> None:
@@ -131,8 +146,8 @@ def test_plane_line_and_smoothness_losses_are_invariant_to_a_global_depth_scale(
 def test_total_loss_is_invariant_to_a_global_depth_scale() -> None:
     inputs = scene()
     loss = IndoorDepthLoss()
-    unit = loss(**inputs)
-    scaled = loss(**inputs | {"depth": 5.0 * inputs["depth"], "coeff": inputs["coeff"] / 5.0})
+    unit = combined(loss, inputs)
+    scaled = combined(loss, inputs | {"depth": 5.0 * inputs["depth"], "coeff": inputs["coeff"] / 5.0})
     torch.testing.assert_close(unit.total, scaled.total)
 
 
@@ -152,7 +167,7 @@ def test_default_loss_weights_the_residual_stages_only() -> None:
     for chain in inputs["synthesized"]:
         for stage in range(3):
             chain[stage] = chain[stage].clone().requires_grad_()
-    result = IndoorDepthLoss()(**inputs)
+    result = combined(IndoorDepthLoss(), inputs)
     terms = result.terms
     assert set(terms) == {"photometric_stage0", "photometric_stage1", "photometric_stage2",
                           "photometric", "smoothness", "plane", "line"}
@@ -169,7 +184,7 @@ def test_default_loss_weights_the_residual_stages_only() -> None:
 
 def test_photometric_term_sums_the_per_source_spatial_means() -> None:
     inputs = scene()
-    terms = IndoorDepthLoss()(**inputs).terms
+    terms = combined(IndoorDepthLoss(), inputs).terms
     expected = sum(photometric_error(chain[1], inputs["target"]).mean() for chain in inputs["synthesized"])
     torch.testing.assert_close(terms["photometric_stage1"], expected)
 
@@ -182,8 +197,8 @@ def test_min_reprojection_takes_the_per_pixel_minimum_over_sources() -> None:
     left[..., WIDTH // 2 + 2:] = 0.0  # the 3×3 SSIM windows need an overlap of 2 columns
     right[..., :WIDTH // 2 - 2] = 0.0
     inputs["synthesized"] = [[left] * 3, [right] * 3]
-    minimum = IndoorDepthLoss(LossConfig(min_reprojection=True))(**inputs).terms["photometric_stage1"]
-    summed = IndoorDepthLoss()(**inputs).terms["photometric_stage1"]
+    minimum = combined(IndoorDepthLoss(LossConfig(min_reprojection=True)), inputs).terms["photometric_stage1"]
+    summed = combined(IndoorDepthLoss(), inputs).terms["photometric_stage1"]
     assert minimum < 1e-12
     assert summed > 0.05
 
@@ -192,9 +207,9 @@ def test_automask_ignores_pixels_that_the_unwarped_source_already_explains() -> 
     """A static camera: the unwarped sources equal the target, so no photometric loss remains."""
     inputs = scene()
     inputs["sources"] = [inputs["target"]] * 2
-    masked = IndoorDepthLoss(LossConfig(min_reprojection=True, automask=True))(**inputs)
+    masked = combined(IndoorDepthLoss(LossConfig(min_reprojection=True, automask=True)), inputs)
     assert masked.terms["photometric"] < 1e-12
-    assert IndoorDepthLoss(LossConfig(min_reprojection=True))(**inputs).terms["photometric"] > 0.05
+    assert combined(IndoorDepthLoss(LossConfig(min_reprojection=True)), inputs).terms["photometric"] > 0.05
 
 
 def test_loss_computes_in_float32_under_autocast() -> None:
@@ -203,10 +218,10 @@ def test_loss_computes_in_float32_under_autocast() -> None:
         inputs[name] = inputs[name].float()
     inputs["sources"] = [s.float() for s in inputs["sources"]]
     inputs["synthesized"] = [[v.float() for v in chain] for chain in inputs["synthesized"]]
-    reference = IndoorDepthLoss()(**inputs)
+    reference = combined(IndoorDepthLoss(), inputs)
     half_views = [[v.bfloat16() for v in chain] for chain in inputs["synthesized"]]
     with torch.autocast(device_type="cpu", dtype=torch.bfloat16):
-        autocast = IndoorDepthLoss()(**inputs | {"synthesized": half_views})
+        autocast = combined(IndoorDepthLoss(), inputs | {"synthesized": half_views})
     assert autocast.total.dtype == torch.float32
     torch.testing.assert_close(autocast.total, reference.total, rtol=2e-2, atol=0)
 
@@ -227,10 +242,14 @@ def test_invalid_configurations_and_inputs_are_rejected() -> None:
         LossConfig(plane_weight=-1.0)
     inputs = scene()
     with pytest.raises(ValueError, match="3 synthesized views"):
-        IndoorDepthLoss()(**inputs | {"synthesized": [chain[:2] for chain in inputs["synthesized"]]})
+        combined(IndoorDepthLoss(), inputs | {"synthesized": [chain[:2] for chain in inputs["synthesized"]]})
+    with pytest.raises(ValueError, match=r"coeff must have shape \(B, 3, H, W\) with B=2, H=32, W=48"):
+        combined(IndoorDepthLoss(), inputs | {"coeff": inputs["coeff"][..., :-1]})
+    with pytest.raises(ValueError, match="one view synthesis per source"):
+        combined(IndoorDepthLoss(), inputs | {"synthesized": inputs["synthesized"][:1]})
     with pytest.raises(ValueError, match="int64"):
         plane_loss(torch.zeros(2, 3, PIXELS), inputs["plane_keysets"].int())
-    with pytest.raises(ValueError, match=r"\(2, 3, K\)"):
+    with pytest.raises(ValueError, match=r"keysets must have shape \(B, 3, K\) with B=2, got \(2, 4, 32\)"):
         line_loss(torch.zeros(2, 3, PIXELS), inputs["plane_keysets"])
     with pytest.raises(ValueError, match="keyset_valid"):
         plane_loss(torch.zeros(2, 3, PIXELS), inputs["plane_keysets"], torch.ones(2))

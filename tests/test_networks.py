@@ -8,10 +8,12 @@ import torch
 
 from indoordepth.camera import TRAIN_HEIGHT, TRAIN_K, TRAIN_WIDTH
 from indoordepth.model.depth_net import DepthNet, coefficients_to_disparity
-from indoordepth.model.geometry import norm_pix_coords
-from indoordepth.model.losses import IndoorDepthLoss, LossConfig
-from indoordepth.model.pose_net import PoseNet, ViewSynthesis
+from indoordepth.model.geometry import backproject, norm_pix_coords
+from indoordepth.model.losses import IndoorDepthLoss, LossConfig, LossFrames
+from indoordepth.model.pose_net import PoseNet
+from indoordepth.model.view_synthesis import ViewSynthesis, synthesize_views
 from indoordepth.model.resnet import ResnetEncoder, load_imagenet_weights
+from indoordepth.model.weights import WeightsError
 
 HEIGHT, WIDTH = 64, 96
 
@@ -157,17 +159,17 @@ def test_pose_encoder_duplicates_and_halves_the_first_conv(tmp_path: Path) -> No
         torch.testing.assert_close(pair(torch.cat([image, image], dim=1))[-1], single(image)[-1])
 
 
-def test_missing_weights_file_raises_file_not_found(tmp_path: Path) -> None:
-    with pytest.raises(FileNotFoundError, match="nowhere.pth"):
+def test_a_missing_weights_file_is_named(tmp_path: Path) -> None:
+    with pytest.raises(WeightsError, match="nowhere.pth: no such PyTorch weights file"):
         load_imagenet_weights(ResnetEncoder(18), tmp_path / "nowhere.pth")
 
 
 def test_weights_of_another_architecture_are_rejected_naming_the_keys(tmp_path: Path) -> None:
     path = tmp_path / "resnet34.pth"
     save_imagenet_like_file(path, num_layers=34)
-    with pytest.raises(ValueError, match=r"resnet34.pth.*unexpected keys \[layer1\.2\.bn1"):
+    with pytest.raises(WeightsError, match=r"resnet34.pth: does not match a ResNet-18 encoder — unexpected: layer1\.2\.bn1"):
         load_imagenet_weights(ResnetEncoder(18), path)
-    with pytest.raises(ValueError, match=r"missing keys \[layer1\.0\.bn3"):
+    with pytest.raises(WeightsError, match=r"missing: layer1\.0\.bn3"):
         load_imagenet_weights(ResnetEncoder(50), path)
 
 
@@ -176,8 +178,8 @@ def test_weights_with_a_wrong_shape_are_rejected_naming_the_tensor(tmp_path: Pat
     state = save_imagenet_like_file(path)
     state["layer2.0.conv1.weight"] = torch.zeros(128, 64, 5, 5)
     torch.save(state, path)
-    expected = r"shape mismatch \[layer2\.0\.conv1\.weight: file \(128, 64, 5, 5\)"
-    with pytest.raises(ValueError, match=expected):
+    expected = r"shape mismatch: layer2\.0\.conv1\.weight \(128, 64, 5, 5\) in the file, \(128, 64, 3, 3\) in the model$"
+    with pytest.raises(WeightsError, match=expected):
         load_imagenet_weights(ResnetEncoder(18), path)
 
 
@@ -185,9 +187,9 @@ def test_a_file_that_is_not_a_state_dict_is_rejected(tmp_path: Path) -> None:
     garbage, listing = tmp_path / "garbage.pth", tmp_path / "list.pth"
     garbage.write_bytes(b"not a checkpoint")
     torch.save([torch.zeros(1)], listing)
-    with pytest.raises(ValueError, match="garbage.pth"):
+    with pytest.raises(WeightsError, match="garbage.pth: not a PyTorch weights file"):
         load_imagenet_weights(ResnetEncoder(18), garbage)
-    with pytest.raises(ValueError, match="list.pth does not hold a state dict"):
+    with pytest.raises(WeightsError, match="list.pth: does not hold a state dict"):
         load_imagenet_weights(ResnetEncoder(18), listing)
 
 
@@ -212,8 +214,11 @@ def test_disparity_is_never_negative() -> None:
     rays = norm_pix_coords(K_inv, HEIGHT, WIDTH)
     scales = torch.tensor([1e-3, 1.0, 1e3]).view(3, 1, 1, 1)
     for features in (torch.randn(3, 3, HEIGHT, WIDTH) * scales, -0.7 * rays * scales, rays * 0):
-        _, disparity = coefficients_to_disparity(features, rays)
-        assert (disparity >= 0).all()
+        coeff, disparity = coefficients_to_disparity(features, rays)
+        # Non-negative before the clamp (PLNet's modulation, Cauchy–Schwarz): the clamp only removes rounding.
+        unclamped = (coeff * rays).sum(1, keepdim=True)
+        bound = 1e-6 * features.norm(dim=1, keepdim=True) * rays.norm(dim=1, keepdim=True)
+        assert (unclamped >= -bound).all() and (disparity >= 0).all()
 
 
 def test_disparity_is_the_plane_coefficients_dot_the_pixel_ray() -> None:
@@ -237,7 +242,6 @@ def test_depth_net_gives_full_resolution_coefficients_and_depth_as_inverse_dispa
     output = DepthNet()(torch.rand(2, 3, HEIGHT, WIDTH), K_inv)
     assert output.coeff.shape == (2, 3, HEIGHT, WIDTH)
     assert output.disparity.shape == output.depth.shape == (2, 1, HEIGHT, WIDTH)
-    assert (output.disparity >= 0).all()
     torch.testing.assert_close(output.depth, 1.0 / (output.disparity + 1e-7))
 
 
@@ -277,7 +281,7 @@ def test_pose_net_has_one_shared_encoder_and_a_head_per_stage_with_separate_weig
 def test_pose_net_predicts_a_rigid_transform_near_identity_at_initialisation() -> None:
     torch.manual_seed(5)
     net = PoseNet()
-    T = net.forward_stage(torch.rand(2, 3, HEIGHT, WIDTH), torch.rand(2, 3, HEIGHT, WIDTH), stage=1)
+    T = net(torch.rand(2, 3, HEIGHT, WIDTH), torch.rand(2, 3, HEIGHT, WIDTH), stage=1, source_before=False)
     assert T.shape == (2, 4, 4)
     R = T[:, :3, :3]
     torch.testing.assert_close(R @ R.transpose(1, 2), torch.eye(3).expand(2, 3, 3))
@@ -299,7 +303,8 @@ def _chains(net: PoseNet) -> tuple[ViewSynthesis, ...]:
     target, source = smooth_images(2, seed=1), smooth_images(2, seed=2)
     depth = 1.0 + 3.0 * torch.rand(2, 1, HEIGHT, WIDTH)
     with torch.no_grad():
-        return tuple(net(target, source, depth, K, K_inv, pose_chain=c) for c in ("rewarp", "compose"))
+        return tuple(synthesize_views(net, target, source, backproject(depth, K_inv), K, c, source_before=False)
+                     for c in ("rewarp", "compose"))
 
 
 def test_rewarp_and_compose_agree_when_the_residual_heads_output_identity() -> None:
@@ -336,8 +341,10 @@ def test_loss_views_warp_the_original_colours_with_the_transforms_of_the_jittere
     jittered_target, jittered_source = (0.8 * target + 0.1), (0.8 * source + 0.1)
     depth = 1.0 + 3.0 * torch.rand(2, 1, HEIGHT, WIDTH)
     with torch.no_grad():
-        plain = net(jittered_target, jittered_source, depth, K, K_inv, pose_chain=pose_chain)
-        split = net(jittered_target, jittered_source, depth, K, K_inv, pose_chain=pose_chain, source_colour=source)
+        points = backproject(depth, K_inv)
+        plain = synthesize_views(net, jittered_target, jittered_source, points, K, pose_chain, source_before=False)
+        split = synthesize_views(net, jittered_target, jittered_source, points, K, pose_chain, source_colour=source,
+                                 source_before=False)
     for stage in range(3):
         torch.testing.assert_close(split.transforms[stage], plain.transforms[stage])
         # The jitter is affine, so the warped originals map onto the warped jittered views.
@@ -349,9 +356,9 @@ def test_pose_chain_must_be_rewarp_or_compose() -> None:
     K, K_inv = intrinsics(1)
     image = torch.rand(1, 3, HEIGHT, WIDTH)
     with pytest.raises(ValueError, match="pose_chain"):
-        net(image, image, torch.ones(1, 1, HEIGHT, WIDTH), K, K_inv, pose_chain="iterate")
+        synthesize_views(net, image, image, backproject(torch.ones(1, 1, HEIGHT, WIDTH), K_inv), K, "iterate")
     with pytest.raises(ValueError, match="stage"):
-        net.forward_stage(image, image, stage=1)
+        net(image, image, stage=1)
 
 
 @pytest.mark.parametrize("pose_chain", ["rewarp", "compose"])
@@ -362,12 +369,13 @@ def test_gradients_reach_every_pose_head_and_the_depth_net(pose_chain: str) -> N
     target = smooth_images(2, seed=3)
     sources = [smooth_images(2, seed=4), smooth_images(2, seed=5)]
     depth = depth_net(target, K_inv)
-    chains = [pose_net(target, source, depth.depth, K, K_inv, pose_chain=pose_chain) for source in sources]
+    points = backproject(depth.depth, K_inv)
+    chains = [synthesize_views(pose_net, target, source, points, K, pose_chain, source_before=before)
+              for source, before in zip(sources, (True, False))]
     pixels = HEIGHT * WIDTH
-    result = IndoorDepthLoss(LossConfig())(
-        target, sources, [chain.synthesized for chain in chains], depth.coeff, depth.depth, K_inv,
-        plane_keysets=torch.randint(0, pixels, (2, 4, 16)), line_keysets=torch.randint(0, pixels, (2, 3, 8)),
-    )
+    frames = LossFrames(target=target, sources=tuple(sources), plane_keysets=torch.randint(0, pixels, (2, 4, 16)),
+                        line_keysets=torch.randint(0, pixels, (2, 3, 8)))
+    result = IndoorDepthLoss(LossConfig())(frames, depth, chains, points)
     result.total.backward()
     modules = {f"pose head {i}": head for i, head in enumerate(pose_net.heads)}
     modules |= {"pose encoder": pose_net.encoder, "depth encoder": depth_net.encoder,

@@ -43,9 +43,9 @@ def test_the_readme_set_up_installs_and_activates_the_virtualenv() -> None:
 
 def test_the_default_number_of_loader_workers_is_at_most_the_cpu_count(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(config_mod, "available_cpus", lambda: 1)
-    assert TrainConfig().workers == 1
+    assert TrainConfig().runtime.workers == 1
     monkeypatch.setattr(config_mod, "available_cpus", lambda: 64)
-    assert TrainConfig().workers == 4
+    assert TrainConfig().runtime.workers == 4
 
 
 def test_make_demo_help_gives_the_build_shards_options_its_worlds_need(capsys: pytest.CaptureFixture) -> None:

@@ -26,13 +26,13 @@ def test_temporal_order_swaps_and_inverts_for_a_source_before_the_target() -> No
     target, view = torch.rand(2, 3, HEIGHT, WIDTH), torch.rand(2, 3, HEIGHT, WIDTH)
     with torch.no_grad():
         for stage in range(2):
-            before = temporal.forward_stage(target, view, stage, source_before=True)
+            before = temporal(target, view, stage, source_before=True)
             # The same head on cat(view, target), read as T_{s→t} and inverted.
-            swapped = target_first.forward_stage(view, target, stage)
+            swapped = target_first(view, target, stage)
             torch.testing.assert_close(before, invert_transform(swapped))
             torch.testing.assert_close(before @ swapped, torch.eye(4).expand(2, 4, 4), atol=1e-6, rtol=0)
-            after = temporal.forward_stage(target, view, stage, source_before=False)
-            torch.testing.assert_close(after, target_first.forward_stage(target, view, stage))
+            after = temporal(target, view, stage, source_before=False)
+            torch.testing.assert_close(after, target_first(target, view, stage))
 
 
 def test_invert_transform_is_the_rigid_inverse() -> None:
@@ -45,20 +45,24 @@ def test_temporal_order_needs_to_know_where_the_source_is() -> None:
     temporal, target_first = twin_nets()
     image = torch.rand(1, 3, HEIGHT, WIDTH)
     with pytest.raises(ValueError, match="source_before"):
-        temporal.forward_stage(image, image, 0)
-    target_first.forward_stage(image, image, 0)  # target-first does not need it
+        temporal(image, image, 0)
+    target_first(image, image, 0)  # target-first does not need it
     with pytest.raises(ValueError, match="input_order"):
         PoseNet(input_order="reversed")
 
 
+def test_pose_net_defaults_to_the_temporal_order_as_the_training_config() -> None:
+    assert PoseNet().input_order == TrainConfig().model.pose_input_order == "temporal"
+
+
 def test_pose_input_order_is_validated_saved_and_defaults_to_the_authors() -> None:
-    assert TrainConfig().pose_input_order == "temporal"
+    assert TrainConfig().model.pose_input_order == "temporal"
     with pytest.raises(ConfigError, match="pose_input_order must be one of"):
-        TrainConfig(pose_input_order="reversed")
-    config = TrainConfig(pose_input_order="target-first")
-    assert config.to_dict()["pose_input_order"] == "target-first"
-    assert config_from_dict(config.to_dict()).pose_input_order == "target-first"
+        TrainConfig.of(pose_input_order="reversed")
+    config = TrainConfig.of(pose_input_order="target-first")
+    assert config.to_dict()["model"]["pose_input_order"] == "target-first"
+    assert config_from_dict(config.to_dict()).model.pose_input_order == "target-first"
     assert SelfSupervisedObjective(config).pose_net.input_order == "target-first"
     # Configs saved before the option existed describe pose nets trained with the target first.
-    old = {k: v for k, v in TrainConfig().to_dict().items() if k != "pose_input_order"}
-    assert config_from_dict(old).pose_input_order == "target-first"
+    old = {k: v for k, v in TrainConfig().flat().items() if k != "pose_input_order"}
+    assert config_from_dict(old).model.pose_input_order == "target-first"

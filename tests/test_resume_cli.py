@@ -15,7 +15,7 @@ import pytest
 from indoordepth.cli.prep import main as prep
 from indoordepth.cli.train import main as train_cli
 from indoordepth.training import checkpoint as ckpt
-from indoordepth.training.config import TrainConfig
+from indoordepth.training.config import ConfigError, TrainConfig
 from indoordepth.training.trainer import train
 
 from conftest import TINY_BUILD
@@ -70,7 +70,7 @@ def test_a_run_stopped_by_sigterm_and_resumed_through_the_cli_logs_the_losses_of
 def run(tiny_shards: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A one-step run of the tiny shards with the options of RUN_OPTIONS (read only)."""
     folder = tmp_path_factory.mktemp("run") / "run"
-    config = TrainConfig(shards=(str(tiny_shards),), image_width=64, image_height=64, batch_size=2, residual_blocks=0,
+    config = TrainConfig.of(shards=(str(tiny_shards),), image_width=64, image_height=64, batch_size=2, residual_blocks=0,
                          workers=0, log_every=1, device="cpu", max_steps=1)
     train(config, folder, progress=False, log=lambda _: None)
     return folder
@@ -80,7 +80,7 @@ def run(tiny_shards: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     (["--batch-size", "4"], "cannot change --batch-size when resuming {run}: the run has 2, given 4"),
     (["--image-size", "128x64"], "cannot change --image-size when resuming {run}: the run has 64x64, given "
                                  "128x64"),
-    (["--no-augment"], "cannot change --no-augment when resuming {run}: the run has True, given False"),
+    (["--no-augment"], "cannot change --no-augment when resuming {run}: the run has no --no-augment, given --no-augment"),
     (["{other}"], "cannot change SHARD_DIR when resuming {run}: the run has {shards}, given {other}"),
     (["--run", "{other}"], "--run {other} and --resume {run} are different folders"),
 ])
@@ -94,19 +94,22 @@ def test_resume_refuses_a_real_change_naming_the_option_and_both_values(run: Pat
 
 def test_resume_accepts_the_original_options_and_a_config_file_with_the_runs_values(run: Path, tiny_shards: Path,
                                                                                      tmp_path: Path) -> None:
-    from indoordepth.cli.train import _overrides, build_parser, resume_config
+    from indoordepth.cli.config_options import config_overrides
+    from indoordepth.cli.train import build_parser
+    from indoordepth.training.resume import resume_config
 
     preset = tmp_path / "same.yaml"
     preset.write_text("batch_size: 2\nresidual_blocks: 0\n")
     argv = [str(tiny_shards), "--run", str(run), *RUN_OPTIONS, "--config", str(preset), "--resume", str(run),
             "--max-steps", "3", "--time-limit", "60", "--checkpoint-every", "2", "--no-verify-shards"]
     args = build_parser().parse_args(argv)
-    config = resume_config(args, _overrides(args))
+    config, checkpoint = resume_config(args.resume, config_overrides(args), args.config, args.run)
     recorded = ckpt.checkpoint_config(ckpt.load(ckpt.run_checkpoint_path(run)), run)
     assert config == recorded.replace(max_steps=3, time_limit=60.0, checkpoint_every=2, verify_shards=False)
+    assert checkpoint["step"] == 1 and checkpoint["format"] == ckpt.TRAINING_FORMAT
     preset.write_text("ssim_k: 3\n")
-    with pytest.raises(ValueError, match=r"cannot change --ssim-k when resuming .*: the run has 5\.0, given 3 "):
-        resume_config(args, _overrides(args))
+    with pytest.raises(ConfigError, match=r"cannot change --ssim-k when resuming .*: the run has 5\.0, given 3\.0 "):
+        resume_config(args.resume, config_overrides(args), args.config, args.run)
 
 
 def test_resume_refuses_shards_whose_dataset_sha256_is_not_the_runs(tiny_shards: Path, tiny_raw_root: Path,

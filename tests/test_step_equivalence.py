@@ -18,10 +18,11 @@ from torch import Tensor
 
 from indoordepth.camera import TRAIN_HEIGHT, TRAIN_K, TRAIN_WIDTH
 from indoordepth.model.depth_net import coefficients_to_disparity
-from indoordepth.model.geometry import compose_transforms, norm_pix_coords, warp
-from indoordepth.model.losses import LossResult
+from indoordepth.model.geometry import backproject, compose_transforms, norm_pix_coords, warp
+from indoordepth.model.losses import LossFrames, LossResult
+from indoordepth.model.view_synthesis import ViewSynthesis
 from indoordepth.training.config import TrainConfig
-from indoordepth.training.dataset import TrainBatch
+from indoordepth.training.batch import TrainBatch
 from indoordepth.training.objective import SelfSupervisedObjective
 
 HEIGHT, WIDTH, BATCH = 64, 96, 2
@@ -58,8 +59,8 @@ def reference_loss(objective: SelfSupervisedObjective, batch: TrainBatch) -> Los
                                        (batch.source_after_aug, batch.source_after, False)):
         view, colour, transforms, synthesized = source_aug, source, [], []
         for stage in range(pose_net.num_stages):
-            transforms.append(pose_net.forward_stage(batch.target_aug, view, stage, before))
-            if objective.config.pose_chain == "rewarp":
+            transforms.append(pose_net(batch.target_aug, view, stage, before))
+            if objective.config.model.pose_chain == "rewarp":
                 view = warp(view, depth.depth, transforms[-1], K, K_inv)
                 colour = warp(colour, depth.depth, transforms[-1], K, K_inv)
             else:
@@ -67,10 +68,11 @@ def reference_loss(objective: SelfSupervisedObjective, batch: TrainBatch) -> Los
                 view = warp(source_aug, depth.depth, total, K, K_inv)
                 colour = warp(source, depth.depth, total, K, K_inv)
             synthesized.append(colour)
-        chains.append(synthesized)
-    return objective.loss(batch.target, [batch.source_before, batch.source_after], chains, depth.coeff,
-                          depth.depth, K_inv, batch.plane_keysets, batch.line_keysets,
-                          batch.plane_valid, batch.line_valid)
+        chains.append(ViewSynthesis(transforms=transforms, synthesized=synthesized))
+    frames = LossFrames(target=batch.target, sources=(batch.source_before, batch.source_after),
+                        plane_keysets=batch.plane_keysets, line_keysets=batch.line_keysets,
+                        plane_valid=batch.plane_valid, line_valid=batch.line_valid)
+    return objective.loss(frames, depth, chains, backproject(depth.depth, K_inv))
 
 
 def loss_and_gradients(objective: SelfSupervisedObjective, loss: LossResult) -> tuple[LossResult, dict[str, Tensor]]:
@@ -81,7 +83,7 @@ def loss_and_gradients(objective: SelfSupervisedObjective, loss: LossResult) -> 
 @pytest.mark.parametrize("pose_chain", ["rewarp", "compose"])
 def test_shared_back_projection_gives_the_per_warp_loss_and_gradients(pose_chain: str) -> None:
     torch.manual_seed(0)
-    config = TrainConfig(image_width=WIDTH, image_height=HEIGHT, pose_chain=pose_chain)
+    config = TrainConfig.of(image_width=WIDTH, image_height=HEIGHT, pose_chain=pose_chain)
     objective = SelfSupervisedObjective(config).double().train()
     reference_objective = copy.deepcopy(objective)
     batch = float64_batch(seed=1)
@@ -99,7 +101,7 @@ def test_shared_back_projection_gives_the_per_warp_loss_and_gradients(pose_chain
 
 def test_leaving_out_the_weight_0_term_changes_neither_the_loss_nor_the_gradients() -> None:
     torch.manual_seed(0)
-    objective = SelfSupervisedObjective(TrainConfig(image_width=WIDTH, image_height=HEIGHT)).double().train()
+    objective = SelfSupervisedObjective(TrainConfig.of(image_width=WIDTH, image_height=HEIGHT)).double().train()
     without_objective = copy.deepcopy(objective)
     batch = float64_batch(seed=2)
     logged, logged_grads = loss_and_gradients(objective, objective(batch, weightless_terms=True))

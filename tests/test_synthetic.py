@@ -1,4 +1,5 @@
-"""The synthetic NYU world: its renders agree with the pipeline's camera model, and its files with SPEC §1/§3."""
+"""The synthetic NYU world: its renders agree with the pipeline's camera model, its files with docs/shards.md
+(raw files) and docs/evaluation.md (test sets)."""
 
 from __future__ import annotations
 
@@ -18,10 +19,12 @@ from indoordepth.evaluate.protocols import NYU_EVAL_WINDOW
 from indoordepth.model.geometry import warp
 from indoordepth.pipeline.build import plan_scene
 from indoordepth.pipeline.frames import (
+    KINECT_MIN_DEPTH_M,
     TRAIN_SIZE,
     DepthToRgbProjector,
     RgbUndistorter,
     crop,
+    encode_kinect_disparity,
     raw_depth_to_metres,
     resize_nearest,
     resize_rgb,
@@ -41,14 +44,13 @@ from indoordepth.synthetic.trajectory import (
 )
 from indoordepth.synthetic.world import (
     DEPTH_DELAY_RANGE_S,
-    KINECT_MIN_DEPTH_M,
     LABELED_NAME,
     SPLITS_NAME,
     TIMESTAMP_JITTER_S,
     SyntheticScene,
+    WorldError,
     camera_rays,
     depth_camera_pose,
-    encode_kinect_disparity,
     ground_truth_pose,
     labeled_items,
     make_demo_world,
@@ -260,7 +262,7 @@ def test_same_seed_same_bytes_and_other_seed_other_world(tiny_world: Path, tmp_p
 
 
 def test_refuses_a_non_empty_output(tiny_world: Path) -> None:
-    with pytest.raises(ValueError, match="not an empty folder"):
+    with pytest.raises(WorldError, match="not an empty folder"):
         make_demo_world(tiny_world, seed=SEED, **TINY)
 
 

@@ -15,6 +15,7 @@ import scipy.io
 
 from indoordepth.camera import RGB_K
 from indoordepth.cli.prep import main as prep_main
+from indoordepth.files import WriteError
 from indoordepth.pipeline.frames import resize_rgb
 from indoordepth.pipeline.testsets import (
     SCANNET_K,
@@ -188,6 +189,34 @@ def test_nyu_bad_inputs_name_the_file_and_write_nothing(tmp_path: Path) -> None:
     with pytest.raises(TestSetError, match=r"splits\.mat: not a MATLAB v7\.3 \(HDF5\) file"):
         build_nyu_testset(splits, splits, out)  # a v5 file where the v7.3 one belongs
     assert not out.parent.exists()
+
+
+def test_a_test_set_that_cannot_be_written_is_one_line_naming_it_and_leaves_no_temporary(tmp_path: Path) -> None:
+    labeled, splits = _nyu_inputs(tmp_path, *nyu_like_frames(3), [1, 3])
+    out = tmp_path / "out" / "nyu.h5"
+    out.mkdir(parents=True)  # a folder where the file belongs
+    with pytest.raises(WriteError) as caught:
+        build_nyu_testset(labeled, splits, out, progress=False)
+    assert str(caught.value) == f"{out}: cannot write (Is a directory)"
+    assert_only(out.parent, {"nyu.h5"})
+
+
+def test_a_damaged_labeled_image_is_an_error_of_that_input_not_of_writing(tmp_path: Path) -> None:
+    rgbs, depths = nyu_like_frames(3)
+    labeled = tmp_path / "labeled.mat"
+    with h5py.File(labeled, "w", userblock_size=512) as f:
+        f.create_dataset("images", data=np.stack([rgb.transpose(2, 1, 0) for rgb in rgbs]),
+                         chunks=(1, 3, 640, 480), compression="gzip")
+        f["depths"] = np.stack([d.T for d in depths]).astype(np.float32)
+        chunk = f["images"].id.get_chunk_info(2)  # image 3's compressed bytes
+    with open(labeled, "r+b") as f:
+        f.seek(chunk.byte_offset + chunk.size // 2)
+        f.write(b"\xff" * 64)
+    splits = write_splits_mat(tmp_path / "splits.mat", [1, 3], [2])
+    out = tmp_path / "out" / "nyu.h5"
+    with pytest.raises(TestSetError, match=rf"^{labeled}: cannot read labeled image 3 \(.+\)$"):
+        build_nyu_testset(labeled, splits, out, progress=False)
+    assert_only(out.parent, set())
 
 
 def test_nyu_cli_builds_and_reports_errors_in_one_line(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:

@@ -17,14 +17,17 @@ import torch.multiprocessing as mp
 from indoordepth.cli.prep import main as prep
 from indoordepth.cli.train import main as train_cli
 from indoordepth.model.geometry import resample
+from indoordepth.model.weights import WeightsError
 from indoordepth.pipeline.rawio import read_pgm
 from indoordepth.pipeline.rawscene import write_raw_scene
 from indoordepth.training import checkpoint as ckpt
 from indoordepth.training.config import ConfigError, TrainConfig, resolve_config
 from indoordepth.training.objective import SelfSupervisedObjective
-from indoordepth.training import trainer
+from indoordepth.training import setup, trainer
 from indoordepth.training.dataset import ShardDataset
+from indoordepth.training.runtime import Placement
 from indoordepth.training.trainer import TrainingError, train
+from indoordepth.training.validation import validation_metrics
 
 from conftest import RAW_FRAME, video_frames
 
@@ -62,7 +65,7 @@ def depth_shards(raw_root, tmp_path_factory) -> Path:
 
 
 def tiny(shards: Path, **changes) -> TrainConfig:
-    return TrainConfig(shards=(str(shards),), **{**TINY, **changes})
+    return TrainConfig.of(shards=(str(shards),), **{**TINY, **changes})
 
 
 def parameters(run_dir: Path) -> dict[str, torch.Tensor]:
@@ -101,19 +104,19 @@ def _ddp_worker(rank: int, world_size: int, port: int, shards: str, out: str) ->
     os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), LOCAL_RANK=str(rank),
                       WORLD_SIZE=str(world_size))
     torch.set_num_threads(1)
-    import indoordepth.training.trainer as trainer_mod
+    import indoordepth.training.setup as setup_mod
 
     models = []
 
-    class Capturing(trainer_mod.SelfSupervisedObjective):  # keeps a handle on this rank's model
+    class Capturing(setup_mod.SelfSupervisedObjective):  # keeps a handle on this rank's model
         def __init__(self, config):
             super().__init__(config)
             models.append(self)
 
-    trainer_mod.SelfSupervisedObjective = Capturing
-    config = TrainConfig(shards=(shards,), **{**TINY, "batch_size": 1, "max_steps": 2})
+    setup_mod.SelfSupervisedObjective = Capturing
+    config = TrainConfig.of(shards=(shards,), **{**TINY, "batch_size": 1, "max_steps": 2})
     train(config, Path(out) / "run", progress=False, log=lambda _: None)
-    trainer_mod.distributed_cleanup()
+    trainer.distributed_cleanup()
     # Parameters, not buffers: each rank's last forward updates its own BatchNorm statistics.
     torch.save({k: v.detach().clone() for k, v in models[0].named_parameters()}, Path(out) / f"rank{rank}.pt")
 
@@ -149,7 +152,14 @@ def test_nonfinite_losses_are_skipped_and_counted_then_stop_the_run(shards, tmp_
     state = ckpt.load(ckpt.run_checkpoint_path(tmp_path / "run"))
     assert state["nonfinite_skipped"] == 4 and state["step"] == 6
     logged = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
-    assert logged[-1]["nonfinite_skipped"] >= 1
+    assert [line["nonfinite_skipped"] for line in logged] == [0, 1, 1, 2, 3]  # step 6 trips before its line
+    # The stop keeps the weights of the last finite step (3): the same as a run stopped there (the
+    # BatchNorm statistics, not weights, follow every forward).
+    calls["n"] = 0
+    train(tiny(shards, max_steps=3), tmp_path / "three", progress=False, log=lambda _: None)
+    stopped, three = parameters(tmp_path / "run"), parameters(tmp_path / "three")
+    for key in (k for k in three if "running_" not in k and "num_batches" not in k):
+        torch.testing.assert_close(stopped[key], three[key], rtol=0, atol=0, msg=key)
 
 
 def test_no_value_is_read_back_from_the_device_between_logging_steps(shards, tmp_path, monkeypatch):
@@ -210,7 +220,7 @@ def test_the_configs_flip_convention_reaches_the_training_samples(shards, tmp_pa
             super().__init__(*args, **kwargs)
             conventions.append(self.augment_config.flip_cx)
 
-    monkeypatch.setattr(trainer, "ShardDataset", Recording)
+    monkeypatch.setattr(setup, "ShardDataset", Recording)
     train(tiny(shards, flip_cx="authors", max_steps=1), tmp_path / "run", progress=False, log=lambda _: None)
     assert conventions[0] == "authors"
     with pytest.raises(ConfigError, match="flip_cx"):
@@ -221,14 +231,20 @@ def test_run_folder_records_config_provenance_and_validation(depth_shards, tmp_p
     shards = depth_shards
     train(tiny(shards, max_steps=2), tmp_path / "run", progress=False, log=lambda _: None)
     config = json.loads((tmp_path / "run" / "config.json").read_text())
-    assert config["stage_weights"] == [0.0, 1.0, 1.0] and config["ssim_k"] == 5.0
+    assert config["loss"]["stage_weights"] == [0.0, 1.0, 1.0] and config["loss"]["ssim_k"] == 5.0
+    assert config["data"]["image_width"] == 64 and config["optim"]["batch_size"] == 2
     run = json.loads((tmp_path / "run" / "run.json").read_text())
     manifest = json.loads((shards / "manifest.json").read_text())
     assert run["shards"][0]["dataset_sha256"] == manifest["dataset_sha256"]
     assert {"package_version", "git_commit"} <= set(run)
     validation = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()
                   if "val_abs_rel" in line]
-    assert validation and 0 < validation[-1]["val_abs_rel"] < 10
+    # The logged figures are the validation of the final weights, recomputed here.
+    net, _, _ = ckpt.load_depth_net(ckpt.run_checkpoint_path(tmp_path / "run"))
+    again = validation_metrics(net, ShardDataset([shards], seed=0, augment=False, verify=False), (64, 64),
+                               num_samples=64, batch_size=2, placement=Placement(torch.device("cpu"), None), png=None)
+    assert validation[-1]["step"] == 2 and validation[-1]["val_images"] == 8
+    assert validation[-1]["val_abs_rel"] == pytest.approx(again["val_abs_rel"], rel=1e-6)
     assert list((tmp_path / "run" / "val").glob("step_*.png"))
 
 
@@ -264,10 +280,10 @@ def test_bad_input_is_one_line_before_training(shards, tmp_path, capsys):
 def test_presets_layer_under_command_line_options():
     for preset in sorted(CONFIGS.glob("*.yaml")):
         config = resolve_config(preset)
-        assert len(config.loss_config().stage_weights) == config.residual_blocks + 1, preset.name
+        assert len(config.loss.stage_weights) == config.model.residual_blocks + 1, preset.name
     plnet = resolve_config(CONFIGS / "plnet.yaml", {"lr": 2e-4})
-    assert (plnet.residual_blocks, plnet.ssim_k, plnet.lr, plnet.batch_size) == (0, 1.0, 2e-4, 16)
-    assert resolve_config(CONFIGS / "indoordepth.yaml") == TrainConfig(stage_weights=(0.0, 1.0, 1.0))
+    assert (plnet.model.residual_blocks, plnet.loss.ssim_k, plnet.optim.lr, plnet.optim.batch_size) == (0, 1.0, 2e-4, 16)
+    assert resolve_config(CONFIGS / "indoordepth.yaml") == TrainConfig.of(stage_weights=(0.0, 1.0, 1.0))
 
 
 def test_config_file_errors_name_the_file(tmp_path):
@@ -290,7 +306,7 @@ def test_export_holds_the_depth_net_and_loads_safely(shards, tmp_path):
         torch.testing.assert_close(value, trained[key])
     wrong = {**state, "depth_net": {k: v for k, v in state["depth_net"].items() if not k.startswith("decoder")}}
     ckpt.save(tmp_path / "broken.pt", wrong)
-    with pytest.raises(ckpt.CheckpointError, match="missing"):
+    with pytest.raises(WeightsError, match="missing"):
         ckpt.load_depth_net(tmp_path / "broken.pt")
 
 
@@ -304,18 +320,17 @@ def test_compile_loss_through_the_cli_gives_the_eager_losses(shards, tmp_path):
         return json.loads((run / "config.json").read_text()), [line["loss"] for line in lines if "loss" in line]
 
     config, compiled = first_losses("compiled", "--compile", "loss")
-    assert config["compile"] == "loss"
+    assert config["runtime"]["compile"] == "loss"
     _, eager = first_losses("eager")
     assert compiled == pytest.approx(eager, rel=1e-5)
-    with pytest.raises(SystemExit):
-        train_cli([str(shards), "--compile", "everything"])
+    assert train_cli([str(shards), "--compile", "everything"]) == 1
 
 
 def test_configs_saved_with_a_boolean_compile_still_load():
     from indoordepth.training.config import config_from_dict
 
-    assert config_from_dict({"compile": True}).compile == "all"
-    assert config_from_dict({"compile": False}).compile == "off"
+    assert config_from_dict({"compile": True}).runtime.compile == "all"
+    assert config_from_dict({"compile": False}).runtime.compile == "off"
 
 
 def test_a_diverging_run_stops_with_the_non_finite_error_instead_of_crashing(shards, tmp_path):

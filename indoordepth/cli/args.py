@@ -1,4 +1,4 @@
-"""Argument-parsing pieces shared by the commands: one-line usage errors, defaults in --help, int types."""
+"""What the four commands share: `run_command`, one-line usage errors, defaults in --help, int types."""
 
 from __future__ import annotations
 
@@ -7,16 +7,24 @@ import sys
 from collections.abc import Callable, Sequence
 from typing import NoReturn
 
+from indoordepth.errors import IndoorDepthError
 
-class UsageError(ValueError):
-    """A command line argparse rejects (unknown option, bad value, missing argument)."""
+# Parses a command line (None: sys.argv[1:]), e.g. a parser's bound `parse_args`.
+Parse = Callable[[Sequence[str] | None], argparse.Namespace]
+
+
+class UsageError(IndoorDepthError):
+    """A command line that cannot run: argparse rejects it, or its options contradict each other."""
 
 
 class OneLineParser(argparse.ArgumentParser):
-    """argparse whose errors raise UsageError, so that main prints one line and exits 1 (not usage + 2)."""
+    """argparse whose errors raise UsageError, so that main prints one line and exits 1 (not usage + 2).
+
+    The line ends with the --help to read: a subcommand's parser names its own (`indoor-prep verify --help`).
+    """
 
     def error(self, message: str) -> NoReturn:
-        raise UsageError(f"{message} (see --help)")
+        raise UsageError(f"{message} (see {self.prog} --help)")
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
@@ -59,11 +67,33 @@ def error_line(err: BaseException) -> str:
     return " ".join(lines)
 
 
-def run_command(prog: str, parser: argparse.ArgumentParser, run: Callable[[argparse.Namespace], int],
-                user_errors: tuple[type[BaseException], ...], argv: Sequence[str] | None) -> int:
-    """Parse `argv` and `run` it; a user error becomes one line `prog: error: …` on stderr and exit 1."""
+def run_command(prog: str, parse: Parse, run: Callable[[argparse.Namespace], int], argv: Sequence[str] | None = None,
+                interrupted: str | None = None) -> int:
+    """Parse `argv` and `run` it: the one way a command's `main` turns user errors into exit 1.
+
+    An IndoorDepthError (a usage error included) is printed as the one line `PROG: error: …` on
+    stderr and gives 1; any other exception is a bug and propagates with its traceback. A command
+    whose parser has subcommands (argparse `add_subparsers(dest="command")`) heads the errors of
+    the run with the subcommand, `PROG COMMAND: error: …`. interrupted: the line printed after
+    `PROG: ` on Ctrl-C, which then gives 130; None lets KeyboardInterrupt propagate.
+    """
     try:
-        return run(parser.parse_args(argv))
-    except user_errors as err:
-        print(f"{prog}: error: {error_line(err)}", file=sys.stderr)
-        return 1
+        args = parse(argv)
+    except IndoorDepthError as err:
+        return _fail(prog, err)
+    command = getattr(args, "command", None)
+    where = f"{prog} {command}" if command else prog
+    try:
+        return run(args)
+    except IndoorDepthError as err:
+        return _fail(where, err)
+    except KeyboardInterrupt:
+        if interrupted is None:
+            raise
+        print(f"{where}: {interrupted}", file=sys.stderr)
+        return 130
+
+
+def _fail(where: str, err: IndoorDepthError) -> int:
+    print(f"{where}: error: {error_line(err)}", file=sys.stderr)
+    return 1

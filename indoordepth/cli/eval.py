@@ -24,17 +24,15 @@ from pathlib import Path
 import torch
 
 from indoordepth.camera import TRAIN_HEIGHT, TRAIN_WIDTH
-from indoordepth.cli.args import HelpFormatter, OneLineParser, non_negative_int, positive_int, run_command
+from indoordepth.cli.args import HelpFormatter, OneLineParser, UsageError, non_negative_int, positive_int, run_command
+from indoordepth.devices import resolve_device
 from indoordepth.evaluate import PROTOCOLS, evaluate
-from indoordepth.inference import network_disparity, resolve_device
-from indoordepth.pipeline.testsets import TestSet, TestSetError
-from indoordepth.provenance import WriteError
-from indoordepth.training.checkpoint import CheckpointError, load_depth_net, resolve_checkpoint
+from indoordepth.evaluate.runner import EvalError
+from indoordepth.inference import network_disparity
+from indoordepth.pipeline.testsets import TestSet
+from indoordepth.training.checkpoint import load_depth_net, resolve_checkpoint
 
 PROG = "indoor-eval"
-
-
-USER_ERRORS = (CheckpointError, TestSetError, WriteError, ValueError)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -71,21 +69,22 @@ def default_out_dir(checkpoint: Path, testset: Path, protocol: str) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Score the checkpoint on the test set and write metrics.json and the rest to the output folder."""
     device = resolve_device(args.device)
     if args.amp and device.type != "cuda":
-        raise ValueError(f"--amp (bf16 autocast) is for CUDA; the device is {device}")
+        raise UsageError(f"--amp (bf16 autocast) is for CUDA; the device is {device}")
     with TestSet(args.testset) as testset:  # checks the file before the model is loaded
         protocol = args.protocol or testset.protocol
     out = args.out if args.out is not None else default_out_dir(args.checkpoint, args.testset, protocol)
     if out.exists() and not out.is_dir():
-        raise ValueError(f"{out}: the output folder (--out) is a file")
+        raise EvalError(f"{out}: the output folder (--out) is a file")
     checkpoint = resolve_checkpoint(args.checkpoint)
     net, config, state = load_depth_net(checkpoint, device)
-    print(f"checkpoint {checkpoint}: {state['format']}, step {state.get('step')}, ResNet-{config.num_layers} "
+    print(f"checkpoint {checkpoint}: {state['format']}, step {state.get('step')}, ResNet-{config.model.num_layers} "
           f"depth net; device {device}, {'bf16 autocast' if args.amp else 'float32'}")
-    network_size = (config.image_width, config.image_height)
+    network_size = (config.data.image_width, config.data.image_height)
     if network_size != (TRAIN_WIDTH, TRAIN_HEIGHT):
-        print(f"note: the model was trained at {config.image_width}x{config.image_height}: the protocol's "
+        print(f"note: the model was trained at {config.data.image_width}x{config.data.image_height}: the protocol's "
               f"{TRAIN_WIDTH}x{TRAIN_HEIGHT} input is resized to that and the disparity back")
     meta = {
         "checkpoint": str(checkpoint.resolve()), "checkpoint_format": state["format"],
@@ -106,7 +105,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return run_command(PROG, build_parser(), run, USER_ERRORS, argv)
+    """indoor-eval: a user error is one line and exit 1 (`run_command`)."""
+    return run_command(PROG, build_parser().parse_args, run, argv)
 
 
 if __name__ == "__main__":

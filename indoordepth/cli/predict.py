@@ -30,13 +30,11 @@ from pathlib import Path
 
 from indoordepth.camera import MAX_DEPTH_M
 from indoordepth.cli.args import HelpFormatter, OneLineParser, positive_int, run_command
-from indoordepth.inference import resolve_device
-from indoordepth.predict import MAX_PNG_DEPTH_M, InputError, PredictionError, iter_inputs, predict_inputs
-from indoordepth.provenance import WriteError
-from indoordepth.training.checkpoint import CheckpointError, load_depth_net, resolve_checkpoint
+from indoordepth.devices import resolve_device
+from indoordepth.predict import MAX_PNG_DEPTH_M, InputError, iter_inputs, predict_inputs
+from indoordepth.training.checkpoint import load_depth_net, resolve_checkpoint
 
 PROG = "indoor-predict"
-USER_ERRORS = (CheckpointError, InputError, PredictionError, WriteError, ValueError)
 
 
 def intrinsics_arg(text: str) -> tuple[float, float, float, float]:
@@ -78,6 +76,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Predict and write the depth of every input to --out, listing the inputs skipped."""
     device = resolve_device(args.device)
     inputs = iter_inputs(args.inputs, args.every)  # checks every path before the model loads
     if args.out.exists() and not args.out.is_dir():
@@ -85,12 +84,12 @@ def run(args: argparse.Namespace) -> int:
     checkpoint = resolve_checkpoint(args.checkpoint)
     net, config, state = load_depth_net(checkpoint, device)
     print(f"checkpoint {checkpoint}: {state['format']}, step {state.get('step')}, "
-          f"ResNet-{config.num_layers} depth net; device {device}")
+          f"ResNet-{config.model.num_layers} depth net; device {device}")
     print("intrinsics: " + ("fx={}, fy={}, cx={}, cy={} (given)".format(*args.intrinsics) if args.intrinsics
                             else "NYU RGB camera scaled from 640x480 to each input's size (default)"))
     summary = predict_inputs(net, inputs, args.out, intrinsics=args.intrinsics, batch_size=args.batch_size,
                              device=device, max_depth=args.max_depth, ply=args.ply, progress=not args.no_progress,
-                             network_size=(config.image_width, config.image_height),
+                             network_size=(config.data.image_width, config.data.image_height),
                              total=inputs.total if not args.no_progress else None)
     if not summary.names:
         raise InputError(f"no input could be decoded: {'; '.join(inputs.skipped)}")
@@ -106,7 +105,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return run_command(PROG, build_parser(), run, USER_ERRORS, argv)
+    """indoor-predict: a user error is one line and exit 1 (`run_command`)."""
+    return run_command(PROG, build_parser().parse_args, run, argv)
 
 
 if __name__ == "__main__":

@@ -18,11 +18,12 @@ import h5py
 import numpy as np
 import torch
 
+from indoordepth.errors import IndoorDepthError
 from indoordepth.evaluate.runner import EvalResult, evaluate
 from indoordepth.pipeline.manifest import load_manifest
 
 
-class BaselineError(Exception):
+class BaselineError(IndoorDepthError):
     """A baseline that cannot be computed from the given data."""
 
 

@@ -1,4 +1,4 @@
-"""Depth metrics (SPEC §3): the single implementation used by evaluation and training validation.
+"""Depth metrics (paper §IV-B, docs/evaluation.md): the one implementation for evaluation and validation.
 
 All functions take the valid pixels only — after masking, median scaling and clamping — as
 arrays of the same shape in metres, d = prediction, d* = ground truth, both > 0. Computation is

@@ -1,4 +1,4 @@
-"""The two evaluation protocols of SPEC §3 and the validation one of shards, every choice in one frozen dataclass.
+"""The evaluation protocols of docs/evaluation.md and the shards' validation one, each a frozen dataclass.
 
 NYUv2 (the authors' protocol):
   input   16-px crop of the 640×480 image (608×448), area-resized to 320×256; the network gets
@@ -40,7 +40,7 @@ from indoordepth.inference import UPSAMPLE_MODES, disparity_to_depth
 from indoordepth.pipeline.frames import crop, resize_rgb
 from indoordepth.pipeline.testsets import FRAME_SHAPE, PROTOCOL_NAMES, TestSet
 
-# NYU eval window (SPEC §3): toolbox 1-based mask(45:471, 41:601) → 0-based, end-exclusive.
+# NYU eval window (docs/evaluation.md): toolbox 1-based mask(45:471, 41:601) → 0-based, end-exclusive.
 NYU_EVAL_WINDOW = (44, 471, 40, 601)  # (top, bottom, left, right) in 640×480
 NYU_DEPTH_RANGE = (0.01, MAX_DEPTH_M)  # metres: valid 0.01 < gt < 10, and the clamp of the prediction
 SCANNET_CLAMP = (0.1, MAX_DEPTH_M)  # metres; ScanNet's valid mask is gt > 0 only

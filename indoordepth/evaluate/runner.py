@@ -1,4 +1,4 @@
-"""Evaluate a disparity predictor on a test set: batched inference, the SPEC §3 protocol, reports.
+"""Evaluate a disparity predictor on a test set: batched inference, the protocol (docs/evaluation.md), reports.
 
 `evaluate` runs the predictor over the test set in batches on any device, scores every image
 with its protocol (`indoordepth.evaluate.protocols`) and `compute_depth_metrics`, and averages the
@@ -25,11 +25,21 @@ import torch
 from torch import Tensor
 from tqdm import tqdm
 
+from indoordepth import __version__
+from indoordepth.errors import IndoorDepthError
 from indoordepth.evaluate.metrics import METRIC_NAMES
 from indoordepth.evaluate.protocols import Protocol, get_protocol, protocol_for
-from indoordepth.inference import backproject, colourise, draw_caption, write_ply
+from indoordepth.files import atomic_write_bytes, atomic_write_json
+from indoordepth.network_input import to_unit_float
+from indoordepth.pictures import colourise, draw_caption, write_png
 from indoordepth.pipeline.testsets import TestSet
-from indoordepth.provenance import atomic_write_bytes, atomic_write_json, git_commit, package_version
+from indoordepth.point_cloud import depth_to_points, write_ply
+from indoordepth.provenance import git_commit
+
+
+class EvalError(IndoorDepthError):
+    """An evaluation that cannot run as asked: an output folder that is a file, no image the protocol can score."""
+
 
 # predict_disparity(images (B, 3, H, W) float in [0, 1], K (B, 3, 3) at H×W) → (B, 1, H, W) disparity.
 Predictor = Callable[[Tensor, Tensor], Tensor]
@@ -38,7 +48,7 @@ FORMAT = "indoordepth-eval"
 # The paper's table columns in its order, then the two it does not report.
 TABLE_COLUMNS = (("abs_rel", "AbsRel"), ("log10", "Log10"), ("rmse", "RMS"), ("a1", "d<1.25"),
                  ("a2", "d<1.25^2"), ("a3", "d<1.25^3"), ("sq_rel", "SqRel"), ("rmse_log", "RMSlog"))
-# IndoorDepth's rows of the paper's tables (SPEC §3); ScanNet: trained on NYUv2 only.
+# IndoorDepth's rows of the paper's tables (§IV-C, §IV-D; docs/evaluation.md); ScanNet: trained on NYUv2 only.
 PAPER_INDOORDEPTH: dict[str, dict[str, float]] = {
     "nyu": {"abs_rel": 0.126, "log10": 0.054, "rmse": 0.494, "a1": 0.845, "a2": 0.965, "a3": 0.991},
     "scannet": {"abs_rel": 0.153, "log10": 0.065, "rmse": 0.373, "a1": 0.786, "a2": 0.950, "a3": 0.988},
@@ -106,7 +116,7 @@ class EvalResult:
             "excluded": self.excluded,
             "paper_indoordepth": PAPER_INDOORDEPTH[self.protocol["name"]],
             "seconds": self.seconds,
-            "package_version": package_version(),
+            "package_version": __version__,
             "git_commit": git_commit(),
             "run": self.meta,
         }
@@ -139,13 +149,6 @@ def render_row(rgb: np.ndarray, pred: np.ndarray, gt: np.ndarray, mask: np.ndarr
         _panel(colourise(gt, gt > 0, vmin, vmax), f"GT {vmin:.2f}-{vmax:.2f} m"),
         _panel(colourise(error, mask, 0.0, ERROR_VMAX), f"AbsRel {abs_rel:.3f} (0-{ERROR_VMAX})"),
     ], axis=1)
-
-
-def _write_png(path: Path, rgb: np.ndarray) -> None:
-    ok, data = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-    if not ok:
-        raise OSError(f"{path}: PNG encoding failed")
-    atomic_write_bytes(path, data.tobytes())
 
 
 class _Extremes:
@@ -187,7 +190,7 @@ def _write_grids(vis_dir: Path, testset: TestSet, protocol: Protocol, rows: list
             gt = testset.depth(i)
             grid.append(render_row(testset.image(i), extremes.preds[i], gt, protocol.valid_mask(gt),
                                    rows[i].name, rows[i].metrics["abs_rel"]))
-        _write_png(vis_dir / f"{title}.png", np.concatenate(grid, axis=0))
+        write_png(vis_dir / f"{title}.png", np.concatenate(grid, axis=0))
 
 
 def _safe_name(name: str) -> str:
@@ -217,7 +220,7 @@ def _resolve_protocol(protocol: Protocol | str | None, testset: TestSet) -> Prot
 def _predict_depth(predict_disparity: Predictor, protocol: Protocol, images: np.ndarray, K: Tensor) -> np.ndarray:
     """(B, 480, 640, 3) uint8 frames → network input on K's device → (B, H, W) float32 depth at prediction_size."""
     prepared = torch.from_numpy(np.stack([protocol.prepare_input(im) for im in images]))
-    batch = prepared.to(K.device).permute(0, 3, 1, 2).float().div_(255.0)
+    batch = to_unit_float(prepared.to(K.device))
     width, height = protocol.input_size
     with torch.inference_mode():
         disparity = predict_disparity(batch, K.expand(len(batch), 3, 3).clone())
@@ -253,7 +256,7 @@ def evaluate(
     device = torch.device(device)
     out_dir = Path(out_dir) if out_dir is not None else None
     if out_dir is not None and out_dir.exists() and not out_dir.is_dir():
-        raise ValueError(f"{out_dir}: the output folder (--out) is a file")
+        raise EvalError(f"{out_dir}: the output folder (--out) is a file")
     with TestSet(testset_path) as testset:
         manifest = testset.verify()  # the bytes scored are the ones its manifest (and metrics.json) name
         proto = _resolve_protocol(protocol, testset)
@@ -283,7 +286,7 @@ def evaluate(
                     scaled[inside] = np.clip(pred[inside] * score.scale, *proto.clamp)
                     extremes.add(i, score.metrics["abs_rel"], scaled)
                     if plys_left:
-                        points, pixels = backproject(scaled, testset.intrinsics)
+                        points, pixels = depth_to_points(scaled, testset.intrinsics)
                         write_ply(out_dir / "ply" / f"{i:04d}_{_safe_name(testset.names[i])}.ply", points,
                                   images[b].reshape(-1, 3)[pixels], binary=ply_format == "binary")
                         plys_left -= 1
@@ -291,7 +294,7 @@ def evaluate(
         bar.close()
         scored = [row.metrics for row in rows if row.metrics is not None]
         if not scored:
-            raise ValueError(f"{testset_path}: no image has a valid ground-truth pixel under protocol {proto.name}")
+            raise EvalError(f"{testset_path}: no image has a valid ground-truth pixel under protocol {proto.name}")
         means = {k: float(np.mean([m[k] for m in scored])) for k in METRIC_NAMES}
         if manifest is None:
             print(f"note: {testset_path} has no manifest; metrics.json records no test-set checksum")

@@ -1,7 +1,8 @@
 """DepthNet: ResNet encoder + Monodepth2 decoder → per-pixel plane coefficients → disparity, depth.
 
 PLNet's parameterisation (paper eq. 1): the network predicts a plane coefficient vector co per
-pixel and 1/D = coᵀ K⁻¹p. Positivity follows PLNet ("the same processing", SPEC §2):
+pixel and 1/D = coᵀ K⁻¹p. Positivity follows PLNet ("the same processing", paper §III-A; the
+formula is the authors' code, docs/model.md "Architecture"):
 co = f + p̂ |f|/|p̂| with p̂ = K⁻¹p, hence disp = f·p̂ + |f||p̂| ≥ 0 by Cauchy–Schwarz.
 """
 
@@ -15,6 +16,7 @@ from torch import Tensor, nn
 
 from indoordepth.model.geometry import norm_pix_coords
 from indoordepth.model.resnet import ResnetEncoder
+from indoordepth.model.shapes import check_shape
 
 # depth = 1 / (disp + DISPARITY_EPS), the authors' constant; min/max depth is not applied.
 DISPARITY_EPS = 1e-7
@@ -97,11 +99,8 @@ def coefficients_to_disparity(features: Tensor, norm_pix_coords: Tensor) -> tupl
     Returns coeff (B, 3, H, W) = f + p̂·|f|/|p̂| (norms over the 3 channels) and
     disparity (B, 1, H, W) = Σ_c coeff·p̂ ≥ 0.
     """
-    if features.ndim != 4 or features.shape[1] != 3 or features.shape != norm_pix_coords.shape:
-        raise ValueError(
-            f"features and norm_pix_coords must both be (B, 3, H, W), got "
-            f"{tuple(features.shape)} and {tuple(norm_pix_coords.shape)}"
-        )
+    check_shape(norm_pix_coords, "B 3 H W", name="norm_pix_coords",
+                dims=check_shape(features, "B 3 H W", name="features"))
     # Not torch.linalg.vector_norm: over 3 channels on the CPU it is 10–100× slower than this. Unlike
     # it, sqrt has no gradient at f = 0 exactly (all three raw features 0), which training never meets.
     feature_norm = (features * features).sum(dim=1, keepdim=True).sqrt()
@@ -125,15 +124,13 @@ class DepthNet(nn.Module):
         self.decoder = CoefficientDecoder(self.encoder.num_ch_enc)
 
     def forward(self, image: Tensor, K_inv: Tensor) -> DepthOutput:
-        if image.ndim != 4 or image.shape[1] != 3:
-            raise ValueError(f"image must have shape (B, 3, H, W), got {tuple(image.shape)}")
-        batch, _, height, width = image.shape
+        dims = check_shape(image, "B 3 H W", name="image")
+        height, width = dims["H"], dims["W"]
         if height % NETWORK_STRIDE or width % NETWORK_STRIDE:
             raise ValueError(
                 f"image height and width must be multiples of {NETWORK_STRIDE}, got {height}×{width}"
             )
-        if K_inv.shape != (batch, 3, 3):
-            raise ValueError(f"K_inv must have shape ({batch}, 3, 3), got {tuple(K_inv.shape)}")
+        check_shape(K_inv, "B 3 3", name="K_inv", dims=dims)
         features = self.decoder(self.encoder(image))
         with torch.autocast(device_type=image.device.type, enabled=False):
             rays = norm_pix_coords(K_inv, height, width)

@@ -22,6 +22,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from indoordepth.model.shapes import check_shape
+
 # Smallest depth divided by in the projection: points on or behind the camera plane land far
 # outside the image (then border-padded). Monodepth2 adds 1e-7 to every z, which perturbs all of them.
 PROJECTION_EPS = 1e-7
@@ -53,13 +55,12 @@ def norm_pix_coords(K_inv: Tensor, height: int, width: int) -> Tensor:
 
     K_inv: (B, 3, 3) inverse intrinsics at the H×W resolution.
     """
-    if K_inv.ndim != 3 or K_inv.shape[-2:] != (3, 3):
-        raise ValueError(f"K_inv must have shape (B, 3, 3), got {tuple(K_inv.shape)}")
+    batch = check_shape(K_inv, "B 3 3", name="K_inv")["B"]
     with _no_autocast(K_inv):
         K_inv = _precise(K_inv)
         pixels = pixel_grid(height, width, device=K_inv.device, dtype=K_inv.dtype)
         rays = K_inv @ pixels.flatten(2)
-        return rays.view(K_inv.shape[0], 3, height, width)
+        return rays.view(batch, 3, height, width)
 
 
 def backproject(depth: Tensor, K_inv: Tensor) -> Tensor:
@@ -67,10 +68,9 @@ def backproject(depth: Tensor, K_inv: Tensor) -> Tensor:
 
     depth: (B, 1, H, W), K_inv: (B, 3, 3).
     """
-    if depth.ndim != 4 or depth.shape[1] != 1:
-        raise ValueError(f"depth must have shape (B, 1, H, W), got {tuple(depth.shape)}")
+    dims = check_shape(depth, "B 1 H W", name="depth")
     with _no_autocast(depth):
-        return _precise(depth) * norm_pix_coords(K_inv, depth.shape[2], depth.shape[3])
+        return _precise(depth) * norm_pix_coords(K_inv, dims["H"], dims["W"])
 
 
 def _skew(v: Tensor) -> Tensor:
@@ -88,8 +88,7 @@ def axis_angle_to_matrix(axisangle: Tensor) -> Tensor:
     Rodrigues' formula R = I + sin θ/θ [v]× + (1 − cos θ)/θ² [v]×², exact and differentiable
     at θ = 0 (Monodepth2 divides by θ + 1e-7 instead, which zeroes the gradient at θ = 0).
     """
-    if axisangle.ndim != 2 or axisangle.shape[1] != 3:
-        raise ValueError(f"axisangle must have shape (B, 3), got {tuple(axisangle.shape)}")
+    check_shape(axisangle, "B 3", name="axisangle")
     with _no_autocast(axisangle):
         v = _precise(axisangle)
         theta_sq = (v * v).sum(-1)
@@ -112,8 +111,7 @@ def pose_vector_to_matrix(axisangle: Tensor, translation: Tensor) -> Tensor:
     `transformation_from_parameters(..., invert=False)`). With the "temporal" pose input order
     the head's transform of a source before the target is inverted (`invert_transform`).
     """
-    if translation.ndim != 2 or translation.shape[1] != 3:
-        raise ValueError(f"translation must have shape (B, 3), got {tuple(translation.shape)}")
+    check_shape(translation, "B 3", name="translation", dims=check_shape(axisangle, "B 3", name="axisangle"))
     rotation = axis_angle_to_matrix(axisangle)
     with _no_autocast(translation):
         top = torch.cat([rotation, _precise(translation).to(rotation.dtype)[:, :, None]], dim=2)
@@ -127,8 +125,7 @@ def invert_transform(T: Tensor) -> Tensor:
 
     The closed form Monodepth2's `transformation_from_parameters(..., invert=True)` builds.
     """
-    if T.ndim != 3 or T.shape[-2:] != (4, 4):
-        raise ValueError(f"T must have shape (B, 4, 4), got {tuple(T.shape)}")
+    check_shape(T, "B 4 4", name="T")
     rotation = T[:, :3, :3].transpose(1, 2)
     top = torch.cat([rotation, -rotation @ T[:, :3, 3:]], dim=2)
     return torch.cat([top, T[:, 3:, :]], dim=1)
@@ -153,20 +150,18 @@ def project(points: Tensor, K: Tensor, T: Tensor) -> Tensor:
 
     K: (B, 3, 3) source intrinsics, T: (B, 4, 4) target→source transform.
     """
-    if points.ndim != 4 or points.shape[1] != 3:
-        raise ValueError(f"points must have shape (B, 3, H, W), got {tuple(points.shape)}")
-    if K.shape[-2:] != (3, 3) or T.shape[-2:] != (4, 4):
-        raise ValueError(f"K must be (B, 3, 3) and T (B, 4, 4), got {tuple(K.shape)}, {tuple(T.shape)}")
+    dims = check_shape(points, "B 3 H W", name="points")
+    check_shape(K, "* 3 3", name="K")
+    check_shape(T, "* 4 4", name="T")
     with _no_autocast(points):
         points = _precise(points)
-        batch, _, height, width = points.shape
         K = K.to(points.dtype)
         T = T.to(points.dtype)
         flat = points.flatten(2)
         camera = T[:, :3, :3] @ flat + T[:, :3, 3:]
         image = K @ camera
         pixels = image[:, :2] / image[:, 2:3].clamp(min=PROJECTION_EPS)
-        return pixels.view(batch, 2, height, width)
+        return pixels.view(dims["B"], 2, dims["H"], dims["W"])
 
 
 def pixels_to_grid(pixels: Tensor) -> Tensor:
@@ -174,7 +169,8 @@ def pixels_to_grid(pixels: Tensor) -> Tensor:
 
     Normalised by (W − 1), (H − 1), to be used with `align_corners=True`.
     """
-    height, width = pixels.shape[2], pixels.shape[3]
+    dims = check_shape(pixels, "B 2 H W", name="pixels")
+    height, width = dims["H"], dims["W"]
     scale = pixels.new_tensor([2.0 / (width - 1), 2.0 / (height - 1)]).view(1, 2, 1, 1)
     return (pixels * scale - 1.0).permute(0, 2, 3, 1)
 
@@ -200,11 +196,7 @@ def resample(source: Tensor, grid: Tensor) -> Tensor:
     A non-finite grid entry (a diverged depth or pose) samples the edge too: `grid_sample`'s CPU
     backward crashes the process on a NaN grid, and such a step is skipped by the trainer anyway.
     """
-    if source.ndim != 4 or source.shape[2:] != grid.shape[1:3]:
-        raise ValueError(
-            f"source (B, C, H, W) and grid (B, H, W, 2) must share H, W, got "
-            f"{tuple(source.shape)} and {tuple(grid.shape)}"
-        )
+    check_shape(grid, "B H W 2", name="grid", dims=check_shape(source, "B C H W", name="source"))
     grid = torch.nan_to_num(grid, nan=OUTSIDE_GRID, posinf=OUTSIDE_GRID, neginf=-OUTSIDE_GRID)
     with _no_autocast(source):
         return F.grid_sample(_precise(source).to(grid.dtype), grid,
@@ -218,9 +210,5 @@ def warp(source: Tensor, depth: Tensor, T: Tensor, K: Tensor, K_inv: Tensor) -> 
     target→source transform; K, K_inv: (B, 3, 3) intrinsics at H×W. One back-projection per call:
     code that warps several views with one depth shares `backproject` through `warp_grid`.
     """
-    if source.ndim != 4 or source.shape[2:] != depth.shape[2:]:
-        raise ValueError(
-            f"source (B, C, H, W) and depth (B, 1, H, W) must share H, W, got "
-            f"{tuple(source.shape)} and {tuple(depth.shape)}"
-        )
+    check_shape(depth, "B 1 H W", name="depth", dims=check_shape(source, "B C H W", name="source"))
     return resample(source, warp_grid(backproject(depth, K_inv), K, T))

@@ -13,7 +13,10 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from indoordepth.model.geometry import backproject
+from indoordepth.model.depth_net import DepthOutput
+from indoordepth.model.shapes import check_shape
+from indoordepth.model.view_synthesis import ViewSynthesis
+from indoordepth.options import option
 
 # SSIM stabilising constants C1 = (M1·L)², C2 = (M2·L)² (paper eq. 10).
 SSIM_M1 = 0.01
@@ -32,8 +35,7 @@ def ssim(x: Tensor, y: Tensor, k: float = 1.0, *, dynamic_range: float = 1.0) ->
     x, y: (B, C, H, W). Local statistics over a 3×3 window after 1-px reflection padding
     (Monodepth2). k = 1 gives plain SSIM (eq. 9); `dynamic_range` is L.
     """
-    if x.shape != y.shape or x.ndim != 4:
-        raise ValueError(f"x and y must both be (B, C, H, W), got {tuple(x.shape)}, {tuple(y.shape)}")
+    check_shape(y, "B C H W", name="y", dims=check_shape(x, "B C H W", name="x"))
     if k <= 0:
         raise ValueError(f"k must be positive, got {k}")
     c1 = (SSIM_M1 * dynamic_range) ** 2
@@ -70,11 +72,7 @@ def smoothness_loss(coeff: Tensor, image: Tensor) -> Tensor:
     the target, whose gradient is the mean over channels of |∂I|. Averaged over pixels and the
     three coefficients (Monodepth2's `get_smooth_loss`; eq. 4's Σ over x, y, z is 3× this).
     """
-    if coeff.ndim != 4 or image.ndim != 4 or coeff.shape[2:] != image.shape[2:]:
-        raise ValueError(
-            f"coeff and image must be (B, C, H, W) of one size, got {tuple(coeff.shape)}, "
-            f"{tuple(image.shape)}"
-        )
+    check_shape(image, "B 3 H W", name="image", dims=check_shape(coeff, "B 3 H W", name="coeff"))
     coeff = coeff / (coeff.abs().mean(dim=(2, 3), keepdim=True) + NORMALISATION_EPS)
     coeff_dx = (coeff[:, :, :, :-1] - coeff[:, :, :, 1:]).abs()
     coeff_dy = (coeff[:, :, :-1, :] - coeff[:, :, 1:, :]).abs()
@@ -88,28 +86,19 @@ def normalize_points(cam_points: Tensor, depth: Tensor) -> Tensor:
 
     cam_points: (B, 3, H, W) from `geometry.backproject`; depth: (B, 1, H, W).
     """
-    if cam_points.ndim != 4 or cam_points.shape[1] != 3 or depth.shape[2:] != cam_points.shape[2:]:
-        raise ValueError(
-            f"cam_points must be (B, 3, H, W) and depth (B, 1, H, W), got "
-            f"{tuple(cam_points.shape)}, {tuple(depth.shape)}"
-        )
+    check_shape(depth, "B 1 H W", name="depth", dims=check_shape(cam_points, "B 3 H W", name="cam_points"))
     mean_depth = depth.mean(dim=(1, 2, 3), keepdim=True)
     return (cam_points / mean_depth).flatten(2)
 
 
 def _gather_sets(points: Tensor, keysets: Tensor, set_size: int) -> list[Tensor]:
     """The set_size corner points, each (B, 3, K), of keysets (B, set_size, K) into points (B, 3, N)."""
-    if points.ndim != 3 or points.shape[1] != 3:
-        raise ValueError(f"points must have shape (B, 3, N), got {tuple(points.shape)}")
-    if keysets.ndim != 3 or keysets.shape[:2] != (points.shape[0], set_size):
-        raise ValueError(
-            f"keysets must have shape ({points.shape[0]}, {set_size}, K), got {tuple(keysets.shape)}"
-        )
+    dims = check_shape(keysets, f"B {set_size} K", name="keysets", dims=check_shape(points, "B 3 N", name="points"))
     if keysets.dtype != torch.int64:
         raise ValueError(f"keysets must be int64 flat pixel indices, got {keysets.dtype}")
-    num_sets = keysets.shape[2]
-    flat = keysets.reshape(keysets.shape[0], 1, set_size * num_sets).expand(-1, 3, -1)
-    gathered = torch.gather(points, 2, flat).view(points.shape[0], 3, set_size, num_sets)
+    batch, num_sets = dims["B"], dims["K"]
+    flat = keysets.reshape(batch, 1, set_size * num_sets).expand(-1, 3, -1)
+    gathered = torch.gather(points, 2, flat).view(batch, 3, set_size, num_sets)
     return list(gathered.unbind(dim=2))
 
 
@@ -118,12 +107,11 @@ def _masked_mean(values: Tensor, valid: Tensor | None) -> Tensor:
     if valid is None:
         valid = torch.ones_like(values, dtype=torch.bool)
     else:
-        if valid.dtype != torch.bool or valid.shape not in ((values.shape[0],), values.shape):
-            raise ValueError(
-                f"keyset_valid must be a bool tensor of shape ({values.shape[0]},) or "
-                f"{tuple(values.shape)}, got {valid.dtype} {tuple(valid.shape)}"
-            )
-        valid = valid.view(values.shape[0], -1).expand_as(values)
+        dims = check_shape(values, "B K", name="values")
+        check_shape(valid, "B | B K", name="keyset_valid", dims=dims)
+        if valid.dtype != torch.bool:
+            raise ValueError(f"keyset_valid must be a bool tensor, got {valid.dtype}")
+        valid = valid.view(dims["B"], -1).expand_as(values)
     weights = valid.to(values.dtype)
     return (values * weights).sum() / weights.sum().clamp(min=1.0)
 
@@ -162,7 +150,7 @@ def default_stage_weights(num_residual_blocks: int) -> tuple[float, ...]:
 
 @dataclass(frozen=True)
 class LossConfig:
-    """Loss hyper-parameters; defaults are the paper's (§IV-A) and the authors' code (SPEC §2).
+    """Loss hyper-parameters; defaults are the paper's (§IV-A) and the authors' code (docs/model.md).
 
     ssim_k: k of SSIM′ (eq. 11). alpha: SSIM/L1 balance α (eq. 17). stage_weights: photometric
     weight of each pose stage, (ω_0, ω_1 = 1, ω_2 = β) (eqs. 20–21; no loss on the initial pose).
@@ -172,14 +160,16 @@ class LossConfig:
     line_weight α_lc (eq. 21).
     """
 
-    ssim_k: float = 5.0
-    alpha: float = 0.85
-    stage_weights: tuple[float, ...] = (0.0, 1.0, 1.0)
-    min_reprojection: bool = False
-    automask: bool = False
-    smoothness_weight: float = 0.2
-    plane_weight: float = 2.0
-    line_weight: float = 0.5
+    ssim_k: float = option(5.0, help="k of SSIM′ (1 = plain SSIM)")
+    alpha: float = option(0.85, help="SSIM/L1 balance α")
+    stage_weights: tuple[float, ...] = option((0.0, 1.0, 1.0), help="photometric weight per pose stage, "
+                                              "comma-separated", default_text="0,1,…,1 (no loss on the initial pose)")
+    min_reprojection: bool = option(False, help="per-pixel minimum over sources (Monodepth2) instead of the sum "
+                                    "(default: off, as the authors)")
+    automask: bool = option(False, help="Monodepth2 auto-masking; needs --min-reprojection (default: off)")
+    smoothness_weight: float = option(0.2, help="α_sm")
+    plane_weight: float = option(2.0, help="α_pc", shortcuts=(("--no-plane-loss", 0.0, "α_pc = 0"),))
+    line_weight: float = option(0.5, help="α_lc", shortcuts=(("--no-line-loss", 0.0, "α_lc = 0"),))
 
     def __post_init__(self) -> None:
         # A list from a config file becomes a tuple, so the config stays hashable and immutable.
@@ -202,6 +192,42 @@ class LossConfig:
 
 
 @dataclass(frozen=True)
+class LossFrames:
+    """The frames and key sets of one batch that the loss compares (eqs. 5, 6, 17).
+
+    target: (B, 3, H, W) in [0, 1], the un-jittered colours; sources: one (B, 3, H, W) image per
+    source frame, original colours (read by automask only); plane_keysets (B, 4, Kp) and
+    line_keysets (B, 3, Kl): int64 flat target-pixel indices v·W + u; plane_valid, line_valid:
+    optional bool (B,) or (B, K), False for padding sets.
+    """
+
+    target: Tensor
+    sources: tuple[Tensor, ...]
+    plane_keysets: Tensor
+    line_keysets: Tensor
+    plane_valid: Tensor | None = None
+    line_valid: Tensor | None = None
+
+
+def _check_loss_inputs(frames: LossFrames, depth: DepthOutput, chains: Sequence[ViewSynthesis],
+                      target_points: Tensor, num_stages: int) -> None:
+    """Raise ValueError unless the inputs of eq. 21 agree: one chain of num_stages views per source, one size."""
+    if len(chains) != len(frames.sources) or not chains:
+        raise ValueError(f"need one view synthesis per source, got {len(chains)} for {len(frames.sources)} sources")
+    dims = check_shape(frames.target, "B 3 H W", name="target")
+    check_shape(depth.coeff, "B 3 H W", name="coeff", dims=dims)
+    check_shape(depth.depth, "B 1 H W", name="depth", dims=dims)
+    check_shape(target_points, "B 3 H W", name="target_points", dims=dims)
+    for index, (source, chain) in enumerate(zip(frames.sources, chains)):
+        check_shape(source, "B 3 H W", name=f"sources[{index}]", dims=dims)
+        if len(chain.synthesized) != num_stages:
+            raise ValueError(f"each source needs {num_stages} synthesized views (one per stage weight), "
+                             f"got {len(chain.synthesized)}")
+        for stage, view in enumerate(chain.synthesized):
+            check_shape(view, "B 3 H W", name=f"chains[{index}].synthesized[{stage}]", dims=dims)
+
+
+@dataclass(frozen=True)
 class LossResult:
     """total: the scalar to minimise; terms: every unweighted term by name, for logging.
 
@@ -217,80 +243,36 @@ class LossResult:
 class IndoorDepthLoss(nn.Module):
     """The overall loss (eq. 21): Σ_i ω_i L_ph′^i + α_sm L_sm + α_pc L_pc + α_lc L_lc."""
 
-    def __init__(self, config: LossConfig | None = None) -> None:
+    def __init__(self, config: LossConfig | None = None, compile_error_map: bool = False) -> None:
+        """compile_error_map: the per-pixel error map (eq. 17) through torch.compile (SSIM′'s pooling
+        and element-wise maps fused; `--compile loss`)."""
         super().__init__()
         self.config = config or LossConfig()
-        # The per-pixel error map (eq. 17); the trainer swaps in a torch.compile'd copy with --compile loss.
-        self.photometric_error: Callable[..., Tensor] = photometric_error
+        self.photometric_error: Callable[..., Tensor] = (torch.compile(photometric_error) if compile_error_map
+                                                         else photometric_error)
 
-    def forward(
-        self,
-        target: Tensor,
-        sources: Sequence[Tensor],
-        synthesized: Sequence[Sequence[Tensor]],
-        coeff: Tensor,
-        depth: Tensor,
-        K_inv: Tensor,
-        plane_keysets: Tensor,
-        line_keysets: Tensor,
-        plane_valid: Tensor | None = None,
-        line_valid: Tensor | None = None,
-        *,
-        target_points: Tensor | None = None,
-        weightless_terms: bool = True,
-    ) -> LossResult:
-        """Combine every term.
+    def forward(self, frames: LossFrames, depth: DepthOutput, chains: Sequence[ViewSynthesis],
+                target_points: Tensor, *, weightless_terms: bool = True) -> LossResult:
+        """The overall loss (eq. 21) of one batch.
 
-        target: (B, 3, H, W) target image in [0, 1] (the un-jittered colours); sources: one
-        (B, 3, H, W) image per source frame (used by automask only); synthesized[s][i]: the view of
-        source s after pose stage i, (B, 3, H, W); coeff: (B, 3, H, W) and depth: (B, 1, H, W) from
-        DepthNet; K_inv: (B, 3, 3); plane_keysets (B, 4, Kp), line_keysets (B, 3, Kl) int64 flat
-        target-pixel indices; plane_valid, line_valid: optional bool (B,) or (B, K) masks.
-        target_points: `backproject(depth, K_inv)` when the caller has it (shared with the warps).
-        weightless_terms: also compute the photometric terms of weight-0 stages, which are logged
-        but never optimised (two SSIM maps per source); False leaves them out of `terms`.
+        frames: the original-colour target and sources and the key sets; depth: DepthNet's output
+        on the target; chains: one view synthesis per source, in the order of `frames.sources`,
+        with one synthesized view per stage weight; target_points: `backproject(depth.depth,
+        K_inv)` (B, 3, H, W), shared with the warps. weightless_terms: also compute the
+        photometric terms of weight-0 stages, which are logged but never optimised (two SSIM maps
+        per source); False leaves them out of `terms`.
         """
         config = self.config
-        if len(synthesized) != len(sources) or not sources:
-            raise ValueError(
-                f"need one synthesized chain per source, got {len(synthesized)} for "
-                f"{len(sources)} sources"
-            )
-        for views in synthesized:
-            if len(views) != len(config.stage_weights):
-                raise ValueError(
-                    f"each source needs {len(config.stage_weights)} synthesized views (one per stage "
-                    f"weight), got {len(views)}"
-                )
-        with torch.autocast(device_type=target.device.type, enabled=False):
-            target = _precise(target)
-            terms: dict[str, Tensor] = {}
-            identity_errors = (
-                [self.photometric_error(_precise(s), target, config.ssim_k, config.alpha) for s in sources]
-                if config.automask else []
-            )
-            photometric = target.new_zeros(())
-            for stage, weight in enumerate(config.stage_weights):
-                if weight == 0.0 and not weightless_terms:
-                    continue
-                views = [_precise(chain[stage]) for chain in synthesized]
-                if weight == 0.0:
-                    # Logged only: skip building a graph whose gradient would be multiplied by 0.
-                    with torch.no_grad():
-                        term = self._photometric(target, views, identity_errors)
-                else:
-                    term = self._photometric(target, views, identity_errors)
-                    photometric = photometric + weight * term
-                terms[f"photometric_stage{stage}"] = term
-            terms["photometric"] = photometric
-            terms["smoothness"] = smoothness_loss(_precise(coeff), target)
-            depth = _precise(depth)
-            cam_points = backproject(depth, K_inv) if target_points is None else _precise(target_points)
-            points = normalize_points(cam_points, depth)
-            terms["plane"] = plane_loss(points, plane_keysets, plane_valid)
-            terms["line"] = line_loss(points, line_keysets, line_valid)
+        _check_loss_inputs(frames, depth, chains, target_points, len(config.stage_weights))
+        with torch.autocast(device_type=frames.target.device.type, enabled=False):
+            target = _precise(frames.target)
+            terms = self._photometric_terms(target, frames.sources, chains, weightless_terms)
+            terms["smoothness"] = smoothness_loss(_precise(depth.coeff), target)
+            points = normalize_points(_precise(target_points), _precise(depth.depth))
+            terms["plane"] = plane_loss(points, frames.plane_keysets, frames.plane_valid)
+            terms["line"] = line_loss(points, frames.line_keysets, frames.line_valid)
             total = (
-                photometric
+                terms["photometric"]
                 + config.smoothness_weight * terms["smoothness"]
                 + config.plane_weight * terms["plane"]
                 + config.line_weight * terms["line"]
@@ -300,6 +282,31 @@ class IndoorDepthLoss(nn.Module):
     def error_map(self, pred: Tensor, target: Tensor) -> Tensor:
         """The per-pixel photometric error (B, 1, H, W) (eq. 17) with this loss's k and α."""
         return self.photometric_error(_precise(pred), _precise(target), self.config.ssim_k, self.config.alpha)
+
+    def _photometric_terms(self, target: Tensor, sources: Sequence[Tensor], chains: Sequence[ViewSynthesis],
+                           weightless_terms: bool) -> dict[str, Tensor]:
+        """photometric_stage{i} of every stage (eq. 20) and their weighted sum, photometric (eq. 21)."""
+        config = self.config
+        identity_errors = (
+            [self.photometric_error(_precise(s), target, config.ssim_k, config.alpha) for s in sources]
+            if config.automask else []
+        )
+        terms: dict[str, Tensor] = {}
+        photometric = target.new_zeros(())
+        for stage, weight in enumerate(config.stage_weights):
+            if weight == 0.0 and not weightless_terms:
+                continue
+            views = [_precise(chain.synthesized[stage]) for chain in chains]
+            if weight == 0.0:
+                # Logged only: skip building a graph whose gradient would be multiplied by 0.
+                with torch.no_grad():
+                    term = self._photometric(target, views, identity_errors)
+            else:
+                term = self._photometric(target, views, identity_errors)
+                photometric = photometric + weight * term
+            terms[f"photometric_stage{stage}"] = term
+        terms["photometric"] = photometric
+        return terms
 
     def _photometric(
         self, target: Tensor, views: list[Tensor], identity_errors: list[Tensor]

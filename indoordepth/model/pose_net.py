@@ -1,31 +1,30 @@
-"""PoseNet with residual pose blocks (paper §III-C) and the multi-stage view synthesis.
+"""PoseNet with residual pose blocks (paper §III-C): frame pairs in, rigid transforms out.
 
 One shared 6-channel ResNet encoder takes a frame pair and 1 + n pose heads with separate weights
-predict T_{t→s} for each stage: stage 0 from (target, source), stage i from (target, stage i − 1's
-synthesized view), a residual transform.
+predict a transform each: head 0 T_{t→s} from (target, source), head i a residual transform from
+(target, stage i − 1's synthesized view). The chain that warps the views between the stages is
+`view_synthesis.synthesize_views`.
 
 Input order ("pose_input_order"), the same at every stage:
+- "temporal" (the authors', Monodepth2's and the default): the frames go in in time order. For a
+  source before the target the encoder sees cat([view, target]), the head's pose is read as
+  T_{s→t} and inverted; for a source after it cat([target, view]), not inverted.
 - "target-first": the encoder sees cat([target, view]) and the head's pose is T_{t→s}.
-- "temporal" (the authors' and Monodepth2's): the frames go in in time order. For a source before
-  the target the encoder sees cat([view, target]), the head's pose is read as T_{s→t} and inverted;
-  for a source after it cat([target, view]), not inverted. Weights trained one way are only
-  meaningful with that order.
+Weights trained one way are only meaningful with that order.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Literal
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from indoordepth.model.geometry import backproject, invert_transform, pose_vector_to_matrix, resample, warp_grid
+from indoordepth.model.geometry import invert_transform, pose_vector_to_matrix
 from indoordepth.model.resnet import ResnetEncoder
+from indoordepth.model.shapes import check_shape
 
-PoseChain = Literal["rewarp", "compose"]
-POSE_CHAINS: tuple[str, ...] = ("rewarp", "compose")
 PoseInputOrder = Literal["target-first", "temporal"]
 POSE_INPUT_ORDERS: tuple[str, ...] = ("target-first", "temporal")
 # Monodepth2 scales the pose decoder's output by 0.01 so that initial poses are near identity.
@@ -34,6 +33,8 @@ POSE_HEAD_CHANNELS = 256
 # The frame pairs enter the pose encoder at the network resolution (1, the paper's) or averaged
 # over 2×2 pixels (2: the encoder's work ÷ 4; the warps stay at full resolution).
 POSE_INPUT_DOWNSAMPLES: tuple[int, ...] = (1, 2)
+# Residual pose blocks n of the paper's ablations (Tables IV–VI); 2 is the paper's model.
+RESIDUAL_BLOCK_CHOICES: tuple[int, ...] = (0, 1, 2, 3)
 
 
 class PoseHead(nn.Module):
@@ -59,28 +60,15 @@ class PoseHead(nn.Module):
         return pose[:, :3], pose[:, 3:]
 
 
-@dataclass(frozen=True)
-class ViewSynthesis:
-    """The pose chain for one source frame.
-
-    transforms[i]: (B, 4, 4) stage i's head output (stage 0: T_{t→s}; later: residual transforms);
-    synthesized[i]: (B, 3, H, W) the source as seen from the target after stage i.
-    The total target→source transform is `compose_transforms(transforms)`.
-    """
-
-    transforms: list[Tensor]
-    synthesized: list[Tensor]
-
-
 class PoseNet(nn.Module):
     """Shared 6-channel encoder + (1 + num_residual_blocks) pose heads (the paper: 2 blocks).
 
-    input_order: "target-first" or "temporal" (see the module docstring). With "temporal" every
+    input_order: "temporal" or "target-first" (see the module docstring). With "temporal" every
     call must say whether the source is before the target (`source_before`).
     """
 
     def __init__(self, num_residual_blocks: int = 2, num_layers: int = 18,
-                 input_order: PoseInputOrder = "target-first", input_downsample: int = 1) -> None:
+                 input_order: PoseInputOrder = "temporal", input_downsample: int = 1) -> None:
         super().__init__()
         if input_downsample not in POSE_INPUT_DOWNSAMPLES:
             raise ValueError(f"input_downsample must be one of {POSE_INPUT_DOWNSAMPLES}, got {input_downsample}")
@@ -99,8 +87,8 @@ class PoseNet(nn.Module):
     def num_stages(self) -> int:
         return len(self.heads)
 
-    def forward_stage(self, target: Tensor, view: Tensor, stage: int, source_before: bool | None = None) -> Tensor:
-        """T (B, 4, 4) from the target camera into `view`'s camera, predicted by head `stage`.
+    def forward(self, target: Tensor, view: Tensor, stage: int, source_before: bool | None = None) -> Tensor:
+        """T (B, 4, 4) from the target camera into `view`'s camera, predicted by head `stage` (eq. 2's T_{t→s}).
 
         target, view: (B, 3, H, W) in [0, 1]. source_before: whether `view` comes from a frame
         before the target; needed by the "temporal" input order (cat([view, target]) and the
@@ -108,11 +96,7 @@ class PoseNet(nn.Module):
         """
         if not 0 <= stage < self.num_stages:
             raise ValueError(f"stage must be in [0, {self.num_stages}), got {stage}")
-        if target.shape != view.shape or target.ndim != 4 or target.shape[1] != 3:
-            raise ValueError(
-                f"target and view must both be (B, 3, H, W), got {tuple(target.shape)}, "
-                f"{tuple(view.shape)}"
-            )
+        check_shape(view, "B 3 H W", name="view", dims=check_shape(target, "B 3 H W", name="target"))
         if self.input_order == "temporal" and source_before is None:
             raise ValueError("the temporal pose input order needs source_before (is the source before the target?)")
         swap = self.input_order == "temporal" and source_before
@@ -123,49 +107,3 @@ class PoseNet(nn.Module):
         axisangle, translation = self.heads[stage](features[-1])
         transform = pose_vector_to_matrix(axisangle, translation)
         return invert_transform(transform) if swap else transform
-
-    def forward(self, target: Tensor, source: Tensor, target_depth: Tensor, K: Tensor,
-                K_inv: Tensor, pose_chain: PoseChain = "rewarp",
-                source_colour: Tensor | None = None, source_before: bool | None = None,
-                target_points: Tensor | None = None) -> ViewSynthesis:
-        """Run every stage for one source frame.
-
-        target, source: (B, 3, H, W) in [0, 1]; target_depth: (B, 1, H, W); K, K_inv: (B, 3, 3).
-        "rewarp" (the authors'): stage i warps stage i − 1's synthesized view with its residual
-        transform and the same target depth. "compose": stage i warps the source once with
-        T_0 @ … @ T_i (one bilinear resampling instead of i + 1). In both, head i sees
-        (target, stage i − 1's view). Nothing is detached between stages.
-
-        source_colour: the same source with its original colours when `target` and `source` are
-        colour-jittered network inputs. The heads then see warps of the jittered source while
-        `synthesized` holds the same warps of `source_colour`, for the photometric loss.
-        source_before: whether the source precedes the target in time (see `forward_stage`).
-        target_points: `backproject(target_depth, K_inv)` (B, 3, H, W) when the caller has it (the
-        objective back-projects once per batch for both sources and the loss); None computes it.
-        Each stage projects once and resamples both views with the same grid.
-        """
-        if pose_chain not in POSE_CHAINS:
-            raise ValueError(f"pose_chain must be one of {POSE_CHAINS}, got {pose_chain!r}")
-        points = backproject(target_depth, K_inv) if target_points is None else target_points
-        separate = source_colour is not None
-        transforms: list[Tensor] = []
-        synthesized: list[Tensor] = []
-        view, colour_view = source, source_colour
-        total: Tensor | None = None
-        for stage in range(self.num_stages):
-            transform = self.forward_stage(target, view, stage, source_before)
-            transforms.append(transform)
-            if pose_chain == "rewarp":
-                grid = warp_grid(points, K, transform)
-                view_input, colour_input = view, colour_view
-            else:
-                total = transform if total is None else total @ transform
-                grid = warp_grid(points, K, total)
-                view_input, colour_input = source, source_colour
-            # With separate colours the last stage's jittered view would feed no head.
-            if not separate or stage + 1 < self.num_stages:
-                view = resample(view_input, grid)
-            if separate:
-                colour_view = resample(colour_input, grid)
-            synthesized.append(colour_view if separate else view)
-        return ViewSynthesis(transforms=transforms, synthesized=synthesized)

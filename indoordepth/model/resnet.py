@@ -9,11 +9,12 @@ encoder: its keys in such a file are the only ones skipped. Nothing is downloade
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from pathlib import Path
 
 import torch
 from torch import Tensor, nn
+
+from indoordepth.model.weights import load_state_dict_file, load_state_strict
 
 # Monodepth2's input normalisation (a single mean and std for all channels).
 INPUT_MEAN = 0.45
@@ -85,6 +86,7 @@ _ARCHITECTURES: dict[int, tuple[type[BasicBlock] | type[Bottleneck], tuple[int, 
     34: (BasicBlock, (3, 4, 6, 3)),
     50: (Bottleneck, (3, 4, 6, 3)),
 }
+RESNET_DEPTHS: tuple[int, ...] = tuple(_ARCHITECTURES)
 
 
 class ResnetEncoder(nn.Module):
@@ -151,55 +153,19 @@ def load_imagenet_weights(model: ResnetEncoder, path: str | Path) -> None:
     extra key is an error. For a multi-image encoder the first conv's RGB filters are
     repeated along input channels and divided by the number of images (Monodepth2).
 
-    Raises FileNotFoundError if `path` does not exist, ValueError if it is not a matching state dict.
+    Raises WeightsError naming the file if it is missing, not a safe state dict, or does not fit `model`.
     """
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"ImageNet weights file not found: {path}")
-    try:
-        loaded = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as error:  # torch raises several types for corrupt or non-tensor files
-        raise ValueError(f"{path} is not a loadable PyTorch state dict: {error}") from error
-    if isinstance(loaded, Mapping):
-        loaded = {name: value for name, value in loaded.items() if name not in AUTHORS_ENCODER_EXTRAS}
-        if loaded and all(isinstance(name, str) and name.startswith(AUTHORS_PREFIX) for name in loaded):
-            loaded = {name.removeprefix(AUTHORS_PREFIX): value for name, value in loaded.items()}
-    if not isinstance(loaded, Mapping) or not all(isinstance(v, Tensor) for v in loaded.values()):
-        raise ValueError(f"{path} does not hold a state dict (a mapping of names to tensors)")
-
-    state = {name: tensor for name, tensor in loaded.items() if name not in CLASSIFIER_KEYS}
-    if "conv1.weight" in state and model.num_input_images > 1:
+    loaded = {name: value for name, value in load_state_dict_file(path).items() if name not in AUTHORS_ENCODER_EXTRAS}
+    if loaded and all(name.startswith(AUTHORS_PREFIX) for name in loaded):
+        loaded = {name.removeprefix(AUTHORS_PREFIX): value for name, value in loaded.items()}
+    state = {name: value for name, value in loaded.items() if name not in CLASSIFIER_KEYS}
+    if isinstance(state.get("conv1.weight"), Tensor) and model.num_input_images > 1:
         n = model.num_input_images
         state["conv1.weight"] = torch.cat([state["conv1.weight"]] * n, dim=1) / n
-
-    expected = model.state_dict()
     # Files saved before PyTorch 0.4.1 (torchvision's original resnet18-5c106cde.pth) have no
     # BatchNorm step counters; they only matter for momentum=None, which ResNet does not use.
-    for name, tensor in expected.items():
+    for name, tensor in model.state_dict().items():
         if name.endswith(".num_batches_tracked") and name not in state:
             state[name] = torch.zeros_like(tensor)
-    missing = sorted(set(expected) - set(state))
-    unexpected = sorted(set(state) - set(expected))
-    if missing or unexpected:
-        raise ValueError(
-            f"{path} does not match a ResNet-{model.num_layers} encoder: "
-            f"missing keys {_preview(missing)}, unexpected keys {_preview(unexpected)}"
-        )
-    mismatched = [
-        f"{name}: file {tuple(state[name].shape)} vs model {tuple(tensor.shape)}"
-        for name, tensor in expected.items()
-        if state[name].shape != tensor.shape
-    ]
-    if mismatched:
-        raise ValueError(
-            f"{path} does not match a ResNet-{model.num_layers} encoder: shape mismatch "
-            f"{_preview(mismatched)}"
-        )
-    model.load_state_dict(state, strict=True)
-
-
-def _preview(names: list[str], limit: int = 5) -> str:
-    if not names:
-        return "[]"
-    more = f" and {len(names) - limit} more" if len(names) > limit else ""
-    return "[" + ", ".join(names[:limit]) + "]" + more
+    load_state_strict(model, state, f"{path}: does not match a ResNet-{model.num_layers} encoder")

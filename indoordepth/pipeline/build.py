@@ -5,8 +5,8 @@ Stages:
    sample triplets and so the frames to decode, group whole scenes into shards;
 2. process: per scene, in parallel, decode only the used frames, undistort, crop, resize,
    superpixels, lines (and depth);
-3. write: append the scenes of each shard in order to `shards/<name>.h5.tmp`, record it in
-   `.build/<name>.json` and rename it when complete; the manifest is written last.
+3. write: append the scenes of each shard in order to a temporary `shards/.<name>.h5.<random>.tmp`,
+   record it in `.build/<name>.json` and rename it when complete; the manifest is written last.
 
 A re-run skips the shards whose record and checksum still match, so a killed build resumes. A
 shard file that no record of this folder describes is never overwritten. A write that fails (a
@@ -33,7 +33,10 @@ import numpy as np
 from joblib.externals.loky import ProcessPoolExecutor
 from tqdm import tqdm
 
+from indoordepth import __version__
 from indoordepth.camera import RAW_HEIGHT, RAW_WIDTH
+from indoordepth.errors import IndoorDepthError
+from indoordepth.files import atomic_path, atomic_write_json, remove_stale_temporaries
 from indoordepth.machine import available_cpus
 from indoordepth.pipeline import manifest as manifest_mod
 from indoordepth.pipeline.frames import DepthToRgbProjector, RgbUndistorter, prepare_depth, prepare_rgb, to_gray
@@ -43,11 +46,11 @@ from indoordepth.pipeline.rawio import (FrameFile, RawDataError, check_pgm, list
                                         synchronise)
 from indoordepth.pipeline.sampling import SamplingParams, make_triplets
 from indoordepth.pipeline.shards import SCHEMA_VERSION, SceneArrays, ShardWriter, compression_filters, content_sha256
-from indoordepth.provenance import WriteError, atomic_write_json, package_version, sha256_file, sha256_json
+from indoordepth.provenance import sha256_file, sha256_json
 from indoordepth.splits import scene_matches
 
 
-class BuildError(Exception):
+class BuildError(IndoorDepthError):
     """A problem that stops the build (bad arguments, a refused OUT_DIR, a --strict failure)."""
 
 
@@ -68,7 +71,7 @@ class PrepConfig:
             raise ValueError(f"shard frames must be >= 1, got {self.shard_frames}")
 
     def as_dict(self) -> dict[str, Any]:
-        return {"schema_version": SCHEMA_VERSION, "package_version": package_version(), **asdict(self)}
+        return {"schema_version": SCHEMA_VERSION, "package_version": __version__, **asdict(self)}
 
     def fingerprint(self) -> str:
         return sha256_json(self.as_dict())
@@ -348,7 +351,7 @@ def reusable_record(out_dir: Path, shard: ShardPlan, key: str) -> dict[str, Any]
         return None
     try:
         record = json.loads(record_path.read_text())
-    except (OSError, json.JSONDecodeError):
+    except (OSError, ValueError):  # ValueError: not JSON, or not UTF-8 text
         return None
     path = out_dir / record.get("file", "")
     if record.get("key") != key or not path.is_file() or path.stat().st_size != record.get("bytes"):
@@ -426,8 +429,7 @@ def write_shards(plan: BuildPlan, out_dir: Path, config: PrepConfig, options: Ru
             raise BuildError(f"{existing}: a shard file that no build of this OUT_DIR recorded "
                              f"(no {_record_path(out_dir, shard).relative_to(out_dir)}); refusing to overwrite "
                              "it: use another OUT_DIR")
-    for stale in shard_dir.glob("*.h5.tmp"):
-        stale.unlink()
+        remove_stale_temporaries(existing)
     if records:
         log(f"reusing {len(records)} verified shard(s), building {len(todo)}")
     scenes = [sc for sh in todo for sc in sh.scenes]
@@ -438,9 +440,8 @@ def write_shards(plan: BuildPlan, out_dir: Path, config: PrepConfig, options: Ru
     try:
         for shard in todo:
             final = shard_dir / f"{shard.name}.h5"
-            tmp = shard_dir / f"{shard.name}.h5.tmp"
             scene_records, skipped = [], []
-            try:
+            with atomic_path(final) as tmp:
                 with ShardWriter(tmp, config.compression, config.with_depth, config.fingerprint()) as writer:
                     for scene in shard.scenes:
                         result = next(results)
@@ -457,12 +458,6 @@ def write_shards(plan: BuildPlan, out_dir: Path, config: PrepConfig, options: Ru
                           "content_sha256": content_sha256(tmp), "bytes": tmp.stat().st_size,
                           **manifest_mod.shard_counts(tmp), "scenes": scene_records, "skipped": skipped}
                 atomic_write_json(_record_path(out_dir, shard), record)
-                os.replace(tmp, final)
-            except BaseException as err:
-                tmp.unlink(missing_ok=True)
-                if isinstance(err, OSError) and not isinstance(err, WriteError):
-                    raise WriteError.from_os_error(final, err) from err
-                raise
             records[shard.index] = record
     finally:
         bar.close()

@@ -1,9 +1,9 @@
 """From raw NYU frames to network-size arrays: undistort, crop, resize; depth to the RGB camera.
 
-RGB chain (SPEC §1, preprocessing 1–3): undistort with K unchanged → crop 16 px per side
-(640×480 → 608×448) → area-resize to 320×256. Depth chain: raw disparity → metres → forward
-projection of the (distorted) depth image into the *undistorted* RGB camera → same crop →
-nearest resize. All constants come from `indoordepth.camera`.
+RGB chain (paper §IV-B; docs/shards.md, "Camera constants", steps 1–3): undistort with K unchanged
+→ crop 16 px per side (640×480 → 608×448) → area-resize to 320×256. Depth chain: raw disparity →
+metres → forward projection of the (distorted) depth image into the *undistorted* RGB camera →
+same crop → nearest resize. All constants come from `indoordepth.camera`.
 """
 
 from __future__ import annotations
@@ -33,6 +33,9 @@ from indoordepth.camera import (
 
 RAW_SIZE = (RAW_WIDTH, RAW_HEIGHT)  # (W, H), OpenCV order
 TRAIN_SIZE = (TRAIN_WIDTH, TRAIN_HEIGHT)
+# The Kinect v1 returns nothing nearer than about 0.5 m; beyond MAX_DEPTH_M the pipeline drops
+# readings. Disparity of [0.5, 10] m is 390..1057, decoding back inside [0.5, 10] m.
+KINECT_MIN_DEPTH_M = 0.5
 
 
 def _check_image(img: np.ndarray, shape: tuple[int, ...], what: str) -> None:
@@ -125,6 +128,32 @@ def raw_depth_to_metres(raw: np.ndarray) -> np.ndarray:
     return _METRES_LUT[raw]
 
 
+def encode_kinect_disparity(depth_m: np.ndarray) -> np.ndarray:
+    """z-depth in metres (any shape) → raw Kinect disparity uint16: round(1092.5 − 351.3 / z), for synthetic frames.
+
+    2047 (no reading) outside [KINECT_MIN_DEPTH_M, MAX_DEPTH_M] or where not finite. Decoding
+    (`raw_depth_to_metres`) is within half a disparity step: |351.3/z − 351.3/decoded| ≤ 0.5.
+    """
+    z = np.asarray(depth_m, dtype=np.float64)
+    valid = np.isfinite(z) & (z >= KINECT_MIN_DEPTH_M) & (z <= MAX_DEPTH_M)
+    disparity = np.full(z.shape, KINECT_INVALID, dtype=np.uint16)
+    disparity[valid] = np.rint(KINECT_DEPTH_DEN - KINECT_DEPTH_NUM / z[valid]).astype(np.uint16)
+    return disparity
+
+
+def pixel_centres(step: int = 1) -> np.ndarray:
+    """(H·W / step², 2) float64 (u, v) of the 640×480 pixels, row-major; step > 1: centres of step×step blocks."""
+    offset = (step - 1) / 2
+    u, v = np.meshgrid(np.arange(0, RAW_WIDTH, step, dtype=np.float64) + offset,
+                       np.arange(0, RAW_HEIGHT, step, dtype=np.float64) + offset)
+    return np.stack([u.ravel(), v.ravel()], axis=-1)
+
+
+def undistorted_rays(K: np.ndarray, dist: np.ndarray, step: int = 1) -> np.ndarray:
+    """(N, 2) undistorted normalised coordinates (x/z, y/z) of `pixel_centres(step)` in a camera (K, dist)."""
+    return cv2.undistortPoints(pixel_centres(step).reshape(-1, 1, 2), K, dist).reshape(-1, 2)
+
+
 class DepthToRgbProjector:
     """Forward-project a depth-camera depth map (metres) into the undistorted RGB camera.
 
@@ -138,11 +167,7 @@ class DepthToRgbProjector:
     """
 
     def __init__(self) -> None:
-        u, v = np.meshgrid(
-            np.arange(RAW_WIDTH, dtype=np.float64), np.arange(RAW_HEIGHT, dtype=np.float64)
-        )
-        pixels = np.stack([u.ravel(), v.ravel()], axis=-1).reshape(-1, 1, 2)
-        normalised = cv2.undistortPoints(pixels, DEPTH_K, DEPTH_DIST).reshape(-1, 2)
+        normalised = undistorted_rays(DEPTH_K, DEPTH_DIST)
         rays = np.concatenate([normalised, np.ones((normalised.shape[0], 1))], axis=1)
         rotation = DEPTH_TO_RGB_ROTATION
         # Homogeneous RGB pixel of depth pixel i at depth z: z·(K Q ray_i) − K t, so per call only

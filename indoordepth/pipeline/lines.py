@@ -4,7 +4,7 @@ The authors use `cv2.createLineSegmentDetector(0)` (no refinement, scale 1) and 
 longer than diag/10 = 75.5 px, at most 255 — but sort ascending and so keep the *shortest* 255,
 drop near-horizontal lines that fall inside one pixel row, and rasterise the lines into a label
 image. We keep the longest, drop nothing else, and store the exact endpoints; training samples
-points on the segments (SPEC §1).
+points on the segments (docs/model.md, "Key sets").
 """
 
 from __future__ import annotations

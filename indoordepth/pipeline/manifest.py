@@ -19,14 +19,16 @@ from typing import Any
 
 import h5py
 
+from indoordepth import __version__
+from indoordepth.errors import IndoorDepthError
+from indoordepth.files import atomic_path, atomic_write_bytes, atomic_write_json
 from indoordepth.pipeline.shards import SCHEMA_VERSION, ShardFormatError, check_shard_file
-from indoordepth.provenance import (atomic_write_bytes, atomic_write_json, git_commit, package_version, sha256_file,
-                                    sha256_json)
+from indoordepth.provenance import git_commit, sha256_file, sha256_json
 
 FORMAT = "indoordepth-shards"
 
 
-class ManifestError(Exception):
+class ManifestError(IndoorDepthError):
     """A manifest that is missing, unreadable, of another format, or that its shards do not match."""
 
 
@@ -82,7 +84,7 @@ def make_manifest(build: ManifestInput, records: list[dict[str, Any]]) -> dict[s
     return {
         "format": FORMAT,
         "schema_version": SCHEMA_VERSION,
-        "package_version": package_version(),
+        "package_version": __version__,
         "git_commit": git_commit(),
         "input_root": build.input_root,
         "parameters": build.parameters,
@@ -105,7 +107,7 @@ def load_manifest(out_dir: Path) -> dict[str, Any]:
         raise ManifestError(f"{path}: no manifest (is this a build-shards OUT_DIR?)")
     try:
         manifest = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as err:
+    except (OSError, ValueError) as err:  # ValueError: not JSON, or not UTF-8 text
         raise ManifestError(f"{path}: unreadable manifest ({err})") from err
     if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
         raise ManifestError(f"{path}: not an indoordepth shard manifest")
@@ -121,7 +123,7 @@ def refuse_foreign_manifest(path: Path, root: Path, params_sha256: str, partitio
         return
     try:
         manifest = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as err:
+    except (OSError, ValueError) as err:  # ValueError: not JSON, or not UTF-8 text
         raise ManifestError(f"{path}: existing manifest is unreadable ({err}); use another OUT_DIR") from err
     differences = []
     if manifest.get("format") != FORMAT:
@@ -180,13 +182,12 @@ def verify(out_dir: Path) -> dict[str, Any]:
 
 
 def _link_or_copy(src: Path, dst: Path) -> None:
-    tmp = dst.with_name(dst.name + ".tmp")
-    tmp.unlink(missing_ok=True)
-    try:
-        os.link(src, tmp)
-    except OSError:
-        shutil.copyfile(src, tmp)
-    os.replace(tmp, dst)
+    with atomic_path(dst) as tmp:
+        tmp.unlink()  # os.link creates the name itself
+        try:
+            os.link(src, tmp)
+        except OSError:
+            shutil.copyfile(src, tmp)
 
 
 def merge(out_dirs: list[Path], dest: Path | None = None) -> dict[str, Any]:

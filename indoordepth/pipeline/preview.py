@@ -7,10 +7,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from indoordepth.inference import colour_depth, draw_caption
-from indoordepth.pipeline.manifest import load_manifest
+from indoordepth.pictures import colour_depth, draw_caption, write_png
+from indoordepth.pipeline.manifest import ManifestError, load_manifest
 from indoordepth.pipeline.shards import ShardReader, ShardSample
-from indoordepth.provenance import atomic_write_bytes
 
 
 def colour_labels(labels: np.ndarray) -> np.ndarray:
@@ -53,14 +52,10 @@ def write_preview(out_dir: Path, png: Path, num_samples: int = 4) -> int:
     readers = [ShardReader(out_dir / s["file"]) for s in manifest["shards"]]
     index = [(r, i) for r in readers for i in range(len(r))]
     if not index:
-        raise ValueError(f"{out_dir}: the shards hold no sample")
+        raise ManifestError(f"{out_dir}: the shards hold no sample")
     picks = np.unique(np.linspace(0, len(index) - 1, min(num_samples, len(index))).round().astype(int))
     rows = [sample_row(index[k][0].sample(index[k][1])) for k in picks]
     for reader in readers:
         reader.close()
-    grid = np.concatenate(rows, axis=0)
-    ok, encoded = cv2.imencode(".png", grid[..., ::-1])
-    if not ok:
-        raise ValueError(f"{png}: PNG encoding failed")
-    atomic_write_bytes(Path(png), encoded.tobytes())
+    write_png(Path(png), np.concatenate(rows, axis=0))
     return len(rows)

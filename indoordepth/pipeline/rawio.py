@@ -2,7 +2,7 @@
 
 A raw scene folder holds `r-<t>-<k>.ppm` (RGB, `P6 640 480 255`), `d-<t>-<k>.pgm` (Kinect
 disparity, `P5 640 480 65535` with a *little-endian* payload), `a-<t>-<k>.dump` (accelerometer)
-and usually `INDEX.txt`; `<t>` is Unix time in seconds, `<k>` a device counter (SPEC §1).
+and usually `INDEX.txt`; `<t>` is Unix time in seconds, `<k>` a device counter (docs/shards.md).
 The full set is ~400 GB and has missing or truncated files, so every reader here raises
 `RawDataError` naming the bad file and the reason instead of returning garbage.
 """
@@ -11,12 +11,14 @@ from __future__ import annotations
 
 import os
 import re
-import tempfile
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from indoordepth.errors import IndoorDepthError
+from indoordepth.files import atomic_write_bytes
 
 INDEX_NAME = "INDEX.txt"
 FRAME_EXTENSIONS = {"r": ".ppm", "d": ".pgm", "a": ".dump"}
@@ -33,7 +35,7 @@ _WHITESPACE = frozenset(b" \t\n\v\f\r")
 _MAX_HEADER_DIGITS = 10
 
 
-class RawDataError(Exception):
+class RawDataError(IndoorDepthError):
     """A raw file or folder that cannot be used; `str(err)` is one line `"<path>: <reason>"`."""
 
     def __init__(self, path: Path | str, reason: str) -> None:
@@ -341,7 +343,7 @@ def read_pgm(
     """Read a binary PGM (P5) → (H, W) uint16.
 
     16-bit payloads (maxval > 255) are decoded with `byteorder`: '<' for raw NYU depth (the
-    toolbox byte-swaps, SPEC §1), '>' for standard PGMs. 8-bit payloads are widened to uint16.
+    toolbox byte-swaps, docs/shards.md), '>' for standard PGMs. 8-bit payloads are widened to uint16.
     `expected_size` = (W, H) to check. Any defect → RawDataError naming the file.
     """
     image = _read_netpbm(Path(path), b"P5", 1, byteorder, expected_size)
@@ -366,23 +368,6 @@ def check_pgm(path: Path, expected_size: tuple[int, int] | None = None) -> None:
     _check_layout(path, header, size, b"P5", 1, expected_size)
 
 
-def _atomic_write(path: Path, chunks: Iterable[bytes]) -> None:
-    """Write to a temporary file in the same folder, then os.replace onto `path`.
-
-    Readers never see a partial file; not fsynced (this writes test and synthetic data).
-    """
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            for chunk in chunks:
-                f.write(chunk)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def write_ppm(path: Path, rgb: np.ndarray) -> None:
     """Write (H, W, 3) uint8 RGB as `P6 W H 255` (the raw NYU header layout), atomically."""
     rgb = np.asarray(rgb)
@@ -390,7 +375,7 @@ def write_ppm(path: Path, rgb: np.ndarray) -> None:
         raise ValueError(f"write_ppm needs (H, W, 3) uint8, got {rgb.shape} {rgb.dtype}")
     height, width = rgb.shape[:2]
     header = f"P6 {width} {height} 255\n".encode()
-    _atomic_write(path, (header, np.ascontiguousarray(rgb).tobytes()))
+    atomic_write_bytes(path, header + np.ascontiguousarray(rgb).tobytes(), durable=False)
 
 
 def write_pgm(path: Path, values_uint16: np.ndarray, byteorder: str = "<") -> None:
@@ -402,13 +387,13 @@ def write_pgm(path: Path, values_uint16: np.ndarray, byteorder: str = "<") -> No
         raise ValueError(f"byteorder must be '<' or '>', got {byteorder!r}")
     height, width = values.shape
     header = f"P5 {width} {height} 65535\n".encode()
-    _atomic_write(path, (header, values.astype(f"{byteorder}u2").tobytes()))
+    atomic_write_bytes(path, header + values.astype(f"{byteorder}u2").tobytes(), durable=False)
 
 
 def write_index(scene_dir: Path, names: Iterable[str]) -> None:
     """Write `scene_dir/INDEX.txt`: one file name per line, like the raw set."""
     text = "".join(f"{name}\n" for name in names)
-    _atomic_write(Path(scene_dir) / INDEX_NAME, (text.encode(),))
+    atomic_write_bytes(Path(scene_dir) / INDEX_NAME, text.encode(), durable=False)
 
 
 # ------------------------------------------------------------------------------ synchronisation

@@ -31,6 +31,7 @@ import numpy as np
 
 from indoordepth import __version__
 from indoordepth.camera import TRAIN_HEIGHT, TRAIN_K, TRAIN_WIDTH
+from indoordepth.errors import IndoorDepthError
 
 SCHEMA_VERSION = 1
 COMPRESSIONS = ("none", "lzf", "gzip")
@@ -42,7 +43,7 @@ CONTENT_ATTRIBUTES = ("schema_version", "K", "image_size")
 _HASH_BLOCK_BYTES = 1 << 24
 
 
-class ShardFormatError(Exception):
+class ShardFormatError(IndoorDepthError):
     """A shard that is not a schema-1 indoordepth shard at 320×256."""
 
 

@@ -1,4 +1,4 @@
-"""Evaluation test sets (SPEC §3): NYUv2's 654 labeled test images and ScanNet's 533, as one HDF5.
+"""Evaluation test sets (docs/evaluation.md): NYUv2's 654 labeled test images and ScanNet's 533, as one HDF5.
 
 Layout of `OUT.h5` (schema 1), N images, both sets stored at 640×480:
 
@@ -21,9 +21,7 @@ output folder and is renamed when complete, so a failed build leaves nothing beh
 from __future__ import annotations
 
 import json
-import os
 import re
-import tempfile
 from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -36,11 +34,14 @@ import numpy as np
 import scipy.io
 from tqdm import tqdm
 
+from indoordepth import __version__
 from indoordepth.camera import RAW_HEIGHT, RAW_WIDTH, RGB_K, crop_resize_intrinsics, intrinsics_matrix
+from indoordepth.errors import IndoorDepthError
+from indoordepth.files import atomic_path, atomic_write_json
 from indoordepth.pipeline.frames import resize_rgb
 from indoordepth.pipeline.shards import compression_filters
-from indoordepth.provenance import atomic_write_json, git_commit, package_version, sha256_file
-from indoordepth.splits import DATA_MANIFESTS
+from indoordepth.provenance import git_commit, sha256_file
+from indoordepth.splits import DATA_MANIFESTS, list_entries
 
 FORMAT = "indoordepth-testset"
 SCHEMA_VERSION = 1
@@ -54,7 +55,7 @@ _STR = h5py.string_dtype("utf-8")
 NYU_IMAGES_SHAPE = (3, RAW_WIDTH, RAW_HEIGHT)  # per image; .transpose(2, 1, 0) → (480, 640, 3)
 NYU_DEPTHS_SHAPE = (RAW_WIDTH, RAW_HEIGHT)  # per image; .T → (480, 640)
 
-# ScanNet colour intrinsics (SPEC §3) for the 1296×968 colour camera. The 640×480 colour of the
+# ScanNet colour intrinsics (docs/evaluation.md) for the 1296×968 colour camera. The 640×480 colour of the
 # test set (the authors' copy, or ours resized from 1296×968 with `resize_rgb`) has
 # fx·640/1296, fy·480/968, cx·640/1296, cy·480/968 (no half-pixel shift, like
 # `camera.crop_resize_intrinsics`): fx 573.704, fy 579.724, cx 324.959, cy 241.223.
@@ -64,12 +65,12 @@ SCANNET_K = crop_resize_intrinsics(SCANNET_COLOR_K, crop=0, src_size=SCANNET_COL
 SCANNET_MM_PER_M = 1000.0  # ScanNet depth PNGs are uint16 millimetres
 SCANNET_TEST_LIST = DATA_MANIFESTS / "scannet_test_533.txt"  # the authors' 533 test frames
 
-# A list entry: `scene0011_00/color/1860.jpg` (SPEC §3).
+# A list entry: `scene0011_00/color/1860.jpg` (data_manifests/scannet_test_533.txt).
 _SCANNET_ENTRY = re.compile(r"^(?P<scene>[^/\s]+)/color/(?P<frame>[^/\s]+)\.jpg$")
 _MAX_LISTED = 10
 
 
-class TestSetError(Exception):
+class TestSetError(IndoorDepthError):
     """An input or test-set file that is missing, malformed or inconsistent (message names it)."""
 
     __test__ = False  # the name starts with "Test": keep pytest from collecting it
@@ -107,16 +108,9 @@ def _write_testset(
     `frames` yields (480, 640, 3) uint8 RGB and (480, 640) float32 metres for each name in order.
     """
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
     filters = compression_filters(compression)
     n = len(names)
-    fd, tmp_name = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
-    os.close(fd)
-    tmp = Path(tmp_name)
-    try:
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the file the usual permissions
+    with atomic_path(out) as tmp:
         with h5py.File(tmp, "w", libver="earliest") as f:
             images = f.create_dataset("images", shape=(n, *FRAME_SHAPE, 3), dtype="u1",
                                       chunks=(1, *FRAME_SHAPE, 3), track_times=False, **filters)
@@ -129,7 +123,7 @@ def _write_testset(
             f.attrs["protocol"] = protocol
             f.attrs["intrinsics"] = np.array(_intrinsics_vector(K))
             f.attrs["source"] = json.dumps(source, sort_keys=True)
-            f.attrs["package_version"] = package_version()
+            f.attrs["package_version"] = __version__
             bar = tqdm(frames, total=n, unit="image", desc=f"{protocol} test set", disable=not progress)
             for i, (rgb, depth) in enumerate(bar):
                 images[i] = rgb
@@ -137,10 +131,6 @@ def _write_testset(
         record = {"file": out.name, "bytes": tmp.stat().st_size, "sha256": sha256_file(tmp)}
         # A manifest left from an earlier build must never describe the new file.
         manifest_path(out).unlink(missing_ok=True)
-        os.replace(tmp, out)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
     return record
 
 
@@ -155,7 +145,7 @@ def _write_manifest(out: Path, protocol: str, K: np.ndarray, names: list[str], r
         "image_size": list(FRAME_SIZE),
         "intrinsics": _intrinsics_vector(K),
         "inputs": inputs,
-        "package_version": package_version(),
+        "package_version": __version__,
         "git_commit": git_commit(),
     }
     atomic_write_json(manifest_path(out), manifest)
@@ -229,8 +219,12 @@ def build_nyu_testset(labeled: Path, splits: Path, out: Path, compression: str =
 
         def frames() -> Iterator[tuple[np.ndarray, np.ndarray]]:
             for i in indices:
-                rgb = np.ascontiguousarray(f["images"][i - 1].transpose(2, 1, 0))
-                depth = np.ascontiguousarray(f["depths"][i - 1].T, dtype=np.float32)
+                try:
+                    rgb = np.ascontiguousarray(f["images"][i - 1].transpose(2, 1, 0))
+                    depth = np.ascontiguousarray(f["depths"][i - 1].T, dtype=np.float32)
+                except OSError as err:  # a damaged input, not a failure to write OUT
+                    reason = (str(err).splitlines() or [type(err).__name__])[0]
+                    raise TestSetError(f"{labeled}: cannot read labeled image {i} ({reason})") from None
                 yield rgb, depth
 
         source = {"labeled": str(labeled.resolve()), "splits": str(splits.resolve())}
@@ -244,15 +238,8 @@ def build_nyu_testset(labeled: Path, splits: Path, out: Path, compression: str =
 
 def read_scannet_list(list_file: Path) -> list[str]:
     """Entries `scene/color/<frame>.jpg` of a ScanNet test list, in order (blank lines, `#` comments skipped)."""
-    try:
-        text = Path(list_file).read_text()
-    except OSError as err:
-        raise TestSetError(f"{list_file}: cannot read list ({err.strerror or err})") from None
     entries = []
-    for number, line in enumerate(text.splitlines(), start=1):
-        entry = line.split("#", 1)[0].strip()
-        if not entry:
-            continue
+    for number, entry in list_entries(list_file, TestSetError, "ScanNet list"):
         if not _SCANNET_ENTRY.match(entry):
             raise TestSetError(f"{list_file}:{number}: expected 'scene/color/<frame>.jpg', got {entry!r}")
         entries.append(entry)

@@ -28,8 +28,6 @@ i]), test scene i from SeedSequence([seed, 1, i]), so adding scenes never change
 from __future__ import annotations
 
 import io
-import os
-import tempfile
 import time
 from collections import Counter
 from collections.abc import Callable, Iterator, Sequence
@@ -45,23 +43,23 @@ import scipy.io
 from joblib import Parallel, delayed
 from tqdm import tqdm
 
+from indoordepth import __version__
 from indoordepth.camera import (
     DEPTH_DIST,
     DEPTH_K,
     DEPTH_TO_RGB_ROTATION,
     DEPTH_TO_RGB_TRANSLATION,
-    KINECT_DEPTH_DEN,
-    KINECT_DEPTH_NUM,
-    KINECT_INVALID,
     MAX_DEPTH_M,
     RAW_HEIGHT,
     RAW_WIDTH,
     RGB_DIST,
     RGB_K,
 )
+from indoordepth.errors import IndoorDepthError
+from indoordepth.files import atomic_path, atomic_write_bytes, atomic_write_json
 from indoordepth.machine import available_cpus
+from indoordepth.pipeline.frames import KINECT_MIN_DEPTH_M, encode_kinect_disparity, pixel_centres, undistorted_rays
 from indoordepth.pipeline.rawscene import KINECT_FPS, write_raw_scene
-from indoordepth.provenance import atomic_write_json, package_version
 from indoordepth.synthetic.raycast import RayGrid, cast, shade
 from indoordepth.synthetic.room import Room, make_room, random_room_size
 from indoordepth.synthetic.trajectory import (
@@ -85,7 +83,7 @@ DEFAULT_SEED = 0
 # texture-free walls, as the real set. "learnable" (the default, the demo's): a steady walk
 # (0.5–1 m/s forward and sideways, ≤ 15 °/s of rotation) through rooms with texture on every
 # surface and free-standing furniture — parallax and gradients that a pose network trained from
-# random weights on a CPU budget can follow (README, "Does it learn?").
+# random weights on a CPU budget can follow (docs/learning.md).
 # "oblique" (the demo's): the learnable world's rooms and walk, the camera turned 35–55° off the
 # walking direction to a random side (`trajectory.WALK_HEADING_OFFSETS_DEG`).
 PRESETS: tuple[str, ...] = ("oblique", "learnable", "nyu-like")
@@ -93,9 +91,6 @@ DEFAULT_PRESET = "oblique"
 # preset → (camera path: a walk style or "handheld", room style)
 _PRESET_PARTS = {"oblique": ("oblique", "learnable"), "learnable": ("forward", "learnable"),
                  "nyu-like": ("handheld", "nyu-like")}
-# The Kinect v1 returns nothing nearer than about 0.5 m; beyond MAX_DEPTH_M the pipeline drops
-# readings. Disparity of [0.5, 10] m is 390..1057, decoding back inside [0.5, 10] m.
-KINECT_MIN_DEPTH_M = 0.5
 TIMESTAMP_JITTER_S = 0.002
 # Raw training frames rendered with one ray per pixel (1) or per 2×2 block (2, then upsampled). The
 # pipeline reduces 608×448 to 320×256 and the demo trains at 96×64, so a 2×2 block is still several
@@ -126,14 +121,6 @@ _MAT5_TEXT = b"MATLAB 5.0 MAT-file, Platform: posix, Created by: indoordepth syn
 # ------------------------------------------------------------------------------- NYU cameras
 
 
-def _pixel_grid(step: int = 1) -> np.ndarray:
-    """(H·W / step², 2) float64 (u, v) 640×480 pixel coordinates of the centres of step×step blocks, row-major."""
-    offset = (step - 1) / 2
-    u, v = np.meshgrid(np.arange(0, RAW_WIDTH, step, dtype=np.float64) + offset,
-                       np.arange(0, RAW_HEIGHT, step, dtype=np.float64) + offset)
-    return np.stack([u.ravel(), v.ravel()], axis=-1)
-
-
 @lru_cache(maxsize=None)
 def camera_rays(camera: str, step: int = 1) -> RayGrid:
     """The rays of a 640×480 NYU camera (normalised coordinates (x/z, y/z), row-major).
@@ -146,12 +133,11 @@ def camera_rays(camera: str, step: int = 1) -> RayGrid:
     """
     if step not in RENDER_STEPS:
         raise ValueError(f"render step must be one of {RENDER_STEPS}, got {step}")
-    pixels = _pixel_grid(step)
     if camera == "rgb_pinhole":
-        normalised = (pixels - RGB_K[:2, 2]) / np.array([RGB_K[0, 0], RGB_K[1, 1]])
+        normalised = (pixel_centres(step) - RGB_K[:2, 2]) / np.array([RGB_K[0, 0], RGB_K[1, 1]])
     elif camera in ("rgb_raw", "depth_raw"):
         K, dist = (RGB_K, RGB_DIST) if camera == "rgb_raw" else (DEPTH_K, DEPTH_DIST)
-        normalised = cv2.undistortPoints(pixels.reshape(-1, 1, 2), K, dist).reshape(-1, 2)
+        normalised = undistorted_rays(K, dist, step)
     else:
         raise ValueError(f"unknown camera {camera!r} (expected rgb_raw, rgb_pinhole or depth_raw)")
     return RayGrid(normalised, RAW_WIDTH // step, RAW_HEIGHT // step)
@@ -167,19 +153,6 @@ def depth_camera_pose(rgb_pose: np.ndarray) -> np.ndarray:
     rgb_from_depth[:3, :3] = DEPTH_TO_RGB_ROTATION
     rgb_from_depth[:3, 3] = DEPTH_TO_RGB_TRANSLATION
     return np.asarray(rgb_pose, dtype=np.float64) @ rgb_from_depth
-
-
-def encode_kinect_disparity(depth_m: np.ndarray) -> np.ndarray:
-    """z-depth in metres (any shape) → raw Kinect disparity uint16: round(1092.5 − 351.3 / z).
-
-    2047 (no reading) outside [KINECT_MIN_DEPTH_M, MAX_DEPTH_M] or where not finite. Decoding
-    (351.3 / (1092.5 − d)) is within half a disparity step: |351.3/z − 351.3/decoded| ≤ 0.5.
-    """
-    z = np.asarray(depth_m, dtype=np.float64)
-    valid = np.isfinite(z) & (z >= KINECT_MIN_DEPTH_M) & (z <= MAX_DEPTH_M)
-    disparity = np.full(z.shape, KINECT_INVALID, dtype=np.uint16)
-    disparity[valid] = np.rint(KINECT_DEPTH_DEN - KINECT_DEPTH_NUM / z[valid]).astype(np.uint16)
-    return disparity
 
 
 def render_raw_rgb(room: Room, rgb_pose: np.ndarray, step: int = 1) -> np.ndarray:
@@ -320,16 +293,6 @@ class LabeledItem:
     split: str
 
 
-def _temporary(path: Path) -> Path:
-    """An empty temporary file next to `path` with the usual permissions (mkstemp makes it 0600)."""
-    fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    umask = os.umask(0)
-    os.umask(umask)
-    os.fchmod(fd, 0o666 & ~umask)
-    os.close(fd)
-    return Path(name)
-
-
 def write_labeled_mat(path: Path, frames: Iterator[tuple[np.ndarray, np.ndarray]], count: int) -> None:
     """Write a MATLAB v7.3 `nyu_depth_v2_labeled.mat` of `count` frames, atomically.
 
@@ -338,9 +301,7 @@ def write_labeled_mat(path: Path, frames: Iterator[tuple[np.ndarray, np.ndarray]
     images[i].transpose(2, 1, 0) the RGB image, `depths` (N, 640, 480) float32 with depths[i].T
     the depth; MATLAB_class attributes 'uint8' and 'single'; gzip level 3 chunks of one frame.
     """
-    path = Path(path)
-    tmp = _temporary(path)
-    try:
+    with atomic_path(path, durable=False) as tmp:
         with h5py.File(tmp, "w", userblock_size=_MAT73_USERBLOCK, libver="earliest") as f:
             images = f.create_dataset("images", shape=(count, 3, RAW_WIDTH, RAW_HEIGHT), dtype="u1",
                                       chunks=(1, 3, RAW_WIDTH, RAW_HEIGHT), compression="gzip",
@@ -360,10 +321,6 @@ def write_labeled_mat(path: Path, frames: Iterator[tuple[np.ndarray, np.ndarray]
         header = _MAT73_TEXT.ljust(116, b" ") + bytes(8) + np.uint16(0x0200).tobytes() + b"IM"
         with open(tmp, "r+b") as f:
             f.write(header)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
 
 
 def write_splits_mat(path: Path, test_indices: np.ndarray, train_indices: np.ndarray) -> None:
@@ -376,14 +333,7 @@ def write_splits_mat(path: Path, test_indices: np.ndarray, train_indices: np.nda
                               "trainNdxs": np.asarray(train_indices, dtype=np.float64).reshape(-1, 1)})
     data = bytearray(buffer.getvalue())
     data[:116] = _MAT5_TEXT.ljust(116, b" ")
-    path = Path(path)
-    tmp = _temporary(path)
-    try:
-        tmp.write_bytes(bytes(data))
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    atomic_write_bytes(path, bytes(data), durable=False)
 
 
 def labeled_items(train: list[SyntheticScene], test: list[SyntheticScene], test_frames: int,
@@ -401,6 +351,10 @@ def labeled_items(train: list[SyntheticScene], test: list[SyntheticScene], test_
 
 
 # ------------------------------------------------------------------------------------- world
+
+
+class WorldError(IndoorDepthError):
+    """A world that cannot be written where asked (an OUT that holds files)."""
 
 
 @dataclass(frozen=True)
@@ -463,7 +417,7 @@ def make_demo_world(out: Path, scenes: int = DEFAULT_SCENES, frames: int = DEFAU
         raise ValueError(f"render step must be one of {RENDER_STEPS}, got {render_step}")
     out = Path(out)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise ValueError(f"{out}: exists and is not an empty folder; remove it or choose another")
+        raise WorldError(f"{out}: exists and is not an empty folder; remove it or choose another")
     started = time.perf_counter()
     train = [make_scene(seed, i, frames, "train", preset, frame_step) for i in range(scenes)]
     test = [make_scene(seed, i, 1, "test", preset) for i in range(test_scenes)]
@@ -488,7 +442,7 @@ def make_demo_world(out: Path, scenes: int = DEFAULT_SCENES, frames: int = DEFAU
     train_indices = [k + 1 for k, item in enumerate(items) if item.split == "train"]
     write_splits_mat(out / "labeled" / SPLITS_NAME, np.array(test_indices), np.array(train_indices))
     atomic_write_json(out / "world.json", {
-        "format": FORMAT, "schema_version": SCHEMA_VERSION, "package_version": package_version(),
+        "format": FORMAT, "schema_version": SCHEMA_VERSION, "package_version": __version__,
         "seed": seed, "preset": preset, "frames_per_scene": frames, "fps": KINECT_FPS, "frame_step": frame_step,
         "render_step": render_step, "timestamp_jitter_s": TIMESTAMP_JITTER_S,
         "kinect_depth_range_m": [KINECT_MIN_DEPTH_M, MAX_DEPTH_M],

@@ -1,4 +1,4 @@
-"""Training augmentation (SPEC §2): colour jitter of the network inputs and horizontal flip.
+"""Training augmentation: colour jitter of the network inputs and horizontal flip (the authors'; docs/model.md).
 
 Colour jitter follows torchvision's `ColorJitter` on float images in [0, 1]: brightness
 (scale), contrast (blend with the mean of the grayscale image), saturation (blend with the
@@ -28,7 +28,6 @@ from indoordepth.camera import FLIP_CONVENTIONS, flip_intrinsics
 from indoordepth.pipeline.shards import ShardSample
 
 JITTER_OPERATIONS = ("brightness", "contrast", "saturation", "hue")
-FLIP_CX_CONVENTIONS = FLIP_CONVENTIONS
 # ITU-R 601 luma, as torchvision's rgb_to_grayscale.
 GRAY_WEIGHTS = np.array([0.2989, 0.587, 0.114], dtype=np.float32)
 
@@ -49,7 +48,7 @@ class AugmentConfig:
     saturation: tuple[float, float] = (0.8, 1.2)
     hue: tuple[float, float] = (-0.1, 0.1)  # fraction of the hue circle
     flip_p: float = 0.5
-    flip_cx: str = "pixel"  # one of FLIP_CX_CONVENTIONS
+    flip_cx: str = "pixel"  # one of camera.FLIP_CONVENTIONS
 
     def __post_init__(self) -> None:
         for name in ("jitter_p", "flip_p"):
@@ -62,8 +61,8 @@ class AugmentConfig:
         _check_range("hue", self.hue, 0.0)
         if not (-0.5 <= self.hue[0] and self.hue[1] <= 0.5):
             raise ValueError(f"hue shifts must lie in [-0.5, 0.5], got {self.hue}")
-        if self.flip_cx not in FLIP_CX_CONVENTIONS:
-            raise ValueError(f"flip_cx must be one of {FLIP_CX_CONVENTIONS}, got {self.flip_cx!r}")
+        if self.flip_cx not in FLIP_CONVENTIONS:
+            raise ValueError(f"flip_cx must be one of {FLIP_CONVENTIONS}, got {self.flip_cx!r}")
 
 
 @dataclass(frozen=True)
@@ -149,15 +148,6 @@ def jitter(frames: np.ndarray, params: ColorJitterParams) -> np.ndarray:
     return out
 
 
-def flip_cx(K: np.ndarray, width: int, convention: str = "pixel") -> np.ndarray:
-    """Intrinsics (3, 3) of the horizontally flipped W-wide image (`camera.flip_intrinsics`).
-
-    "pixel": cx → W − 1 − cx, exact for the array flip (see the module docstring);
-    "authors": cx → W − cx, one pixel off.
-    """
-    return flip_intrinsics(K, width, convention)
-
-
 def flip_lines(lines: np.ndarray, width: int) -> np.ndarray:
     """Segments (L, 4) (x1, y1, x2, y2) of the flipped W-wide image: x → W − 1 − x."""
     flipped = np.array(lines, copy=True)
@@ -182,7 +172,7 @@ def hflip_sample(sample: ShardSample, convention: str = "pixel") -> ShardSample:
         source_after=mirror(sample.source_after),
         planes=mirror(sample.planes),
         lines=flip_lines(sample.lines, width),
-        K=flip_cx(sample.K, width, convention),
+        K=flip_intrinsics(sample.K, width, convention),
         depth=None if sample.depth is None else mirror(sample.depth),
     )
 

@@ -25,14 +25,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import torch
 from torch import Tensor, nn
 
 from indoordepth.model.depth_net import DepthNet
 from indoordepth.model.pose_net import PoseNet
 from indoordepth.model.resnet import AUTHORS_ENCODER_EXTRAS
+from indoordepth.model.weights import check_state, load_state_dict_file
 from indoordepth.provenance import sha256_file
-from indoordepth.training.checkpoint import EXPORT_FORMAT, VERSION, CheckpointError, describe_load_error, provenance, save
+from indoordepth.training.checkpoint import EXPORT_FORMAT, VERSION, CheckpointError, provenance, save
 from indoordepth.training.config import ConfigError, TrainConfig
 
 ENCODER_FILE = "encoder.pth"
@@ -51,23 +51,11 @@ SOURCE_KIND = "fcntes/IndoorDepth save_model folder"
 
 @dataclass(frozen=True)
 class AuthorsImport:
-    """What `import_authors` wrote: the export dict and whether it holds a pose net."""
+    """What `import_authors` wrote: the export dict, its config and whether it holds a pose net."""
 
     export: dict[str, Any]
+    config: TrainConfig
     has_pose_net: bool
-
-
-def read_authors_file(path: Path) -> dict[str, Any]:
-    """One of the authors' state dicts, loaded with weights_only=True onto the CPU."""
-    if not path.is_file():
-        raise CheckpointError(f"{path}: no such file")
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:  # torch raises several types for truncated or foreign files
-        raise CheckpointError(f"{path}: not a loadable PyTorch state dict ({describe_load_error(err)})") from err
-    if not isinstance(state, Mapping) or not all(isinstance(k, str) for k in state):
-        raise CheckpointError(f"{path}: not a state dict (a mapping of names to tensors)")
-    return dict(state)
 
 
 def _encoder_layers(state: Mapping[str, Any]) -> int:
@@ -104,29 +92,12 @@ def _map_state(module: nn.Module, files: dict[str, dict[str, Any]], file_of: Cal
                authors_key: Callable[[str], str], folder: Path) -> dict[str, Tensor]:
     """The module's state dict from the authors' files: every key present, none left over, shapes equal."""
     own = module.state_dict()
-    wanted: dict[str, dict[str, str]] = {name: {} for name in files}
-    for key in own:
-        wanted[file_of(key)][authors_key(key)] = key
-    out: dict[str, Tensor] = {}
+    expected: dict[str, dict[str, Tensor]] = {name: {} for name in files}  # per file, by the authors' keys
+    for key, tensor in own.items():
+        expected[file_of(key)][authors_key(key)] = tensor
     for name, state in files.items():
-        path = folder / name
-        unexpected = sorted(k for k in state if k not in wanted[name])
-        if unexpected:
-            raise CheckpointError(f"{path}: unexpected key {unexpected[0]!r}"
-                                  + (f" (and {len(unexpected) - 1} more)" if len(unexpected) > 1 else ""))
-        missing = [k for k in wanted[name] if k not in state]
-        if missing:
-            raise CheckpointError(f"{path}: missing key {missing[0]!r}"
-                                  + (f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""))
-        for theirs, ours in wanted[name].items():
-            value = state[theirs]
-            if not isinstance(value, Tensor):
-                raise CheckpointError(f"{path}: key {theirs!r} holds a {type(value).__name__}, not a tensor")
-            if value.shape != own[ours].shape:
-                raise CheckpointError(f"{path}: key {theirs!r} has shape {tuple(value.shape)}, "
-                                      f"the model needs {tuple(own[ours].shape)}")
-            out[ours] = value
-    return out
+        check_state(expected[name], state, f"{folder / name}: does not match the {type(module).__name__}")
+    return {key: files[file_of(key)][authors_key(key)] for key in own}
 
 
 def _image_size(encoder: dict[str, Any], path: Path) -> tuple[int, int]:
@@ -143,28 +114,29 @@ def import_authors(folder: Path, out: Path) -> AuthorsImport:
 
     The depth net always; the pose net when all of pose_encoder.pth, pose_rec.pth, pose.pth and
     pose_third.pth are present (none of them: depth-only; some: an error naming the missing one).
-    Raises CheckpointError naming the file (and key) for anything missing, foreign or mis-shaped.
+    Raises WeightsError (CheckpointError for the folder and image size) naming the file and keys
+    for anything missing, foreign or mis-shaped.
     """
     folder = Path(folder)
     if not folder.is_dir():
         raise CheckpointError(f"{folder}: not a folder (expected the authors' save_model folder)")
     encoder_path = folder / ENCODER_FILE
-    encoder = read_authors_file(encoder_path)
+    encoder = load_state_dict_file(encoder_path)
     width, height = _image_size(encoder, encoder_path)
     encoder = {k: v for k, v in encoder.items() if k not in AUTHORS_ENCODER_EXTRAS and not k.startswith(CLASSIFIER_PREFIX)}
-    depth = read_authors_file(folder / DEPTH_FILE)
+    depth = load_state_dict_file(folder / DEPTH_FILE)
     pose_present = [name for name in POSE_FILES if (folder / name).exists()]
     if pose_present and len(pose_present) < len(POSE_FILES):
         missing = next(name for name in POSE_FILES if name not in pose_present)
         raise CheckpointError(f"{folder / missing}: no such file (the folder has {', '.join(pose_present)}: a pose net "
                               f"needs all of {', '.join(POSE_FILES)}; without any of them the import is depth-only)")
     try:
-        config = TrainConfig(num_layers=_encoder_layers(encoder), residual_blocks=AUTHORS_RESIDUAL_BLOCKS,
+        config = TrainConfig.of(num_layers=_encoder_layers(encoder), residual_blocks=AUTHORS_RESIDUAL_BLOCKS,
                              pose_input_order=AUTHORS_POSE_INPUT_ORDER, image_width=width, image_height=height)
     except ConfigError as err:
         raise CheckpointError(f"{encoder_path}: {err}") from err
 
-    depth_net = DepthNet(config.num_layers)
+    depth_net = DepthNet(config.model.num_layers)
     num_stages = len(depth_net.decoder.upconvs_0)
     export: dict[str, Any] = {
         "format": EXPORT_FORMAT, "version": VERSION, "config": config.to_dict(),
@@ -175,14 +147,14 @@ def import_authors(folder: Path, out: Path) -> AuthorsImport:
     }
     read = [ENCODER_FILE, DEPTH_FILE]
     if pose_present:
-        pose_files = {name: read_authors_file(folder / name) for name in POSE_FILES}
+        pose_files = {name: load_state_dict_file(folder / name) for name in POSE_FILES}
         pose_files[POSE_ENCODER_FILE] = {k: v for k, v in pose_files[POSE_ENCODER_FILE].items()
                                          if not k.startswith(CLASSIFIER_PREFIX)}
-        pose_net = PoseNet(config.residual_blocks, config.num_layers, config.pose_input_order)
+        pose_net = PoseNet(config.model.residual_blocks, config.model.num_layers, config.model.pose_input_order)
         export["pose_net"] = _map_state(pose_net, pose_files, _pose_file, _pose_key, folder)
         read += list(POSE_FILES)
     export["source"] = {"kind": SOURCE_KIND, "folder": str(folder.resolve()),
                         "sha256": {name: sha256_file(folder / name) for name in read}}
     export.update(provenance())
     save(Path(out), export)
-    return AuthorsImport(export=export, has_pose_net=bool(pose_present))
+    return AuthorsImport(export=export, config=config, has_pose_net=bool(pose_present))

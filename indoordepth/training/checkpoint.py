@@ -10,9 +10,6 @@ load with `torch.load(weights_only=True)`: plain tensors and containers, no pick
 from __future__ import annotations
 
 import io
-import pickle
-import zipfile
-import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -20,8 +17,11 @@ from typing import Any
 import torch
 from torch import nn
 
+from indoordepth import __version__
+from indoordepth.files import atomic_write_bytes
 from indoordepth.model.depth_net import DepthNet
-from indoordepth.provenance import atomic_write_bytes, git_commit, package_version, sha256_file
+from indoordepth.model.weights import WeightsError, load_state_strict, load_weights
+from indoordepth.provenance import git_commit, sha256_file
 from indoordepth.training.config import ConfigError, TrainConfig, config_from_dict
 
 TRAINING_FORMAT = "indoordepth-training-checkpoint"
@@ -29,8 +29,8 @@ EXPORT_FORMAT = "indoordepth-depth-model"
 VERSION = 1
 
 
-class CheckpointError(Exception):
-    """A checkpoint that is missing, unreadable, of another format, or that does not match the code."""
+class CheckpointError(WeightsError):
+    """A checkpoint of another format or version, or with an unusable config (the file itself: WeightsError)."""
 
 
 def save(path: Path, state: dict[str, Any]) -> None:
@@ -40,27 +40,9 @@ def save(path: Path, state: dict[str, Any]) -> None:
     atomic_write_bytes(Path(path), buffer.getvalue())
 
 
-def describe_load_error(err: Exception) -> str:
-    """One line for an exception of torch.load(weights_only=True) (torch's own messages span lines)."""
-    if isinstance(err, pickle.UnpicklingError):
-        found = re.search(r"Unsupported global: GLOBAL (\S+)", str(err))
-        return (f"it holds {found.group(1) if found else 'objects'} besides tensors and plain containers "
-                f"(refused by weights_only=True)")
-    text = " ".join(str(err).split()) or "no details"
-    return f"{type(err).__name__}: {text.split('. ')[0].rstrip('.')}"
-
-
 def load(path: Path) -> dict[str, Any]:
-    """A checkpoint dict, loaded with weights_only=True onto the CPU."""
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"{path}: no such checkpoint")
-    if not zipfile.is_zipfile(path):  # every checkpoint this code writes is torch.save's zip archive
-        raise CheckpointError(f"{path}: not a checkpoint (not a file written by torch.save)")
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:  # unpickling errors of any kind: not a checkpoint we can trust
-        raise CheckpointError(f"{path}: not a checkpoint this code can load ({describe_load_error(err)})") from err
+    """A checkpoint dict, loaded with weights_only=True onto the CPU (WeightsError if the file is not one)."""
+    state = load_weights(path, "checkpoint")
     if not isinstance(state, dict) or state.get("format") not in (TRAINING_FORMAT, EXPORT_FORMAT):
         raise CheckpointError(f"{path}: not an indoordepth checkpoint")
     if state.get("version") != VERSION:
@@ -101,28 +83,14 @@ def load_training(checkpoint: dict[str, Any], state: TrainState, path: Path) -> 
     """Restore `state` and the RNG streams from a loaded training checkpoint (from `path`)."""
     if checkpoint["format"] != TRAINING_FORMAT:
         raise CheckpointError(f"{path}: an exported model, not a training checkpoint to resume")
-    load_state_strict(state.depth_net, checkpoint["depth_net"], "depth_net", path)
-    load_state_strict(state.pose_net, checkpoint["pose_net"], "pose_net", path)
+    load_state_strict(state.depth_net, checkpoint["depth_net"], f"{path}: depth_net does not match the code")
+    load_state_strict(state.pose_net, checkpoint["pose_net"], f"{path}: pose_net does not match the code")
     state.optimizer.load_state_dict(checkpoint["optimizer"])
-    state.scaler.load_state_dict(checkpoint["scaler"])
+    if checkpoint["scaler"]:  # empty when saved by a version whose scaler was off without fp16
+        state.scaler.load_state_dict(checkpoint["scaler"])
     state.epoch, state.batches_done, state.step = checkpoint["epoch"], checkpoint["batches_done"], checkpoint["step"]
     state.nonfinite_skipped = checkpoint["nonfinite_skipped"]
     set_rng_state(checkpoint["rng"])
-
-
-def load_state_strict(module: nn.Module, state_dict: dict[str, torch.Tensor], what: str, path: Path) -> None:
-    """load_state_dict that names missing, unexpected and mis-shaped keys instead of dropping them."""
-    own = module.state_dict()
-    missing = sorted(set(own) - set(state_dict))
-    unexpected = sorted(set(state_dict) - set(own))
-    shapes = sorted(k for k in set(own) & set(state_dict) if own[k].shape != state_dict[k].shape)
-    if missing or unexpected or shapes:
-        parts = []
-        for label, keys in (("missing", missing), ("unexpected", unexpected), ("shape mismatch", shapes)):
-            if keys:
-                parts.append(f"{label}: {', '.join(keys[:5])}{' …' if len(keys) > 5 else ''} ({len(keys)})")
-        raise CheckpointError(f"{path}: {what} does not match the code — {'; '.join(parts)}")
-    module.load_state_dict(state_dict)
 
 
 def checkpoint_config(state: dict[str, Any], path: Path) -> TrainConfig:
@@ -146,7 +114,7 @@ def set_rng_state(state: dict[str, Any]) -> None:
 
 
 def provenance() -> dict[str, str]:
-    return {"package_version": package_version(), "git_commit": git_commit()}
+    return {"package_version": __version__, "git_commit": git_commit()}
 
 
 def export_depth_model(checkpoint: Path, out: Path) -> dict[str, Any]:
@@ -168,10 +136,10 @@ def load_depth_net(path: Path, device: torch.device | str = "cpu") -> tuple[Dept
     """The depth net of a training checkpoint or an exported model, in eval mode on `device`."""
     state = load(path)
     config = checkpoint_config(state, path)
-    net = DepthNet(config.num_layers)
+    net = DepthNet(config.model.num_layers)
     if "depth_net" not in state:
         raise CheckpointError(f"{path}: no depth_net weights in the checkpoint")
-    load_state_strict(net, state["depth_net"], "depth_net", path)
+    load_state_strict(net, state["depth_net"], f"{path}: depth_net does not match the code")
     net.eval().to(device)
     return net, config, state
 
@@ -194,13 +162,13 @@ def init_networks(path: Path, depth_net: nn.Module, pose_net: nn.Module, config:
         raise CheckpointError(f"{path}: no depth_net weights in the checkpoint")
     networks = ["depth_net"] + (["pose_net"] if "pose_net" in state else [])
     for name in DEPTH_NET_OPTIONS + (POSE_NET_OPTIONS if "pose_net" in state else ()):
-        theirs, ours = getattr(file_config, name), getattr(config, name)
+        theirs, ours = getattr(file_config.model, name), getattr(config.model, name)
         if theirs != ours:
             raise CheckpointError(f"{path}: its networks have {name} {theirs!r}, this run {ours!r} "
                                   f"(set --{name.replace('_', '-')} {theirs})")
-    load_state_strict(depth_net, state["depth_net"], "depth_net", path)
+    load_state_strict(depth_net, state["depth_net"], f"{path}: depth_net does not match the code")
     if "pose_net" in state:
-        load_state_strict(pose_net, state["pose_net"], "pose_net", path)
+        load_state_strict(pose_net, state["pose_net"], f"{path}: pose_net does not match the code")
     record = {"path": str(Path(path).resolve()), "sha256": sha256_file(path), "format": state["format"],
               "networks": networks}
     if "source" in state:

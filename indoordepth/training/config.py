@@ -1,215 +1,348 @@
-"""The training configuration: one typed dataclass whose defaults are the paper's (§IV-A, SPEC §2).
+"""The training configuration: one typed dataclass per concern, whose defaults are the paper's (§IV-A).
 
-Layers, last wins: the defaults here → an optional experiment file (`--config FILE`, YAML or
-JSON, e.g. `configs/*.yaml`) → command-line options. The resolved config is saved with every run.
+`TrainConfig` nests data / model / loss / optimisation / runtime; each field declares its own
+command-line option (`indoordepth/options.py`), from which `indoor-train`'s options are generated.
+Layers, last wins: the defaults here → an optional experiment file (`--config FILE`, YAML or JSON,
+e.g. `configs/*.yaml`, flat `field: value` or nested by section) → command-line options. The
+resolved config is saved with every run; configs saved flat by older versions still load.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-from dataclasses import dataclass, field
+import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from indoordepth.camera import FLIP_CONVENTIONS, TRAIN_HEIGHT, TRAIN_WIDTH
+from indoordepth.errors import IndoorDepthError
 from indoordepth.machine import available_cpus
+from indoordepth.model.depth_net import NETWORK_STRIDE
 from indoordepth.model.losses import LossConfig, default_stage_weights
-from indoordepth.model.pose_net import POSE_CHAINS, POSE_INPUT_DOWNSAMPLES, POSE_INPUT_ORDERS
+from indoordepth.model.pose_net import POSE_INPUT_DOWNSAMPLES, POSE_INPUT_ORDERS, RESIDUAL_BLOCK_CHOICES
+from indoordepth.model.resnet import RESNET_DEPTHS
+from indoordepth.model.view_synthesis import POSE_CHAINS
+from indoordepth.options import field_option, flag_of, option
 from indoordepth.training.health import COLLAPSE_ACTIONS
 from indoordepth.training.keysets import NUM_LINE_SETS, NUM_PLANE_SETS
+from indoordepth.training.runtime import AMP_MODES, COMPILE_MODES
+from indoordepth.training.schedule import LR_SCHEDULES
 
 
-COMPILE_MODES = ("off", "loss", "all")
-LR_SCHEDULES = ("step", "cosine")
-
-
-class ConfigError(ValueError):
+class ConfigError(IndoorDepthError):
     """A configuration value or file that cannot be used."""
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """'WxH' → (W, H)."""
+    w, h = (int(v) for v in text.lower().split("x"))
+    return w, h
+
+
+def _check(checks: list[tuple[bool, str]], section: object) -> None:
+    """Raise ConfigError for the first failed check; each message starts with the field it checks."""
+    for ok, message in checks:
+        if not ok:
+            name = message.split(" ", 1)[0]
+            raise ConfigError(f"{message}, got {getattr(section, name, '?')!r}")
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """The shards (folders written by `indoor-prep build-shards`) and how samples are drawn from them."""
+
+    shards: tuple[str, ...] = option((), help="build-shards OUT_DIRs to train on", flag="SHARD_DIR")
+    val_shards: tuple[str, ...] = option((), help="validation shard folders built --with-depth", metavar="DIR",
+                                         default_text="the training shards if they carry depth")
+    verify_shards: bool = option(True, help="skip re-hashing the shards against their manifests at start "
+                                 "(default: verify)")
+    image_width: int = option(TRAIN_WIDTH, help="network resolution; smaller than the shards' 320x256 resizes on "
+                              "the fly", flag="--image-size", metavar="WxH", parse=parse_size,
+                              sets=("image_width", "image_height"), default_text=f"{TRAIN_WIDTH}x{TRAIN_HEIGHT}")
+    image_height: int = option(TRAIN_HEIGHT, help="network height (set with --image-size)", flag="")
+    augment: bool = option(True, help="no colour jitter or flip (default: both, p = 0.5)")
+    # "pixel": W − 1 − cx, exact for the array flip with pixel centres at integer columns, the
+    # geometry's convention; "authors": W − cx, their code's, one pixel off.
+    flip_cx: str = option("pixel", help="cx of a flipped sample: pixel = W − 1 − cx, exact for the array flip; "
+                          "authors = W − cx, their code's, one pixel off", choices=FLIP_CONVENTIONS)
+    num_plane_sets: int = option(NUM_PLANE_SETS, help="plane key sets drawn per sample")
+    num_line_sets: int = option(NUM_LINE_SETS, help="line key sets drawn per sample")
+
+    def __post_init__(self) -> None:
+        _check([(self.image_width > 0 and self.image_width % NETWORK_STRIDE == 0,
+                 f"image_width must be a positive multiple of {NETWORK_STRIDE}"),
+                (self.image_height > 0 and self.image_height % NETWORK_STRIDE == 0,
+                 f"image_height must be a positive multiple of {NETWORK_STRIDE}"),
+                (self.flip_cx in FLIP_CONVENTIONS, f"flip_cx must be one of {FLIP_CONVENTIONS}"),
+                (self.num_plane_sets >= 1, "num_plane_sets must be >= 1"),
+                (self.num_line_sets >= 1, "num_line_sets must be >= 1")], self)
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """DepthNet and PoseNet (Tables IV–VI ablations) and where their weights start from."""
+
+    num_layers: int = option(18, help="ResNet depth of both encoders", choices=RESNET_DEPTHS)
+    residual_blocks: int = option(2, help="residual pose blocks n", choices=RESIDUAL_BLOCK_CHOICES)
+    pose_chain: str = option("rewarp", help="rewarp: the authors' re-warping; compose: T0·T1·T2, one resampling",
+                             choices=POSE_CHAINS)
+    # "temporal": frames enter the pose encoder in time order, a source before the target's pose is
+    # inverted (the authors', Monodepth2); "target-first": always cat(target, source), never inverted.
+    pose_input_order: str = option("temporal", help="temporal: frames in time order, the pose of a source before "
+                                   "the target inverted (the authors'); target-first: always (target, source)",
+                                   choices=POSE_INPUT_ORDERS)
+    pose_input_downsample: int = option(1, help="average the frame pairs over k×k pixels before the pose encoder "
+                                        "(2: its work ÷ 4; the warps stay at full resolution)",
+                                        choices=POSE_INPUT_DOWNSAMPLES)
+    encoder_weights: str | None = option(None, help="torchvision ImageNet ResNet state dict (.pth), or the "
+                                         "authors' encoder.pth, for both encoders", metavar="PATH")
+    init_from: str | None = option(None, help="start from every network in this export (indoor-train export or "
+                                   "import-authors) or training checkpoint; a new run, not a resume",
+                                   metavar="MODEL.pt")
+
+    def __post_init__(self) -> None:
+        _check([(self.num_layers in RESNET_DEPTHS, f"num_layers must be one of {RESNET_DEPTHS}"),
+                (self.residual_blocks in RESIDUAL_BLOCK_CHOICES,
+                 f"residual_blocks must be one of {RESIDUAL_BLOCK_CHOICES}"),
+                (self.pose_chain in POSE_CHAINS, f"pose_chain must be one of {POSE_CHAINS}"),
+                (self.pose_input_order in POSE_INPUT_ORDERS, f"pose_input_order must be one of {POSE_INPUT_ORDERS}"),
+                (self.pose_input_downsample in POSE_INPUT_DOWNSAMPLES,
+                 f"pose_input_downsample must be one of {POSE_INPUT_DOWNSAMPLES}")], self)
+
+
+@dataclass(frozen=True)
+class OptimConfig:
+    """Adam and its learning-rate schedule (`training/schedule.py`)."""
+
+    batch_size: int = option(16, help="samples per step and rank")
+    epochs: int = option(30, help="epochs")
+    lr: float = option(1e-4, help="Adam learning rate")
+    lr_schedule: str = option("step", help="step: lr ×= --lr-decay after each of --lr-decay-epochs (the paper); "
+                              "cosine: from lr down to lr × --lr-decay over the run's steps (--max-steps, else every "
+                              "epoch; a resume with another --max-steps reshapes the rest of the curve)",
+                              choices=LR_SCHEDULES)
+    lr_decay_epochs: tuple[int, ...] = option((20,), help="epochs after which lr ×= --lr-decay")
+    lr_decay: float = option(0.1, help="learning-rate decay factor")
+    lr_warmup_steps: int = option(0, help="linear learning-rate warm-up over this many steps")
+    grad_clip: float | None = option(None, help="clip the global gradient norm", default_text="no clipping")
+
+    def __post_init__(self) -> None:
+        _check([(self.batch_size >= 1, "batch_size must be >= 1"),
+                (self.epochs >= 1, "epochs must be >= 1"),
+                (0 < self.lr < math.inf, "lr must be a finite number > 0"),
+                (0 < self.lr_decay <= 1, "lr_decay must be in (0, 1]"),
+                (self.lr_schedule in LR_SCHEDULES, f"lr_schedule must be one of {LR_SCHEDULES}"),
+                (self.lr_warmup_steps >= 0, "lr_warmup_steps must be >= 0"),
+                (all(e >= 1 for e in self.lr_decay_epochs), "lr_decay_epochs must be >= 1"),
+                (self.grad_clip is None or 0 < self.grad_clip < math.inf, "grad_clip must be a finite number > 0")],
+               self)
+
+
+@dataclass(frozen=True)
+class RuntimeConfig:
+    """Where and how a run executes, and when it logs, checkpoints, validates and stops."""
+
+    seed: int = option(0, help="run seed (model init, shuffle, augmentation, key sets)")
+    device: str = option("auto", help="auto (CUDA if present), cpu, cuda or cuda:N")
+    amp: str = option("auto", help="mixed precision: auto = bf16 (fp16 + grad scaler without bf16) on CUDA, off "
+                      "on CPU", choices=AMP_MODES)
+    # On the CPU channels_last measured no faster here and changes rounding: CUDA only.
+    channels_last: bool = option(True, help="keep NCHW on CUDA (default: channels_last)")
+    compile: str = option("off", help="torch.compile: 'loss' the photometric error map (CPU step ≈ 0.93×, ~1 min "
+                          "to compile), 'all' (or --compile alone) the whole objective", choices=COMPILE_MODES,
+                          const="all")
+    workers: int = option(help="DataLoader worker processes", factory=lambda: min(4, available_cpus()),
+                          default_text="4, at most one per available CPU")
+    log_every: int = option(50, help="steps between metrics.jsonl lines")
+    checkpoint_every: int = option(1000, help="steps between checkpoints (also at each epoch end)")
+    val_every: int = option(0, help="steps between validations (0: at each epoch end)")
+    val_samples: int = option(64, help="validation images per validation")
+    max_steps: int | None = option(None, help="stop after this many steps (a checkpoint is written)",
+                                   default_text="every epoch")
+    time_limit: float | None = option(None, help="stop after this many seconds (a checkpoint is written)",
+                                      default_text="none")
+    max_nonfinite: int = option(10, help="consecutive non-finite losses that stop the run")
+    on_collapse: str = option("warn", help="a sign of scale collapse (depth or pose scale running away, degenerate "
+                              "views; logged on every --log-every step): warn, or stop with a checkpoint",
+                              choices=COLLAPSE_ACTIONS)
+
+    def __post_init__(self) -> None:
+        _check([(self.device in ("auto", "cpu") or self.device.startswith("cuda"),
+                 "device must be auto, cpu, cuda or cuda:N"),
+                (self.amp in AMP_MODES, f"amp must be one of {AMP_MODES}"),
+                (self.compile in COMPILE_MODES, f"compile must be one of {COMPILE_MODES}"),
+                (self.workers >= 0, "workers must be >= 0"),
+                (self.log_every >= 1, "log_every must be >= 1"),
+                (self.checkpoint_every >= 1, "checkpoint_every must be >= 1"),
+                (self.val_every >= 0, "val_every must be >= 0"),
+                (self.val_samples >= 1, "val_samples must be >= 1"),
+                (self.max_steps is None or self.max_steps >= 1, "max_steps must be >= 1"),
+                (self.time_limit is None or self.time_limit > 0, "time_limit must be > 0"),
+                (self.max_nonfinite >= 1, "max_nonfinite must be >= 1"),
+                (self.on_collapse in COLLAPSE_ACTIONS, f"on_collapse must be one of {COLLAPSE_ACTIONS}")], self)
+
+
+SECTIONS: dict[str, type] = {"data": DataConfig, "model": ModelConfig, "loss": LossConfig, "optim": OptimConfig,
+                             "runtime": RuntimeConfig}
+# Field name → (section name, dataclass field); names are unique across sections.
+FIELDS: dict[str, tuple[str, dataclasses.Field]] = {
+    f.name: (section, f) for section, cls in SECTIONS.items() for f in dataclasses.fields(cls)}
 
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Every knob of a training run; the defaults reproduce the paper's IndoorDepth model."""
+    """Every knob of a training run, by concern; the defaults reproduce the paper's IndoorDepth model."""
 
-    # Data: shard folders written by `indoor-prep build-shards` (each with its manifest.json).
-    shards: tuple[str, ...] = ()
-    val_shards: tuple[str, ...] = ()  # validation folders with depth (--with-depth); default: none
-    verify_shards: bool = True  # re-hash every shard against its manifest before training
-    image_width: int = TRAIN_WIDTH  # network resolution; shards are 320×256, smaller sizes resize on the fly
-    image_height: int = TRAIN_HEIGHT
-    augment: bool = True  # colour jitter and horizontal flip, p = 0.5 each
-    # cx of a flipped sample. "pixel": W − 1 − cx, exact for the array flip with pixel centres at
-    # integer columns, the geometry's convention; "authors": W − cx, their code's, one pixel off.
-    flip_cx: str = "pixel"
-    num_plane_sets: int = NUM_PLANE_SETS
-    num_line_sets: int = NUM_LINE_SETS
-
-    # Model.
-    num_layers: int = 18  # ResNet depth of both encoders
-    residual_blocks: int = 2  # residual pose blocks n (the paper: 2)
-    pose_chain: str = "rewarp"  # the authors' re-warping, or "compose" (one resampling)
-    # "temporal": frames enter the pose encoder in time order, a source before the target's pose is
-    # inverted (the authors', Monodepth2); "target-first": always cat(target, source), never inverted.
-    pose_input_order: str = "temporal"
-    pose_input_downsample: int = 1  # frame pairs averaged over k×k pixels before the pose encoder (the paper: 1)
-    encoder_weights: str | None = None  # torchvision ImageNet resnet state dict (.pth); None = random init
-    init_from: str | None = None  # export or training checkpoint whose networks start the run (fine-tuning)
-
-    # Loss (eq. 21).
-    ssim_k: float = 5.0
-    alpha: float = 0.85
-    stage_weights: tuple[float, ...] | None = None  # None = (0, 1, …, 1): no loss on the initial pose
-    min_reprojection: bool = False
-    automask: bool = False
-    smoothness_weight: float = 0.2
-    plane_weight: float = 2.0
-    line_weight: float = 0.5
-
-    # Optimisation.
-    batch_size: int = 16
-    epochs: int = 30
-    lr: float = 1e-4
-    lr_schedule: str = "step"  # step: ×lr_decay after each of lr_decay_epochs (the paper); cosine: lr → lr·lr_decay
-    lr_decay_epochs: tuple[int, ...] = (20,)  # ×lr_decay after each
-    lr_decay: float = 0.1
-    lr_warmup_steps: int = 0  # linear warm-up from lr/lr_warmup_steps (the paper: none)
-    grad_clip: float | None = None  # max global grad norm; None = no clipping (the paper)
-
-    # Runtime.
-    seed: int = 0
-    device: str = "auto"  # auto | cpu | cuda | cuda:N
-    amp: str = "auto"  # auto (bf16 where supported, else fp16 on CUDA; off on CPU) | bf16 | fp16 | off
-    channels_last: bool = True  # on CUDA (on the CPU it measured no faster here and changes rounding)
-    compile: str = "off"  # off | loss (the photometric error map, ≈ 0.93× CPU step) | all (the whole objective)
-    workers: int = field(default_factory=lambda: min(4, available_cpus()))  # DataLoader workers, ≤ the CPUs
-    log_every: int = 50  # steps between metrics.jsonl lines
-    checkpoint_every: int = 1000  # steps between last.pt writes (and at each epoch end)
-    val_every: int = 0  # steps between validations; 0 = at each epoch end only
-    val_samples: int = 64  # validation images per validation (the first ones of the validation shards)
-    max_steps: int | None = None  # stop after this many optimiser steps
-    time_limit: float | None = None  # stop (with a checkpoint) after this many seconds
-    max_nonfinite: int = 10  # consecutive non-finite losses that stop the run
-    on_collapse: str = "warn"  # a sign of scale collapse (training/health.py): warn, or stop with a checkpoint
+    data: DataConfig = dataclasses.field(default_factory=DataConfig)
+    model: ModelConfig = dataclasses.field(default_factory=ModelConfig)
+    loss: LossConfig = dataclasses.field(default_factory=LossConfig)
+    optim: OptimConfig = dataclasses.field(default_factory=OptimConfig)
+    runtime: RuntimeConfig = dataclasses.field(default_factory=RuntimeConfig)
 
     def __post_init__(self) -> None:
-        for name in ("shards", "val_shards", "lr_decay_epochs"):
-            object.__setattr__(self, name, tuple(getattr(self, name)))
-        if self.stage_weights is not None:
-            object.__setattr__(self, "stage_weights", tuple(float(w) for w in self.stage_weights))
-        self.validate()
+        stages = self.model.residual_blocks + 1
+        if len(self.loss.stage_weights) != stages:
+            raise ConfigError(f"stage_weights needs {stages} weights (1 + residual_blocks), "
+                              f"got {list(self.loss.stage_weights)}")
 
-    def validate(self) -> None:
-        """Raise ConfigError naming the first value out of range."""
-        checks = [
-            (self.image_width > 0 and self.image_width % 32 == 0, "image_width must be a positive multiple of 32"),
-            (self.image_height > 0 and self.image_height % 32 == 0, "image_height must be a positive multiple of 32"),
-            (self.num_layers in (18, 34, 50), "num_layers must be 18, 34 or 50"),
-            (self.residual_blocks in (0, 1, 2, 3), "residual_blocks must be 0, 1, 2 or 3"),
-            (self.pose_chain in POSE_CHAINS, f"pose_chain must be one of {POSE_CHAINS}"),
-            (self.pose_input_order in POSE_INPUT_ORDERS, f"pose_input_order must be one of {POSE_INPUT_ORDERS}"),
-            (self.pose_input_downsample in POSE_INPUT_DOWNSAMPLES,
-             f"pose_input_downsample must be one of {POSE_INPUT_DOWNSAMPLES}"),
-            (self.flip_cx in FLIP_CONVENTIONS, f"flip_cx must be one of {FLIP_CONVENTIONS}"),
-            (self.batch_size >= 1, "batch_size must be >= 1"),
-            (self.epochs >= 1, "epochs must be >= 1"),
-            (0 < self.lr < float("inf"), "lr must be a finite number > 0"),
-            (0 < self.lr_decay <= 1, "lr_decay must be in (0, 1]"),
-            (self.lr_schedule in LR_SCHEDULES, f"lr_schedule must be one of {LR_SCHEDULES}"),
-            (self.lr_warmup_steps >= 0, "lr_warmup_steps must be >= 0"),
-            (all(e >= 1 for e in self.lr_decay_epochs), "lr_decay_epochs must be >= 1"),
-            (self.grad_clip is None or self.grad_clip > 0, "grad_clip must be > 0"),
-            (self.amp in ("auto", "bf16", "fp16", "off"), "amp must be auto, bf16, fp16 or off"),
-            (self.compile in COMPILE_MODES, f"compile must be one of {COMPILE_MODES}"),
-            (self.workers >= 0, "workers must be >= 0"),
-            (self.log_every >= 1, "log_every must be >= 1"),
-            (self.checkpoint_every >= 1, "checkpoint_every must be >= 1"),
-            (self.val_every >= 0, "val_every must be >= 0"),
-            (self.val_samples >= 1, "val_samples must be >= 1"),
-            (self.max_steps is None or self.max_steps >= 1, "max_steps must be >= 1"),
-            (self.time_limit is None or self.time_limit > 0, "time_limit must be > 0"),
-            (self.max_nonfinite >= 1, "max_nonfinite must be >= 1"),
-            (self.on_collapse in COLLAPSE_ACTIONS, f"on_collapse must be one of {COLLAPSE_ACTIONS}"),
-            (self.num_plane_sets >= 1 and self.num_line_sets >= 1, "num_plane_sets and num_line_sets must be >= 1"),
-            (self.device == "auto" or self.device == "cpu" or self.device.startswith("cuda"),
-             "device must be auto, cpu, cuda or cuda:N"),
-        ]
-        for ok, message in checks:
-            if not ok:
-                name = message.split(" ", 1)[0]  # each message starts with the field it checks
-                raise ConfigError(f"{message}, got {getattr(self, name, '?')!r}")
-        if self.stage_weights is not None and len(self.stage_weights) != self.residual_blocks + 1:
-            raise ConfigError(f"stage_weights needs {self.residual_blocks + 1} weights (1 + residual_blocks), "
-                              f"got {list(self.stage_weights)}")
+    @classmethod
+    def of(cls, **values: Any) -> "TrainConfig":
+        """A config from flat `field=value` pairs, each checked for its type; `stage_weights`, when not
+        given, follows `residual_blocks` (the authors' (0, 1, …, 1))."""
+        unknown = sorted(set(values) - FIELDS.keys())
+        if unknown:
+            raise ConfigError(f"unknown option(s) {', '.join(unknown)}")
+        values = {name: _coerce(name, value) for name, value in values.items()}
+        if "stage_weights" not in values:
+            values["stage_weights"] = default_stage_weights(values.get("residual_blocks", ModelConfig.residual_blocks))
+        sections = {section: {} for section in SECTIONS}
+        for name, value in values.items():
+            sections[FIELDS[name][0]][name] = value
         try:
-            self.loss_config()
-        except ValueError as err:
+            return cls(**{section: SECTIONS[section](**kwargs) for section, kwargs in sections.items()})
+        except ConfigError:
+            raise
+        except ValueError as err:  # LossConfig's own checks
             raise ConfigError(str(err)) from err
 
-    def loss_config(self) -> LossConfig:
-        weights = self.stage_weights if self.stage_weights is not None else default_stage_weights(self.residual_blocks)
-        return LossConfig(ssim_k=self.ssim_k, alpha=self.alpha, stage_weights=tuple(weights),
-                          min_reprojection=self.min_reprojection, automask=self.automask,
-                          smoothness_weight=self.smoothness_weight, plane_weight=self.plane_weight,
-                          line_weight=self.line_weight)
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-able values (tuples as lists); `stage_weights` resolved."""
-        values = dataclasses.asdict(self)
-        values["stage_weights"] = list(self.loss_config().stage_weights)
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in values.items()}
+    def flat(self) -> dict[str, Any]:
+        """Every field by its name, as `of` takes them."""
+        return {name: getattr(getattr(self, section), name) for name, (section, _) in FIELDS.items()}
 
     def replace(self, **changes: Any) -> "TrainConfig":
-        return dataclasses.replace(self, **changes)
+        """A copy with flat `field=value` changes."""
+        return TrainConfig.of(**{**self.flat(), **changes})
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-able values by section (tuples as lists)."""
+        return {section: {k: list(v) if isinstance(v, tuple) else v
+                          for k, v in dataclasses.asdict(getattr(self, section)).items()}
+                for section in SECTIONS}
 
 
-FIELDS = {f.name for f in dataclasses.fields(TrainConfig)}
+def flag(name: str) -> str:
+    """The command-line spelling of config field `name` (e.g. image_height → --image-size)."""
+    for _, f in FIELDS.values():
+        spec = field_option(f)
+        if spec is not None and name in spec.sets:
+            return flag_of(f)
+    return flag_of(FIELDS[name][1])
+
+
+_KINDS = {"int": "an integer", "float": "a number", "str": "a string", "bool": "true or false"}
+
+
+def _coerce(name: str, value: Any) -> Any:
+    """`value` as field `name`'s type (a list as a tuple), or ConfigError naming the field."""
+    kind = str(FIELDS[name][1].type)
+    optional = kind.endswith(" | None")
+    kind = kind.removesuffix(" | None")
+    if value is None:
+        if optional:
+            return None
+        raise ConfigError(f"{name} needs a value, got null")
+    if not kind.startswith("tuple["):
+        return _scalar(name, value, kind)
+    item = kind[len("tuple["):].split(",")[0]
+    if isinstance(value, str) and item == "str":
+        return (value,)  # one folder
+    if not isinstance(value, (list, tuple)):
+        raise ConfigError(f"{name} must be a list of {item} values, got {value!r}")
+    return tuple(_scalar(name, v, item) for v in value)
+
+
+def _scalar(name: str, value: Any, kind: str) -> Any:
+    if kind == "float" and isinstance(value, str):  # YAML 1.1 reads 1e-4 (no dot) as a string
+        try:
+            value = float(value)
+        except ValueError:
+            pass
+    ok = {"int": isinstance(value, int) and not isinstance(value, bool),
+          "float": isinstance(value, (int, float)) and not isinstance(value, bool),
+          "str": isinstance(value, str), "bool": isinstance(value, bool)}[kind]
+    if not ok:
+        raise ConfigError(f"{name} must be {_KINDS[kind]}, got {value!r}")
+    return float(value) if kind == "float" else value
+
+
+def _flatten(values: dict[str, Any]) -> dict[str, Any]:
+    """Nested `{section: {field: value}}` (as saved) or flat `{field: value}` → flat."""
+    flat = {k: v for k, v in values.items() if k not in SECTIONS or not isinstance(v, dict)}
+    for section in SECTIONS:
+        if isinstance(values.get(section), dict):
+            flat.update(values[section])
+    return flat
 
 
 def read_config_file(path: Path) -> dict[str, Any]:
-    """Values of a YAML or JSON experiment file, checked against the TrainConfig fields."""
+    """The flat values of a YAML or JSON experiment file, checked against the config's fields."""
     path = Path(path)
     try:
         text = path.read_text()
     except OSError as err:
         raise ConfigError(f"{path}: cannot read config ({err.strerror or err})") from err
-    try:
-        if path.suffix in (".yaml", ".yml"):
+    is_yaml = path.suffix in (".yaml", ".yml")
+    if is_yaml:
+        try:
             import yaml
-
-            values = yaml.safe_load(text) or {}
-        else:
-            values = json.loads(text)
-    except Exception as err:  # yaml.YAMLError or json.JSONDecodeError: both are user mistakes
-        raise ConfigError(f"{path}: not valid {'YAML' if path.suffix in ('.yaml', '.yml') else 'JSON'} ({err})") from err
+        except ImportError:
+            raise ConfigError(f"{path}: reading YAML needs PyYAML, which is not installed (pip install pyyaml), "
+                              "or give the config as JSON") from None
+    try:
+        values = (yaml.safe_load(text) or {}) if is_yaml else json.loads(text)
+    except Exception as err:  # yaml.YAMLError or json.JSONDecodeError: both are the file's mistakes
+        raise ConfigError(f"{path}: not valid {'YAML' if is_yaml else 'JSON'} ({err})") from err
     if not isinstance(values, dict):
         raise ConfigError(f"{path}: a config file must hold a mapping of option: value")
-    unknown = sorted(set(values) - FIELDS)
+    values = _flatten(values)
+    unknown = sorted(set(values) - FIELDS.keys())
     if unknown:
         raise ConfigError(f"{path}: unknown option(s) {', '.join(unknown)}")
+    try:
+        for name, value in values.items():
+            _coerce(name, value)
+    except ConfigError as err:
+        raise ConfigError(f"{path}: {err}") from err
     return values
 
 
 def resolve_config(file: Path | None = None, overrides: dict[str, Any] | None = None,
                    base: TrainConfig | None = None) -> TrainConfig:
-    """defaults (or `base`) → file → overrides (None values in overrides mean "not given")."""
-    values = dataclasses.asdict(base) if base is not None else {}
+    """defaults (or `base`) → file → flat overrides (None values in overrides mean "not given")."""
+    values = base.flat() if base is not None else {}
     if file is not None:
         values.update(read_config_file(file))
     values.update({k: v for k, v in (overrides or {}).items() if v is not None})
-    try:
-        return TrainConfig(**values)
-    except TypeError as err:
-        raise ConfigError(str(err)) from err
+    return TrainConfig.of(**values)
 
 
 def config_from_dict(values: dict[str, Any]) -> TrainConfig:
-    """The config saved in a run folder or checkpoint."""
-    known = {k: v for k, v in values.items() if k in FIELDS}
+    """The config saved in a run folder or checkpoint, nested or (older versions) flat."""
+    known = {k: v for k, v in _flatten(values).items() if k in FIELDS}
     # Saved before the option existed: those pose nets were trained with the target first.
     known.setdefault("pose_input_order", "target-first")
     if isinstance(known.get("compile"), bool):  # saved when --compile compiled the whole objective or nothing
         known["compile"] = "all" if known["compile"] else "off"
-    return TrainConfig(**known)
-
-
+    return TrainConfig.of(**known)

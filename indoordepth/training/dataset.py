@@ -16,137 +16,29 @@ and `ShardDataset[index]` the dataset's own (`set_epoch`) for direct use.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass, fields, replace
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import cv2
 import numpy as np
 import torch
-from torch import Tensor
-from torch.utils.data import DataLoader, Dataset, Sampler, default_collate
+from torch.utils.data import DataLoader, Dataset, Sampler
 
+from indoordepth.errors import IndoorDepthError
+from indoordepth.network_input import to_unit_float
 from indoordepth.pipeline.manifest import ManifestError, load_manifest, verify as verify_manifest
 from indoordepth.pipeline.shards import ShardFormatError, ShardReader
+from indoordepth.provenance import sha256_file
 from indoordepth.training.augment import AugmentConfig, Augmentation, hflip_sample, jitter
+from indoordepth.training.batch import TrainSample, collate
 from indoordepth.training.keysets import (NUM_LINE_SETS, NUM_PLANE_SETS, POINTS_PER_LINE_SET,
                                           POINTS_PER_PLANE_SET, line_keysets, plane_keysets)
 
 SampleKey = tuple[int, int]  # (epoch, global sample index)
 
 
-class DatasetError(Exception):
+class DatasetError(IndoorDepthError):
     """Shard folders that cannot be trained on: unverified, foreign, inconsistent or empty."""
-
-
-@dataclass
-class TrainSample:
-    """One training sample at H×W = 256×320. Images are RGB float32 in [0, 1].
-
-    `target`, `source_before`, `source_after` keep the original colours (for the losses);
-    the `*_aug` images are the network inputs, colour-jittered when `jittered` (otherwise the
-    very same tensors). Flipping (`flipped`) applies to all images, K, key sets and depth.
-    """
-
-    target: Tensor  # (3, H, W)
-    source_before: Tensor  # (3, H, W), the frame before the target
-    source_after: Tensor  # (3, H, W), the frame after the target
-    target_aug: Tensor  # (3, H, W)
-    source_before_aug: Tensor  # (3, H, W)
-    source_after_aug: Tensor  # (3, H, W)
-    K: Tensor  # (3, 3) float32 intrinsics at H×W
-    plane_keysets: Tensor  # (4, Kp) int64 flat target-pixel indices v·W + u
-    line_keysets: Tensor  # (3, Kl) int64
-    plane_valid: bool  # False: the target has no plane and the sets are degenerate (all pixel 0)
-    line_valid: bool  # False: the target has no segment, degenerate sets
-    flipped: bool
-    jittered: bool
-    index: int  # global sample index in the dataset
-    epoch: int
-    depth: Tensor | None = None  # (1, H, W) float32 metres, 0 = none; only from shards with depth
-
-
-@dataclass
-class TrainBatch:
-    """A batch of B samples: the fields of `TrainSample` stacked along a new first dimension."""
-
-    target: Tensor  # (B, 3, H, W)
-    source_before: Tensor  # (B, 3, H, W)
-    source_after: Tensor  # (B, 3, H, W)
-    target_aug: Tensor  # (B, 3, H, W)
-    source_before_aug: Tensor  # (B, 3, H, W)
-    source_after_aug: Tensor  # (B, 3, H, W)
-    K: Tensor  # (B, 3, 3) float32
-    plane_keysets: Tensor  # (B, 4, Kp) int64
-    line_keysets: Tensor  # (B, 3, Kl) int64
-    plane_valid: Tensor  # (B,) bool
-    line_valid: Tensor  # (B,) bool
-    flipped: Tensor  # (B,) bool
-    jittered: Tensor  # (B,) bool
-    index: Tensor  # (B,) int64
-    epoch: Tensor  # (B,) int64
-    depth: Tensor | None = None  # (B, 1, H, W) float32 metres
-
-    def __len__(self) -> int:
-        return self.target.shape[0]
-
-    def _map(self, fn: Callable[[Tensor], Tensor]) -> "TrainBatch":
-        return replace(self, **{f.name: fn(getattr(self, f.name)) for f in fields(self)
-                                if getattr(self, f.name) is not None})
-
-    def to(self, device: torch.device | str, non_blocking: bool = True) -> "TrainBatch":
-        """The batch on `device` (asynchronous copies from pinned memory when non_blocking)."""
-        return self._map(lambda t: t.to(device, non_blocking=non_blocking))
-
-    def pin_memory(self) -> "TrainBatch":
-        """The batch in page-locked memory; called by DataLoader(pin_memory=True)."""
-        return self._map(lambda t: t.pin_memory())
-
-
-# The (B, 3, H, W) image fields of a TrainBatch.
-IMAGE_FIELDS = ("target", "source_before", "source_after", "target_aug", "source_before_aug", "source_after_aug")
-
-
-def collate(samples: Sequence[TrainSample]) -> TrainBatch:
-    """Stack samples into a TrainBatch (depth present iff every sample has it)."""
-    if not samples:
-        raise ValueError("cannot collate an empty list of samples")
-    with_depth = sum(s.depth is not None for s in samples)
-    if with_depth not in (0, len(samples)):
-        raise ValueError(f"cannot collate {with_depth} samples with depth and {len(samples) - with_depth} without")
-
-    def stack(name: str) -> Tensor:
-        # default_collate stacks straight into shared memory inside a worker (one copy less).
-        return default_collate([getattr(s, name) for s in samples])
-
-    def flags(name: str, dtype: torch.dtype) -> Tensor:
-        return torch.tensor([getattr(s, name) for s in samples], dtype=dtype)
-
-    stacked = ("target", "source_before", "source_after", "target_aug", "source_before_aug",
-               "source_after_aug", "K", "plane_keysets", "line_keysets")
-    return TrainBatch(
-        **{name: stack(name) for name in stacked},
-        **{name: flags(name, torch.bool) for name in ("plane_valid", "line_valid", "flipped", "jittered")},
-        index=flags("index", torch.int64),
-        epoch=flags("epoch", torch.int64),
-        depth=stack("depth") if with_depth else None,
-    )
-
-
-def _unit_float(frames: np.ndarray, channels_first: bool) -> np.ndarray:
-    """(N, H, W, 3) uint8 (any strides, e.g. a flipped view) → float32 in [0, 1], C-contiguous (N, 3, H, W) or (N, H, W, 3)."""
-    out = (frames.transpose(0, 3, 1, 2) if channels_first else frames).astype(np.float32, order="C")
-    out /= np.float32(255.0)
-    return out
-
-
-def _image_tensors(frames: np.ndarray) -> list[Tensor]:
-    """(N, H, W, 3) uint8, or float32 in [0, 1] → N float32 tensors (3, H, W) in [0, 1], one block."""
-    if frames.dtype == np.uint8:
-        chw = _unit_float(frames, channels_first=True)  # one pass: layout and type together
-    else:
-        chw = np.ascontiguousarray(frames.transpose(0, 3, 1, 2))
-    return list(torch.from_numpy(chw).unbind(0))
 
 
 class ShardDataset(Dataset[TrainSample]):
@@ -174,7 +66,8 @@ class ShardDataset(Dataset[TrainSample]):
         self.num_line_sets = num_line_sets
         self.epoch = 0
         self.folders = [Path(f) for f in folders]
-        self.dataset_sha256: list[str] = []  # per folder, from its manifest: names the training data
+        # Per folder, from its manifest: what names the training data in run.json and checkpoints.
+        self.provenance: list[dict[str, str]] = []
         self.readers: list[ShardReader] = []
         seen: set[Path] = set()
         for folder in self.folders:
@@ -184,7 +77,8 @@ class ShardDataset(Dataset[TrainSample]):
                 raise DatasetError(f"refusing shard folder {folder}: {err}") from err
             if not manifest["shards"]:
                 raise DatasetError(f"refusing shard folder {folder}: no shards in its manifest")
-            self.dataset_sha256.append(str(manifest.get("dataset_sha256", "")))
+            self.provenance.append({"folder": str(folder.resolve()), "dataset_sha256": str(manifest.get("dataset_sha256", "")),
+                                    "manifest_sha256": sha256_file(folder / "manifest.json")})
             for entry in manifest["shards"]:
                 path = (folder / entry["file"]).resolve()
                 if path in seen:
@@ -229,12 +123,14 @@ class ShardDataset(Dataset[TrainSample]):
         augmentation = Augmentation.draw(rng, self.augment_config) if self.augment else Augmentation()
         if augmentation.flip:
             sample = hflip_sample(sample, self.augment_config.flip_cx)
-        frames = np.stack([sample.target, sample.source_before, sample.source_after])  # (3, H, W, 3) uint8
-        originals = _image_tensors(frames)
+        # Views (3, H, W) of one NHWC block: no transposing copy here; collate stacks them contiguous.
+        frames = to_unit_float(torch.from_numpy(np.stack([sample.target, sample.source_before, sample.source_after])))
+        originals = frames.unbind(0)
         if augmentation.jitter is None:
             inputs = originals
         else:
-            inputs = _image_tensors(jitter(_unit_float(frames, channels_first=False), augmentation.jitter))
+            jittered = jitter(frames.permute(0, 2, 3, 1).numpy(), augmentation.jitter)
+            inputs = torch.from_numpy(jittered).permute(0, 3, 1, 2).unbind(0)
         height, width = sample.planes.shape
         planes = plane_keysets(sample.planes, rng, self.num_plane_sets, POINTS_PER_PLANE_SET)
         lines = line_keysets(sample.lines, width, height, rng, self.num_line_sets, POINTS_PER_LINE_SET)
@@ -279,7 +175,7 @@ class ResumableSampler(Sampler[SampleKey]):
         else:
             self.samples_per_rank = math.ceil(num_samples / world_size)
         if self.samples_per_rank == 0:
-            raise ValueError(f"{num_samples} samples leave none for each of {world_size} ranks with drop_last")
+            raise DatasetError(f"{num_samples} samples leave none for each of {world_size} ranks with drop_last")
 
     def set_epoch(self, epoch: int) -> None:
         """Select the epoch of the next iteration, from its start."""

@@ -21,7 +21,7 @@ import torch
 from torch import Tensor
 
 from indoordepth.model.geometry import compose_transforms
-from indoordepth.model.pose_net import ViewSynthesis
+from indoordepth.model.view_synthesis import ViewSynthesis
 
 # Quantiles of the batch's depth: the spread of a healthy depth map is well above 1.
 DEPTH_QUANTILES = {"depth_p05": 0.05, "depth_median": 0.5, "depth_p95": 0.95}

@@ -1,9 +1,9 @@
-"""Key sets of the plane and line losses (SPEC §1), drawn per training sample on the target frame.
+"""Key sets of the plane and line losses (docs/model.md, "Key sets"), drawn per training sample on the target frame.
 
 A key set is a few pixels that should lie on one 3-D plane (4 points, |AB × AC · AD| = 0) or one
 3-D line (3 points, ‖EF × EG‖ = 0). Indices are flat pixel indices v·W + u into the (H, W) target.
 
-Sampling. SPEC: "each segment gets an area-proportional share (drawn with replacement), then
+Sampling. The authors': "each segment gets an area-proportional share (drawn with replacement), then
 exactly K sets are drawn from the pool". Drawing the segment of every set independently with
 probability ∝ its area is that pool in the limit of a large pool (without the rounding of the
 shares), and needs no per-segment loop: the segment of a set is the label of a uniformly drawn
@@ -14,7 +14,7 @@ Fixed size. Both functions always return exactly `num_sets` sets, so a batch sta
 point the pixel 0, and `valid = False`: with A = B = C = D the vectors AB, AC, AD are exactly
 zero, so |AB × AC · AD| = 0 and ‖EF × EG‖ = 0 exactly (finite, and the gradients through
 torch's abs and vector_norm at 0 are 0). A loss that averages over all sets thus counts such an
-image as 0 (SPEC: "no segment → loss 0"); a loss given the `valid` flags leaves it out of the mean.
+image as 0 (the authors': "no segment → loss 0"); a loss given the `valid` flags leaves it out of the mean.
 """
 
 from __future__ import annotations

@@ -4,22 +4,26 @@ needs no scheduler state (nanoGPT's `get_lr`)."""
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
-from indoordepth.training.config import TrainConfig
+if TYPE_CHECKING:
+    from indoordepth.training.config import OptimConfig
+
+LR_SCHEDULES = ("step", "cosine")
 
 
-def learning_rate(config: TrainConfig, step: int, epoch: int, total_steps: int) -> float:
+def learning_rate(optim: OptimConfig, step: int, epoch: int, total_steps: int) -> float:
     """lr of optimiser step `step` (0-based) in `epoch` (0-based) of a run of `total_steps` steps.
 
     "step" (the paper's): lr × lr_decay after each of lr_decay_epochs; "cosine": from lr down to
     lr × lr_decay over the run. Both start with a linear warm-up over lr_warmup_steps steps.
     """
-    if config.lr_schedule == "step":
-        lr = config.lr * config.lr_decay ** sum(epoch >= e for e in config.lr_decay_epochs)
+    if optim.lr_schedule == "step":
+        lr = optim.lr * optim.lr_decay ** sum(epoch >= e for e in optim.lr_decay_epochs)
     else:
         progress = min(step / max(total_steps - 1, 1), 1.0)
-        final = config.lr * config.lr_decay
-        lr = final + 0.5 * (config.lr - final) * (1.0 + math.cos(math.pi * progress))
-    if config.lr_warmup_steps:
-        lr *= min(1.0, (step + 1) / config.lr_warmup_steps)
+        final = optim.lr * optim.lr_decay
+        lr = final + 0.5 * (optim.lr - final) * (1.0 + math.cos(math.pi * progress))
+    if optim.lr_warmup_steps:
+        lr *= min(1.0, (step + 1) / optim.lr_warmup_steps)
     return lr

@@ -10,11 +10,11 @@ import torch
 from torch import nn
 
 from indoordepth.evaluate.protocols import shards_protocol
-from indoordepth.inference import colour_depth, network_disparity
-from indoordepth.provenance import atomic_write_bytes
-from indoordepth.training.config import TrainConfig
+from indoordepth.files import atomic_write_bytes
+from indoordepth.inference import network_disparity
+from indoordepth.pictures import colour_depth
 from indoordepth.training.dataset import ShardDataset, make_loader
-from indoordepth.training.runtime import Runtime, prepare_batch
+from indoordepth.training.runtime import Placement
 
 MAX_BATCH_SIZE = 8  # validation batches: at most the training batch size, this, and val_samples
 MIN_VALID_PIXELS = 10  # an image with fewer valid ground-truth pixels is left out of the means
@@ -22,30 +22,31 @@ STRIP_ROWS = 4  # the PNG strip: image | median-scaled prediction | ground truth
 
 
 @torch.no_grad()
-def validate(depth_net: nn.Module, dataset: ShardDataset, config: TrainConfig, runtime: Runtime,
-             png: Path | None) -> dict[str, float]:
-    """Mean `shards_protocol` metrics of the first `config.val_samples` samples (`val_abs_rel`, …) and a PNG strip."""
-    protocol = shards_protocol((config.image_width, config.image_height))
+def validation_metrics(depth_net: nn.Module, dataset: ShardDataset, network_size: tuple[int, int],
+                       num_samples: int, batch_size: int, placement: Placement, png: Path | None) -> dict[str, float]:
+    """Mean `shards_protocol` metrics (`val_abs_rel`, …) of the first `num_samples` samples, predicted
+    at `network_size` (W, H) through the inference path, and a PNG strip of the first ones."""
     depth_net.eval()
-    loader = make_loader(dataset, batch_size=min(config.batch_size, MAX_BATCH_SIZE, config.val_samples),
-                         shuffle=False, num_workers=0, seed=config.seed, drop_last=False)
+    loader = make_loader(dataset, batch_size=min(batch_size, MAX_BATCH_SIZE, num_samples), shuffle=False,
+                         num_workers=0, seed=0, drop_last=False)
     loader.sampler.set_epoch(0)
     rows, strip = [], []
     for batch in loader:
-        batch = prepare_batch(batch, config, runtime)
-        disparity = network_disparity(depth_net, batch.target, batch.K, runtime.amp_dtype)
+        target, K = batch.target.to(placement.device), batch.K.to(placement.device)
+        protocol = shards_protocol((target.shape[-1], target.shape[-2]))
+        disparity = network_disparity(depth_net, target, K, placement.amp_dtype, network_size)
         depth = protocol.disparity_to_depth(disparity).cpu().numpy()
         for i in range(len(batch)):
-            gt = batch.depth[i, 0].cpu().numpy()
+            gt = batch.depth[i, 0].numpy()
             score = protocol.score(gt, depth[i])
             if score.valid_pixels < MIN_VALID_PIXELS:
                 continue
             rows.append(score.metrics)
             if len(strip) < STRIP_ROWS:
-                image = (batch.target[i].permute(1, 2, 0).cpu().numpy() * 255).astype(np.uint8)
+                image = (batch.target[i].permute(1, 2, 0).numpy() * 255).astype(np.uint8)
                 strip.append(np.concatenate([image, colour_depth(np.where(gt > 0, depth[i] * score.scale, 0)),
                                              colour_depth(gt)], axis=1))
-        if len(rows) >= config.val_samples:
+        if len(rows) >= num_samples:
             break
     depth_net.train()
     if png is not None and strip:

@@ -1,0 +1,108 @@
+"""Writing files atomically: a temporary file in the same folder, fsync, rename.
+
+Readers see the old file or the new one, never part of one. The temporary is `.<name>.<random>.tmp`
+beside the file, with the permissions a plain open() would give (mkstemp makes it 0600). Any
+failure removes it, leaves the old file as it was and raises WriteError, one line naming the file.
+A process killed mid-write leaves its temporary, which `remove_stale_temporaries` deletes.
+"""
+
+from __future__ import annotations
+
+import glob
+import json
+import os
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from indoordepth.errors import IndoorDepthError
+
+_TEMPORARY_SUFFIX = ".tmp"
+
+
+class WriteError(OSError, IndoorDepthError):
+    """A file that could not be written (disk full, no permission, a folder in its place); one line naming it."""
+
+    def __init__(self, path: Path | str, errno: int | None, reason: str) -> None:
+        super().__init__(errno, reason, str(path))
+
+    @classmethod
+    def from_os_error(cls, path: Path | str, err: OSError) -> "WriteError":
+        """The error of writing `path` from the OSError that stopped it (HDF5's multi-line texts shortened)."""
+        reason = os.strerror(err.errno) if err.errno else (str(err).splitlines() or [type(err).__name__])[0]
+        return cls(path, err.errno, reason)
+
+    def __str__(self) -> str:
+        return f"{self.filename}: cannot write ({self.strerror})"
+
+    def __reduce__(self) -> tuple[type["WriteError"], tuple[str, int | None, str]]:
+        return (WriteError, (self.filename, self.errno, self.strerror))
+
+
+def _temporary_prefix(path: Path) -> str:
+    return f".{path.name}."
+
+
+def _new_temporary(path: Path) -> Path:
+    """A new empty file beside `path`, named for `remove_stale_temporaries`, with open()'s permissions."""
+    fd, name = tempfile.mkstemp(dir=path.parent, prefix=_temporary_prefix(path), suffix=_TEMPORARY_SUFFIX)
+    try:
+        umask = os.umask(0)
+        os.umask(umask)
+        os.fchmod(fd, 0o666 & ~umask)
+    finally:
+        os.close(fd)
+    return Path(name)
+
+
+def _fsync(path: Path) -> None:
+    with open(path, "rb") as f:
+        os.fsync(f.fileno())
+
+
+@contextmanager
+def atomic_path(path: Path, durable: bool = True) -> Iterator[Path]:
+    """A temporary path beside `path` for the block to write (h5py, cv2, …), renamed onto `path` if it succeeds.
+
+    The temporary exists, empty, when the block starts. An OSError raised in the block (so it
+    should only write) or by the rename becomes WriteError naming `path`; any failure removes the
+    temporary and leaves `path` as it was. durable: fsync the file before the rename (off for bulk
+    test and synthetic data, which a crash may lose).
+    """
+    path = Path(path)
+    tmp: Path | None = None
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = _new_temporary(path)
+        yield tmp
+        if durable:
+            _fsync(tmp)
+        os.replace(tmp, path)
+    except BaseException as err:
+        if tmp is not None:
+            tmp.unlink(missing_ok=True)
+        if isinstance(err, OSError) and not isinstance(err, WriteError):
+            raise WriteError.from_os_error(path, err) from err
+        raise
+
+
+def atomic_write_bytes(path: Path, data: bytes, durable: bool = True) -> None:
+    """Write `data` to `path` atomically (see `atomic_path`)."""
+    with atomic_path(path, durable) as tmp, open(tmp, "wb") as f:
+        f.write(data)
+
+
+def atomic_write_json(path: Path, value: Any) -> None:
+    """Write a JSON document atomically (indented, sorted keys, trailing newline)."""
+    atomic_write_bytes(path, (json.dumps(value, indent=1, sort_keys=True) + "\n").encode())
+
+
+def remove_stale_temporaries(path: Path) -> list[Path]:
+    """Delete the temporary files that writes of `path` killed midway left beside it; returns them."""
+    path = Path(path)
+    stale = sorted(path.parent.glob(f"{glob.escape(_temporary_prefix(path))}*{_TEMPORARY_SUFFIX}"))
+    for tmp in stale:
+        tmp.unlink(missing_ok=True)
+    return stale

@@ -1,0 +1,117 @@
+"""What a run is made of, built in order: the data, the objective, the optimisation state, the loader.
+
+Each function does one job and is called once by `trainer.start_session`; a resumed run passes
+the checkpoint it loaded (once) to the builders that restore from it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+from indoordepth.training import checkpoint as ckpt
+from indoordepth.training.augment import AugmentConfig
+from indoordepth.training.config import TrainConfig
+from indoordepth.training.dataset import ShardDataset, make_loader
+from indoordepth.training.objective import SelfSupervisedObjective
+from indoordepth.training.runtime import Placement, TrainingError
+
+# With fp16 off the grad scaler only skips the steps whose gradients are not finite, on the device:
+# its scale starts at 1 and never grows (a skipped step halves it: powers of two, exact in floats).
+NO_GROWTH = 2**30
+
+
+@dataclass
+class Data:
+    train: ShardDataset
+    val: ShardDataset | None  # shards with depth to validate on, if any
+
+
+def open_data(config: TrainConfig, placement: Placement) -> Data:
+    """The training shards (re-hashed by one rank when asked) and the validation shards."""
+    data = config.data
+    if not data.shards:
+        raise TrainingError("no shard folder given (indoor-train SHARD_DIR ...)")
+    train = ShardDataset([Path(p) for p in data.shards], seed=config.runtime.seed, augment=data.augment,
+                         augment_config=AugmentConfig(flip_cx=data.flip_cx), num_plane_sets=data.num_plane_sets,
+                         num_line_sets=data.num_line_sets,
+                         verify=data.verify_shards and placement.is_main)  # torchrun stops all if it fails
+    val_folders = data.val_shards or (data.shards if train.has_depth else ())
+    if not val_folders:
+        return Data(train, None)
+    val = ShardDataset([Path(p) for p in val_folders], seed=config.runtime.seed, augment=False,
+                       verify=data.verify_shards and bool(data.val_shards))
+    if not val.has_depth:
+        raise TrainingError(f"validation shards {', '.join(val_folders)} carry no depth (build them with --with-depth)")
+    return Data(train, val)
+
+
+def build_objective(config: TrainConfig, placement: Placement,
+                    checkpoint: dict[str, Any] | None) -> tuple[SelfSupervisedObjective, dict[str, Any] | None]:
+    """The networks and loss on the run's device, and where their weights came from (run.json's init_from).
+
+    A new run starts from --encoder-weights and/or --init-from; a resumed one keeps its
+    checkpoint's record (its weights are restored with the optimiser, `build_train_state`).
+    """
+    model = config.model
+    objective = SelfSupervisedObjective(config)
+    init_record = checkpoint.get("init_from") if checkpoint is not None else None
+    if checkpoint is None and model.encoder_weights:
+        if not Path(model.encoder_weights).is_file():
+            raise TrainingError(f"{model.encoder_weights}: --encoder-weights file not found")
+        objective.load_encoder_weights(model.encoder_weights)
+    if checkpoint is None and model.init_from:
+        init_record = ckpt.init_networks(Path(model.init_from), objective.depth_net, objective.pose_net, config)
+        if model.encoder_weights and "pose_net" in init_record["networks"]:
+            raise TrainingError(f"--encoder-weights has no effect: {model.init_from} replaces both networks")
+    objective.to(placement.device)
+    if placement.device.type == "cuda" and config.runtime.channels_last:
+        objective.to(memory_format=torch.channels_last)
+    return objective, init_record
+
+
+def grad_scaler(placement: Placement) -> torch.amp.GradScaler:
+    """fp16's loss scaling; in every precision, the device-side skip of a step with non-finite gradients."""
+    if placement.amp_dtype is torch.float16:
+        return torch.amp.GradScaler(placement.device.type)
+    return torch.amp.GradScaler(placement.device.type, init_scale=1.0, growth_interval=NO_GROWTH)
+
+
+def build_train_state(objective: SelfSupervisedObjective, config: TrainConfig, placement: Placement,
+                      checkpoint: dict[str, Any] | None, path: Path) -> ckpt.TrainState:
+    """Adam (fused: its step takes the grad scaler's device-side skip flag) and the grad scaler,
+    restored with the networks and counters from `checkpoint` (read from `path`) when resuming."""
+    optimizer = torch.optim.Adam(objective.parameters(), lr=config.optim.lr, fused=True)
+    state = ckpt.TrainState(objective.depth_net, objective.pose_net, optimizer, grad_scaler(placement))
+    if checkpoint is not None:
+        ckpt.load_training(checkpoint, state, path)
+    return state
+
+
+def wrap_for_training(objective: SelfSupervisedObjective, config: TrainConfig, placement: Placement) -> nn.Module:
+    """The objective as the loop calls it: in DDP under torchrun, compiled whole with --compile all."""
+    model: nn.Module = objective
+    if placement.distributed:
+        model = nn.parallel.DistributedDataParallel(
+            objective, device_ids=[placement.device.index] if placement.device.type == "cuda" else None)
+    return torch.compile(model) if config.runtime.compile == "all" else model
+
+
+def make_train_loader(dataset: ShardDataset, config: TrainConfig,
+                      placement: Placement) -> tuple[torch.utils.data.DataLoader, int]:
+    """The shuffled loader of this rank's full batches, and the run's number of optimiser steps."""
+    optim = config.optim
+    loader = make_loader(dataset, optim.batch_size, shuffle=True, num_workers=config.runtime.workers,
+                         seed=config.runtime.seed, drop_last=True, rank=placement.rank,
+                         world_size=placement.world_size)
+    loader.sampler.set_epoch(0)
+    if len(loader) == 0:
+        raise TrainingError(f"{len(dataset)} samples give no full batch of {optim.batch_size} per rank")
+    total_steps = optim.epochs * len(loader)
+    if config.runtime.max_steps is not None:
+        total_steps = min(total_steps, config.runtime.max_steps)
+    return loader, total_steps
