@@ -8,6 +8,8 @@ A process killed mid-write leaves its temporary, which `remove_stale_temporaries
 
 from __future__ import annotations
 
+import errno
+import fcntl
 import glob
 import json
 import os
@@ -39,6 +41,50 @@ class WriteError(OSError, IndoorDepthError):
 
     def __reduce__(self) -> tuple[type["WriteError"], tuple[str, int | None, str]]:
         return (WriteError, (self.filename, self.errno, self.strerror))
+
+
+def make_folder(path: Path) -> Path:
+    """mkdir -p `path`, or WriteError naming it (a file in the way, no permission, a full disk)."""
+    try:
+        Path(path).mkdir(parents=True, exist_ok=True)
+    except FileExistsError:  # a file where the folder (or one of its parents) should be
+        raise WriteError(path, errno.ENOTDIR, os.strerror(errno.ENOTDIR)) from None
+    except OSError as err:
+        raise WriteError.from_os_error(path, err) from err
+    return Path(path)
+
+
+class LockHeld(IndoorDepthError):
+    """A lock another process holds; `holder` is what it wrote into the lock file ("" if nothing)."""
+
+    def __init__(self, lock: Path, holder: str) -> None:
+        super().__init__(f"{lock}: held by {holder or 'another process'}")
+        self.holder = holder
+
+
+@contextmanager
+def hold_lock(lock: Path, holder: str) -> Iterator[None]:
+    """Hold the flock of file `lock` (created with its folder) for the block, `holder` written into it.
+
+    LockHeld if another process holds it; WriteError if it cannot be created. The lock goes with
+    the process, even on kill -9.
+    """
+    make_folder(lock.parent)
+    try:
+        handle = open(lock, "a+")
+    except OSError as err:
+        raise WriteError.from_os_error(lock, err) from err
+    with handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.seek(0)
+            raise LockHeld(lock, handle.read().strip()) from None
+        handle.seek(0)
+        handle.truncate()
+        handle.write(holder)
+        handle.flush()
+        yield
 
 
 def _temporary_prefix(path: Path) -> str:
@@ -74,7 +120,7 @@ def atomic_path(path: Path, durable: bool = True) -> Iterator[Path]:
     path = Path(path)
     tmp: Path | None = None
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
+        make_folder(path.parent)
         tmp = _new_temporary(path)
         yield tmp
         if durable:

@@ -14,9 +14,11 @@ Scale: a self-supervised monocular network knows depth only up to one unknown fa
 fixes it per image by median scaling against ground truth; predict has no ground truth, so its
 "metres" are the network's own scale (close to metric only as far as training made it so).
 
-Faults: an input that cannot be decoded is skipped and reported, the others are written; depth
-that is not finite (a diverged model) is refused, naming the image; a write that fails (a full
-disk) removes what was written for that image and stops with one line.
+Faults: two inputs whose outputs would have the same name are refused before anything is
+written (`check_output_names`); an input that cannot be decoded is skipped and reported, the others
+are written; depth that is not finite (a diverged model) is refused, naming the image; a write that
+fails (a full disk, a file in place of the output folder) removes what was written for that image
+and stops with one line.
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ from tqdm import tqdm
 from indoordepth.camera import (MAX_DEPTH_M, RAW_HEIGHT, RAW_WIDTH, RGB_K, TRAIN_HEIGHT, TRAIN_WIDTH,
                                 crop_resize_intrinsics, intrinsics_matrix)
 from indoordepth.errors import IndoorDepthError
-from indoordepth.files import WriteError, atomic_write_bytes
+from indoordepth.files import WriteError, atomic_write_bytes, make_folder
 from indoordepth.inference import disparity_to_depth, network_disparity
 from indoordepth.network_input import to_unit_float
 from indoordepth.pictures import colourise, draw_caption
@@ -175,8 +177,8 @@ def _kind(path: Path) -> str:
 def collect_inputs(paths: Sequence[Path]) -> list[tuple[Path, str]]:
     """Expand the command-line inputs into (file, 'image' | 'video'), in order; folders → their images, sorted.
 
-    Raises InputError naming the path for a missing path, an unsupported file, a folder without
-    images, or two inputs with the same stem (their outputs would overwrite each other).
+    Raises InputError naming the path for a missing path, an unsupported file or a folder without
+    images (`check_output_names` checks that the outputs do not collide).
     """
     if not paths:
         raise InputError("no input given")
@@ -191,12 +193,42 @@ def collect_inputs(paths: Sequence[Path]) -> list[tuple[Path, str]]:
             files.append((path, _kind(path)))
         else:
             raise InputError(f"{path}: no such file or folder")
-    seen: dict[str, Path] = {}
-    for file, _ in files:
-        if file.stem in seen:
-            raise InputError(f"{file}: same name as {seen[file.stem]}; their outputs would overwrite each other")
-        seen[file.stem] = file
     return files
+
+
+def _collision(later: Path | str, earlier: Path | str, name: str) -> InputError:
+    return InputError(f"{later} and {earlier} have the same output name {name!r}: their outputs would overwrite "
+                      "each other (rename one)")
+
+
+def _frame_named(name: str, videos: dict[str, Path], every: int) -> tuple[Path, int] | None:
+    """(video, frame index) of the frame of `videos` (by stem) that `iter_video` would name `name`, if any."""
+    stem, _, digits = name.rpartition("_")
+    if stem not in videos or not digits.isdecimal() or f"{int(digits):06d}" != digits or int(digits) % every:
+        return None
+    return videos[stem], int(digits)
+
+
+def check_output_names(files: Sequence[tuple[Path, str]], every: int = 1) -> None:
+    """InputError naming two inputs of `files` (from collect_inputs) whose outputs would have the same name.
+
+    An image writes `<stem>_depth.png`, …, the frames of a video `<stem>_<frame:06d>_depth.png`, …
+    (`iter_video`, every `every`-th frame). Two images, or two videos, of the same stem collide
+    (`a.png` and `a.jpg`), and so does an image named like a frame that a video writes
+    (`clip_000000.png` and `clip.avi`), whether or not the video is that long: its length is known
+    only once it is decoded. Frame names of videos with different stems never coincide (the part
+    after the last `_` holds only digits).
+    """
+    seen: dict[str, dict[str, Path]] = {"image": {}, "video": {}}
+    for file, kind in files:
+        earlier = seen[kind].get(file.stem)
+        if earlier is not None:
+            raise _collision(file, earlier, file.stem if kind == "image" else f"{file.stem}_<frame>")
+        seen[kind][file.stem] = file
+    for stem, image in seen["image"].items():
+        frame = _frame_named(stem, seen["video"], every)
+        if frame is not None:
+            raise _collision(image, f"frame {frame[1]} of {frame[0]}", stem)
 
 
 @dataclass
@@ -243,13 +275,16 @@ class Inputs:
 def iter_inputs(paths: Sequence[Path], every: int = 1) -> Inputs:
     """Every image and every `every`-th video frame of `paths`, in order (`Inputs`).
 
-    Images are named by their stem, video frames `<video stem>_<frame:06d>`. The paths are checked
-    (`collect_inputs`) when this is called, before anything is decoded; an input that does not
-    decode is skipped while iterating and listed in `.skipped`, naming the file.
+    Images are named by their stem, video frames `<video stem>_<frame:06d>`. The paths and their
+    output names are checked (`collect_inputs`, `check_output_names`) when this is called, before
+    anything is decoded; an input that does not decode is skipped while iterating and listed in
+    `.skipped`, naming the file.
     """
     if every < 1:
         raise ValueError(f"every must be >= 1, got {every}")
-    return Inputs(collect_inputs(paths), every)
+    files = collect_inputs(paths)
+    check_output_names(files, every)
+    return Inputs(files, every)
 
 
 # ------------------------------------------------------------------------------------ outputs
@@ -346,7 +381,8 @@ def predict_inputs(
     resolution, the same for all inputs; None = `default_intrinsics` of each input's size.
     network_size: (W, H) the model was trained at (see `network_disparity`). total: the number
     of inputs, for the progress bar's ETA. Depth that is not finite → PredictionError naming the
-    image, before anything of its batch is written.
+    image, before anything of its batch is written. out_dir is created first (WriteError naming
+    it where it cannot be: a file in place of a folder above it, no permission).
     """
     check_max_depth(max_depth)
     if batch_size < 1:
@@ -354,6 +390,7 @@ def predict_inputs(
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise InputError(f"{out_dir}: the output folder (--out) is a file")
+    make_folder(out_dir)
     names: list[str] = []
     with tqdm(total=total, unit="image", desc="predict", disable=not progress, dynamic_ncols=True) as bar:
 

@@ -178,21 +178,36 @@ def test_a_foreign_shard_file_in_an_out_dir_without_manifest_is_not_overwritten(
     err = one_line(capsys, "indoor-prep build-shards")
     assert err.startswith(f"{foreign}: a shard file that no build of this OUT_DIR recorded") and "refusing" in err
     assert foreign.read_bytes() == b"someone else's shard"
-    assert sorted(p.name for p in out.rglob("*")) == ["shards", "train-00000.h5"]
+    assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()) == [
+        ".build/lock", "shards/train-00000.h5"]  # nothing but the lock of build-shards added
 
 
-def test_non_finite_predictions_are_refused_naming_the_image(image: Path, tmp_path: Path,
-                                                             capsys: pytest.CaptureFixture) -> None:
+def diverged_model(path: Path) -> Path:
+    """A checkpoint whose depth net predicts NaN, as a diverged run's may."""
     net = random_depth_net()
     with torch.no_grad():
         for parameter in net.parameters():
             parameter.fill_(float("nan"))
-    diverged = write_checkpoint(tmp_path / "diverged.pt", net)
+    return write_checkpoint(path, net)
+
+
+def test_non_finite_predictions_are_refused_naming_the_image(image: Path, tmp_path: Path,
+                                                             capsys: pytest.CaptureFixture) -> None:
+    diverged = diverged_model(tmp_path / "diverged.pt")
     out = tmp_path / "out"
     assert predict_cli([str(diverged), str(image), "--out", str(out), "--no-progress"]) == 1
     err = one_line(capsys, "indoor-predict")
     assert err.startswith("room: the model predicts non-finite depth (NaN or inf)") and "nothing written" in err
     assert not out.exists() or not list(out.iterdir())
+
+
+def test_evaluating_a_model_that_predicts_nan_is_one_line_naming_the_image(nyu_set: Path, tmp_path: Path,
+                                                                          capsys: pytest.CaptureFixture) -> None:
+    diverged = diverged_model(tmp_path / "diverged.pt")
+    assert eval_cli([str(diverged), str(nyu_set), "--out", str(tmp_path / "eval"), "--no-progress"]) == 1
+    err = one_line(capsys, "indoor-eval")
+    assert f"(image 0 of {nyu_set}): the model predicts non-finite depth (NaN or inf)" in err
+    assert not (tmp_path / "eval" / "metrics.json").exists()
 
 
 def test_a_test_set_whose_bytes_changed_after_build_testset_is_refused(model: Path, nyu_set: Path, tmp_path: Path,

@@ -172,6 +172,34 @@ def test_kill_9_of_a_two_worker_build_leaves_no_worker_process(raw_depth, tmp_pa
             os.kill(pid, signal.SIGKILL)
 
 
+def test_a_build_worker_killed_from_outside_is_one_line_not_a_traceback(raw_depth, tmp_path: Path) -> None:
+    root = tmp_path / "raw"
+    for k, video in enumerate(("nyu_0", "nyu_1")):
+        frames = video_frames(video)
+        write_raw_scene(root / f"scene_{k:04d}", [frames[i % 8] for i in range(40)], [raw_depth] * 40,
+                        start_time=1294851000.0 + 100 * k, seed=k)
+    build = subprocess.Popen([sys.executable, "-m", "indoordepth.cli.prep", "build-shards", str(root),
+                              str(tmp_path / "out"), "--stride", "1", "--source-offset", "1", "--no-progress",
+                              "--workers", "2"], cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        workers: list[int] = []
+
+        def started() -> bool:
+            workers[:] = [pid for pid in children(build.pid)
+                          if b"LokyProcess" in Path(f"/proc/{pid}/cmdline").read_bytes()]
+            return len(workers) == 2
+
+        assert wait_for(started, 120), "two worker processes start"
+        time.sleep(1.0)
+        os.kill(workers[0], signal.SIGKILL)  # as the out-of-memory killer would
+        err = build.communicate(timeout=120)[1].strip()
+        assert build.returncode == 1, err
+        assert "\n" not in err and "a build worker process died" in err and "fewer --workers" in err, err
+    finally:
+        if build.poll() is None:
+            build.kill()
+
+
 def test_a_checkpoint_temporary_left_by_a_killed_write_is_removed_at_the_next_start(tiny_shards: Path,
                                                                                    tmp_path: Path) -> None:
     run = tmp_path / "run"

@@ -157,7 +157,7 @@ def test_bad_inputs_name_the_file(model: Path, tmp_path: Path, capsys: pytest.Ca
         assert str(path) in err and message in err, err
     assert not (tmp_path / "out_notes").exists()  # path errors come before any output
     for options, message in ((["--intrinsics", "1,2,3"], "expected fx,fy,cx,cy"),
-                             (["--intrinsics", "0,500,320,240"], "fx and fy must be > 0"),
+                             (["--intrinsics", "0,500,320,240"], "fx must be a finite number > 0, got 0"),
                              (["--max-depth", "100"], "--max-depth: must be in (0, 65.535]"),
                              (["--every", "0"], "--every: must be >= 1"), ([], "--out")):
         out_options = [] if message == "--out" else ["--out", str(tmp_path / "x")]

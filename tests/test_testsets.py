@@ -5,6 +5,12 @@ The helpers here also serve tests/test_eval_runner.py.
 
 from __future__ import annotations
 
+import errno
+import os
+import resource
+import signal
+import subprocess
+import sys
 from pathlib import Path
 
 import cv2
@@ -14,6 +20,7 @@ import pytest
 import scipy.io
 
 from indoordepth.camera import RGB_K
+import indoordepth.files as files
 from indoordepth.cli.prep import main as prep_main
 from indoordepth.files import WriteError
 from indoordepth.pipeline.frames import resize_rgb
@@ -232,6 +239,88 @@ def test_nyu_cli_builds_and_reports_errors_in_one_line(tmp_path: Path, capsys: p
     err = capsys.readouterr().err
     assert err.startswith("indoor-prep build-testset: error: ") and "missing.mat: file not found" in err
     assert err.count("\n") == 1
+
+
+def build_nyu_cli(labeled: Path, splits: Path, out: Path) -> list[str]:
+    return ["build-testset", "nyu", "--labeled", str(labeled), "--splits", str(splits), "--no-progress", str(out)]
+
+
+def build_with_file_size_limit(labeled: Path, splits: Path, out: Path, limit: int) -> subprocess.CompletedProcess:
+    """build-testset nyu in a process that cannot write more than `limit` bytes to a file (EFBIG, as a full disk)."""
+
+    def limited() -> None:
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit fails instead of killing
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    return subprocess.run([sys.executable, "-m", "indoordepth.cli.prep", *build_nyu_cli(labeled, splits, out)],
+                          cwd=Path(__file__).parent.parent, preexec_fn=limited, capture_output=True, text=True,
+                          timeout=300)
+
+
+def test_a_test_set_that_fills_the_disk_is_one_line_leaves_no_file_and_does_not_crash(tmp_path: Path) -> None:
+    labeled, splits = _nyu_inputs(tmp_path, *nyu_like_frames(6), [1, 3, 4, 5, 6])
+    size = build_nyu_testset(labeled, splits, tmp_path / "whole" / "nyu.h5", progress=False)["bytes"]
+    for limit in (size // 3, size * 9 // 10):  # early and late in the images
+        out = tmp_path / f"out_{limit}" / "nyu.h5"
+        done = build_with_file_size_limit(labeled, splits, out, limit)
+        assert done.returncode == 1, (limit, done.returncode, done.stderr)  # -11 was a segmentation fault
+        assert done.stderr == f"indoor-prep build-testset: error: {out}: cannot write (File too large)\n", limit
+        assert_only(out.parent, set())
+
+
+# What HDF5 raises when the disk fills while a file closes (seen on a full tmpfs): a RuntimeError, errno in its text.
+HDF5_FULL_AT_CLOSE = ("Unable to flush raw data (file write failed: time = Sat Dec 19 02:26:21 2026\n, filename = "
+                      "'{}', file descriptor = 4, errno = 28, error message = 'No space left on device', buf = "
+                      "0x55d1ea3fdc90, total write size = 677462, bytes this sub-write = 677462, offset = 1060864)")
+
+
+def test_a_full_disk_when_the_test_set_closes_is_one_line_and_leaves_no_file_open(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture) -> None:
+    labeled, splits = _nyu_inputs(tmp_path, *nyu_like_frames(2), [1])
+    out = tmp_path / "out" / "nyu.h5"
+    close = h5py.File.close
+    failed: list[str] = []
+
+    def full_at_first_close(f: h5py.File) -> None:
+        if Path(f.filename).name.startswith(f".{out.name}.") and not failed:
+            failed.append(f.filename)
+            raise RuntimeError(HDF5_FULL_AT_CLOSE.format(f.filename))  # and leaves the file open, as HDF5 does
+        close(f)
+
+    monkeypatch.setattr(h5py.File, "close", full_at_first_close)
+    assert prep_main(build_nyu_cli(labeled, splits, out)) == 1
+    err = capsys.readouterr().err
+    assert err == f"indoor-prep build-testset: error: {out}: cannot write (No space left on device)\n"
+    assert len(failed) == 1
+    assert_only(out.parent, set())
+    assert failed[0].encode() not in [f.name for f in h5py.h5f.get_obj_ids(types=h5py.h5f.OBJ_FILE)]
+
+
+def test_a_test_set_under_a_file_is_one_line_naming_it(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    labeled, splits = _nyu_inputs(tmp_path, *nyu_like_frames(2), [1])
+    notes = tmp_path / "notes.txt"
+    notes.write_text("a file where a folder belongs")
+    for out in (notes / "nyu.h5", notes / "deeper" / "nyu.h5"):
+        assert prep_main(build_nyu_cli(labeled, splits, out)) == 1
+        assert capsys.readouterr().err == f"indoor-prep build-testset: error: {out}: cannot write (Not a directory)\n"
+    root, entries = make_scannet_root(tmp_path / "root", "flat")
+    with pytest.raises(WriteError, match=rf"^{notes / 'scannet.h5'}: cannot write \(Not a directory\)$"):
+        build_scannet_testset(root, write_list(tmp_path / "list.txt", entries), notes / "scannet.h5", progress=False)
+
+
+def test_a_test_set_in_a_read_only_folder_is_one_line_naming_it(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                               capsys: pytest.CaptureFixture) -> None:
+    labeled, splits = _nyu_inputs(tmp_path, *nyu_like_frames(2), [1])
+    out = tmp_path / "read_only" / "nyu.h5"
+    out.parent.mkdir()
+
+    def denied(*args: object, **kwargs: object) -> None:  # root ignores permission bits: simulate them
+        raise PermissionError(errno.EACCES, os.strerror(errno.EACCES))
+
+    monkeypatch.setattr(files.tempfile, "mkstemp", denied)
+    assert prep_main(build_nyu_cli(labeled, splits, out)) == 1
+    assert capsys.readouterr().err == f"indoor-prep build-testset: error: {out}: cannot write (Permission denied)\n"
+    assert_only(out.parent, set())
 
 
 # -------------------------------------------------------------------------------------- ScanNet

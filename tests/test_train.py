@@ -99,8 +99,10 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _ddp_worker(rank: int, world_size: int, port: int, shards: str, out: str) -> None:
-    """One torchrun-like rank: train 2 steps under DDP (gloo) and save this rank's final parameters."""
+def _ddp_worker(rank: int, world_size: int, port: int, shards: str, out: str, steps: int = 2,
+                nan_step_on_rank1: int = 0) -> None:
+    """One torchrun-like rank: train `steps` steps under DDP (gloo) and save this rank's final
+    parameters and skipped-step count; rank 1's loss is NaN at step `nan_step_on_rank1` (0: never)."""
     os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), LOCAL_RANK=str(rank),
                       WORLD_SIZE=str(world_size))
     torch.set_num_threads(1)
@@ -112,19 +114,28 @@ def _ddp_worker(rank: int, world_size: int, port: int, shards: str, out: str) ->
         def __init__(self, config):
             super().__init__(config)
             models.append(self)
+            self.calls = 0
+
+        def forward(self, batch, **options):
+            self.calls += 1
+            result = super().forward(batch, **options)
+            if rank == 1 and self.calls == nan_step_on_rank1:
+                result.total.data.fill_(float("nan"))
+            return result
 
     setup_mod.SelfSupervisedObjective = Capturing
-    config = TrainConfig.of(shards=(shards,), **{**TINY, "batch_size": 1, "max_steps": 2})
-    train(config, Path(out) / "run", progress=False, log=lambda _: None)
+    config = TrainConfig.of(shards=(shards,), **{**TINY, "batch_size": 1, "max_steps": steps})
+    summary = train(config, Path(out) / "run", progress=False, log=lambda _: None)
     trainer.distributed_cleanup()
     # Parameters, not buffers: each rank's last forward updates its own BatchNorm statistics.
-    torch.save({k: v.detach().clone() for k, v in models[0].named_parameters()}, Path(out) / f"rank{rank}.pt")
+    torch.save({"parameters": {k: v.detach().clone() for k, v in models[0].named_parameters()},
+                "skipped": summary.nonfinite_skipped}, Path(out) / f"rank{rank}.pt")
 
 
 def test_two_ddp_ranks_end_with_identical_parameters(shards, tmp_path):
     mp.spawn(_ddp_worker, args=(2, _free_port(), str(shards), str(tmp_path)), nprocs=2, join=True)
-    rank0 = torch.load(tmp_path / "rank0.pt", weights_only=True)
-    rank1 = torch.load(tmp_path / "rank1.pt", weights_only=True)
+    rank0 = torch.load(tmp_path / "rank0.pt", weights_only=True)["parameters"]
+    rank1 = torch.load(tmp_path / "rank1.pt", weights_only=True)["parameters"]
     torch.manual_seed(0)
     initial = dict(SelfSupervisedObjective(tiny(shards)).named_parameters())
     changed = False
@@ -133,6 +144,30 @@ def test_two_ddp_ranks_end_with_identical_parameters(shards, tmp_path):
         changed |= not torch.equal(rank0[key], initial[key])
     assert changed, "the ranks trained"
     assert ckpt.run_checkpoint_path(tmp_path / "run").is_file()  # written by rank 0
+
+
+def test_a_non_finite_loss_on_one_ddp_rank_skips_that_step_on_every_rank(shards, tmp_path):
+    # The CPU skips before the backward: every rank must agree, or the others would wait forever
+    # in the gradients' all-reduce.
+    mp.spawn(_ddp_worker, args=(2, _free_port(), str(shards), str(tmp_path), 3, 2), nprocs=2, join=True)
+    rank0 = torch.load(tmp_path / "rank0.pt", weights_only=True)
+    rank1 = torch.load(tmp_path / "rank1.pt", weights_only=True)
+    assert rank0["skipped"] == rank1["skipped"] == 1
+    for key in rank0["parameters"]:
+        torch.testing.assert_close(rank0["parameters"][key], rank1["parameters"][key], rtol=0, atol=0, msg=key)
+
+
+def test_a_depth_net_that_predicts_nan_at_validation_stops_the_run_in_one_line(depth_shards, tmp_path, monkeypatch):
+    # As a run at --lr 1e4 does: finite training losses, but BatchNorm statistics that make the
+    # eval-mode prediction NaN; no metric of it means anything.
+    import indoordepth.training.validation as validation_mod
+
+    original = validation_mod.network_disparity
+    monkeypatch.setattr(validation_mod, "network_disparity", lambda *a, **k: original(*a, **k) * math.nan)
+    with pytest.raises(TrainingError, match="validation at step 2: the depth net predicts non-finite depth .* "
+                                            "diverged .*last checkpoint is"):
+        train(tiny(depth_shards, max_steps=2), tmp_path / "run", progress=False, log=lambda _: None)
+    assert not any("val_abs_rel" in line for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines())
 
 
 def test_nonfinite_losses_are_skipped_and_counted_then_stop_the_run(shards, tmp_path, monkeypatch):
@@ -162,6 +197,27 @@ def test_nonfinite_losses_are_skipped_and_counted_then_stop_the_run(shards, tmp_
         torch.testing.assert_close(stopped[key], three[key], rtol=0, atol=0, msg=key)
 
 
+def test_a_non_finite_step_on_the_cpu_runs_no_backward(shards, tmp_path, monkeypatch):
+    calls, backwards = {"n": 0}, []
+    original, backward = SelfSupervisedObjective.forward, torch.Tensor.backward
+
+    def nan_on_step_two(self, batch, **options):
+        calls["n"] += 1
+        result = original(self, batch, **options)
+        if calls["n"] == 2:
+            result.total.data.fill_(float("nan"))
+        return result
+
+    def counted(self, *args, **kwargs):
+        backwards.append(calls["n"])
+        return backward(self, *args, **kwargs)
+
+    monkeypatch.setattr(SelfSupervisedObjective, "forward", nan_on_step_two)
+    monkeypatch.setattr(torch.Tensor, "backward", counted)
+    summary = train(tiny(shards, max_steps=3), tmp_path / "run", progress=False, log=lambda _: None)
+    assert summary.nonfinite_skipped == 1 and backwards == [1, 3]
+
+
 def test_no_value_is_read_back_from_the_device_between_logging_steps(shards, tmp_path, monkeypatch):
     # A read (.item(), float(), bool(), …) during step k or before step k + 1 is step k's. On CUDA
     # each would wait for the GPU; here the reads themselves are counted.
@@ -181,6 +237,8 @@ def test_no_value_is_read_back_from_the_device_between_logging_steps(shards, tmp
         return recorded
 
     monkeypatch.setattr(SelfSupervisedObjective, "forward", counting)
+    # The CPU's own skip read (free there: no device to wait for) is what CUDA does without.
+    monkeypatch.setattr(trainer, "skip_on_host", lambda skip, placement: False)
     for name in ("item", "tolist", "__float__", "__int__", "__bool__", "__index__"):
         monkeypatch.setattr(torch.Tensor, name, recording(name))
     train(tiny(shards, max_steps=3, log_every=3), tmp_path / "run", progress=False, log=lambda _: None)

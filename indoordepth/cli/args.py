@@ -24,6 +24,8 @@ class OneLineParser(argparse.ArgumentParser):
     """
 
     def error(self, message: str) -> NoReturn:
+        if message.endswith("expected one argument"):  # e.g. --intrinsics -500,…: argparse took it for an option
+            message += "; a value that starts with '-' is written --option=VALUE"
         raise UsageError(f"{message} (see {self.prog} --help)")
 
 

@@ -14,7 +14,9 @@ and the depth is resized back to the input's size. Per input, in DIR:
                           (as indoor-eval's pictures), black = 0 in the PNG; a legend strip below
     <name>.ply            coloured point cloud (with --ply)
 
-An input that cannot be decoded is skipped and listed; the others are written.
+An input that cannot be decoded is skipped and listed; the others are written. Inputs whose
+outputs would have the same name (a.png and a.jpg, or clip_000000.png beside clip.avi) are
+refused before anything is written.
 
 SCALE: self-supervised monocular depth is known only up to one global factor. These "metres" are
 the network's own scale; without ground truth no median scaling is possible, so they are not
@@ -24,6 +26,7 @@ calibrated metric depth (evaluation scales each image to its ground truth, indoo
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -43,8 +46,10 @@ def intrinsics_arg(text: str) -> tuple[float, float, float, float]:
         fx, fy, cx, cy = (float(v) for v in text.split(","))
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected fx,fy,cx,cy (4 numbers), got {text!r}") from None
-    if not (fx > 0 and fy > 0):
-        raise argparse.ArgumentTypeError(f"fx and fy must be > 0, got {text!r}")
+    for name, value in (("fx", fx), ("fy", fy), ("cx", cx), ("cy", cy)):
+        if not math.isfinite(value) or (name in ("fx", "fy") and value <= 0):
+            kind = "a finite number > 0" if name in ("fx", "fy") else "a finite number"
+            raise argparse.ArgumentTypeError(f"{name} must be {kind}, got {value:g} in {text!r}")
     return fx, fy, cx, cy
 
 

@@ -275,6 +275,9 @@ def evaluate(
             gts = testset.depths[first:last]
             depths = _predict_depth(predict_disparity, proto, images, K_device)
             for b, i in enumerate(range(first, last)):
+                if not np.isfinite(depths[b]).all():
+                    raise EvalError(f"{testset.names[i]} (image {i} of {testset_path}): the model predicts "
+                                    "non-finite depth (NaN or inf); it cannot be scored (a diverged run?)")
                 pred = proto.frame_depth(depths[b])
                 score = proto.score(gts[b], pred)
                 rows.append(ImageRow(testset.names[i], int(testset.indices[i]), *score))

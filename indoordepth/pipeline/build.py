@@ -8,17 +8,18 @@ Stages:
 3. write: append the scenes of each shard in order to a temporary `shards/.<name>.h5.<random>.tmp`,
    record it in `.build/<name>.json` and rename it when complete; the manifest is written last.
 
-A re-run skips the shards whose record and checksum still match, so a killed build resumes. A
-shard file that no record of this folder describes is never overwritten. A write that fails (a
-full disk) removes the partial shard and stops with one line. The worker processes exit when the
-build process dies, even by kill -9.
+A re-run skips the shards whose record, checksum and raw input (names and sizes of every planned
+file, and sha256 with --hash-inputs) still match, so a killed build resumes and a changed raw frame
+is rebuilt. One build holds OUT_DIR at a time (`manifest.hold_folder`). A shard file that no record
+of this folder describes is never overwritten. A write that fails (a full disk) removes the partial
+shard and stops with one line. The worker processes exit when the build process dies, even by
+kill -9.
 """
 
 from __future__ import annotations
 
 import json
 import os
-import threading
 import time
 from collections import Counter, deque
 from collections.abc import Callable, Iterator
@@ -31,13 +32,14 @@ from typing import Any
 import cv2
 import numpy as np
 from joblib.externals.loky import ProcessPoolExecutor
+from joblib.externals.loky.process_executor import TerminatedWorkerError
 from tqdm import tqdm
 
 from indoordepth import __version__
 from indoordepth.camera import RAW_HEIGHT, RAW_WIDTH
 from indoordepth.errors import IndoorDepthError
-from indoordepth.files import atomic_path, atomic_write_json, remove_stale_temporaries
-from indoordepth.machine import available_cpus
+from indoordepth.files import atomic_path, atomic_write_json, make_folder, remove_stale_temporaries
+from indoordepth.machine import available_cpus, exit_with
 from indoordepth.pipeline import manifest as manifest_mod
 from indoordepth.pipeline.frames import DepthToRgbProjector, RgbUndistorter, prepare_depth, prepare_rgb, to_gray
 from indoordepth.pipeline.lines import LineParams, compute_lines
@@ -248,6 +250,7 @@ class SceneResult:
     arrays: SceneArrays | None
     record: dict[str, Any]  # the scene's manifest entry
     skipped: list[dict[str, str]]
+    inputs: list[dict[str, Any]]  # `scene_inputs` as the scene was processed
 
 
 class FrameProcessor:
@@ -282,10 +285,24 @@ def _frame_processor(config: PrepConfig) -> FrameProcessor:
 
 
 def _file_entry(path: Path, hash_inputs: bool) -> dict[str, Any]:
-    entry: dict[str, Any] = {"name": path.name, "size": path.stat().st_size}
-    if hash_inputs:
-        entry["sha256"] = sha256_file(path)
+    """Name and size of a raw file, and its sha256 if hash_inputs; size None if it is gone (it then fails to read)."""
+    try:
+        entry: dict[str, Any] = {"name": path.name, "size": path.stat().st_size}
+        if hash_inputs:
+            entry["sha256"] = sha256_file(path)
+    except OSError:
+        return {"name": path.name, "size": None}
     return entry
+
+
+def _input_paths(plan: ScenePlan) -> list[Path]:
+    """The raw files a scene's samples depend on: the RGB and depth file of every planned frame, in order."""
+    return [path for frame in plan.frames for path in (frame.rgb.path, frame.depth.path)]
+
+
+def scene_inputs(plan: ScenePlan, hash_inputs: bool) -> list[dict[str, Any]]:
+    """`_file_entry` of each of the scene's `_input_paths`."""
+    return [_file_entry(path, hash_inputs) for path in _input_paths(plan)]
 
 
 def process_scene(plan: ScenePlan, config: PrepConfig, hash_inputs: bool = False, strict: bool = False) -> SceneResult:
@@ -294,12 +311,12 @@ def process_scene(plan: ScenePlan, config: PrepConfig, hash_inputs: bool = False
     process = _frame_processor(config)
     outputs: dict[int, tuple] = {}
     skipped, files = [], []
+    inputs = scene_inputs(plan, hash_inputs)
     for k, frame in enumerate(plan.frames):
         try:
             outputs[k] = process(frame)
-            files.append(_file_entry(frame.rgb.path, hash_inputs))
-            if config.with_depth:
-                files.append(_file_entry(frame.depth.path, hash_inputs))
+            rgb, depth = inputs[2 * k], inputs[2 * k + 1]  # `_input_paths` order
+            files += [rgb, depth] if config.with_depth else [rgb]
         except RawDataError as err:
             if strict:
                 raise BuildError(str(err)) from err
@@ -314,7 +331,7 @@ def process_scene(plan: ScenePlan, config: PrepConfig, hash_inputs: bool = False
               "files": files}
     if not samples:
         skipped.append(skip_entry(plan.name, "no sample left after unreadable frames"))
-        return SceneResult(None, record, skipped)
+        return SceneResult(None, record, skipped, inputs)
     arrays = SceneArrays(
         name=plan.name,
         frame_names=[f"{plan.name}/{plan.frames[k].rgb.path.name}" for k in used],
@@ -324,7 +341,7 @@ def process_scene(plan: ScenePlan, config: PrepConfig, hash_inputs: bool = False
         samples=np.array([[local[i] for i in s] for s in samples], dtype=np.int32),
         depth=np.stack([outputs[k][3] for k in used]) if config.with_depth else None,
     )
-    return SceneResult(arrays, record, skipped)
+    return SceneResult(arrays, record, skipped, inputs)
 
 
 # ---------------------------------------------------------------- write
@@ -335,16 +352,18 @@ def _record_path(out_dir: Path, shard: ShardPlan) -> Path:
 
 
 def _shard_key(shard: ShardPlan, config: PrepConfig, hash_inputs: bool) -> str:
-    """What a shard's record must match to be reused: parameters, scenes, frames, input sizes."""
+    """What a shard's record must match to be reused: parameters, scenes, frames (their sizes: `input_change`)."""
     return sha256_json({"params": config.fingerprint(), "hash_inputs": hash_inputs,
                         "scenes": [[s.name, [[f.rgb.path.name, f.depth.path.name] for f in s.frames]]
                                    for s in shard.scenes]})
 
 
-def reusable_record(out_dir: Path, shard: ShardPlan, key: str) -> dict[str, Any] | None:
-    """The shard's record if the shard file on disk is complete and still matches it.
+def reusable_record(out_dir: Path, shard: ShardPlan, key: str, hash_inputs: bool,
+                    log: Callable[[str], None]) -> dict[str, Any] | None:
+    """The shard's record if the shard file on disk is complete and still matches it, and so does the raw input.
 
-    A record written before shards had a `content_sha256` gets one (the arrays are hashed once).
+    A shard whose raw input changed is logged. A record written before shards had a
+    `content_sha256` gets one (the arrays are hashed once).
     """
     record_path = _record_path(out_dir, shard)
     if not record_path.is_file():
@@ -358,10 +377,33 @@ def reusable_record(out_dir: Path, shard: ShardPlan, key: str) -> dict[str, Any]
         return None
     if sha256_file(path) != record.get("sha256"):
         return None
+    change = input_change(record, shard, hash_inputs)
+    if change is not None:
+        log(f"{shard.name}: rebuilding it, its raw input changed ({change})")
+        return None
     if "content_sha256" not in record:
         record["content_sha256"] = content_sha256(path)
         atomic_write_json(record_path, record)
     return record
+
+
+def _describe_change(then: dict[str, Any], now: dict[str, Any]) -> str:
+    if then.get("size") != now["size"]:
+        return f"{then.get('size')} bytes when the shard was built, {now['size']} now"
+    return "same size, another sha256 than when the shard was built"
+
+
+def input_change(record: dict[str, Any], shard: ShardPlan, hash_inputs: bool) -> str | None:
+    """How the raw input of a shard differs from what its record says it was built from; None if it does not."""
+    recorded = record.get("inputs", {})
+    for scene in shard.scenes:
+        if scene.name not in recorded:
+            return f"{scene.name}: its raw files are not recorded (an older version built the shard)"
+        for then, path in zip(recorded[scene.name], _input_paths(scene)):
+            now = _file_entry(path, hash_inputs)
+            if now != then:
+                return f"{scene.name}/{path.name}: {_describe_change(then, now)}"
+    return None
 
 
 @dataclass
@@ -373,17 +415,6 @@ class BuildSummary:
     seconds: float
 
 
-def _exit_with_parent(parent: int) -> None:
-    """Worker initializer: a thread that ends the worker once the build process is gone (even by kill -9)."""
-
-    def watch() -> None:
-        while os.getppid() == parent:
-            time.sleep(0.2)
-        os._exit(1)
-
-    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
-
-
 def _parallel_results(scenes: list[ScenePlan], config: PrepConfig, options: RunOptions) -> Iterator[SceneResult]:
     """The processed scenes in order; over worker processes, at most two per worker in flight."""
     workers = min(options.workers or available_cpus(), len(scenes))
@@ -392,14 +423,19 @@ def _parallel_results(scenes: list[ScenePlan], config: PrepConfig, options: RunO
         return
     threads = str(max(available_cpus() // workers, 1))  # as joblib does: no BLAS/OpenMP oversubscription
     env = {name: threads for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
-    executor = ProcessPoolExecutor(workers, initializer=_exit_with_parent, initargs=(os.getpid(),), env=env)
+    executor = ProcessPoolExecutor(workers, initializer=exit_with, initargs=(os.getpid(),), env=env)
     finished = False
     try:
         queue = iter(scenes)
         pending = deque(executor.submit(process_scene, s, config, options.hash_inputs, options.strict)
                         for s in islice(queue, 2 * workers))
         while pending:
-            result = pending.popleft().result()
+            try:
+                result = pending.popleft().result()
+            except TerminatedWorkerError:  # killed from outside, most often by the OOM killer
+                raise BuildError(f"a build worker process died (killed, e.g. by the out-of-memory killer) while "
+                                 f"{workers} worked at once; run the same command again with fewer --workers "
+                                 "(finished shards are reused)") from None
             pending.extend(executor.submit(process_scene, s, config, options.hash_inputs, options.strict)
                            for s in islice(queue, 1))
             finished = not pending  # closed after the last result: the workers are idle, let them exit
@@ -414,11 +450,12 @@ def write_shards(plan: BuildPlan, out_dir: Path, config: PrepConfig, options: Ru
     index, count = options.partition
     mine = [sh for sh in plan.shards if sh.index % count == index - 1]
     shard_dir = out_dir / "shards"
-    shard_dir.mkdir(parents=True, exist_ok=True)
+    make_folder(shard_dir)
     records: dict[int, dict] = {}
     todo: list[ShardPlan] = []
     for shard in mine:
-        record = reusable_record(out_dir, shard, _shard_key(shard, config, options.hash_inputs))
+        record = reusable_record(out_dir, shard, _shard_key(shard, config, options.hash_inputs), options.hash_inputs,
+                                 log)
         if record is not None:
             records[shard.index] = record
         else:
@@ -440,7 +477,7 @@ def write_shards(plan: BuildPlan, out_dir: Path, config: PrepConfig, options: Ru
     try:
         for shard in todo:
             final = shard_dir / f"{shard.name}.h5"
-            scene_records, skipped = [], []
+            scene_records, skipped, inputs = [], [], {}
             with atomic_path(final) as tmp:
                 with ShardWriter(tmp, config.compression, config.with_depth, config.fingerprint()) as writer:
                     for scene in shard.scenes:
@@ -449,6 +486,7 @@ def write_shards(plan: BuildPlan, out_dir: Path, config: PrepConfig, options: Ru
                             writer.add_scene(result.arrays)
                             scene_records.append({**result.record, "shard": final.name})
                         skipped += result.skipped
+                        inputs[scene.name] = result.inputs
                         done_scenes += 1
                         bar.set_postfix(scenes=f"{done_scenes}/{len(scenes)}", refresh=False)
                         bar.update(len(scene.frames))
@@ -456,7 +494,8 @@ def write_shards(plan: BuildPlan, out_dir: Path, config: PrepConfig, options: Ru
                 record = {"file": f"shards/{final.name}", "index": shard.index,
                           "key": _shard_key(shard, config, options.hash_inputs), "sha256": sha256_file(tmp),
                           "content_sha256": content_sha256(tmp), "bytes": tmp.stat().st_size,
-                          **manifest_mod.shard_counts(tmp), "scenes": scene_records, "skipped": skipped}
+                          **manifest_mod.shard_counts(tmp), "scenes": scene_records, "skipped": skipped,
+                          "inputs": inputs}
                 atomic_write_json(_record_path(out_dir, shard), record)
             records[shard.index] = record
     finally:
@@ -479,7 +518,7 @@ def manifest_input(plan: BuildPlan, config: PrepConfig, options: RunOptions) -> 
 def build_shards(root: Path, out_dir: Path, config: PrepConfig, options: RunOptions,
                  include: SceneFilter | None, exclude: SceneFilter | None,
                  log: Callable[[str], None] = print) -> BuildSummary:
-    """Plan, process and write the shards of one partition, then its manifest (last)."""
+    """Plan, then, holding OUT_DIR, process and write the shards of one partition, then its manifest (last)."""
     start = time.perf_counter()
     root, out_dir = Path(root), Path(out_dir)
     index, count = options.partition
@@ -490,13 +529,14 @@ def build_shards(root: Path, out_dir: Path, config: PrepConfig, options: RunOpti
     if out_dir.exists() and not out_dir.is_dir():
         raise BuildError(f"{out_dir}: OUT_DIR is a file, not a folder")
     manifest_path = out_dir / "manifest.json"
-    manifest_mod.refuse_foreign_manifest(manifest_path, root, config.fingerprint(), options.partition)
+    manifest_mod.refuse_foreign_manifest(manifest_path, root, config.as_dict(), options.partition)
     plan = make_plan(root, config, include, exclude, options.strict)
-    manifest_mod.refuse_foreign_manifest(manifest_path, root, config.fingerprint(), options.partition, plan.digest())
-    log(f"{len(plan.scenes)} scenes, {sum(len(s.samples) for s in plan.scenes)} planned samples, "
-        f"{sum(len(s.frames) for s in plan.scenes)} frames to decode, {len(plan.shards)} shard(s)"
-        + (f"; building partition {index}/{count}" if count > 1 else ""))
-    records, written, reused = write_shards(plan, out_dir, config, options, log)
-    manifest = manifest_mod.make_manifest(manifest_input(plan, config, options), records)
-    atomic_write_json(manifest_path, manifest)
+    with manifest_mod.hold_folder(out_dir, "build-shards"):
+        manifest_mod.refuse_foreign_manifest(manifest_path, root, config.as_dict(), options.partition, plan.digest())
+        log(f"{len(plan.scenes)} scenes, {sum(len(s.samples) for s in plan.scenes)} planned samples, "
+            f"{sum(len(s.frames) for s in plan.scenes)} frames to decode, {len(plan.shards)} shard(s)"
+            + (f"; building partition {index}/{count}" if count > 1 else ""))
+        records, written, reused = write_shards(plan, out_dir, config, options, log)
+        manifest = manifest_mod.make_manifest(manifest_input(plan, config, options), records)
+        atomic_write_json(manifest_path, manifest)
     return BuildSummary(manifest_path, manifest, written, reused, time.perf_counter() - start)

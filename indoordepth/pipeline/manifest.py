@@ -6,6 +6,7 @@ every skipped item with its reason, the scenes left out by the scene selection a
 totals. `dataset_sha256` (over the shards' `content_sha256`, their decoded arrays, in order) names
 the dataset in one string: two runs trained on the same frames report the same one, whatever the
 compression and its bytes. The file `sha256` of each shard is for `verify`'s integrity check.
+One build-shards or merge at a time writes a folder (`hold_folder`: the lock `OUT_DIR/.build/lock`).
 """
 
 from __future__ import annotations
@@ -13,6 +14,8 @@ from __future__ import annotations
 import json
 import os
 import shutil
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -21,15 +24,21 @@ import h5py
 
 from indoordepth import __version__
 from indoordepth.errors import IndoorDepthError
-from indoordepth.files import atomic_path, atomic_write_bytes, atomic_write_json
+from indoordepth.files import (LockHeld, WriteError, atomic_path, atomic_write_bytes, atomic_write_json, hold_lock,
+                               make_folder)
 from indoordepth.pipeline.shards import SCHEMA_VERSION, ShardFormatError, check_shard_file
 from indoordepth.provenance import git_commit, sha256_file, sha256_json
 
 FORMAT = "indoordepth-shards"
+LOCK = Path(".build") / "lock"  # in OUT_DIR: held (flock) by the build-shards or merge writing there
 
 
 class ManifestError(IndoorDepthError):
     """A manifest that is missing, unreadable, of another format, or that its shards do not match."""
+
+
+class FolderInUseError(IndoorDepthError):
+    """Another build-shards or merge holds the folder's lock."""
 
 
 @dataclass(frozen=True)
@@ -79,7 +88,7 @@ def _dedupe(items: list[dict[str, str]]) -> list[dict[str, str]]:
 
 def make_manifest(build: ManifestInput, records: list[dict[str, Any]]) -> dict[str, Any]:
     """The manifest of one partition (the whole dataset when the partition is 1/1)."""
-    shards = [{k: v for k, v in r.items() if k not in ("key", "skipped")} for r in records]
+    shards = [{k: v for k, v in r.items() if k not in ("key", "skipped", "inputs")} for r in records]
     skipped = _dedupe(build.skipped + [item for r in records for item in r["skipped"]])
     return {
         "format": FORMAT,
@@ -116,28 +125,85 @@ def load_manifest(out_dir: Path) -> dict[str, Any]:
     return manifest
 
 
-def refuse_foreign_manifest(path: Path, root: Path, params_sha256: str, partition: tuple[int, int],
-                            plan_sha256: str | None = None) -> None:
-    """Refuse an OUT_DIR whose manifest describes another dataset (root, parameters, plan or partition)."""
-    if not path.exists():
-        return
+@contextmanager
+def hold_folder(out_dir: Path, command: str) -> Iterator[None]:
+    """Create OUT_DIR and hold its lock (`OUT_DIR/.build/lock`) for the block: one build-shards or merge at a time.
+
+    WriteError naming OUT_DIR if it cannot be created or written, FolderInUseError naming the
+    holder (its command and pid, written into the lock) if another process holds it. The lock
+    (flock) goes with the process, even on kill -9.
+    """
+    out_dir = Path(out_dir)
+    make_folder(out_dir)
     try:
-        manifest = json.loads(path.read_text())
+        make_folder(out_dir / LOCK.parent)
+    except WriteError as err:  # OUT_DIR itself is not writable
+        raise WriteError(out_dir, err.errno, err.strerror) from None
+    try:
+        with hold_lock(out_dir / LOCK, f"{command} (pid {os.getpid()})"):
+            yield
+    except LockHeld as held:
+        raise FolderInUseError(f"{out_dir}: another {held.holder or 'build-shards or merge'} holds this folder "
+                               f"(lock {out_dir / LOCK})") from None
+
+
+def _flat(parameters: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """{"sampling": {"stride": 2}} → {"sampling.stride": 2}."""
+    flat: dict[str, Any] = {}
+    for key, value in parameters.items():
+        if isinstance(value, dict):
+            flat.update(_flat(value, f"{prefix}{key}."))
+        else:
+            flat[f"{prefix}{key}"] = value
+    return flat
+
+
+def _parameter_differences(recorded: Any, wanted: dict[str, Any], ours: str) -> str:
+    """The parameters that differ, each with the manifest's value and ours."""
+    old, new = _flat(recorded if isinstance(recorded, dict) else {}), _flat(wanted)
+    return ", ".join(f"{key} {json.dumps(old.get(key))} ({ours}: {json.dumps(new.get(key))})"
+                     for key in sorted(old.keys() | new.keys()) if old.get(key) != new.get(key))
+
+
+def manifest_differences(manifest: Any, input_root: str, parameters: dict[str, Any], partition: tuple[int, int] | None,
+                         plan_sha256: str | None, ours: str = "this build") -> list[str]:
+    """How `manifest` differs from a build of `input_root` with `parameters` (partition and plan when not None).
+
+    ours: whose values these are, in the texts ("this build", "the partitions merged").
+    """
+    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
+        return ["it is not an indoordepth shard manifest"]
+    differences = []
+    if manifest.get("input_root") != input_root:
+        differences.append(f"input root {manifest.get('input_root')} ({ours}: {input_root})")
+    if manifest.get("params_sha256") != sha256_json(parameters):
+        differences.append(f"other parameters: {_parameter_differences(manifest.get('parameters'), parameters, ours)}")
+    plan = manifest.get("plan", {})
+    if partition is not None and list(plan.get("partition", [])) != list(partition):
+        differences.append(f"partition {'/'.join(map(str, plan.get('partition', [])))} "
+                           f"({ours}: {'/'.join(map(str, partition))})")
+    if plan_sha256 is not None and plan.get("sha256") != plan_sha256:
+        differences.append("another scene/frame selection")
+    return differences
+
+
+def _existing_manifest(path: Path) -> Any:
+    """The JSON of a manifest found where one is to be written, or None if there is none."""
+    if not path.exists():
+        return None
+    try:
+        return json.loads(path.read_text())
     except (OSError, ValueError) as err:  # ValueError: not JSON, or not UTF-8 text
         raise ManifestError(f"{path}: existing manifest is unreadable ({err}); use another OUT_DIR") from err
-    differences = []
-    if manifest.get("format") != FORMAT:
-        differences.append("it is not an indoordepth shard manifest")
-    else:
-        if manifest.get("input_root") != str(Path(root).resolve()):
-            differences.append(f"input root {manifest.get('input_root')}")
-        if manifest.get("params_sha256") != params_sha256:
-            differences.append("other parameters")
-        plan = manifest.get("plan", {})
-        if list(plan.get("partition", [])) != list(partition):
-            differences.append(f"partition {'/'.join(map(str, plan.get('partition', [])))}")
-        if plan_sha256 is not None and plan.get("sha256") != plan_sha256:
-            differences.append("another scene/frame selection")
+
+
+def refuse_foreign_manifest(path: Path, root: Path, parameters: dict[str, Any], partition: tuple[int, int],
+                            plan_sha256: str | None = None) -> None:
+    """Refuse an OUT_DIR whose manifest describes another dataset (root, parameters, plan or partition)."""
+    manifest = _existing_manifest(path)
+    if manifest is None:
+        return
+    differences = manifest_differences(manifest, str(Path(root).resolve()), parameters, partition, plan_sha256)
     if differences:
         raise ManifestError(f"{path} describes another dataset ({'; '.join(differences)}); use another OUT_DIR")
 
@@ -190,16 +256,27 @@ def _link_or_copy(src: Path, dst: Path) -> None:
             shutil.copyfile(src, tmp)
 
 
-def merge(out_dirs: list[Path], dest: Path | None = None) -> dict[str, Any]:
-    """Join the manifests of all N partitions of one plan into one, in `dest` (default: the first).
+def _refuse_to_overwrite(dest: Path, plan: dict[str, Any], sources: list[tuple[Path, dict[str, Any]]]) -> None:
+    """Refuse a merge destination holding another dataset's manifest or a shard file no build of it recorded.
 
-    Shards of the other folders are hard-linked (copied across file systems) into dest/shards,
-    their build records copied into dest/.build (a build of dest reuses them); the merged
-    manifest is written last and verified.
+    plan: the manifest of a partition being merged; sources: (partition folder, shard entry) of every shard.
     """
-    out_dirs = [Path(d) for d in out_dirs]
-    dest = Path(dest) if dest is not None else out_dirs[0]
-    parts = [(d, verify(d)) for d in out_dirs]
+    existing = _existing_manifest(dest / "manifest.json")
+    if existing is not None:
+        differences = manifest_differences(existing, plan["input_root"], plan["parameters"], None,
+                                           plan["plan"]["sha256"], ours="the partitions merged")
+        if differences:
+            raise ManifestError(f"{dest}: its manifest.json describes another dataset ({'; '.join(differences)}); "
+                                "merge into an empty folder or one of the partition folders")
+    for part, entry in sources:
+        dst, record = dest / entry["file"], dest / ".build" / f"{Path(entry['file']).stem}.json"
+        if dst.exists() and (part / entry["file"]).resolve() != dst.resolve() and not record.is_file():
+            raise ManifestError(f"{dest}: {entry['file']} is a shard file that no build of this folder recorded "
+                                f"(no .build/{record.name}); refusing to overwrite it: merge into another folder")
+
+
+def _check_partitions(parts: list[tuple[Path, dict[str, Any]]]) -> None:
+    """Refuse (folder, manifest) partitions that are not all N partitions of one plan, each once."""
     first_dir, first = parts[0]
     keys = ("input_root", "params_sha256", "hash_inputs")
     for d, m in parts[1:]:
@@ -216,23 +293,38 @@ def merge(out_dirs: list[Path], dest: Path | None = None) -> dict[str, Any]:
     missing = sorted(set(range(1, count + 1)) - set(have))
     if missing:
         raise ManifestError(f"missing partition(s) {', '.join(f'{i}/{count}' for i in missing)}")
-    (dest / "shards").mkdir(parents=True, exist_ok=True)
-    shards = []
-    for d, m in parts:
-        for entry in m["shards"]:
+
+
+def merge(out_dirs: list[Path], dest: Path | None = None) -> dict[str, Any]:
+    """Join the manifests of all N partitions of one plan into one, in `dest` (default: the first).
+
+    Shards of the other folders are hard-linked (copied across file systems) into dest/shards,
+    their build records copied into dest/.build (a build of dest reuses them); the merged
+    manifest is written last and verified. A dest holding another dataset's manifest, or a shard
+    file that no build of dest recorded, is refused before anything is written.
+    """
+    out_dirs = [Path(d) for d in out_dirs]
+    dest = Path(dest) if dest is not None else out_dirs[0]
+    parts = [(d, verify(d)) for d in out_dirs]
+    _check_partitions(parts)
+    first = parts[0][1]
+    sources = [(d, entry) for d, m in parts for entry in m["shards"]]
+    with hold_folder(dest, "merge"):
+        _refuse_to_overwrite(dest, first, sources)
+        make_folder(dest / "shards")
+        for d, entry in sources:
             src, dst = d / entry["file"], dest / entry["file"]
             if src.resolve() != dst.resolve():
                 _link_or_copy(src, dst)
                 # Its build record too, so that build-shards on dest knows (and reuses) the shard.
-                record = d / ".build" / f"{Path(entry['file']).stem}.json"
+                record = d / ".build" / f"{src.stem}.json"
                 if record.is_file():
                     atomic_write_bytes(dest / ".build" / record.name, record.read_bytes())
-            shards.append(entry)
-    shards.sort(key=lambda e: e["index"])
-    skipped = _dedupe([item for _, m in parts for item in m["skipped"]])
-    merged = {**first, "git_commit": git_commit(), "shards": shards, "skipped": skipped,
-              "totals": _totals(shards, skipped), "dataset_sha256": dataset_digest(shards),
-              "plan": {**first["plan"], "partition": [1, 1], "shards": [e["index"] for e in shards],
-                       "merged_from": [str(d) for d in out_dirs]}}
-    atomic_write_json(dest / "manifest.json", merged)
-    return verify(dest)
+        shards = sorted((entry for _, entry in sources), key=lambda e: e["index"])
+        skipped = _dedupe([item for _, m in parts for item in m["skipped"]])
+        merged = {**first, "git_commit": git_commit(), "shards": shards, "skipped": skipped,
+                  "totals": _totals(shards, skipped), "dataset_sha256": dataset_digest(shards),
+                  "plan": {**first["plan"], "partition": [1, 1], "shards": [e["index"] for e in shards],
+                           "merged_from": [str(d) for d in out_dirs]}}
+        atomic_write_json(dest / "manifest.json", merged)
+        return verify(dest)

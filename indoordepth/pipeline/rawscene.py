@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from indoordepth.files import atomic_write_bytes, make_folder
 from indoordepth.pipeline.rawio import write_index, write_pgm, write_ppm
 
 KINECT_FPS = 30.0
@@ -44,7 +45,7 @@ def write_raw_scene(scene_dir: Path, rgb_frames: Sequence[np.ndarray], depth_fra
             raise ValueError(f"{stream} timestamps must increase")
     rng = np.random.default_rng(seed)
     scene_dir = Path(scene_dir)
-    scene_dir.mkdir(parents=True, exist_ok=True)
+    make_folder(scene_dir)
     names = []
     counter = int(rng.integers(1_000_000, 2_000_000_000))
     for i, (rgb, depth) in enumerate(zip(rgb_frames, depth_frames)):
@@ -59,7 +60,7 @@ def write_raw_scene(scene_dir: Path, rgb_frames: Sequence[np.ndarray], depth_fra
         r, d, a = raw_name("r", t_rgb, counter), raw_name("d", t_depth, counter + 1), raw_name("a", t_depth, counter + 2)
         write_ppm(scene_dir / r, rgb)
         write_pgm(scene_dir / d, depth)
-        (scene_dir / a).write_bytes(np.array([0.0, -9.81, 0.0, 0.0], dtype="<f8").tobytes())
+        atomic_write_bytes(scene_dir / a, np.array([0.0, -9.81, 0.0, 0.0], dtype="<f8").tobytes(), durable=False)
         names += [a, d, r]
     names.sort()
     write_index(scene_dir, names)

@@ -15,15 +15,20 @@ counts, the inputs (sha256 of the two .mat files; for ScanNet the list file's sh
 byte size of every colour and depth file), the package version and the git commit.
 
 Every input is checked before anything is written; the HDF5 goes to a temporary name in the
-output folder and is renamed when complete, so a failed build leaves nothing behind.
+output folder and is renamed when complete, so a failed build leaves nothing behind. A write that
+fails (a full disk, no permission, a file in place of the output folder) is one WriteError naming
+`OUT.h5`.
 """
 
 from __future__ import annotations
 
+import errno
 import json
+import os
 import re
 from collections import Counter
 from collections.abc import Iterator
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -37,7 +42,7 @@ from tqdm import tqdm
 from indoordepth import __version__
 from indoordepth.camera import RAW_HEIGHT, RAW_WIDTH, RGB_K, crop_resize_intrinsics, intrinsics_matrix
 from indoordepth.errors import IndoorDepthError
-from indoordepth.files import atomic_path, atomic_write_json
+from indoordepth.files import WriteError, atomic_path, atomic_write_json
 from indoordepth.pipeline.frames import resize_rgb
 from indoordepth.pipeline.shards import compression_filters
 from indoordepth.provenance import git_commit, sha256_file
@@ -68,6 +73,10 @@ SCANNET_TEST_LIST = DATA_MANIFESTS / "scannet_test_533.txt"  # the authors' 533 
 # A list entry: `scene0011_00/color/1860.jpg` (data_manifests/scannet_test_533.txt).
 _SCANNET_ENTRY = re.compile(r"^(?P<scene>[^/\s]+)/color/(?P<frame>[^/\s]+)\.jpg$")
 _MAX_LISTED = 10
+# HDF5's text of a failed write: "… (file write failed: time = …, errno = 28, error message = '…')".
+_HDF5_WRITE_ERRNO = re.compile(r"file write failed: .*?\berrno = (\d+)", re.DOTALL)
+# A close that fails leaves the file open; the next one closes it (one more in every case seen).
+_CLOSE_ATTEMPTS = 3
 
 
 class TestSetError(IndoorDepthError):
@@ -99,6 +108,47 @@ def _intrinsics_vector(K: np.ndarray) -> list[float]:
     return [float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])]
 
 
+def _check_output_folder(out: Path) -> None:
+    """WriteError naming OUT, before any input is read, where a file stands in place of a folder above it."""
+    folder = next((p for p in out.parents if p.exists()), None)  # exists() is False below a file
+    if folder is not None and not folder.is_dir():
+        raise WriteError(out, errno.ENOTDIR, os.strerror(errno.ENOTDIR))
+
+
+def _release(f: h5py.File) -> None:
+    """Close `f` after a failed write, ignoring its errors.
+
+    The first close can fail flushing what did not fit, and leaves the file open; a file left to
+    the garbage collector then crashes HDF5 (a segmentation fault), so close until it is closed.
+    """
+    for _ in range(_CLOSE_ATTEMPTS):
+        if not f.id.valid:
+            return
+        with suppress(OSError, RuntimeError):
+            f.close()
+
+
+@contextmanager
+def _new_hdf5(path: Path) -> Iterator[h5py.File]:
+    """A new HDF5 file at `path` for the block to fill, closed at its end; any failure closes it too.
+
+    The chunk cache is off (as in `ShardWriter`): a chunk that cannot be written fails at once, an
+    OSError with its errno. The metadata that HDF5 writes when the file closes fails there as a
+    RuntimeError with the errno in its text: re-raised as that OSError (atomic_path's WriteError).
+    """
+    f = h5py.File(path, "w", libver="earliest", rdcc_nbytes=0)
+    try:
+        yield f
+        f.close()
+    except BaseException as err:
+        _release(f)
+        found = _HDF5_WRITE_ERRNO.search(str(err)) if isinstance(err, RuntimeError) else None
+        if found is None:
+            raise
+        code = int(found[1])
+        raise OSError(code, os.strerror(code)) from err
+
+
 def _write_testset(
     out: Path, protocol: str, K: np.ndarray, source: dict[str, str], names: list[str], indices: np.ndarray,
     frames: Iterator[tuple[np.ndarray, np.ndarray]], compression: str, progress: bool,
@@ -111,7 +161,7 @@ def _write_testset(
     filters = compression_filters(compression)
     n = len(names)
     with atomic_path(out) as tmp:
-        with h5py.File(tmp, "w", libver="earliest") as f:
+        with _new_hdf5(tmp) as f:
             images = f.create_dataset("images", shape=(n, *FRAME_SHAPE, 3), dtype="u1",
                                       chunks=(1, *FRAME_SHAPE, 3), track_times=False, **filters)
             depths = f.create_dataset("depths", shape=(n, *FRAME_SHAPE), dtype="f4",
@@ -206,6 +256,7 @@ def build_nyu_testset(labeled: Path, splits: Path, out: Path, compression: str =
     are undistorted with K kept).
     """
     labeled, splits, out = Path(labeled), Path(splits), Path(out)
+    _check_output_folder(out)
     indices = read_nyu_test_indices(splits)
     if not labeled.is_file():
         raise TestSetError(f"{labeled}: file not found")
@@ -315,6 +366,7 @@ def build_scannet_testset(root: Path, list_file: Path, out: Path, compression: s
     Intrinsics: `SCANNET_K` (ScanNet's colour intrinsics scaled from 1296×968 to 640×480).
     """
     root, list_file, out = Path(root), Path(list_file), Path(out)
+    _check_output_folder(out)
     entries = read_scannet_list(list_file)
     frames = resolve_scannet_frames(root, entries, list_file)
     files: list[dict[str, Any]] = []

@@ -56,7 +56,7 @@ from indoordepth.camera import (
     RGB_K,
 )
 from indoordepth.errors import IndoorDepthError
-from indoordepth.files import atomic_path, atomic_write_bytes, atomic_write_json
+from indoordepth.files import atomic_path, atomic_write_bytes, atomic_write_json, make_folder
 from indoordepth.machine import available_cpus
 from indoordepth.pipeline.frames import KINECT_MIN_DEPTH_M, encode_kinect_disparity, pixel_centres, undistorted_rays
 from indoordepth.pipeline.rawscene import KINECT_FPS, write_raw_scene
@@ -422,7 +422,7 @@ def make_demo_world(out: Path, scenes: int = DEFAULT_SCENES, frames: int = DEFAU
     train = [make_scene(seed, i, frames, "train", preset, frame_step) for i in range(scenes)]
     test = [make_scene(seed, i, 1, "test", preset) for i in range(test_scenes)]
     items = labeled_items(train, test, test_frames, seed)
-    (out / "labeled").mkdir(parents=True)
+    make_folder(out / "labeled")
     # Scenes are independent and seeded by their index: any worker count writes the same bytes.
     parallel = Parallel(n_jobs=workers or available_cpus(), return_as="generator")
     with tqdm(total=2 * frames * scenes + len(items), unit="frame", desc="synthetic world",

@@ -154,8 +154,9 @@ def init_networks(path: Path, depth_net: nn.Module, pose_net: nn.Module, config:
 
     The file's model options (`DEPTH_NET_OPTIONS`, and `POSE_NET_OPTIONS` when it holds a pose
     net) must equal `config`'s. Returns what run.json records: path, sha256, format, networks and,
-    for an import of the authors' weights, its "source".
+    for an import of the authors' weights, its "source". A run folder means its last checkpoint.
     """
+    path = resolve_checkpoint(path)
     state = load(path)
     file_config = checkpoint_config(state, path)
     if "depth_net" not in state:

@@ -204,8 +204,10 @@ class TrainConfig:
     def __post_init__(self) -> None:
         stages = self.model.residual_blocks + 1
         if len(self.loss.stage_weights) != stages:
+            authors = ",".join(f"{w:g}" for w in default_stage_weights(self.model.residual_blocks))
             raise ConfigError(f"stage_weights needs {stages} weights (1 + residual_blocks), "
-                              f"got {list(self.loss.stage_weights)}")
+                              f"got {list(self.loss.stage_weights)}; give --stage-weights (the authors' for "
+                              f"--residual-blocks {self.model.residual_blocks}: --stage-weights {authors})")
 
     @classmethod
     def of(cls, **values: Any) -> "TrainConfig":
@@ -214,7 +216,7 @@ class TrainConfig:
         unknown = sorted(set(values) - FIELDS.keys())
         if unknown:
             raise ConfigError(f"unknown option(s) {', '.join(unknown)}")
-        values = {name: _coerce(name, value) for name, value in values.items()}
+        values = {name: field_value(name, value) for name, value in values.items()}
         if "stage_weights" not in values:
             values["stage_weights"] = default_stage_weights(values.get("residual_blocks", ModelConfig.residual_blocks))
         sections = {section: {} for section in SECTIONS}
@@ -254,7 +256,7 @@ def flag(name: str) -> str:
 _KINDS = {"int": "an integer", "float": "a number", "str": "a string", "bool": "true or false"}
 
 
-def _coerce(name: str, value: Any) -> Any:
+def field_value(name: str, value: Any) -> Any:
     """`value` as field `name`'s type (a list as a tuple), or ConfigError naming the field."""
     kind = str(FIELDS[name][1].type)
     optional = kind.endswith(" | None")
@@ -264,7 +266,11 @@ def _coerce(name: str, value: Any) -> Any:
             return None
         raise ConfigError(f"{name} needs a value, got null")
     if not kind.startswith("tuple["):
-        return _scalar(name, value, kind)
+        value = _scalar(name, value, kind)
+        spec = field_option(FIELDS[name][1])
+        if spec is not None and spec.choices is not None and value not in spec.choices:
+            raise ConfigError(f"{name} must be one of {tuple(spec.choices)}, got {value!r}")
+        return value
     item = kind[len("tuple["):].split(",")[0]
     if isinstance(value, str) and item == "str":
         return (value,)  # one folder
@@ -321,20 +327,34 @@ def read_config_file(path: Path) -> dict[str, Any]:
     if unknown:
         raise ConfigError(f"{path}: unknown option(s) {', '.join(unknown)}")
     try:
-        for name, value in values.items():
-            _coerce(name, value)
+        return {name: field_value(name, value) for name, value in values.items()}
     except ConfigError as err:
         raise ConfigError(f"{path}: {err}") from err
-    return values
+
+
+# Fields that name files or folders: recorded absolute, so that a run resumes from any folder.
+PATH_FIELDS = ("shards", "val_shards", "encoder_weights", "init_from")
+
+
+def absolute_path_value(name: str, value: Any) -> Any:
+    """A path field's value made absolute (from the current folder); other fields' as they are."""
+    if name not in PATH_FIELDS or value is None:
+        return value
+    if isinstance(value, (list, tuple)):
+        return tuple(str(Path(v).absolute()) for v in value)
+    return str(Path(value).absolute())
 
 
 def resolve_config(file: Path | None = None, overrides: dict[str, Any] | None = None,
                    base: TrainConfig | None = None) -> TrainConfig:
-    """defaults (or `base`) → file → flat overrides (None values in overrides mean "not given")."""
+    """defaults (or `base`) → file → flat overrides (None values in overrides mean "not given").
+
+    The paths a file or an override gives are made absolute (from the current folder).
+    """
+    given = read_config_file(file) if file is not None else {}
+    given.update({k: v for k, v in (overrides or {}).items() if v is not None})
     values = base.flat() if base is not None else {}
-    if file is not None:
-        values.update(read_config_file(file))
-    values.update({k: v for k, v in (overrides or {}).items() if v is not None})
+    values.update({name: absolute_path_value(name, value) for name, value in given.items()})
     return TrainConfig.of(**values)
 
 

@@ -16,7 +16,9 @@ and `ShardDataset[index]` the dataset's own (`set_epoch`) for direct use.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Iterator, Sequence
+from functools import partial
 from pathlib import Path
 
 import cv2
@@ -25,6 +27,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
 from indoordepth.errors import IndoorDepthError
+from indoordepth.machine import exit_with
 from indoordepth.network_input import to_unit_float
 from indoordepth.pipeline.manifest import ManifestError, load_manifest, verify as verify_manifest
 from indoordepth.pipeline.shards import ShardFormatError, ShardReader
@@ -213,7 +216,11 @@ class ResumableSampler(Sampler[SampleKey]):
         return self.samples_per_rank - self._skip
 
 
-def _init_worker(worker_id: int) -> None:
+def _init_worker(owner: int, worker_id: int) -> None:
+    # Under forkserver a worker's parent is the forkserver, which torch's watchdog watches and which lives
+    # as long as a worker holds its "alive" pipe: after kill -9 of the owner neither would ever exit. A
+    # worker that exits with the owner breaks the cycle; the forkserver and resource tracker follow.
+    exit_with(owner)
     # One OpenCV thread per worker: the workers are the parallelism; a pool per worker oversubscribes.
     # Safe only in a fresh process: in a forked child this call waits forever on the parent's pool.
     cv2.setNumThreads(1)
@@ -230,7 +237,9 @@ def make_loader(dataset: ShardDataset, batch_size: int, shuffle: bool, num_worke
     divide evenly. Workers persist across epochs and prefetch `prefetch_factor` batches each;
     memory is pinned by default when CUDA is available. Workers start by `start_method`
     ("forkserver" or "spawn"; not "fork": forking a parent that runs threads — CUDA, OpenCV's
-    pool, the pin-memory thread — can deadlock the child, as OpenCV's pool does).
+    pool, the pin-memory thread — can deadlock the child, as OpenCV's pool does). The workers,
+    and so the forkserver and the resource tracker, exit when the process that made the loader
+    dies, even by kill -9.
     """
     if batch_size < 1 or num_workers < 0:
         raise ValueError(f"need batch_size >= 1 and num_workers >= 0, got {batch_size}, {num_workers}")
@@ -238,7 +247,8 @@ def make_loader(dataset: ShardDataset, batch_size: int, shuffle: bool, num_worke
         raise ValueError(f"start_method must be 'forkserver' or 'spawn', got {start_method!r}")
     sampler = ResumableSampler(len(dataset), seed, shuffle=shuffle, drop_last=drop_last,
                                rank=rank, world_size=world_size)
-    workers = {"persistent_workers": True, "prefetch_factor": prefetch_factor, "worker_init_fn": _init_worker,
+    workers = {"persistent_workers": True, "prefetch_factor": prefetch_factor,
+               "worker_init_fn": partial(_init_worker, os.getpid()),
                "multiprocessing_context": start_method} if num_workers > 0 else {}
     return DataLoader(
         dataset, batch_size=batch_size, sampler=sampler, num_workers=num_workers, collate_fn=collate,

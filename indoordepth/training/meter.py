@@ -3,8 +3,8 @@
 A training step must not wait for the GPU, so nothing here reads a value back to the host except
 `read`, which the loop calls on logging steps only (Monodepth2 and nanoGPT sync the same way).
 
-The guard. A step whose loss is not finite (on any rank) updates nothing: `skip_flag` returns a
-device flag that the fused Adam step reads (`found_inf`). After `max_nonfinite` consecutive such
+The guard. A step whose loss is not finite (on any rank) updates nothing: `skip_flag` returns the
+device flag by which `trainer.train_step` skips it (see there). After `max_nonfinite` consecutive such
 steps the run is *tripped*: every later step is skipped too, so the parameters stay those of the
 last good step until the loop sees the trip at its next logging step and stops with a checkpoint.
 """

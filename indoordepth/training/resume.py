@@ -6,7 +6,8 @@ from pathlib import Path
 from typing import Any
 
 from indoordepth.training.checkpoint import checkpoint_config, load, run_checkpoint_path
-from indoordepth.training.config import FIELDS, ConfigError, TrainConfig, flag, read_config_file, resolve_config
+from indoordepth.training.config import (FIELDS, ConfigError, TrainConfig, absolute_path_value, field_value, flag,
+                                         read_config_file, resolve_config)
 
 # Options that may change when resuming; the others may be given again only with the run's own value.
 RESUMABLE = frozenset({"max_steps", "time_limit", "workers", "device", "log_every", "checkpoint_every", "val_every",
@@ -31,13 +32,13 @@ def _size(config: TrainConfig) -> str:
     return f"{config.data.image_width}x{config.data.image_height}"
 
 
-def _difference(name: str, recorded: TrainConfig, resumed: TrainConfig) -> tuple[str, str] | None:
-    """(the run's, the given) spelling of option `name` when resuming would change it, else None."""
-    old, new = recorded.flat()[name], resumed.flat()[name]
+def _difference(name: str, value: Any, recorded: TrainConfig) -> tuple[str, str] | None:
+    """(the run's, the given) spelling of option `name` when giving `value` on resume would change it, else None."""
+    old, new = recorded.flat()[name], field_value(name, absolute_path_value(name, value))
     if name in RESUMABLE or old == new or (name in ("shards", "val_shards") and _same_folders(old, new)):
         return None
     if name in ("image_width", "image_height"):
-        return _size(recorded), _size(resumed)
+        return _size(recorded), _size(recorded.replace(**{name: new}))
     return _spelled(name, old), _spelled(name, new)
 
 
@@ -57,11 +58,11 @@ def resume_config(run_dir: Path, overrides: dict[str, Any], config_file: Path | 
     path = run_checkpoint_path(run_dir)
     checkpoint = load(path)
     recorded = checkpoint_config(checkpoint, path)
-    resumed = resolve_config(config_file, overrides, base=recorded)
-    given = sorted(set(overrides) | set(read_config_file(config_file) if config_file is not None else ()))
-    for name in given:
-        change = _difference(name, recorded, resumed)
+    given = {**(read_config_file(config_file) if config_file is not None else {}),
+             **{name: value for name, value in overrides.items() if value is not None}}
+    for name, value in sorted(given.items()):
+        change = _difference(name, value, recorded)
         if change is not None:
             raise ConfigError(f"cannot change {flag(name)} when resuming {run_dir}: the run has {change[0]}, given "
                               f"{change[1]} (options that may change: {', '.join(sorted(map(flag, RESUMABLE)))})")
-    return resumed, checkpoint
+    return resolve_config(config_file, overrides, base=recorded), checkpoint

@@ -13,16 +13,18 @@ logging steps.
 from __future__ import annotations
 
 import math
+import os
 import signal
 import time
 from collections.abc import Callable
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import torch
 import torch.distributed as dist
-from torch import nn
+from torch import Tensor, nn
 from tqdm import tqdm
 
 from indoordepth.training import checkpoint as ckpt
@@ -33,7 +35,7 @@ from indoordepth.training.health import CollapseDetector
 from indoordepth.training.meter import StepMeter
 from indoordepth.training.objective import SelfSupervisedObjective
 from indoordepth.training.run_folder import (MetricsLog, check_run_folder, check_same_data,
-                                             remove_interrupted_writes, write_run_records)
+                                             remove_interrupted_writes, run_folder_lock, write_run_records)
 from indoordepth.training.runtime import Placement, TrainingError, setup_placement
 from indoordepth.training.schedule import learning_rate
 from indoordepth.training.setup import build_objective, build_train_state, make_train_loader, open_data, wrap_for_training
@@ -76,21 +78,30 @@ def train_step(forward: nn.Module, batch: TrainBatch, state: ckpt.TrainState, me
     """One optimiser step without a host sync: forward → loss → scaled backward → clip → step → zero_grad.
 
     A step whose loss is not finite, on any rank (`meter.skip_flag`), changes no weight and no
-    optimiser state: its loss is multiplied by NaN, so its gradients are not finite either, and the
-    grad scaler's step (which hands Adam its device-side flag) skips it. The logged-only terms are
-    computed on logging steps.
+    optimiser state. On the CPU it runs no backward at all (`skip_on_host`). On CUDA, where reading
+    the flag would wait for the GPU, its loss is multiplied by NaN, so its gradients are not finite
+    either, and the grad scaler's step (which hands Adam its device-side flag) skips it. The
+    logged-only terms are computed on logging steps.
     """
     with torch.autocast(placement.device.type, dtype=placement.amp_dtype, enabled=placement.amp_dtype is not None):
         result = forward(batch, weightless_terms=log_step)
     skip = meter.skip_flag(result.total, placement.distributed)
+    meter.add({"loss": result.total, **result.terms, **result.health})
+    if skip_on_host(skip, placement):
+        return
     state.scaler.scale(result.total * torch.where(skip > 0, math.nan, 1.0)).backward()
     if grad_clip is not None:
         state.scaler.unscale_(state.optimizer)
         nn.utils.clip_grad_norm_([*state.depth_net.parameters(), *state.pose_net.parameters()], grad_clip)
     state.scaler.step(state.optimizer)
     state.scaler.update()
-    meter.add({"loss": result.total, **result.terms, **result.health})
     state.optimizer.zero_grad(set_to_none=True)
+
+
+def skip_on_host(skip: Tensor, placement: Placement) -> bool:
+    """Whether a CPU step is skipped before its backward: there the flag is already in host memory
+    (no device to wait for), and a backward through non-finite values is never run."""
+    return placement.device.type == "cpu" and bool(skip)
 
 
 @dataclass
@@ -159,10 +170,14 @@ class Session:
             return {}
         self.validated_step = step
         config = self.config
-        results = validation_metrics(self.objective.depth_net, self.val_dataset,
-                                     (config.data.image_width, config.data.image_height), config.runtime.val_samples,
-                                     config.optim.batch_size, self.placement,
-                                     self.run_dir / "val" / f"step_{step:07d}.png")
+        try:
+            results = validation_metrics(self.objective.depth_net, self.val_dataset,
+                                         (config.data.image_width, config.data.image_height),
+                                         config.runtime.val_samples, config.optim.batch_size, self.placement,
+                                         self.run_dir / "val" / f"step_{step:07d}.png")
+        except TrainingError as err:
+            saved = f"; the last checkpoint is {self.last_path}" if self.last_path.exists() else ""
+            raise TrainingError(f"validation at step {step}: {err}{saved}") from None
         if results:
             self.metrics_log.write({"step": step, "epoch": self.state.epoch, **results})
             self.log(f"validation at step {step}: AbsRel {results['val_abs_rel']:.3f}, δ1 {results['val_a1']:.3f} "
@@ -235,7 +250,17 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, progress: bo
     resume: continue from RUN/checkpoints/last.pt, or from `checkpoint` when the caller already
     loaded it (the CLI does, to read the run's config).
     """
-    session = start_session(config, Path(run_dir), resume, checkpoint, progress, log)
+    run_dir = Path(run_dir)
+    # One process per machine under torchrun holds the folder's lock (the ranks share the folder).
+    with run_folder_lock(run_dir) if int(os.environ.get("RANK", "0")) == 0 else nullcontext():
+        session = start_session(config, run_dir, resume, checkpoint, progress, log)
+        stopped_by = _train_loop(session)
+    return _summary(session, stopped_by or "completed")
+
+
+def _train_loop(session: Session) -> str | None:
+    """The epochs and steps of a session; the reason it stopped before completing, if any."""
+    config = session.config
     state, optim = session.state, config.optim
     stopped_by: str | None = None
     session.objective.train()
@@ -265,7 +290,7 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, progress: bo
         session.bar.close()
         if session.metrics_log is not None:
             session.metrics_log.close()
-    return _summary(session, stopped_by or "completed")
+    return stopped_by
 
 
 def _summary(session: Session, stopped_by: str) -> TrainSummary:
@@ -286,7 +311,7 @@ def start_session(config: TrainConfig, run_dir: Path, resume: bool, checkpoint: 
     """Check the run folder, build networks, data, optimiser and loader, restore a resumed run, write its records."""
     placement = setup_placement(config.runtime.device, config.runtime.amp)
     last_path = ckpt.run_checkpoint_path(run_dir)
-    check_run_folder(run_dir, resume)
+    check_run_folder(run_dir, resume, config)
     if resume and checkpoint is None:
         checkpoint = ckpt.load(last_path)
     torch.manual_seed(config.runtime.seed)
@@ -304,7 +329,7 @@ def start_session(config: TrainConfig, run_dir: Path, resume: bool, checkpoint: 
             **ckpt.provenance(), "shards": data.train.provenance, "init_from": init_record,
             "device": str(placement.device), "world_size": placement.world_size, "amp": placement.amp_name,
             "samples": len(data.train), "steps_per_epoch": len(loader), "total_steps": total_steps})
-        metrics_log = MetricsLog(run_dir, state.step if resume else None)
+        metrics_log = MetricsLog(run_dir, state.step if resume else None, log)
         log(f"{len(data.train)} samples, {len(loader)} steps/epoch × {config.optim.epochs} epochs "
             f"(batch {config.optim.batch_size} × {placement.world_size} rank(s)) on {placement.device}, "
             f"amp {placement.amp_name}" + (f"; resuming at step {state.step} (epoch {state.epoch})" if resume else ""))

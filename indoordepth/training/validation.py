@@ -14,7 +14,7 @@ from indoordepth.files import atomic_write_bytes
 from indoordepth.inference import network_disparity
 from indoordepth.pictures import colour_depth
 from indoordepth.training.dataset import ShardDataset, make_loader
-from indoordepth.training.runtime import Placement
+from indoordepth.training.runtime import Placement, TrainingError
 
 MAX_BATCH_SIZE = 8  # validation batches: at most the training batch size, this, and val_samples
 MIN_VALID_PIXELS = 10  # an image with fewer valid ground-truth pixels is left out of the means
@@ -25,7 +25,10 @@ STRIP_ROWS = 4  # the PNG strip: image | median-scaled prediction | ground truth
 def validation_metrics(depth_net: nn.Module, dataset: ShardDataset, network_size: tuple[int, int],
                        num_samples: int, batch_size: int, placement: Placement, png: Path | None) -> dict[str, float]:
     """Mean `shards_protocol` metrics (`val_abs_rel`, …) of the first `num_samples` samples, predicted
-    at `network_size` (W, H) through the inference path, and a PNG strip of the first ones."""
+    at `network_size` (W, H) through the inference path, and a PNG strip of the first ones.
+
+    TrainingError if the net predicts non-finite depth (a diverged run: no metric would mean anything).
+    """
     depth_net.eval()
     loader = make_loader(dataset, batch_size=min(batch_size, MAX_BATCH_SIZE, num_samples), shuffle=False,
                          num_workers=0, seed=0, drop_last=False)
@@ -36,6 +39,10 @@ def validation_metrics(depth_net: nn.Module, dataset: ShardDataset, network_size
         protocol = shards_protocol((target.shape[-1], target.shape[-2]))
         disparity = network_disparity(depth_net, target, K, placement.amp_dtype, network_size)
         depth = protocol.disparity_to_depth(disparity).cpu().numpy()
+        if not np.isfinite(depth).all():
+            depth_net.train()
+            raise TrainingError("the depth net predicts non-finite depth (NaN or inf) on the validation images: "
+                                "the run has diverged (try a lower --lr)")
         for i in range(len(batch)):
             gt = batch.depth[i, 0].numpy()
             score = protocol.score(gt, depth[i])
