@@ -192,6 +192,22 @@ def test_make_demo_into_a_read_only_folder_is_one_line(tmp_path, capsys, monkeyp
     assert list(out.iterdir()) == []
 
 
+def test_merge_into_a_read_only_folder_is_one_line(partitions, tmp_path, capsys, monkeypatch):
+    into = tmp_path / "readonly"
+    into.mkdir()
+    real_mkdir = Path.mkdir
+
+    def read_only(self: Path, *args, **kwargs) -> None:  # as mkdir in a read-only folder (root ignores the bits)
+        if self.parent == into:
+            raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(self))
+        real_mkdir(self, *args, **kwargs)
+
+    monkeypatch.setattr(Path, "mkdir", read_only)
+    assert merge(partitions, "--into", str(into)) == 1
+    assert one_line(capsys, "indoor-prep merge") == f"{into}: cannot write (Permission denied)"
+    assert list(into.iterdir()) == []
+
+
 def test_merge_into_a_file_is_one_line(partitions, tmp_path, capsys):
     afile = tmp_path / "afile"
     afile.write_text("mine")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import errno
 import json
+import os
 from pathlib import Path
 
 import pytest
@@ -168,3 +169,19 @@ def test_a_config_file_naming_one_shard_folder_is_read_as_that_folder(tmp_path: 
     preset.write_text("shards: S\n")  # one folder, not the folders "S"… letter by letter
     assert train_cli(["--run", str(tmp_path / "run"), "--config", str(preset)]) == 1
     assert f"{Path('S').absolute()}" in error_line(capsys)
+
+
+def test_a_run_folder_in_a_read_only_folder_is_one_line(tiny_shards: Path, tmp_path: Path, capsys: pytest.CaptureFixture,
+                                                        monkeypatch: pytest.MonkeyPatch) -> None:
+    read_only, real_mkdir = tmp_path / "read_only", Path.mkdir
+    read_only.mkdir()
+
+    def refuse(self: Path, *args, **kwargs) -> None:  # as mkdir in a read-only folder (root ignores the bits)
+        if self.parent == read_only:
+            raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(self))
+        real_mkdir(self, *args, **kwargs)
+
+    monkeypatch.setattr(Path, "mkdir", refuse)
+    run = read_only / "run"
+    assert train_cli([str(tiny_shards), "--run", str(run), *OPTIONS, "--max-steps", "1"]) == 1
+    assert error_line(capsys) == f"indoor-train: error: {run}: cannot write (Permission denied)"
