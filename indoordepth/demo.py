@@ -31,7 +31,7 @@ from indoordepth.cli.prep import main as prep_main
 from indoordepth.cli.train import main as train_main
 from indoordepth.errors import IndoorDepthError
 from indoordepth.evaluate.baselines import constant_baseline, layout_prior
-from indoordepth.files import atomic_write_json
+from indoordepth.files import atomic_write_bytes, atomic_write_json
 from indoordepth.report import metrics_table, plot_training, read_metrics
 from indoordepth.synthetic.world import DEFAULT_PRESET, DEMO_BUILD_OPTIONS, DEMO_SOURCE_OFFSET, PRESETS
 
@@ -166,7 +166,7 @@ def write_report(out: Path, world: World, rows: dict[str, dict], args: argparse.
         *[f"| {name} | {seconds:.1f} |" for name, seconds in timings.items()], "",
     ]
     report = out / "report.md"
-    report.write_text("\n".join(lines))
+    atomic_write_bytes(report, "\n".join(lines).encode())
     return report
 
 
