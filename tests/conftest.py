@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import errno
+import os
 from collections.abc import Callable
 from pathlib import Path
 
@@ -20,6 +22,21 @@ VIDEOS = DATA / "nyu_video"
 def video_frames(name: str) -> list[np.ndarray]:
     """The 8 real RGB frames of tests/data/nyu_video/<name>, (480, 640, 3) uint8."""
     return [cv2.cvtColor(cv2.imread(str(p)), cv2.COLOR_BGR2RGB) for p in sorted((VIDEOS / name).glob("*.png"))]
+
+
+def read_only_folder(monkeypatch: pytest.MonkeyPatch, folder: Path) -> Path:
+    """Create `folder`, and make mkdir of anything directly in it fail as in a read-only folder
+    (Permission denied; the tests run as root, which ignores permission bits)."""
+    folder.mkdir(parents=True)
+    real_mkdir = Path.mkdir
+
+    def mkdir(self: Path, *args, **kwargs) -> None:
+        if self.parent == folder:
+            raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(self))
+        real_mkdir(self, *args, **kwargs)
+
+    monkeypatch.setattr(Path, "mkdir", mkdir)
+    return folder
 
 
 @pytest.fixture(scope="session")

@@ -176,7 +176,7 @@ def test_a_foreign_shard_file_in_an_out_dir_without_manifest_is_not_overwritten(
     foreign.write_bytes(b"someone else's shard")
     assert prep_cli(["build-shards", str(tiny_raw_root), str(out), *TINY_BUILD]) == 1
     err = one_line(capsys, "indoor-prep build-shards")
-    assert err.startswith(f"{foreign}: a shard file that no build of this OUT_DIR recorded") and "refusing" in err
+    assert err.startswith(f"{foreign}: a shard file that no build of this folder recorded") and "refusing" in err
     assert foreign.read_bytes() == b"someone else's shard"
     assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()) == [
         ".build/lock", "shards/train-00000.h5"]  # nothing but the lock of build-shards added

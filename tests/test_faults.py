@@ -14,6 +14,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import cv2
+import numpy as np
 import pytest
 
 import indoordepth.files as files
@@ -142,26 +143,34 @@ def wait_for(condition: Callable[[], bool], seconds: float) -> bool:
     return condition()
 
 
-def test_kill_9_of_a_two_worker_build_leaves_no_worker_process(raw_depth, tmp_path: Path) -> None:
+def start_two_worker_build(raw_depth: np.ndarray, tmp_path: Path, stderr: int) -> tuple[subprocess.Popen, list[int]]:
+    """build-shards --workers 2 of two 40-frame scenes (enough that the workers are busy for a while),
+    started once both worker processes run: (the build, their pids)."""
     root = tmp_path / "raw"
-    for k, video in enumerate(("nyu_0", "nyu_1")):  # enough frames that the workers are busy when it dies
+    for k, video in enumerate(("nyu_0", "nyu_1")):
         frames = video_frames(video)
         write_raw_scene(root / f"scene_{k:04d}", [frames[i % 8] for i in range(40)], [raw_depth] * 40,
                         start_time=1294851000.0 + 100 * k, seed=k)
     build = subprocess.Popen([sys.executable, "-m", "indoordepth.cli.prep", "build-shards", str(root),
                               str(tmp_path / "out"), "--stride", "1", "--source-offset", "1", "--no-progress",
-                              "--workers", "2"], cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                              "--workers", "2"], cwd=REPO, stdout=subprocess.DEVNULL, stderr=stderr, text=True)
+    workers: list[int] = []
+
+    def started() -> bool:
+        workers[:] = [pid for pid in children(build.pid) if b"LokyProcess" in Path(f"/proc/{pid}/cmdline").read_bytes()]
+        return len(workers) == 2
+
+    if not wait_for(started, 120):
+        build.kill()
+        pytest.fail("two worker processes start")
+    time.sleep(1.0)  # into the first scenes
+    return build, workers
+
+
+def test_kill_9_of_a_two_worker_build_leaves_no_worker_process(raw_depth, tmp_path: Path) -> None:
+    build, _ = start_two_worker_build(raw_depth, tmp_path, subprocess.DEVNULL)
     try:
-        workers: list[int] = []
-
-        def started() -> bool:
-            workers[:] = [pid for pid in children(build.pid)
-                          if b"LokyProcess" in Path(f"/proc/{pid}/cmdline").read_bytes()]
-            return len(workers) == 2
-
-        assert wait_for(started, 120), "two worker processes start"
         helpers = children(build.pid)  # the workers and their resource trackers
-        time.sleep(1.0)  # into the first scenes
         assert build.poll() is None, "still building"
         build.send_signal(signal.SIGKILL)
         build.wait(timeout=30)
@@ -173,24 +182,8 @@ def test_kill_9_of_a_two_worker_build_leaves_no_worker_process(raw_depth, tmp_pa
 
 
 def test_a_build_worker_killed_from_outside_is_one_line_not_a_traceback(raw_depth, tmp_path: Path) -> None:
-    root = tmp_path / "raw"
-    for k, video in enumerate(("nyu_0", "nyu_1")):
-        frames = video_frames(video)
-        write_raw_scene(root / f"scene_{k:04d}", [frames[i % 8] for i in range(40)], [raw_depth] * 40,
-                        start_time=1294851000.0 + 100 * k, seed=k)
-    build = subprocess.Popen([sys.executable, "-m", "indoordepth.cli.prep", "build-shards", str(root),
-                              str(tmp_path / "out"), "--stride", "1", "--source-offset", "1", "--no-progress",
-                              "--workers", "2"], cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    build, workers = start_two_worker_build(raw_depth, tmp_path, subprocess.PIPE)
     try:
-        workers: list[int] = []
-
-        def started() -> bool:
-            workers[:] = [pid for pid in children(build.pid)
-                          if b"LokyProcess" in Path(f"/proc/{pid}/cmdline").read_bytes()]
-            return len(workers) == 2
-
-        assert wait_for(started, 120), "two worker processes start"
-        time.sleep(1.0)
         os.kill(workers[0], signal.SIGKILL)  # as the out-of-memory killer would
         err = build.communicate(timeout=120)[1].strip()
         assert build.returncode == 1, err

@@ -4,7 +4,6 @@ make-demo's folder included."""
 
 from __future__ import annotations
 
-import errno
 import json
 import os
 import shutil
@@ -18,10 +17,10 @@ from indoordepth.pipeline.rawio import list_scene, synchronise
 from indoordepth.provenance import sha256_file
 from test_build_shards import TWO_SCENES, build
 
-from conftest import TINY_BUILD
+from conftest import TINY_BUILD, read_only_folder
 
 PARTS = [*TINY_BUILD, "--shard-frames", "5"]  # tiny_raw_root: one scene per shard, two shards
-LOCK = Path(".build") / "lock"  # in OUT_DIR, held by the build-shards or merge writing there
+LOCK = manifest_mod.LOCK  # in OUT_DIR, held by the build-shards or merge writing there
 
 
 def one_line(capsys: pytest.CaptureFixture, prog: str) -> str:
@@ -83,7 +82,7 @@ def test_merge_refuses_to_overwrite_a_shard_file_that_no_build_recorded(partitio
     (dest / "shards" / "train-00001.h5").write_bytes(b"mine")
     assert merge(partitions, "--into", str(dest)) == 1
     err = one_line(capsys, "indoor-prep merge")
-    assert err == (f"{dest}: shards/train-00001.h5 is a shard file that no build of this folder recorded "
+    assert err == (f"{dest / 'shards' / 'train-00001.h5'}: a shard file that no build of this folder recorded "
                    "(no .build/train-00001.json); refusing to overwrite it: merge into another folder")
     assert snapshot(dest) == {"shards/train-00001.h5": b"mine"}
 
@@ -161,48 +160,21 @@ def test_an_out_dir_whose_parent_is_a_file_is_one_line(tiny_raw_root, tmp_path, 
 
 
 def test_a_read_only_out_dir_is_one_line(tiny_raw_root, tmp_path, capsys, monkeypatch):
-    out = tmp_path / "readonly"
-    out.mkdir()
-    real_mkdir = Path.mkdir
-
-    def read_only(self: Path, *args, **kwargs) -> None:  # as mkdir in a read-only folder (root ignores the bits)
-        if self.parent == out:
-            raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(self))
-        real_mkdir(self, *args, **kwargs)
-
-    monkeypatch.setattr(Path, "mkdir", read_only)
+    out = read_only_folder(monkeypatch, tmp_path / "readonly")
     assert main(["build-shards", str(tiny_raw_root), str(out), *TINY_BUILD]) == 1
     assert one_line(capsys, "indoor-prep build-shards") == f"{out}: cannot write (Permission denied)"
     assert list(out.iterdir()) == []
 
 
 def test_make_demo_into_a_read_only_folder_is_one_line(tmp_path, capsys, monkeypatch):
-    out = tmp_path / "readonly"
-    out.mkdir()
-    real_mkdir = Path.mkdir
-
-    def read_only(self: Path, *args, **kwargs) -> None:  # as mkdir in a read-only folder (root ignores the bits)
-        if self.parent == out:
-            raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(self))
-        real_mkdir(self, *args, **kwargs)
-
-    monkeypatch.setattr(Path, "mkdir", read_only)
+    out = read_only_folder(monkeypatch, tmp_path / "readonly")
     assert main(["make-demo", str(out), "--scenes", "1", "--frames", "2", "--no-progress"]) == 1
     assert one_line(capsys, "indoor-prep make-demo") == f"{out / 'labeled'}: cannot write (Permission denied)"
     assert list(out.iterdir()) == []
 
 
 def test_merge_into_a_read_only_folder_is_one_line(partitions, tmp_path, capsys, monkeypatch):
-    into = tmp_path / "readonly"
-    into.mkdir()
-    real_mkdir = Path.mkdir
-
-    def read_only(self: Path, *args, **kwargs) -> None:  # as mkdir in a read-only folder (root ignores the bits)
-        if self.parent == into:
-            raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(self))
-        real_mkdir(self, *args, **kwargs)
-
-    monkeypatch.setattr(Path, "mkdir", read_only)
+    into = read_only_folder(monkeypatch, tmp_path / "readonly")
     assert merge(partitions, "--into", str(into)) == 1
     assert one_line(capsys, "indoor-prep merge") == f"{into}: cannot write (Permission denied)"
     assert list(into.iterdir()) == []

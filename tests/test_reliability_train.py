@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import errno
 import json
-import os
 from pathlib import Path
 
 import pytest
@@ -14,6 +13,8 @@ from indoordepth.cli.train import main as train_cli
 from indoordepth.training import checkpoint as ckpt
 from indoordepth.training import run_folder
 from indoordepth.training.run_folder import run_folder_lock
+
+from conftest import read_only_folder
 
 # Tiny but real: 64×64, batch 2 (8 samples: 4 steps an epoch), no residual pose block, every step logged.
 OPTIONS = ["--image-size", "64x64", "--batch-size", "2", "--residual-blocks", "0", "--workers", "0",
@@ -173,15 +174,6 @@ def test_a_config_file_naming_one_shard_folder_is_read_as_that_folder(tmp_path: 
 
 def test_a_run_folder_in_a_read_only_folder_is_one_line(tiny_shards: Path, tmp_path: Path, capsys: pytest.CaptureFixture,
                                                         monkeypatch: pytest.MonkeyPatch) -> None:
-    read_only, real_mkdir = tmp_path / "read_only", Path.mkdir
-    read_only.mkdir()
-
-    def refuse(self: Path, *args, **kwargs) -> None:  # as mkdir in a read-only folder (root ignores the bits)
-        if self.parent == read_only:
-            raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(self))
-        real_mkdir(self, *args, **kwargs)
-
-    monkeypatch.setattr(Path, "mkdir", refuse)
-    run = read_only / "run"
+    run = read_only_folder(monkeypatch, tmp_path / "read_only") / "run"
     assert train_cli([str(tiny_shards), "--run", str(run), *OPTIONS, "--max-steps", "1"]) == 1
     assert error_line(capsys) == f"indoor-train: error: {run}: cannot write (Permission denied)"

@@ -348,7 +348,7 @@ def process_scene(plan: ScenePlan, config: PrepConfig, hash_inputs: bool = False
 
 
 def _record_path(out_dir: Path, shard: ShardPlan) -> Path:
-    return out_dir / ".build" / f"{shard.name}.json"
+    return manifest_mod.build_record_path(out_dir, shard.name)
 
 
 def _shard_key(shard: ShardPlan, config: PrepConfig, hash_inputs: bool) -> str:
@@ -461,12 +461,8 @@ def write_shards(plan: BuildPlan, out_dir: Path, config: PrepConfig, options: Ru
         else:
             todo.append(shard)
     for shard in todo:
-        existing = shard_dir / f"{shard.name}.h5"
-        if existing.exists() and not _record_path(out_dir, shard).is_file():
-            raise BuildError(f"{existing}: a shard file that no build of this OUT_DIR recorded "
-                             f"(no {_record_path(out_dir, shard).relative_to(out_dir)}); refusing to overwrite "
-                             "it: use another OUT_DIR")
-        remove_stale_temporaries(existing)
+        manifest_mod.refuse_unrecorded_shard(out_dir, f"shards/{shard.name}.h5", "use another OUT_DIR")
+        remove_stale_temporaries(shard_dir / f"{shard.name}.h5")
     if records:
         log(f"reusing {len(records)} verified shard(s), building {len(todo)}")
     scenes = [sc for sh in todo for sc in sh.scenes]

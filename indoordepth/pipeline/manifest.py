@@ -30,7 +30,8 @@ from indoordepth.pipeline.shards import SCHEMA_VERSION, ShardFormatError, check_
 from indoordepth.provenance import git_commit, sha256_file, sha256_json
 
 FORMAT = "indoordepth-shards"
-LOCK = Path(".build") / "lock"  # in OUT_DIR: held (flock) by the build-shards or merge writing there
+BUILD_DIR = Path(".build")  # in OUT_DIR: the record of each shard a build wrote there, and the lock
+LOCK = BUILD_DIR / "lock"  # held (flock) by the build-shards or merge writing OUT_DIR
 
 
 class ManifestError(IndoorDepthError):
@@ -125,6 +126,19 @@ def load_manifest(out_dir: Path) -> dict[str, Any]:
     return manifest
 
 
+def build_record_path(out_dir: Path, shard_file: str | Path) -> Path:
+    """OUT_DIR/.build/<name>.json: what the build that wrote shard `shard_file` (shards/<name>.h5) recorded."""
+    return Path(out_dir) / BUILD_DIR / f"{Path(shard_file).stem}.json"
+
+
+def refuse_unrecorded_shard(out_dir: Path, shard_file: str, advice: str) -> None:
+    """ManifestError if OUT_DIR holds `shard_file` (relative) but no build of OUT_DIR recorded it: never overwrite it."""
+    path, record = Path(out_dir) / shard_file, build_record_path(out_dir, shard_file)
+    if path.exists() and not record.is_file():
+        raise ManifestError(f"{path}: a shard file that no build of this folder recorded "
+                            f"(no {record.relative_to(out_dir)}); refusing to overwrite it: {advice}")
+
+
 @contextmanager
 def hold_folder(out_dir: Path, command: str) -> Iterator[None]:
     """Create OUT_DIR and hold its lock (`OUT_DIR/.build/lock`) for the block: one build-shards or merge at a time.
@@ -134,10 +148,9 @@ def hold_folder(out_dir: Path, command: str) -> Iterator[None]:
     (flock) goes with the process, even on kill -9.
     """
     out_dir = Path(out_dir)
-    make_folder(out_dir)
     try:
         make_folder(out_dir / LOCK.parent)
-    except WriteError as err:  # OUT_DIR itself is not writable
+    except WriteError as err:  # named as OUT_DIR: the folder the user gave cannot be written
         raise WriteError(out_dir, err.errno, err.strerror) from None
     try:
         with hold_lock(out_dir / LOCK, f"{command} (pid {os.getpid()})"):
@@ -269,10 +282,8 @@ def _refuse_to_overwrite(dest: Path, plan: dict[str, Any], sources: list[tuple[P
             raise ManifestError(f"{dest}: its manifest.json describes another dataset ({'; '.join(differences)}); "
                                 "merge into an empty folder or one of the partition folders")
     for part, entry in sources:
-        dst, record = dest / entry["file"], dest / ".build" / f"{Path(entry['file']).stem}.json"
-        if dst.exists() and (part / entry["file"]).resolve() != dst.resolve() and not record.is_file():
-            raise ManifestError(f"{dest}: {entry['file']} is a shard file that no build of this folder recorded "
-                                f"(no .build/{record.name}); refusing to overwrite it: merge into another folder")
+        if (part / entry["file"]).resolve() != (dest / entry["file"]).resolve():
+            refuse_unrecorded_shard(dest, entry["file"], "merge into another folder")
 
 
 def _check_partitions(parts: list[tuple[Path, dict[str, Any]]]) -> None:
@@ -317,9 +328,9 @@ def merge(out_dirs: list[Path], dest: Path | None = None) -> dict[str, Any]:
             if src.resolve() != dst.resolve():
                 _link_or_copy(src, dst)
                 # Its build record too, so that build-shards on dest knows (and reuses) the shard.
-                record = d / ".build" / f"{src.stem}.json"
+                record = build_record_path(d, src)
                 if record.is_file():
-                    atomic_write_bytes(dest / ".build" / record.name, record.read_bytes())
+                    atomic_write_bytes(build_record_path(dest, src), record.read_bytes())
         shards = sorted((entry for _, entry in sources), key=lambda e: e["index"])
         skipped = _dedupe([item for _, m in parts for item in m["skipped"]])
         merged = {**first, "git_commit": git_commit(), "shards": shards, "skipped": skipped,

@@ -41,8 +41,21 @@ def parse_size(text: str) -> tuple[int, int]:
     return w, h
 
 
+def _choice_error(f: dataclasses.Field, value: Any) -> str | None:
+    """The message for a `value` of field `f` outside its option's choices; None if it has none or is one."""
+    spec = field_option(f)
+    if spec is None or spec.choices is None or value in spec.choices:
+        return None
+    return f"{f.name} must be one of {tuple(spec.choices)}, got {value!r}"
+
+
 def _check(checks: list[tuple[bool, str]], section: object) -> None:
-    """Raise ConfigError for the first failed check; each message starts with the field it checks."""
+    """Raise ConfigError for a field outside its option's choices, then for the first failed check;
+    each check's message starts with the field it checks."""
+    for f in dataclasses.fields(section):
+        message = _choice_error(f, getattr(section, f.name))
+        if message is not None:
+            raise ConfigError(message)
     for ok, message in checks:
         if not ok:
             name = message.split(" ", 1)[0]
@@ -75,7 +88,6 @@ class DataConfig:
                  f"image_width must be a positive multiple of {NETWORK_STRIDE}"),
                 (self.image_height > 0 and self.image_height % NETWORK_STRIDE == 0,
                  f"image_height must be a positive multiple of {NETWORK_STRIDE}"),
-                (self.flip_cx in FLIP_CONVENTIONS, f"flip_cx must be one of {FLIP_CONVENTIONS}"),
                 (self.num_plane_sets >= 1, "num_plane_sets must be >= 1"),
                 (self.num_line_sets >= 1, "num_line_sets must be >= 1")], self)
 
@@ -103,13 +115,7 @@ class ModelConfig:
                                    metavar="MODEL.pt")
 
     def __post_init__(self) -> None:
-        _check([(self.num_layers in RESNET_DEPTHS, f"num_layers must be one of {RESNET_DEPTHS}"),
-                (self.residual_blocks in RESIDUAL_BLOCK_CHOICES,
-                 f"residual_blocks must be one of {RESIDUAL_BLOCK_CHOICES}"),
-                (self.pose_chain in POSE_CHAINS, f"pose_chain must be one of {POSE_CHAINS}"),
-                (self.pose_input_order in POSE_INPUT_ORDERS, f"pose_input_order must be one of {POSE_INPUT_ORDERS}"),
-                (self.pose_input_downsample in POSE_INPUT_DOWNSAMPLES,
-                 f"pose_input_downsample must be one of {POSE_INPUT_DOWNSAMPLES}")], self)
+        _check([], self)  # the choices of its options are all there is to check
 
 
 @dataclass(frozen=True)
@@ -133,7 +139,6 @@ class OptimConfig:
                 (self.epochs >= 1, "epochs must be >= 1"),
                 (0 < self.lr < math.inf, "lr must be a finite number > 0"),
                 (0 < self.lr_decay <= 1, "lr_decay must be in (0, 1]"),
-                (self.lr_schedule in LR_SCHEDULES, f"lr_schedule must be one of {LR_SCHEDULES}"),
                 (self.lr_warmup_steps >= 0, "lr_warmup_steps must be >= 0"),
                 (all(e >= 1 for e in self.lr_decay_epochs), "lr_decay_epochs must be >= 1"),
                 (self.grad_clip is None or 0 < self.grad_clip < math.inf, "grad_clip must be a finite number > 0")],
@@ -171,8 +176,6 @@ class RuntimeConfig:
     def __post_init__(self) -> None:
         _check([(self.device in ("auto", "cpu") or self.device.startswith("cuda"),
                  "device must be auto, cpu, cuda or cuda:N"),
-                (self.amp in AMP_MODES, f"amp must be one of {AMP_MODES}"),
-                (self.compile in COMPILE_MODES, f"compile must be one of {COMPILE_MODES}"),
                 (self.workers >= 0, "workers must be >= 0"),
                 (self.log_every >= 1, "log_every must be >= 1"),
                 (self.checkpoint_every >= 1, "checkpoint_every must be >= 1"),
@@ -180,8 +183,7 @@ class RuntimeConfig:
                 (self.val_samples >= 1, "val_samples must be >= 1"),
                 (self.max_steps is None or self.max_steps >= 1, "max_steps must be >= 1"),
                 (self.time_limit is None or self.time_limit > 0, "time_limit must be > 0"),
-                (self.max_nonfinite >= 1, "max_nonfinite must be >= 1"),
-                (self.on_collapse in COLLAPSE_ACTIONS, f"on_collapse must be one of {COLLAPSE_ACTIONS}")], self)
+                (self.max_nonfinite >= 1, "max_nonfinite must be >= 1")], self)
 
 
 SECTIONS: dict[str, type] = {"data": DataConfig, "model": ModelConfig, "loss": LossConfig, "optim": OptimConfig,
@@ -205,9 +207,10 @@ class TrainConfig:
         stages = self.model.residual_blocks + 1
         if len(self.loss.stage_weights) != stages:
             authors = ",".join(f"{w:g}" for w in default_stage_weights(self.model.residual_blocks))
+            weights, blocks = flag("stage_weights"), flag("residual_blocks")
             raise ConfigError(f"stage_weights needs {stages} weights (1 + residual_blocks), "
-                              f"got {list(self.loss.stage_weights)}; give --stage-weights (the authors' for "
-                              f"--residual-blocks {self.model.residual_blocks}: --stage-weights {authors})")
+                              f"got {list(self.loss.stage_weights)}; give {weights} (the authors' for "
+                              f"{blocks} {self.model.residual_blocks}: {weights} {authors})")
 
     @classmethod
     def of(cls, **values: Any) -> "TrainConfig":
@@ -267,9 +270,9 @@ def field_value(name: str, value: Any) -> Any:
         raise ConfigError(f"{name} needs a value, got null")
     if not kind.startswith("tuple["):
         value = _scalar(name, value, kind)
-        spec = field_option(FIELDS[name][1])
-        if spec is not None and spec.choices is not None and value not in spec.choices:
-            raise ConfigError(f"{name} must be one of {tuple(spec.choices)}, got {value!r}")
+        message = _choice_error(FIELDS[name][1], value)
+        if message is not None:
+            raise ConfigError(message)
         return value
     item = kind[len("tuple["):].split(",")[0]
     if isinstance(value, str) and item == "str":

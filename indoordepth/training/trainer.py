@@ -251,7 +251,7 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = False, progress: bo
     loaded it (the CLI does, to read the run's config).
     """
     run_dir = Path(run_dir)
-    # One process per machine under torchrun holds the folder's lock (the ranks share the folder).
+    # Rank 0 alone holds the lock under torchrun: every rank trains into this one folder.
     with run_folder_lock(run_dir) if int(os.environ.get("RANK", "0")) == 0 else nullcontext():
         session = start_session(config, run_dir, resume, checkpoint, progress, log)
         stopped_by = _train_loop(session)

@@ -30,6 +30,22 @@ def validation_metrics(depth_net: nn.Module, dataset: ShardDataset, network_size
     TrainingError if the net predicts non-finite depth (a diverged run: no metric would mean anything).
     """
     depth_net.eval()
+    try:
+        rows, strip = _scored(depth_net, dataset, network_size, num_samples, batch_size, placement)
+    finally:
+        depth_net.train()
+    if png is not None and strip:
+        ok, encoded = cv2.imencode(".png", np.concatenate(strip, axis=0)[..., ::-1])
+        if ok:
+            atomic_write_bytes(png, encoded.tobytes())
+    if not rows:
+        return {}
+    return {f"val_{k}": float(np.mean([r[k] for r in rows])) for k in rows[0]} | {"val_images": len(rows)}
+
+
+def _scored(depth_net: nn.Module, dataset: ShardDataset, network_size: tuple[int, int], num_samples: int,
+            batch_size: int, placement: Placement) -> tuple[list[dict[str, float]], list[np.ndarray]]:
+    """The metrics of each scored image, and the PNG strip's rows (`validation_metrics`)."""
     loader = make_loader(dataset, batch_size=min(batch_size, MAX_BATCH_SIZE, num_samples), shuffle=False,
                          num_workers=0, seed=0, drop_last=False)
     loader.sampler.set_epoch(0)
@@ -40,7 +56,6 @@ def validation_metrics(depth_net: nn.Module, dataset: ShardDataset, network_size
         disparity = network_disparity(depth_net, target, K, placement.amp_dtype, network_size)
         depth = protocol.disparity_to_depth(disparity).cpu().numpy()
         if not np.isfinite(depth).all():
-            depth_net.train()
             raise TrainingError("the depth net predicts non-finite depth (NaN or inf) on the validation images: "
                                 "the run has diverged (try a lower --lr)")
         for i in range(len(batch)):
@@ -55,11 +70,4 @@ def validation_metrics(depth_net: nn.Module, dataset: ShardDataset, network_size
                                              colour_depth(gt)], axis=1))
         if len(rows) >= num_samples:
             break
-    depth_net.train()
-    if png is not None and strip:
-        ok, encoded = cv2.imencode(".png", np.concatenate(strip, axis=0)[..., ::-1])
-        if ok:
-            atomic_write_bytes(png, encoded.tobytes())
-    if not rows:
-        return {}
-    return {f"val_{k}": float(np.mean([r[k] for r in rows])) for k in rows[0]} | {"val_images": len(rows)}
+    return rows, strip
