@@ -4,6 +4,10 @@ Readers see the old file or the new one, never part of one. The temporary is `.<
 beside the file, with the permissions a plain open() would give (mkstemp makes it 0600). Any
 failure removes it, leaves the old file as it was and raises WriteError, one line naming the file.
 A process killed mid-write leaves its temporary, which `remove_stale_temporaries` deletes.
+
+`check_replace` is the rule of every writer whose output file may already exist (README,
+"Replacing files"): the same bytes are simply written again, other content is refused unless
+--force.
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from indoordepth.errors import IndoorDepthError
+from indoordepth.provenance import sha256_file
 
 _TEMPORARY_SUFFIX = ".tmp"
 
@@ -41,6 +46,28 @@ class WriteError(OSError, IndoorDepthError):
 
     def __reduce__(self) -> tuple[type["WriteError"], tuple[str, int | None, str]]:
         return (WriteError, (self.filename, self.errno, self.strerror))
+
+
+class ReplaceRefused(IndoorDepthError):
+    """An output file that exists with other content than the command would write, without --force."""
+
+
+def check_replace(path: Path, sha256: str, force: bool) -> bool:
+    """Before writing content of hex digest `sha256` to `path`: whether it replaces a file of other content.
+
+    No file, or one of the same bytes (the same command run again): False. Other content:
+    ReplaceRefused naming the file and both digests, or, with force, True (the caller says so).
+    """
+    path = Path(path)
+    if not path.is_file():
+        return False
+    theirs = sha256_file(path)
+    if theirs == sha256:
+        return False
+    if not force:
+        raise ReplaceRefused(f"{path}: already exists with other content (sha256 {theirs[:12]}…, this one "
+                             f"{sha256[:12]}…); give --force to replace it, or write to another file")
+    return True
 
 
 def make_folder(path: Path) -> Path:

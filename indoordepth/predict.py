@@ -15,17 +15,19 @@ fixes it per image by median scaling against ground truth; predict has no ground
 "metres" are the network's own scale (close to metric only as far as training made it so).
 
 Faults: two inputs whose outputs would have the same name are refused before anything is
-written (`check_output_names`); an input that cannot be decoded is skipped and reported, the others
-are written; depth that is not finite (a diverged model) is refused, naming the image; a write that
-fails (a full disk, a file in place of the output folder) removes what was written for that image
-and stops with one line.
+written (`check_output_names`); an input that cannot be decoded, or is cut short, is skipped and
+reported, the others are written; any file name works, valid UTF-8 or not; depth that is not
+finite (a diverged model) is refused, naming the image; a write that fails (a full disk, a file
+in place of the output folder) removes what was written for that image and stops with one line.
 """
 
 from __future__ import annotations
 
 import io
 import math
+import tempfile
 from collections.abc import Iterable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -41,7 +43,7 @@ from indoordepth.errors import IndoorDepthError
 from indoordepth.files import WriteError, atomic_write_bytes, make_folder
 from indoordepth.inference import disparity_to_depth, network_disparity
 from indoordepth.network_input import to_unit_float
-from indoordepth.pictures import colourise, draw_caption
+from indoordepth.pictures import ImageFileError, colourise, draw_caption, read_image_file
 from indoordepth.pipeline.frames import resize_rgb
 from indoordepth.point_cloud import depth_to_points, write_ply
 
@@ -132,36 +134,54 @@ def predict_depth(net: nn.Module, images: Sequence[np.ndarray], K_list: Sequence
 
 
 def read_image(path: Path) -> np.ndarray:
-    """An image file → (H, W, 3) uint8 RGB (grey and 16-bit images converted, alpha dropped)."""
-    rgb = None
-    if path.is_file():
-        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        rgb = None if bgr is None else cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-    if rgb is None:
-        raise InputError(f"{path}: cannot read or decode the image")
-    return rgb
+    """An image file → (H, W, 3) uint8 RGB (grey and 16-bit images converted, alpha dropped).
+
+    Any file name works; a file cut short is refused as damaged, never decoded in part
+    (`pictures.read_image_file`).
+    """
+    try:
+        return cv2.cvtColor(read_image_file(path, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+    except ImageFileError as err:
+        raise InputError(str(err)) from None
+
+
+@contextmanager
+def opencv_path(path: Path) -> Iterator[str]:
+    """`path` as a string OpenCV can open: itself, or, for a name that is not valid UTF-8 (which OpenCV
+    cannot convert: cv2.VideoCapture crashes on it), a link to it with a plain name in a temporary folder."""
+    text = str(path)
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        with tempfile.TemporaryDirectory(prefix="indoordepth-") as folder:
+            link = Path(folder) / f"input{path.suffix}"  # an accepted (ASCII) video suffix, see _kind
+            link.symlink_to(path.absolute())
+            yield str(link)
+        return
+    yield text
 
 
 def iter_video(path: Path, every: int = 1) -> Iterator[tuple[str, np.ndarray]]:
     """Frames 0, every, 2·every, … of a video as (`<stem>_<frame:06d>`, (H, W, 3) uint8 RGB)."""
-    capture = cv2.VideoCapture(str(path))
-    try:
-        if not capture.isOpened():
-            raise InputError(f"{path}: cannot open the video")
-        index = 0
-        yielded = 0
-        while True:
-            ok, bgr = capture.read()
-            if not ok:
-                break
-            if index % every == 0:
-                yield f"{path.stem}_{index:06d}", cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-                yielded += 1
-            index += 1
-        if yielded == 0:
-            raise InputError(f"{path}: no frame could be decoded from the video")
-    finally:
-        capture.release()
+    with opencv_path(path) as name:
+        capture = cv2.VideoCapture(name)
+        try:
+            if not capture.isOpened():
+                raise InputError(f"{path}: cannot open the video")
+            index = 0
+            yielded = 0
+            while True:
+                ok, bgr = capture.read()
+                if not ok:
+                    break
+                if index % every == 0:
+                    yield f"{path.stem}_{index:06d}", cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+                    yielded += 1
+                index += 1
+            if yielded == 0:
+                raise InputError(f"{path}: no frame could be decoded from the video")
+        finally:
+            capture.release()
 
 
 def _kind(path: Path) -> str:
@@ -252,10 +272,11 @@ class Inputs:
             if kind == "image":
                 count += 1
                 continue
-            capture = cv2.VideoCapture(str(path))
-            opened = capture.isOpened()
-            frames = int(capture.get(cv2.CAP_PROP_FRAME_COUNT)) if opened else 0
-            capture.release()
+            with opencv_path(path) as name:
+                capture = cv2.VideoCapture(name)
+                opened = capture.isOpened()
+                frames = int(capture.get(cv2.CAP_PROP_FRAME_COUNT)) if opened else 0
+                capture.release()
             if opened and frames <= 0:
                 return None
             count += math.ceil(frames / self.every)

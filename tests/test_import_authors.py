@@ -175,7 +175,7 @@ def edited(folder: Path, target: Path, name: str, change: Any) -> Path:
     ("pose.pth", lambda s: s.update({"net.3.weight": 6}), "not tensors: net.3.weight"),
     ("encoder.pth", lambda s: s.pop("encoder.layer4.1.bn2.running_var"), "missing: encoder.layer4.1.bn2.running_var"),
     ("encoder.pth", lambda s: s.update({"width": "320"}), "key 'width' must be an int"),
-    ("encoder.pth", lambda s: s.update({"width": 300}), "image_width must be a positive multiple of 32"),
+    ("encoder.pth", lambda s: s.update({"width": 300}), "--image-size 300x256: each side must be a multiple of 32"),
 ])
 def test_a_wrong_key_or_shape_is_one_line_naming_file_and_key(folder: Path, tmp_path: Path, name: str, change: Any,
                                                                message: str, capsys: pytest.CaptureFixture) -> None:

@@ -261,7 +261,7 @@ def test_depth_net_uses_the_intrinsics_of_each_sample() -> None:
 def test_depth_net_rejects_bad_inputs() -> None:
     net = DepthNet()
     _, K_inv = intrinsics(2)
-    with pytest.raises(ValueError, match="multiples of 32"):
+    with pytest.raises(ValueError, match="multiple of 32"):
         net(torch.rand(2, 3, HEIGHT, 80), K_inv)
     with pytest.raises(ValueError, match="K_inv"):
         net(torch.rand(2, 3, HEIGHT, WIDTH), K_inv[:1])

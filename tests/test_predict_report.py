@@ -36,11 +36,12 @@ def test_an_undecodable_input_is_skipped_and_listed_and_the_others_are_written(m
                                                            for s in ("_depth.png", "_depth.npy", "_depth_vis.png"))
     printed = capsys.readouterr().out
     assert "2 image(s)" in printed and "skipped 2 input(s) that could not be decoded:" in printed
-    assert f"  {photos / 'b.png'}: cannot read or decode the image" in printed
+    assert f"  {photos / 'b.png'}: cannot decode the image (damaged, or not a PNG or JPEG file)" in printed
     assert f"  {broken}: cannot open the video" in printed
     assert main([str(model), str(photos / "b.png"), "--out", str(tmp_path / "none"), "--no-progress"]) == 1
     err = capsys.readouterr().err.strip()
-    assert err == f"indoor-predict: error: no input could be decoded: {photos / 'b.png'}: cannot read or decode the image"
+    assert err == (f"indoor-predict: error: no input could be decoded: {photos / 'b.png'}: cannot decode the image "
+                   "(damaged, or not a PNG or JPEG file)")
 
 
 def test_the_colour_picture_spans_the_images_2nd_to_98th_percentile_near_dark_as_in_indoor_eval() -> None:

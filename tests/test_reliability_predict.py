@@ -104,3 +104,20 @@ def test_a_negative_intrinsics_value_without_equals_says_how_to_write_it(tmp_pat
                                                                            capsys: pytest.CaptureFixture) -> None:
     assert main(["model.pt", "x.png", "--out", str(tmp_path / "out"), "--intrinsics", "-500,500,320,240"]) == 1
     assert "a value that starts with '-' is written --option=VALUE" in capsys.readouterr().err
+
+
+def test_a_truncated_image_is_skipped_and_listed_as_damaged_and_the_others_are_written(
+        model: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    photos = tmp_path / "photos"
+    good = write_rgb(photos / "good.png", real_rgb((96, 64)))
+    for name in ("cut_a.jpg", "cut_b.png"):  # a copy or download that stopped halfway
+        data = write_rgb(tmp_path / name, real_rgb((96, 64), "4")).read_bytes()
+        (photos / name).write_bytes(data[: len(data) // 2])
+    out = tmp_path / "out"
+    assert main([str(model), str(photos), "--out", str(out), "--no-progress"]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["good_depth.npy", "good_depth.png", "good_depth_vis.png"]
+    printed = capsys.readouterr().out
+    assert "skipped 2 input(s) that could not be decoded:" in printed
+    assert (f"  {photos / 'cut_a.jpg'}: damaged image: the JPEG is cut short (no end-of-image marker after its image "
+            "data)") in printed
+    assert f"  {photos / 'cut_b.png'}: damaged image: the PNG is cut short (no IEND chunk at its end)" in printed

@@ -1,11 +1,15 @@
-"""What the four commands share: `run_command`, one-line usage errors, defaults in --help, int types."""
+"""What the four commands share: `run_command`, one-line usage errors, defaults in --help, int types,
+and output streams that take any file name and a reader that goes away."""
 
 from __future__ import annotations
 
 import argparse
+import os
+import signal
 import sys
-from collections.abc import Callable, Sequence
-from typing import NoReturn
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from typing import Any, NoReturn, TextIO
 
 from indoordepth.errors import IndoorDepthError
 
@@ -69,6 +73,80 @@ def error_line(err: BaseException) -> str:
     return " ".join(lines)
 
 
+class CommandStream:
+    """sys.stdout or sys.stderr while a command runs: it never stops the command.
+
+    Text that the stream's encoding cannot hold (a file name that is not valid UTF-8, as a
+    surrogate escape) is written backslash-escaped, as Python's stderr does. Once the reader of a
+    pipe has gone (`| head`, `| less` then q) the rest is dropped instead of raising
+    BrokenPipeError, so that the command still finishes and writes its files.
+    """
+
+    def __init__(self, stream: TextIO) -> None:
+        self.stream = stream
+        self.reader_gone = False
+        if getattr(stream, "errors", None) == "strict" and hasattr(stream, "reconfigure"):
+            stream.reconfigure(errors="backslashreplace")
+
+    def write(self, text: str) -> int:
+        if not self.reader_gone:
+            try:
+                self.stream.write(text)
+            except BrokenPipeError:
+                self._drop()
+        return len(text)
+
+    def flush(self) -> None:
+        if not self.reader_gone:
+            try:
+                self.stream.flush()
+            except BrokenPipeError:
+                self._drop()
+
+    def _drop(self) -> None:
+        self.reader_gone = True
+        try:
+            fd = self.stream.fileno()
+        except (OSError, ValueError):  # a stream without a descriptor (a test's capture)
+            return
+        # The interpreter flushes the stream again at exit: into /dev/null, not the closed pipe.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, fd)
+        os.close(devnull)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.stream, name)
+
+
+@contextmanager
+def command_streams() -> Iterator[None]:
+    """sys.stdout and sys.stderr as `CommandStream`s for the block."""
+    saved = sys.stdout, sys.stderr
+    sys.stdout, sys.stderr = CommandStream(sys.stdout), CommandStream(sys.stderr)
+    try:
+        yield
+    finally:
+        sys.stdout, sys.stderr = saved
+
+
+def _raise_interrupt(signum: int, frame: Any) -> NoReturn:
+    raise KeyboardInterrupt
+
+
+@contextmanager
+def _terminate_as_interrupt(enabled: bool) -> Iterator[None]:
+    """SIGTERM raises KeyboardInterrupt in the block, so that it stops as Ctrl-C does (workers shut down,
+    the same line printed) instead of killing the process on the spot."""
+    if not enabled:
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def run_command(prog: str, parse: Parse, run: Callable[[argparse.Namespace], int], argv: Sequence[str] | None = None,
                 interrupted: str | None = None) -> int:
     """Parse `argv` and `run` it: the one way a command's `main` turns user errors into exit 1.
@@ -77,23 +155,26 @@ def run_command(prog: str, parse: Parse, run: Callable[[argparse.Namespace], int
     stderr and gives 1; any other exception is a bug and propagates with its traceback. A command
     whose parser has subcommands (argparse `add_subparsers(dest="command")`) heads the errors of
     the run with the subcommand, `PROG COMMAND: error: …`. interrupted: the line printed after
-    `PROG: ` on Ctrl-C, which then gives 130; None lets KeyboardInterrupt propagate.
+    `PROG: ` on Ctrl-C or SIGTERM (`kill`), which then give 130; None lets KeyboardInterrupt propagate
+    and leaves SIGTERM as it is. Output goes through `command_streams`: a closed pipe or an odd file
+    name never stops the command.
     """
-    try:
-        args = parse(argv)
-    except IndoorDepthError as err:
-        return _fail(prog, err)
-    command = getattr(args, "command", None)
-    where = f"{prog} {command}" if command else prog
-    try:
-        return run(args)
-    except IndoorDepthError as err:
-        return _fail(where, err)
-    except KeyboardInterrupt:
-        if interrupted is None:
-            raise
-        print(f"{where}: {interrupted}", file=sys.stderr)
-        return 130
+    with command_streams(), _terminate_as_interrupt(interrupted is not None):
+        try:
+            args = parse(argv)
+        except IndoorDepthError as err:
+            return _fail(prog, err)
+        command = getattr(args, "command", None)
+        where = f"{prog} {command}" if command else prog
+        try:
+            return run(args)
+        except IndoorDepthError as err:
+            return _fail(where, err)
+        except KeyboardInterrupt:
+            if interrupted is None:
+                raise
+            print(f"{where}: {interrupted}", file=sys.stderr)
+            return 130
 
 
 def _fail(where: str, err: IndoorDepthError) -> int:

@@ -10,7 +10,10 @@ its protocol is used unless --protocol overrides it. The network sees
 320×256 inputs; every protocol choice is printed and saved. Per image the prediction is median-
 scaled to the ground truth (self-supervised depth has no scale of its own), then the metrics are
 averaged. Outputs in --out: metrics.json (means, protocol, test-set checksum, checkpoint path,
-step, config and training-data checksums), per_image.csv, vis/{worst,best}.png, ply/*.ply.
+step, config and training-data checksums), per_image.csv, vis/{worst,best}.png, ply/*.ply, all
+written when the evaluation completes. One evaluation at a time writes a folder; a folder holding
+the results of another evaluation (another checkpoint, test set or protocol) is refused unless
+--force; what an earlier evaluation wrote and this one does not (vis/, ply/) is removed, saying so.
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ from indoordepth.pipeline.testsets import TestSet
 from indoordepth.training.checkpoint import load_depth_net, resolve_checkpoint
 
 PROG = "indoor-eval"
+INTERRUPTED = "interrupted; nothing was written (the results already in --out are as they were)"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -52,19 +56,19 @@ def build_parser() -> argparse.ArgumentParser:
              "(input | predicted depth | ground truth | AbsRel error)")
     add("--save-ply", type=non_negative_int, default=0, metavar="N",
         help="ply/*.ply: coloured point clouds of the median-scaled prediction of the first N images")
+    add("--force", action="store_true",
+        help="replace the results of another evaluation (another checkpoint, test set or protocol) in --out")
     add("--no-progress", action="store_true", help="no progress bar")
     return parser
 
 
 def default_out_dir(checkpoint: Path, testset: Path, protocol: str) -> Path:
-    """<base>/eval-<test set stem>-<protocol>; base = the run folder for RUN or RUN/checkpoints/X.pt, else X.pt's folder."""
+    """<base>/eval-<test set stem>-<protocol>; base = the run folder for RUN/checkpoints/X.pt, else X.pt's folder.
+
+    checkpoint: a file, as `resolve_checkpoint` gives it (RUN → RUN/checkpoints/last.pt).
+    """
     checkpoint = Path(checkpoint)
-    if checkpoint.is_dir():
-        base = checkpoint
-    elif checkpoint.parent.name == "checkpoints":
-        base = checkpoint.parent.parent
-    else:
-        base = checkpoint.parent
+    base = checkpoint.parent.parent if checkpoint.parent.name == "checkpoints" else checkpoint.parent
     return base / f"eval-{Path(testset).stem}-{protocol}"
 
 
@@ -75,10 +79,10 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--amp (bf16 autocast) is for CUDA; the device is {device}")
     with TestSet(args.testset) as testset:  # checks the file before the model is loaded
         protocol = args.protocol or testset.protocol
-    out = args.out if args.out is not None else default_out_dir(args.checkpoint, args.testset, protocol)
+    checkpoint = resolve_checkpoint(args.checkpoint)
+    out = args.out if args.out is not None else default_out_dir(checkpoint, args.testset, protocol)
     if out.exists() and not out.is_dir():
         raise EvalError(f"{out}: the output folder (--out) is a file")
-    checkpoint = resolve_checkpoint(args.checkpoint)
     net, config, state = load_depth_net(checkpoint, device)
     print(f"checkpoint {checkpoint}: {state['format']}, step {state.get('step')}, ResNet-{config.model.num_layers} "
           f"depth net; device {device}, {'bf16 autocast' if args.amp else 'float32'}")
@@ -97,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
     result = evaluate(partial(network_disparity, net, amp_dtype=torch.bfloat16 if args.amp else None,
                               network_size=network_size), args.testset, protocol=args.protocol,
                       batch_size=args.batch_size, device=device, out_dir=out, save_vis=args.save_vis,
-                      save_ply=args.save_ply, progress=not args.no_progress, meta=meta)
+                      save_ply=args.save_ply, progress=not args.no_progress, meta=meta, replace=args.force)
     print(result.format_table())
     written = ["metrics.json", "per_image.csv"] + (["vis/"] if args.save_vis else []) + (["ply/"] if args.save_ply else [])
     print(f"{result.num_evaluated} images in {result.seconds:.1f} s; wrote {', '.join(written)} to {out}")
@@ -105,8 +109,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """indoor-eval: a user error is one line and exit 1 (`run_command`)."""
-    return run_command(PROG, build_parser().parse_args, run, argv)
+    """indoor-eval: a user error is one line and exit 1, Ctrl-C exit 130 (`run_command`)."""
+    return run_command(PROG, build_parser().parse_args, run, argv, interrupted=INTERRUPTED)
 
 
 if __name__ == "__main__":

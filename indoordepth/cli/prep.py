@@ -146,6 +146,8 @@ def _add_build_testset(sub: Subcommands) -> None:
         q.add_argument("out", type=Path, metavar="OUT.h5", help="test set to write (manifest: OUT.json)")
         q.add_argument("--compression", choices=COMPRESSIONS, default="lzf",
                        help="HDF5 compression of images and depths")
+        q.add_argument("--force", action="store_true", help="replace an OUT.h5 of other content (without it, one is "
+                       "refused; the same content is written again)")
         q.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -252,9 +254,9 @@ def run_preview(args: argparse.Namespace) -> int:
 def run_build_testset(args: argparse.Namespace) -> int:
     """build-testset: write the NYUv2 or ScanNet test set and its manifest."""
     if args.testset == "nyu":
-        m = build_nyu_testset(args.labeled, args.splits, args.out, args.compression, not args.no_progress)
+        m = build_nyu_testset(args.labeled, args.splits, args.out, args.compression, not args.no_progress, args.force)
     else:
-        m = build_scannet_testset(args.root, args.list, args.out, args.compression, not args.no_progress)
+        m = build_scannet_testset(args.root, args.list, args.out, args.compression, not args.no_progress, args.force)
     print(f"wrote {args.out}: {m['num_images']} {m['protocol']} test images, {m['bytes'] / 2**20:.1f} MiB, "
           f"sha256 {m['sha256']}; manifest {args.out.with_suffix('.json')}")
     return 0

@@ -58,12 +58,18 @@ def export_parser() -> argparse.ArgumentParser:
                            "optimiser, no pose net) to OUT.pt for indoor-eval and indoor-predict.")
     parser.add_argument("run", type=Path, metavar="RUN", help="run folder or training checkpoint")
     parser.add_argument("out", type=Path, metavar="OUT.pt")
+    add_force(parser)
     return parser
+
+
+def add_force(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--force", action="store_true", help="replace an OUT.pt of other content (without it, one "
+                        "is refused; the same content is written again)")
 
 
 def export_command(args: argparse.Namespace) -> int:
     source = resolve_checkpoint(args.run)
-    export = export_depth_model(source, args.out)
+    export = export_depth_model(source, args.out, args.force)
     print(f"exported the depth model of {source} (step {export['step']}) to {args.out}")
     return 0
 
@@ -75,11 +81,12 @@ def import_authors_parser() -> argparse.ArgumentParser:
                            "pose_rec.pth, pose.pth, pose_third.pth when present (adam.pth is not needed).")
     parser.add_argument("folder", type=Path, metavar="FOLDER", help="the authors' weights folder (e.g. models/weights_29)")
     parser.add_argument("out", type=Path, metavar="OUT.pt")
+    add_force(parser)
     return parser
 
 
 def import_authors_command(args: argparse.Namespace) -> int:
-    result = import_authors(args.folder, args.out)
+    result = import_authors(args.folder, args.out, args.force)
     model, data = result.config.model, result.config.data
     what = (f"depth net and pose net ({model.residual_blocks} residual blocks, {model.pose_input_order} pose input "
             "order)" if result.has_pose_net else

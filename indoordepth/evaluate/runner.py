@@ -4,7 +4,8 @@
 with its protocol (`indoordepth.evaluate.protocols`) and `compute_depth_metrics`, and averages the
 per-image metrics. With `out_dir` it writes `metrics.json`, `per_image.csv`, optionally
 `vis/worst.png` + `vis/best.png` (grids: input | predicted depth | ground truth | AbsRel error) and
-`ply/*.ply` (the predicted, median-scaled depth as a coloured point cloud).
+`ply/*.ply` (the predicted, median-scaled depth as a coloured point cloud), all at once when the
+evaluation completes (`indoordepth.evaluate.outputs`: one evaluation at a time, never two mixed).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import io
 import re
 import time
 from collections.abc import Callable, Mapping
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -28,6 +30,7 @@ from tqdm import tqdm
 from indoordepth import __version__
 from indoordepth.errors import IndoorDepthError
 from indoordepth.evaluate.metrics import METRIC_NAMES
+from indoordepth.evaluate.outputs import FORMAT, EvalFolder, eval_folder
 from indoordepth.evaluate.protocols import Protocol, get_protocol, protocol_for
 from indoordepth.files import atomic_write_bytes, atomic_write_json
 from indoordepth.network_input import to_unit_float
@@ -44,7 +47,6 @@ class EvalError(IndoorDepthError):
 # predict_disparity(images (B, 3, H, W) float in [0, 1], K (B, 3, 3) at H×W) → (B, 1, H, W) disparity.
 Predictor = Callable[[Tensor, Tensor], Tensor]
 
-FORMAT = "indoordepth-eval"
 # The paper's table columns in its order, then the two it does not report.
 TABLE_COLUMNS = (("abs_rel", "AbsRel"), ("log10", "Log10"), ("rmse", "RMS"), ("a1", "d<1.25"),
                  ("a2", "d<1.25^2"), ("a3", "d<1.25^3"), ("sq_rel", "SqRel"), ("rmse_log", "RMSlog"))
@@ -180,7 +182,7 @@ class _Extremes:
         return [i for _, i in sorted(self._best, reverse=True)]
 
 
-def _write_grids(vis_dir: Path, testset: TestSet, protocol: Protocol, rows: list[ImageRow],
+def _write_grids(folder: EvalFolder, testset: TestSet, protocol: Protocol, rows: list[ImageRow],
                  extremes: _Extremes) -> None:
     for title, order in (("worst", extremes.worst()), ("best", extremes.best())):
         if not order:
@@ -190,7 +192,7 @@ def _write_grids(vis_dir: Path, testset: TestSet, protocol: Protocol, rows: list
             gt = testset.depth(i)
             grid.append(render_row(testset.image(i), extremes.preds[i], gt, protocol.valid_mask(gt),
                                    rows[i].name, rows[i].metrics["abs_rel"]))
-        write_png(vis_dir / f"{title}.png", np.concatenate(grid, axis=0))
+        write_png(folder.path(f"vis/{title}.png"), np.concatenate(grid, axis=0))
 
 
 def _safe_name(name: str) -> str:
@@ -234,7 +236,7 @@ def evaluate(
     predict_disparity: Predictor, testset_path: Path, protocol: Protocol | str | None = None,
     batch_size: int = 16, device: str | torch.device = "cpu", out_dir: Path | None = None,
     save_vis: int = 0, save_ply: int = 0, progress: bool = True, ply_format: str = "binary",
-    meta: Mapping[str, Any] | None = None,
+    meta: Mapping[str, Any] | None = None, replace: bool = False,
 ) -> EvalResult:
     """Score `predict_disparity` on a test set built by `indoor-prep build-testset`.
 
@@ -244,6 +246,7 @@ def evaluate(
     | a Protocol. save_vis = N: the N worst and N best images by AbsRel in vis/{worst,best}.png;
     save_ply = N: point clouds of the first N evaluated images in ply/ (ply_format 'binary' |
     'ascii'). meta: free-form run information (e.g. the checkpoint) stored in metrics.json.
+    replace: replace the results of another evaluation in out_dir (`outputs.eval_folder`).
     The protocol line is printed; the table is `result.format_table()`.
     """
     if batch_size < 1 or save_vis < 0 or save_ply < 0:
@@ -260,59 +263,63 @@ def evaluate(
     with TestSet(testset_path) as testset:
         manifest = testset.verify()  # the bytes scored are the ones its manifest (and metrics.json) name
         proto = _resolve_protocol(protocol, testset)
-        print(proto.describe())
-        if proto.name != testset.protocol:
-            print(f"note: protocol {proto.name!r} overrides the test set's {testset.protocol!r}")
-        K_net = proto.network_intrinsics(testset.intrinsics)
-        K_device = torch.as_tensor(K_net, dtype=torch.float32, device=device)
-        rows: list[ImageRow] = []
-        extremes = _Extremes(save_vis)
-        plys_left = save_ply
-        bar = tqdm(total=len(testset), unit="image", desc=f"eval {proto.name}", disable=not progress)
-        for first in range(0, len(testset), batch_size):
-            last = min(first + batch_size, len(testset))
-            images = testset.images[first:last]
-            gts = testset.depths[first:last]
-            depths = _predict_depth(predict_disparity, proto, images, K_device)
-            for b, i in enumerate(range(first, last)):
-                if not np.isfinite(depths[b]).all():
-                    raise EvalError(f"{testset.names[i]} (image {i} of {testset_path}): the model predicts "
-                                    "non-finite depth (NaN or inf); it cannot be scored (a diverged run?)")
-                pred = proto.frame_depth(depths[b])
-                score = proto.score(gts[b], pred)
-                rows.append(ImageRow(testset.names[i], int(testset.indices[i]), *score))
-                if score.metrics is None:
-                    continue
-                if save_vis or plys_left:
-                    inside = pred > 0
-                    scaled = np.zeros_like(pred)
-                    scaled[inside] = np.clip(pred[inside] * score.scale, *proto.clamp)
-                    extremes.add(i, score.metrics["abs_rel"], scaled)
-                    if plys_left:
-                        points, pixels = depth_to_points(scaled, testset.intrinsics)
-                        write_ply(out_dir / "ply" / f"{i:04d}_{_safe_name(testset.names[i])}.ply", points,
-                                  images[b].reshape(-1, 3)[pixels], binary=ply_format == "binary")
-                        plys_left -= 1
-            bar.update(last - first)
-        bar.close()
-        scored = [row.metrics for row in rows if row.metrics is not None]
-        if not scored:
-            raise EvalError(f"{testset_path}: no image has a valid ground-truth pixel under protocol {proto.name}")
-        means = {k: float(np.mean([m[k] for m in scored])) for k in METRIC_NAMES}
-        if manifest is None:
-            print(f"note: {testset_path} has no manifest; metrics.json records no test-set checksum")
-        choices = proto.as_dict()
-        choices["network_K"] = K_net.tolist()
-        choices["frame_K"] = testset.intrinsics.tolist()
-        choices["batch_size"] = batch_size
-        choices["device"] = str(device)
-        info = {"path": str(Path(testset_path).resolve()), "protocol": testset.protocol,
-                "num_images": len(testset), "sha256": manifest["sha256"] if manifest else None}
-        result = EvalResult(protocol=choices, rows=rows, means=means, testset=info,
-                            seconds=time.perf_counter() - start, meta=dict(meta or {}))
-        if out_dir is not None:
-            if save_vis:
-                _write_grids(out_dir / "vis", testset, proto, rows, extremes)
-            _write_csv(out_dir / "per_image.csv", rows)
-            atomic_write_json(out_dir / "metrics.json", result.as_dict())
+        identity = {"checkpoint": (meta or {}).get("checkpoint"), "testset": str(Path(testset_path).resolve()),
+                    "protocol": proto.name}
+        with eval_folder(out_dir, identity, replace) if out_dir is not None else nullcontext() as folder:
+            print(proto.describe())
+            if proto.name != testset.protocol:
+                print(f"note: protocol {proto.name!r} overrides the test set's {testset.protocol!r}")
+            K_net = proto.network_intrinsics(testset.intrinsics)
+            K_device = torch.as_tensor(K_net, dtype=torch.float32, device=device)
+            rows: list[ImageRow] = []
+            extremes = _Extremes(save_vis)
+            plys_left = save_ply
+            bar = tqdm(total=len(testset), unit="image", desc=f"eval {proto.name}", disable=not progress)
+            for first in range(0, len(testset), batch_size):
+                last = min(first + batch_size, len(testset))
+                images = testset.images[first:last]
+                gts = testset.depths[first:last]
+                depths = _predict_depth(predict_disparity, proto, images, K_device)
+                for b, i in enumerate(range(first, last)):
+                    if not np.isfinite(depths[b]).all():
+                        raise EvalError(f"{testset.names[i]} (image {i} of {testset_path}): the model predicts "
+                                        "non-finite depth (NaN or inf); it cannot be scored (a diverged run?)")
+                    pred = proto.frame_depth(depths[b])
+                    score = proto.score(gts[b], pred)
+                    rows.append(ImageRow(testset.names[i], int(testset.indices[i]), *score))
+                    if score.metrics is None:
+                        continue
+                    if save_vis or plys_left:
+                        inside = pred > 0
+                        scaled = np.zeros_like(pred)
+                        scaled[inside] = np.clip(pred[inside] * score.scale, *proto.clamp)
+                        extremes.add(i, score.metrics["abs_rel"], scaled)
+                        if plys_left:
+                            points, pixels = depth_to_points(scaled, testset.intrinsics)
+                            write_ply(folder.path(f"ply/{i:04d}_{_safe_name(testset.names[i])}.ply"), points,
+                                      images[b].reshape(-1, 3)[pixels], binary=ply_format == "binary")
+                            plys_left -= 1
+                bar.update(last - first)
+            bar.close()
+            scored = [row.metrics for row in rows if row.metrics is not None]
+            if not scored:
+                raise EvalError(f"{testset_path}: no image has a valid ground-truth pixel under protocol {proto.name}")
+            means = {k: float(np.mean([m[k] for m in scored])) for k in METRIC_NAMES}
+            if manifest is None:
+                print(f"note: {testset_path} has no manifest; metrics.json records no test-set checksum")
+            choices = proto.as_dict()
+            choices["network_K"] = K_net.tolist()
+            choices["frame_K"] = testset.intrinsics.tolist()
+            choices["batch_size"] = batch_size
+            choices["device"] = str(device)
+            info = {"path": str(Path(testset_path).resolve()), "protocol": testset.protocol,
+                    "num_images": len(testset), "sha256": manifest["sha256"] if manifest else None}
+            result = EvalResult(protocol=choices, rows=rows, means=means, testset=info,
+                                seconds=time.perf_counter() - start, meta=dict(meta or {}))
+            if folder is not None:
+                if save_vis:
+                    _write_grids(folder, testset, proto, rows, extremes)
+                _write_csv(folder.path("per_image.csv"), rows)
+                atomic_write_json(folder.path("metrics.json"), result.as_dict())
+                folder.commit()
     return result

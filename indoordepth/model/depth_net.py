@@ -23,6 +23,18 @@ DISPARITY_EPS = 1e-7
 DECODER_CHANNELS = (16, 32, 64, 128, 256)
 # Encoder output stride: input sizes must be multiples of it for the skip connections to align.
 NETWORK_STRIDE = 32
+# The decoder's reflection padding needs the deepest feature map (1/32 of the input) at least 2×2:
+# 32 px a side crashes the forward pass, 64 (measured at every pose option) works.
+MIN_NETWORK_SIDE = 2 * NETWORK_STRIDE
+
+
+def network_size_problem(width: int, height: int) -> str | None:
+    """Why the networks cannot take W×H images (one line naming the smallest size), or None if they can."""
+    if all(side >= MIN_NETWORK_SIDE and side % NETWORK_STRIDE == 0 for side in (width, height)):
+        return None
+    return (f"{width}x{height}: each side must be a multiple of {NETWORK_STRIDE} and at least {MIN_NETWORK_SIDE} (the "
+            f"deepest feature map, 1/{NETWORK_STRIDE} of the image, must be 2x2 or more); the smallest size is "
+            f"{MIN_NETWORK_SIDE}x{MIN_NETWORK_SIDE}, e.g. 320x256, 160x128")
 
 
 @dataclass(frozen=True)
@@ -126,10 +138,9 @@ class DepthNet(nn.Module):
     def forward(self, image: Tensor, K_inv: Tensor) -> DepthOutput:
         dims = check_shape(image, "B 3 H W", name="image")
         height, width = dims["H"], dims["W"]
-        if height % NETWORK_STRIDE or width % NETWORK_STRIDE:
-            raise ValueError(
-                f"image height and width must be multiples of {NETWORK_STRIDE}, got {height}×{width}"
-            )
+        problem = network_size_problem(width, height)
+        if problem is not None:
+            raise ValueError(f"image size {problem}")
         check_shape(K_inv, "B 3 3", name="K_inv", dims=dims)
         features = self.decoder(self.encoder(image))
         with torch.autocast(device_type=image.device.type, enabled=False):

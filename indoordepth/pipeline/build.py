@@ -45,7 +45,7 @@ from indoordepth.pipeline.frames import DepthToRgbProjector, RgbUndistorter, pre
 from indoordepth.pipeline.lines import LineParams, compute_lines
 from indoordepth.pipeline.planes import SuperpixelParams, compute_planes
 from indoordepth.pipeline.rawio import (FrameFile, RawDataError, check_pgm, list_scene, read_pgm, read_ppm, scan_root,
-                                        synchronise)
+                                        synchronise, text_name)
 from indoordepth.pipeline.sampling import SamplingParams, make_triplets
 from indoordepth.pipeline.shards import SCHEMA_VERSION, SceneArrays, ShardWriter, compression_filters, content_sha256
 from indoordepth.provenance import sha256_file, sha256_json
@@ -155,19 +155,24 @@ def select_scenes(scene_dirs: list[Path], include: SceneFilter | None,
     """Scene folders named by `include` (all if None) and not by `exclude`, and the others with the reason."""
     chosen, excluded = [], []
     for path in scene_dirs:
-        if include is not None and not scene_matches(path.name, include.names):
-            excluded.append({"scene": path.name, "reason": include.reason})
-        elif exclude is not None and scene_matches(path.name, exclude.names):
-            excluded.append({"scene": path.name, "reason": exclude.reason})
+        name = text_name(path.name)
+        if include is not None and not scene_matches(name, include.names):
+            excluded.append({"scene": name, "reason": include.reason})
+        elif exclude is not None and scene_matches(name, exclude.names):
+            excluded.append({"scene": name, "reason": exclude.reason})
         else:
             chosen.append(path)
     return chosen, excluded
 
 
 def plan_scene(path: Path, root: Path, sampling: SamplingParams, strict: bool) -> tuple[ScenePlan | None, list[dict]]:
-    """List and synchronise one scene and choose its samples; no image is read."""
+    """List and synchronise one scene and choose its samples; no image is read.
+
+    The scene is named by `text_name` of its folder (its shards and manifest hold that name).
+    """
+    name = text_name(path.name)
     listing = list_scene(path)
-    skipped = [skip_entry(f"{path.name}/{p.name}", reason) for p, reason in listing.problems]
+    skipped = [skip_entry(f"{name}/{text_name(p.name)}", reason) for p, reason in listing.problems]
     if strict and listing.problems:
         bad, reason = listing.problems[0]
         raise BuildError(f"{bad}: {reason}")
@@ -175,7 +180,7 @@ def plan_scene(path: Path, root: Path, sampling: SamplingParams, strict: bool) -
     unpaired = len(listing.rgb) - len({rgb for _, rgb in pairs})
     if pairs and unpaired:
         # Depth is the primary stream: an RGB frame no depth frame is paired with is never used.
-        skipped.append(skip_entry(path.name, f"{unpaired} of {len(listing.rgb)} RGB frames have no depth frame "
+        skipped.append(skip_entry(name, f"{unpaired} of {len(listing.rgb)} RGB frames have no depth frame "
                                              f"(missing d-*.pgm?) and are not used; samples are taken over the "
                                              f"{len(pairs)} synchronised frames"))
     problem = None
@@ -189,12 +194,12 @@ def plan_scene(path: Path, root: Path, sampling: SamplingParams, strict: bool) -
     if problem is not None:
         if strict:
             raise BuildError(f"{path}: {problem}")
-        return None, skipped + [skip_entry(path.name, problem)]
+        return None, skipped + [skip_entry(name, problem)]
     used = sorted({i for t in triplets for i in t})
     local = {pair_index: k for k, pair_index in enumerate(used)}
     frames = [PlannedFrame(rgb=listing.rgb[pairs[i][1]], depth=listing.depth[pairs[i][0]]) for i in used]
     samples = [(local[t], local[b], local[a]) for t, b, a in triplets]
-    return ScenePlan(path.name, path, path.relative_to(root).as_posix(), frames, samples), skipped
+    return ScenePlan(name, path, path.relative_to(root).as_posix(), frames, samples), skipped
 
 
 def group_shards(scenes: list[ScenePlan], shard_frames: int) -> list[ShardPlan]:

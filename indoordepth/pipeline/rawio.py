@@ -62,6 +62,12 @@ class FrameFile:
         return self.path.name
 
 
+def text_name(name: str) -> str:
+    """A file name as text that HDF5, JSON and scene lists hold: the name itself when its bytes are valid
+    UTF-8, else those bytes with each one that does not decode written as `\\xNN` (`synth\\xff_0002`)."""
+    return os.fsencode(name).decode("utf-8", "backslashreplace")
+
+
 def parse_frame_name(path: Path) -> FrameFile:
     """Parse `r-<t>-<k>.ppm`, `d-<t>-<k>.pgm` or `a-<t>-<k>.dump`; anything else → RawDataError."""
     path = Path(path)

@@ -15,7 +15,8 @@ counts, the inputs (sha256 of the two .mat files; for ScanNet the list file's sh
 byte size of every colour and depth file), the package version and the git commit.
 
 Every input is checked before anything is written; the HDF5 goes to a temporary name in the
-output folder and is renamed when complete, so a failed build leaves nothing behind. A write that
+output folder and is renamed when complete, so a failed build leaves nothing behind. An existing
+OUT.h5 of other bytes than the new one is refused unless force (`files.check_replace`). A write that
 fails (a full disk, no permission, a file in place of the output folder) is one WriteError naming
 `OUT.h5`.
 """
@@ -27,7 +28,7 @@ import json
 import os
 import re
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,7 +43,8 @@ from tqdm import tqdm
 from indoordepth import __version__
 from indoordepth.camera import RAW_HEIGHT, RAW_WIDTH, RGB_K, crop_resize_intrinsics, intrinsics_matrix
 from indoordepth.errors import IndoorDepthError
-from indoordepth.files import WriteError, atomic_path, atomic_write_json
+from indoordepth.files import WriteError, atomic_path, atomic_write_json, check_replace
+from indoordepth.pictures import ImageFileError, read_image_file
 from indoordepth.pipeline.frames import resize_rgb
 from indoordepth.pipeline.shards import compression_filters
 from indoordepth.provenance import git_commit, sha256_file
@@ -151,11 +153,13 @@ def _new_hdf5(path: Path) -> Iterator[h5py.File]:
 
 def _write_testset(
     out: Path, protocol: str, K: np.ndarray, source: dict[str, str], names: list[str], indices: np.ndarray,
-    frames: Iterator[tuple[np.ndarray, np.ndarray]], compression: str, progress: bool,
+    frames: Iterator[tuple[np.ndarray, np.ndarray]], compression: str, progress: bool, force: bool,
+    log: Callable[[str], None],
 ) -> dict[str, Any]:
     """Write `OUT.h5` through a temporary file and a rename; returns its size and sha256.
 
     `frames` yields (480, 640, 3) uint8 RGB and (480, 640) float32 metres for each name in order.
+    An OUT.h5 of other bytes is refused unless force (which says it replaces it).
     """
     out = Path(out)
     filters = compression_filters(compression)
@@ -179,6 +183,8 @@ def _write_testset(
                 images[i] = rgb
                 depths[i] = depth
         record = {"file": out.name, "bytes": tmp.stat().st_size, "sha256": sha256_file(tmp)}
+        if check_replace(out, record["sha256"], force):
+            log(f"replacing {out}, a test set of other content (--force)")
         # A manifest left from an earlier build must never describe the new file.
         manifest_path(out).unlink(missing_ok=True)
     return record
@@ -247,8 +253,8 @@ def _check_nyu_labeled(f: h5py.File, labeled: Path, indices: np.ndarray) -> None
         raise TestSetError(f"{labeled}: {bad.size} test index(es) outside 1..{n}: {bad[:_MAX_LISTED].tolist()}")
 
 
-def build_nyu_testset(labeled: Path, splits: Path, out: Path, compression: str = "lzf",
-                      progress: bool = True) -> dict[str, Any]:
+def build_nyu_testset(labeled: Path, splits: Path, out: Path, compression: str = "lzf", progress: bool = True,
+                      force: bool = False, log: Callable[[str], None] = print) -> dict[str, Any]:
     """NYUv2 labeled v7.3 `.mat` + v5 `splits.mat` → `OUT.h5` of the `testNdxs` images; returns the manifest.
 
     images[i].transpose(2, 1, 0) is the (480, 640, 3) RGB and depths[i].T the (480, 640) metres of
@@ -279,7 +285,8 @@ def build_nyu_testset(labeled: Path, splits: Path, out: Path, compression: str =
                 yield rgb, depth
 
         source = {"labeled": str(labeled.resolve()), "splits": str(splits.resolve())}
-        record = _write_testset(out, "nyu", RGB_K, source, names, indices, frames(), compression, progress)
+        record = _write_testset(out, "nyu", RGB_K, source, names, indices, frames(), compression, progress, force,
+                                log)
     inputs = {"labeled": _file_record(labeled), "splits": _file_record(splits)}
     return _write_manifest(out, "nyu", RGB_K, names, record, inputs)
 
@@ -340,15 +347,14 @@ def read_scannet_frame(frame: ScanNetFrame) -> tuple[np.ndarray, np.ndarray, tup
     Colour must be 640×480 (the authors' copy) or 1296×968 (ScanNet's), the latter area-resized;
     depth must be 640×480 uint16 millimetres.
     """
-    depth_mm = cv2.imread(str(frame.depth), cv2.IMREAD_UNCHANGED)
-    if depth_mm is None:
-        raise TestSetError(f"{frame.depth}: cannot decode the depth image")
+    try:
+        depth_mm = read_image_file(frame.depth, cv2.IMREAD_UNCHANGED)
+        bgr = read_image_file(frame.color, cv2.IMREAD_COLOR)
+    except ImageFileError as err:
+        raise TestSetError(str(err)) from None
     if depth_mm.shape != FRAME_SHAPE or depth_mm.dtype != np.uint16:
         raise TestSetError(f"{frame.depth}: depth must be {FRAME_SIZE[0]}×{FRAME_SIZE[1]} uint16 mm, "
                            f"got shape {depth_mm.shape} {depth_mm.dtype}")
-    bgr = cv2.imread(str(frame.color), cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise TestSetError(f"{frame.color}: cannot decode the colour image")
     size = (bgr.shape[1], bgr.shape[0])
     if size not in (FRAME_SIZE, SCANNET_COLOR_SIZE):
         raise TestSetError(f"{frame.color}: colour must be {FRAME_SIZE[0]}×{FRAME_SIZE[1]} or "
@@ -359,8 +365,8 @@ def read_scannet_frame(frame: ScanNetFrame) -> tuple[np.ndarray, np.ndarray, tup
     return rgb, (depth_mm.astype(np.float32) / np.float32(SCANNET_MM_PER_M)), size
 
 
-def build_scannet_testset(root: Path, list_file: Path, out: Path, compression: str = "lzf",
-                          progress: bool = True) -> dict[str, Any]:
+def build_scannet_testset(root: Path, list_file: Path, out: Path, compression: str = "lzf", progress: bool = True,
+                          force: bool = False, log: Callable[[str], None] = print) -> dict[str, Any]:
     """ScanNet frames named by `list_file` under `root` → `OUT.h5`; returns the manifest.
 
     Intrinsics: `SCANNET_K` (ScanNet's colour intrinsics scaled from 1296×968 to 640×480).
@@ -381,7 +387,7 @@ def build_scannet_testset(root: Path, list_file: Path, out: Path, compression: s
 
     source = {"root": str(root.resolve()), "list": str(list_file.resolve())}
     record = _write_testset(out, "scannet", SCANNET_K, source, entries, np.arange(len(entries)), load(),
-                            compression, progress)
+                            compression, progress, force, log)
     inputs = {"root": str(root.resolve()), "list": _file_record(list_file),
               "layouts": sorted({frame.layout for frame in frames}), "files": files}
     return _write_manifest(out, "scannet", SCANNET_K, entries, record, inputs)
@@ -403,6 +409,9 @@ class TestSet:
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
         self._file: h5py.File | None = None
+        if self.path.is_dir():
+            raise TestSetError(f"{self.path}: a folder, not a test set; give the OUT.h5 file that indoor-prep "
+                               "build-testset wrote")
         if not self.path.is_file():
             raise TestSetError(f"{self.path}: file not found")
         try:

@@ -32,7 +32,7 @@ from indoordepth.model.pose_net import PoseNet
 from indoordepth.model.resnet import AUTHORS_ENCODER_EXTRAS
 from indoordepth.model.weights import check_state, load_state_dict_file
 from indoordepth.provenance import sha256_file
-from indoordepth.training.checkpoint import EXPORT_FORMAT, VERSION, CheckpointError, provenance, save
+from indoordepth.training.checkpoint import EXPORT_FORMAT, VERSION, CheckpointError, provenance, save_model_file
 from indoordepth.training.config import ConfigError, TrainConfig
 
 ENCODER_FILE = "encoder.pth"
@@ -109,8 +109,9 @@ def _image_size(encoder: dict[str, Any], path: Path) -> tuple[int, int]:
     return encoder["width"], encoder["height"]
 
 
-def import_authors(folder: Path, out: Path) -> AuthorsImport:
-    """Convert an authors' save_model folder into an export at `out` (atomic write).
+def import_authors(folder: Path, out: Path, force: bool = False, log: Callable[[str], None] = print) -> AuthorsImport:
+    """Convert an authors' save_model folder into an export at `out` (atomic write; an `out` of other
+    content is refused unless force, `checkpoint.save_model_file`).
 
     The depth net always; the pose net when all of pose_encoder.pth, pose_rec.pth, pose.pth and
     pose_third.pth are present (none of them: depth-only; some: an error naming the missing one).
@@ -156,5 +157,5 @@ def import_authors(folder: Path, out: Path) -> AuthorsImport:
     export["source"] = {"kind": SOURCE_KIND, "folder": str(folder.resolve()),
                         "sha256": {name: sha256_file(folder / name) for name in read}}
     export.update(provenance())
-    save(Path(out), export)
+    save_model_file(Path(out), export, force, log)
     return AuthorsImport(export=export, config=config, has_pose_net=bool(pose_present))

@@ -9,7 +9,9 @@ load with `torch.load(weights_only=True)`: plain tensors and containers, no pick
 
 from __future__ import annotations
 
+import hashlib
 import io
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -18,7 +20,7 @@ import torch
 from torch import nn
 
 from indoordepth import __version__
-from indoordepth.files import atomic_write_bytes
+from indoordepth.files import atomic_write_bytes, check_replace
 from indoordepth.model.depth_net import DepthNet
 from indoordepth.model.weights import WeightsError, load_state_strict, load_weights
 from indoordepth.provenance import git_commit, sha256_file
@@ -33,11 +35,25 @@ class CheckpointError(WeightsError):
     """A checkpoint of another format or version, or with an unusable config (the file itself: WeightsError)."""
 
 
-def save(path: Path, state: dict[str, Any]) -> None:
-    """torch.save to a temporary file, then rename: a crash never leaves half a checkpoint."""
+def serialize(state: dict[str, Any]) -> bytes:
+    """The bytes torch.save writes for `state` (the same state, the same bytes)."""
     buffer = io.BytesIO()
     torch.save(state, buffer)
-    atomic_write_bytes(Path(path), buffer.getvalue())
+    return buffer.getvalue()
+
+
+def save(path: Path, state: dict[str, Any]) -> None:
+    """torch.save to a temporary file, then rename: a crash never leaves half a checkpoint."""
+    atomic_write_bytes(Path(path), serialize(state))
+
+
+def save_model_file(path: Path, state: dict[str, Any], force: bool, log: Callable[[str], None] = print) -> None:
+    """`save` an export to OUT.pt under the writers' rule (`files.check_replace`): a file of other content
+    there is refused, or with force replaced, saying so."""
+    data = serialize(state)
+    if check_replace(path, hashlib.sha256(data).hexdigest(), force):
+        log(f"replacing {path}, which held other content (--force)")
+    atomic_write_bytes(Path(path), data)
 
 
 def load(path: Path) -> dict[str, Any]:
@@ -117,8 +133,12 @@ def provenance() -> dict[str, str]:
     return {"package_version": __version__, "git_commit": git_commit()}
 
 
-def export_depth_model(checkpoint: Path, out: Path) -> dict[str, Any]:
-    """Write the depth net's weights and the config of a training checkpoint (loads anywhere, no CUDA)."""
+def export_depth_model(checkpoint: Path, out: Path, force: bool = False,
+                       log: Callable[[str], None] = print) -> dict[str, Any]:
+    """Write the depth net's weights and the config of a training checkpoint (loads anywhere, no CUDA).
+
+    An `out` of other content is refused unless force (`save_model_file`).
+    """
     if Path(out).is_dir():
         raise CheckpointError(f"{out}: is a folder; give the file to write, e.g. {Path(out) / 'model.pt'}")
     state = load(checkpoint)
@@ -128,7 +148,7 @@ def export_depth_model(checkpoint: Path, out: Path) -> dict[str, Any]:
     export = {"format": EXPORT_FORMAT, "version": VERSION, "config": config.to_dict(),
               "depth_net": state["depth_net"], "step": state["step"], "epoch": state["epoch"],
               "dataset_sha256": state.get("dataset_sha256", []), **provenance()}
-    save(out, export)
+    save_model_file(out, export, force, log)
     return export
 
 
@@ -182,7 +202,14 @@ def run_checkpoint_path(run_dir: Path) -> Path:
 
 
 def resolve_checkpoint(path: Path) -> Path:
-    """A run folder means its last checkpoint; a file is itself."""
+    """A run folder means its last checkpoint, RUN/checkpoints/last.pt, and so does RUN/checkpoints; a file is
+    itself. CheckpointError for a folder that is neither."""
     path = Path(path)
-    return run_checkpoint_path(path) if path.is_dir() else path
+    if not path.is_dir():
+        return path
+    for candidate in (run_checkpoint_path(path), path / "last.pt"):
+        if candidate.is_file():
+            return candidate
+    raise CheckpointError(f"{path}: a folder without a checkpoint (no checkpoints/last.pt or last.pt in it); give a "
+                          "run folder, a training checkpoint or an exported model (.pt)")
 

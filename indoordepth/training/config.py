@@ -19,7 +19,7 @@ from typing import Any
 from indoordepth.camera import FLIP_CONVENTIONS, TRAIN_HEIGHT, TRAIN_WIDTH
 from indoordepth.errors import IndoorDepthError
 from indoordepth.machine import available_cpus
-from indoordepth.model.depth_net import NETWORK_STRIDE
+from indoordepth.model.depth_net import network_size_problem
 from indoordepth.model.losses import LossConfig, default_stage_weights
 from indoordepth.model.pose_net import POSE_INPUT_DOWNSAMPLES, POSE_INPUT_ORDERS, RESIDUAL_BLOCK_CHOICES
 from indoordepth.model.resnet import RESNET_DEPTHS
@@ -62,6 +62,14 @@ def _check(checks: list[tuple[bool, str]], section: object) -> None:
             raise ConfigError(f"{message}, got {getattr(section, name, '?')!r}")
 
 
+def check_image_size(width: int, height: int) -> None:
+    """ConfigError in one line, naming --image-size and the smallest size, unless the networks take W×H
+    images (`depth_net.network_size_problem`); for every command that sets a network size."""
+    problem = network_size_problem(width, height)
+    if problem is not None:
+        raise ConfigError(f"{flag('image_width')} {problem}")
+
+
 @dataclass(frozen=True)
 class DataConfig:
     """The shards (folders written by `indoor-prep build-shards`) and how samples are drawn from them."""
@@ -84,11 +92,8 @@ class DataConfig:
     num_line_sets: int = option(NUM_LINE_SETS, help="line key sets drawn per sample")
 
     def __post_init__(self) -> None:
-        _check([(self.image_width > 0 and self.image_width % NETWORK_STRIDE == 0,
-                 f"image_width must be a positive multiple of {NETWORK_STRIDE}"),
-                (self.image_height > 0 and self.image_height % NETWORK_STRIDE == 0,
-                 f"image_height must be a positive multiple of {NETWORK_STRIDE}"),
-                (self.num_plane_sets >= 1, "num_plane_sets must be >= 1"),
+        check_image_size(self.image_width, self.image_height)
+        _check([(self.num_plane_sets >= 1, "num_plane_sets must be >= 1"),
                 (self.num_line_sets >= 1, "num_line_sets must be >= 1")], self)
 
 

@@ -13,6 +13,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from indoordepth.camera import TRAIN_HEIGHT, TRAIN_WIDTH
 from indoordepth.training import checkpoint as ckpt
 from indoordepth.training.augment import AugmentConfig
 from indoordepth.training.config import TrainConfig
@@ -36,6 +37,10 @@ def open_data(config: TrainConfig, placement: Placement) -> Data:
     data = config.data
     if not data.shards:
         raise TrainingError("no shard folder given (indoor-train SHARD_DIR ...)")
+    if data.image_width > TRAIN_WIDTH or data.image_height > TRAIN_HEIGHT:  # shards hold 320×256 frames
+        raise TrainingError(f"--image-size {data.image_width}x{data.image_height} is larger than the shards' "
+                            f"{TRAIN_WIDTH}x{TRAIN_HEIGHT}: every sample would be upsampled, adding no detail; give "
+                            f"{TRAIN_WIDTH}x{TRAIN_HEIGHT} or smaller (e.g. 160x128)")
     train = ShardDataset([Path(p) for p in data.shards], seed=config.runtime.seed, augment=data.augment,
                          augment_config=AugmentConfig(flip_cx=data.flip_cx), num_plane_sets=data.num_plane_sets,
                          num_line_sets=data.num_line_sets,

@@ -335,6 +335,7 @@ def start_session(config: TrainConfig, run_dir: Path, resume: bool, checkpoint: 
             f"amp {placement.amp_name}" + (f"; resuming at step {state.step} (epoch {state.epoch})" if resume else ""))
     bar = tqdm(total=total_steps, initial=state.step, unit="step", disable=not (progress and placement.is_main),
                dynamic_ncols=True, desc="indoor-train")
+    log = _beside_bars(log)
     return Session(config=config, placement=placement, run_dir=run_dir, state=state, objective=objective,
                    forward=wrap_for_training(objective, config, placement), loader=loader, val_dataset=data.val,
                    meter=StepMeter(placement.device, config.runtime.max_nonfinite, state.nonfinite_skipped),
@@ -342,6 +343,17 @@ def start_session(config: TrainConfig, run_dir: Path, resume: bool, checkpoint: 
                    checkpoint_extras={"dataset_sha256": [p["dataset_sha256"] for p in data.train.provenance],
                                       "init_from": init_record},
                    total_steps=total_steps, log=log)
+
+
+def _beside_bars(log: Callable[[str], None]) -> Callable[[str], None]:
+    """`log`, with the progress bars cleared before each line and redrawn after it: a line printed while
+    the bar is drawn (validation, warnings) would otherwise continue the bar's line."""
+
+    def write(line: str) -> None:
+        with tqdm.external_write_mode():
+            log(line)
+
+    return write
 
 
 def distributed_cleanup() -> None:
