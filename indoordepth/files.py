@@ -114,6 +114,21 @@ def hold_lock(lock: Path, holder: str) -> Iterator[None]:
         yield
 
 
+def lock_holder(lock: Path) -> str | None:
+    """What the process holding the flock of file `lock` wrote into it ("" if nothing), or None if no process
+    holds it (or there is no such file). Takes the lock for a moment when it is free."""
+    try:
+        handle = open(lock)
+    except OSError:
+        return None
+    with handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return handle.read().strip()
+        return None
+
+
 def _temporary_prefix(path: Path) -> str:
     return f".{path.name}."
 

@@ -19,10 +19,11 @@ class SplitFileError(IndoorDepthError):
 
 
 def list_entries(path: Path, error: type[IndoorDepthError], what: str) -> list[tuple[int, str]]:
-    """(line number, entry) of a text list file, blank lines and `#` comments skipped; `error` names
-    the file when it cannot be read or is not text (`what`: e.g. "scene list")."""
+    """(line number, entry) of a UTF-8 text list file (with or without a byte-order mark), blank lines and
+    `#` comments skipped; `error` names the file when it cannot be read or is not text (`what`: e.g.
+    "scene list")."""
     try:
-        text = Path(path).read_text()
+        text = Path(path).read_text(encoding="utf-8-sig")  # a byte-order mark, as some editors write, is no entry
     except OSError as err:
         raise error(f"{path}: cannot read {what} ({err.strerror or err})") from None
     except UnicodeDecodeError:

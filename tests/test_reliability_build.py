@@ -168,7 +168,7 @@ def test_a_read_only_out_dir_is_one_line(tiny_raw_root, tmp_path, capsys, monkey
 
 def test_make_demo_into_a_read_only_folder_is_one_line(tmp_path, capsys, monkeypatch):
     out = read_only_folder(monkeypatch, tmp_path / "readonly")
-    assert main(["make-demo", str(out), "--scenes", "1", "--frames", "2", "--no-progress"]) == 1
+    assert main(["make-demo", str(out), "--scenes", "1", "--frames", "3", "--no-progress"]) == 1
     assert one_line(capsys, "indoor-prep make-demo") == f"{out / 'labeled'}: cannot write (Permission denied)"
     assert list(out.iterdir()) == []
 

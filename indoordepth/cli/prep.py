@@ -21,7 +21,8 @@ from indoordepth.pipeline.testsets import SCANNET_TEST_LIST, build_nyu_testset, 
 from indoordepth.splits import NYU_TEST_RAW_RGB, read_scene_list
 from indoordepth.synthetic.world import (DEFAULT_FRAME_STEP, DEFAULT_FRAMES, DEFAULT_PRESET, DEFAULT_RENDER_STEP,
                                          DEFAULT_SCENES, DEFAULT_SEED, DEFAULT_TEST_FRAMES, DEFAULT_TEST_SCENES,
-                                         DEMO_BUILD_OPTIONS, PRESETS, RENDER_STEPS, make_demo_world)
+                                         DEMO_BUILD_OPTIONS, DEMO_SOURCE_OFFSET, PRESETS, RENDER_STEPS,
+                                         make_demo_world)
 
 PROG = "indoor-prep"
 INTERRUPTED = "interrupted; run the same command again to resume"
@@ -36,6 +37,17 @@ def _partition(text: str) -> tuple[int, int]:
     if not 1 <= index <= count:
         raise argparse.ArgumentTypeError(f"expected 1 <= I <= N, got {text!r}")
     return index, count
+
+
+def _demo_frames(text: str) -> int:
+    """argparse type: frames of a demo scene, enough for one sample of the demo's build (a frame and
+    --source-offset frames on each side)."""
+    value = int(text)
+    minimum = 2 * DEMO_SOURCE_OFFSET + 1
+    if value < minimum:
+        raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {value}: a sample is a frame with "
+                                         f"{DEMO_SOURCE_OFFSET} on each side, so fewer frames never give one")
+    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -167,7 +179,7 @@ def _add_make_demo(sub: Subcommands) -> None:
     d.set_defaults(run=run_make_demo)
     d.add_argument("out", type=Path, metavar="OUT", help="output folder; must not exist or be empty")
     d.add_argument("--scenes", type=positive_int, default=DEFAULT_SCENES, help="training scenes (raw sequences)")
-    d.add_argument("--frames", type=positive_int, default=DEFAULT_FRAMES,
+    d.add_argument("--frames", type=_demo_frames, default=DEFAULT_FRAMES,
                    help="RGB and depth frames per training scene (every --frame-step-th of the 30 Hz stream)")
     d.add_argument("--test-scenes", type=positive_int, default=DEFAULT_TEST_SCENES,
                    help="held-out scenes of the labeled test set")

@@ -136,6 +136,7 @@ class BuildPlan:
     shards: list[ShardPlan]
     skipped: list[dict[str, str]]
     excluded: list[dict[str, str]]  # {"scene", "reason"}: left out by --scenes / --exclude-scenes
+    unmatched: list[str]  # names of --scenes that match no scene folder found
 
     def digest(self) -> str:
         """Checksum of the shard plan: which frames of which scene go into which shard."""
@@ -168,7 +169,8 @@ def select_scenes(scene_dirs: list[Path], include: SceneFilter | None,
 def plan_scene(path: Path, root: Path, sampling: SamplingParams, strict: bool) -> tuple[ScenePlan | None, list[dict]]:
     """List and synchronise one scene and choose its samples; no image is read.
 
-    The scene is named by `text_name` of its folder (its shards and manifest hold that name).
+    The scene is named by `text_name` of its folder (its shards and manifest hold that name). A
+    scene without a sample gives None, the reason last in its skipped items.
     """
     name = text_name(path.name)
     listing = list_scene(path)
@@ -185,12 +187,14 @@ def plan_scene(path: Path, root: Path, sampling: SamplingParams, strict: bool) -
                                              f"{len(pairs)} synchronised frames"))
     problem = None
     if not listing.rgb or not listing.depth:
-        problem = f"no {'RGB' if not listing.rgb else 'depth'} frames"
+        problem = f"no {'RGB (r-*.ppm)' if not listing.rgb else 'depth (d-*.pgm)'} frames"
     elif len(pairs) < sampling.min_frames:
-        problem = f"too few frames: {len(pairs)} synchronised, a sample needs {sampling.min_frames}"
+        problem = (f"too few frames: {len(pairs)} synchronised, a sample needs {sampling.min_frames} "
+                   f"(2 × --source-offset {sampling.source_offset} + 1)")
     triplets = make_triplets(len(pairs), sampling) if problem is None else []
     if problem is None and not triplets:
-        problem = "no target has both sources at this stride"
+        problem = (f"no target has both sources: {len(pairs)} frames, targets every --stride {sampling.stride} "
+                   f"from the first, sources ±{sampling.source_offset}")
     if problem is not None:
         if strict:
             raise BuildError(f"{path}: {problem}")
@@ -218,6 +222,19 @@ def group_shards(scenes: list[ScenePlan], shard_frames: int) -> list[ShardPlan]:
     return shards
 
 
+def no_sample_message(root: Path, count: int, reasons: Counter[str], sampling: SamplingParams) -> str:
+    """Why none of the `count` selected scenes gives a sample (`reasons`: scenes per reason) and what to do."""
+    listed = "; ".join(f"{n} scene(s): {reason}" for reason, n in reasons.most_common(3))
+    more = f"; … ({len(reasons) - 3} other reasons)" if len(reasons) > 3 else ""
+    if all(reason.startswith(("no RGB", "no depth")) for reason in reasons):
+        advice = "each scene folder needs both r-*.ppm and d-*.pgm frames: is RAW_ROOT the raw NYUv2 download?"
+    else:
+        advice = (f"with --stride {sampling.stride} --source-offset {sampling.source_offset} a scene needs "
+                  f"{sampling.min_frames} frames: for short scenes give a smaller --source-offset (and --stride), "
+                  "e.g. --stride 1 --source-offset 1 (3 frames a scene)")
+    return f"{root}: none of the {count} selected scenes gives a sample ({listed}{more}); {advice}"
+
+
 def make_plan(root: Path, config: PrepConfig, include: SceneFilter | None, exclude: SceneFilter | None,
               strict: bool = False) -> BuildPlan:
     """Plan a build over the selected scenes of `root` (a root of scene folders or of part folders)."""
@@ -227,6 +244,9 @@ def make_plan(root: Path, config: PrepConfig, include: SceneFilter | None, exclu
         raise BuildError(f"{root}: no scene folders found (a scene folder, e.g. bedroom_0001, holds the raw "
                          "r-*.ppm and d-*.pgm files, directly in RAW_ROOT or in part folders like bedrooms_part1)")
     scene_dirs, excluded = select_scenes(found.scenes, include, exclude)
+    names = [text_name(p.name) for p in found.scenes + found.empty]
+    unmatched = sorted(n for n in include.names if not any(scene_matches(name, {n}) for name in names)) \
+        if include is not None else []
     if not scene_dirs:
         reasons = "; ".join(f"{n} {reason}" for reason, n in Counter(e["reason"] for e in excluded).items())
         raise BuildError(f"{root}: no scene selected: all {len(found.scenes)} scene folders found are filtered out "
@@ -237,14 +257,17 @@ def make_plan(root: Path, config: PrepConfig, include: SceneFilter | None, exclu
     scenes = []
     skipped = [skip_entry(p.relative_to(root).as_posix(), "empty scene folder: no r-*.ppm or d-*.pgm file")
                for p in empty]
+    reasons: Counter[str] = Counter()
     for path in scene_dirs:
         scene, scene_skips = plan_scene(path, root, config.sampling, strict)
         skipped += scene_skips
         if scene is not None:
             scenes.append(scene)
+        else:
+            reasons[scene_skips[-1]["reason"]] += 1
     if not scenes:
-        raise BuildError(f"{root}: none of the {len(scene_dirs)} selected scenes gives a sample")
-    return BuildPlan(root, scenes, group_shards(scenes, config.shard_frames), skipped, excluded)
+        raise BuildError(no_sample_message(root, len(scene_dirs), reasons, config.sampling))
+    return BuildPlan(root, scenes, group_shards(scenes, config.shard_frames), skipped, excluded, unmatched)
 
 
 # ---------------------------------------------------------------- process
@@ -529,9 +552,16 @@ def build_shards(root: Path, out_dir: Path, config: PrepConfig, options: RunOpti
         raise BuildError(f"{root}: raw root does not exist or is not a folder")
     if out_dir.exists() and not out_dir.is_dir():
         raise BuildError(f"{out_dir}: OUT_DIR is a file, not a folder")
+    if out_dir.resolve().is_relative_to(root.resolve()):
+        raise BuildError(f"{out_dir}: OUT_DIR is inside RAW_ROOT {root}: its shards would be read as raw input; use "
+                         "an OUT_DIR outside RAW_ROOT")
     manifest_path = out_dir / "manifest.json"
     manifest_mod.refuse_foreign_manifest(manifest_path, root, config.as_dict(), options.partition)
     plan = make_plan(root, config, include, exclude, options.strict)
+    if plan.unmatched:
+        log(f"warning: {len(plan.unmatched)} of the {len(include.names)} scene(s) that --scenes names match no scene "
+            f"folder under {root} (misspelt, or not unpacked?): {', '.join(plan.unmatched[:10])}"
+            + (f", … ({len(plan.unmatched) - 10} more)" if len(plan.unmatched) > 10 else ""))
     with manifest_mod.hold_folder(out_dir, "build-shards"):
         manifest_mod.refuse_foreign_manifest(manifest_path, root, config.as_dict(), options.partition, plan.digest())
         log(f"{len(plan.scenes)} scenes, {sum(len(s.samples) for s in plan.scenes)} planned samples, "

@@ -25,7 +25,7 @@ import h5py
 from indoordepth import __version__
 from indoordepth.errors import IndoorDepthError
 from indoordepth.files import (LockHeld, WriteError, atomic_path, atomic_write_bytes, atomic_write_json, hold_lock,
-                               make_folder)
+                               lock_holder, make_folder)
 from indoordepth.pipeline.shards import SCHEMA_VERSION, ShardFormatError, check_shard_file
 from indoordepth.provenance import git_commit, sha256_file, sha256_json
 
@@ -114,6 +114,13 @@ def load_manifest(out_dir: Path) -> dict[str, Any]:
     """Read and check OUT_DIR/manifest.json (format and schema version)."""
     path = Path(out_dir) / "manifest.json"
     if not path.is_file():
+        holder = lock_holder(Path(out_dir) / LOCK)
+        if holder is not None:
+            raise ManifestError(f"{path}: no manifest yet: a build is running: {holder or 'another process'}; wait "
+                                "for it to end")
+        if (Path(out_dir) / BUILD_DIR).is_dir():
+            raise ManifestError(f"{path}: no manifest: the build of {out_dir} did not finish (interrupted?); run the "
+                                "same build-shards command again, which reuses the shards it finished")
         raise ManifestError(f"{path}: no manifest (is this a build-shards OUT_DIR?)")
     try:
         manifest = json.loads(path.read_text())
