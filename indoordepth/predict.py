@@ -205,7 +205,8 @@ def collect_inputs(paths: Sequence[Path]) -> list[tuple[Path, str]]:
     files: list[tuple[Path, str]] = []
     for path in map(Path, paths):
         if path.is_dir():
-            images = sorted(p for p in path.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
+            # A broken link named like an image is listed (then skipped as unreadable), not passed over.
+            images = sorted(p for p in path.iterdir() if not p.is_dir() and p.suffix.lower() in IMAGE_SUFFIXES)
             if not images:
                 raise InputError(f"{path}: folder holds no {'/'.join(IMAGE_SUFFIXES)} image")
             files.extend((p, "image") for p in images)
@@ -384,7 +385,8 @@ def write_prediction(out_dir: Path, name: str, rgb: np.ndarray, depth: np.ndarra
             write_ply(paths[3], points, rgb.reshape(-1, 3)[pixels])
     except WriteError:
         for path in paths:
-            path.unlink(missing_ok=True)
+            if not path.is_dir():  # a folder in the place of an output is what failed, not an output
+                path.unlink(missing_ok=True)
         raise
     return paths
 

@@ -14,9 +14,9 @@ and the depth is resized back to the input's size. Per input, in DIR:
                           (as indoor-eval's pictures), black = 0 in the PNG; a legend strip below
     <name>.ply            coloured point cloud (with --ply)
 
-An input that cannot be decoded is skipped and listed; the others are written. Inputs whose
-outputs would have the same name (a.png and a.jpg, or clip_000000.png beside clip.avi) are
-refused before anything is written.
+An input that cannot be decoded, or is cut short, is skipped and listed; the others are
+written. Inputs whose outputs would have the same name (a.png and a.jpg, or clip_000000.png
+beside clip.avi), and an input folder as DIR, are refused before anything is written.
 
 SCALE: self-supervised monocular depth is known only up to one global factor. These "metres" are
 the network's own scale; without ground truth no median scaling is possible, so they are not
@@ -38,6 +38,8 @@ from indoordepth.predict import MAX_PNG_DEPTH_M, InputError, iter_inputs, predic
 from indoordepth.training.checkpoint import load_depth_net, resolve_checkpoint
 
 PROG = "indoor-predict"
+INTERRUPTED = "interrupted; the outputs written so far are whole (each file is written at once): run the same " \
+              "command again for the rest"
 
 
 def intrinsics_arg(text: str) -> tuple[float, float, float, float]:
@@ -86,6 +88,10 @@ def run(args: argparse.Namespace) -> int:
     inputs = iter_inputs(args.inputs, args.every)  # checks every path before the model loads
     if args.out.exists() and not args.out.is_dir():
         raise InputError(f"{args.out}: the output folder (--out) is a file")
+    folder = next((path for path in args.inputs if path.is_dir() and path.resolve() == args.out.resolve()), None)
+    if folder is not None:
+        raise InputError(f"{args.out}: the output folder (--out) is the input folder {folder}: a later run would take "
+                         "the depth pictures for photos; choose another --out")
     checkpoint = resolve_checkpoint(args.checkpoint)
     net, config, state = load_depth_net(checkpoint, device)
     print(f"checkpoint {checkpoint}: {state['format']}, step {state.get('step')}, "
@@ -110,8 +116,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """indoor-predict: a user error is one line and exit 1 (`run_command`)."""
-    return run_command(PROG, build_parser().parse_args, run, argv)
+    """indoor-predict: a user error is one line and exit 1, Ctrl-C exit 130 (`run_command`)."""
+    return run_command(PROG, build_parser().parse_args, run, argv, interrupted=INTERRUPTED)
 
 
 if __name__ == "__main__":

@@ -26,6 +26,11 @@ from indoordepth.training.resume import resume_config
 from indoordepth.training.trainer import distributed_cleanup, train
 
 
+# Ctrl-C in the training loop writes a checkpoint and says so (trainer.StopFlag); this is the line for
+# one before the loop (loading, checking the shards) or after it, and for export and import-authors.
+INTERRUPTED = "interrupted; a run resumes from its last checkpoint (--resume RUN), if it has one"
+
+
 def build_parser() -> argparse.ArgumentParser:
     """Training's parser: the run's folder and files, then one option per config field."""
     parser = OneLineParser(prog="indoor-train", formatter_class=HelpFormatter, description=__doc__)
@@ -114,7 +119,7 @@ def dispatch(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     try:
-        return run_command("indoor-train", parse, dispatch, argv)
+        return run_command("indoor-train", parse, dispatch, argv, interrupted=INTERRUPTED)
     finally:
         distributed_cleanup()
 

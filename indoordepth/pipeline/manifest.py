@@ -113,6 +113,9 @@ def make_manifest(build: ManifestInput, records: list[dict[str, Any]]) -> dict[s
 def load_manifest(out_dir: Path) -> dict[str, Any]:
     """Read and check OUT_DIR/manifest.json (format and schema version)."""
     path = Path(out_dir) / "manifest.json"
+    if Path(out_dir).is_file():
+        raise ManifestError(f"{out_dir}: a file, not a build-shards OUT_DIR (the folder holding manifest.json and "
+                            "shards/)")
     if not path.is_file():
         holder = lock_holder(Path(out_dir) / LOCK)
         if holder is not None:

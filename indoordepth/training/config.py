@@ -150,6 +150,9 @@ class OptimConfig:
                self)
 
 
+MAX_SEED = 2**64  # torch.manual_seed takes 64-bit seeds
+
+
 @dataclass(frozen=True)
 class RuntimeConfig:
     """Where and how a run executes, and when it logs, checkpoints, validates and stops."""
@@ -179,7 +182,8 @@ class RuntimeConfig:
                               choices=COLLAPSE_ACTIONS)
 
     def __post_init__(self) -> None:
-        _check([(self.device in ("auto", "cpu") or self.device.startswith("cuda"),
+        _check([(0 <= self.seed < MAX_SEED, f"seed must be in [0, {MAX_SEED - 1}] (what torch.manual_seed takes)"),
+                (self.device in ("auto", "cpu") or self.device.startswith("cuda"),
                  "device must be auto, cpu, cuda or cuda:N"),
                 (self.workers >= 0, "workers must be >= 0"),
                 (self.log_every >= 1, "log_every must be >= 1"),
@@ -314,9 +318,12 @@ def read_config_file(path: Path) -> dict[str, Any]:
     """The flat values of a YAML or JSON experiment file, checked against the config's fields."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8-sig")  # a byte-order mark, as some editors write, is no text
     except OSError as err:
         raise ConfigError(f"{path}: cannot read config ({err.strerror or err})") from err
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"{path}: not a UTF-8 text file ({err.reason} at byte {err.start}); a config is YAML or "
+                          "JSON text") from None
     is_yaml = path.suffix in (".yaml", ".yml")
     if is_yaml:
         try:
