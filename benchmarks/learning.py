@@ -1,32 +1,41 @@
-"""Does the self-supervised model learn depth? The demo's recipe against the floors, across seeds and rooms.
+"""Does the self-supervised model learn depth? The demo's recipe against the floors: seeds, rooms, and the curve.
 
 Every trained row is the full model (DepthNet + PoseNet with two residual pose blocks, random
-initial weights, the demo's recipe `indoordepth.demo.DEMO_TRAINING`) trained for `--steps` steps
-and scored with the NYUv2 protocol (per-image median scaling) on held-out test rooms:
+initial weights, the demo's recipe `indoordepth.demo.DEMO_TRAINING`) trained for exactly `--steps`
+steps by `indoordepth.demo.train_and_evaluate` and scored with the NYUv2 protocol (per-image median
+scaling) on held-out test rooms. No ground truth reaches a trained row's loss. Every row carries the
+run's health (the last logging step: depth p05/median/p95, |t| and rotation per stage, photometric
+per stage and unwarped) and its pose against the world's exact one.
 
-  seeds study (`--study seeds`, the demo's world: `make-demo` defaults, world seed `--world-seed`)
-    seed{S}_threads{T}   training seed S with T torch threads, for --seeds × --threads
-    paper_recipe         the paper's optimisation and loss at the demo's batch, size and steps
-                         (Adam 1e-4, no warm-up, the step schedule, rewarp, stage weights 0,1,1,
-                         the smoothness, plane and line terms; seed 0)
-    layout_prior, constant   no network (indoordepth/evaluate/baselines.py)
+  seeds study (`--study seeds`, the demo's world, world seeds `--world-seeds`)
+    world{W}_seed{S}_threads{T}   training seed S with T torch threads: `make demo` itself for (0, 0, 2)
 
   rooms study (`--study rooms`: `--room-frames` frames a room, 64 rooms rendered once)
     rooms{N}             trained on the first N rooms only, for --rooms (1 4 16 64): AbsRel on its
-                         own training frames ("train_abs_rel", the run's last validation on its
-                         shards, with the constant's on the same frames) and on the held-out rooms
+                         own training frames (the run's last validation on its shards, with the
+                         constant's on the same frames) and on the held-out rooms
 
-No ground truth reaches a trained row's loss. Prints one JSON object (every row with its AbsRel
-reduction against the constant). With `--out DIR` the worlds and finished rows are kept and a
-rerun skips them. Run: `.venv/bin/python benchmarks/learning.py --study seeds|rooms [--out DIR]`
-(about 7 minutes a row on 2 idle cores at the defaults).
+  curve study (`--study curve`, world seed 0, training seed 0, `--curve-steps` steps, read every
+  `--curve-every` steps)
+    full                 the full model (one run, its checkpoints kept and each evaluated)
+    known_poses          DepthNet through the true poses (`training/diagnostics.py`)
+    supervised           DepthNet on the true depth
+    → `--plot` PNG (test AbsRel against steps, the constant and the layout prior as lines) and the
+      ratio (full model's gain over the constant) / (supervised gain) at each reading
+
+Prints one JSON object; the commands' own lines go to stderr. With `--out DIR` the worlds and
+finished rows are kept and a rerun skips them. Run:
+`.venv/bin/python benchmarks/learning.py --study seeds|rooms|curve [--out DIR]` (a row is about
+the demo's training time: 8–9 minutes on 2 idle cores).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -34,66 +43,74 @@ from pathlib import Path
 import torch
 
 from indoordepth.cli.prep import main as prep_main
-from indoordepth.demo import DEMO_BATCH, DEMO_SIZE, DEMO_STEPS, World, prepare_world, run_step, train_and_evaluate
+from indoordepth.demo import (DEMO_STEPS, DEMO_TRAINING, World, last_health, pose_against_truth, prepare_world,
+                              run_step, train_and_evaluate)
+from indoordepth.evaluate import evaluate
 from indoordepth.evaluate.baselines import constant_baseline, layout_prior
-from indoordepth.report import read_metrics
+from indoordepth.inference import network_disparity
+from indoordepth.model.depth_net import DepthNet
+from indoordepth.pictures import write_png
+from indoordepth.report import line_chart, read_metrics
 from indoordepth.synthetic.world import DEMO_BUILD_OPTIONS
+from indoordepth.training import checkpoint
+from indoordepth.training.config import TrainConfig
+from indoordepth.training.diagnostics import WorldData, depth_supervised, depth_through_true_poses
 
-PICK = ("abs_rel", "a1", "rmse", "log10")
-# The paper's settings for every option the demo's recipe changes (the demo's --lr-warmup-steps,
-# --lr-schedule, --stage-weights, --pose-chain, --pose-input-downsample and loss weights).
-PAPER_RECIPE = ["--lr", "1e-4", "--lr-warmup-steps", "0", "--lr-schedule", "step", "--stage-weights", "0,1,1",
-                "--pose-chain", "rewarp", "--pose-input-downsample", "1", "--smoothness-weight", "0.2",
-                "--plane-weight", "2.0", "--line-weight", "0.5"]
+PICK = ("abs_rel", "a1", "rmse", "log10", "log_corr")
 
 
 def picked(metrics: dict) -> dict:
     return {k: metrics[k] for k in PICK}
 
 
-def trained_row(world: World, run_dir: Path, args: argparse.Namespace, extra: list[str], threads: int,
+def trained_row(world: World, run_dir: Path, steps: int, extra: list[str], threads: int,
                 timings: dict[str, float]) -> dict:
-    """Train and evaluate one row (reused when run_dir already holds its evaluation)."""
+    """Train and evaluate one row (reused when run_dir already holds its evaluation), with its health
+    and its pose against the truth."""
     metrics = run_dir / "eval" / "metrics.json"
     if not metrics.is_file():
         torch.set_num_threads(threads)
-        train_and_evaluate(world, run_dir, args.steps, args.batch_size, args.image_size, extra, timings,
-                           run_dir.name, progress=False)
+        train_and_evaluate(world, run_dir, steps, DEMO_TRAINING, extra, timings, run_dir.name, progress=False)
     row = picked(json.loads(metrics.read_text())["means"])
     validations = [line for line in read_metrics(run_dir / "metrics.jsonl") if "val_abs_rel" in line]
     if validations:
         row["train_abs_rel"] = validations[-1]["val_abs_rel"]
+    row["health"] = last_health(run_dir / "metrics.jsonl")
+    row["pose_vs_truth"] = pose_against_truth(world, run_dir)
     return row
 
 
 def world_in(folder: Path, world_args: list[str], timings: dict[str, float]) -> World:
-    world = World(folder / "world", folder / "shards", folder / "nyu_test.h5")
-    if (world.shards / "manifest.json").is_file() and world.testset.is_file():
-        return world
-    return prepare_world(folder, timings, progress=False, world_args=world_args)
+    world = World.at(folder)
+    return world if world.exists() else prepare_world(folder, timings, progress=False, world_args=world_args)
+
+
+def floors(world: World) -> dict[str, dict]:
+    return {"layout_prior": picked(layout_prior([world.shards], world.testset).means),
+            "constant": picked(constant_baseline(world.testset).means)}
 
 
 def seeds_study(out: Path, args: argparse.Namespace, timings: dict[str, float]) -> dict[str, dict]:
-    world = world_in(out / f"world{args.world_seed}", ["--seed", str(args.world_seed)], timings)
     rows = {}
-    for threads in args.threads:
-        for seed in args.seeds:
-            name = f"seed{seed}_threads{threads}"
-            rows[name] = trained_row(world, out / f"world{args.world_seed}" / name, args, ["--seed", str(seed)],
-                                     threads, timings)
-    if not args.no_paper_recipe:
-        rows["paper_recipe"] = trained_row(world, out / f"world{args.world_seed}" / "paper_recipe", args,
-                                           ["--seed", "0", *PAPER_RECIPE], max(args.threads), timings)
-    rows["layout_prior"] = picked(layout_prior([world.shards], world.testset).means)
-    rows["constant"] = picked(constant_baseline(world.testset).means)
+    for world_seed in args.world_seeds:
+        folder = out / f"world{world_seed}"
+        world = world_in(folder, ["--seed", str(world_seed)], timings)
+        for threads in args.threads:
+            for seed in args.seeds:
+                name = f"world{world_seed}_seed{seed}_threads{threads}"
+                rows[name] = trained_row(world, folder / name, args.steps, ["--seed", str(seed)], threads, timings)
+        for name, row in floors(world).items():
+            rows[f"world{world_seed}_{name}"] = row
+    for name, row in rows.items():
+        constant = rows[f"{name.split('_')[0]}_constant"]["abs_rel"]
+        row["vs_constant"] = row["abs_rel"] / constant
     return rows
 
 
 def rooms_study(out: Path, args: argparse.Namespace, timings: dict[str, float]) -> dict[str, dict]:
-    folder = out / f"rooms_world{args.world_seed}"
-    world = world_in(folder, ["--seed", str(args.world_seed), "--scenes", str(max(args.rooms)),
-                              "--frames", str(args.room_frames)], timings)
-    rows = {"constant": picked(constant_baseline(world.testset).means)}
+    folder = out / "rooms_world0"
+    world = world_in(folder, ["--scenes", str(max(args.rooms)), "--frames", str(args.room_frames)], timings)
+    rows = floors(world)
     for count in args.rooms:
         shards = folder / f"shards_{count}rooms"
         if not (shards / "manifest.json").is_file():
@@ -103,11 +120,13 @@ def rooms_study(out: Path, args: argparse.Namespace, timings: dict[str, float]) 
                 "build-shards", str(world.root / "raw"), str(shards), "--scenes", str(names), *DEMO_BUILD_OPTIONS,
                 "--no-progress"])
         subset = World(world.root, shards, world.testset)
-        row = trained_row(subset, folder / f"rooms{count}", args,
+        row = trained_row(subset, folder / f"rooms{count}", args.steps,
                           ["--seed", "0", "--val-samples", "64", "--val-shards", str(shards)], max(args.threads),
                           timings)
         row["train_constant_abs_rel"] = constant_on_shards(shards)
         rows[f"rooms{count}"] = row
+    for row in rows.values():
+        row["vs_constant"] = row["abs_rel"] / rows["constant"]["abs_rel"]
     return rows
 
 
@@ -119,39 +138,89 @@ def constant_on_shards(shards: Path) -> float:
     errors = []
     for i in range(min(len(dataset), 64)):
         depth = dataset[i].depth
-        valid = (depth > 0.01) & (depth < 10)
-        gt = depth[valid]
+        gt = depth[(depth > 0.01) & (depth < 10)]
         errors.append(((gt.median() - gt).abs() / gt).mean().item())
     return sum(errors) / len(errors)
 
 
+def test_metrics(depth_net: torch.nn.Module, world: World, size: tuple[int, int]) -> dict[str, float]:
+    was_training = depth_net.training
+    depth_net.eval()
+    result = evaluate(lambda images, K: network_disparity(depth_net, images, K, network_size=size), world.testset,
+                      progress=False)
+    depth_net.train(was_training)
+    return picked(result.means)
+
+
+def curve_study(out: Path, args: argparse.Namespace, timings: dict[str, float]) -> dict[str, dict]:
+    folder = out / "world0"
+    world = world_in(folder, ["--seed", "0"], timings)
+    size = (DEMO_TRAINING["image_width"], DEMO_TRAINING["image_height"])
+    read_at = list(range(args.curve_every, args.curve_steps + 1, args.curve_every))
+    run_dir = folder / f"curve_full_{args.curve_steps}"
+    torch.set_num_threads(max(args.threads))
+    if not (run_dir / "eval" / "metrics.json").is_file():
+        started = time.perf_counter()
+        train_and_evaluate(world, run_dir, args.curve_steps, DEMO_TRAINING,
+                           ["--seed", "0", "--keep-checkpoints", "--checkpoint-every", str(args.curve_every)],
+                           timings, "curve full", progress=False)
+        timings["full"] = time.perf_counter() - started
+    full = {}
+    for step in read_at:
+        state = checkpoint.load(checkpoint.kept_checkpoint_path(run_dir, step))
+        net = DepthNet(TrainConfig().model.num_layers)
+        net.load_state_dict(state["depth_net"])
+        full[step] = test_metrics(net, world, size)
+    description = json.loads((world.root / "world.json").read_text())
+    data = WorldData.open(world.shards, description["seed"], description["preset"])
+    config = TrainConfig.of(**{k: v for k, v in DEMO_TRAINING.items() if not k.startswith("pose_")
+                               and k not in ("stage_weights",)}, residual_blocks=0)
+    rows = {"full": {"readings": full}}
+    for name, run in (("known_poses", depth_through_true_poses), ("supervised", depth_supervised)):
+        started = time.perf_counter()
+        rows[name] = {"readings": run(data, config, args.curve_steps, read_at,
+                                      lambda net: test_metrics(net, world, size))}
+        timings[name] = time.perf_counter() - started
+    rows.update(floors(world))
+    constant, prior = rows["constant"]["abs_rel"], rows["layout_prior"]["abs_rel"]
+    for step in read_at:
+        full_gain = constant - rows["full"]["readings"][step]["abs_rel"]
+        supervised_gain = constant - rows["supervised"]["readings"][step]["abs_rel"]
+        rows["full"]["readings"][step]["gain_over_supervised_gain"] = full_gain / supervised_gain
+    if args.plot:
+        series = {label: [(step, rows[name]["readings"][step]["abs_rel"]) for step in read_at]
+                  for name, label in (("full", "full model"), ("known_poses", "through the true poses"),
+                                      ("supervised", "supervised"))}
+        series["constant (median-scaled)"] = [(0, constant), (args.curve_steps, constant)]
+        series["layout prior"] = [(0, prior), (args.curve_steps, prior)]
+        write_png(args.plot, line_chart(series, "test AbsRel (held-out rooms, NYUv2 protocol)", (760, 420)))
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--study", choices=("seeds", "rooms"), required=True)
-    parser.add_argument("--steps", type=int, default=DEMO_STEPS, help="training steps of every trained row")
-    parser.add_argument("--batch-size", type=int, default=DEMO_BATCH)
-    parser.add_argument("--image-size", default=DEMO_SIZE)
-    parser.add_argument("--world-seed", type=int, default=0)
-    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--study", choices=("seeds", "rooms", "curve"), required=True)
+    parser.add_argument("--steps", type=int, default=DEMO_STEPS, help="training steps of every seeds/rooms row")
+    parser.add_argument("--world-seeds", type=int, nargs="+", default=[0, 1])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     parser.add_argument("--threads", type=int, nargs="+", default=[2, 1])
-    parser.add_argument("--no-paper-recipe", action="store_true", help="skip the paper_recipe row")
     parser.add_argument("--rooms", type=int, nargs="+", default=[1, 4, 16, 64])
     parser.add_argument("--room-frames", type=int, default=12, help="frames a room in the rooms study")
+    parser.add_argument("--curve-steps", type=int, default=1200)
+    parser.add_argument("--curve-every", type=int, default=150)
+    parser.add_argument("--plot", type=Path, default=None, help="the curve study's PNG (e.g. docs/learning_curve.png)")
     parser.add_argument("--out", type=Path, default=None, help="keep the worlds and runs here (default: a temp dir)")
     args = parser.parse_args()
     start = time.perf_counter()
     timings: dict[str, float] = {}
-    with tempfile.TemporaryDirectory() as tmp:
+    study = {"seeds": seeds_study, "rooms": rooms_study, "curve": curve_study}[args.study]
+    with tempfile.TemporaryDirectory() as tmp, contextlib.redirect_stdout(sys.stderr):
         out = args.out or Path(tmp)
         out.mkdir(parents=True, exist_ok=True)
-        rows = (seeds_study if args.study == "seeds" else rooms_study)(out, args, timings)
-    constant = rows["constant"]["abs_rel"]
-    for row in rows.values():
-        row["abs_rel_reduction_vs_constant"] = 1 - row["abs_rel"] / constant
-    print(json.dumps({"benchmark": "learning", "study": args.study, "world_seed": args.world_seed,
-                      "steps": args.steps, "batch_size": args.batch_size, "image_size": args.image_size,
+        rows = study(out, args, timings)
+    print(json.dumps({"benchmark": "learning", "study": args.study, "steps": args.steps, "recipe": DEMO_TRAINING,
                       "cores": os.cpu_count(), "rows": rows,
-                      "seconds": {**timings, "total": time.perf_counter() - start}}, indent=1))
+                      "seconds": {**timings, "total": time.perf_counter() - start}}, indent=1, default=float))
 
 
 if __name__ == "__main__":

@@ -5,11 +5,14 @@
 The world is rendered in the exact raw NYUv2 layout (distorted Kinect RGB, little-endian disparity
 PGMs, asynchronous timestamps) with exact ground truth, so every stage runs as on the real data.
 It is make-demo's default world (`indoordepth/synthetic/world.py`): many short walks through
-textured rooms, the camera turned 35–55° off the walking direction, and held-out test rooms. The
-training settings fit about 10 minutes on a 2-core CPU, install included, so they are CPU-sized,
-not the paper's (`DEMO_TRAINING`; docs/learning.md has the measurements behind each). The report
-compares the model with a median-scaled constant depth and with the layout prior (the per-pixel
-median of the training depth maps) on the same images; OUT/summary.json holds the three.
+textured rooms, the camera turned 35–55° off the walking direction and panning toward it, and
+held-out test rooms. The training settings fit about 10 minutes on a 2-core CPU, install included,
+so they are CPU-sized, not the paper's (`DEMO_TRAINING`, written to OUT/recipe.json and given to
+indoor-train as `--config`; docs/learning.md has the measurements behind each). The demo trains a
+fixed number of steps, the same on every machine. The report compares the model with a
+median-scaled constant depth and with the layout prior (the per-pixel median of the training
+depth maps) on the same images, and the learnt pose with the world's true one; OUT/summary.json
+holds the figures.
 
 Usage: python -m indoordepth.demo OUT [--seed N] [--world-seed N] [--threads N] [--steps N] ...
 """
@@ -18,11 +21,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import shutil
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import torch
 
@@ -34,23 +40,31 @@ from indoordepth.evaluate.baselines import constant_baseline, layout_prior
 from indoordepth.files import atomic_write_bytes, atomic_write_json
 from indoordepth.report import metrics_table, plot_training, read_metrics
 from indoordepth.synthetic.world import DEFAULT_PRESET, DEMO_BUILD_OPTIONS, DEMO_SOURCE_OFFSET, PRESETS
+from indoordepth.training import checkpoint
+from indoordepth.training.config import TrainConfig, parse_size
+from indoordepth.training.diagnostics import WorldData, read_pose
+from indoordepth.training.objective import SelfSupervisedObjective
 
-DEMO_STEPS = 300
-DEMO_BATCH = 8
-DEMO_SIZE = "96x64"
-DEMO_LR = "3e-4"
-# The recipe's deviations from the paper's defaults, each measured (docs/learning.md).
-DEMO_TRAINING = ["--lr", DEMO_LR, "--lr-warmup-steps", "20", "--lr-schedule", "cosine", "--stage-weights", "1,1,1",
-                 "--pose-chain", "compose", "--pose-input-downsample", "2"]
+DEMO_STEPS = 500
+# The recipe: the TrainConfig fields where the demo deviates from the paper's defaults, each
+# measured (docs/learning.md). CPU-sized batch and resolution; a higher rate with warm-up and
+# cosine decay; every pose stage weighted, composed rather than re-warped; the pose network on
+# half-resolution pairs, flip-equivariant, with a translation output that reaches the scene's step
+# in tens of updates and a faster rate of its own.
+DEMO_TRAINING: dict[str, Any] = {
+    "image_width": 96, "image_height": 64, "batch_size": 8, "lr": 3e-4, "lr_warmup_steps": 20,
+    "lr_schedule": "cosine", "stage_weights": [1.0, 1.0, 1.0], "pose_chain": "compose", "pose_input_downsample": 2,
+    "pose_unflip": True, "pose_translation_scale": 0.1, "pose_lr": 1e-3,
+}
 PAPER_NYU = {"abs_rel": 0.126, "log10": 0.054, "rmse": 0.494, "a1": 0.845, "a2": 0.965, "a3": 0.991}
-PICK = ("abs_rel", "a1", "rmse", "log10")
+PICK = ("abs_rel", "a1", "rmse", "log10", "log_corr")
 
 
 class DemoError(IndoorDepthError):
     """A stage of the demo failed (its command printed why)."""
 
 
-def run_step(name: str, command, argv: list[str]) -> float:
+def run_step(name: str, command: Callable[[list[str]], int], argv: list[str]) -> float:
     """Run one CLI command in-process; returns its seconds, raises DemoError on a non-zero exit."""
     print(f"\n$ {name} {' '.join(argv)}", flush=True)
     start = time.perf_counter()
@@ -66,11 +80,22 @@ class World:
     shards: Path
     testset: Path
 
+    @classmethod
+    def at(cls, out: Path) -> "World":
+        """Where `prepare_world(out, …)` puts the world, its shards and its test set."""
+        return cls(out / "world", out / "shards", out / "nyu_test.h5")
+
+    def exists(self) -> bool:
+        return (self.shards / "manifest.json").is_file() and self.testset.is_file()
+
+    def samples(self) -> int:
+        return json.loads((self.shards / "manifest.json").read_text())["totals"]["samples"]
+
 
 def prepare_world(out: Path, timings: dict[str, float], progress: bool = True, world_args: list[str] = ()) -> World:
     """Render the synthetic world, build its shards (with depth) and its NYU-protocol test set."""
     quiet = [] if progress else ["--no-progress"]
-    world = World(out / "world", out / "shards", out / "nyu_test.h5")
+    world = World.at(out)
     timings["make-demo"] = run_step("indoor-prep", prep_main, ["make-demo", str(world.root), *world_args, *quiet])
     timings["build-shards"] = run_step("indoor-prep", prep_main, ["build-shards", str(world.root / "raw"),
                                                                   str(world.shards), *DEMO_BUILD_OPTIONS, *quiet])
@@ -82,16 +107,24 @@ def prepare_world(out: Path, timings: dict[str, float], progress: bool = True, w
     return world
 
 
-def train_and_evaluate(world: World, run_dir: Path, steps: int, batch_size: int, image_size: str,
-                       extra: list[str], timings: dict[str, float], label: str, progress: bool = True) -> dict:
-    """Train `steps` steps on the world's shards with the demo's recipe (`extra` overrides it), then
-    evaluate on its test set; returns the mean metrics."""
+def epochs_for(steps: int, samples: int, batch_size: int) -> int:
+    """Enough epochs for `steps` steps of full batches (the run then stops at --max-steps)."""
+    return max(1, math.ceil(steps / max(samples // batch_size, 1)))
+
+
+def train_and_evaluate(world: World, run_dir: Path, steps: int, recipe: dict[str, Any], extra: list[str],
+                       timings: dict[str, float], label: str, progress: bool = True) -> dict:
+    """Train exactly `steps` steps on the world's shards with `recipe` (TrainConfig fields, written to
+    RUN.recipe.json and given as --config; `extra` options override it), then evaluate on the
+    world's test set; returns the mean metrics."""
     quiet = [] if progress else ["--no-progress"]
+    recipe_file = run_dir.with_name(run_dir.name + ".recipe.json")
+    atomic_write_json(recipe_file, recipe)
+    epochs = epochs_for(steps, world.samples(), recipe["batch_size"])
     timings[f"train ({label})"] = run_step("indoor-train", train_main, [
-        str(world.shards), "--run", str(run_dir), "--image-size", image_size, "--batch-size", str(batch_size),
-        *DEMO_TRAINING, "--max-steps", str(steps), "--workers", "1", "--log-every", "10",
-        "--val-every", str(max(steps // 4, 1)), "--val-samples", "16", "--checkpoint-every", str(steps),
-        *extra, *quiet])
+        str(world.shards), "--run", str(run_dir), "--config", str(recipe_file), "--max-steps", str(steps),
+        "--epochs", str(epochs), "--workers", "1", "--log-every", "10", "--val-every", str(max(steps // 4, 1)),
+        "--val-samples", "16", "--checkpoint-every", str(steps), *extra, *quiet])
     eval_dir = run_dir / "eval"
     timings[f"eval ({label})"] = run_step("indoor-eval", eval_main, [str(run_dir), str(world.testset), "--out",
                                                                      str(eval_dir), "--save-vis", "3", *quiet])
@@ -126,34 +159,54 @@ def health_line(health: dict[str, float]) -> str:
             f"relative translation {health['relative_translation']:.3g}")
 
 
+def pose_against_truth(world: World, run_dir: Path) -> dict[str, float]:
+    """The trained pose net's composed transform against the world's exact poses on its first training
+    samples (`training/diagnostics.read_pose`, through the trained depth, median-scaled to the truth)."""
+    state = checkpoint.load(checkpoint.run_checkpoint_path(run_dir))
+    config = checkpoint.checkpoint_config(state, run_dir)
+    model = SelfSupervisedObjective(config)
+    model.depth_net.load_state_dict(state["depth_net"])
+    model.pose_net.load_state_dict(state["pose_net"])
+    description = json.loads((world.root / "world.json").read_text())
+    data = WorldData.open(world.shards, description["seed"], description["preset"])
+    return read_pose(model.pose_net, data, config, depth_net=model.depth_net).as_dict()
+
+
+def pose_line(pose: dict[str, float]) -> str:
+    return (f"translation direction cosine {pose['translation_cosine']:.3f}, rotation error "
+            f"{pose['rotation_error_deg']:.2f}° for a true {pose['true_rotation_deg']:.2f}° "
+            f"({pose['rotation_error_ratio']:.2f} of it), |t| / |t_true| {pose['translation_ratio']:.2f}")
+
+
 def write_report(out: Path, world: World, rows: dict[str, dict], args: argparse.Namespace,
-                 timings: dict[str, float]) -> Path:
+                 timings: dict[str, float], pose: dict[str, float]) -> Path:
     run_dir = out / "run"
     plot_training(run_dir / "metrics.jsonl", out / "training_curves.png")
     manifest = json.loads((world.shards / "manifest.json").read_text())
     trained, constant, prior = rows["trained"], rows["constant"], rows["layout_prior"]
     health = last_health(run_dir / "metrics.jsonl")
-    improvement = 1 - trained["abs_rel"] / constant["abs_rel"]
+    ratio = trained["abs_rel"] / constant["abs_rel"]
+    recipe = ", ".join(f"{k} {v}" for k, v in args.recipe.items())
     lines = [
         "# indoordepth demo report", "",
         f"A synthetic NYU-format world (`{world.root}`, preset `{args.preset}`, world seed {args.world_seed}) → "
         f"shards (every frame with both sources a target, sources ±{DEMO_SOURCE_OFFSET} frames) → "
-        f"{args.steps} training steps (batch {args.batch_size} at {args.image_size}, seed {args.seed}, "
-        f"`{' '.join(DEMO_TRAINING)}`, the paper's IndoorDepth loss and two residual pose blocks, random "
-        f"initial weights) → the NYUv2 evaluation protocol on {world.testset.name}. These are CPU-sized "
-        "settings (see `indoordepth/demo.py`); the paper trains 87,840 steps of batch 16 at 320×256 from "
-        "ImageNet weights.", "",
+        f"{args.steps} training steps (a fixed step count, the same on every machine; {timings['train (IndoorDepth)']:.0f} s "
+        f"here) from random weights, seed {args.seed}, the paper's IndoorDepth loss and two residual pose blocks, "
+        f"with the demo's recipe ({recipe}; `run.recipe.json`) → the NYUv2 evaluation protocol on "
+        f"{world.testset.name}. These are CPU-sized settings (see `indoordepth/demo.py`); the paper trains 87,840 "
+        "steps of batch 16 at 320×256 from ImageNet weights.", "",
         "## Depth on the held-out test rooms", "",
         metrics_table([("trained IndoorDepth (this demo)", trained), ("constant depth, median-scaled", constant),
                        ("layout prior (per-pixel median of the training depth)", prior),
                        ("IndoorDepth on real NYUv2 (paper)", PAPER_NYU)]), "",
-        (f"The trained model's AbsRel is {improvement:.0%} lower than the constant baseline's"
-         if improvement > 0 else
-         f"The trained model's AbsRel is {-improvement:.0%} higher than the constant baseline's"),
-        f"and {'below' if trained['abs_rel'] < prior['abs_rel'] else 'not below'} the layout prior's. "
+        f"The trained model's AbsRel is {ratio:.2f} × the constant baseline's and "
+        f"{'below' if trained['abs_rel'] < prior['abs_rel'] else 'not below'} the layout prior's; its depth's "
+        f"log correlation with the truth is {trained['log_corr']:.2f} (a constant: 0). "
         "The paper row is real NYUv2 after 30 epochs from ImageNet weights, for scale only.", "",
         f"Training health at the end (the networks' own scale; median scaling hides it): "
         f"{health_line(health)}." if health else "", "",
+        f"The learnt pose against the world's exact one (64 training samples, both sources): {pose_line(pose)}.", "",
         "Worst and best test images by AbsRel (input | predicted depth | ground truth | error):", "",
         "![worst](run/eval/vis/worst.png)", "", "![best](run/eval/vis/best.png)", "",
         "## Training", "", "![training curves](training_curves.png)", "",
@@ -177,16 +230,33 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--world-seed", type=int, default=0, help="seed of the rendered world (rooms, walks, test rooms)")
     parser.add_argument("--threads", type=int, default=None,
                         help="torch threads (default: torch's, one per core); float32 rounding differs with the count")
-    parser.add_argument("--steps", type=int, default=DEMO_STEPS, help="training steps")
-    parser.add_argument("--batch-size", type=int, default=DEMO_BATCH, help="training batch size")
-    parser.add_argument("--image-size", default=DEMO_SIZE, help="network resolution WxH (multiples of 32)")
+    parser.add_argument("--steps", type=int, default=DEMO_STEPS, help="training steps (exactly)")
+    parser.add_argument("--batch-size", type=int, default=DEMO_TRAINING["batch_size"], help="training batch size")
+    parser.add_argument("--image-size", default=f"{DEMO_TRAINING['image_width']}x{DEMO_TRAINING['image_height']}",
+                        help="network resolution WxH (multiples of 32)")
     parser.add_argument("--scenes", type=int, default=None, help="training scenes (default: make-demo's)")
     parser.add_argument("--preset", choices=PRESETS, default=DEFAULT_PRESET, help="synthetic world (make-demo --preset)")
     return parser
 
 
+def demo_recipe(args: argparse.Namespace) -> dict[str, Any]:
+    """DEMO_TRAINING with the command line's batch size and image size, checked as a TrainConfig."""
+    width, height = parse_size(args.image_size)
+    recipe = {**DEMO_TRAINING, "batch_size": args.batch_size, "image_width": width, "image_height": height}
+    TrainConfig.of(**recipe)  # a ConfigError names a bad size or batch before any work
+    return recipe
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    try:
+        args.recipe = demo_recipe(args)
+    except (IndoorDepthError, ValueError) as err:
+        print(f"demo: error: {err}", file=sys.stderr)
+        return 1
+    if args.steps < 1:
+        print(f"demo: error: --steps must be >= 1, got {args.steps}", file=sys.stderr)
+        return 1
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     world_args = ["--preset", args.preset, "--seed", str(args.world_seed),
@@ -197,25 +267,30 @@ def main(argv: list[str] | None = None) -> int:
     timings: dict[str, float] = {}
     try:
         world = prepare_world(args.out, timings, world_args=world_args)
-        trained = train_and_evaluate(world, args.out / "run", args.steps, args.batch_size, args.image_size,
-                                     ["--seed", str(args.seed)], timings, "IndoorDepth")
+        trained = train_and_evaluate(world, args.out / "run", args.steps, args.recipe, ["--seed", str(args.seed)],
+                                     timings, "IndoorDepth")
     except DemoError as err:
         print(f"demo: error: {err}", file=sys.stderr)
         return 1
     rows = {"trained": trained, **baselines(world)}
-    report = write_report(args.out, world, rows, args, timings)
+    pose = pose_against_truth(world, args.out / "run")
+    report = write_report(args.out, world, rows, args, timings, pose)
     summary = {"format": "indoordepth-demo-summary", "seed": args.seed, "world_seed": args.world_seed,
                "threads": torch.get_num_threads(), "preset": args.preset, "steps": args.steps,
-               "batch_size": args.batch_size, "image_size": args.image_size, "training_options": DEMO_TRAINING,
+               "batch_size": args.batch_size, "image_size": args.image_size, "recipe": args.recipe,
                **{name: {k: row[k] for k in PICK} for name, row in rows.items()},
+               "abs_rel_vs_constant": trained["abs_rel"] / rows["constant"]["abs_rel"],
                "abs_rel_reduction_vs_constant": 1 - trained["abs_rel"] / rows["constant"]["abs_rel"],
+               "log_depth_correlation": trained["log_corr"],
                "training_health": last_health(args.out / "run" / "metrics.jsonl"),
+               "pose_vs_truth": pose,
                "seconds": {**timings, "total": sum(timings.values())}}
     atomic_write_json(args.out / "summary.json", summary)
     print(f"\nreport: {report}, summary: {args.out / 'summary.json'} ({sum(timings.values()):.0f} s)")
     health = summary["training_health"]
     if health:
         print(f"training health at {health_line(health)}")
+    print(f"pose against the truth: {pose_line(pose)}")
     print(f"AbsRel: trained {trained['abs_rel']:.3f}, constant baseline {rows['constant']['abs_rel']:.3f}, "
           f"layout prior {rows['layout_prior']['abs_rel']:.3f}")
     return 0

@@ -12,9 +12,10 @@ import numpy as np
 
 from indoordepth.pictures import write_png
 
-METRIC_ORDER = ("abs_rel", "log10", "rmse", "a1", "a2", "a3", "sq_rel", "rmse_log")
+METRIC_ORDER = ("abs_rel", "log10", "rmse", "a1", "a2", "a3", "sq_rel", "rmse_log", "log_corr")
 METRIC_LABELS = {"abs_rel": "AbsRel", "log10": "Log10", "rmse": "RMS", "a1": "δ<1.25", "a2": "δ<1.25²",
-                 "a3": "δ<1.25³", "sq_rel": "SqRel", "rmse_log": "RMSlog"}
+                 "a3": "δ<1.25³", "sq_rel": "SqRel", "rmse_log": "RMSlog",
+                 "log_corr": "log corr"}
 COLOURS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75)]
 
 
@@ -23,8 +24,10 @@ def read_metrics(path: Path) -> list[dict]:
     return [json.loads(line) for line in Path(path).read_text().splitlines() if line.strip()]
 
 
-def _panel(series: dict[str, list[tuple[float, float]]], title: str, size: tuple[int, int]) -> np.ndarray:
-    """One line chart (white background, axes, legend) of named (x, y) series; (H, W, 3) RGB."""
+def line_chart(series: dict[str, list[tuple[float, float]]], title: str, size: tuple[int, int]) -> np.ndarray:
+    """One line chart (white background, axes, legend) of named (x, y) series against steps; (H, W, 3) RGB.
+
+    OpenCV's Hershey fonts are ASCII only: titles and names must be."""
     width, height = size
     canvas = np.full((height, width, 3), 255, np.uint8)
     left, right, top, bottom = 60, 15, 30, 35
@@ -71,19 +74,19 @@ def plot_training(metrics_jsonl: Path, png: Path) -> None:
     records = read_metrics(metrics_jsonl)
     losses = {name: [(r["step"], r[name]) for r in records if name in r and "loss" in r]
               for name in ("loss", "photometric", "smoothness", "plane", "line")}
-    panels = [_panel({k: v for k, v in losses.items() if v}, "training loss (mean per logging interval)", (640, 360))]
+    panels = [line_chart({k: v for k, v in losses.items() if v}, "training loss (mean per logging interval)", (640, 360))]
     # Training health on a log scale, where a scale collapse shows as a dive of the depth and a
     # jump of the camera's motion relative to it (training/health.py).
     health = {label: [(r["step"], math.log10(r[name])) for r in records if r.get(name, 0) > 0]
               for name, label in (("depth_median", "log10 depth median (m)"),
                                   ("relative_translation", "log10 |t| / depth"))}
     if any(health.values()):
-        panels.append(_panel({k: v for k, v in health.items() if v}, "training health", (480, 360)))
+        panels.append(line_chart({k: v for k, v in health.items() if v}, "training health", (480, 360)))
     validation = {name: [(r["step"], r[f"val_{name}"]) for r in records if f"val_{name}" in r] for name in ("abs_rel", "a1")}
     if any(validation.values()):
         # OpenCV's Hershey fonts are ASCII only: no δ in the picture.
         ascii_labels = {"abs_rel": "AbsRel", "a1": "d<1.25"}
-        panels.append(_panel({ascii_labels[k]: v for k, v in validation.items() if v},
+        panels.append(line_chart({ascii_labels[k]: v for k, v in validation.items() if v},
                              "validation (median-scaled)", (480, 360)))
     write_png(Path(png), np.concatenate(panels, axis=1))
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from indoordepth.demo import main
+from indoordepth.demo import epochs_for, main
 
 
 def test_demo_runs_every_stage_and_writes_the_report_and_summary(tmp_path, capsys):
@@ -28,6 +28,15 @@ def test_demo_runs_every_stage_and_writes_the_report_and_summary(tmp_path, capsy
     health = summary["training_health"]
     assert health["step"] == 2 and 0 < health["depth_p05"] <= health["depth_median"] <= health["depth_p95"]
     assert {f"photometric_stage{i}" for i in range(3)} <= set(health) and "Training health at the end" in report
+    assert summary["log_depth_correlation"] == metrics["means"]["log_corr"] and "log correlation" in report
+    pose = summary["pose_vs_truth"]  # the learnt pose against the world's exact one
+    assert -1 <= pose["translation_cosine"] <= 1 and pose["true_rotation_deg"] > 0 and "against the world's exact" in report
+    assert json.loads((out / "run.recipe.json").read_text())["image_width"] == 64
     last = capsys.readouterr().out.strip().splitlines()[-1]
     assert last == (f"AbsRel: trained {summary['trained']['abs_rel']:.3f}, constant baseline "
                     f"{summary['constant']['abs_rel']:.3f}, layout prior {summary['layout_prior']['abs_rel']:.3f}")
+
+
+def test_the_demo_gives_its_runs_enough_epochs_for_every_step_asked() -> None:
+    # 256 samples of batch 8 are 32 steps an epoch: 1200 steps need 38 epochs (30, the paper's, stop at 960).
+    assert epochs_for(1200, 256, 8) == 38 and epochs_for(2, 2, 2) == 2 and epochs_for(5, 1, 8) == 5

@@ -21,7 +21,7 @@ from indoordepth.pipeline.testsets import TestSet, build_nyu_testset, build_scan
 from indoordepth.point_cloud import write_ply
 from test_testsets import make_nyu_testset, make_scannet_root, write_labeled_mat, write_list, write_splits_mat
 
-METRICS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "log10", "a1", "a2", "a3")
+METRICS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "log10", "a1", "a2", "a3", "log_corr")
 
 
 def _key(image: Tensor) -> str:
@@ -58,7 +58,8 @@ def expected_constant_baseline(gts: np.ndarray, masks: list[np.ndarray], clamp: 
             "abs_rel": np.mean(np.abs(d - g) / g), "sq_rel": np.mean((d - g) ** 2 / g),
             "rmse": np.sqrt(np.mean((d - g) ** 2)), "rmse_log": np.sqrt(np.mean((np.log(d) - np.log(g)) ** 2)),
             "log10": np.mean(np.abs(np.log10(d) - np.log10(g))),
-            "a1": np.mean(ratio < 1.25), "a2": np.mean(ratio < 1.25**2), "a3": np.mean(ratio < 1.25**3)})
+            "a1": np.mean(ratio < 1.25), "a2": np.mean(ratio < 1.25**2), "a3": np.mean(ratio < 1.25**3),
+            "log_corr": 0.0})  # a constant is not ordered at all
     return {k: float(np.mean([r[k] for r in rows])) for k in METRICS}
 
 

@@ -41,6 +41,14 @@ def test_perfect_prediction_and_key_order() -> None:
     assert tuple(m) == METRIC_NAMES
     assert all(m[k] == 0.0 for k in ("abs_rel", "sq_rel", "rmse", "rmse_log", "log10"))
     assert (m["a1"], m["a2"], m["a3"]) == (1.0, 1.0, 1.0)
+    assert m["log_corr"] == pytest.approx(1.0)
+
+
+def test_log_correlation_is_scale_free_one_for_a_power_minus_one_inverted_zero_for_a_constant() -> None:
+    gt = np.random.default_rng(2).uniform(0.5, 9.0, 500)
+    assert compute_depth_metrics(gt, 3.0 * gt**0.5)["log_corr"] == pytest.approx(1.0)
+    assert compute_depth_metrics(gt, 1.0 / gt)["log_corr"] == pytest.approx(-1.0)
+    assert compute_depth_metrics(gt, np.full_like(gt, 2.0))["log_corr"] == 0.0
 
 
 def test_float32_input_is_computed_in_float64() -> None:

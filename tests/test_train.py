@@ -270,6 +270,17 @@ def test_time_limit_stops_with_a_checkpoint(shards, tmp_path):
     assert ckpt.load(ckpt.run_checkpoint_path(tmp_path / "run"))["step"] == 1
 
 
+def test_kept_checkpoints_hold_the_state_of_their_step_and_last_pt_the_latest(shards, tmp_path):
+    run = tmp_path / "run"
+    train(tiny(shards, max_steps=4, checkpoint_every=2, keep_checkpoints=True), run, progress=False,
+          log=lambda _: None)
+    kept = sorted((run / "checkpoints").glob("step_*.pt"))
+    assert [p.name for p in kept] == ["step_0000002.pt", "step_0000004.pt"]
+    second, fourth = (ckpt.load(p) for p in kept)
+    assert (second["step"], fourth["step"], ckpt.load(ckpt.run_checkpoint_path(run))["step"]) == (2, 4, 4)
+    assert any(not torch.equal(second["depth_net"][k], fourth["depth_net"][k]) for k in second["depth_net"])
+
+
 def test_the_configs_flip_convention_reaches_the_training_samples(shards, tmp_path, monkeypatch):
     conventions = []
 

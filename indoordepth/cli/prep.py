@@ -187,9 +187,10 @@ def _add_make_demo(sub: Subcommands) -> None:
                    help="labeled test images per test scene")
     d.add_argument("--seed", type=non_negative_int, default=DEFAULT_SEED, help="world seed (same seed, same bytes)")
     d.add_argument("--preset", choices=PRESETS, default=DEFAULT_PRESET,
-                   help="oblique: a steady walk (0.5–1 m/s, ≤ 15 °/s) through richly textured rooms with "
-                        "free-standing furniture, the camera turned 35–55° off the walk (what the demo trains "
-                        "on); learnable: the same walk looking ahead (±15°); nyu-like: hand-held, "
+                   help="steady: a walk (0.5–1 m/s) through richly textured rooms with free-standing "
+                        "furniture, the camera turned 35–55° off the walk, always to the same side, with little "
+                        "sway (what the demo trains on); oblique: the same to either side with the full sway "
+                        "(≤ 15 °/s); learnable: that walk looking ahead (±15°); nyu-like: hand-held, "
                         "rotation-heavy motion in rooms of nearly plain walls, as the real NYUv2")
     d.add_argument("--frame-step", type=positive_int, default=DEFAULT_FRAME_STEP,
                    help="render every N-th frame of the 30 Hz stream (fewer frames for the same motion)")

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-# Order of the keys of `compute_depth_metrics` (Monodepth2's order).
-METRIC_NAMES = ("abs_rel", "sq_rel", "rmse", "rmse_log", "log10", "a1", "a2", "a3")
+# Order of the keys of `compute_depth_metrics` (Monodepth2's order, then the log-depth correlation).
+METRIC_NAMES = ("abs_rel", "sq_rel", "rmse", "rmse_log", "log10", "a1", "a2", "a3", "log_corr")
 # δ thresholds: a_t = fraction of pixels with max(d/d*, d*/d) < 1.25**t, t = 1, 2, 3.
 DELTA_BASE = 1.25
 
@@ -40,6 +40,9 @@ def compute_depth_metrics(gt: np.ndarray, pred: np.ndarray) -> dict[str, float]:
     rmse_log = √ mean (ln d − ln d*)²
     log10    = mean |log10 d − log10 d*|
     a1/a2/a3 = mean [max(d/d*, d*/d) < 1.25^t], t = 1, 2, 3
+    log_corr = Pearson correlation of ln d and ln d* (not one of the paper's): 1 when the depth is
+               ordered like the truth, 0 for a constant, < 0 inverted; scale-free, so median
+               scaling leaves it unchanged
     gt, pred: same shape, metres, every value > 0 (masked, scaled and clamped beforehand).
     """
     gt, pred = _as_pair(gt, pred)
@@ -57,4 +60,14 @@ def compute_depth_metrics(gt: np.ndarray, pred: np.ndarray) -> dict[str, float]:
         "a1": float(np.mean(ratio < DELTA_BASE)),
         "a2": float(np.mean(ratio < DELTA_BASE**2)),
         "a3": float(np.mean(ratio < DELTA_BASE**3)),
+        "log_corr": log_correlation(gt, pred),
     }
+
+
+def log_correlation(gt: np.ndarray, pred: np.ndarray) -> float:
+    """Pearson correlation of ln pred and ln gt over the pixels; 0 when either is constant."""
+    gt, pred = _as_pair(gt, pred)
+    log_gt, log_pred = np.log(gt), np.log(pred)
+    if np.ptp(log_gt) == 0 or np.ptp(log_pred) == 0:  # a constant (the mean's rounding would give noise)
+        return 0.0
+    return float(np.corrcoef(log_gt, log_pred)[0, 1])

@@ -14,6 +14,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from indoordepth.model.conv import Conv2d
 from indoordepth.model.geometry import norm_pix_coords
 from indoordepth.model.resnet import ResnetEncoder
 from indoordepth.model.shapes import check_shape
@@ -57,7 +58,7 @@ class Conv3x3(nn.Module):
     def __init__(self, in_channels: int, out_channels: int) -> None:
         super().__init__()
         self.pad = nn.ReflectionPad2d(1)
-        self.conv = nn.Conv2d(in_channels, out_channels, 3)
+        self.conv = Conv2d(in_channels, out_channels, 3)
 
     def forward(self, x: Tensor) -> Tensor:
         return self.conv(self.pad(x))

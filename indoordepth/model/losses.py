@@ -13,6 +13,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from indoordepth.camera import TRAIN_WIDTH
 from indoordepth.model.depth_net import DepthOutput
 from indoordepth.model.shapes import check_shape
 from indoordepth.model.view_synthesis import ViewSynthesis
@@ -170,6 +171,13 @@ class LossConfig:
     smoothness_weight: float = option(0.2, help="α_sm")
     plane_weight: float = option(2.0, help="α_pc", shortcuts=(("--no-plane-loss", 0.0, "α_pc = 0"),))
     line_weight: float = option(0.5, help="α_lc", shortcuts=(("--no-line-loss", 0.0, "α_lc = 0"),))
+    # The smoothness term is a mean of differences between neighbouring pixels: at a lower resolution
+    # each pixel spans more of the scene, so the same depth map pays more (measured 3× at 96×64 after
+    # 100 steps, relative to the photometric term, docs/learning.md); the plane and line terms are
+    # scale-free.
+    smoothness_per_paper_pixel: bool = option(False, help="scale α_sm by (network width / 320), so that a "
+                                              "pixel step weighs as at the paper's 320x256 (default: α_sm as "
+                                              "given at every resolution)")
 
     def __post_init__(self) -> None:
         # A list from a config file becomes a tuple, so the config stays hashable and immutable.
@@ -273,11 +281,16 @@ class IndoorDepthLoss(nn.Module):
             terms["line"] = line_loss(points, frames.line_keysets, frames.line_valid)
             total = (
                 terms["photometric"]
-                + config.smoothness_weight * terms["smoothness"]
+                + self.smoothness_weight(target.shape[-1]) * terms["smoothness"]
                 + config.plane_weight * terms["plane"]
                 + config.line_weight * terms["line"]
             )
         return LossResult(total=total, terms=terms)
+
+    def smoothness_weight(self, width: int) -> float:
+        """α_sm at network width `width` (scaled by width / 320 with smoothness_per_paper_pixel)."""
+        scale = width / TRAIN_WIDTH if self.config.smoothness_per_paper_pixel else 1.0
+        return self.config.smoothness_weight * scale
 
     def error_map(self, pred: Tensor, target: Tensor) -> Tensor:
         """The per-pixel photometric error (B, 1, H, W) (eq. 17) with this loss's k and α."""

@@ -40,7 +40,7 @@ class ViewSynthesis:
 
 def synthesize_views(pose_net: PoseNet, target: Tensor, source: Tensor, target_points: Tensor, K: Tensor,
                      chain: PoseChain = "rewarp", *, source_colour: Tensor | None = None,
-                     source_before: bool | None = None) -> ViewSynthesis:
+                     source_before: bool | None = None, flipped: Tensor | None = None) -> ViewSynthesis:
     """Every stage's transform and synthesized view I^i_{s→t} of one source (eqs. 2, 19–20).
 
     target, source: (B, 3, H, W) network inputs in [0, 1]; target_points: (B, 3, H, W)
@@ -49,6 +49,8 @@ def synthesize_views(pose_net: PoseNet, target: Tensor, source: Tensor, target_p
     colour-jittered network inputs: the heads then see warps of the jittered source while
     `synthesized` holds the same warps of `source_colour`, for the photometric loss.
     source_before: whether the source precedes the target in time (PoseNet's "temporal" order).
+    flipped: the mirrored samples (B,) bool, for a flip-equivariant pose (`PoseNet.forward`); None: the
+    pose network sees every pair as it is.
     Each stage projects once and resamples both views with the same grid.
     """
     if chain not in POSE_CHAINS:
@@ -64,7 +66,7 @@ def synthesize_views(pose_net: PoseNet, target: Tensor, source: Tensor, target_p
     view, colour_view = source, source_colour
     total: Tensor | None = None
     for stage in range(pose_net.num_stages):
-        transform = pose_net(target, view, stage, source_before)
+        transform = pose_net(target, view, stage, source_before, flipped)
         transforms.append(transform)
         if chain == "rewarp":
             grid = warp_grid(target_points, K, transform)

@@ -211,7 +211,14 @@ WALK_MAX_ANGULAR_SPEED_DEG_S = 15.0
 #   the image (NYU's half field of view is 32°), so every pixel has parallax, and the view sweeps
 #   along a side wall rather than looking down the room at its far wall (a constant depth fits
 #   that poorly: median-scaled constant AbsRel 0.12 forward against 0.2 oblique).
-WALK_HEADING_OFFSETS_DEG: dict[str, tuple[float, float]] = {"forward": (-15.0, 15.0), "oblique": (35.0, 55.0)}
+# "steady" (the demo's): 35–55° always to the same side, with a quarter of the other walks' sway
+#   in yaw, pitch and roll (`WALK_STEADY_SWAY`): the motion between frames is nearly the same in
+#   every walk, which a pose network from random weights finds within the demo's first hundred
+#   steps; two-sided "oblique" leaves it a sign to guess (docs/learning.md).
+WALK_HEADING_OFFSETS_DEG: dict[str, tuple[float, float]] = {"forward": (-15.0, 15.0), "oblique": (35.0, 55.0),
+                                                            "steady": (35.0, 55.0)}
+WALK_STEADY_SWAY = 0.25
+
 WALK_STYLES: tuple[str, ...] = tuple(WALK_HEADING_OFFSETS_DEG)
 
 
@@ -347,4 +354,9 @@ def make_walk_trajectory(room_size: np.ndarray, rng: np.random.Generator, style:
     )
     if style == "oblique" and rng.uniform() < 0.5:
         walk = replace(walk, heading_offset=-walk.heading_offset)
+    if style == "steady":
+        sway = tuple((WALK_STEADY_SWAY * amplitude, frequency, phase) for amplitude, frequency, phase in walk.yaw_sweeps)
+        pitch, roll = ((mean, WALK_STEADY_SWAY * amplitude, frequency, phase)
+                       for mean, amplitude, frequency, phase in (walk.pitch_down, walk.roll))
+        walk = replace(walk, yaw_sweeps=sway, pitch_down=pitch, roll=roll)
     return walk

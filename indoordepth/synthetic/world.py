@@ -80,16 +80,16 @@ DEFAULT_SCENES, DEFAULT_FRAMES, DEFAULT_FRAME_STEP = 256, 3, 6
 DEFAULT_TEST_SCENES, DEFAULT_TEST_FRAMES = 8, 6
 DEFAULT_SEED = 0
 # "nyu-like": hand-held NYU motion (rotation-heavy, tens of °/s) in rooms of pastel, nearly
-# texture-free walls, as the real set. "learnable" (the default, the demo's): a steady walk
-# (0.5–1 m/s forward and sideways, ≤ 15 °/s of rotation) through rooms with texture on every
-# surface and free-standing furniture — parallax and gradients that a pose network trained from
-# random weights on a CPU budget can follow (docs/learning.md).
-# "oblique" (the demo's): the learnable world's rooms and walk, the camera turned 35–55° off the
-# walking direction to a random side (`trajectory.WALK_HEADING_OFFSETS_DEG`).
-PRESETS: tuple[str, ...] = ("oblique", "learnable", "nyu-like")
-DEFAULT_PRESET = "oblique"
+# texture-free walls, as the real set. "learnable": a walk (0.5–1 m/s forward and sideways,
+# ≤ 15 °/s of rotation) through rooms with texture on every surface and free-standing furniture —
+# parallax and gradients that a pose network trained from random weights on a CPU budget can
+# follow. "oblique": the learnable world's rooms and walk, the camera turned 35–55° off the walking
+# direction to a random side (`trajectory.WALK_HEADING_OFFSETS_DEG`). "steady" (the default, the
+# demo's): the oblique walk always to the same side, with a quarter of the sway (docs/learning.md).
+PRESETS: tuple[str, ...] = ("steady", "oblique", "learnable", "nyu-like")
+DEFAULT_PRESET = "steady"
 # preset → (camera path: a walk style or "handheld", room style)
-_PRESET_PARTS = {"oblique": ("oblique", "learnable"), "learnable": ("forward", "learnable"),
+_PRESET_PARTS = {"steady": ("steady", "learnable"), "oblique": ("oblique", "learnable"), "learnable": ("forward", "learnable"),
                  "nyu-like": ("handheld", "nyu-like")}
 TIMESTAMP_JITTER_S = 0.002
 # Raw training frames rendered with one ray per pixel (1) or per 2×2 block (2, then upsampled). The

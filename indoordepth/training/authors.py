@@ -28,7 +28,7 @@ from typing import Any
 from torch import Tensor, nn
 
 from indoordepth.model.depth_net import DepthNet
-from indoordepth.model.pose_net import PoseNet
+from indoordepth.training.objective import pose_net_of
 from indoordepth.model.resnet import AUTHORS_ENCODER_EXTRAS
 from indoordepth.model.weights import check_state, load_state_dict_file
 from indoordepth.provenance import sha256_file
@@ -151,7 +151,7 @@ def import_authors(folder: Path, out: Path, force: bool = False, log: Callable[[
         pose_files = {name: load_state_dict_file(folder / name) for name in POSE_FILES}
         pose_files[POSE_ENCODER_FILE] = {k: v for k, v in pose_files[POSE_ENCODER_FILE].items()
                                          if not k.startswith(CLASSIFIER_PREFIX)}
-        pose_net = PoseNet(config.model.residual_blocks, config.model.num_layers, config.model.pose_input_order)
+        pose_net = pose_net_of(config)
         export["pose_net"] = _map_state(pose_net, pose_files, _pose_file, _pose_key, folder)
         read += list(POSE_FILES)
     export["source"] = {"kind": SOURCE_KIND, "folder": str(folder.resolve()),

@@ -1,7 +1,8 @@
 """Checkpoints: one complete, atomically written dict, loaded without running code.
 
-A training checkpoint (`RUN/checkpoints/last.pt`) holds both networks, optimiser, grad scaler, epoch, step, the position inside the epoch, the RNG states, the resolved config and
-the data's checksums. An exported model holds the depth net and config; `indoor-train export`
+A training checkpoint (`RUN/checkpoints/last.pt`; with --keep-checkpoints also `step_NNNNNNN.pt`)
+holds both networks, optimiser, grad scaler, epoch, step, the position inside the epoch, the RNG
+states, the resolved config and the data's checksums. An exported model holds the depth net and config; `indoor-train export`
 writes nothing else, `indoor-train import-authors` (training/authors.py) adds the pose net when the
 authors' folder has one ("pose_net", optional) and a "source" entry with the files' sha256s. Both
 load with `torch.load(weights_only=True)`: plain tensors and containers, no pickled code.
@@ -11,6 +12,8 @@ from __future__ import annotations
 
 import hashlib
 import io
+import os
+import shutil
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,7 +23,7 @@ import torch
 from torch import nn
 
 from indoordepth import __version__
-from indoordepth.files import atomic_write_bytes, check_replace
+from indoordepth.files import atomic_path, atomic_write_bytes, check_replace
 from indoordepth.model.depth_net import DepthNet
 from indoordepth.model.weights import WeightsError, load_state_strict, load_weights
 from indoordepth.provenance import git_commit, sha256_file
@@ -166,7 +169,8 @@ def load_depth_net(path: Path, device: torch.device | str = "cpu") -> tuple[Dept
 
 # Options that decide what a network's weights mean: a file's and the run's must agree.
 DEPTH_NET_OPTIONS = ("num_layers",)
-POSE_NET_OPTIONS = ("num_layers", "residual_blocks", "pose_input_order")
+POSE_NET_OPTIONS = ("num_layers", "residual_blocks", "pose_input_order", "pose_rotation_scale",
+                    "pose_translation_scale")
 
 
 def init_networks(path: Path, depth_net: nn.Module, pose_net: nn.Module, config: TrainConfig) -> dict[str, Any]:
@@ -195,6 +199,23 @@ def init_networks(path: Path, depth_net: nn.Module, pose_net: nn.Module, config:
     if "source" in state:
         record["source"] = state["source"]
     return record
+
+
+def kept_checkpoint_path(run_dir: Path, step: int) -> Path:
+    return Path(run_dir) / "checkpoints" / f"step_{step:07d}.pt"
+
+
+def keep_copy(last: Path, step: int) -> Path:
+    """Keep the checkpoint just written to `last` (RUN/checkpoints/last.pt) as step_NNNNNNN.pt beside it:
+    a hard link where the file system allows one (last.pt is replaced by a rename, never rewritten), else a copy."""
+    kept = kept_checkpoint_path(last.parent.parent, step)
+    kept.unlink(missing_ok=True)
+    try:
+        os.link(last, kept)
+    except OSError:
+        with atomic_path(kept) as tmp:
+            shutil.copyfile(last, tmp)
+    return kept
 
 
 def run_checkpoint_path(run_dir: Path) -> Path:

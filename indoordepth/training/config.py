@@ -21,7 +21,7 @@ from indoordepth.errors import IndoorDepthError
 from indoordepth.machine import available_cpus
 from indoordepth.model.depth_net import network_size_problem
 from indoordepth.model.losses import LossConfig, default_stage_weights
-from indoordepth.model.pose_net import POSE_INPUT_DOWNSAMPLES, POSE_INPUT_ORDERS, RESIDUAL_BLOCK_CHOICES
+from indoordepth.model.pose_net import POSE_INPUT_DOWNSAMPLES, POSE_INPUT_ORDERS, POSE_OUTPUT_SCALE, RESIDUAL_BLOCK_CHOICES
 from indoordepth.model.resnet import RESNET_DEPTHS
 from indoordepth.model.view_synthesis import POSE_CHAINS
 from indoordepth.options import field_option, flag_of, option
@@ -113,6 +113,12 @@ class ModelConfig:
     pose_input_downsample: int = option(1, help="average the frame pairs over k×k pixels before the pose encoder "
                                         "(2: its work ÷ 4; the warps stay at full resolution)",
                                         choices=POSE_INPUT_DOWNSAMPLES)
+    pose_rotation_scale: float = option(POSE_OUTPUT_SCALE, help="scale of the pose heads' rotation output, radians "
+                                        "(Monodepth2's)")
+    pose_translation_scale: float = option(POSE_OUTPUT_SCALE, help="scale of the pose heads' translation output "
+                                           "(Monodepth2's; larger reaches a scene's step in fewer updates)")
+    pose_unflip: bool = option(False, help="the pose network sees flipped samples mirrored back and mirrors its "
+                               "transform (flip-equivariant pose; default: it sees the flipped frames, as the authors')")
     encoder_weights: str | None = option(None, help="torchvision ImageNet ResNet state dict (.pth), or the "
                                          "authors' encoder.pth, for both encoders", metavar="PATH")
     init_from: str | None = option(None, help="start from every network in this export (indoor-train export or "
@@ -120,7 +126,9 @@ class ModelConfig:
                                    metavar="MODEL.pt")
 
     def __post_init__(self) -> None:
-        _check([], self)  # the choices of its options are all there is to check
+        _check([(0 < self.pose_rotation_scale < math.inf, "pose_rotation_scale must be a finite number > 0"),
+                (0 < self.pose_translation_scale < math.inf, "pose_translation_scale must be a finite number > 0")],
+               self)
 
 
 @dataclass(frozen=True)
@@ -130,6 +138,8 @@ class OptimConfig:
     batch_size: int = option(16, help="samples per step and rank")
     epochs: int = option(30, help="epochs")
     lr: float = option(1e-4, help="Adam learning rate")
+    pose_lr: float | None = option(None, help="Adam learning rate of the pose network (the schedule and warm-up "
+                                   "scale it like --lr)", default_text="--lr")
     lr_schedule: str = option("step", help="step: lr ×= --lr-decay after each of --lr-decay-epochs (the paper); "
                               "cosine: from lr down to lr × --lr-decay over the run's steps (--max-steps, else every "
                               "epoch; a resume with another --max-steps reshapes the rest of the curve)",
@@ -143,6 +153,7 @@ class OptimConfig:
         _check([(self.batch_size >= 1, "batch_size must be >= 1"),
                 (self.epochs >= 1, "epochs must be >= 1"),
                 (0 < self.lr < math.inf, "lr must be a finite number > 0"),
+                (self.pose_lr is None or 0 < self.pose_lr < math.inf, "pose_lr must be a finite number > 0"),
                 (0 < self.lr_decay <= 1, "lr_decay must be in (0, 1]"),
                 (self.lr_warmup_steps >= 0, "lr_warmup_steps must be >= 0"),
                 (all(e >= 1 for e in self.lr_decay_epochs), "lr_decay_epochs must be >= 1"),
@@ -170,6 +181,8 @@ class RuntimeConfig:
                           default_text="4, at most one per available CPU")
     log_every: int = option(50, help="steps between metrics.jsonl lines")
     checkpoint_every: int = option(1000, help="steps between checkpoints (also at each epoch end)")
+    keep_checkpoints: bool = option(False, help="also keep every --checkpoint-every checkpoint as "
+                                    "checkpoints/step_NNNNNNN.pt (default: only last.pt)")
     val_every: int = option(0, help="steps between validations (0: at each epoch end)")
     val_samples: int = option(64, help="validation images per validation")
     max_steps: int | None = option(None, help="stop after this many steps (a checkpoint is written)",

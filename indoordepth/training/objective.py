@@ -32,6 +32,13 @@ class ObjectiveResult:
     health: dict[str, Tensor]
 
 
+def pose_net_of(config: TrainConfig) -> PoseNet:
+    """The PoseNet that `config`'s model options describe."""
+    model = config.model
+    return PoseNet(model.residual_blocks, model.num_layers, model.pose_input_order, model.pose_input_downsample,
+                   model.pose_rotation_scale, model.pose_translation_scale)
+
+
 class SelfSupervisedObjective(nn.Module):
     """forward(batch) → ObjectiveResult (total, every term, health statistics), for the config's model and loss."""
 
@@ -39,8 +46,7 @@ class SelfSupervisedObjective(nn.Module):
         super().__init__()
         self.config = config
         self.depth_net = DepthNet(config.model.num_layers)
-        self.pose_net = PoseNet(config.model.residual_blocks, config.model.num_layers, config.model.pose_input_order,
-                                config.model.pose_input_downsample)
+        self.pose_net = pose_net_of(config)
         self.loss = IndoorDepthLoss(config.loss, compile_error_map=config.runtime.compile == "loss")
 
     def load_encoder_weights(self, path: str) -> None:
@@ -61,8 +67,10 @@ class SelfSupervisedObjective(nn.Module):
                             plane_keysets=batch.plane_keysets, line_keysets=batch.line_keysets,
                             plane_valid=batch.plane_valid, line_valid=batch.line_valid)
         source_inputs = (batch.source_before_aug, batch.source_after_aug)
+        flipped = batch.flipped if self.config.model.pose_unflip else None
         chains = [synthesize_views(self.pose_net, batch.target_aug, source_input, points, K,
-                                   self.config.model.pose_chain, source_colour=source, source_before=before)
+                                   self.config.model.pose_chain, source_colour=source, source_before=before,
+                                   flipped=flipped)
                   for source_input, source, before in zip(source_inputs, frames.sources, (True, False))]
         loss = self.loss(frames, depth, chains, points, weightless_terms=weightless_terms)
         health = (health_stats(depth.depth, chains, batch.target, frames.sources, self.loss.error_map)

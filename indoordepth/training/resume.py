@@ -13,7 +13,8 @@ from indoordepth.training.config import (FIELDS, ConfigError, TrainConfig, absol
                                          field_value, flag, read_config_file, resolve_config)
 
 # Options that may change when resuming; the others may be given again only with the run's own value.
-RESUMABLE = frozenset({"max_steps", "time_limit", "workers", "device", "log_every", "checkpoint_every", "val_every",
+RESUMABLE = frozenset({"max_steps", "time_limit", "workers", "device", "log_every", "checkpoint_every",
+                       "keep_checkpoints", "val_every",
                        "val_samples", "compile", "epochs", "verify_shards", "on_collapse"})
 
 

@@ -16,7 +16,7 @@ from torch import nn
 from indoordepth.camera import TRAIN_HEIGHT, TRAIN_WIDTH
 from indoordepth.training import checkpoint as ckpt
 from indoordepth.training.augment import AugmentConfig
-from indoordepth.training.config import TrainConfig
+from indoordepth.training.config import OptimConfig, TrainConfig
 from indoordepth.training.dataset import ShardDataset, make_loader
 from indoordepth.training.objective import SelfSupervisedObjective
 from indoordepth.training.runtime import Placement, TrainingError
@@ -86,11 +86,20 @@ def grad_scaler(placement: Placement) -> torch.amp.GradScaler:
     return torch.amp.GradScaler(placement.device.type, init_scale=1.0, growth_interval=NO_GROWTH)
 
 
+def parameter_groups(objective: SelfSupervisedObjective, optim: OptimConfig) -> list[dict[str, Any]]:
+    """Adam's parameter groups: one, or with --pose-lr the depth net's and the pose net's, the
+    latter's rate `lr_scale` = pose_lr / lr times the schedule's."""
+    if optim.pose_lr is None:
+        return [{"params": list(objective.parameters())}]
+    return [{"params": list(objective.depth_net.parameters())},
+            {"params": list(objective.pose_net.parameters()), "lr_scale": optim.pose_lr / optim.lr}]
+
+
 def build_train_state(objective: SelfSupervisedObjective, config: TrainConfig, placement: Placement,
                       checkpoint: dict[str, Any] | None, path: Path) -> ckpt.TrainState:
     """Adam (fused: its step takes the grad scaler's device-side skip flag) and the grad scaler,
     restored with the networks and counters from `checkpoint` (read from `path`) when resuming."""
-    optimizer = torch.optim.Adam(objective.parameters(), lr=config.optim.lr, fused=True)
+    optimizer = torch.optim.Adam(parameter_groups(objective, config.optim), lr=config.optim.lr, fused=True)
     state = ckpt.TrainState(objective.depth_net, objective.pose_net, optimizer, grad_scaler(placement))
     if checkpoint is not None:
         ckpt.load_training(checkpoint, state, path)

@@ -156,7 +156,7 @@ class Session:
         """The schedule's rate for the step about to run (`training/schedule.py`)."""
         lr = learning_rate(self.config.optim, self.state.step, self.state.epoch, self.total_steps)
         for group in self.state.optimizer.param_groups:
-            group["lr"] = lr
+            group["lr"] = lr * group.get("lr_scale", 1.0)
 
     def save_checkpoint(self) -> None:
         if self.placement.is_main:
@@ -222,6 +222,8 @@ class Session:
             self.write_log()
         if state.step % runtime.checkpoint_every == 0:
             self.save_checkpoint()
+            if runtime.keep_checkpoints and placement.is_main:
+                ckpt.keep_copy(self.last_path, state.step)
         if runtime.val_every and state.step % runtime.val_every == 0:
             self.run_validation()
         # Under DDP the ranks agree on stopping at logging steps only (an all-reduce each).
