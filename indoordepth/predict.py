@@ -1,5 +1,9 @@
 """Depth for any image or video: read the inputs, run the DepthNet at 320×256, map the depth back.
 
+This module imports no torch: the depth comes from a `DepthFunction`, `predict_torch.predict_depth`
+(a DepthNet: a .pt export, a checkpoint or a run) or `predict_onnx.predict_depth` (an exported
+.onnx model through onnxruntime, numpy only). Both follow the steps below.
+
 Network input (`prepare_input`, the one place for it): predict feeds the *whole* image — the W×H
 frame is area-resized to 320×256 and its intrinsics are scaled by 320/W, 256/H
 (`camera.crop_resize_intrinsics` with crop 0: the authors' convention, no half-pixel shift).
@@ -8,7 +12,9 @@ The NYU evaluation protocol (`indoordepth.evaluate.protocols`) differs only in f
 
 Output (`inference.disparity_to_depth`): the (256, 320) disparity is bilinearly resized to W×H
 (align_corners=False, the pixel-centre grid of cv2.resize) and depth = 1/disparity, as the NYU
-protocol does.
+protocol does. A model trained at another size (or an ONNX graph fixed at one) gets the 320×256
+frame area-resized to its size, K scaled along, and its disparity bilinearly resized back to
+320×256 first (`inference.network_disparity`).
 
 Scale: a self-supervised monocular network knows depth only up to one unknown factor. Evaluation
 fixes it per image by median scaling against ground truth; predict has no ground truth, so its
@@ -26,23 +32,19 @@ from __future__ import annotations
 import io
 import math
 import tempfile
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
 import numpy as np
-import torch
-from torch import nn
 from tqdm import tqdm
 
 from indoordepth.camera import (MAX_DEPTH_M, RAW_HEIGHT, RAW_WIDTH, RGB_K, TRAIN_HEIGHT, TRAIN_WIDTH,
                                 crop_resize_intrinsics, intrinsics_matrix)
 from indoordepth.errors import IndoorDepthError
 from indoordepth.files import WriteError, atomic_write_bytes, make_folder
-from indoordepth.inference import disparity_to_depth, network_disparity
-from indoordepth.network_input import to_unit_float
 from indoordepth.pictures import ImageFileError, colourise, draw_caption, read_image_file
 from indoordepth.pipeline.frames import resize_rgb
 from indoordepth.point_cloud import depth_to_points, write_ply
@@ -56,6 +58,9 @@ OUTPUT_SUFFIXES = ("_depth.png", "_depth.npy", "_depth_vis.png")  # + ".ply" wit
 # The colour picture spans each image's 2nd–98th percentile of valid depth; a legend strip below.
 VIS_PERCENTILES = (2.0, 98.0)
 LEGEND_HEIGHT = 20
+# (H_i, W_i, 3) uint8 RGB images and their 3×3 K at W_i×H_i → (H_i, W_i) float32 depth of each, in the
+# network's scale: `predict_torch.predict_depth` or `predict_onnx.predict_depth` with their model bound.
+DepthFunction = Callable[[Sequence[np.ndarray], Sequence[np.ndarray]], list[np.ndarray]]
 
 
 class InputError(IndoorDepthError):
@@ -100,34 +105,6 @@ def prepare_input(rgb: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarra
     height, width = rgb.shape[:2]
     small = resize_rgb(np.ascontiguousarray(rgb), NETWORK_SIZE)
     return small, crop_resize_intrinsics(K, crop=0, src_size=(width, height), dst_size=NETWORK_SIZE)
-
-
-def predict_depth(net: nn.Module, images: Sequence[np.ndarray], K_list: Sequence[np.ndarray],
-                  device: torch.device | str = "cpu", batch_size: int = 8, amp_dtype: torch.dtype | None = None,
-                  network_size: tuple[int, int] | None = None) -> list[np.ndarray]:
-    """Depth of each (H_i, W_i, 3) uint8 RGB image with its 3×3 K at W_i×H_i → (H_i, W_i) float32.
-
-    Depth in the network's own scale (see the module docstring), at each input's size. Images of
-    any sizes may be mixed: each is resized to 320×256 for the network. amp_dtype, network_size:
-    see `inference.network_disparity`.
-    """
-    if len(images) != len(K_list):
-        raise ValueError(f"{len(images)} images but {len(K_list)} intrinsics")
-    if batch_size < 1:
-        raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-    device = torch.device(device)
-    depths: list[np.ndarray] = []
-    for first in range(0, len(images), batch_size):
-        prepared = [prepare_input(rgb, K) for rgb, K in zip(images[first:first + batch_size],
-                                                             K_list[first:first + batch_size])]
-        batch = to_unit_float(torch.from_numpy(np.stack([small for small, _ in prepared])).to(device))
-        K_net = torch.as_tensor(np.stack([k for _, k in prepared]), dtype=torch.float32, device=device)
-        with torch.inference_mode():
-            disparity = network_disparity(net, batch, K_net, amp_dtype, network_size)
-            for b, rgb in enumerate(images[first:first + batch_size]):
-                size = (rgb.shape[1], rgb.shape[0])
-                depths.append(disparity_to_depth(disparity[b:b + 1], size)[0].cpu().numpy())
-    return depths
 
 
 # ------------------------------------------------------------------------------------ inputs
@@ -392,20 +369,19 @@ def write_prediction(out_dir: Path, name: str, rgb: np.ndarray, depth: np.ndarra
 
 
 def predict_inputs(
-    net: nn.Module, inputs: Iterable[tuple[str, np.ndarray]], out_dir: Path,
+    depth_of: DepthFunction, inputs: Iterable[tuple[str, np.ndarray]], out_dir: Path,
     intrinsics: tuple[float, float, float, float] | None = None, batch_size: int = 8,
-    device: torch.device | str = "cpu", max_depth: float = MAX_DEPTH_M, ply: bool = False,
-    progress: bool = True, network_size: tuple[int, int] | None = None, total: int | None = None,
+    max_depth: float = MAX_DEPTH_M, ply: bool = False, progress: bool = True, total: int | None = None,
 ) -> PredictSummary:
-    """Predict and write (`write_prediction`) the depth of every (name, (H, W, 3) uint8 RGB) of `inputs`.
+    """Predict (`depth_of`) and write (`write_prediction`) the depth of every (name, (H, W, 3) uint8 RGB) of `inputs`.
 
     inputs: typically `iter_inputs(paths, every)`, consumed in batches of batch_size, so videos
     need not fit in memory. intrinsics: (fx, fy, cx, cy) in pixels of each input's own
     resolution, the same for all inputs; None = `default_intrinsics` of each input's size.
-    network_size: (W, H) the model was trained at (see `network_disparity`). total: the number
-    of inputs, for the progress bar's ETA. Depth that is not finite → PredictionError naming the
-    image, before anything of its batch is written. out_dir is created first (WriteError naming
-    it where it cannot be: a file in place of a folder above it, no permission).
+    total: the number of inputs, for the progress bar's ETA. Depth that is not finite →
+    PredictionError naming the image, before anything of its batch is written. out_dir is
+    created first (WriteError naming it where it cannot be: a file in place of a folder above
+    it, no permission).
     """
     check_max_depth(max_depth)
     if batch_size < 1:
@@ -418,8 +394,7 @@ def predict_inputs(
     with tqdm(total=total, unit="image", desc="predict", disable=not progress, dynamic_ncols=True) as bar:
 
         def flush(batch: list[tuple[str, np.ndarray, np.ndarray]]) -> None:
-            depths = predict_depth(net, [rgb for _, rgb, _ in batch], [K for _, _, K in batch], device, batch_size,
-                                   network_size=network_size)
+            depths = depth_of([rgb for _, rgb, _ in batch], [K for _, _, K in batch])
             for (name, _, _), depth in zip(batch, depths):
                 bad = int(np.count_nonzero(~np.isfinite(depth)))
                 if bad:

@@ -245,7 +245,7 @@ def internal_bug(*_args: object, **_kwargs: object) -> NoReturn:
 @pytest.mark.parametrize(("cli", "target", "argv"), [
     (prep_cli, "indoordepth.cli.prep.verify", ["verify", "OUT_DIR"]),
     (eval_cli, "indoordepth.cli.eval.resolve_device", ["model.pt", "nyu.h5"]),
-    (predict_cli, "indoordepth.cli.predict.resolve_device", ["model.pt", "room.png", "--out", "out"]),
+    (predict_cli, "indoordepth.cli.predict.iter_inputs", ["model.pt", "room.png", "--out", "out"]),
 ], ids=["prep", "eval", "predict"])
 def test_a_bug_inside_a_command_propagates_with_its_traceback(cli: Callable[[list[str]], int], target: str,
                                                               argv: list[str], monkeypatch: pytest.MonkeyPatch,

@@ -62,7 +62,8 @@ def test_make_installs_with_the_constraints_and_reinstalls_when_either_file_chan
     makefile = (REPO / "Makefile").read_text()
     stamp = re.search(r"^\$\(STAMP\):([^|\n]*)", makefile, re.MULTILINE)
     assert stamp and set(stamp.group(1).split()) == {"pyproject.toml", "constraints.txt"}
-    assert "pip install --quiet -c constraints.txt -e '.[dev]'" in makefile
+    # The onnx extra too: the ONNX export and runtime tests run wherever `make test` does.
+    assert "pip install --quiet -c constraints.txt -e '.[dev,onnx]'" in makefile
 
 
 def imported_modules(path: Path) -> set[str]:
@@ -88,6 +89,14 @@ def test_indoor_prep_starts_without_loading_torch() -> None:
     code = "import sys, indoordepth.cli.prep; print('torch' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"
+
+
+def test_indoor_predicts_onnx_path_imports_no_torch() -> None:
+    """An .onnx model runs on machines without torch (tests/test_onnx.py predicts with one in a subprocess)."""
+    code = ("import sys, indoordepth.cli.predict, indoordepth.predict, indoordepth.predict_onnx; "
+            "assert 'torch' not in sys.modules, 'torch imported'")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
 
 
 def test_the_preview_pictures_and_point_clouds_import_no_torch() -> None:

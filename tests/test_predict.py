@@ -11,8 +11,8 @@ import torch
 
 from indoordepth.camera import RGB_K
 from indoordepth.cli.predict import main
-from indoordepth.predict import (LEGEND_HEIGHT, InputError, default_intrinsics, depth_to_png_mm, iter_inputs,
-                                 predict_depth)
+from indoordepth.predict import LEGEND_HEIGHT, InputError, default_intrinsics, depth_to_png_mm, iter_inputs
+from indoordepth.predict_torch import predict_depth
 from test_eval_cli import random_depth_net, write_checkpoint
 from test_testsets import nyu_frame
 

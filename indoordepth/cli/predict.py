@@ -3,8 +3,9 @@
     indoor-predict CHECKPOINT INPUT... --out DIR [--intrinsics fx,fy,cx,cy] [--ply] [--every N]
 
 CHECKPOINT: a run folder, a training checkpoint or a model written by `indoor-train export`
-(loads on a machine without CUDA). INPUT: PNG/JPG images of any size, folders (their images,
-sorted), or video files (every frame, or every N-th with --every; frames are named
+(loads on a machine without CUDA): OUT.pt, or OUT.onnx, which runs through onnxruntime on the
+CPU without PyTorch (pip install 'indoordepth[onnx]'). INPUT: PNG/JPG images of any size,
+folders (their images, sorted), or video files (every frame, or every N-th with --every; frames are named
 <video stem>_<frame:06d>). The whole image is area-resized to 320×256 for the network (no crop)
 and the depth is resized back to the input's size. Per input, in DIR:
 
@@ -29,13 +30,14 @@ import argparse
 import math
 import sys
 from collections.abc import Sequence
+from functools import partial
 from pathlib import Path
 
 from indoordepth.camera import MAX_DEPTH_M
-from indoordepth.cli.args import HelpFormatter, OneLineParser, positive_int, run_command
-from indoordepth.devices import resolve_device
-from indoordepth.predict import MAX_PNG_DEPTH_M, InputError, iter_inputs, predict_inputs
-from indoordepth.training.checkpoint import load_depth_net, resolve_checkpoint
+from indoordepth.cli.args import HelpFormatter, OneLineParser, UsageError, positive_int, run_command
+from indoordepth.network_size import size_text
+from indoordepth.onnx_format import is_onnx_path
+from indoordepth.predict import MAX_PNG_DEPTH_M, DepthFunction, InputError, iter_inputs, predict_inputs
 
 PROG = "indoor-predict"
 INTERRUPTED = "interrupted; the outputs written so far are whole (each file is written at once): run the same " \
@@ -66,7 +68,8 @@ def max_depth_arg(text: str) -> float:
 def build_parser() -> argparse.ArgumentParser:
     parser = OneLineParser(prog=PROG, formatter_class=HelpFormatter, description=__doc__)
     add = parser.add_argument
-    add("checkpoint", type=Path, metavar="CHECKPOINT", help="run folder, training checkpoint or exported model (.pt)")
+    add("checkpoint", type=Path, metavar="CHECKPOINT",
+        help="run folder, training checkpoint or exported model (.pt, or .onnx: onnxruntime, no PyTorch)")
     add("inputs", type=Path, nargs="+", metavar="INPUT", help="image files, folders of images, or video files")
     add("--out", type=Path, required=True, metavar="DIR", help="output folder (created if needed)")
     add("--intrinsics", type=intrinsics_arg, default=None, metavar="fx,fy,cx,cy",
@@ -75,16 +78,49 @@ def build_parser() -> argparse.ArgumentParser:
     add("--ply", action="store_true", help="also write <name>.ply, the depth back-projected with the intrinsics")
     add("--every", type=positive_int, default=1, metavar="N", help="videos: every N-th frame")
     add("--batch-size", type=positive_int, default=8, help="images per forward pass")
-    add("--device", default="auto", help="auto (CUDA if present), cpu, cuda or cuda:N")
+    add("--device", default="auto", help="auto (CUDA if present), cpu, cuda or cuda:N (an .onnx model: auto or cpu)")
     add("--max-depth", type=max_depth_arg, default=MAX_DEPTH_M, metavar="METRES",
         help="farther pixels are 0 (invalid) in the PNG, the colour map and the PLY (network scale)")
     add("--no-progress", action="store_true", help="no progress bar")
     return parser
 
 
+# The PyTorch path imports torch in its functions, not at the top: predicting with an .onnx model must not load it.
+
+
+def load_torch_model(args: argparse.Namespace) -> DepthFunction:
+    """The depth function of a run, checkpoint or .pt export on --device, saying what was loaded."""
+    from indoordepth.devices import resolve_device
+    from indoordepth.predict_torch import predict_depth
+    from indoordepth.training.checkpoint import load_depth_net, resolve_checkpoint
+
+    device = resolve_device(args.device)
+    checkpoint = resolve_checkpoint(args.checkpoint)
+    net, config, state = load_depth_net(checkpoint, device)
+    print(f"checkpoint {checkpoint}: {state['format']}, step {state.get('step')}, "
+          f"ResNet-{config.model.num_layers} depth net; device {device}")
+    return partial(predict_depth, net, device=device, batch_size=args.batch_size,
+                   network_size=(config.data.image_width, config.data.image_height))
+
+
+def load_onnx_model(args: argparse.Namespace) -> DepthFunction:
+    """The depth function of an exported .onnx model (onnxruntime on the CPU, no torch), saying what was loaded."""
+    from indoordepth.predict_onnx import OnnxDepthModel, predict_depth
+
+    if args.device not in ("auto", "cpu"):
+        raise UsageError(f"--device {args.device}: an .onnx model runs on the CPU (onnxruntime); use --device cpu, or "
+                         "a .pt model for CUDA")
+    model = OnnxDepthModel.load(args.checkpoint)
+    info = model.info
+    sizes = f"fixed at {size_text(info.image_size)}" if info.image_size else "dynamic"
+    print(f"model {args.checkpoint}: ONNX opset {info.opset} ({sizes}), exported from step {info.step} of "
+          f"{info.source_format} sha256 {info.source_sha256[:12]}…, ResNet-{info.config['model']['num_layers']} depth "
+          f"net at {size_text(info.network_size)}; onnxruntime, CPU")
+    return partial(predict_depth, model, batch_size=args.batch_size)
+
+
 def run(args: argparse.Namespace) -> int:
     """Predict and write the depth of every input to --out, listing the inputs skipped."""
-    device = resolve_device(args.device)
     inputs = iter_inputs(args.inputs, args.every)  # checks every path before the model loads
     if args.out.exists() and not args.out.is_dir():
         raise InputError(f"{args.out}: the output folder (--out) is a file")
@@ -92,15 +128,11 @@ def run(args: argparse.Namespace) -> int:
     if folder is not None:
         raise InputError(f"{args.out}: the output folder (--out) is the input folder {folder}: a later run would take "
                          "the depth pictures for photos; choose another --out")
-    checkpoint = resolve_checkpoint(args.checkpoint)
-    net, config, state = load_depth_net(checkpoint, device)
-    print(f"checkpoint {checkpoint}: {state['format']}, step {state.get('step')}, "
-          f"ResNet-{config.model.num_layers} depth net; device {device}")
+    depth_of = load_onnx_model(args) if is_onnx_path(args.checkpoint) else load_torch_model(args)
     print("intrinsics: " + ("fx={}, fy={}, cx={}, cy={} (given)".format(*args.intrinsics) if args.intrinsics
                             else "NYU RGB camera scaled from 640x480 to each input's size (default)"))
-    summary = predict_inputs(net, inputs, args.out, intrinsics=args.intrinsics, batch_size=args.batch_size,
-                             device=device, max_depth=args.max_depth, ply=args.ply, progress=not args.no_progress,
-                             network_size=(config.data.image_width, config.data.image_height),
+    summary = predict_inputs(depth_of, inputs, args.out, intrinsics=args.intrinsics, batch_size=args.batch_size,
+                             max_depth=args.max_depth, ply=args.ply, progress=not args.no_progress,
                              total=inputs.total if not args.no_progress else None)
     if not summary.names:
         raise InputError(f"no input could be decoded: {'; '.join(inputs.skipped)}")

@@ -4,6 +4,7 @@
     indoor-train SHARD_DIR... --init-from MODEL.pt      fine-tune: start from an export's or checkpoint's networks
     indoor-train --resume RUN [--max-steps N ...]       continue a run exactly where it stopped
     indoor-train export RUN OUT.pt                      depth net + config, for indoor-eval/predict
+    indoor-train export RUN OUT.onnx [--image-size WxH] the depth net as an ONNX graph, for onnxruntime/predict
     indoor-train import-authors FOLDER OUT.pt           the authors' save_model folder (encoder.pth, depth.pth,
                                                         pose_*.pth) as an export, for indoor-eval/predict/--init-from
     torchrun --nproc_per_node 8 -m indoordepth.cli.train SHARD_DIR...   several GPUs (DDP)
@@ -17,11 +18,14 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from indoordepth.cli.args import HelpFormatter, OneLineParser, run_command
+from indoordepth.cli.args import HelpFormatter, OneLineParser, UsageError, run_command
 from indoordepth.cli.config_options import add_config_options, config_overrides
+from indoordepth.network_size import parse_size, size_text
+from indoordepth.onnx_format import DYNAMIC, SUFFIX, is_onnx_path
 from indoordepth.training.authors import import_authors
 from indoordepth.training.checkpoint import export_depth_model, resolve_checkpoint
 from indoordepth.training.config import resolve_config
+from indoordepth.training.onnx_export import export_onnx
 from indoordepth.training.resume import resume_config
 from indoordepth.training.trainer import distributed_cleanup, train
 
@@ -58,22 +62,64 @@ def train_command(args: argparse.Namespace) -> int:
     return 0 if summary.stopped_by != "signal" else 130
 
 
+EXPORT_FORMATS = ("pt", "onnx")
+
+
+def image_size_arg(text: str) -> tuple[int, int]:
+    """argparse type: 'WxH' → (W, H); whether the networks take that size is checked with the export."""
+    try:
+        return parse_size(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WxH, got {text!r}") from None
+
+
 def export_parser() -> argparse.ArgumentParser:
-    parser = OneLineParser(prog="indoor-train export", description="Write a run's depth net and config (no "
-                           "optimiser, no pose net) to OUT.pt for indoor-eval and indoor-predict.")
-    parser.add_argument("run", type=Path, metavar="RUN", help="run folder or training checkpoint")
-    parser.add_argument("out", type=Path, metavar="OUT.pt")
+    parser = OneLineParser(prog="indoor-train export", formatter_class=HelpFormatter,
+                           description="Write a run's depth net and config (no optimiser, no pose net) to OUT.pt for "
+                           "indoor-eval and indoor-predict, or to OUT.onnx: an ONNX graph (image batch and K^-1 in, "
+                           "depth out) for onnxruntime and indoor-predict (README, \"Export and deploy\"). RUN may also "
+                           "be a .pt export (e.g. of import-authors) when writing ONNX.")
+    parser.add_argument("run", type=Path, metavar="RUN", help="run folder or training checkpoint (or, for ONNX, an "
+                        "exported .pt)")
+    parser.add_argument("out", type=Path, metavar="OUT", help="the file to write: OUT.pt, or OUT.onnx")
+    parser.add_argument("--format", choices=EXPORT_FORMATS, default=None,
+                        help=f"default: onnx for an OUT ending in {SUFFIX}, else pt")
+    parser.add_argument("--image-size", type=image_size_arg, default=None, metavar="WxH",
+                        help="ONNX only: fix the graph's image size (each side a multiple of 32, at least 64; default: "
+                        f"{DYNAMIC}, any such size, the batch always dynamic)")
     add_force(parser)
     return parser
 
 
 def add_force(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--force", action="store_true", help="replace an OUT.pt of other content (without it, one "
-                        "is refused; the same content is written again)")
+    parser.add_argument("--force", action="store_true", help="replace an OUT of other content (without it, one is "
+                        "refused; the same content is written again)")
+
+
+def export_format(args: argparse.Namespace) -> str:
+    """'pt' or 'onnx': --format, else OUT's suffix; UsageError where they, or --image-size, contradict it."""
+    by_suffix = "onnx" if is_onnx_path(args.out) else "pt"
+    chosen = args.format or by_suffix
+    if args.out.suffix.lower() in (".pt", SUFFIX) and chosen != by_suffix:
+        raise UsageError(f"{args.out}: --format {chosen} contradicts the suffix {args.out.suffix} (indoor-predict "
+                         "reads the format from it); name the file OUT.pt or OUT.onnx")
+    if args.image_size is not None and chosen != "onnx":
+        raise UsageError(f"--image-size {size_text(args.image_size)}: fixes the size of an ONNX graph only (OUT.onnx "
+                         "or --format onnx); a .pt model takes the sizes it was trained for")
+    return chosen
 
 
 def export_command(args: argparse.Namespace) -> int:
+    chosen = export_format(args)
     source = resolve_checkpoint(args.run)
+    if chosen == "onnx":
+        info = export_onnx(source, args.out, args.image_size, args.force)
+        sizes = f"fixed {size_text(info.image_size)}" if info.image_size else "dynamic, multiples of 32"
+        print(f"exported the depth model of {source} (step {info.step}) to {args.out}: ONNX opset {info.opset}, "
+              f"image batch (N, 3, H, W) in [0, 1] and K_inv (N, 3, 3) in, depth out; H and W {sizes}")
+        if not is_onnx_path(args.out):
+            print(f"note: indoor-predict takes a model for ONNX by its suffix: rename {args.out} to end in {SUFFIX}")
+        return 0
     export = export_depth_model(source, args.out, args.force)
     print(f"exported the depth model of {source} (step {export['step']}) to {args.out}")
     return 0

@@ -17,24 +17,11 @@ from torch import Tensor, nn
 from indoordepth.model.geometry import norm_pix_coords
 from indoordepth.model.resnet import ResnetEncoder
 from indoordepth.model.shapes import check_shape
+from indoordepth.network_size import network_size_problem
 
 # depth = 1 / (disp + DISPARITY_EPS), the authors' constant; min/max depth is not applied.
 DISPARITY_EPS = 1e-7
 DECODER_CHANNELS = (16, 32, 64, 128, 256)
-# Encoder output stride: input sizes must be multiples of it for the skip connections to align.
-NETWORK_STRIDE = 32
-# The decoder's reflection padding needs the deepest feature map (1/32 of the input) at least 2×2:
-# 32 px a side crashes the forward pass, 64 (measured at every pose option) works.
-MIN_NETWORK_SIDE = 2 * NETWORK_STRIDE
-
-
-def network_size_problem(width: int, height: int) -> str | None:
-    """Why the networks cannot take W×H images (one line naming the smallest size), or None if they can."""
-    if all(side >= MIN_NETWORK_SIDE and side % NETWORK_STRIDE == 0 for side in (width, height)):
-        return None
-    return (f"{width}x{height}: each side must be a multiple of {NETWORK_STRIDE} and at least {MIN_NETWORK_SIDE} (the "
-            f"deepest feature map, 1/{NETWORK_STRIDE} of the image, must be 2x2 or more); the smallest size is "
-            f"{MIN_NETWORK_SIDE}x{MIN_NETWORK_SIDE}, e.g. 320x256, 160x128")
 
 
 @dataclass(frozen=True)

@@ -19,11 +19,11 @@ from typing import Any
 from indoordepth.camera import FLIP_CONVENTIONS, TRAIN_HEIGHT, TRAIN_WIDTH
 from indoordepth.errors import IndoorDepthError
 from indoordepth.machine import available_cpus
-from indoordepth.model.depth_net import network_size_problem
 from indoordepth.model.losses import LossConfig, default_stage_weights
 from indoordepth.model.pose_net import POSE_INPUT_DOWNSAMPLES, POSE_INPUT_ORDERS, RESIDUAL_BLOCK_CHOICES
 from indoordepth.model.resnet import RESNET_DEPTHS
 from indoordepth.model.view_synthesis import POSE_CHAINS
+from indoordepth.network_size import network_size_problem, parse_size
 from indoordepth.options import field_option, flag_of, option
 from indoordepth.training.health import COLLAPSE_ACTIONS
 from indoordepth.training.keysets import NUM_LINE_SETS, NUM_PLANE_SETS
@@ -33,12 +33,6 @@ from indoordepth.training.schedule import LR_SCHEDULES
 
 class ConfigError(IndoorDepthError):
     """A configuration value or file that cannot be used."""
-
-
-def parse_size(text: str) -> tuple[int, int]:
-    """'WxH' → (W, H)."""
-    w, h = (int(v) for v in text.lower().split("x"))
-    return w, h
 
 
 def _choice_error(f: dataclasses.Field, value: Any) -> str | None:
@@ -64,7 +58,7 @@ def _check(checks: list[tuple[bool, str]], section: object) -> None:
 
 def check_image_size(width: int, height: int) -> None:
     """ConfigError in one line, naming --image-size and the smallest size, unless the networks take W×H
-    images (`depth_net.network_size_problem`); for every command that sets a network size."""
+    images (`network_size.network_size_problem`); for every command that sets a network size."""
     problem = network_size_problem(width, height)
     if problem is not None:
         raise ConfigError(f"{flag('image_width')} {problem}")
