@@ -30,12 +30,17 @@ from pathlib import Path
 
 import torch
 
-VARIANTS = {"before": {"small_map": 0, "compile": "off"}, "after": {"small_map": None, "compile": "off"},
-            "compile_loss": {"small_map": None, "compile": "loss"}, "compile_all": {"small_map": None, "compile": "all"}}
+VARIANTS = {
+    "before": {"small_map": 0, "compile": "off"},
+    "after": {"small_map": None, "compile": "off"},
+    "compile_loss": {"small_map": None, "compile": "loss"},
+    "compile_all": {"small_map": None, "compile": "all"},
+}
 
 
-def time_variant(name: str, shards: str, threads: int, steps: int, warmup: int, profile: bool,
-                 queue: multiprocessing.Queue) -> None:
+def time_variant(
+    name: str, shards: str, threads: int, steps: int, warmup: int, profile: bool, queue: multiprocessing.Queue
+) -> None:
     import indoordepth.model.conv as conv
     from indoordepth.demo import DEMO_TRAINING
     from indoordepth.training.batch import collate, resize_batch
@@ -52,8 +57,10 @@ def time_variant(name: str, shards: str, threads: int, steps: int, warmup: int, 
     size = (config.data.image_width, config.data.image_height)
     dataset = ShardDataset([Path(shards)], seed=0, verify=False)
     batch_size = config.optim.batch_size
-    batches = [resize_batch(collate([dataset[(i * batch_size + j) % len(dataset)] for j in range(batch_size)]), *size)
-               for i in range(4)]
+    batches = [
+        resize_batch(collate([dataset[(i * batch_size + j) % len(dataset)] for j in range(batch_size)]), *size)
+        for i in range(4)
+    ]
     torch.manual_seed(0)
     objective = SelfSupervisedObjective(config)
     forward = torch.compile(objective) if variant["compile"] == "all" else objective
@@ -76,18 +83,30 @@ def time_variant(name: str, shards: str, threads: int, steps: int, warmup: int, 
         started = time.perf_counter()
         step(i)
         times.append(time.perf_counter() - started)
-    result = {"first_loss": first_loss, "first_step_s": first_step, "median_s": statistics.median(times),
-              "min_s": min(times), "max_s": max(times)}
+    result = {
+        "first_loss": first_loss,
+        "first_step_s": first_step,
+        "median_s": statistics.median(times),
+        "min_s": min(times),
+        "max_s": max(times),
+    }
     if profile:
-        from torch.profiler import ProfilerActivity, profile as profiler
+        from torch.profiler import ProfilerActivity
+        from torch.profiler import profile as profiler
 
         with profiler(activities=[ProfilerActivity.CPU]) as prof:
             for i in range(3):
                 step(i)
         averages = sorted(prof.key_averages(), key=lambda e: e.self_cpu_time_total, reverse=True)[:12]
         total = sum(e.self_cpu_time_total for e in prof.key_averages())
-        result["profile_top_ops"] = [{"op": e.key, "share": round(e.self_cpu_time_total / total, 3),
-                                      "ms_per_step": round(e.self_cpu_time_total / 3e3, 1)} for e in averages]
+        result["profile_top_ops"] = [
+            {
+                "op": e.key,
+                "share": round(e.self_cpu_time_total / total, 3),
+                "ms_per_step": round(e.self_cpu_time_total / 3e3, 1),
+            }
+            for e in averages
+        ]
     queue.put(result)
 
 
@@ -107,9 +126,18 @@ def main() -> None:
     rows = {}
     for name in args.variants:
         queue = context.Queue()
-        process = context.Process(target=time_variant, args=(name, str(shards), args.threads, args.steps,
-                                                             args.warmup, args.profile and name in ("before", "after"),
-                                                             queue))
+        process = context.Process(
+            target=time_variant,
+            args=(
+                name,
+                str(shards),
+                args.threads,
+                args.steps,
+                args.warmup,
+                args.profile and name in ("before", "after"),
+                queue,
+            ),
+        )
         process.start()
         rows[name] = queue.get()
         process.join()
@@ -118,8 +146,18 @@ def main() -> None:
     for row in rows.values():
         row["speedup_vs_before"] = reference["median_s"] / row["median_s"]
         row["first_loss_rel_diff"] = abs(row["first_loss"] - reference["first_loss"]) / abs(reference["first_loss"])
-    print(json.dumps({"benchmark": "demo_step", "threads": args.threads, "cores": os.cpu_count(),
-                      "torch": torch.__version__, "rows": rows}, indent=1))
+    print(
+        json.dumps(
+            {
+                "benchmark": "demo_step",
+                "threads": args.threads,
+                "cores": os.cpu_count(),
+                "torch": torch.__version__,
+                "rows": rows,
+            },
+            indent=1,
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -43,8 +43,16 @@ from pathlib import Path
 import torch
 
 from indoordepth.cli.prep import main as prep_main
-from indoordepth.demo import (DEMO_STEPS, DEMO_TRAINING, World, last_health, pose_against_truth, prepare_world,
-                              run_step, train_and_evaluate)
+from indoordepth.demo import (
+    DEMO_STEPS,
+    DEMO_TRAINING,
+    World,
+    last_health,
+    pose_against_truth,
+    prepare_world,
+    run_step,
+    train_and_evaluate,
+)
 from indoordepth.evaluate import evaluate
 from indoordepth.evaluate.baselines import constant_baseline, layout_prior
 from indoordepth.inference import network_disparity
@@ -63,8 +71,9 @@ def picked(metrics: dict) -> dict:
     return {k: metrics[k] for k in PICK}
 
 
-def trained_row(world: World, run_dir: Path, steps: int, extra: list[str], threads: int,
-                timings: dict[str, float]) -> dict:
+def trained_row(
+    world: World, run_dir: Path, steps: int, extra: list[str], threads: int, timings: dict[str, float]
+) -> dict:
     """Train and evaluate one row (reused when run_dir already holds its evaluation), with its health
     and its pose against the truth."""
     metrics = run_dir / "eval" / "metrics.json"
@@ -86,8 +95,10 @@ def world_in(folder: Path, world_args: list[str], timings: dict[str, float]) -> 
 
 
 def floors(world: World) -> dict[str, dict]:
-    return {"layout_prior": picked(layout_prior([world.shards], world.testset).means),
-            "constant": picked(constant_baseline(world.testset).means)}
+    return {
+        "layout_prior": picked(layout_prior([world.shards], world.testset).means),
+        "constant": picked(constant_baseline(world.testset).means),
+    }
 
 
 def seeds_study(out: Path, args: argparse.Namespace, timings: dict[str, float]) -> dict[str, dict]:
@@ -116,13 +127,28 @@ def rooms_study(out: Path, args: argparse.Namespace, timings: dict[str, float]) 
         if not (shards / "manifest.json").is_file():
             names = folder / f"rooms_{count}.txt"
             names.write_text("".join(f"synthetic_{i:04d}\n" for i in range(1, count + 1)))
-            timings[f"build-shards ({count} rooms)"] = run_step("indoor-prep", prep_main, [
-                "build-shards", str(world.root / "raw"), str(shards), "--scenes", str(names), *DEMO_BUILD_OPTIONS,
-                "--no-progress"])
+            timings[f"build-shards ({count} rooms)"] = run_step(
+                "indoor-prep",
+                prep_main,
+                [
+                    "build-shards",
+                    str(world.root / "raw"),
+                    str(shards),
+                    "--scenes",
+                    str(names),
+                    *DEMO_BUILD_OPTIONS,
+                    "--no-progress",
+                ],
+            )
         subset = World(world.root, shards, world.testset)
-        row = trained_row(subset, folder / f"rooms{count}", args.steps,
-                          ["--seed", "0", "--val-samples", "64", "--val-shards", str(shards)], max(args.threads),
-                          timings)
+        row = trained_row(
+            subset,
+            folder / f"rooms{count}",
+            args.steps,
+            ["--seed", "0", "--val-samples", "64", "--val-shards", str(shards)],
+            max(args.threads),
+            timings,
+        )
         row["train_constant_abs_rel"] = constant_on_shards(shards)
         rows[f"rooms{count}"] = row
     for row in rows.values():
@@ -146,8 +172,9 @@ def constant_on_shards(shards: Path) -> float:
 def test_metrics(depth_net: torch.nn.Module, world: World, size: tuple[int, int]) -> dict[str, float]:
     was_training = depth_net.training
     depth_net.eval()
-    result = evaluate(lambda images, K: network_disparity(depth_net, images, K, network_size=size), world.testset,
-                      progress=False)
+    result = evaluate(
+        lambda images, K: network_disparity(depth_net, images, K, network_size=size), world.testset, progress=False
+    )
     depth_net.train(was_training)
     return picked(result.means)
 
@@ -161,9 +188,16 @@ def curve_study(out: Path, args: argparse.Namespace, timings: dict[str, float]) 
     torch.set_num_threads(max(args.threads))
     if not (run_dir / "eval" / "metrics.json").is_file():
         started = time.perf_counter()
-        train_and_evaluate(world, run_dir, args.curve_steps, DEMO_TRAINING,
-                           ["--seed", "0", "--keep-checkpoints", "--checkpoint-every", str(args.curve_every)],
-                           timings, "curve full", progress=False)
+        train_and_evaluate(
+            world,
+            run_dir,
+            args.curve_steps,
+            DEMO_TRAINING,
+            ["--seed", "0", "--keep-checkpoints", "--checkpoint-every", str(args.curve_every)],
+            timings,
+            "curve full",
+            progress=False,
+        )
         timings["full"] = time.perf_counter() - started
     full = {}
     for step in read_at:
@@ -173,13 +207,16 @@ def curve_study(out: Path, args: argparse.Namespace, timings: dict[str, float]) 
         full[step] = test_metrics(net, world, size)
     description = json.loads((world.root / "world.json").read_text())
     data = WorldData.open(world.shards, description["seed"], description["preset"])
-    config = TrainConfig.of(**{k: v for k, v in DEMO_TRAINING.items() if not k.startswith("pose_")
-                               and k not in ("stage_weights",)}, residual_blocks=0)
+    config = TrainConfig.of(
+        **{k: v for k, v in DEMO_TRAINING.items() if not k.startswith("pose_") and k not in ("stage_weights",)},
+        residual_blocks=0,
+    )
     rows = {"full": {"readings": full}}
     for name, run in (("known_poses", depth_through_true_poses), ("supervised", depth_supervised)):
         started = time.perf_counter()
-        rows[name] = {"readings": run(data, config, args.curve_steps, read_at,
-                                      lambda net: test_metrics(net, world, size))}
+        rows[name] = {
+            "readings": run(data, config, args.curve_steps, read_at, lambda net: test_metrics(net, world, size))
+        }
         timings[name] = time.perf_counter() - started
     rows.update(floors(world))
     constant, prior = rows["constant"]["abs_rel"], rows["layout_prior"]["abs_rel"]
@@ -188,9 +225,14 @@ def curve_study(out: Path, args: argparse.Namespace, timings: dict[str, float]) 
         supervised_gain = constant - rows["supervised"]["readings"][step]["abs_rel"]
         rows["full"]["readings"][step]["gain_over_supervised_gain"] = full_gain / supervised_gain
     if args.plot:
-        series = {label: [(step, rows[name]["readings"][step]["abs_rel"]) for step in read_at]
-                  for name, label in (("full", "full model"), ("known_poses", "through the true poses"),
-                                      ("supervised", "supervised"))}
+        series = {
+            label: [(step, rows[name]["readings"][step]["abs_rel"]) for step in read_at]
+            for name, label in (
+                ("full", "full model"),
+                ("known_poses", "through the true poses"),
+                ("supervised", "supervised"),
+            )
+        }
         series["constant (median-scaled)"] = [(0, constant), (args.curve_steps, constant)]
         series["layout prior"] = [(0, prior), (args.curve_steps, prior)]
         write_png(args.plot, line_chart(series, "test AbsRel (held-out rooms, NYUv2 protocol)", (760, 420)))
@@ -218,9 +260,21 @@ def main() -> None:
         out = args.out or Path(tmp)
         out.mkdir(parents=True, exist_ok=True)
         rows = study(out, args, timings)
-    print(json.dumps({"benchmark": "learning", "study": args.study, "steps": args.steps, "recipe": DEMO_TRAINING,
-                      "cores": os.cpu_count(), "rows": rows,
-                      "seconds": {**timings, "total": time.perf_counter() - start}}, indent=1, default=float))
+    print(
+        json.dumps(
+            {
+                "benchmark": "learning",
+                "study": args.study,
+                "steps": args.steps,
+                "recipe": DEMO_TRAINING,
+                "cores": os.cpu_count(),
+                "rows": rows,
+                "seconds": {**timings, "total": time.perf_counter() - start},
+            },
+            indent=1,
+            default=float,
+        )
+    )
 
 
 if __name__ == "__main__":

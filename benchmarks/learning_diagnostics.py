@@ -46,16 +46,24 @@ from indoordepth.evaluate.baselines import constant_baseline, layout_prior
 from indoordepth.inference import network_disparity
 from indoordepth.model.depth_net import DepthNet
 from indoordepth.training.config import TrainConfig, parse_size
-from indoordepth.training.diagnostics import (WorldData, depth_supervised, depth_through_true_poses,
-                                              pose_supervised, pose_through_true_depth)
+from indoordepth.training.diagnostics import (
+    WorldData,
+    depth_supervised,
+    depth_through_true_poses,
+    pose_supervised,
+    pose_through_true_depth,
+)
 
 PICK = ("abs_rel", "a1", "log_corr")
 DEMO_POSE_OPTIONS = {k: v for k, v in DEMO_TRAINING.items() if k.startswith("pose_")}
 SCHEDULE = ("lr_warmup_steps", "lr_schedule")  # every row follows the demo's
 POSE_ROWS = {"pose_net": pose_through_true_depth, "pose_net_supervised": pose_supervised}
-DEPTH_LOSS = {"known_poses": {}, "known_poses_photometric": {"smoothness_weight": 0.0, "plane_weight": 0.0,
-                                                             "line_weight": 0.0},
-              "known_poses_paper_pixel": {"smoothness_per_paper_pixel": True}, "supervised": {}}
+DEPTH_LOSS = {
+    "known_poses": {},
+    "known_poses_photometric": {"smoothness_weight": 0.0, "plane_weight": 0.0, "line_weight": 0.0},
+    "known_poses_paper_pixel": {"smoothness_per_paper_pixel": True},
+    "supervised": {},
+}
 
 
 def test_reader(testset: Path, size: tuple[int, int]):
@@ -63,8 +71,9 @@ def test_reader(testset: Path, size: tuple[int, int]):
 
     def read(depth_net: DepthNet) -> dict[str, float]:
         depth_net.eval()
-        result = evaluate(lambda images, K: network_disparity(depth_net, images, K, network_size=size),
-                          testset, progress=False)
+        result = evaluate(
+            lambda images, K: network_disparity(depth_net, images, K, network_size=size), testset, progress=False
+        )
         depth_net.train()
         return {k: result.means[k] for k in PICK}
 
@@ -73,11 +82,17 @@ def test_reader(testset: Path, size: tuple[int, int]):
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--rows", nargs="+", default=["pose_net", "known_poses", "supervised"],
-                        choices=[*POSE_ROWS, *DEPTH_LOSS])
+    parser.add_argument(
+        "--rows", nargs="+", default=["pose_net", "known_poses", "supervised"], choices=[*POSE_ROWS, *DEPTH_LOSS]
+    )
     parser.add_argument("--steps", type=int, default=DEMO_STEPS, help="training steps of each row")
-    parser.add_argument("--read-at", type=int, nargs="+", default=None,
-                        help="steps at which to read (default: 25 50 100 200 and the last)")
+    parser.add_argument(
+        "--read-at",
+        type=int,
+        nargs="+",
+        default=None,
+        help="steps at which to read (default: 25 50 100 200 and the last)",
+    )
     parser.add_argument("--seeds", type=int, nargs="+", default=[0], help="training seeds of the pose rows")
     parser.add_argument("--batch-size", type=int, default=DEMO_TRAINING["batch_size"])
     parser.add_argument("--image-size", default=f"{DEMO_TRAINING['image_width']}x{DEMO_TRAINING['image_height']}")
@@ -101,8 +116,13 @@ def main() -> None:
             world = prepare_world(out, timings, progress=False, world_args=["--seed", str(args.world_seed)])
         description = json.loads((world.root / "world.json").read_text())
         data = WorldData.open(world.shards, description["seed"], description["preset"])
-        base = dict(image_width=size[0], image_height=size[1], batch_size=args.batch_size, lr=args.lr,
-                    **{k: DEMO_TRAINING[k] for k in SCHEDULE})
+        base = dict(
+            image_width=size[0],
+            image_height=size[1],
+            batch_size=args.batch_size,
+            lr=args.lr,
+            **{k: DEMO_TRAINING[k] for k in SCHEDULE},
+        )
         pose_options = {} if args.paper_pose else DEMO_POSE_OPTIONS
         rows: dict[str, dict] = {}
         for name in args.rows:
@@ -123,10 +143,24 @@ def main() -> None:
         for reading in row.get("readings", {}).values():
             if "abs_rel" in reading:
                 reading["vs_constant"] = reading["abs_rel"] / constant["abs_rel"]
-    print(json.dumps({"benchmark": "learning_diagnostics", "world_seed": args.world_seed, "steps": args.steps,
-                      "batch_size": args.batch_size, "image_size": args.image_size, "depth_lr": args.lr,
-                      "pose_options": pose_options, "threads": torch.get_num_threads(), "cores": os.cpu_count(),
-                      "rows": rows, "seconds": {**timings, "total": time.perf_counter() - start}}, indent=1))
+    print(
+        json.dumps(
+            {
+                "benchmark": "learning_diagnostics",
+                "world_seed": args.world_seed,
+                "steps": args.steps,
+                "batch_size": args.batch_size,
+                "image_size": args.image_size,
+                "depth_lr": args.lr,
+                "pose_options": pose_options,
+                "threads": torch.get_num_threads(),
+                "cores": os.cpu_count(),
+                "rows": rows,
+                "seconds": {**timings, "total": time.perf_counter() - start},
+            },
+            indent=1,
+        )
+    )
 
 
 if __name__ == "__main__":

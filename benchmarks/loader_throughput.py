@@ -46,17 +46,39 @@ def worker_list(text: str) -> list[int]:
 
 def build_shards(root: Path, scenes: int, frames_per_scene: int) -> Path:
     """Raw-format scenes cycling through the 16 real video frames, then build-shards (stride 1, sources ±2)."""
-    frames = [cv2.cvtColor(cv2.imread(str(p)), cv2.COLOR_BGR2RGB)
-              for name in ("nyu_0", "nyu_1") for p in sorted((DATA / "nyu_video" / name).glob("*.png"))]
+    frames = [
+        cv2.cvtColor(cv2.imread(str(p)), cv2.COLOR_BGR2RGB)
+        for name in ("nyu_0", "nyu_1")
+        for p in sorted((DATA / "nyu_video" / name).glob("*.png"))
+    ]
     depth = read_pgm(DATA / "nyu_raw_frame" / "NYU_depth.pgm")
     for k in range(scenes):
         rgb = [frames[(i + 5 * k) % len(frames)] for i in range(frames_per_scene)]
-        write_raw_scene(root / "raw" / f"bedroom_{k + 1:04d}", rgb, [depth] * frames_per_scene,
-                        start_time=1294851000.0 + 1000 * k, seed=k)
+        write_raw_scene(
+            root / "raw" / f"bedroom_{k + 1:04d}",
+            rgb,
+            [depth] * frames_per_scene,
+            start_time=1294851000.0 + 1000 * k,
+            seed=k,
+        )
     out = root / "shards"
     with contextlib.redirect_stdout(sys.stderr):  # stdout carries the JSON report alone
-        code = prep_main(["build-shards", str(root / "raw"), str(out), "--stride", "1", "--source-offset", "2",
-                          "--no-progress", "--workers", "0", "--exclude-scenes", "none"])
+        code = prep_main(
+            [
+                "build-shards",
+                str(root / "raw"),
+                str(out),
+                "--stride",
+                "1",
+                "--source-offset",
+                "2",
+                "--no-progress",
+                "--workers",
+                "0",
+                "--exclude-scenes",
+                "none",
+            ]
+        )
     if code != 0:
         raise SystemExit(f"build-shards failed with exit code {code}")
     return out
@@ -80,14 +102,24 @@ def dataset_rate(dataset: ShardDataset, count: int) -> dict[str, float]:
     start = time.perf_counter()
     for _ in range(10):
         collate(samples)
-    return {"getitem_samples_per_s": full, "read_samples_per_s": reads,
-            "collate_ms_per_batch_of_16": 100 * (time.perf_counter() - start)}
+    return {
+        "getitem_samples_per_s": full,
+        "read_samples_per_s": reads,
+        "collate_ms_per_batch_of_16": 100 * (time.perf_counter() - start),
+    }
 
 
 def loader_rate(dataset: ShardDataset, workers: int, batch_size: int, count: int, prefetch: int) -> float:
     """Samples/s of the loader over ≥ count samples, after its first batch (worker start-up excluded)."""
-    loader = make_loader(dataset, batch_size=batch_size, shuffle=True, num_workers=workers, seed=0,
-                         drop_last=True, prefetch_factor=prefetch)
+    loader = make_loader(
+        dataset,
+        batch_size=batch_size,
+        shuffle=True,
+        num_workers=workers,
+        seed=0,
+        drop_last=True,
+        prefetch_factor=prefetch,
+    )
     seen, epoch, start = 0, 0, None
     while seen < count:
         loader.sampler.set_epoch(epoch)
@@ -104,7 +136,9 @@ def loader_rate(dataset: ShardDataset, workers: int, batch_size: int, count: int
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    parser.add_argument("--workers", type=worker_list, default=[0, 1, 2], help="comma-separated DataLoader worker counts")
+    parser.add_argument(
+        "--workers", type=worker_list, default=[0, 1, 2], help="comma-separated DataLoader worker counts"
+    )
     parser.add_argument("--batch-size", type=int, default=16)
     parser.add_argument("--samples", type=int, default=320, help="samples timed per measurement")
     parser.add_argument("--scenes", type=int, default=2, help="raw scenes built into shards")
@@ -125,11 +159,20 @@ def main() -> None:
         loaders = {str(w): loader_rate(dataset, w, args.batch_size, args.samples, args.prefetch) for w in args.workers}
         num_samples = len(dataset)
     report = {
-        "machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
-                    "python": platform.python_version(), "torch": torch.__version__,
-                    "cuda": torch.cuda.is_available()},
-        "dataset": {"samples": num_samples, "batch_size": args.batch_size, "augment": True,
-                    "pin_memory": torch.cuda.is_available(), "verify_s": round(verify_s, 3)},
+        "machine": {
+            "cpu": platform.processor() or platform.machine(),
+            "cores": os.cpu_count(),
+            "python": platform.python_version(),
+            "torch": torch.__version__,
+            "cuda": torch.cuda.is_available(),
+        },
+        "dataset": {
+            "samples": num_samples,
+            "batch_size": args.batch_size,
+            "augment": True,
+            "pin_memory": torch.cuda.is_available(),
+            "verify_s": round(verify_s, 3),
+        },
         "dataset_alone_one_thread": {k: round(v, 1) for k, v in alone.items()},
         "loader_samples_per_s": {k: round(v, 1) for k, v in loaders.items()},
         "loader_samples_per_s_per_worker": {k: round(v / int(k), 1) for k, v in loaders.items() if int(k) > 0},

@@ -68,18 +68,30 @@ def get_args_parser() -> argparse.ArgumentParser:
     parser.add_argument("--residual-blocks", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--steps", type=int, default=3, help="timed steps per configuration")
     parser.add_argument("--warmup", type=int, default=1, help="untimed steps before timing")
-    parser.add_argument("--device", choices=["auto", "cpu", "cuda"], nargs="+", default=["auto"],
-                        help="auto = the CPU, plus CUDA when available")
+    parser.add_argument(
+        "--device",
+        choices=["auto", "cpu", "cuda"],
+        nargs="+",
+        default=["auto"],
+        help="auto = the CPU, plus CUDA when available",
+    )
     parser.add_argument("--height", type=int, default=TRAIN_HEIGHT)
     parser.add_argument("--width", type=int, default=TRAIN_WIDTH)
     parser.add_argument("--num-layers", type=int, choices=[18, 34, 50], default=18)
     parser.add_argument("--pose-chain", choices=POSE_CHAINS, default="rewarp")
     parser.add_argument("--threads", type=int, default=os.cpu_count() or 1, help="CPU threads")
     parser.add_argument("--channels-last", action="store_true", help="networks and images in channels_last")
-    parser.add_argument("--amp", choices=["on", "off"], default="on",
-                        help="CUDA mixed precision (bf16 where supported, else fp16 + grad scaler); the CPU runs float32")
-    parser.add_argument("--compile", action="store_true",
-                        help="torch.compile the depth net, pose net and loss (compilation happens in the warm-up)")
+    parser.add_argument(
+        "--amp",
+        choices=["on", "off"],
+        default="on",
+        help="CUDA mixed precision (bf16 where supported, else fp16 + grad scaler); the CPU runs float32",
+    )
+    parser.add_argument(
+        "--compile",
+        action="store_true",
+        help="torch.compile the depth net, pose net and loss (compilation happens in the warm-up)",
+    )
     return parser
 
 
@@ -110,16 +122,21 @@ def measure(config: Config) -> dict:
     sources = [torch.rand(b, 3, h, w, device=device).contiguous(memory_format=memory_format) for _ in range(2)]
     if config.compile:
         depth_net, pose_net, loss_fn = torch.compile(depth_net), torch.compile(pose_net), torch.compile(loss_fn)
-    frames = LossFrames(target=target, sources=tuple(sources),
-                        plane_keysets=torch.randint(0, h * w, (b, 4, PLANE_SETS), device=device),
-                        line_keysets=torch.randint(0, h * w, (b, 3, LINE_SETS), device=device))
+    frames = LossFrames(
+        target=target,
+        sources=tuple(sources),
+        plane_keysets=torch.randint(0, h * w, (b, 4, PLANE_SETS), device=device),
+        line_keysets=torch.randint(0, h * w, (b, 3, LINE_SETS), device=device),
+    )
 
     def step() -> None:
         with torch.autocast(device_type=device.type, dtype=amp_dtype, enabled=amp):
             depth = depth_net(target, K_inv)
             points = backproject(depth.depth, K_inv)
-            chains = [synthesize_views(pose_net, target, s, points, K, config.pose_chain, source_before=before)
-                      for s, before in zip(sources, (True, False))]
+            chains = [
+                synthesize_views(pose_net, target, s, points, K, config.pose_chain, source_before=before)
+                for s, before in zip(sources, (True, False))
+            ]
         result = loss_fn(frames, depth, chains, points, weightless_terms=False)
         scaler.scale(result.total).backward()
         scaler.step(optimizer)
@@ -143,11 +160,17 @@ def measure(config: Config) -> dict:
         synchronize()
         times.append(time.perf_counter() - start)
     memory = (
-        {"peak_memory_mib": torch.cuda.max_memory_allocated(device) / 2**20,
-         "memory_kind": "cuda_max_allocated", "amp_dtype": str(amp_dtype).removeprefix("torch.") if amp else "off"}
+        {
+            "peak_memory_mib": torch.cuda.max_memory_allocated(device) / 2**20,
+            "memory_kind": "cuda_max_allocated",
+            "amp_dtype": str(amp_dtype).removeprefix("torch.") if amp else "off",
+        }
         if device.type == "cuda"
-        else {"peak_memory_mib": _peak_rss_mib(), "memory_kind": "cpu_peak_rss",
-              "rss_before_first_step_mib": model_rss_mib}
+        else {
+            "peak_memory_mib": _peak_rss_mib(),
+            "memory_kind": "cpu_peak_rss",
+            "rss_before_first_step_mib": model_rss_mib,
+        }
     )
     return {
         "step_s_mean": sum(times) / len(times),
@@ -204,8 +227,7 @@ def _cpu_skip_reason(previous: tuple[int, float] | None, batch_size: int) -> str
     predicted = previous[1] * batch_size / previous[0]
     if predicted <= CPU_MEMORY_HEADROOM * available:
         return None
-    return (f"skipped: predicted {predicted:.0f} MiB > {CPU_MEMORY_HEADROOM:.0%} of "
-            f"{available:.0f} MiB available")
+    return f"skipped: predicted {predicted:.0f} MiB > {CPU_MEMORY_HEADROOM:.0%} of {available:.0f} MiB available"
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -229,17 +251,30 @@ def main(argv: list[str] | None = None) -> None:
             previous: tuple[int, float] | None = None
             for batch_size in sorted(args.batch_sizes):
                 entry: dict[str, object] = {
-                    "device": device, "residual_blocks": blocks, "batch_size": batch_size,
+                    "device": device,
+                    "residual_blocks": blocks,
+                    "batch_size": batch_size,
                 }
                 skip = _cpu_skip_reason(previous, batch_size) if device == "cpu" else None
                 if skip is not None:
                     entry["status"] = skip
                 else:
-                    print(f"model_step: {device} blocks={blocks} batch={batch_size} …",
-                          file=sys.stderr, flush=True)
-                    config = Config(device, blocks, batch_size, args.steps, args.warmup, args.height,
-                                    args.width, args.num_layers, args.pose_chain, args.threads,
-                                    args.channels_last, args.amp == "on", args.compile)
+                    print(f"model_step: {device} blocks={blocks} batch={batch_size} …", file=sys.stderr, flush=True)
+                    config = Config(
+                        device,
+                        blocks,
+                        batch_size,
+                        args.steps,
+                        args.warmup,
+                        args.height,
+                        args.width,
+                        args.num_layers,
+                        args.pose_chain,
+                        args.threads,
+                        args.channels_last,
+                        args.amp == "on",
+                        args.compile,
+                    )
                     entry |= run_isolated(config)
                     if entry["status"] == "ok":
                         previous = (batch_size, entry["peak_memory_mib"])

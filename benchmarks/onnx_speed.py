@@ -44,8 +44,19 @@ FRAMES = Path(__file__).resolve().parent.parent / "tests" / "data" / "nyu_video"
 def random_export(path: Path, seed: int) -> Path:
     """A .pt export of a seeded random-weight ResNet-18 depth net with the default config (320×256)."""
     torch.manual_seed(seed)
-    save(path, {"format": EXPORT_FORMAT, "version": VERSION, "config": TrainConfig.of().to_dict(),
-                "depth_net": DepthNet(18).state_dict(), "step": 0, "epoch": 0, "dataset_sha256": [], **provenance()})
+    save(
+        path,
+        {
+            "format": EXPORT_FORMAT,
+            "version": VERSION,
+            "config": TrainConfig.of().to_dict(),
+            "depth_net": DepthNet(18).state_dict(),
+            "step": 0,
+            "epoch": 0,
+            "dataset_sha256": [],
+            **provenance(),
+        },
+    )
     return path
 
 
@@ -57,8 +68,12 @@ def read_frames(count: int) -> list[np.ndarray]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--checkpoint", type=Path, default=None, help="run, checkpoint or .pt export (default: a "
-                        "seeded random-weight ResNet-18)")
+    parser.add_argument(
+        "--checkpoint",
+        type=Path,
+        default=None,
+        help="run, checkpoint or .pt export (default: a seeded random-weight ResNet-18)",
+    )
     parser.add_argument("--images", type=int, default=16, help="images per round")
     parser.add_argument("--batch-size", type=int, default=8)
     parser.add_argument("--rounds", type=int, default=3, help="timed rounds of each runtime, alternating")
@@ -73,8 +88,10 @@ def main() -> None:
         info = export_onnx(source, Path(tmp) / "model.onnx")
         model = OnnxDepthModel.load(Path(tmp) / "model.onnx", threads=args.threads)
     size = (config.data.image_width, config.data.image_height)
-    runtimes = {"torch": lambda: torch_depth(net, images, K_list, batch_size=args.batch_size, network_size=size),
-                "onnxruntime": lambda: onnx_depth(model, images, K_list, batch_size=args.batch_size)}
+    runtimes = {
+        "torch": lambda: torch_depth(net, images, K_list, batch_size=args.batch_size, network_size=size),
+        "onnxruntime": lambda: onnx_depth(model, images, K_list, batch_size=args.batch_size),
+    }
     depths = {name: run() for name, run in runtimes.items()}  # warm-up, and the depths compared
     seconds: dict[str, list[float]] = {name: [] for name in runtimes}
     for _ in range(args.rounds):
@@ -84,16 +101,31 @@ def main() -> None:
             seconds[name].append(time.perf_counter() - start)
     per_second = {name: round(args.images / statistics.median(times), 2) for name, times in seconds.items()}
     max_rel = max(float(np.max(np.abs(o - t) / t)) for o, t in zip(depths["onnxruntime"], depths["torch"]))
-    print(json.dumps({
-        "machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
-                    "threads": args.threads, "torch": torch.__version__, "onnxruntime": onnxruntime.__version__},
-        "model": str(args.checkpoint) if args.checkpoint else "random-weight ResNet-18 (seed 0)",
-        "network_size": f"{size[0]}x{size[1]}", "onnx_opset": info.opset, "input_size": "640x480",
-        "images": args.images, "batch_size": args.batch_size, "rounds": args.rounds,
-        "images_per_s": per_second, "seconds_per_round": {k: [round(t, 3) for t in v] for k, v in seconds.items()},
-        "onnxruntime_vs_torch": round(per_second["onnxruntime"] / per_second["torch"], 2),
-        "max_rel_depth_difference": max_rel,
-    }, indent=2))
+    print(
+        json.dumps(
+            {
+                "machine": {
+                    "cpu": platform.processor() or platform.machine(),
+                    "cores": os.cpu_count(),
+                    "threads": args.threads,
+                    "torch": torch.__version__,
+                    "onnxruntime": onnxruntime.__version__,
+                },
+                "model": str(args.checkpoint) if args.checkpoint else "random-weight ResNet-18 (seed 0)",
+                "network_size": f"{size[0]}x{size[1]}",
+                "onnx_opset": info.opset,
+                "input_size": "640x480",
+                "images": args.images,
+                "batch_size": args.batch_size,
+                "rounds": args.rounds,
+                "images_per_s": per_second,
+                "seconds_per_round": {k: [round(t, 3) for t in v] for k, v in seconds.items()},
+                "onnxruntime_vs_torch": round(per_second["onnxruntime"] / per_second["torch"], 2),
+                "max_rel_depth_difference": max_rel,
+            },
+            indent=2,
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import cv2
 
-from indoordepth.pipeline.build import PlannedFrame, PrepConfig, process_scene, ScenePlan
+from indoordepth.pipeline.build import PlannedFrame, PrepConfig, ScenePlan, process_scene
 from indoordepth.pipeline.frames import DepthToRgbProjector, RgbUndistorter, prepare_depth, prepare_rgb, to_gray
 from indoordepth.pipeline.lines import compute_lines
 from indoordepth.pipeline.planes import SuperpixelParams, compute_planes
@@ -56,8 +56,11 @@ def stage_times(repeats: int) -> dict[str, float]:
 
 def real_scene(folder: Path, count: int) -> ScenePlan:
     """A raw-format scene of `count` real video frames, every frame planned (no sampling)."""
-    frames = [cv2.cvtColor(cv2.imread(str(p)), cv2.COLOR_BGR2RGB)
-              for name in ("nyu_0", "nyu_1") for p in sorted((DATA / "nyu_video" / name).glob("*.png"))]
+    frames = [
+        cv2.cvtColor(cv2.imread(str(p)), cv2.COLOR_BGR2RGB)
+        for name in ("nyu_0", "nyu_1")
+        for p in sorted((DATA / "nyu_video" / name).glob("*.png"))
+    ]
     depth = read_pgm(DATA / "nyu_raw_frame" / "NYU_depth.pgm")
     write_raw_scene(folder / "scene", [frames[i % len(frames)] for i in range(count)], [depth] * count)
     listing = list_scene(folder / "scene")
@@ -115,14 +118,22 @@ def main() -> None:
     stages = stage_times(args.repeats)
     chain = chain_and_shards(args.frames)
     report = {
-        "machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
-                    "python": platform.python_version(), "opencv": cv2.__version__},
+        "machine": {
+            "cpu": platform.processor() or platform.machine(),
+            "cores": os.cpu_count(),
+            "python": platform.python_version(),
+            "opencv": cv2.__version__,
+        },
         "threads_per_worker": 1,
         "stage_ms": {k: round(v, 2) for k, v in stages.items()},
-        "chain_frames_per_s_per_worker": {k.removeprefix("chain_frames_per_s_"): round(v, 2)
-                                          for k, v in chain.items() if k.startswith("chain_")},
-        "shards": {k.removeprefix("shard_"): {kk: round(vv, 1) for kk, vv in v.items()}
-                   for k, v in chain.items() if k.startswith("shard_")},
+        "chain_frames_per_s_per_worker": {
+            k.removeprefix("chain_frames_per_s_"): round(v, 2) for k, v in chain.items() if k.startswith("chain_")
+        },
+        "shards": {
+            k.removeprefix("shard_"): {kk: round(vv, 1) for kk, vv in v.items()}
+            for k, v in chain.items()
+            if k.startswith("shard_")
+        },
         "goal_frames_per_s_per_core": 5.0,
     }
     print(json.dumps(report, indent=1))

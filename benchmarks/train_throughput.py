@@ -19,11 +19,11 @@ import time
 from pathlib import Path
 
 import torch
+from loader_throughput import build_shards
 
 from indoordepth.training.config import TrainConfig
 from indoordepth.training.dataset import ShardDataset, make_loader
 from indoordepth.training.trainer import train
-from loader_throughput import build_shards
 
 
 def loader_rate(shards: Path, batch: int, workers: int, batches: int) -> float:
@@ -44,21 +44,38 @@ def loader_rate(shards: Path, batch: int, workers: int, batches: int) -> float:
     return counted / (time.perf_counter() - start)
 
 
-def train_rate(shards: Path, device: str, amp: str, batch: int, steps: int, warmup: int, workers: int,
-               residual_blocks: int) -> dict:
+def train_rate(
+    shards: Path, device: str, amp: str, batch: int, steps: int, warmup: int, workers: int, residual_blocks: int
+) -> dict:
     with tempfile.TemporaryDirectory() as run:
-        config = TrainConfig.of(shards=(str(shards),), device=device, amp=amp, batch_size=batch, workers=workers,
-                             max_steps=warmup + steps, log_every=1, verify_shards=False,
-                             residual_blocks=residual_blocks, checkpoint_every=10**9)
+        config = TrainConfig.of(
+            shards=(str(shards),),
+            device=device,
+            amp=amp,
+            batch_size=batch,
+            workers=workers,
+            max_steps=warmup + steps,
+            log_every=1,
+            verify_shards=False,
+            residual_blocks=residual_blocks,
+            checkpoint_every=10**9,
+        )
         start = time.perf_counter()
         train(config, Path(run), progress=False, log=lambda _: None)
         wall = time.perf_counter() - start
         lines = [json.loads(l) for l in (Path(run) / "metrics.jsonl").read_text().splitlines()]
     timed = [l["samples_per_s"] for l in lines if "loss" in l][warmup:]
     peak = torch.cuda.max_memory_allocated() / 2**20 if device.startswith("cuda") else None
-    return {"device": device, "amp": amp, "batch_size": batch, "residual_blocks": residual_blocks,
-            "timed_steps": len(timed), "samples_per_s": sum(timed) / len(timed), "wall_s_including_setup": wall,
-            "peak_cuda_memory_mib": peak}
+    return {
+        "device": device,
+        "amp": amp,
+        "batch_size": batch,
+        "residual_blocks": residual_blocks,
+        "timed_steps": len(timed),
+        "samples_per_s": sum(timed) / len(timed),
+        "wall_s_including_setup": wall,
+        "peak_cuda_memory_mib": peak,
+    }
 
 
 def main() -> None:
@@ -75,21 +92,47 @@ def main() -> None:
         shards = build_shards(Path(tmp), scenes=4, frames_per_scene=40)
         runs = []
         if not args.skip_cpu:
-            runs.append(train_rate(shards, "cpu", "off", args.cpu_batch, args.steps, args.warmup, args.workers,
-                                   args.residual_blocks))
+            runs.append(
+                train_rate(
+                    shards, "cpu", "off", args.cpu_batch, args.steps, args.warmup, args.workers, args.residual_blocks
+                )
+            )
         if torch.cuda.is_available():
             for amp in ("bf16", "off"):
                 torch.cuda.reset_peak_memory_stats()
-                runs.append(train_rate(shards, "cuda", amp, args.cuda_batch, args.steps, args.warmup, args.workers,
-                                       args.residual_blocks))
-        loader = {f"batch_{b}": loader_rate(shards, b, args.workers, batches=8)
-                  for b in sorted({args.cpu_batch, args.cuda_batch})}
-    print(json.dumps({
-        "benchmark": "train_throughput", "torch": torch.__version__, "cores": os.cpu_count(),
-        "cuda_device": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
-        "cpu": platform.processor() or platform.machine(), "workers": args.workers,
-        "train": runs, "loader_samples_per_s": loader,
-        "paper_samples_per_s_2080ti": 43, "goal_samples_per_s_h100": 500}, indent=1))
+                runs.append(
+                    train_rate(
+                        shards,
+                        "cuda",
+                        amp,
+                        args.cuda_batch,
+                        args.steps,
+                        args.warmup,
+                        args.workers,
+                        args.residual_blocks,
+                    )
+                )
+        loader = {
+            f"batch_{b}": loader_rate(shards, b, args.workers, batches=8)
+            for b in sorted({args.cpu_batch, args.cuda_batch})
+        }
+    print(
+        json.dumps(
+            {
+                "benchmark": "train_throughput",
+                "torch": torch.__version__,
+                "cores": os.cpu_count(),
+                "cuda_device": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
+                "cpu": platform.processor() or platform.machine(),
+                "workers": args.workers,
+                "train": runs,
+                "loader_samples_per_s": loader,
+                "paper_samples_per_s_2080ti": 43,
+                "goal_samples_per_s_h100": 500,
+            },
+            indent=1,
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -89,7 +89,9 @@ DEPTH_K = intrinsics_matrix(DEPTH_FX, DEPTH_FY, DEPTH_CX, DEPTH_CY)
 
 
 def crop_resize_intrinsics(
-    K: np.ndarray, crop: int = CROP, src_size: tuple[int, int] = (CROP_WIDTH, CROP_HEIGHT),
+    K: np.ndarray,
+    crop: int = CROP,
+    src_size: tuple[int, int] = (CROP_WIDTH, CROP_HEIGHT),
     dst_size: tuple[int, int] = (TRAIN_WIDTH, TRAIN_HEIGHT),
 ) -> np.ndarray:
     """Intrinsics after cropping `crop` px per side and resizing src_size (W, H) to dst_size (W, H).

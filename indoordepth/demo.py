@@ -52,9 +52,18 @@ DEMO_STEPS = 500
 # half-resolution pairs, flip-equivariant, with a translation output that reaches the scene's step
 # in tens of updates and a faster rate of its own.
 DEMO_TRAINING: dict[str, Any] = {
-    "image_width": 96, "image_height": 64, "batch_size": 8, "lr": 3e-4, "lr_warmup_steps": 20,
-    "lr_schedule": "cosine", "stage_weights": [1.0, 1.0, 1.0], "pose_chain": "compose", "pose_input_downsample": 2,
-    "pose_unflip": True, "pose_translation_scale": 0.1, "pose_lr": 1e-3,
+    "image_width": 96,
+    "image_height": 64,
+    "batch_size": 8,
+    "lr": 3e-4,
+    "lr_warmup_steps": 20,
+    "lr_schedule": "cosine",
+    "stage_weights": [1.0, 1.0, 1.0],
+    "pose_chain": "compose",
+    "pose_input_downsample": 2,
+    "pose_unflip": True,
+    "pose_translation_scale": 0.1,
+    "pose_lr": 1e-3,
 }
 PAPER_NYU = {"abs_rel": 0.126, "log10": 0.054, "rmse": 0.494, "a1": 0.845, "a2": 0.965, "a3": 0.991}
 PICK = ("abs_rel", "a1", "rmse", "log10", "log_corr")
@@ -81,7 +90,7 @@ class World:
     testset: Path
 
     @classmethod
-    def at(cls, out: Path) -> "World":
+    def at(cls, out: Path) -> World:
         """Where `prepare_world(out, …)` puts the world, its shards and its test set."""
         return cls(out / "world", out / "shards", out / "nyu_test.h5")
 
@@ -97,13 +106,28 @@ def prepare_world(out: Path, timings: dict[str, float], progress: bool = True, w
     quiet = [] if progress else ["--no-progress"]
     world = World.at(out)
     timings["make-demo"] = run_step("indoor-prep", prep_main, ["make-demo", str(world.root), *world_args, *quiet])
-    timings["build-shards"] = run_step("indoor-prep", prep_main, ["build-shards", str(world.root / "raw"),
-                                                                  str(world.shards), *DEMO_BUILD_OPTIONS, *quiet])
-    timings["build-testset"] = run_step("indoor-prep", prep_main, [
-        "build-testset", "nyu", "--labeled", str(world.root / "labeled" / "nyu_depth_v2_labeled.mat"),
-        "--splits", str(world.root / "labeled" / "splits.mat"), str(world.testset), *quiet])
-    timings["preview"] = run_step("indoor-prep", prep_main, ["preview", str(world.shards), "--out",
-                                                             str(out / "shards_preview.png")])
+    timings["build-shards"] = run_step(
+        "indoor-prep",
+        prep_main,
+        ["build-shards", str(world.root / "raw"), str(world.shards), *DEMO_BUILD_OPTIONS, *quiet],
+    )
+    timings["build-testset"] = run_step(
+        "indoor-prep",
+        prep_main,
+        [
+            "build-testset",
+            "nyu",
+            "--labeled",
+            str(world.root / "labeled" / "nyu_depth_v2_labeled.mat"),
+            "--splits",
+            str(world.root / "labeled" / "splits.mat"),
+            str(world.testset),
+            *quiet,
+        ],
+    )
+    timings["preview"] = run_step(
+        "indoor-prep", prep_main, ["preview", str(world.shards), "--out", str(out / "shards_preview.png")]
+    )
     return world
 
 
@@ -112,8 +136,16 @@ def epochs_for(steps: int, samples: int, batch_size: int) -> int:
     return max(1, math.ceil(steps / max(samples // batch_size, 1)))
 
 
-def train_and_evaluate(world: World, run_dir: Path, steps: int, recipe: dict[str, Any], extra: list[str],
-                       timings: dict[str, float], label: str, progress: bool = True) -> dict:
+def train_and_evaluate(
+    world: World,
+    run_dir: Path,
+    steps: int,
+    recipe: dict[str, Any],
+    extra: list[str],
+    timings: dict[str, float],
+    label: str,
+    progress: bool = True,
+) -> dict:
     """Train exactly `steps` steps on the world's shards with `recipe` (TrainConfig fields, written to
     RUN.recipe.json and given as --config; `extra` options override it), then evaluate on the
     world's test set; returns the mean metrics."""
@@ -121,28 +153,61 @@ def train_and_evaluate(world: World, run_dir: Path, steps: int, recipe: dict[str
     recipe_file = run_dir.with_name(run_dir.name + ".recipe.json")
     atomic_write_json(recipe_file, recipe)
     epochs = epochs_for(steps, world.samples(), recipe["batch_size"])
-    timings[f"train ({label})"] = run_step("indoor-train", train_main, [
-        str(world.shards), "--run", str(run_dir), "--config", str(recipe_file), "--max-steps", str(steps),
-        "--epochs", str(epochs), "--workers", "1", "--log-every", "10", "--val-every", str(max(steps // 4, 1)),
-        "--val-samples", "16", "--checkpoint-every", str(steps), *extra, *quiet])
+    timings[f"train ({label})"] = run_step(
+        "indoor-train",
+        train_main,
+        [
+            str(world.shards),
+            "--run",
+            str(run_dir),
+            "--config",
+            str(recipe_file),
+            "--max-steps",
+            str(steps),
+            "--epochs",
+            str(epochs),
+            "--workers",
+            "1",
+            "--log-every",
+            "10",
+            "--val-every",
+            str(max(steps // 4, 1)),
+            "--val-samples",
+            "16",
+            "--checkpoint-every",
+            str(steps),
+            *extra,
+            *quiet,
+        ],
+    )
     eval_dir = run_dir / "eval"
-    timings[f"eval ({label})"] = run_step("indoor-eval", eval_main, [str(run_dir), str(world.testset), "--out",
-                                                                     str(eval_dir), "--save-vis", "3", *quiet])
+    timings[f"eval ({label})"] = run_step(
+        "indoor-eval", eval_main, [str(run_dir), str(world.testset), "--out", str(eval_dir), "--save-vis", "3", *quiet]
+    )
     return json.loads((eval_dir / "metrics.json").read_text())["means"]
 
 
 def baselines(world: World) -> dict[str, dict]:
     """The constant's and the layout prior's mean metrics on the world's test set."""
-    return {"constant": constant_baseline(world.testset).means,
-            "layout_prior": layout_prior([world.shards], world.testset).means}
+    return {
+        "constant": constant_baseline(world.testset).means,
+        "layout_prior": layout_prior([world.shards], world.testset).means,
+    }
 
 
 def last_health(metrics_jsonl: Path) -> dict[str, float]:
     """The training health of the run's last logging step (`training/health.py`): depth range, pose
     and photometric loss per stage. A median-scaled metric alone hides a collapsed scale."""
     logged = [record for record in read_metrics(metrics_jsonl) if "depth_median" in record]
-    return {key: value for key, value in logged[-1].items()
-            if key == "step" or key.startswith(("depth_", "pose_", "photometric_", "relative_"))} if logged else {}
+    return (
+        {
+            key: value
+            for key, value in logged[-1].items()
+            if key == "step" or key.startswith(("depth_", "pose_", "photometric_", "relative_"))
+        }
+        if logged
+        else {}
+    )
 
 
 def health_line(health: dict[str, float]) -> str:
@@ -152,11 +217,13 @@ def health_line(health: dict[str, float]) -> str:
     def by_stage(prefix: str, spec: str) -> str:
         return ", ".join(format(health[f"{prefix}{i}"], spec) for i in stages)
 
-    return (f"step {health['step']}: depth {health['depth_p05']:.3g} / {health['depth_median']:.3g} / "
-            f"{health['depth_p95']:.3g} m (p05 / median / p95); |t| by stage {by_stage('pose_t_stage', '.3g')}; "
-            f"rotation by stage {by_stage('pose_rot_deg_stage', '.2f')} deg; photometric by stage "
-            f"{by_stage('photometric_stage', '.3f')} (unwarped {health['photometric_identity']:.3f}); "
-            f"relative translation {health['relative_translation']:.3g}")
+    return (
+        f"step {health['step']}: depth {health['depth_p05']:.3g} / {health['depth_median']:.3g} / "
+        f"{health['depth_p95']:.3g} m (p05 / median / p95); |t| by stage {by_stage('pose_t_stage', '.3g')}; "
+        f"rotation by stage {by_stage('pose_rot_deg_stage', '.2f')} deg; photometric by stage "
+        f"{by_stage('photometric_stage', '.3f')} (unwarped {health['photometric_identity']:.3f}); "
+        f"relative translation {health['relative_translation']:.3g}"
+    )
 
 
 def pose_against_truth(world: World, run_dir: Path) -> dict[str, float]:
@@ -173,13 +240,21 @@ def pose_against_truth(world: World, run_dir: Path) -> dict[str, float]:
 
 
 def pose_line(pose: dict[str, float]) -> str:
-    return (f"translation direction cosine {pose['translation_cosine']:.3f}, rotation error "
-            f"{pose['rotation_error_deg']:.2f}° for a true {pose['true_rotation_deg']:.2f}° "
-            f"({pose['rotation_error_ratio']:.2f} of it), |t| / |t_true| {pose['translation_ratio']:.2f}")
+    return (
+        f"translation direction cosine {pose['translation_cosine']:.3f}, rotation error "
+        f"{pose['rotation_error_deg']:.2f}° for a true {pose['true_rotation_deg']:.2f}° "
+        f"({pose['rotation_error_ratio']:.2f} of it), |t| / |t_true| {pose['translation_ratio']:.2f}"
+    )
 
 
-def write_report(out: Path, world: World, rows: dict[str, dict], args: argparse.Namespace,
-                 timings: dict[str, float], pose: dict[str, float]) -> Path:
+def write_report(
+    out: Path,
+    world: World,
+    rows: dict[str, dict],
+    args: argparse.Namespace,
+    timings: dict[str, float],
+    pose: dict[str, float],
+) -> Path:
     run_dir = out / "run"
     plot_training(run_dir / "metrics.jsonl", out / "training_curves.png")
     manifest = json.loads((world.shards / "manifest.json").read_text())
@@ -188,35 +263,63 @@ def write_report(out: Path, world: World, rows: dict[str, dict], args: argparse.
     ratio = trained["abs_rel"] / constant["abs_rel"]
     recipe = ", ".join(f"{k} {v}" for k, v in args.recipe.items())
     lines = [
-        "# indoordepth demo report", "",
+        "# indoordepth demo report",
+        "",
         f"A synthetic NYU-format world (`{world.root}`, preset `{args.preset}`, world seed {args.world_seed}) → "
         f"shards (every frame with both sources a target, sources ±{DEMO_SOURCE_OFFSET} frames) → "
         f"{args.steps} training steps (a fixed step count, the same on every machine; {timings['train (IndoorDepth)']:.0f} s "
         f"here) from random weights, seed {args.seed}, the paper's IndoorDepth loss and two residual pose blocks, "
         f"with the demo's recipe ({recipe}; `run.recipe.json`) → the NYUv2 evaluation protocol on "
         f"{world.testset.name}. These are CPU-sized settings (see `indoordepth/demo.py`); the paper trains 87,840 "
-        "steps of batch 16 at 320×256 from ImageNet weights.", "",
-        "## Depth on the held-out test rooms", "",
-        metrics_table([("trained IndoorDepth (this demo)", trained), ("constant depth, median-scaled", constant),
-                       ("layout prior (per-pixel median of the training depth)", prior),
-                       ("IndoorDepth on real NYUv2 (paper)", PAPER_NYU)]), "",
+        "steps of batch 16 at 320×256 from ImageNet weights.",
+        "",
+        "## Depth on the held-out test rooms",
+        "",
+        metrics_table(
+            [
+                ("trained IndoorDepth (this demo)", trained),
+                ("constant depth, median-scaled", constant),
+                ("layout prior (per-pixel median of the training depth)", prior),
+                ("IndoorDepth on real NYUv2 (paper)", PAPER_NYU),
+            ]
+        ),
+        "",
         f"The trained model's AbsRel is {ratio:.2f} × the constant baseline's and "
         f"{'below' if trained['abs_rel'] < prior['abs_rel'] else 'not below'} the layout prior's; its depth's "
         f"log correlation with the truth is {trained['log_corr']:.2f} (a constant: 0). "
-        "The paper row is real NYUv2 after 30 epochs from ImageNet weights, for scale only.", "",
-        f"Training health at the end (the networks' own scale; median scaling hides it): "
-        f"{health_line(health)}." if health else "", "",
-        f"The learnt pose against the world's exact one (64 training samples, both sources): {pose_line(pose)}.", "",
-        "Worst and best test images by AbsRel (input | predicted depth | ground truth | error):", "",
-        "![worst](run/eval/vis/worst.png)", "", "![best](run/eval/vis/best.png)", "",
-        "## Training", "", "![training curves](training_curves.png)", "",
-        "## Data", "",
+        "The paper row is real NYUv2 after 30 epochs from ImageNet weights, for scale only.",
+        "",
+        f"Training health at the end (the networks' own scale; median scaling hides it): {health_line(health)}."
+        if health
+        else "",
+        "",
+        f"The learnt pose against the world's exact one (64 training samples, both sources): {pose_line(pose)}.",
+        "",
+        "Worst and best test images by AbsRel (input | predicted depth | ground truth | error):",
+        "",
+        "![worst](run/eval/vis/worst.png)",
+        "",
+        "![best](run/eval/vis/best.png)",
+        "",
+        "## Training",
+        "",
+        "![training curves](training_curves.png)",
+        "",
+        "## Data",
+        "",
         f"{manifest['totals']['scenes']} scenes, {manifest['totals']['frames']} frames, "
-        f"{manifest['totals']['samples']} samples; dataset sha256 `{manifest['dataset_sha256']}`.", "",
-        "Samples (source −, target, source +, pseudo-planes, lines, depth):", "",
-        "![shards](shards_preview.png)", "",
-        "## Time", "", "| stage | seconds |", "|---|---:|",
-        *[f"| {name} | {seconds:.1f} |" for name, seconds in timings.items()], "",
+        f"{manifest['totals']['samples']} samples; dataset sha256 `{manifest['dataset_sha256']}`.",
+        "",
+        "Samples (source −, target, source +, pseudo-planes, lines, depth):",
+        "",
+        "![shards](shards_preview.png)",
+        "",
+        "## Time",
+        "",
+        "| stage | seconds |",
+        "|---|---:|",
+        *[f"| {name} | {seconds:.1f} |" for name, seconds in timings.items()],
+        "",
     ]
     report = out / "report.md"
     atomic_write_bytes(report, "\n".join(lines).encode())
@@ -227,15 +330,26 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("out", type=Path, help="demo output folder (replaced)")
     parser.add_argument("--seed", type=int, default=0, help="training seed (initial weights, shuffle, augmentation)")
-    parser.add_argument("--world-seed", type=int, default=0, help="seed of the rendered world (rooms, walks, test rooms)")
-    parser.add_argument("--threads", type=int, default=None,
-                        help="torch threads (default: torch's, one per core); float32 rounding differs with the count")
+    parser.add_argument(
+        "--world-seed", type=int, default=0, help="seed of the rendered world (rooms, walks, test rooms)"
+    )
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="torch threads (default: torch's, one per core); float32 rounding differs with the count",
+    )
     parser.add_argument("--steps", type=int, default=DEMO_STEPS, help="training steps (exactly)")
     parser.add_argument("--batch-size", type=int, default=DEMO_TRAINING["batch_size"], help="training batch size")
-    parser.add_argument("--image-size", default=f"{DEMO_TRAINING['image_width']}x{DEMO_TRAINING['image_height']}",
-                        help="network resolution WxH (multiples of 32)")
+    parser.add_argument(
+        "--image-size",
+        default=f"{DEMO_TRAINING['image_width']}x{DEMO_TRAINING['image_height']}",
+        help="network resolution WxH (multiples of 32)",
+    )
     parser.add_argument("--scenes", type=int, default=None, help="training scenes (default: make-demo's)")
-    parser.add_argument("--preset", choices=PRESETS, default=DEFAULT_PRESET, help="synthetic world (make-demo --preset)")
+    parser.add_argument(
+        "--preset", choices=PRESETS, default=DEFAULT_PRESET, help="synthetic world (make-demo --preset)"
+    )
     return parser
 
 
@@ -259,40 +373,56 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     if args.threads is not None:
         torch.set_num_threads(args.threads)
-    world_args = ["--preset", args.preset, "--seed", str(args.world_seed),
-                  *(["--scenes", str(args.scenes)] if args.scenes else [])]
+    world_args = [
+        "--preset",
+        args.preset,
+        "--seed",
+        str(args.world_seed),
+        *(["--scenes", str(args.scenes)] if args.scenes else []),
+    ]
     if args.out.exists():
         shutil.rmtree(args.out)
     args.out.mkdir(parents=True)
     timings: dict[str, float] = {}
     try:
         world = prepare_world(args.out, timings, world_args=world_args)
-        trained = train_and_evaluate(world, args.out / "run", args.steps, args.recipe, ["--seed", str(args.seed)],
-                                     timings, "IndoorDepth")
+        trained = train_and_evaluate(
+            world, args.out / "run", args.steps, args.recipe, ["--seed", str(args.seed)], timings, "IndoorDepth"
+        )
     except DemoError as err:
         print(f"demo: error: {err}", file=sys.stderr)
         return 1
     rows = {"trained": trained, **baselines(world)}
     pose = pose_against_truth(world, args.out / "run")
     report = write_report(args.out, world, rows, args, timings, pose)
-    summary = {"format": "indoordepth-demo-summary", "seed": args.seed, "world_seed": args.world_seed,
-               "threads": torch.get_num_threads(), "preset": args.preset, "steps": args.steps,
-               "batch_size": args.batch_size, "image_size": args.image_size, "recipe": args.recipe,
-               **{name: {k: row[k] for k in PICK} for name, row in rows.items()},
-               "abs_rel_vs_constant": trained["abs_rel"] / rows["constant"]["abs_rel"],
-               "abs_rel_reduction_vs_constant": 1 - trained["abs_rel"] / rows["constant"]["abs_rel"],
-               "log_depth_correlation": trained["log_corr"],
-               "training_health": last_health(args.out / "run" / "metrics.jsonl"),
-               "pose_vs_truth": pose,
-               "seconds": {**timings, "total": sum(timings.values())}}
+    summary = {
+        "format": "indoordepth-demo-summary",
+        "seed": args.seed,
+        "world_seed": args.world_seed,
+        "threads": torch.get_num_threads(),
+        "preset": args.preset,
+        "steps": args.steps,
+        "batch_size": args.batch_size,
+        "image_size": args.image_size,
+        "recipe": args.recipe,
+        **{name: {k: row[k] for k in PICK} for name, row in rows.items()},
+        "abs_rel_vs_constant": trained["abs_rel"] / rows["constant"]["abs_rel"],
+        "abs_rel_reduction_vs_constant": 1 - trained["abs_rel"] / rows["constant"]["abs_rel"],
+        "log_depth_correlation": trained["log_corr"],
+        "training_health": last_health(args.out / "run" / "metrics.jsonl"),
+        "pose_vs_truth": pose,
+        "seconds": {**timings, "total": sum(timings.values())},
+    }
     atomic_write_json(args.out / "summary.json", summary)
     print(f"\nreport: {report}, summary: {args.out / 'summary.json'} ({sum(timings.values()):.0f} s)")
     health = summary["training_health"]
     if health:
         print(f"training health at {health_line(health)}")
     print(f"pose against the truth: {pose_line(pose)}")
-    print(f"AbsRel: trained {trained['abs_rel']:.3f}, constant baseline {rows['constant']['abs_rel']:.3f}, "
-          f"layout prior {rows['layout_prior']['abs_rel']:.3f}")
+    print(
+        f"AbsRel: trained {trained['abs_rel']:.3f}, constant baseline {rows['constant']['abs_rel']:.3f}, "
+        f"layout prior {rows['layout_prior']['abs_rel']:.3f}"
+    )
     return 0
 
 

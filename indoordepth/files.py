@@ -36,7 +36,7 @@ class WriteError(OSError, IndoorDepthError):
         super().__init__(errno, reason, str(path))
 
     @classmethod
-    def from_os_error(cls, path: Path | str, err: OSError) -> "WriteError":
+    def from_os_error(cls, path: Path | str, err: OSError) -> WriteError:
         """The error of writing `path` from the OSError that stopped it (HDF5's multi-line texts shortened)."""
         reason = os.strerror(err.errno) if err.errno else (str(err).splitlines() or [type(err).__name__])[0]
         return cls(path, err.errno, reason)
@@ -44,7 +44,7 @@ class WriteError(OSError, IndoorDepthError):
     def __str__(self) -> str:
         return f"{self.filename}: cannot write ({self.strerror})"
 
-    def __reduce__(self) -> tuple[type["WriteError"], tuple[str, int | None, str]]:
+    def __reduce__(self) -> tuple[type[WriteError], tuple[str, int | None, str]]:
         return (WriteError, (self.filename, self.errno, self.strerror))
 
 
@@ -65,8 +65,10 @@ def check_replace(path: Path, sha256: str, force: bool) -> bool:
     if theirs == sha256:
         return False
     if not force:
-        raise ReplaceRefused(f"{path}: already exists with other content (sha256 {theirs[:12]}…, this one "
-                             f"{sha256[:12]}…); give --force to replace it, or write to another file")
+        raise ReplaceRefused(
+            f"{path}: already exists with other content (sha256 {theirs[:12]}…, this one "
+            f"{sha256[:12]}…); give --force to replace it, or write to another file"
+        )
     return True
 
 

@@ -13,14 +13,18 @@ from torch import Tensor, nn
 
 from indoordepth.network_input import resize_with_intrinsics
 
-
 # torch.nn.functional.interpolate modes allowed for the disparity upsampling.
 UPSAMPLE_MODES = ("bilinear", "bicubic", "nearest", "nearest-exact")
 _ALIGNED_MODES = ("bilinear", "bicubic")  # the modes that take align_corners (False = cv2.resize's grid)
 
 
-def network_disparity(net: nn.Module, images: Tensor, K: Tensor, amp_dtype: torch.dtype | None = None,
-                      network_size: tuple[int, int] | None = None) -> Tensor:
+def network_disparity(
+    net: nn.Module,
+    images: Tensor,
+    K: Tensor,
+    amp_dtype: torch.dtype | None = None,
+    network_size: tuple[int, int] | None = None,
+) -> Tensor:
     """DepthNet disparity: images (B, 3, H, W) float in [0, 1], K (B, 3, 3) at H×W → (B, 1, H, W) float32.
 
     network_size (W, H): the resolution the model was trained at (its config's image size). When it

@@ -14,9 +14,11 @@ def network_size_problem(width: int, height: int) -> str | None:
     """Why the networks cannot take W×H images (one line naming the smallest size), or None if they can."""
     if all(side >= MIN_NETWORK_SIDE and side % NETWORK_STRIDE == 0 for side in (width, height)):
         return None
-    return (f"{width}x{height}: each side must be a multiple of {NETWORK_STRIDE} and at least {MIN_NETWORK_SIDE} (the "
-            f"deepest feature map, 1/{NETWORK_STRIDE} of the image, must be 2x2 or more); the smallest size is "
-            f"{MIN_NETWORK_SIDE}x{MIN_NETWORK_SIDE}, e.g. 320x256, 160x128")
+    return (
+        f"{width}x{height}: each side must be a multiple of {NETWORK_STRIDE} and at least {MIN_NETWORK_SIDE} (the "
+        f"deepest feature map, 1/{NETWORK_STRIDE} of the image, must be 2x2 or more); the smallest size is "
+        f"{MIN_NETWORK_SIDE}x{MIN_NETWORK_SIDE}, e.g. 320x256, 160x128"
+    )
 
 
 def parse_size(text: str) -> tuple[int, int]:

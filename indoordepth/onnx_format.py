@@ -96,20 +96,28 @@ class ModelInfo:
 
     def to_metadata(self) -> dict[str, str]:
         """The metadata_props entries, in a fixed order."""
-        return {"format": FORMAT, "format_version": str(FORMAT_VERSION), "opset": str(self.opset),
-                "image_size": DYNAMIC if self.image_size is None else size_text(self.image_size),
-                **{key: json.dumps(getattr(self, key), sort_keys=True) for key in _JSON_KEYS},
-                **{key: getattr(self, key) for key in _TEXT_KEYS}}
+        return {
+            "format": FORMAT,
+            "format_version": str(FORMAT_VERSION),
+            "opset": str(self.opset),
+            "image_size": DYNAMIC if self.image_size is None else size_text(self.image_size),
+            **{key: json.dumps(getattr(self, key), sort_keys=True) for key in _JSON_KEYS},
+            **{key: getattr(self, key) for key in _TEXT_KEYS},
+        }
 
     @classmethod
     def from_metadata(cls, metadata: dict[str, str], path: Path) -> ModelInfo:
         """The ModelInfo of a model's metadata; OnnxModelError naming `path` unless it is one of ours."""
         if metadata.get("format") != FORMAT:
-            raise OnnxModelError(f"{path}: not an indoordepth ONNX model (no {FORMAT!r} metadata); write one with "
-                                 "indoor-train export RUN OUT.onnx")
+            raise OnnxModelError(
+                f"{path}: not an indoordepth ONNX model (no {FORMAT!r} metadata); write one with "
+                "indoor-train export RUN OUT.onnx"
+            )
         if metadata.get("format_version") != str(FORMAT_VERSION):
-            raise OnnxModelError(f"{path}: ONNX model format version {metadata.get('format_version')}, this code reads "
-                                 f"{FORMAT_VERSION}; export it again with this version")
+            raise OnnxModelError(
+                f"{path}: ONNX model format version {metadata.get('format_version')}, this code reads "
+                f"{FORMAT_VERSION}; export it again with this version"
+            )
         try:
             image_size = None if metadata["image_size"] == DYNAMIC else parse_size(metadata["image_size"])
             values = {key: json.loads(metadata[key]) for key in _JSON_KEYS} | {key: metadata[key] for key in _TEXT_KEYS}

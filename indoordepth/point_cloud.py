@@ -34,10 +34,14 @@ def write_ply(path: Path, points: np.ndarray, colours: np.ndarray, binary: bool 
     colours = np.asarray(colours, dtype=np.uint8)
     if points.ndim != 2 or points.shape[1] != 3 or colours.shape != points.shape:
         raise ValueError(f"points and colours must both be (M, 3), got {points.shape} and {colours.shape}")
-    header = ("ply\n" f"format {'binary_little_endian' if binary else 'ascii'} 1.0\n"
-              "comment written by indoordepth\n" f"element vertex {len(points)}\n"
-              "property float x\nproperty float y\nproperty float z\n"
-              "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n").encode("ascii")
+    header = (
+        "ply\n"
+        f"format {'binary_little_endian' if binary else 'ascii'} 1.0\n"
+        "comment written by indoordepth\n"
+        f"element vertex {len(points)}\n"
+        "property float x\nproperty float y\nproperty float z\n"
+        "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n"
+    ).encode("ascii")
     if binary:
         vertices = np.empty(len(points), dtype=[("xyz", "<f4", (3,)), ("rgb", "u1", (3,))])
         vertices["xyz"], vertices["rgb"] = points, colours

@@ -41,8 +41,16 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from indoordepth.camera import (MAX_DEPTH_M, RAW_HEIGHT, RAW_WIDTH, RGB_K, TRAIN_HEIGHT, TRAIN_WIDTH,
-                                crop_resize_intrinsics, intrinsics_matrix)
+from indoordepth.camera import (
+    MAX_DEPTH_M,
+    RAW_HEIGHT,
+    RAW_WIDTH,
+    RGB_K,
+    TRAIN_HEIGHT,
+    TRAIN_WIDTH,
+    crop_resize_intrinsics,
+    intrinsics_matrix,
+)
 from indoordepth.errors import IndoorDepthError
 from indoordepth.files import WriteError, atomic_write_bytes, make_folder
 from indoordepth.pictures import ImageFileError, colourise, draw_caption, read_image_file
@@ -167,8 +175,10 @@ def _kind(path: Path) -> str:
         return "image"
     if suffix in VIDEO_SUFFIXES:
         return "video"
-    raise InputError(f"{path}: unsupported input type {path.suffix or '(no suffix)'!r} "
-                     f"(images: {' '.join(IMAGE_SUFFIXES)}; videos: {' '.join(VIDEO_SUFFIXES)}; or a folder)")
+    raise InputError(
+        f"{path}: unsupported input type {path.suffix or '(no suffix)'!r} "
+        f"(images: {' '.join(IMAGE_SUFFIXES)}; videos: {' '.join(VIDEO_SUFFIXES)}; or a folder)"
+    )
 
 
 def collect_inputs(paths: Sequence[Path]) -> list[tuple[Path, str]]:
@@ -195,8 +205,10 @@ def collect_inputs(paths: Sequence[Path]) -> list[tuple[Path, str]]:
 
 
 def _collision(later: Path | str, earlier: Path | str, name: str) -> InputError:
-    return InputError(f"{later} and {earlier} have the same output name {name!r}: their outputs would overwrite "
-                      "each other (rename one)")
+    return InputError(
+        f"{later} and {earlier} have the same output name {name!r}: their outputs would overwrite "
+        "each other (rename one)"
+    )
 
 
 def _frame_named(name: str, videos: dict[str, Path], every: int) -> tuple[Path, int] | None:
@@ -331,8 +343,15 @@ def depth_picture(depth: np.ndarray, valid: np.ndarray) -> np.ndarray:
     return np.concatenate([colourise(depth, valid, near, far), legend], axis=0)
 
 
-def write_prediction(out_dir: Path, name: str, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray,
-                     max_depth: float = MAX_DEPTH_M, ply: bool = False) -> list[Path]:
+def write_prediction(
+    out_dir: Path,
+    name: str,
+    rgb: np.ndarray,
+    depth: np.ndarray,
+    K: np.ndarray,
+    max_depth: float = MAX_DEPTH_M,
+    ply: bool = False,
+) -> list[Path]:
     """Write one prediction atomically; returns the paths written.
 
     rgb (H, W, 3) uint8, depth (H, W) metres (network scale), K 3×3 at W×H.
@@ -369,9 +388,15 @@ def write_prediction(out_dir: Path, name: str, rgb: np.ndarray, depth: np.ndarra
 
 
 def predict_inputs(
-    depth_of: DepthFunction, inputs: Iterable[tuple[str, np.ndarray]], out_dir: Path,
-    intrinsics: tuple[float, float, float, float] | None = None, batch_size: int = 8,
-    max_depth: float = MAX_DEPTH_M, ply: bool = False, progress: bool = True, total: int | None = None,
+    depth_of: DepthFunction,
+    inputs: Iterable[tuple[str, np.ndarray]],
+    out_dir: Path,
+    intrinsics: tuple[float, float, float, float] | None = None,
+    batch_size: int = 8,
+    max_depth: float = MAX_DEPTH_M,
+    ply: bool = False,
+    progress: bool = True,
+    total: int | None = None,
 ) -> PredictSummary:
     """Predict (`depth_of`) and write (`write_prediction`) the depth of every (name, (H, W, 3) uint8 RGB) of `inputs`.
 
@@ -398,8 +423,10 @@ def predict_inputs(
             for (name, _, _), depth in zip(batch, depths):
                 bad = int(np.count_nonzero(~np.isfinite(depth)))
                 if bad:
-                    raise PredictionError(f"{name}: the model predicts non-finite depth (NaN or inf) at {bad} of "
-                                          f"{depth.size} pixels; nothing written for it (has the model diverged?)")
+                    raise PredictionError(
+                        f"{name}: the model predicts non-finite depth (NaN or inf) at {bad} of "
+                        f"{depth.size} pixels; nothing written for it (has the model diverged?)"
+                    )
             for (name, rgb, K), depth in zip(batch, depths):
                 write_prediction(out_dir, name, rgb, depth, K, max_depth, ply)
                 names.append(name)

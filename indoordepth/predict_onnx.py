@@ -63,9 +63,11 @@ class OnnxDepthModel:
         """OnnxModelError naming the model unless its graph takes W×H images."""
         fixed = self.info.image_size
         if fixed is not None and (width, height) != fixed:
-            raise OnnxModelError(f"{self.path}: a fixed-size model (exported with --image-size {size_text(fixed)}) "
-                                 f"cannot take {width}x{height} images; export it without --image-size for "
-                                 "dynamic sizes")
+            raise OnnxModelError(
+                f"{self.path}: a fixed-size model (exported with --image-size {size_text(fixed)}) "
+                f"cannot take {width}x{height} images; export it without --image-size for "
+                "dynamic sizes"
+            )
         problem = network_size_problem(width, height)
         if problem is not None:
             raise OnnxModelError(f"{self.path}: cannot take images of {problem}")
@@ -73,8 +75,10 @@ class OnnxDepthModel:
     def disparity(self, images: np.ndarray, K_inv: np.ndarray) -> np.ndarray:
         """The graph's disparity: images (N, 3, H, W) float32 in [0, 1], K_inv (N, 3, 3) at H×W → (N, 1, H, W)."""
         self.check_size(images.shape[3], images.shape[2])
-        feeds = {IMAGE: np.ascontiguousarray(images, dtype=np.float32),
-                 K_INV: np.ascontiguousarray(K_inv, dtype=np.float32)}
+        feeds = {
+            IMAGE: np.ascontiguousarray(images, dtype=np.float32),
+            K_INV: np.ascontiguousarray(K_inv, dtype=np.float32),
+        }
         return self.session.run([DISPARITY], feeds)[0]
 
 
@@ -109,8 +113,9 @@ def disparity_to_depth(disparity: np.ndarray, size: tuple[int, int]) -> np.ndarr
     return 1.0 / np.maximum(resize(disparity, size, "bilinear"), np.finfo(np.float32).tiny)
 
 
-def predict_depth(model: OnnxDepthModel, images: Sequence[np.ndarray], K_list: Sequence[np.ndarray],
-                  batch_size: int = 8) -> list[np.ndarray]:
+def predict_depth(
+    model: OnnxDepthModel, images: Sequence[np.ndarray], K_list: Sequence[np.ndarray], batch_size: int = 8
+) -> list[np.ndarray]:
     """Depth of each (H_i, W_i, 3) uint8 RGB image with its 3×3 K at W_i×H_i → (H_i, W_i) float32, in the network's
     scale: `predict_torch.predict_depth` for an ONNX model."""
     if len(images) != len(K_list):
@@ -119,8 +124,8 @@ def predict_depth(model: OnnxDepthModel, images: Sequence[np.ndarray], K_list: S
         raise ValueError(f"batch_size must be >= 1, got {batch_size}")
     depths: list[np.ndarray] = []
     for first in range(0, len(images), batch_size):
-        chunk = images[first:first + batch_size]
-        prepared = [prepare_input(rgb, K) for rgb, K in zip(chunk, K_list[first:first + batch_size])]
+        chunk = images[first : first + batch_size]
+        prepared = [prepare_input(rgb, K) for rgb, K in zip(chunk, K_list[first : first + batch_size])]
         batch = np.stack([small for small, _ in prepared]).transpose(0, 3, 1, 2).astype(np.float32) / np.float32(255)
         K_net = np.stack([k for _, k in prepared]).astype(np.float32)
         disparity = network_disparity(model, batch, K_net)

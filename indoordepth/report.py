@@ -13,9 +13,17 @@ import numpy as np
 from indoordepth.pictures import write_png
 
 METRIC_ORDER = ("abs_rel", "log10", "rmse", "a1", "a2", "a3", "sq_rel", "rmse_log", "log_corr")
-METRIC_LABELS = {"abs_rel": "AbsRel", "log10": "Log10", "rmse": "RMS", "a1": "δ<1.25", "a2": "δ<1.25²",
-                 "a3": "δ<1.25³", "sq_rel": "SqRel", "rmse_log": "RMSlog",
-                 "log_corr": "log corr"}
+METRIC_LABELS = {
+    "abs_rel": "AbsRel",
+    "log10": "Log10",
+    "rmse": "RMS",
+    "a1": "δ<1.25",
+    "a2": "δ<1.25²",
+    "a3": "δ<1.25³",
+    "sq_rel": "SqRel",
+    "rmse_log": "RMSlog",
+    "log_corr": "log corr",
+}
 COLOURS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75)]
 
 
@@ -43,8 +51,10 @@ def line_chart(series: dict[str, list[tuple[float, float]]], title: str, size: t
     y0, y1 = y0 - pad, y1 + pad
 
     def to_px(x: float, y: float) -> tuple[int, int]:
-        return (int(left + (x - x0) / (x1 - x0) * (width - left - right)),
-                int(height - bottom - (y - y0) / (y1 - y0) * (height - top - bottom)))
+        return (
+            int(left + (x - x0) / (x1 - x0) * (width - left - right)),
+            int(height - bottom - (y - y0) / (y1 - y0) * (height - top - bottom)),
+        )
 
     cv2.rectangle(canvas, (left, top), (width - right, height - bottom), (0, 0, 0), 1)
     for k in range(5):
@@ -72,22 +82,32 @@ def plot_training(metrics_jsonl: Path, png: Path) -> None:
     """Loss terms, training health (depth median, relative translation) and validation AbsRel / δ1
     (when validated) over the steps of a run, side by side."""
     records = read_metrics(metrics_jsonl)
-    losses = {name: [(r["step"], r[name]) for r in records if name in r and "loss" in r]
-              for name in ("loss", "photometric", "smoothness", "plane", "line")}
-    panels = [line_chart({k: v for k, v in losses.items() if v}, "training loss (mean per logging interval)", (640, 360))]
+    losses = {
+        name: [(r["step"], r[name]) for r in records if name in r and "loss" in r]
+        for name in ("loss", "photometric", "smoothness", "plane", "line")
+    }
+    panels = [
+        line_chart({k: v for k, v in losses.items() if v}, "training loss (mean per logging interval)", (640, 360))
+    ]
     # Training health on a log scale, where a scale collapse shows as a dive of the depth and a
     # jump of the camera's motion relative to it (training/health.py).
-    health = {label: [(r["step"], math.log10(r[name])) for r in records if r.get(name, 0) > 0]
-              for name, label in (("depth_median", "log10 depth median (m)"),
-                                  ("relative_translation", "log10 |t| / depth"))}
+    health = {
+        label: [(r["step"], math.log10(r[name])) for r in records if r.get(name, 0) > 0]
+        for name, label in (("depth_median", "log10 depth median (m)"), ("relative_translation", "log10 |t| / depth"))
+    }
     if any(health.values()):
         panels.append(line_chart({k: v for k, v in health.items() if v}, "training health", (480, 360)))
-    validation = {name: [(r["step"], r[f"val_{name}"]) for r in records if f"val_{name}" in r] for name in ("abs_rel", "a1")}
+    validation = {
+        name: [(r["step"], r[f"val_{name}"]) for r in records if f"val_{name}" in r] for name in ("abs_rel", "a1")
+    }
     if any(validation.values()):
         # OpenCV's Hershey fonts are ASCII only: no δ in the picture.
         ascii_labels = {"abs_rel": "AbsRel", "a1": "d<1.25"}
-        panels.append(line_chart({ascii_labels[k]: v for k, v in validation.items() if v},
-                             "validation (median-scaled)", (480, 360)))
+        panels.append(
+            line_chart(
+                {ascii_labels[k]: v for k, v in validation.items() if v}, "validation (median-scaled)", (480, 360)
+            )
+        )
     write_png(Path(png), np.concatenate(panels, axis=1))
 
 

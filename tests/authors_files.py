@@ -31,8 +31,12 @@ def authors_weights(golden: dict[str, Any]) -> dict[str, dict[str, np.ndarray]]:
     """{file stem: {authors' key: array}} by the fill rule: one RandomState, models in model_order, keys in order."""
     meta = golden["meta"]
     rng = np.random.RandomState(meta["weight_seed"])
-    entries = [(str(model), str(key), str(kind), shape) for model, key, kind, shape in
-               zip(golden["authors_models"], golden["authors_keys"], golden["authors_kinds"], golden["shapes"])]
+    entries = [
+        (str(model), str(key), str(kind), shape)
+        for model, key, kind, shape in zip(
+            golden["authors_models"], golden["authors_keys"], golden["authors_kinds"], golden["shapes"]
+        )
+    ]
     weights: dict[str, dict[str, np.ndarray]] = {}
     for model in meta["model_order"]:
         weights[model] = {}
@@ -74,9 +78,16 @@ def weights_checksum(weights: dict[str, np.ndarray]) -> tuple[float, float]:
     return float(sum(v.sum() for v in floats)), float(sum((v * v).sum() for v in floats))
 
 
-def write_authors_folder(weights: dict[str, dict[str, np.ndarray]], folder: Path, *, dtype: torch.dtype = torch.float64,
-                         legacy: bool = False, models: tuple[str, ...] | None = None,
-                         height: int = 256, width: int = 320) -> Path:
+def write_authors_folder(
+    weights: dict[str, dict[str, np.ndarray]],
+    folder: Path,
+    *,
+    dtype: torch.dtype = torch.float64,
+    legacy: bool = False,
+    models: tuple[str, ...] | None = None,
+    height: int = 256,
+    width: int = 320,
+) -> Path:
     """One `<stem>.pth` per model as the authors' save_model writes them (encoder.pth + height/width/use_stereo).
 
     legacy: torch's pre-1.6 serialisation instead of the zip format. models: the stems to write
@@ -84,8 +95,10 @@ def write_authors_folder(weights: dict[str, dict[str, np.ndarray]], folder: Path
     """
     folder.mkdir(parents=True, exist_ok=True)
     for model in models or tuple(weights):
-        state: dict[str, Any] = {key: torch.from_numpy(value).to(dtype) if value.dtype.kind == "f"
-                                 else torch.from_numpy(value) for key, value in weights[model].items()}
+        state: dict[str, Any] = {
+            key: torch.from_numpy(value).to(dtype) if value.dtype.kind == "f" else torch.from_numpy(value)
+            for key, value in weights[model].items()
+        }
         if model == "encoder":
             state.update(height=height, width=width, use_stereo=False)
         torch.save(state, folder / f"{model}.pth", _use_new_zipfile_serialization=not legacy)

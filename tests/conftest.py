@@ -66,8 +66,13 @@ def tiny_raw_root(tmp_path_factory: pytest.TempPathFactory, raw_depth: np.ndarra
     root = tmp_path_factory.mktemp("tiny_raw")
     for k, video in enumerate(("nyu_0", "nyu_1")):
         frames = video_frames(video)
-        write_raw_scene(root / f"scene_{k:04d}", [frames[i % 8] for i in range(12)], [raw_depth] * 12,
-                        start_time=1294851000.0 + 100 * k, seed=k)
+        write_raw_scene(
+            root / f"scene_{k:04d}",
+            [frames[i % 8] for i in range(12)],
+            [raw_depth] * 12,
+            start_time=1294851000.0 + 100 * k,
+            seed=k,
+        )
     return root
 
 
@@ -84,14 +89,44 @@ def tiny_shards(tmp_path_factory: pytest.TempPathFactory, tiny_raw_root: Path) -
     return out
 
 
-def synthetic_world_shards(root: Path, *, preset: str, scenes: int, frames: int, seed: int,
-                           build_options: list[str], frame_step: int = 1, render_step: int = 1) -> Path:
+def synthetic_world_shards(
+    root: Path,
+    *,
+    preset: str,
+    scenes: int,
+    frames: int,
+    seed: int,
+    build_options: list[str],
+    frame_step: int = 1,
+    render_step: int = 1,
+) -> Path:
     """Render a synthetic world into root/world (one labeled test image) and build root/shards with depth."""
     from indoordepth.cli.prep import main as prep
     from indoordepth.synthetic.world import make_demo_world
 
-    make_demo_world(root / "world", scenes=scenes, frames=frames, seed=seed, test_scenes=1, test_frames=1,
-                    progress=False, preset=preset, frame_step=frame_step, render_step=render_step)
-    assert prep(["build-shards", str(root / "world" / "raw"), str(root / "shards"), "--with-depth", *build_options,
-                 "--no-progress"]) == 0
+    make_demo_world(
+        root / "world",
+        scenes=scenes,
+        frames=frames,
+        seed=seed,
+        test_scenes=1,
+        test_frames=1,
+        progress=False,
+        preset=preset,
+        frame_step=frame_step,
+        render_step=render_step,
+    )
+    assert (
+        prep(
+            [
+                "build-shards",
+                str(root / "world" / "raw"),
+                str(root / "shards"),
+                "--with-depth",
+                *build_options,
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     return root / "shards"

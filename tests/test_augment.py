@@ -7,10 +7,19 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from indoordepth.camera import TRAIN_HEIGHT as H, TRAIN_K, TRAIN_WIDTH as W, flip_intrinsics
+from indoordepth.camera import TRAIN_HEIGHT as H
+from indoordepth.camera import TRAIN_K, flip_intrinsics
+from indoordepth.camera import TRAIN_WIDTH as W
 from indoordepth.pipeline.shards import ShardSample
-from indoordepth.training.augment import (JITTER_OPERATIONS, AugmentConfig, Augmentation, ColorJitterParams,
-                                          grayscale, hflip_sample, jitter)
+from indoordepth.training.augment import (
+    JITTER_OPERATIONS,
+    Augmentation,
+    AugmentConfig,
+    ColorJitterParams,
+    grayscale,
+    hflip_sample,
+    jitter,
+)
 from indoordepth.training.keysets import line_keysets
 
 
@@ -29,10 +38,14 @@ def test_contrast_and_saturation_blend_with_grayscale_as_torchvision():
     frames = random_frames(1)
     gray = 0.2989 * frames[..., 0] + 0.587 * frames[..., 1] + 0.114 * frames[..., 2]
     mean = gray.mean(axis=(1, 2))[:, None, None, None]  # each frame's own mean
-    np.testing.assert_allclose(jitter(frames, ColorJitterParams(contrast=1.2)),
-                               np.clip(1.2 * frames - 0.2 * mean, 0, 1), atol=1e-6)
-    np.testing.assert_allclose(jitter(frames, ColorJitterParams(saturation=0.8)),
-                               np.clip(0.8 * frames + 0.2 * gray[..., None], 0, 1), atol=1e-6)
+    np.testing.assert_allclose(
+        jitter(frames, ColorJitterParams(contrast=1.2)), np.clip(1.2 * frames - 0.2 * mean, 0, 1), atol=1e-6
+    )
+    np.testing.assert_allclose(
+        jitter(frames, ColorJitterParams(saturation=0.8)),
+        np.clip(0.8 * frames + 0.2 * gray[..., None], 0, 1),
+        atol=1e-6,
+    )
     np.testing.assert_allclose(grayscale(frames), gray, atol=1e-6)
 
 
@@ -98,8 +111,9 @@ def marked_sample(u: int, v: int) -> ShardSample:
     depth = np.zeros((H, W), np.float32)
     depth[v, u] = 2.0
     lines = np.array([[u, v, u + 30.25, v + 10.5]], np.float32)
-    return ShardSample(*frames, planes=planes, lines=lines, K=TRAIN_K.copy(), target_name="scene/r-0-0.ppm",
-                       depth=depth)
+    return ShardSample(
+        *frames, planes=planes, lines=lines, K=TRAIN_K.copy(), target_name="scene/r-0-0.ppm", depth=depth
+    )
 
 
 def test_flip_keeps_frames_labels_lines_and_K_consistent():

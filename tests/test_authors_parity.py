@@ -45,7 +45,7 @@ HEAD_LAYERS = ("squeeze", "conv1", "conv2", "out")
 DEPTH_RTOL = 1e-10
 # Maps the golden stores as float32 (coefficients, eval-mode disparity, features, views) are the
 # authors' float64 values rounded, ≤ 2⁻²⁴ relative each: observed 3e-8 (2.98e-8 for the views).
-FLOAT32_RTOL = 2.0 ** -24 + DEPTH_RTOL
+FLOAT32_RTOL = 2.0**-24 + DEPTH_RTOL
 # Aligned poses pass through up to 14 encoder evaluations and two re-warps: observed 2.6e-13.
 ALIGNED_POSE_RTOL = 1e-11
 # Aligned photometric, smoothness, plane, line and total losses: observed 4e-15.
@@ -97,18 +97,28 @@ def authors_name(parameter: str) -> tuple[str, str]:
 
 def golden_batch(golden: dict[str, Any]) -> TrainBatch:
     """The golden batch in float64: colours uint8 → [0, 1], the networks see the jittered copies."""
+
     def image(name: str) -> Tensor:
         return torch.from_numpy(golden[name]).double() / 255
 
     count = golden["K"].shape[0]
     return TrainBatch(
-        target=image("color_t"), source_before=image("color_m2"), source_after=image("color_p2"),
-        target_aug=image("color_aug_t"), source_before_aug=image("color_aug_m2"),
-        source_after_aug=image("color_aug_p2"), K=torch.from_numpy(golden["K"]),
-        plane_keysets=torch.from_numpy(golden["plane_keysets"]), line_keysets=torch.from_numpy(golden["line_keysets"]),
-        plane_valid=torch.ones(count, dtype=torch.bool), line_valid=torch.ones(count, dtype=torch.bool),
-        flipped=torch.from_numpy(golden["flipped"]), jittered=torch.ones(count, dtype=torch.bool),
-        index=torch.arange(count), epoch=torch.zeros(count, dtype=torch.int64))
+        target=image("color_t"),
+        source_before=image("color_m2"),
+        source_after=image("color_p2"),
+        target_aug=image("color_aug_t"),
+        source_before_aug=image("color_aug_m2"),
+        source_after_aug=image("color_aug_p2"),
+        K=torch.from_numpy(golden["K"]),
+        plane_keysets=torch.from_numpy(golden["plane_keysets"]),
+        line_keysets=torch.from_numpy(golden["line_keysets"]),
+        plane_valid=torch.ones(count, dtype=torch.bool),
+        line_valid=torch.ones(count, dtype=torch.bool),
+        flipped=torch.from_numpy(golden["flipped"]),
+        jittered=torch.ones(count, dtype=torch.bool),
+        index=torch.arange(count),
+        epoch=torch.zeros(count, dtype=torch.int64),
+    )
 
 
 # The authors' arithmetic where the project deliberately differs (docs/model.md, "Deliberate differences").
@@ -123,9 +133,20 @@ def authors_rotation(axisangle: Tensor) -> Tensor:
     x, y, z = (axisangle / (angle + 1e-7)).unbind(1)
     cos, sin = torch.cos(angle[:, 0]), torch.sin(angle[:, 0])
     c = 1 - cos
-    return torch.stack([x * x * c + cos, x * y * c - z * sin, z * x * c + y * sin,
-                        x * y * c + z * sin, y * y * c + cos, y * z * c - x * sin,
-                        z * x * c - y * sin, y * z * c + x * sin, z * z * c + cos], dim=1).view(-1, 3, 3)
+    return torch.stack(
+        [
+            x * x * c + cos,
+            x * y * c - z * sin,
+            z * x * c + y * sin,
+            x * y * c + z * sin,
+            y * y * c + cos,
+            y * z * c - x * sin,
+            z * x * c - y * sin,
+            y * z * c + x * sin,
+            z * z * c + cos,
+        ],
+        dim=1,
+    ).view(-1, 3, 3)
 
 
 def authors_normalize_points(cam_points: Tensor, depth: Tensor) -> Tensor:
@@ -161,12 +182,17 @@ def run_pass(export: dict[str, Any], batch: TrainBatch, *, backward: bool) -> di
         x = args[0].detach()
         record["pose_bn_stats"].append((x.mean(dim=(0, 2, 3)), x.var(dim=(0, 2, 3), unbiased=True)))
 
-    hooks = [head.register_forward_hook(lambda module, args, output: record["heads"].append(output))
-             for head in objective.pose_net.heads]
+    hooks = [
+        head.register_forward_hook(lambda module, args, output: record["heads"].append(output))
+        for head in objective.pose_net.heads
+    ]
     hooks.append(objective.pose_net.encoder.bn1.register_forward_pre_hook(on_bn1))
     hooks.append(objective.depth_net.register_forward_hook(lambda module, args, output: record.update(depth=output)))
-    hooks.append(objective.depth_net.encoder.register_forward_hook(
-        lambda module, args, output: record.update(features=[f.detach() for f in output])))
+    hooks.append(
+        objective.depth_net.encoder.register_forward_hook(
+            lambda module, args, output: record.update(features=[f.detach() for f in output])
+        )
+    )
     with torch.set_grad_enabled(backward), pytest.MonkeyPatch.context() as patch:
         patch.setattr(training_objective, "synthesize_views", recorded_views)
         record["loss"] = objective(batch)
@@ -208,15 +234,17 @@ def project(golden: dict[str, Any], export: dict[str, Any]) -> dict[str, Any]:
     return run_pass(export, golden_batch(golden), backward=False)
 
 
-def test_regenerated_weights_match_the_goldens_checksum(golden: dict[str, Any],
-                                                        weights: dict[str, dict[str, np.ndarray]]) -> None:
+def test_regenerated_weights_match_the_goldens_checksum(
+    golden: dict[str, Any], weights: dict[str, dict[str, np.ndarray]]
+) -> None:
     for model, (total, squares) in zip(golden["weights_checksum_models"], golden["weights_checksum"]):
         ours = weights_checksum(weights[str(model)])
         assert ours[0] == pytest.approx(total, rel=1e-12, abs=1e-9) and ours[1] == pytest.approx(squares, rel=1e-12)
 
 
-def test_import_carries_every_authors_tensor_bit_for_bit(weights: dict[str, dict[str, np.ndarray]],
-                                                         export: dict[str, Any]) -> None:
+def test_import_carries_every_authors_tensor_bit_for_bit(
+    weights: dict[str, dict[str, np.ndarray]], export: dict[str, Any]
+) -> None:
     used = set()
     for network in ("depth_net", "pose_net"):
         for key, tensor in export[network].items():
@@ -247,7 +275,9 @@ def test_depth_network_matches_to_1e_10(golden: dict[str, Any], aligned: dict[st
         assert rel_error(getattr(bn1, stat), golden[f"after_forward_encoder__encoder.bn1.{stat}"]) <= DEPTH_RTOL
 
 
-def test_poses_views_and_losses_match_with_the_authors_arithmetic(golden: dict[str, Any], aligned: dict[str, Any]) -> None:
+def test_poses_views_and_losses_match_with_the_authors_arithmetic(
+    golden: dict[str, Any], aligned: dict[str, Any]
+) -> None:
     batch = golden_batch(golden)
     for source in SOURCES:
         heads, chain = aligned["chains"][source]
@@ -262,8 +292,10 @@ def test_poses_views_and_losses_match_with_the_authors_arithmetic(golden: dict[s
             assert rel_error(term, golden[f"photometric_s{stage}_{source}"]) <= ALIGNED_LOSS_RTOL
     terms = aligned["loss"].terms
     for stage in range(3):
-        assert rel_error(terms[f"photometric_stage{stage}"],
-                         sum(golden[f"photometric_s{stage}_{s}"] for s in SOURCES)) <= ALIGNED_LOSS_RTOL
+        assert (
+            rel_error(terms[f"photometric_stage{stage}"], sum(golden[f"photometric_s{stage}_{s}"] for s in SOURCES))
+            <= ALIGNED_LOSS_RTOL
+        )
     for ours, theirs in (("smoothness", "smooth"), ("plane", "plane"), ("line", "line")):
         assert rel_error(terms[ours], golden[f"loss_{theirs}"]) <= ALIGNED_LOSS_RTOL
     assert rel_error(aligned["loss"].total, golden["loss_total"]) <= ALIGNED_LOSS_RTOL
@@ -271,8 +303,10 @@ def test_poses_views_and_losses_match_with_the_authors_arithmetic(golden: dict[s
 
 def grad_projections(golden: dict[str, Any]) -> Iterator[tuple[tuple[str, str], np.ndarray]]:
     """The golden's fixed random unit vector per parameter tensor, in `grad_param_keys` order."""
-    shapes = {(str(m), str(k)): tuple(s) for m, k, s in
-              zip(golden["authors_models"], golden["authors_keys"], golden["shapes"])}
+    shapes = {
+        (str(m), str(k)): tuple(s)
+        for m, k, s in zip(golden["authors_models"], golden["authors_keys"], golden["shapes"])
+    }
     rng = np.random.RandomState(golden["meta"]["grad_projection_seed"])
     for model, key in zip(golden["grad_param_models"], golden["grad_param_keys"]):
         r = rng.standard_normal(shapes[(str(model), str(key))])
@@ -280,7 +314,9 @@ def grad_projections(golden: dict[str, Any]) -> Iterator[tuple[tuple[str, str], 
 
 
 def test_gradients_match_with_the_authors_arithmetic(golden: dict[str, Any], aligned: dict[str, Any]) -> None:
-    index = {(str(m), str(k)): i for i, (m, k) in enumerate(zip(golden["grad_param_models"], golden["grad_param_keys"]))}
+    index = {
+        (str(m), str(k)): i for i, (m, k) in enumerate(zip(golden["grad_param_models"], golden["grad_param_keys"]))
+    }
     directions = dict(grad_projections(golden))
     squares: dict[str, float] = {}
     compared = set()
@@ -300,8 +336,9 @@ def test_gradients_match_with_the_authors_arithmetic(golden: dict[str, Any], ali
         assert np.sqrt(total) == pytest.approx(float(golden[f"grad_total_norm_{model}"]), rel=ALIGNED_GRAD_RTOL)
 
 
-def test_pose_encoder_running_stats_differ_only_by_the_order_of_updates(golden: dict[str, Any],
-                                                                      aligned: dict[str, Any]) -> None:
+def test_pose_encoder_running_stats_differ_only_by_the_order_of_updates(
+    golden: dict[str, Any], aligned: dict[str, Any]
+) -> None:
     # The project runs each source's stages in turn (−2: 0, 1, 2; +2: 0, 1, 2); the authors run
     # each stage for both sources (0: −2, +2; 1: …). Replaying the six updates in their order
     # reproduces their statistics: the order is the only difference.
@@ -316,8 +353,9 @@ def test_pose_encoder_running_stats_differ_only_by_the_order_of_updates(golden: 
     assert rel_error(var, golden["after_forward_pose_encoder__encoder.bn1.running_var"]) <= DEPTH_RTOL
 
 
-def test_project_maths_moves_poses_and_losses_only_by_the_documented_epsilons(golden: dict[str, Any],
-                                                                              project: dict[str, Any]) -> None:
+def test_project_maths_moves_poses_and_losses_only_by_the_documented_epsilons(
+    golden: dict[str, Any], project: dict[str, Any]
+) -> None:
     assert rel_error(project["depth"].disparity, golden["disp"]) <= DEPTH_RTOL  # no epsilon in the depth network
     for source in SOURCES:
         heads, chain = project["chains"][source]
@@ -336,6 +374,8 @@ def test_project_maths_moves_poses_and_losses_only_by_the_documented_epsilons(go
     for ours, theirs in (("plane", "plane"), ("line", "line")):
         assert rel_error(terms[ours], golden[f"loss_{theirs}"]) <= PROJECT_LOSS_RTOL
     for stage in (1, 2):
-        assert rel_error(terms[f"photometric_stage{stage}"],
-                         sum(golden[f"photometric_s{stage}_{s}"] for s in SOURCES)) <= PROJECT_LOSS_RTOL
+        assert (
+            rel_error(terms[f"photometric_stage{stage}"], sum(golden[f"photometric_s{stage}_{s}"] for s in SOURCES))
+            <= PROJECT_LOSS_RTOL
+        )
     assert rel_error(project["loss"].total, golden["loss_total"]) <= PROJECT_LOSS_RTOL

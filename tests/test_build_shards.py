@@ -50,8 +50,9 @@ def test_shards_follow_schema_1_with_the_planned_counts(two_scene_root, tmp_path
         assert f.attrs["schema_version"] == 1
         assert list(f.attrs["image_size"]) == [320, 256]
         np.testing.assert_allclose(f.attrs["K"], TRAIN_K)
-        np.testing.assert_allclose(np.array(f.attrs["K"])[[0, 1, 0, 1], [0, 1, 2, 2]],
-                                   [273.083, 296.840, 162.938, 135.849], atol=1e-3)
+        np.testing.assert_allclose(
+            np.array(f.attrs["K"])[[0, 1, 0, 1], [0, 1, 2, 2]], [273.083, 296.840, 162.938, 135.849], atol=1e-3
+        )
         assert f["frames"].shape == (10, 256, 320, 3) and f["frames"].dtype == np.uint8
         assert f["frames"].chunks == (1, 256, 320, 3)
         assert f["planes"].shape == (10, 256, 320) and f["planes"].dtype == np.uint16
@@ -70,7 +71,8 @@ def test_shards_follow_schema_1_with_the_planned_counts(two_scene_root, tmp_path
     pairs = synchronise(listing.depth, listing.rgb)
     rgb_names = [f"bedroom_0001/{listing.rgb[r].path.name}" for _, r in pairs]
     assert [[names[i] for i in row] for row in samples[:3]] == [
-        [rgb_names[t], rgb_names[t - 2], rgb_names[t + 2]] for t in (2, 4, 6)]
+        [rgb_names[t], rgb_names[t - 2], rgb_names[t + 2]] for t in (2, 4, 6)
+    ]
     assert np.all(samples[3:] >= 5), "every index refers to the frames of its own scene"
     valid = depth[depth > 0]
     assert valid.min() >= 1.3 and valid.max() <= 6.8
@@ -89,7 +91,7 @@ def test_lines_and_planes_respect_the_thresholds(two_scene_root, tmp_path):
     per_frame = np.diff(offsets)
     assert per_frame.max() <= 255 and per_frame.min() > 0
     for k in range(len(per_frame)):  # longest first
-        segs = crop_xy[offsets[k]:offsets[k + 1]]
+        segs = crop_xy[offsets[k] : offsets[k + 1]]
         seg_len = np.linalg.norm(segs[:, 1] - segs[:, 0], axis=1)
         assert np.all(np.diff(seg_len) <= 1e-3)
     min_area = SuperpixelParams().min_area
@@ -188,8 +190,9 @@ def test_partitions_merge_into_the_single_build(make_raw_root, tmp_path):
 
 def test_part_folder_layout_and_scene_selection(make_raw_root, tmp_path):
     # kitchen_0004 holds NYUv2 test frames: excluded by default.
-    root = make_raw_root({"bedroom_0001": ("nyu_0", 10), "kitchen_0004": ("nyu_1", 10),
-                          "office_0002a": ("nyu_0", 10)}, parts=True)
+    root = make_raw_root(
+        {"bedroom_0001": ("nyu_0", 10), "kitchen_0004": ("nyu_1", 10), "office_0002a": ("nyu_0", 10)}, parts=True
+    )
     assert (root / "bedrooms_part1" / "bedroom_0001").is_dir()
 
     def scenes_of(out: Path) -> list[str]:
@@ -229,14 +232,14 @@ def test_reader_returns_one_sample_and_survives_pickling(two_scene_root, tmp_pat
 
 def corrupt(path: Path, kind: str) -> None:
     if kind == "truncated":
-        path.write_bytes(path.read_bytes()[: 1000])
+        path.write_bytes(path.read_bytes()[:1000])
     elif kind == "empty":
         path.write_bytes(b"")
     elif kind == "magic":
         path.write_bytes(b"P3" + path.read_bytes()[2:])
     elif kind == "huge":
         data = path.read_bytes()
-        path.write_bytes(b"P6 99999999 99999999 255\n" + data[data.index(b"255\n") + 4:])
+        path.write_bytes(b"P6 99999999 99999999 255\n" + data[data.index(b"255\n") + 4 :])
     elif kind == "size":
         path.write_bytes(b"P6 320 240 255\n" + bytes(320 * 240 * 3))
     elif kind == "unreadable":
@@ -244,13 +247,20 @@ def corrupt(path: Path, kind: str) -> None:
         path.mkdir()  # a folder where a file should be: open() fails even as root
 
 
-@pytest.mark.parametrize("kind, reason, samples_left", [
-    ("truncated", "truncated", 5), ("empty", "empty", 5), ("magic", "magic", 5), ("huge", "8192", 5),
-    ("size", "expected 640x480", 5),
-    ("unreadable", "cannot read", 6),  # found while listing: the frame leaves the synchronised sequence
-])
-def test_bad_frame_is_skipped_and_named_or_stops_a_strict_build(two_scene_root, tmp_path, capsys, kind, reason,
-                                                                samples_left):
+@pytest.mark.parametrize(
+    "kind, reason, samples_left",
+    [
+        ("truncated", "truncated", 5),
+        ("empty", "empty", 5),
+        ("magic", "magic", 5),
+        ("huge", "8192", 5),
+        ("size", "expected 640x480", 5),
+        ("unreadable", "cannot read", 6),  # found while listing: the frame leaves the synchronised sequence
+    ],
+)
+def test_bad_frame_is_skipped_and_named_or_stops_a_strict_build(
+    two_scene_root, tmp_path, capsys, kind, reason, samples_left
+):
     scene = two_scene_root / "bedroom_0001"
     listing = list_scene(scene)
     target = listing.rgb[synchronise(listing.depth, listing.rgb)[8][1]].path  # a source of the last sample only
@@ -309,9 +319,22 @@ def test_every_option_is_described_with_its_default(capsys):
             main([*command, "--help"])
         assert exit_.value.code == 0
     help_text = capsys.readouterr().out
-    for option in ("--scenes", "--exclude-scenes", "--stride", "--source-offset", "--with-depth", "--compression",
-                   "--shard-frames", "--superpixel-resolution", "--max-lines", "--workers", "--partition",
-                   "--hash-inputs", "--strict", "--into"):
+    for option in (
+        "--scenes",
+        "--exclude-scenes",
+        "--stride",
+        "--source-offset",
+        "--with-depth",
+        "--compression",
+        "--shard-frames",
+        "--superpixel-resolution",
+        "--max-lines",
+        "--workers",
+        "--partition",
+        "--hash-inputs",
+        "--strict",
+        "--into",
+    ):
         assert option in help_text
     assert "(default: 5)" in help_text and "(default: 10)" in help_text and "(default: lzf)" in help_text
 

@@ -39,15 +39,39 @@ def test_training_runs_on_cuda_with_each_precision(amp, tmp_path, make_raw_root)
 
     root = make_raw_root({"bedroom_0001": ("nyu_0", 12), "living_room_0001": ("nyu_1", 12)})
     shards = tmp_path / "shards"
-    assert prep(["build-shards", str(root), str(shards), "--stride", "2", "--source-offset", "2", "--with-depth",
-                 "--no-progress"]) == 0
-    config = TrainConfig.of(shards=(str(shards),), device="cuda", amp=amp, batch_size=4, workers=2, max_steps=4,
-                            log_every=1, verify_shards=False)
+    assert (
+        prep(
+            [
+                "build-shards",
+                str(root),
+                str(shards),
+                "--stride",
+                "2",
+                "--source-offset",
+                "2",
+                "--with-depth",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
+    config = TrainConfig.of(
+        shards=(str(shards),),
+        device="cuda",
+        amp=amp,
+        batch_size=4,
+        workers=2,
+        max_steps=4,
+        log_every=1,
+        verify_shards=False,
+    )
     summary = train(config, tmp_path / "run", progress=False, log=lambda _: None)
     assert summary.step == 4 and summary.nonfinite_skipped == 0
     # The first step's loss (before any update) is the CPU's, within the precision's rounding.
     train(config.replace(device="cpu", amp="off", max_steps=1), tmp_path / "cpu", progress=False, log=lambda _: None)
-    first = [json.loads((tmp_path / name / "metrics.jsonl").read_text().splitlines()[0])["loss"] for name in ("run", "cpu")]
+    first = [
+        json.loads((tmp_path / name / "metrics.jsonl").read_text().splitlines()[0])["loss"] for name in ("run", "cpu")
+    ]
     assert first[0] == pytest.approx(first[1], rel={"bf16": 3e-2, "fp16": 1e-2, "off": 1e-3}[amp])
     run = json.loads((Path(tmp_path) / "run" / "run.json").read_text())
     assert run["device"].startswith("cuda") and run["amp"] == {"bf16": "bfloat16", "fp16": "float16", "off": "off"}[amp]

@@ -14,7 +14,9 @@ import torch
 from torch.utils.data import DistributedSampler
 from torch.utils.data._utils.pin_memory import pin_memory as loader_pin_memory
 
-from indoordepth.camera import TRAIN_HEIGHT as H, TRAIN_K, TRAIN_WIDTH as W
+from indoordepth.camera import TRAIN_HEIGHT as H
+from indoordepth.camera import TRAIN_K
+from indoordepth.camera import TRAIN_WIDTH as W
 from indoordepth.cli.prep import main
 from indoordepth.pipeline.shards import ShardReader
 from indoordepth.training.augment import Augmentation, hflip_sample, jitter
@@ -40,8 +42,9 @@ def built_once(tmp_path_factory) -> dict[str, Path]:
 def shards(make_raw_root, tmp_path, built_once) -> Path:
     """A private copy of two real scenes in two shards with depth: 6 samples."""
     if "out" not in built_once:
-        built_once["out"] = build(make_raw_root(TWO_SCENES), built_once["dir"] / "out", "--with-depth",
-                                  "--shard-frames", "5")
+        built_once["out"] = build(
+            make_raw_root(TWO_SCENES), built_once["dir"] / "out", "--with-depth", "--shard-frames", "5"
+        )
     return Path(shutil.copytree(built_once["out"], tmp_path / "out"))
 
 
@@ -101,8 +104,9 @@ def test_augmentation_flips_everything_and_jitters_only_the_inputs(shards):
             expected_cx = W - 1 - TRAIN_K[0, 2] if a.flipped else TRAIN_K[0, 2]
             assert a.K[0, 2].item() == pytest.approx(expected_cx)
             if a.flipped:  # key sets are drawn on the flipped labels
-                labels = np.ascontiguousarray(ShardReader(shard_paths(shards)[index // 3]).sample(index % 3)
-                                              .planes[:, ::-1]).ravel()[a.plane_keysets.numpy()]
+                labels = np.ascontiguousarray(
+                    ShardReader(shard_paths(shards)[index // 3]).sample(index % 3).planes[:, ::-1]
+                ).ravel()[a.plane_keysets.numpy()]
                 assert np.all(labels >= 1) and np.all(labels == labels[0])
     assert seen_flip and seen_jitter
 
@@ -143,13 +147,16 @@ def test_batches_do_not_depend_on_the_number_of_workers(shards):
     assert runs[0][0].plane_keysets.shape == (4, 4, 512) and runs[0][0].line_valid.dtype == torch.bool
 
 
-@pytest.mark.parametrize("n, world_size, shuffle, drop_last", [(7, 1, True, False), (7, 3, True, False),
-                                                               (7, 3, False, True), (20, 3, True, True)])
+@pytest.mark.parametrize(
+    "n, world_size, shuffle, drop_last",
+    [(7, 1, True, False), (7, 3, True, False), (7, 3, False, True), (20, 3, True, True)],
+)
 def test_sampler_matches_distributed_sampler_and_resumes(n, world_size, shuffle, drop_last):
     for rank in range(world_size):
         ours = ResumableSampler(n, seed=11, shuffle=shuffle, drop_last=drop_last, rank=rank, world_size=world_size)
-        theirs = DistributedSampler(range(n), num_replicas=world_size, rank=rank, shuffle=shuffle, seed=11,
-                                    drop_last=drop_last)
+        theirs = DistributedSampler(
+            range(n), num_replicas=world_size, rank=rank, shuffle=shuffle, seed=11, drop_last=drop_last
+        )
         for epoch in (0, 3):
             ours.set_epoch(epoch)
             theirs.set_epoch(epoch)

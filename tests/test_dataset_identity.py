@@ -21,13 +21,15 @@ def build(root: Path, out: Path, *extra: str) -> dict:
     return json.loads((out / "manifest.json").read_text())
 
 
-def test_three_builds_and_a_merged_partition_build_of_one_root_have_one_dataset_sha256(tiny_raw_root: Path,
-                                                                                        tmp_path: Path,
-                                                                                        capsys) -> None:
-    builds = [build(tiny_raw_root, tmp_path / f"build{k}", "--workers", workers)
-              for k, workers in enumerate(("1", "2", "1"))]
-    first, second = (build(tiny_raw_root, tmp_path / f"part{i}", "--workers", "1", "--partition", f"{i}/2")
-                     for i in (1, 2))
+def test_three_builds_and_a_merged_partition_build_of_one_root_have_one_dataset_sha256(
+    tiny_raw_root: Path, tmp_path: Path, capsys
+) -> None:
+    builds = [
+        build(tiny_raw_root, tmp_path / f"build{k}", "--workers", workers) for k, workers in enumerate(("1", "2", "1"))
+    ]
+    first, second = (
+        build(tiny_raw_root, tmp_path / f"part{i}", "--workers", "1", "--partition", f"{i}/2") for i in (1, 2)
+    )
     assert len(first["shards"]) == len(second["shards"]) == 1
     assert main(["merge", str(tmp_path / "part1"), str(tmp_path / "part2")]) == 0
     merged = json.loads((tmp_path / "part1" / "manifest.json").read_text())
@@ -61,8 +63,9 @@ def test_the_shard_docs_promise_the_same_arrays_not_the_same_bytes() -> None:
     assert "The same inputs and parameters give the same arrays" in docs and "`content_sha256`" in docs
 
 
-def test_a_build_of_an_older_version_is_reused_and_gets_its_content_hash(tiny_raw_root: Path, tmp_path: Path,
-                                                                         capsys) -> None:
+def test_a_build_of_an_older_version_is_reused_and_gets_its_content_hash(
+    tiny_raw_root: Path, tmp_path: Path, capsys
+) -> None:
     out = tmp_path / "out"
     manifest = build(tiny_raw_root, out, "--workers", "1")
     for path in [out / "manifest.json", *(out / ".build").glob("*.json")]:  # as written before content_sha256

@@ -93,15 +93,19 @@ def test_indoor_prep_starts_without_loading_torch() -> None:
 
 def test_indoor_predicts_onnx_path_imports_no_torch() -> None:
     """An .onnx model runs on machines without torch (tests/test_onnx.py predicts with one in a subprocess)."""
-    code = ("import sys, indoordepth.cli.predict, indoordepth.predict, indoordepth.predict_onnx; "
-            "assert 'torch' not in sys.modules, 'torch imported'")
+    code = (
+        "import sys, indoordepth.cli.predict, indoordepth.predict, indoordepth.predict_onnx; "
+        "assert 'torch' not in sys.modules, 'torch imported'"
+    )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
 
 
 def test_the_preview_pictures_and_point_clouds_import_no_torch() -> None:
     """The shards' preview draws with `pictures`, not with the network code (inference.py loads torch)."""
-    code = ("import sys, indoordepth.pipeline.preview, indoordepth.pictures, indoordepth.point_cloud; "
-            "assert 'torch' not in sys.modules, 'torch imported'")
+    code = (
+        "import sys, indoordepth.pipeline.preview, indoordepth.pictures, indoordepth.point_cloud; "
+        "assert 'torch' not in sys.modules, 'torch imported'"
+    )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert result.returncode == 0, result.stderr

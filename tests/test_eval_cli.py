@@ -36,8 +36,16 @@ def random_depth_net(seed: int = 0) -> DepthNet:
 def write_checkpoint(path: Path, net: DepthNet, fmt: str = EXPORT_FORMAT, step: int = 0, **config: object) -> Path:
     """An exported model (default) or a training checkpoint holding `net`'s weights and TrainConfig.of(**config)."""
     state: dict[str, object] = {
-        "format": fmt, "version": VERSION, "config": TrainConfig.of(**config).to_dict(), "depth_net": net.state_dict(),
-        "step": step, "epoch": 0, "dataset_sha256": DATA_SHA, "package_version": "0.1.0", "git_commit": "test"}
+        "format": fmt,
+        "version": VERSION,
+        "config": TrainConfig.of(**config).to_dict(),
+        "depth_net": net.state_dict(),
+        "step": step,
+        "epoch": 0,
+        "dataset_sha256": DATA_SHA,
+        "package_version": "0.1.0",
+        "git_commit": "test",
+    }
     if fmt == TRAINING_FORMAT:
         state["batches_done"] = 0
     save(path, state)
@@ -80,8 +88,23 @@ def expected_abs_rel(net: DepthNet, rgb: np.ndarray, gt: np.ndarray) -> float:
 
 def test_exported_model_end_to_end(nyu_set: Path, model: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     out = tmp_path / "eval"
-    rc = main([str(model), str(nyu_set), "--out", str(out), "--save-vis", "1", "--save-ply", "1", "--batch-size", "2",
-               "--device", "cpu", "--no-progress"])
+    rc = main(
+        [
+            str(model),
+            str(nyu_set),
+            "--out",
+            str(out),
+            "--save-vis",
+            "1",
+            "--save-ply",
+            "1",
+            "--batch-size",
+            "2",
+            "--device",
+            "cpu",
+            "--no-progress",
+        ]
+    )
     printed = capsys.readouterr().out
     assert rc == 0
     assert "protocol nyu: input crop 16 px per side" in printed and "rows 44:464, cols 40:601" in printed
@@ -114,7 +137,9 @@ def test_exported_model_end_to_end(nyu_set: Path, model: Path, tmp_path: Path, c
     assert [p.name for p in (out / "ply").iterdir()] == ["0000_nyu_labeled_4.ply"]
 
 
-def test_run_folder_with_training_checkpoint_and_protocol_override(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+def test_run_folder_with_training_checkpoint_and_protocol_override(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     one_image = make_nyu_testset(tmp_path, count=2, test=(2,))[0]
     run_dir = tmp_path / "run"
     (run_dir / "checkpoints").mkdir(parents=True)
@@ -128,8 +153,9 @@ def test_run_folder_with_training_checkpoint_and_protocol_override(tmp_path: Pat
     assert metrics["run"]["checkpoint"] == str((run_dir / "checkpoints" / "last.pt").resolve())
 
 
-def test_checkpoint_of_another_encoder_depth_is_refused(nyu_set: Path, tmp_path: Path,
-                                                        capsys: pytest.CaptureFixture) -> None:
+def test_checkpoint_of_another_encoder_depth_is_refused(
+    nyu_set: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     wrong = write_checkpoint(tmp_path / "r34.pt", random_depth_net(), num_layers=34)
     assert main([str(wrong), str(nyu_set), "--no-progress"]) == 1
     err = one_error_line(capsys)
@@ -147,10 +173,12 @@ def test_user_errors_are_one_line(nyu_set: Path, model: Path, tmp_path: Path, ca
     not_a_testset.write_bytes(b"not hdf5")
     assert main([str(model), str(not_a_testset)]) == 1
     assert "not an HDF5 file" in one_error_line(capsys)
-    for options, message in ((["--batch-size", "0"], "--batch-size: must be >= 1"),
-                             (["--save-vis", "-1"], "--save-vis: must be >= 0"),
-                             (["--protocol", "kitti"], "invalid choice: 'kitti'"),
-                             (["--device", "cpu", "--amp"], "--amp (bf16 autocast) is for CUDA"),
-                             (["--device", "tpu"], "device")):
+    for options, message in (
+        (["--batch-size", "0"], "--batch-size: must be >= 1"),
+        (["--save-vis", "-1"], "--save-vis: must be >= 0"),
+        (["--protocol", "kitti"], "invalid choice: 'kitti'"),
+        (["--device", "cpu", "--amp"], "--amp (bf16 autocast) is for CUDA"),
+        (["--device", "tpu"], "device"),
+    ):
         assert main([str(model), str(nyu_set), *options]) == 1
         assert message in one_error_line(capsys)

@@ -33,8 +33,10 @@ def lookup_predictor(testset: Path, disparity_of: Callable[[int], np.ndarray]) -
     """A stand-in network: returns disparity_of(i) (256, 320) for the input made from test image i."""
     with TestSet(testset) as ts:
         protocol = PROTOCOLS[ts.protocol]
-        table = {_key(torch.from_numpy(protocol.prepare_input(ts.image(i))).permute(2, 0, 1).float() / 255): i
-                 for i in range(len(ts))}
+        table = {
+            _key(torch.from_numpy(protocol.prepare_input(ts.image(i))).permute(2, 0, 1).float() / 255): i
+            for i in range(len(ts))
+        }
 
     def predict(images: Tensor, K: Tensor) -> Tensor:
         assert images.shape[1:] == (3, 256, 320) and K.shape == (len(images), 3, 3)
@@ -47,19 +49,28 @@ def constant_predictor(images: Tensor, K: Tensor) -> Tensor:
     return torch.full((len(images), 1, 256, 320), 0.5)
 
 
-def expected_constant_baseline(gts: np.ndarray, masks: list[np.ndarray], clamp: tuple[float, float]) -> dict[str, float]:
+def expected_constant_baseline(
+    gts: np.ndarray, masks: list[np.ndarray], clamp: tuple[float, float]
+) -> dict[str, float]:
     """Means of the metrics of the median-scaled constant prediction, written out independently."""
     rows = []
     for gt, mask in zip(gts, masks):
         g = gt[mask].astype(np.float64)
         d = np.clip(np.full_like(g, np.median(g)), *clamp)
         ratio = np.maximum(d / g, g / d)
-        rows.append({
-            "abs_rel": np.mean(np.abs(d - g) / g), "sq_rel": np.mean((d - g) ** 2 / g),
-            "rmse": np.sqrt(np.mean((d - g) ** 2)), "rmse_log": np.sqrt(np.mean((np.log(d) - np.log(g)) ** 2)),
-            "log10": np.mean(np.abs(np.log10(d) - np.log10(g))),
-            "a1": np.mean(ratio < 1.25), "a2": np.mean(ratio < 1.25**2), "a3": np.mean(ratio < 1.25**3),
-            "log_corr": 0.0})  # a constant is not ordered at all
+        rows.append(
+            {
+                "abs_rel": np.mean(np.abs(d - g) / g),
+                "sq_rel": np.mean((d - g) ** 2 / g),
+                "rmse": np.sqrt(np.mean((d - g) ** 2)),
+                "rmse_log": np.sqrt(np.mean((np.log(d) - np.log(g)) ** 2)),
+                "log10": np.mean(np.abs(np.log10(d) - np.log10(g))),
+                "a1": np.mean(ratio < 1.25),
+                "a2": np.mean(ratio < 1.25**2),
+                "a3": np.mean(ratio < 1.25**3),
+                "log_corr": 0.0,
+            }
+        )  # a constant is not ordered at all
     return {k: float(np.mean([r[k] for r in rows])) for k in METRICS}
 
 
@@ -138,8 +149,7 @@ def test_scannet_constant_baseline_and_protocol_override(scannet_set: Path, caps
         gts = ts.depths[:]
     result = evaluate(constant_predictor, scannet_set, progress=False)
     assert result.protocol["name"] == "scannet"
-    assert result.means == pytest.approx(expected_constant_baseline(gts, [gt > 0 for gt in gts], (0.1, 10.0)),
-                                         rel=1e-9)
+    assert result.means == pytest.approx(expected_constant_baseline(gts, [gt > 0 for gt in gts], (0.1, 10.0)), rel=1e-9)
     capsys.readouterr()
     overridden = evaluate(constant_predictor, scannet_set, protocol="nyu", progress=False)
     printed = capsys.readouterr().out
@@ -170,12 +180,21 @@ def test_outputs_metrics_csv_vis_and_ply(nyu_set: Path, tmp_path: Path) -> None:
     with TestSet(nyu_set) as ts:
         gts, images = ts.depths[:], ts.images[:]
         sha = ts.manifest["sha256"]
-    result = evaluate(constant_predictor, nyu_set, out_dir=out, save_vis=1, save_ply=2, progress=False,
-                      meta={"checkpoint": "stand-in"})
+    result = evaluate(
+        constant_predictor,
+        nyu_set,
+        out_dir=out,
+        save_vis=1,
+        save_ply=2,
+        progress=False,
+        meta={"checkpoint": "stand-in"},
+    )
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["means"] == pytest.approx(result.means)
     assert metrics["testset"]["sha256"] == sha and metrics["counts"] == {"images": 3, "evaluated": 3, "excluded": 0}
-    assert metrics["protocol"]["effective_window"] == [44, 464, 40, 601] and metrics["run"] == {"checkpoint": "stand-in"}
+    assert metrics["protocol"]["effective_window"] == [44, 464, 40, 601] and metrics["run"] == {
+        "checkpoint": "stand-in"
+    }
     assert metrics["paper_indoordepth"]["abs_rel"] == 0.126
 
     with open(out / "per_image.csv", newline="") as f:
@@ -197,8 +216,9 @@ def test_outputs_metrics_csv_vis_and_ply(nyu_set: Path, tmp_path: Path) -> None:
     np.testing.assert_allclose(points[:, 2], median, rtol=1e-6)
     # First point: pixel (u, v) = (16, 16) back-projected with the 640×480 intrinsics.
     K = TestSet(nyu_set).intrinsics
-    np.testing.assert_allclose(points[0], [(16 - K[0, 2]) * median / K[0, 0], (16 - K[1, 2]) * median / K[1, 1], median],
-                               rtol=1e-5)
+    np.testing.assert_allclose(
+        points[0], [(16 - K[0, 2]) * median / K[0, 0], (16 - K[1, 2]) * median / K[1, 1], median], rtol=1e-5
+    )
     np.testing.assert_array_equal(colours[0], images[0][16, 16])
 
 
@@ -223,8 +243,12 @@ def test_images_without_ground_truth_are_excluded(tmp_path: Path) -> None:
     depths = rng.uniform(1.0, 5.0, (2, 480, 640)).astype(np.float32)
     depths[1, 40:470] = 0.0  # nothing valid inside the eval window
     out = tmp_path / "t.h5"
-    build_nyu_testset(write_labeled_mat(tmp_path / "l.mat", rgbs, depths),
-                      write_splits_mat(tmp_path / "s.mat", [1, 2], []), out, progress=False)
+    build_nyu_testset(
+        write_labeled_mat(tmp_path / "l.mat", rgbs, depths),
+        write_splits_mat(tmp_path / "s.mat", [1, 2], []),
+        out,
+        progress=False,
+    )
     result = evaluate(constant_predictor, out, out_dir=tmp_path / "eval", progress=False)
     assert result.excluded == ["nyu_labeled_2"] and result.num_evaluated == 1
     assert result.means["abs_rel"] == pytest.approx(result.rows[0].metrics["abs_rel"])

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 import indoordepth.files as files
+from conftest import TINY_BUILD, video_frames
 from indoordepth.cli.predict import main as predict_cli
 from indoordepth.cli.train import main as train_cli
 from indoordepth.pipeline.rawscene import write_raw_scene
@@ -26,8 +27,6 @@ from indoordepth.training.config import TrainConfig
 from indoordepth.training.trainer import TrainingError, train
 from test_eval_cli import random_depth_net, write_checkpoint
 from test_testsets import nyu_frame
-
-from conftest import TINY_BUILD, video_frames
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -45,13 +44,19 @@ def build_with_file_size_limit(root: Path, out: Path, limit: int) -> subprocess.
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit fails instead of killing
         resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
 
-    return subprocess.run([sys.executable, "-m", "indoordepth.cli.prep", "build-shards", str(root), str(out),
-                           *TINY_BUILD], cwd=REPO, preexec_fn=limited, capture_output=True, text=True, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "indoordepth.cli.prep", "build-shards", str(root), str(out), *TINY_BUILD],
+        cwd=REPO,
+        preexec_fn=limited,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
 
 
-def test_a_shard_write_that_fails_is_one_line_leaves_no_partial_file_and_does_not_crash(tiny_raw_root: Path,
-                                                                                      tiny_shards: Path,
-                                                                                      tmp_path: Path) -> None:
+def test_a_shard_write_that_fails_is_one_line_leaves_no_partial_file_and_does_not_crash(
+    tiny_raw_root: Path, tiny_shards: Path, tmp_path: Path
+) -> None:
     size = next((tiny_shards / "shards").glob("*.h5")).stat().st_size
     # Early and late in the frames.
     for limit in (size // 3, size * 9 // 10):
@@ -84,13 +89,34 @@ class FullDisk:
 
 
 def test_a_full_disk_while_checkpointing_is_one_line_and_leaves_no_partial_checkpoint(
-        tiny_shards: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture) -> None:
+    tiny_shards: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture
+) -> None:
     full = FullDisk("last.pt")
     monkeypatch.setattr(files, "open", full, raising=False)
     run = tmp_path / "run"
-    assert train_cli([str(tiny_shards), "--run", str(run), "--image-size", "64x64", "--batch-size", "2",
-                      "--residual-blocks", "0", "--workers", "0", "--device", "cpu", "--max-steps", "1",
-                      "--no-progress"]) == 1
+    assert (
+        train_cli(
+            [
+                str(tiny_shards),
+                "--run",
+                str(run),
+                "--image-size",
+                "64x64",
+                "--batch-size",
+                "2",
+                "--residual-blocks",
+                "0",
+                "--workers",
+                "0",
+                "--device",
+                "cpu",
+                "--max-steps",
+                "1",
+                "--no-progress",
+            ]
+        )
+        == 1
+    )
     assert full.failed == 1
     last = ckpt.run_checkpoint_path(run)
     assert one_line(capsys.readouterr().err, "indoor-train") == f"{last}: cannot write (No space left on device)"
@@ -98,7 +124,8 @@ def test_a_full_disk_while_checkpointing_is_one_line_and_leaves_no_partial_check
 
 
 def test_a_full_disk_while_predicting_is_one_line_and_leaves_no_file_of_that_image(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture) -> None:
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture
+) -> None:
     model = write_checkpoint(tmp_path / "model.pt", random_depth_net())
     photos = tmp_path / "photos"
     photos.mkdir()
@@ -108,7 +135,10 @@ def test_a_full_disk_while_predicting_is_one_line_and_leaves_no_file_of_that_ima
     monkeypatch.setattr(files, "open", full, raising=False)
     out = tmp_path / "out"
     assert predict_cli([str(model), str(photos), "--out", str(out), "--batch-size", "1", "--no-progress"]) == 1
-    assert one_line(capsys.readouterr().err, "indoor-predict") == f"{out / 'b_depth.npy'}: cannot write (No space left on device)"
+    assert (
+        one_line(capsys.readouterr().err, "indoor-predict")
+        == f"{out / 'b_depth.npy'}: cannot write (No space left on device)"
+    )
     assert sorted(p.name for p in out.iterdir()) == ["a_depth.npy", "a_depth.png", "a_depth_vis.png"]
 
 
@@ -149,11 +179,34 @@ def start_two_worker_build(raw_depth: np.ndarray, tmp_path: Path, stderr: int) -
     root = tmp_path / "raw"
     for k, video in enumerate(("nyu_0", "nyu_1")):
         frames = video_frames(video)
-        write_raw_scene(root / f"scene_{k:04d}", [frames[i % 8] for i in range(40)], [raw_depth] * 40,
-                        start_time=1294851000.0 + 100 * k, seed=k)
-    build = subprocess.Popen([sys.executable, "-m", "indoordepth.cli.prep", "build-shards", str(root),
-                              str(tmp_path / "out"), "--stride", "1", "--source-offset", "1", "--no-progress",
-                              "--workers", "2"], cwd=REPO, stdout=subprocess.DEVNULL, stderr=stderr, text=True)
+        write_raw_scene(
+            root / f"scene_{k:04d}",
+            [frames[i % 8] for i in range(40)],
+            [raw_depth] * 40,
+            start_time=1294851000.0 + 100 * k,
+            seed=k,
+        )
+    build = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "indoordepth.cli.prep",
+            "build-shards",
+            str(root),
+            str(tmp_path / "out"),
+            "--stride",
+            "1",
+            "--source-offset",
+            "1",
+            "--no-progress",
+            "--workers",
+            "2",
+        ],
+        cwd=REPO,
+        stdout=subprocess.DEVNULL,
+        stderr=stderr,
+        text=True,
+    )
     workers: list[int] = []
 
     def started() -> bool:
@@ -174,8 +227,7 @@ def test_kill_9_of_a_two_worker_build_leaves_no_worker_process(raw_depth, tmp_pa
         assert build.poll() is None, "still building"
         build.send_signal(signal.SIGKILL)
         build.wait(timeout=30)
-        assert wait_for(lambda: not any(alive(pid) for pid in helpers), 20), \
-            [pid for pid in helpers if alive(pid)]
+        assert wait_for(lambda: not any(alive(pid) for pid in helpers), 20), [pid for pid in helpers if alive(pid)]
     finally:
         for pid in children(build.pid) if build.poll() is None else []:
             os.kill(pid, signal.SIGKILL)
@@ -193,8 +245,9 @@ def test_a_build_worker_killed_from_outside_is_one_line_not_a_traceback(raw_dept
             build.kill()
 
 
-def test_a_checkpoint_temporary_left_by_a_killed_write_is_removed_at_the_next_start(tiny_shards: Path,
-                                                                                   tmp_path: Path) -> None:
+def test_a_checkpoint_temporary_left_by_a_killed_write_is_removed_at_the_next_start(
+    tiny_shards: Path, tmp_path: Path
+) -> None:
     run = tmp_path / "run"
     (run / "checkpoints").mkdir(parents=True)
     # What atomic_write_bytes leaves when the process dies mid-write (kill -9: no handler runs).
@@ -203,8 +256,15 @@ def test_a_checkpoint_temporary_left_by_a_killed_write_is_removed_at_the_next_st
     os.close(fd)
     messages: list[str] = []
     # A start that stops before the first step (8 samples, no batch of 16): the removal comes first.
-    config = TrainConfig.of(shards=(str(tiny_shards),), image_width=64, image_height=64, batch_size=16,
-                         residual_blocks=0, workers=0, device="cpu")
+    config = TrainConfig.of(
+        shards=(str(tiny_shards),),
+        image_width=64,
+        image_height=64,
+        batch_size=16,
+        residual_blocks=0,
+        workers=0,
+        device="cpu",
+    )
     with pytest.raises(TrainingError, match="no full batch of 16"):
         train(config, run, progress=False, log=messages.append)
     assert list((run / "checkpoints").iterdir()) == []

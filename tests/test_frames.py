@@ -89,9 +89,7 @@ def test_raw_depth_must_be_uint16() -> None:
 # -------------------------------------------------------------------------------- RGB chain
 
 
-def test_remap_undistortion_equals_cv2_undistort(
-    raw_rgb: np.ndarray, undistorter: RgbUndistorter
-) -> None:
+def test_remap_undistortion_equals_cv2_undistort(raw_rgb: np.ndarray, undistorter: RgbUndistorter) -> None:
     ours = undistorter(raw_rgb).astype(np.int16)
     reference = cv2.undistort(raw_rgb, RGB_K, RGB_DIST).astype(np.int16)
     inner = (slice(16, -16), slice(16, -16))
@@ -126,9 +124,7 @@ def test_every_cropped_pixel_comes_from_inside_the_raw_image(undistorter: RgbUnd
     assert all(4 <= m <= 12 for m in margins), margins
 
 
-def test_prepare_rgb_undistorts_crops_and_area_resizes(
-    raw_rgb: np.ndarray, undistorter: RgbUndistorter
-) -> None:
+def test_prepare_rgb_undistorts_crops_and_area_resizes(raw_rgb: np.ndarray, undistorter: RgbUndistorter) -> None:
     prepared = prepare_rgb(raw_rgb, undistorter)
     assert prepared.crop.shape == (448, 608, 3) and prepared.crop.dtype == np.uint8
     assert prepared.small.shape == (256, 320, 3) and prepared.small.dtype == np.uint8
@@ -227,9 +223,7 @@ def test_real_projection_covers_the_depth_field_of_view(projected: np.ndarray) -
     assert not (projected[:, :32] > 0).any()  # left of the depth camera's view
 
 
-def test_real_projection_keeps_the_raw_depth_range(
-    raw_depth: np.ndarray, projected: np.ndarray
-) -> None:
+def test_real_projection_keeps_the_raw_depth_range(raw_depth: np.ndarray, projected: np.ndarray) -> None:
     metres = raw_depth_to_metres(raw_depth)
     lo, hi = metres[metres > 0].min(), metres[metres > 0].max()
     values = projected[projected > 0]
@@ -257,9 +251,7 @@ def test_projected_depth_edges_align_with_rgb_edges(
     # Flipping the translation's sign would move edges by 2·fx·t/Z ≈ 4–9 px; shifting the map by
     # ≥ 3 px in any direction must align worse (measured: 168 vs ≤ 151).
     shifted = [
-        _edge_alignment(np.roll(projected, shift, axis=axis), gradient)
-        for axis in (0, 1)
-        for shift in (-6, -3, 3, 6)
+        _edge_alignment(np.roll(projected, shift, axis=axis), gradient) for axis in (0, 1) for shift in (-6, -3, 3, 6)
     ]
     assert ours > 1.05 * max(shifted)
 

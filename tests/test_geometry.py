@@ -21,8 +21,9 @@ from indoordepth.model.geometry import (
 HEIGHT, WIDTH = 64, 96
 
 
-def intrinsics(batch: int, height: int = HEIGHT, width: int = WIDTH,
-               dtype: torch.dtype = torch.float64) -> tuple[torch.Tensor, torch.Tensor]:
+def intrinsics(
+    batch: int, height: int = HEIGHT, width: int = WIDTH, dtype: torch.dtype = torch.float64
+) -> tuple[torch.Tensor, torch.Tensor]:
     """The NYU training K rescaled to height × width, repeated per sample, and its inverse."""
     scale = np.diag([width / TRAIN_WIDTH, height / TRAIN_HEIGHT, 1.0])
     K = torch.tensor(scale @ TRAIN_K, dtype=dtype).expand(batch, 3, 3).contiguous()
@@ -32,8 +33,11 @@ def intrinsics(batch: int, height: int = HEIGHT, width: int = WIDTH,
 def smooth_image(batch: int, height: int = HEIGHT, width: int = WIDTH, seed: int = 0) -> torch.Tensor:
     """Low-frequency colour pattern in [0, 1], so bilinear resampling error is small."""
     generator = torch.Generator().manual_seed(seed)
-    v, u = torch.meshgrid(torch.linspace(0, 1, height, dtype=torch.float64),
-                          torch.linspace(0, 1, width, dtype=torch.float64), indexing="ij")
+    v, u = torch.meshgrid(
+        torch.linspace(0, 1, height, dtype=torch.float64),
+        torch.linspace(0, 1, width, dtype=torch.float64),
+        indexing="ij",
+    )
     phases = 6.28 * torch.rand(batch, 3, 1, 1, generator=generator, dtype=torch.float64)
     return 0.5 + 0.4 * torch.sin(3.0 * u + 2.0 * v + phases) * torch.cos(2.0 * u - 1.5 * v + phases)
 
@@ -167,12 +171,14 @@ def test_intrinsics_are_used_per_sample() -> None:
     K[1, 0, 2] = WIDTH - K[1, 0, 2]  # a flipped sample: cx → W − cx
     K_inv = torch.linalg.inv(K)
     source, depth = smooth_image(2), random_depth(2)
-    T = pose_vector_to_matrix(torch.tensor([[0.0, 0.02, 0.0]] * 2, dtype=torch.float64),
-                              torch.tensor([[0.1, 0.0, 0.0]] * 2, dtype=torch.float64))
+    T = pose_vector_to_matrix(
+        torch.tensor([[0.0, 0.02, 0.0]] * 2, dtype=torch.float64),
+        torch.tensor([[0.1, 0.0, 0.0]] * 2, dtype=torch.float64),
+    )
     batched = warp(source, depth, T, K, K_inv)
     for i in range(2):
-        alone = warp(source[i:i + 1], depth[i:i + 1], T[i:i + 1], K[i:i + 1], K_inv[i:i + 1])
-        torch.testing.assert_close(batched[i:i + 1], alone)
+        alone = warp(source[i : i + 1], depth[i : i + 1], T[i : i + 1], K[i : i + 1], K_inv[i : i + 1])
+        torch.testing.assert_close(batched[i : i + 1], alone)
 
 
 def test_warp_gradients_match_finite_differences() -> None:

@@ -11,8 +11,7 @@ from indoordepth.model.geometry import pose_vector_to_matrix
 from indoordepth.model.losses import photometric_error
 from indoordepth.model.view_synthesis import ViewSynthesis
 from indoordepth.training.config import TrainConfig
-from indoordepth.training.health import (MAX_RELATIVE_TRANSLATION, CollapseDetector, health_stats,
-                                         rotation_degrees)
+from indoordepth.training.health import MAX_RELATIVE_TRANSLATION, CollapseDetector, health_stats, rotation_degrees
 from indoordepth.training.schedule import learning_rate
 
 
@@ -27,8 +26,9 @@ def chain(translation: float, degrees: float, stages: int = 3) -> ViewSynthesis:
 def test_health_stats_report_the_depth_quantiles_and_each_stage_s_motion() -> None:
     depth = torch.linspace(1.0, 3.0, 2 * 8 * 8).reshape(2, 1, 8, 8)
     images = torch.rand(3, 2, 3, 8, 8)
-    stats = health_stats(depth, [chain(0.1, 2.0), chain(0.1, 2.0)], images[0], [images[1], images[2]],
-                         photometric_error)
+    stats = health_stats(
+        depth, [chain(0.1, 2.0), chain(0.1, 2.0)], images[0], [images[1], images[2]], photometric_error
+    )
     assert stats["depth_median"].item() == pytest.approx(2.0, abs=0.02)
     assert stats["depth_p05"].item() == pytest.approx(1.1, abs=0.02)
     assert stats["depth_p95"].item() == pytest.approx(2.9, abs=0.02)
@@ -46,8 +46,15 @@ def test_rotation_degrees_of_a_known_turn() -> None:
     assert rotation_degrees(R).item() == pytest.approx(30.0, rel=1e-5)
 
 
-HEALTHY = {"depth_median": 0.6, "relative_translation": 0.03, "pose_t_stage0": 0.015, "photometric_stage0": 0.30,
-           "photometric_stage1": 0.26, "photometric_stage2": 0.25, "photometric_identity": 0.45}
+HEALTHY = {
+    "depth_median": 0.6,
+    "relative_translation": 0.03,
+    "pose_t_stage0": 0.015,
+    "photometric_stage0": 0.30,
+    "photometric_stage1": 0.26,
+    "photometric_stage2": 0.25,
+    "photometric_identity": 0.45,
+}
 
 
 def test_a_healthy_run_raises_no_sign_of_collapse() -> None:
@@ -75,14 +82,24 @@ def test_a_depth_scale_that_runs_away_is_a_collapse() -> None:
 
 def test_equal_stages_worse_than_no_motion_are_a_collapse() -> None:
     detector = CollapseDetector(num_stages=3)
-    plateau = {**HEALTHY, "photometric_stage0": 0.755, "photometric_stage1": 0.754, "photometric_stage2": 0.754,
-               "photometric_identity": 0.55}
+    plateau = {
+        **HEALTHY,
+        "photometric_stage0": 0.755,
+        "photometric_stage1": 0.754,
+        "photometric_stage2": 0.754,
+        "photometric_identity": 0.55,
+    }
     lines = detector.check(10, plateau)
     assert len(lines) == 1 and "worse than the unwarped" in lines[0]
     # Equal stages about as good as no motion: the first steps with --pose-chain compose (measured at
     # step 20: 0.5687 against 0.5578). Healthy.
-    early = {**plateau, "photometric_stage0": 0.5687, "photometric_stage1": 0.5687, "photometric_stage2": 0.5687,
-             "photometric_identity": 0.5578}
+    early = {
+        **plateau,
+        "photometric_stage0": 0.5687,
+        "photometric_stage1": 0.5687,
+        "photometric_stage2": 0.5687,
+        "photometric_identity": 0.5578,
+    }
     assert CollapseDetector(num_stages=3).check(20, early) == []
 
 

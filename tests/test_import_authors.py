@@ -33,8 +33,20 @@ from test_testsets import make_nyu_testset
 
 POSE_FILES = ("pose_encoder.pth", "pose_rec.pth", "pose.pth", "pose_third.pth")
 # A CPU-sized fine-tuning run (the networks stay ResNet-18 with two residual blocks).
-TINY_RUN = ["--image-size", "64x64", "--batch-size", "2", "--workers", "0", "--max-steps", "1", "--log-every", "1",
-            "--no-verify-shards", "--no-progress"]
+TINY_RUN = [
+    "--image-size",
+    "64x64",
+    "--batch-size",
+    "2",
+    "--workers",
+    "0",
+    "--max-steps",
+    "1",
+    "--log-every",
+    "1",
+    "--no-verify-shards",
+    "--no-progress",
+]
 
 
 @pytest.fixture(scope="module")
@@ -61,8 +73,23 @@ def shards(tmp_path_factory: pytest.TempPathFactory) -> Path:
     frames = video_frames("nyu_0")
     write_raw_scene(root / "scene_0000", [frames[i % 8] for i in range(8)], [depth] * 8, start_time=1294851000.0)
     out = tmp_path_factory.mktemp("shards")
-    assert prep_cli(["build-shards", str(root), str(out), "--stride", "2", "--source-offset", "1",
-                     "--no-progress", "--workers", "1"]) == 0
+    assert (
+        prep_cli(
+            [
+                "build-shards",
+                str(root),
+                str(out),
+                "--stride",
+                "2",
+                "--source-offset",
+                "1",
+                "--no-progress",
+                "--workers",
+                "1",
+            ]
+        )
+        == 0
+    )
     return out
 
 
@@ -83,9 +110,12 @@ def error_line(capsys: pytest.CaptureFixture, prog: str) -> str:
 def test_import_writes_an_export_with_both_networks_and_their_provenance(folder: Path, imported: Path) -> None:
     state = ckpt.load(imported)
     assert state["format"] == ckpt.EXPORT_FORMAT and {"depth_net", "pose_net"} <= set(state)
-    assert state["config"]["model"]["pose_input_order"] == "temporal" and state["config"]["model"]["residual_blocks"] == 2
-    assert state["source"]["sha256"] == {name: sha256_file(folder / name)
-                                         for name in ("encoder.pth", "depth.pth", *POSE_FILES)}
+    assert (
+        state["config"]["model"]["pose_input_order"] == "temporal" and state["config"]["model"]["residual_blocks"] == 2
+    )
+    assert state["source"]["sha256"] == {
+        name: sha256_file(folder / name) for name in ("encoder.pth", "depth.pth", *POSE_FILES)
+    }
     objective = SelfSupervisedObjective(ckpt.checkpoint_config(state, imported))
     record = ckpt.init_networks(imported, objective.depth_net, objective.pose_net, objective.config)
     assert record["networks"] == ["depth_net", "pose_net"] and record["sha256"] == sha256_file(imported)
@@ -93,8 +123,9 @@ def test_import_writes_an_export_with_both_networks_and_their_provenance(folder:
     torch.testing.assert_close(objective.pose_net.heads[2].out.weight, authors_head["net.3.weight"], rtol=0, atol=0)
 
 
-def test_indoor_eval_and_predict_run_on_an_imported_export(imported: Path, tmp_path: Path,
-                                                           capsys: pytest.CaptureFixture) -> None:
+def test_indoor_eval_and_predict_run_on_an_imported_export(
+    imported: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     testset = make_nyu_testset(tmp_path, count=2, test=(1, 2))[0]
     out = tmp_path / "eval"
     assert eval_cli([str(imported), str(testset), "--out", str(out), "--device", "cpu", "--no-progress"]) == 0
@@ -117,8 +148,9 @@ def test_indoor_eval_and_predict_run_on_an_imported_export(imported: Path, tmp_p
     assert not np.allclose(fresh, expected, rtol=1e-3)
 
 
-def test_legacy_serialisation_imports_the_same_tensors(weights: dict[str, dict[str, np.ndarray]], imported: Path,
-                                                       tmp_path: Path) -> None:
+def test_legacy_serialisation_imports_the_same_tensors(
+    weights: dict[str, dict[str, np.ndarray]], imported: Path, tmp_path: Path
+) -> None:
     legacy = write_authors_folder(weights, tmp_path / "legacy", dtype=torch.float32, legacy=True)
     assert not (legacy / "depth.pth").read_bytes().startswith(b"PK")  # not a zip archive
     assert train_cli(["import-authors", str(legacy), str(tmp_path / "legacy.pt")]) == 0
@@ -129,8 +161,9 @@ def test_legacy_serialisation_imports_the_same_tensors(weights: dict[str, dict[s
             assert torch.equal(value, reference[network][key]), (network, key)
 
 
-def test_a_depth_only_folder_gives_a_depth_only_export_and_says_so(folder: Path, tmp_path: Path,
-                                                                   capsys: pytest.CaptureFixture) -> None:
+def test_a_depth_only_folder_gives_a_depth_only_export_and_says_so(
+    folder: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     release = linked_folder(folder, tmp_path / "release", ("encoder.pth", "depth.pth"))
     assert train_cli(["import-authors", str(release), str(tmp_path / "depth.pt")]) == 0
     assert "depth net only" in capsys.readouterr().out
@@ -141,10 +174,12 @@ def test_a_depth_only_folder_gives_a_depth_only_export_and_says_so(folder: Path,
 
 
 @pytest.mark.parametrize("damage", ["truncated", "foreign", "text"])
-def test_a_truncated_or_foreign_file_is_one_line_naming_it(folder: Path, tmp_path: Path, damage: str,
-                                                            capsys: pytest.CaptureFixture) -> None:
-    broken = linked_folder(folder, tmp_path / "broken", ("encoder.pth", "depth.pth", "pose_encoder.pth",
-                                                          "pose_rec.pth", "pose_third.pth"))
+def test_a_truncated_or_foreign_file_is_one_line_naming_it(
+    folder: Path, tmp_path: Path, damage: str, capsys: pytest.CaptureFixture
+) -> None:
+    broken = linked_folder(
+        folder, tmp_path / "broken", ("encoder.pth", "depth.pth", "pose_encoder.pth", "pose_rec.pth", "pose_third.pth")
+    )
     if damage == "truncated":
         data = (folder / "pose.pth").read_bytes()
         (broken / "pose.pth").write_bytes(data[: len(data) // 2])
@@ -167,19 +202,33 @@ def edited(folder: Path, target: Path, name: str, change: Any) -> Path:
     return copy
 
 
-@pytest.mark.parametrize("name, change, message", [
-    ("depth.pth", lambda s: s.update({"decoder.11.conv.weight": torch.zeros(1)}),
-     "does not match the DepthNet — unexpected: decoder.11.conv.weight"),
-    ("depth.pth", lambda s: s.pop("decoder.3.conv.conv.bias"), "missing: decoder.3.conv.conv.bias"),
-    ("pose.pth", lambda s: s.update({"net.3.weight": torch.zeros(12, 256, 1, 1)}),
-     "shape mismatch: net.3.weight (12, 256, 1, 1) in the file, (6, 256, 1, 1) in the model"),
-    ("pose.pth", lambda s: s.update({"net.3.weight": 6}), "not tensors: net.3.weight"),
-    ("encoder.pth", lambda s: s.pop("encoder.layer4.1.bn2.running_var"), "missing: encoder.layer4.1.bn2.running_var"),
-    ("encoder.pth", lambda s: s.update({"width": "320"}), "key 'width' must be an int"),
-    ("encoder.pth", lambda s: s.update({"width": 300}), "--image-size 300x256: each side must be a multiple of 32"),
-])
-def test_a_wrong_key_or_shape_is_one_line_naming_file_and_key(folder: Path, tmp_path: Path, name: str, change: Any,
-                                                               message: str, capsys: pytest.CaptureFixture) -> None:
+@pytest.mark.parametrize(
+    "name, change, message",
+    [
+        (
+            "depth.pth",
+            lambda s: s.update({"decoder.11.conv.weight": torch.zeros(1)}),
+            "does not match the DepthNet — unexpected: decoder.11.conv.weight",
+        ),
+        ("depth.pth", lambda s: s.pop("decoder.3.conv.conv.bias"), "missing: decoder.3.conv.conv.bias"),
+        (
+            "pose.pth",
+            lambda s: s.update({"net.3.weight": torch.zeros(12, 256, 1, 1)}),
+            "shape mismatch: net.3.weight (12, 256, 1, 1) in the file, (6, 256, 1, 1) in the model",
+        ),
+        ("pose.pth", lambda s: s.update({"net.3.weight": 6}), "not tensors: net.3.weight"),
+        (
+            "encoder.pth",
+            lambda s: s.pop("encoder.layer4.1.bn2.running_var"),
+            "missing: encoder.layer4.1.bn2.running_var",
+        ),
+        ("encoder.pth", lambda s: s.update({"width": "320"}), "key 'width' must be an int"),
+        ("encoder.pth", lambda s: s.update({"width": 300}), "--image-size 300x256: each side must be a multiple of 32"),
+    ],
+)
+def test_a_wrong_key_or_shape_is_one_line_naming_file_and_key(
+    folder: Path, tmp_path: Path, name: str, change: Any, message: str, capsys: pytest.CaptureFixture
+) -> None:
     copy = edited(folder, tmp_path / "edited", name, change)
     assert train_cli(["import-authors", str(copy), str(tmp_path / "out.pt")]) == 1
     err = error_line(capsys, "indoor-train import-authors")
@@ -189,9 +238,12 @@ def test_a_wrong_key_or_shape_is_one_line_naming_file_and_key(folder: Path, tmp_
 def test_a_missing_file_is_one_line_naming_it(folder: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     no_depth = linked_folder(folder, tmp_path / "no_depth", ("encoder.pth",))
     assert train_cli(["import-authors", str(no_depth), str(tmp_path / "out.pt")]) == 1
-    assert f"{no_depth / 'depth.pth'}: no such PyTorch weights file" in error_line(capsys, "indoor-train import-authors")
-    partial = linked_folder(folder, tmp_path / "partial", ("encoder.pth", "depth.pth", "pose_encoder.pth",
-                                                            "pose_rec.pth", "pose.pth"))
+    assert f"{no_depth / 'depth.pth'}: no such PyTorch weights file" in error_line(
+        capsys, "indoor-train import-authors"
+    )
+    partial = linked_folder(
+        folder, tmp_path / "partial", ("encoder.pth", "depth.pth", "pose_encoder.pth", "pose_rec.pth", "pose.pth")
+    )
     assert train_cli(["import-authors", str(partial), str(tmp_path / "out.pt")]) == 1
     assert f"{partial / 'pose_third.pth'}: no such file" in error_line(capsys, "indoor-train import-authors")
 
@@ -201,21 +253,25 @@ def test_encoder_weights_accept_the_authors_encoder_file(folder: Path) -> None:
     depth_net, pose_net = DepthNet(), PoseNet()
     load_imagenet_weights(depth_net.encoder, folder / "encoder.pth")
     load_imagenet_weights(pose_net.encoder, folder / "encoder.pth")
-    torch.testing.assert_close(depth_net.encoder.layer3[1].conv2.weight, authors["encoder.layer3.1.conv2.weight"],
-                               rtol=0, atol=0)
+    torch.testing.assert_close(
+        depth_net.encoder.layer3[1].conv2.weight, authors["encoder.layer3.1.conv2.weight"], rtol=0, atol=0
+    )
     first = authors["encoder.conv1.weight"]
     torch.testing.assert_close(pose_net.encoder.conv1.weight, torch.cat([first, first], dim=1) / 2, rtol=0, atol=0)
 
 
-def test_init_from_starts_training_from_the_files_weights(imported: Path, shards: Path, tmp_path: Path,
-                                                          monkeypatch: pytest.MonkeyPatch) -> None:
+def test_init_from_starts_training_from_the_files_weights(
+    imported: Path, shards: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     seen: list[dict[str, torch.Tensor]] = []
     original = SelfSupervisedObjective.forward
 
     def record_first_step(self: SelfSupervisedObjective, batch: Any, **options: Any) -> Any:
         if not seen:
-            seen.append({f"depth_net.{k}": v.clone() for k, v in self.depth_net.state_dict().items()}
-                        | {f"pose_net.{k}": v.clone() for k, v in self.pose_net.state_dict().items()})
+            seen.append(
+                {f"depth_net.{k}": v.clone() for k, v in self.depth_net.state_dict().items()}
+                | {f"pose_net.{k}": v.clone() for k, v in self.pose_net.state_dict().items()}
+            )
         return original(self, batch, **options)
 
     monkeypatch.setattr(SelfSupervisedObjective, "forward", record_first_step)
@@ -234,16 +290,34 @@ def test_init_from_starts_training_from_the_files_weights(imported: Path, shards
 
 
 def test_init_from_refuses_resume_other_model_options_and_overwritten_encoder_weights(
-        folder: Path, imported: Path, shards: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    folder: Path, imported: Path, shards: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     assert train_cli(["--resume", str(tmp_path / "run"), "--init-from", str(imported)]) == 1
     assert "--init-from starts a new run" in error_line(capsys, "indoor-train")
-    assert train_cli([str(shards), "--run", str(tmp_path / "both"), "--init-from", str(imported),
-                      "--encoder-weights", str(folder / "encoder.pth"), *TINY_RUN]) == 1
+    assert (
+        train_cli(
+            [
+                str(shards),
+                "--run",
+                str(tmp_path / "both"),
+                "--init-from",
+                str(imported),
+                "--encoder-weights",
+                str(folder / "encoder.pth"),
+                *TINY_RUN,
+            ]
+        )
+        == 1
+    )
     assert "--encoder-weights has no effect" in error_line(capsys, "indoor-train")
-    for option, message in ((["--pose-input-order", "target-first"], "pose_input_order 'temporal', this run 'target-first'"),
-                            (["--residual-blocks", "1"], "residual_blocks 2, this run 1 (set --residual-blocks 2)")):
-        assert train_cli([str(shards), "--run", str(tmp_path / "other"), "--init-from", str(imported),
-                          *option, *TINY_RUN]) == 1
+    for option, message in (
+        (["--pose-input-order", "target-first"], "pose_input_order 'temporal', this run 'target-first'"),
+        (["--residual-blocks", "1"], "residual_blocks 2, this run 1 (set --residual-blocks 2)"),
+    ):
+        assert (
+            train_cli([str(shards), "--run", str(tmp_path / "other"), "--init-from", str(imported), *option, *TINY_RUN])
+            == 1
+        )
         err = error_line(capsys, "indoor-train")
         assert str(imported) in err and message in err
     not_a_model = tmp_path / "foreign.pt"

@@ -114,8 +114,17 @@ def test_empty_input_gives_degenerate_sets_and_an_exact_zero_loss(case):
     # Scale-free 3-D points of a random depth map, as the loss sees them.
     depth = torch.rand(H * W, dtype=torch.float64) + 0.5
     depth.requires_grad_(True)
-    points = torch.stack([torch.linspace(-1, 1, H * W, dtype=torch.float64), torch.ones(H * W, dtype=torch.float64),
-                          torch.ones(H * W, dtype=torch.float64)]) * depth / depth.mean()
+    points = (
+        torch.stack(
+            [
+                torch.linspace(-1, 1, H * W, dtype=torch.float64),
+                torch.ones(H * W, dtype=torch.float64),
+                torch.ones(H * W, dtype=torch.float64),
+            ]
+        )
+        * depth
+        / depth.mean()
+    )
     value = residual(points, torch.from_numpy(sets.indices)).mean()
     assert value.item() == 0.0
     value.backward()

@@ -15,19 +15,18 @@ import numpy as np
 import pytest
 import torch
 
+from conftest import synthetic_world_shards
 from indoordepth.cli.train import main as train_cli
 from indoordepth.demo import DEMO_TRAINING
 from indoordepth.evaluate.metrics import compute_depth_metrics, log_correlation
 from indoordepth.synthetic.world import DEFAULT_PRESET, DEMO_BUILD_OPTIONS
 from indoordepth.training import checkpoint
-from indoordepth.training.config import TrainConfig
 from indoordepth.training.batch import collate, resize_batch
+from indoordepth.training.config import TrainConfig
 from indoordepth.training.dataset import ShardDataset
 from indoordepth.training.diagnostics import WorldData, pose_through_true_depth
 from indoordepth.training.objective import SelfSupervisedObjective
 from indoordepth.training.trainer import TrainingError, train
-
-from conftest import synthetic_world_shards
 
 DEMO_BUILD = [option for option in DEMO_BUILD_OPTIONS if option != "--with-depth"] + ["--workers", "1"]
 ROOM_FRAMES = 14
@@ -37,15 +36,32 @@ POSE_STEPS = 100
 MIN_TRANSLATION_COSINE = 0.95
 TRANSLATION_RATIO = (0.6, 1.3)
 PHOTOMETRIC_VS_UNWARPED = 0.8
-TINY = dict(image_width=96, image_height=64, batch_size=4, workers=0, log_every=5, verify_shards=False,
-            val_every=1000, val_samples=4, seed=0)
+TINY = dict(
+    image_width=96,
+    image_height=64,
+    batch_size=4,
+    workers=0,
+    log_every=5,
+    verify_shards=False,
+    val_every=1000,
+    val_samples=4,
+    seed=0,
+)
 
 
 @pytest.fixture(scope="module")
 def two_rooms(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """2 oblique-walk rooms × 6 frames 0.2 s apart, sources ±1 frame: 8 samples (the issue's collapse probe)."""
-    return synthetic_world_shards(tmp_path_factory.mktemp("two_rooms"), preset="oblique", scenes=2, frames=6, seed=0,
-                                  build_options=DEMO_BUILD, frame_step=6, render_step=2)
+    return synthetic_world_shards(
+        tmp_path_factory.mktemp("two_rooms"),
+        preset="oblique",
+        scenes=2,
+        frames=6,
+        seed=0,
+        build_options=DEMO_BUILD,
+        frame_step=6,
+        render_step=2,
+    )
 
 
 def test_the_detector_stops_a_run_whose_scale_collapses_at_lr_1e_3(two_rooms: Path, tmp_path: Path) -> None:
@@ -57,8 +73,9 @@ def test_the_detector_stops_a_run_whose_scale_collapses_at_lr_1e_3(two_rooms: Pa
     assert (tmp_path / "run" / "checkpoints" / "last.pt").is_file()
 
 
-def test_the_paper_s_learning_rate_trains_the_same_rooms_without_a_sign_of_collapse(two_rooms: Path,
-                                                                                     tmp_path: Path) -> None:
+def test_the_paper_s_learning_rate_trains_the_same_rooms_without_a_sign_of_collapse(
+    two_rooms: Path, tmp_path: Path
+) -> None:
     # Measured: relative translation 0.0003 → 0.029 over 20 steps (the truth ≈ 0.07), depth median 5.06 → 1.02.
     lines: list[str] = []
     config = TrainConfig.of(shards=(str(two_rooms),), lr=1e-4, max_steps=20, on_collapse="stop", **TINY)
@@ -70,12 +87,21 @@ def test_the_paper_s_learning_rate_trains_the_same_rooms_without_a_sign_of_colla
 @pytest.fixture(scope="module")
 def one_room(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """One room of the demo's world × ROOM_FRAMES frames 0.2 s apart, sources ±1 frame."""
-    return synthetic_world_shards(tmp_path_factory.mktemp("one_room"), preset=DEFAULT_PRESET, scenes=1,
-                                  frames=ROOM_FRAMES, seed=0, build_options=DEMO_BUILD, frame_step=6, render_step=2)
+    return synthetic_world_shards(
+        tmp_path_factory.mktemp("one_room"),
+        preset=DEFAULT_PRESET,
+        scenes=1,
+        frames=ROOM_FRAMES,
+        seed=0,
+        build_options=DEMO_BUILD,
+        frame_step=6,
+        render_step=2,
+    )
 
 
 def test_the_demo_recipe_overfits_one_room_depth_ordered_like_the_truth_and_better_than_a_constant(
-        one_room: Path, tmp_path: Path) -> None:
+    one_room: Path, tmp_path: Path
+) -> None:
     """Overfit first: the demo's recipe on one room's 12 samples (docs/learning.md, "One room, then many").
 
     On the room's own frames, without augmentation, a working model orders the depth like the
@@ -84,9 +110,34 @@ def test_the_demo_recipe_overfits_one_room_depth_ordered_like_the_truth_and_bett
     run = tmp_path / "run"
     recipe = tmp_path / "recipe.json"
     recipe.write_text(json.dumps({**DEMO_TRAINING, "image_width": 64, "image_height": 64, "batch_size": 4}))
-    assert train_cli([str(one_room), "--run", str(run), "--config", str(recipe), "--max-steps", str(OVERFIT_STEPS),
-                      "--epochs", "1000", "--workers", "0", "--log-every", "10", "--val-every", str(OVERFIT_STEPS),
-                      "--no-verify-shards", "--no-progress", "--seed", "0", "--on-collapse", "stop"]) == 0
+    assert (
+        train_cli(
+            [
+                str(one_room),
+                "--run",
+                str(run),
+                "--config",
+                str(recipe),
+                "--max-steps",
+                str(OVERFIT_STEPS),
+                "--epochs",
+                "1000",
+                "--workers",
+                "0",
+                "--log-every",
+                "10",
+                "--val-every",
+                str(OVERFIT_STEPS),
+                "--no-verify-shards",
+                "--no-progress",
+                "--seed",
+                "0",
+                "--on-collapse",
+                "stop",
+            ]
+        )
+        == 0
+    )
     state = checkpoint.load(run / "checkpoints" / "last.pt")
     config = checkpoint.checkpoint_config(state, run)
     depth_net = SelfSupervisedObjective(config).eval().depth_net
@@ -109,8 +160,16 @@ def test_the_demo_recipe_overfits_one_room_depth_ordered_like_the_truth_and_bett
 @pytest.fixture(scope="module")
 def walks(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """16 walks of the demo's world × 3 frames 0.2 s apart: 16 samples."""
-    return synthetic_world_shards(tmp_path_factory.mktemp("walks"), preset=DEFAULT_PRESET, scenes=16, frames=3,
-                                  seed=0, build_options=DEMO_BUILD, frame_step=6, render_step=2)
+    return synthetic_world_shards(
+        tmp_path_factory.mktemp("walks"),
+        preset=DEFAULT_PRESET,
+        scenes=16,
+        frames=3,
+        seed=0,
+        build_options=DEMO_BUILD,
+        frame_step=6,
+        render_step=2,
+    )
 
 
 def test_the_demo_s_pose_net_alone_finds_the_motion_through_the_true_depth_in_100_steps(walks: Path) -> None:

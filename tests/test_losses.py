@@ -63,12 +63,17 @@ def scene(batch: int = 2, seed: int = 0) -> dict:
 
 def combined(loss: IndoorDepthLoss, inputs: dict) -> LossResult:
     """The loss of `scene`'s inputs, the depth back-projected once as the objective does."""
-    frames = LossFrames(target=inputs["target"], sources=tuple(inputs["sources"]),
-                        plane_keysets=inputs["plane_keysets"], line_keysets=inputs["line_keysets"])
+    frames = LossFrames(
+        target=inputs["target"],
+        sources=tuple(inputs["sources"]),
+        plane_keysets=inputs["plane_keysets"],
+        line_keysets=inputs["line_keysets"],
+    )
     depth = DepthOutput(coeff=inputs["coeff"], disparity=1.0 / inputs["depth"], depth=inputs["depth"])
     identity = torch.eye(4, dtype=inputs["depth"].dtype).expand(len(inputs["target"]), 4, 4)
-    chains = [ViewSynthesis(transforms=[identity] * len(views), synthesized=list(views))
-              for views in inputs["synthesized"]]
+    chains = [
+        ViewSynthesis(transforms=[identity] * len(views), synthesized=list(views)) for views in inputs["synthesized"]
+    ]
     return loss(frames, depth, chains, backproject(inputs["depth"], inputs["K_inv"]))
 
 
@@ -78,7 +83,7 @@ def test_plane_loss_is_zero_for_coplanar_points_and_positive_otherwise() -> None
     sets = keysets(2, 4, 64)
     assert plane_loss(points, sets) < 1e-12
     bumped = depth.clone()
-    bumped[:, :, HEIGHT // 2:] *= 1.1
+    bumped[:, :, HEIGHT // 2 :] *= 1.1
     bumped_points = normalize_points(backproject(bumped, inverse_intrinsics(2)), bumped)
     assert plane_loss(bumped_points, sets) > 1e-4
 
@@ -139,7 +144,9 @@ def test_plane_line_and_smoothness_losses_are_invariant_to_a_global_depth_scale(
             torch.testing.assert_close(unit, scaled)
         torch.testing.assert_close(  # up to the 1e-7 guarding the normalisation
             smoothness_loss(inputs["coeff"] / scale, inputs["target"]),
-            smoothness_loss(inputs["coeff"], inputs["target"]), rtol=1e-5, atol=0,
+            smoothness_loss(inputs["coeff"], inputs["target"]),
+            rtol=1e-5,
+            atol=0,
         )
 
 
@@ -155,9 +162,9 @@ def test_smoothness_is_zero_for_constant_coefficients_and_tolerates_edges_in_the
     image = torch.zeros(1, 3, HEIGHT, WIDTH, dtype=torch.float64)
     assert smoothness_loss(torch.full((1, 3, HEIGHT, WIDTH), 0.3, dtype=torch.float64), image) == 0
     coeff = torch.ones(1, 3, HEIGHT, WIDTH, dtype=torch.float64)
-    coeff[..., WIDTH // 2:] = 2.0
+    coeff[..., WIDTH // 2 :] = 2.0
     edge_image = image.clone()
-    edge_image[..., WIDTH // 2:] = 1.0
+    edge_image[..., WIDTH // 2 :] = 1.0
     assert smoothness_loss(coeff, edge_image) < 0.5 * smoothness_loss(coeff, image)
 
 
@@ -169,8 +176,15 @@ def test_default_loss_weights_the_residual_stages_only() -> None:
             chain[stage] = chain[stage].clone().requires_grad_()
     result = combined(IndoorDepthLoss(), inputs)
     terms = result.terms
-    assert set(terms) == {"photometric_stage0", "photometric_stage1", "photometric_stage2",
-                          "photometric", "smoothness", "plane", "line"}
+    assert set(terms) == {
+        "photometric_stage0",
+        "photometric_stage1",
+        "photometric_stage2",
+        "photometric",
+        "smoothness",
+        "plane",
+        "line",
+    }
     residual_stages = terms["photometric_stage1"] + terms["photometric_stage2"]
     torch.testing.assert_close(terms["photometric"], residual_stages)
     regularisers = 0.2 * terms["smoothness"] + 2.0 * terms["plane"] + 0.5 * terms["line"]
@@ -194,8 +208,8 @@ def test_min_reprojection_takes_the_per_pixel_minimum_over_sources() -> None:
     inputs = scene()
     target = inputs["target"]
     left, right = target.clone(), target.clone()
-    left[..., WIDTH // 2 + 2:] = 0.0  # the 3×3 SSIM windows need an overlap of 2 columns
-    right[..., :WIDTH // 2 - 2] = 0.0
+    left[..., WIDTH // 2 + 2 :] = 0.0  # the 3×3 SSIM windows need an overlap of 2 columns
+    right[..., : WIDTH // 2 - 2] = 0.0
     inputs["synthesized"] = [[left] * 3, [right] * 3]
     minimum = combined(IndoorDepthLoss(LossConfig(min_reprojection=True)), inputs).terms["photometric_stage1"]
     summed = combined(IndoorDepthLoss(), inputs).terms["photometric_stage1"]

@@ -18,28 +18,33 @@ def build(root: Path, out: Path, *extra: str) -> dict:
     return json.loads((out / "manifest.json").read_text())
 
 
-def test_excluded_scenes_are_listed_with_their_reason_and_counted(make_raw_root, tmp_path: Path,
-                                                                  capsys: pytest.CaptureFixture) -> None:
+def test_excluded_scenes_are_listed_with_their_reason_and_counted(
+    make_raw_root, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     # kitchen_0004 holds NYUv2 test frames: excluded by default.
     root = make_raw_root({"bedroom_0001": ("nyu_0", 10), "kitchen_0004": ("nyu_1", 10), "office_0001": ("nyu_0", 10)})
     manifest = build(root, tmp_path / "default")
-    assert manifest["excluded"] == [{"scene": "kitchen_0004",
-                                     "reason": "held out: in the 654 test list (nyu_test_654_raw_rgb.txt)"}]
+    assert manifest["excluded"] == [
+        {"scene": "kitchen_0004", "reason": "held out: in the 654 test list (nyu_test_654_raw_rgb.txt)"}
+    ]
     assert [s["name"] for sh in manifest["shards"] for s in sh["scenes"]] == ["bedroom_0001", "office_0001"]
-    assert ("excluded 1 scene(s) (listed in the manifest): 1 held out: in the 654 test list "
-            "(nyu_test_654_raw_rgb.txt)") in capsys.readouterr().out
+    assert (
+        "excluded 1 scene(s) (listed in the manifest): 1 held out: in the 654 test list (nyu_test_654_raw_rgb.txt)"
+    ) in capsys.readouterr().out
     chosen = tmp_path / "bedrooms.txt"
     chosen.write_text("bedroom_0001\n")
     manifest = build(root, tmp_path / "chosen", "--scenes", str(chosen))
     assert manifest["excluded"] == [
         {"scene": "kitchen_0004", "reason": f"not in --scenes {chosen}"},
-        {"scene": "office_0001", "reason": f"not in --scenes {chosen}"}]
+        {"scene": "office_0001", "reason": f"not in --scenes {chosen}"},
+    ]
     assert f"excluded 2 scene(s) (listed in the manifest): 2 not in --scenes {chosen}" in capsys.readouterr().out
     assert build(root, tmp_path / "all", "--exclude-scenes", "none")["excluded"] == []
 
 
-def test_frames_without_depth_and_empty_scene_folders_are_recorded_under_skipped(make_raw_root, tmp_path: Path,
-                                                                                 capsys: pytest.CaptureFixture) -> None:
+def test_frames_without_depth_and_empty_scene_folders_are_recorded_under_skipped(
+    make_raw_root, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     root = make_raw_root({"bedroom_0001": ("nyu_0", 10), "living_room_0001": ("nyu_1", 10)})
     listing = list_scene(root / "bedroom_0001")
     listing.depth[5].path.unlink()  # one depth frame missing from the download
@@ -50,16 +55,18 @@ def test_frames_without_depth_and_empty_scene_folders_are_recorded_under_skipped
     skipped = {item["item"]: item["reason"] for item in manifest["skipped"]}
     assert skipped == {
         "bedroom_0001": "1 of 10 RGB frames have no depth frame (missing d-*.pgm?) and are not used; samples are "
-                        "taken over the 9 synchronised frames",
+        "taken over the 9 synchronised frames",
         "bedroom_0002": "empty scene folder: no r-*.ppm or d-*.pgm file",
-        "bedroom_0009": "empty scene folder: no r-*.ppm or d-*.pgm file"}
+        "bedroom_0009": "empty scene folder: no r-*.ppm or d-*.pgm file",
+    }
     printed = capsys.readouterr().out
     assert "skipped 3 item(s)" in printed and "bedroom_0002: empty scene folder" in printed
     assert manifest["totals"]["skipped"] == 3
 
 
-def test_a_corrupt_pgm_is_reported_and_drops_the_same_samples_with_or_without_depth(make_raw_root, tmp_path: Path,
-                                                                                   capsys: pytest.CaptureFixture) -> None:
+def test_a_corrupt_pgm_is_reported_and_drops_the_same_samples_with_or_without_depth(
+    make_raw_root, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     root = make_raw_root({"bedroom_0001": ("nyu_0", 10), "living_room_0001": ("nyu_1", 10)})
     listing = list_scene(root / "bedroom_0001")
     pgm = listing.depth[synchronise(listing.depth, listing.rgb)[8][0]].path  # of a source of the last sample only
@@ -68,8 +75,12 @@ def test_a_corrupt_pgm_is_reported_and_drops_the_same_samples_with_or_without_de
     for manifest in (without, with_depth):
         assert manifest["skipped"] == [
             {"item": f"bedroom_0001/{pgm.name}", "reason": "truncated payload: 4983 of 614400 bytes"},
-            {"item": "bedroom_0001", "reason": "1 of 3 samples dropped: a frame they use is unreadable"}]
+            {"item": "bedroom_0001", "reason": "1 of 3 samples dropped: a frame they use is unreadable"},
+        ]
         assert manifest["totals"]["samples"] == 5
     assert pgm.name in capsys.readouterr().out
     assert main(["build-shards", str(root), str(tmp_path / "strict"), *SMALL, "--strict"]) == 1
-    assert capsys.readouterr().err.strip() == f"indoor-prep build-shards: error: {pgm}: truncated payload: 4983 of 614400 bytes"
+    assert (
+        capsys.readouterr().err.strip()
+        == f"indoor-prep build-shards: error: {pgm}: truncated payload: 4983 of 614400 bytes"
+    )

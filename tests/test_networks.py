@@ -11,77 +11,136 @@ from indoordepth.model.depth_net import DepthNet, coefficients_to_disparity
 from indoordepth.model.geometry import backproject, norm_pix_coords
 from indoordepth.model.losses import IndoorDepthLoss, LossConfig, LossFrames
 from indoordepth.model.pose_net import PoseNet
-from indoordepth.model.view_synthesis import ViewSynthesis, synthesize_views
 from indoordepth.model.resnet import ResnetEncoder, load_imagenet_weights
+from indoordepth.model.view_synthesis import ViewSynthesis, synthesize_views
 from indoordepth.model.weights import WeightsError
 
 HEIGHT, WIDTH = 64, 96
 
 # torchvision.models.resnet18().state_dict().keys(), in order (torchvision 0.x, all versions).
 TORCHVISION_RESNET18_KEYS = (
-    'conv1.weight',
-    'bn1.weight', 'bn1.bias', 'bn1.running_mean', 'bn1.running_var', 'bn1.num_batches_tracked',
-    'layer1.0.conv1.weight',
-    'layer1.0.bn1.weight', 'layer1.0.bn1.bias', 'layer1.0.bn1.running_mean',
-    'layer1.0.bn1.running_var', 'layer1.0.bn1.num_batches_tracked',
-    'layer1.0.conv2.weight',
-    'layer1.0.bn2.weight', 'layer1.0.bn2.bias', 'layer1.0.bn2.running_mean',
-    'layer1.0.bn2.running_var', 'layer1.0.bn2.num_batches_tracked',
-    'layer1.1.conv1.weight',
-    'layer1.1.bn1.weight', 'layer1.1.bn1.bias', 'layer1.1.bn1.running_mean',
-    'layer1.1.bn1.running_var', 'layer1.1.bn1.num_batches_tracked',
-    'layer1.1.conv2.weight',
-    'layer1.1.bn2.weight', 'layer1.1.bn2.bias', 'layer1.1.bn2.running_mean',
-    'layer1.1.bn2.running_var', 'layer1.1.bn2.num_batches_tracked',
-    'layer2.0.conv1.weight',
-    'layer2.0.bn1.weight', 'layer2.0.bn1.bias', 'layer2.0.bn1.running_mean',
-    'layer2.0.bn1.running_var', 'layer2.0.bn1.num_batches_tracked',
-    'layer2.0.conv2.weight',
-    'layer2.0.bn2.weight', 'layer2.0.bn2.bias', 'layer2.0.bn2.running_mean',
-    'layer2.0.bn2.running_var', 'layer2.0.bn2.num_batches_tracked',
-    'layer2.0.downsample.0.weight',
-    'layer2.0.downsample.1.weight', 'layer2.0.downsample.1.bias',
-    'layer2.0.downsample.1.running_mean', 'layer2.0.downsample.1.running_var',
-    'layer2.0.downsample.1.num_batches_tracked',
-    'layer2.1.conv1.weight',
-    'layer2.1.bn1.weight', 'layer2.1.bn1.bias', 'layer2.1.bn1.running_mean',
-    'layer2.1.bn1.running_var', 'layer2.1.bn1.num_batches_tracked',
-    'layer2.1.conv2.weight',
-    'layer2.1.bn2.weight', 'layer2.1.bn2.bias', 'layer2.1.bn2.running_mean',
-    'layer2.1.bn2.running_var', 'layer2.1.bn2.num_batches_tracked',
-    'layer3.0.conv1.weight',
-    'layer3.0.bn1.weight', 'layer3.0.bn1.bias', 'layer3.0.bn1.running_mean',
-    'layer3.0.bn1.running_var', 'layer3.0.bn1.num_batches_tracked',
-    'layer3.0.conv2.weight',
-    'layer3.0.bn2.weight', 'layer3.0.bn2.bias', 'layer3.0.bn2.running_mean',
-    'layer3.0.bn2.running_var', 'layer3.0.bn2.num_batches_tracked',
-    'layer3.0.downsample.0.weight',
-    'layer3.0.downsample.1.weight', 'layer3.0.downsample.1.bias',
-    'layer3.0.downsample.1.running_mean', 'layer3.0.downsample.1.running_var',
-    'layer3.0.downsample.1.num_batches_tracked',
-    'layer3.1.conv1.weight',
-    'layer3.1.bn1.weight', 'layer3.1.bn1.bias', 'layer3.1.bn1.running_mean',
-    'layer3.1.bn1.running_var', 'layer3.1.bn1.num_batches_tracked',
-    'layer3.1.conv2.weight',
-    'layer3.1.bn2.weight', 'layer3.1.bn2.bias', 'layer3.1.bn2.running_mean',
-    'layer3.1.bn2.running_var', 'layer3.1.bn2.num_batches_tracked',
-    'layer4.0.conv1.weight',
-    'layer4.0.bn1.weight', 'layer4.0.bn1.bias', 'layer4.0.bn1.running_mean',
-    'layer4.0.bn1.running_var', 'layer4.0.bn1.num_batches_tracked',
-    'layer4.0.conv2.weight',
-    'layer4.0.bn2.weight', 'layer4.0.bn2.bias', 'layer4.0.bn2.running_mean',
-    'layer4.0.bn2.running_var', 'layer4.0.bn2.num_batches_tracked',
-    'layer4.0.downsample.0.weight',
-    'layer4.0.downsample.1.weight', 'layer4.0.downsample.1.bias',
-    'layer4.0.downsample.1.running_mean', 'layer4.0.downsample.1.running_var',
-    'layer4.0.downsample.1.num_batches_tracked',
-    'layer4.1.conv1.weight',
-    'layer4.1.bn1.weight', 'layer4.1.bn1.bias', 'layer4.1.bn1.running_mean',
-    'layer4.1.bn1.running_var', 'layer4.1.bn1.num_batches_tracked',
-    'layer4.1.conv2.weight',
-    'layer4.1.bn2.weight', 'layer4.1.bn2.bias', 'layer4.1.bn2.running_mean',
-    'layer4.1.bn2.running_var', 'layer4.1.bn2.num_batches_tracked',
-    'fc.weight', 'fc.bias',
+    "conv1.weight",
+    "bn1.weight",
+    "bn1.bias",
+    "bn1.running_mean",
+    "bn1.running_var",
+    "bn1.num_batches_tracked",
+    "layer1.0.conv1.weight",
+    "layer1.0.bn1.weight",
+    "layer1.0.bn1.bias",
+    "layer1.0.bn1.running_mean",
+    "layer1.0.bn1.running_var",
+    "layer1.0.bn1.num_batches_tracked",
+    "layer1.0.conv2.weight",
+    "layer1.0.bn2.weight",
+    "layer1.0.bn2.bias",
+    "layer1.0.bn2.running_mean",
+    "layer1.0.bn2.running_var",
+    "layer1.0.bn2.num_batches_tracked",
+    "layer1.1.conv1.weight",
+    "layer1.1.bn1.weight",
+    "layer1.1.bn1.bias",
+    "layer1.1.bn1.running_mean",
+    "layer1.1.bn1.running_var",
+    "layer1.1.bn1.num_batches_tracked",
+    "layer1.1.conv2.weight",
+    "layer1.1.bn2.weight",
+    "layer1.1.bn2.bias",
+    "layer1.1.bn2.running_mean",
+    "layer1.1.bn2.running_var",
+    "layer1.1.bn2.num_batches_tracked",
+    "layer2.0.conv1.weight",
+    "layer2.0.bn1.weight",
+    "layer2.0.bn1.bias",
+    "layer2.0.bn1.running_mean",
+    "layer2.0.bn1.running_var",
+    "layer2.0.bn1.num_batches_tracked",
+    "layer2.0.conv2.weight",
+    "layer2.0.bn2.weight",
+    "layer2.0.bn2.bias",
+    "layer2.0.bn2.running_mean",
+    "layer2.0.bn2.running_var",
+    "layer2.0.bn2.num_batches_tracked",
+    "layer2.0.downsample.0.weight",
+    "layer2.0.downsample.1.weight",
+    "layer2.0.downsample.1.bias",
+    "layer2.0.downsample.1.running_mean",
+    "layer2.0.downsample.1.running_var",
+    "layer2.0.downsample.1.num_batches_tracked",
+    "layer2.1.conv1.weight",
+    "layer2.1.bn1.weight",
+    "layer2.1.bn1.bias",
+    "layer2.1.bn1.running_mean",
+    "layer2.1.bn1.running_var",
+    "layer2.1.bn1.num_batches_tracked",
+    "layer2.1.conv2.weight",
+    "layer2.1.bn2.weight",
+    "layer2.1.bn2.bias",
+    "layer2.1.bn2.running_mean",
+    "layer2.1.bn2.running_var",
+    "layer2.1.bn2.num_batches_tracked",
+    "layer3.0.conv1.weight",
+    "layer3.0.bn1.weight",
+    "layer3.0.bn1.bias",
+    "layer3.0.bn1.running_mean",
+    "layer3.0.bn1.running_var",
+    "layer3.0.bn1.num_batches_tracked",
+    "layer3.0.conv2.weight",
+    "layer3.0.bn2.weight",
+    "layer3.0.bn2.bias",
+    "layer3.0.bn2.running_mean",
+    "layer3.0.bn2.running_var",
+    "layer3.0.bn2.num_batches_tracked",
+    "layer3.0.downsample.0.weight",
+    "layer3.0.downsample.1.weight",
+    "layer3.0.downsample.1.bias",
+    "layer3.0.downsample.1.running_mean",
+    "layer3.0.downsample.1.running_var",
+    "layer3.0.downsample.1.num_batches_tracked",
+    "layer3.1.conv1.weight",
+    "layer3.1.bn1.weight",
+    "layer3.1.bn1.bias",
+    "layer3.1.bn1.running_mean",
+    "layer3.1.bn1.running_var",
+    "layer3.1.bn1.num_batches_tracked",
+    "layer3.1.conv2.weight",
+    "layer3.1.bn2.weight",
+    "layer3.1.bn2.bias",
+    "layer3.1.bn2.running_mean",
+    "layer3.1.bn2.running_var",
+    "layer3.1.bn2.num_batches_tracked",
+    "layer4.0.conv1.weight",
+    "layer4.0.bn1.weight",
+    "layer4.0.bn1.bias",
+    "layer4.0.bn1.running_mean",
+    "layer4.0.bn1.running_var",
+    "layer4.0.bn1.num_batches_tracked",
+    "layer4.0.conv2.weight",
+    "layer4.0.bn2.weight",
+    "layer4.0.bn2.bias",
+    "layer4.0.bn2.running_mean",
+    "layer4.0.bn2.running_var",
+    "layer4.0.bn2.num_batches_tracked",
+    "layer4.0.downsample.0.weight",
+    "layer4.0.downsample.1.weight",
+    "layer4.0.downsample.1.bias",
+    "layer4.0.downsample.1.running_mean",
+    "layer4.0.downsample.1.running_var",
+    "layer4.0.downsample.1.num_batches_tracked",
+    "layer4.1.conv1.weight",
+    "layer4.1.bn1.weight",
+    "layer4.1.bn1.bias",
+    "layer4.1.bn1.running_mean",
+    "layer4.1.bn1.running_var",
+    "layer4.1.bn1.num_batches_tracked",
+    "layer4.1.conv2.weight",
+    "layer4.1.bn2.weight",
+    "layer4.1.bn2.bias",
+    "layer4.1.bn2.running_mean",
+    "layer4.1.bn2.running_var",
+    "layer4.1.bn2.num_batches_tracked",
+    "fc.weight",
+    "fc.bias",
 )
 
 
@@ -167,7 +226,9 @@ def test_a_missing_weights_file_is_named(tmp_path: Path) -> None:
 def test_weights_of_another_architecture_are_rejected_naming_the_keys(tmp_path: Path) -> None:
     path = tmp_path / "resnet34.pth"
     save_imagenet_like_file(path, num_layers=34)
-    with pytest.raises(WeightsError, match=r"resnet34.pth: does not match a ResNet-18 encoder — unexpected: layer1\.2\.bn1"):
+    with pytest.raises(
+        WeightsError, match=r"resnet34.pth: does not match a ResNet-18 encoder — unexpected: layer1\.2\.bn1"
+    ):
         load_imagenet_weights(ResnetEncoder(18), path)
     with pytest.raises(WeightsError, match=r"missing: layer1\.0\.bn3"):
         load_imagenet_weights(ResnetEncoder(50), path)
@@ -178,7 +239,9 @@ def test_weights_with_a_wrong_shape_are_rejected_naming_the_tensor(tmp_path: Pat
     state = save_imagenet_like_file(path)
     state["layer2.0.conv1.weight"] = torch.zeros(128, 64, 5, 5)
     torch.save(state, path)
-    expected = r"shape mismatch: layer2\.0\.conv1\.weight \(128, 64, 5, 5\) in the file, \(128, 64, 3, 3\) in the model$"
+    expected = (
+        r"shape mismatch: layer2\.0\.conv1\.weight \(128, 64, 5, 5\) in the file, \(128, 64, 3, 3\) in the model$"
+    )
     with pytest.raises(WeightsError, match=expected):
         load_imagenet_weights(ResnetEncoder(18), path)
 
@@ -199,7 +262,7 @@ def test_encoder_returns_five_feature_maps_from_half_to_one_32nd(num_layers: int
     with torch.no_grad():
         features = encoder(torch.rand(1, 3, HEIGHT, WIDTH))
     assert [tuple(f.shape[1:]) for f in features] == [
-        (channels, HEIGHT // 2**(i + 1), WIDTH // 2**(i + 1)) for i, channels in enumerate(encoder.num_ch_enc)
+        (channels, HEIGHT // 2 ** (i + 1), WIDTH // 2 ** (i + 1)) for i, channels in enumerate(encoder.num_ch_enc)
     ]
 
 
@@ -255,7 +318,7 @@ def test_depth_net_uses_the_intrinsics_of_each_sample() -> None:
     with torch.no_grad():
         batched = net(images, K_inv).disparity
         for i in range(2):
-            torch.testing.assert_close(batched[i:i + 1], net(images[i:i + 1], K_inv[i:i + 1]).disparity)
+            torch.testing.assert_close(batched[i : i + 1], net(images[i : i + 1], K_inv[i : i + 1]).disparity)
 
 
 def test_depth_net_rejects_bad_inputs() -> None:
@@ -303,8 +366,10 @@ def _chains(net: PoseNet) -> tuple[ViewSynthesis, ...]:
     target, source = smooth_images(2, seed=1), smooth_images(2, seed=2)
     depth = 1.0 + 3.0 * torch.rand(2, 1, HEIGHT, WIDTH)
     with torch.no_grad():
-        return tuple(synthesize_views(net, target, source, backproject(depth, K_inv), K, c, source_before=False)
-                     for c in ("rewarp", "compose"))
+        return tuple(
+            synthesize_views(net, target, source, backproject(depth, K_inv), K, c, source_before=False)
+            for c in ("rewarp", "compose")
+        )
 
 
 def test_rewarp_and_compose_agree_when_the_residual_heads_output_identity() -> None:
@@ -343,8 +408,9 @@ def test_loss_views_warp_the_original_colours_with_the_transforms_of_the_jittere
     with torch.no_grad():
         points = backproject(depth, K_inv)
         plain = synthesize_views(net, jittered_target, jittered_source, points, K, pose_chain, source_before=False)
-        split = synthesize_views(net, jittered_target, jittered_source, points, K, pose_chain, source_colour=source,
-                                 source_before=False)
+        split = synthesize_views(
+            net, jittered_target, jittered_source, points, K, pose_chain, source_colour=source, source_before=False
+        )
     for stage in range(3):
         torch.testing.assert_close(split.transforms[stage], plain.transforms[stage])
         # The jitter is affine, so the warped originals map onto the warped jittered views.
@@ -370,16 +436,25 @@ def test_gradients_reach_every_pose_head_and_the_depth_net(pose_chain: str) -> N
     sources = [smooth_images(2, seed=4), smooth_images(2, seed=5)]
     depth = depth_net(target, K_inv)
     points = backproject(depth.depth, K_inv)
-    chains = [synthesize_views(pose_net, target, source, points, K, pose_chain, source_before=before)
-              for source, before in zip(sources, (True, False))]
+    chains = [
+        synthesize_views(pose_net, target, source, points, K, pose_chain, source_before=before)
+        for source, before in zip(sources, (True, False))
+    ]
     pixels = HEIGHT * WIDTH
-    frames = LossFrames(target=target, sources=tuple(sources), plane_keysets=torch.randint(0, pixels, (2, 4, 16)),
-                        line_keysets=torch.randint(0, pixels, (2, 3, 8)))
+    frames = LossFrames(
+        target=target,
+        sources=tuple(sources),
+        plane_keysets=torch.randint(0, pixels, (2, 4, 16)),
+        line_keysets=torch.randint(0, pixels, (2, 3, 8)),
+    )
     result = IndoorDepthLoss(LossConfig())(frames, depth, chains, points)
     result.total.backward()
     modules = {f"pose head {i}": head for i, head in enumerate(pose_net.heads)}
-    modules |= {"pose encoder": pose_net.encoder, "depth encoder": depth_net.encoder,
-                "depth decoder": depth_net.decoder}
+    modules |= {
+        "pose encoder": pose_net.encoder,
+        "depth encoder": depth_net.encoder,
+        "depth decoder": depth_net.decoder,
+    }
     for name, module in modules.items():
         gradients = [p.grad for p in module.parameters()]
         assert all(g is not None and torch.isfinite(g).all() for g in gradients), name

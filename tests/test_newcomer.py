@@ -18,10 +18,21 @@ from indoordepth.training.config import TrainConfig
 
 REPO = Path(__file__).resolve().parent.parent
 README = (REPO / "README.md").read_text()
-COMMANDS = [(prep_cli, []), (prep_cli, ["build-shards"]), (prep_cli, ["verify"]), (prep_cli, ["merge"]),
-            (prep_cli, ["preview"]), (prep_cli, ["build-testset"]), (prep_cli, ["build-testset", "nyu"]),
-            (prep_cli, ["build-testset", "scannet"]), (prep_cli, ["make-demo"]), (train_cli, []),
-            (train_cli, ["export"]), (eval_cli, []), (predict_cli, [])]
+COMMANDS = [
+    (prep_cli, []),
+    (prep_cli, ["build-shards"]),
+    (prep_cli, ["verify"]),
+    (prep_cli, ["merge"]),
+    (prep_cli, ["preview"]),
+    (prep_cli, ["build-testset"]),
+    (prep_cli, ["build-testset", "nyu"]),
+    (prep_cli, ["build-testset", "scannet"]),
+    (prep_cli, ["make-demo"]),
+    (train_cli, []),
+    (train_cli, ["export"]),
+    (eval_cli, []),
+    (predict_cli, []),
+]
 
 
 def help_text(command, words: list[str], capsys: pytest.CaptureFixture) -> str:
@@ -54,10 +65,13 @@ def test_make_demo_help_gives_the_build_shards_options_its_worlds_need(capsys: p
     assert 2 * DEMO_SOURCE_OFFSET + 1 <= DEFAULT_FRAMES, "a sample in every scene of the default world"
     # The rule it states covers what `make demo` runs.
     assert "sources ±K frames with 2K + 1 ≤ --frames" in text
-    stride, offset = (int(DEMO_BUILD_OPTIONS[DEMO_BUILD_OPTIONS.index(flag) + 1]) for flag in ("--stride", "--source-offset"))
+    stride, offset = (
+        int(DEMO_BUILD_OPTIONS[DEMO_BUILD_OPTIONS.index(flag) + 1]) for flag in ("--stride", "--source-offset")
+    )
     assert stride == 1 and offset == DEMO_SOURCE_OFFSET
-    assert ("indoor-prep build-testset nyu --labeled OUT/labeled/nyu_depth_v2_labeled.mat --splits "
-            "OUT/labeled/splits.mat") in text
+    assert (
+        "indoor-prep build-testset nyu --labeled OUT/labeled/nyu_depth_v2_labeled.mat --splits OUT/labeled/splits.mat"
+    ) in text
     assert "…" not in text
 
 
@@ -102,4 +116,6 @@ def test_every_troubleshooting_message_is_one_the_commands_print() -> None:
         fragments = [f.strip(" :;,()") for f in re.split(r"…|: |; |, ", message) if len(f.strip(" :;,()")) >= 4]
         assert fragments, message
         for fragment in fragments:
-            assert any(fragment in text for text in texts), f"README message {message!r}: {fragment!r} is printed nowhere"
+            assert any(fragment in text for text in texts), (
+                f"README message {message!r}: {fragment!r} is printed nowhere"
+            )

@@ -30,8 +30,22 @@ from indoordepth.predict_torch import predict_depth as torch_depth
 from indoordepth.provenance import sha256_file
 from indoordepth.training import checkpoint as ckpt
 
-TINY_RUN = ["--image-size", "64x64", "--batch-size", "2", "--residual-blocks", "0", "--workers", "0", "--device", "cpu",
-            "--max-steps", "2", "--no-progress", "--no-verify-shards"]
+TINY_RUN = [
+    "--image-size",
+    "64x64",
+    "--batch-size",
+    "2",
+    "--residual-blocks",
+    "0",
+    "--workers",
+    "0",
+    "--device",
+    "cpu",
+    "--max-steps",
+    "2",
+    "--no-progress",
+    "--no-verify-shards",
+]
 PARITY = 1e-4  # max relative error of the ONNX depth against PyTorch's
 SIZES = ((320, 256), (160, 128))
 BATCHES = (1, 2)
@@ -55,8 +69,9 @@ def run_onnx(run: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(scope="module")
 def authors_pt(tmp_path_factory: pytest.TempPathFactory) -> Path:
     folder = tmp_path_factory.mktemp("authors")
-    weights = write_authors_folder(authors_weights(load_golden()), folder / "weights_29", dtype=torch.float32,
-                                   models=("encoder", "depth"))
+    weights = write_authors_folder(
+        authors_weights(load_golden()), folder / "weights_29", dtype=torch.float32, models=("encoder", "depth")
+    )
     assert train_cli(["import-authors", str(weights), str(folder / "authors.pt")]) == 0
     return folder / "authors.pt"
 
@@ -116,13 +131,15 @@ def graph_errors(checkpoint: Path, model: Path) -> dict[tuple[int, int, int], fl
 
 
 def test_an_onnx_export_of_a_trained_run_gives_the_torch_depth_within_1e_4_at_two_sizes_and_two_batches(
-        run: Path, run_onnx: Path) -> None:
+    run: Path, run_onnx: Path
+) -> None:
     errors = graph_errors(ckpt.resolve_checkpoint(run), run_onnx)
     assert max(errors.values()) <= PARITY, errors
 
 
 def test_an_onnx_export_of_an_authors_import_gives_the_torch_depth_within_1e_4_at_two_sizes_and_two_batches(
-        authors_pt: Path, authors_onnx: Path) -> None:
+    authors_pt: Path, authors_onnx: Path
+) -> None:
     errors = graph_errors(authors_pt, authors_onnx)
     assert max(errors.values()) <= PARITY, errors
 
@@ -135,9 +152,13 @@ def read_ply(path: Path) -> np.ndarray:
 
 @pytest.mark.parametrize("source", ["run", "authors"])
 def test_indoor_predict_writes_the_same_outputs_from_the_onnx_export_as_from_the_pt_model(
-        source: str, request: pytest.FixtureRequest, inputs: list[Path], tmp_path: Path) -> None:
-    pt, model = ((ckpt.resolve_checkpoint(request.getfixturevalue("run")), request.getfixturevalue("run_onnx"))
-                 if source == "run" else (request.getfixturevalue("authors_pt"), request.getfixturevalue("authors_onnx")))
+    source: str, request: pytest.FixtureRequest, inputs: list[Path], tmp_path: Path
+) -> None:
+    pt, model = (
+        (ckpt.resolve_checkpoint(request.getfixturevalue("run")), request.getfixturevalue("run_onnx"))
+        if source == "run"
+        else (request.getfixturevalue("authors_pt"), request.getfixturevalue("authors_onnx"))
+    )
     # --max-depth far beyond every depth here: no pixel sits at the limit, where 1e-6 could flip it.
     options = ["--ply", "--batch-size", "2", "--max-depth", "60", "--no-progress"]
     for name, checkpoint in (("pt", pt), ("onnx", model)):
@@ -147,8 +168,10 @@ def test_indoor_predict_writes_the_same_outputs_from_the_onnx_export_as_from_the
     for name in ("a", "b", "clip_000000", "clip_000001", "clip_000002"):
         expected, depth = (np.load(tmp_path / kind / f"{name}_depth.npy") for kind in ("pt", "onnx"))
         assert np.max(np.abs(depth - expected) / expected) <= PARITY, name
-        mm = [cv2.imread(str(tmp_path / kind / f"{name}_depth.png"), cv2.IMREAD_UNCHANGED).astype(int)
-              for kind in ("pt", "onnx")]
+        mm = [
+            cv2.imread(str(tmp_path / kind / f"{name}_depth.png"), cv2.IMREAD_UNCHANGED).astype(int)
+            for kind in ("pt", "onnx")
+        ]
         assert np.abs(mm[0] - mm[1]).max() <= 1, name  # millimetres: a rounding may go the other way
         pictures = [cv2.imread(str(tmp_path / kind / f"{name}_depth_vis.png")).astype(int) for kind in ("pt", "onnx")]
         assert np.mean(np.any(pictures[0] != pictures[1], axis=2)) < 1e-3, name  # a colour level at most, rarely
@@ -158,17 +181,20 @@ def test_indoor_predict_writes_the_same_outputs_from_the_onnx_export_as_from_the
 
 def test_predicting_from_an_onnx_model_imports_no_torch(run_onnx: Path, inputs: list[Path], tmp_path: Path) -> None:
     out = tmp_path / "depth"
-    code = ("import sys\nfrom indoordepth.cli.predict import main\n"
-            f"assert main([{str(run_onnx)!r}, *{[str(p) for p in inputs]!r}, '--out', {str(out)!r}, '--ply', "
-            "'--no-progress']) == 0\n"
-            "assert 'torch' not in sys.modules, 'torch imported'")
+    code = (
+        "import sys\nfrom indoordepth.cli.predict import main\n"
+        f"assert main([{str(run_onnx)!r}, *{[str(p) for p in inputs]!r}, '--out', {str(out)!r}, '--ply', "
+        "'--no-progress']) == 0\n"
+        "assert 'torch' not in sys.modules, 'torch imported'"
+    )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
     assert len(list(out.glob("*_depth.npy"))) == 5 and len(list(out.glob("*.ply"))) == 5
 
 
 def test_the_onnx_metadata_records_the_opset_and_the_checkpoints_sha256_step_and_config(
-        run: Path, run_onnx: Path, authors_pt: Path, authors_onnx: Path) -> None:
+    run: Path, run_onnx: Path, authors_pt: Path, authors_onnx: Path
+) -> None:
     checkpoint = ckpt.resolve_checkpoint(run)
     state = ckpt.load(checkpoint)
     model = onnx.load(str(run_onnx))
@@ -185,7 +211,8 @@ def test_the_onnx_metadata_records_the_opset_and_the_checkpoints_sha256_step_and
 
 
 def test_a_fixed_size_export_takes_its_size_only_and_predicts_the_torch_depth_at_it(
-        run: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    run: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     out = tmp_path / "fixed.onnx"
     assert train_cli(["export", str(run), str(out), "--image-size", "160x128"]) == 0
     assert "H and W fixed 160x128" in capsys.readouterr().out
@@ -197,40 +224,55 @@ def test_a_fixed_size_export_takes_its_size_only_and_predicts_the_torch_depth_at
     expected = torch_depth(net, frames, K_list, network_size=(160, 128))  # the .pt model run at 160x128
     for depth, reference in zip(onnx_depth(model, frames, K_list), expected):
         assert np.max(np.abs(depth - reference) / reference) <= PARITY
-    with pytest.raises(OnnxModelError, match=r"fixed.onnx: a fixed-size model \(exported with --image-size 160x128\) "
-                                             "cannot take 320x256 images"):
+    with pytest.raises(
+        OnnxModelError,
+        match=r"fixed.onnx: a fixed-size model \(exported with --image-size 160x128\) "
+        "cannot take 320x256 images",
+    ):
         model.disparity(np.zeros((1, 3, 256, 320), np.float32), np.eye(3, dtype=np.float32)[None])
 
 
 def test_a_dynamic_export_refuses_a_size_that_is_not_a_multiple_of_32(run_onnx: Path) -> None:
     model = OnnxDepthModel.load(run_onnx)
-    with pytest.raises(OnnxModelError, match=r"model.onnx: cannot take images of 300x256: each side must be a "
-                                             "multiple of 32 and at least 64"):
+    with pytest.raises(
+        OnnxModelError,
+        match=r"model.onnx: cannot take images of 300x256: each side must be a "
+        "multiple of 32 and at least 64",
+    ):
         model.disparity(np.zeros((1, 3, 256, 300), np.float32), np.eye(3, dtype=np.float32)[None])
 
 
-@pytest.mark.parametrize("size, prog, message", [
-    ("300x256", "indoor-train export", "--image-size 300x256: each side must be a multiple of 32"),
-    ("32x32", "indoor-train export", "--image-size 32x32: each side must be a multiple of 32 and at least 64"),
-    ("big", "indoor-train", "argument --image-size: expected WxH, got 'big' (see indoor-train export --help)"),
-])
+@pytest.mark.parametrize(
+    "size, prog, message",
+    [
+        ("300x256", "indoor-train export", "--image-size 300x256: each side must be a multiple of 32"),
+        ("32x32", "indoor-train export", "--image-size 32x32: each side must be a multiple of 32 and at least 64"),
+        ("big", "indoor-train", "argument --image-size: expected WxH, got 'big' (see indoor-train export --help)"),
+    ],
+)
 def test_export_refuses_an_image_size_the_networks_cannot_take_in_one_line(
-        run: Path, tmp_path: Path, capsys: pytest.CaptureFixture, size: str, prog: str, message: str) -> None:
+    run: Path, tmp_path: Path, capsys: pytest.CaptureFixture, size: str, prog: str, message: str
+) -> None:
     assert train_cli(["export", str(run), str(tmp_path / "model.onnx"), "--image-size", size]) == 1
     assert message in one_error_line(capsys, prog)
     assert not (tmp_path / "model.onnx").exists()
 
 
 def test_the_export_format_follows_the_suffix_or_format_and_refuses_contradictions(
-        run: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    cases = [(["model.pt", "--format", "onnx"], "model.pt: --format onnx contradicts the suffix .pt"),
-             (["model.onnx", "--format", "pt"], "model.onnx: --format pt contradicts the suffix .onnx"),
-             (["model.pt", "--image-size", "160x128"], "--image-size 160x128: fixes the size of an ONNX graph only")]
+    run: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    cases = [
+        (["model.pt", "--format", "onnx"], "model.pt: --format onnx contradicts the suffix .pt"),
+        (["model.onnx", "--format", "pt"], "model.onnx: --format pt contradicts the suffix .onnx"),
+        (["model.pt", "--image-size", "160x128"], "--image-size 160x128: fixes the size of an ONNX graph only"),
+    ]
     for words, message in cases:
         assert train_cli(["export", str(run), str(tmp_path / words[0]), *words[1:]]) == 1
         assert message in one_error_line(capsys, "indoor-train export")
     assert train_cli(["export", str(run), str(tmp_path), "--format", "onnx"]) == 1
-    assert export_error_starts(capsys, f"{tmp_path}: is a folder; give the file to write, e.g. {tmp_path / 'model.onnx'}")
+    assert export_error_starts(
+        capsys, f"{tmp_path}: is a folder; give the file to write, e.g. {tmp_path / 'model.onnx'}"
+    )
     assert train_cli(["export", str(run), str(tmp_path / "model"), "--format", "onnx"]) == 0
     assert "note: indoor-predict takes a model for ONNX by its suffix: rename" in capsys.readouterr().out
     assert onnx.load(str(tmp_path / "model")).metadata_props[0].value == FORMAT
@@ -238,7 +280,8 @@ def test_the_export_format_follows_the_suffix_or_format_and_refuses_contradictio
 
 
 def test_export_to_onnx_writes_the_same_content_again_and_refuses_other_content_unless_force(
-        run: Path, run_onnx: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    run: Path, run_onnx: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     out = tmp_path / "model.onnx"
     out.write_bytes(run_onnx.read_bytes())
     assert train_cli(["export", str(run), str(out)]) == 0 and sha256_file(out) == sha256_file(run_onnx)
@@ -252,8 +295,13 @@ def test_export_to_onnx_writes_the_same_content_again_and_refuses_other_content_
 
 
 def test_without_the_onnx_extra_export_and_predict_say_what_to_install(
-        run: Path, run_onnx: Path, inputs: list[Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
-        capsys: pytest.CaptureFixture) -> None:
+    run: Path,
+    run_onnx: Path,
+    inputs: list[Path],
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture,
+) -> None:
     monkeypatch.setitem(sys.modules, "onnx", None)  # `import onnx` raises ImportError
     out = tmp_path / "model.onnx"
     assert train_cli(["export", str(run), str(out)]) == 1
@@ -267,19 +315,32 @@ def test_without_the_onnx_extra_export_and_predict_say_what_to_install(
 
 
 def test_an_onnx_file_that_is_not_ours_or_not_onnx_or_a_cuda_device_is_one_line_naming_it(
-        run_onnx: Path, inputs: list[Path], tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    graph = onnx.helper.make_graph([onnx.helper.make_node("Identity", ["x"], ["y"])], "identity",
-                                   [onnx.helper.make_tensor_value_info("x", onnx.TensorProto.FLOAT, [1])],
-                                   [onnx.helper.make_tensor_value_info("y", onnx.TensorProto.FLOAT, [1])])
+    run_onnx: Path, inputs: list[Path], tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    graph = onnx.helper.make_graph(
+        [onnx.helper.make_node("Identity", ["x"], ["y"])],
+        "identity",
+        [onnx.helper.make_tensor_value_info("x", onnx.TensorProto.FLOAT, [1])],
+        [onnx.helper.make_tensor_value_info("y", onnx.TensorProto.FLOAT, [1])],
+    )
     foreign, garbage = tmp_path / "foreign.onnx", tmp_path / "garbage.onnx"
-    foreign.write_bytes(onnx.helper.make_model(graph, opset_imports=[onnx.helper.make_opsetid("", OPSET)],
-                                               ir_version=8).SerializeToString())
+    foreign.write_bytes(
+        onnx.helper.make_model(
+            graph, opset_imports=[onnx.helper.make_opsetid("", OPSET)], ir_version=8
+        ).SerializeToString()
+    )
     garbage.write_bytes(b"not a model" * 100)
-    cases = [(foreign, [], f"{foreign}: not an indoordepth ONNX model (no '{FORMAT}' metadata); write one with "
-                           "indoor-train export RUN OUT.onnx"),
-             (garbage, [], f"{garbage}: not an ONNX model onnxruntime can load ("),
-             (tmp_path / "missing.onnx", [], f"{tmp_path / 'missing.onnx'}: cannot read the ONNX model (No such file"),
-             (run_onnx, ["--device", "cuda"], "--device cuda: an .onnx model runs on the CPU (onnxruntime)")]
+    cases = [
+        (
+            foreign,
+            [],
+            f"{foreign}: not an indoordepth ONNX model (no '{FORMAT}' metadata); write one with "
+            "indoor-train export RUN OUT.onnx",
+        ),
+        (garbage, [], f"{garbage}: not an ONNX model onnxruntime can load ("),
+        (tmp_path / "missing.onnx", [], f"{tmp_path / 'missing.onnx'}: cannot read the ONNX model (No such file"),
+        (run_onnx, ["--device", "cuda"], "--device cuda: an .onnx model runs on the CPU (onnxruntime)"),
+    ]
     for model, options, message in cases:
         out = tmp_path / "depth"
         assert predict_cli([str(model), *map(str, inputs), "--out", str(out), "--no-progress", *options]) == 1

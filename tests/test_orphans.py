@@ -13,8 +13,24 @@ from pathlib import Path
 from test_faults import alive, children, wait_for
 
 REPO = Path(__file__).resolve().parent.parent
-OPTIONS = ["--workers", "2", "--image-size", "64x64", "--batch-size", "2", "--residual-blocks", "0",
-           "--log-every", "1", "--device", "cpu", "--no-progress", "--no-verify-shards", "--max-steps", "10000"]
+OPTIONS = [
+    "--workers",
+    "2",
+    "--image-size",
+    "64x64",
+    "--batch-size",
+    "2",
+    "--residual-blocks",
+    "0",
+    "--log-every",
+    "1",
+    "--device",
+    "cpu",
+    "--no-progress",
+    "--no-verify-shards",
+    "--max-steps",
+    "10000",
+]
 
 
 def descendants(pid: int) -> list[int]:
@@ -32,12 +48,17 @@ def logged_a_step(run: Path) -> bool:
     return metrics.is_file() and '"loss"' in metrics.read_text()
 
 
-def test_kill_9_of_a_training_run_with_loader_workers_leaves_no_process_it_started(tiny_shards: Path,
-                                                                                   tmp_path: Path) -> None:
+def test_kill_9_of_a_training_run_with_loader_workers_leaves_no_process_it_started(
+    tiny_shards: Path, tmp_path: Path
+) -> None:
     run, stderr = tmp_path / "run", tmp_path / "stderr.txt"
     with stderr.open("w") as err:  # a file, not a pipe: a surviving worker would hold a pipe open
-        trainer = subprocess.Popen([sys.executable, "-m", "indoordepth.cli.train", str(tiny_shards), "--run", str(run),
-                                    *OPTIONS], cwd=REPO, stdout=subprocess.DEVNULL, stderr=err)
+        trainer = subprocess.Popen(
+            [sys.executable, "-m", "indoordepth.cli.train", str(tiny_shards), "--run", str(run), *OPTIONS],
+            cwd=REPO,
+            stdout=subprocess.DEVNULL,
+            stderr=err,
+        )
     started: list[int] = []
     try:
         deadline = time.monotonic() + 300
@@ -48,8 +69,7 @@ def test_kill_9_of_a_training_run_with_loader_workers_leaves_no_process_it_start
         assert len(started) >= 3, f"two loader workers and the forkserver, got {started}"  # the test has teeth
         trainer.send_signal(signal.SIGKILL)
         trainer.wait(timeout=30)
-        assert wait_for(lambda: not any(alive(pid) for pid in started), 10), \
-            [pid for pid in started if alive(pid)]
+        assert wait_for(lambda: not any(alive(pid) for pid in started), 10), [pid for pid in started if alive(pid)]
     finally:
         leftovers = descendants(trainer.pid) if trainer.poll() is None else started
         trainer.kill()

@@ -9,13 +9,13 @@ import torch
 import torch.nn.functional as F
 
 from indoordepth.model.conv import SMALL_MAP_POSITIONS, Conv2d, conv2d_as_matmul
+from indoordepth.model.geometry import backproject
 from indoordepth.model.pose_net import POSE_OUTPUT_SCALE, PoseNet
 from indoordepth.model.view_synthesis import synthesize_views
-from indoordepth.model.geometry import backproject
 from indoordepth.training.config import ConfigError, TrainConfig
 from indoordepth.training.objective import SelfSupervisedObjective, pose_net_of
-from indoordepth.training.setup import parameter_groups
 from indoordepth.training.schedule import learning_rate
+from indoordepth.training.setup import parameter_groups
 
 MIRROR = torch.diag(torch.tensor([-1.0, 1.0, 1.0, 1.0]))
 
@@ -87,8 +87,9 @@ def test_the_objective_hands_the_flips_to_the_pose_net_only_when_asked(monkeypat
     flipped = torch.tensor([True, False])
     for unflip in (False, True):
         net = pose_net_of(TrainConfig.of(residual_blocks=0, pose_unflip=unflip))
-        synthesize_views(net, target, view, points, K, "compose", source_before=False,
-                         flipped=flipped if unflip else None)
+        synthesize_views(
+            net, target, view, points, K, "compose", source_before=False, flipped=flipped if unflip else None
+        )
     assert seen[0] is None and seen[1] is flipped
 
 
@@ -104,8 +105,9 @@ def test_a_pose_learning_rate_gives_the_pose_net_its_own_group_scaled_by_the_sch
     assert len(single["params"]) == len(list(objective.parameters()))
 
 
-@pytest.mark.parametrize("shape", [(8, 512, 1, 2, 512, 1), (8, 256, 2, 3, 512, 2), (3, 64, 2, 3, 6, 1),
-                                   (2, 256, 1, 2, 6, 1)])
+@pytest.mark.parametrize(
+    "shape", [(8, 512, 1, 2, 512, 1), (8, 256, 2, 3, 512, 2), (3, 64, 2, 3, 6, 1), (2, 256, 1, 2, 6, 1)]
+)
 def test_the_small_map_convolution_equals_torchs_forward_and_backward(shape: tuple[int, ...]) -> None:
     batch, channels, height, width, out_channels, stride = shape
     generator = torch.Generator().manual_seed(5)

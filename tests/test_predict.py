@@ -70,7 +70,12 @@ def test_png_of_another_size(model: Path, tmp_path: Path, capsys: pytest.Capture
     assert main([str(model), str(image), "--out", str(out), "--ply", "--max-depth", "5", "--no-progress"]) == 0
     printed = capsys.readouterr().out
     assert "1 image(s)" in printed and "network's own scale" in printed
-    assert sorted(p.name for p in out.iterdir()) == ["room.ply", "room_depth.npy", "room_depth.png", "room_depth_vis.png"]
+    assert sorted(p.name for p in out.iterdir()) == [
+        "room.ply",
+        "room_depth.npy",
+        "room_depth.png",
+        "room_depth_vis.png",
+    ]
     png, npy, vis = read_outputs(out, "room")
     assert png.shape == npy.shape == (600, 800) and vis.shape == (600, 800, 3)
     assert png.dtype == np.uint16 and npy.dtype == np.float32 and np.all(np.isfinite(npy) & (npy > 0))
@@ -98,7 +103,12 @@ def test_default_intrinsics_are_the_nyu_camera_rescaled() -> None:
     np.testing.assert_array_equal(default_intrinsics(640, 480), RGB_K)
     np.testing.assert_allclose(default_intrinsics(800, 600), RGB_K * np.array([[1.25], [1.25], [1]]))
     wide = default_intrinsics(1280, 480)
-    assert (wide[0, 0], wide[0, 2], wide[1, 1], wide[1, 2]) == (2 * RGB_K[0, 0], 2 * RGB_K[0, 2], RGB_K[1, 1], RGB_K[1, 2])
+    assert (wide[0, 0], wide[0, 2], wide[1, 1], wide[1, 2]) == (
+        2 * RGB_K[0, 0],
+        2 * RGB_K[0, 2],
+        RGB_K[1, 1],
+        RGB_K[1, 2],
+    )
 
 
 def test_intrinsics_change_the_result(model: Path, tmp_path: Path) -> None:
@@ -120,8 +130,9 @@ def test_folder_and_video(model: Path, tmp_path: Path) -> None:
     out = tmp_path / "out"
     assert main([str(model), str(folder), str(video), "--out", str(out), "--batch-size", "2", "--no-progress"]) == 0
     names = ["a", "b", "clip_000000", "clip_000001", "clip_000002"]
-    assert sorted(p.name for p in out.iterdir()) == sorted(f"{n}{s}" for n in names
-                                                           for s in ("_depth.png", "_depth.npy", "_depth_vis.png"))
+    assert sorted(p.name for p in out.iterdir()) == sorted(
+        f"{n}{s}" for n in names for s in ("_depth.png", "_depth.npy", "_depth_vis.png")
+    )
     sizes = {"a": (375, 500), "b": (480, 640), "clip_000000": (160, 224)}
     for name, shape in sizes.items():
         png, npy, vis = read_outputs(out, name)
@@ -148,18 +159,25 @@ def test_bad_inputs_name_the_file(model: Path, tmp_path: Path, capsys: pytest.Ca
     empty = tmp_path / "empty"
     empty.mkdir()
     twin = write_rgb(tmp_path / "other" / "good.jpg", real_rgb((320, 240)))
-    cases = [(text, "unsupported input type '.txt'"), (tmp_path / "missing.png", "no such file or folder"),
-             (empty, "folder holds no"), (twin, "their outputs would overwrite each other")]
+    cases = [
+        (text, "unsupported input type '.txt'"),
+        (tmp_path / "missing.png", "no such file or folder"),
+        (empty, "folder holds no"),
+        (twin, "their outputs would overwrite each other"),
+    ]
     for path, message in cases:
         out = tmp_path / f"out_{path.stem}"
         assert main([str(model), str(good), str(path), "--out", str(out), "--no-progress"]) == 1
         err = one_error_line(capsys)
         assert str(path) in err and message in err, err
     assert not (tmp_path / "out_notes").exists()  # path errors come before any output
-    for options, message in ((["--intrinsics", "1,2,3"], "expected fx,fy,cx,cy"),
-                             (["--intrinsics", "0,500,320,240"], "fx must be a finite number > 0, got 0"),
-                             (["--max-depth", "100"], "--max-depth: must be in (0, 65.535]"),
-                             (["--every", "0"], "--every: must be >= 1"), ([], "--out")):
+    for options, message in (
+        (["--intrinsics", "1,2,3"], "expected fx,fy,cx,cy"),
+        (["--intrinsics", "0,500,320,240"], "fx must be a finite number > 0, got 0"),
+        (["--max-depth", "100"], "--max-depth: must be in (0, 65.535]"),
+        (["--every", "0"], "--every: must be >= 1"),
+        ([], "--out"),
+    ):
         out_options = [] if message == "--out" else ["--out", str(tmp_path / "x")]
         assert main([str(model), str(good), *out_options, *options]) == 1
         assert message in one_error_line(capsys)
@@ -179,8 +197,11 @@ def test_a_model_trained_at_another_size_sees_its_own_resolution():
     K = torch.tensor([[[273.0, 0.0, 163.0], [0.0, 297.0, 136.0], [0.0, 0.0, 1.0]]])
     with torch.no_grad():
         full = network_disparity(net, images, K, network_size=(160, 128))
-        small = network_disparity(net, torch.nn.functional.interpolate(images, size=(128, 160), mode="area"),
-                                  torch.diag(torch.tensor([0.5, 0.5, 1.0])) @ K)
+        small = network_disparity(
+            net,
+            torch.nn.functional.interpolate(images, size=(128, 160), mode="area"),
+            torch.diag(torch.tensor([0.5, 0.5, 1.0])) @ K,
+        )
     assert full.shape == (1, 1, 256, 320)
     up = torch.nn.functional.interpolate(small, size=(256, 320), mode="bilinear", align_corners=False)
     torch.testing.assert_close(full, up)

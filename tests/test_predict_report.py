@@ -13,8 +13,8 @@ from indoordepth.cli.predict import main
 from indoordepth.evaluate.runner import render_row
 from indoordepth.pictures import colourise
 from indoordepth.predict import LEGEND_HEIGHT, depth_picture
-from test_predict import real_rgb, write_rgb, write_video
 from test_eval_cli import random_depth_net, write_checkpoint
+from test_predict import real_rgb, write_rgb, write_video
 
 
 @pytest.fixture(scope="module")
@@ -22,8 +22,9 @@ def model(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return write_checkpoint(tmp_path_factory.mktemp("model") / "model.pt", random_depth_net())
 
 
-def test_an_undecodable_input_is_skipped_and_listed_and_the_others_are_written(model: Path, tmp_path: Path,
-                                                                                capsys: pytest.CaptureFixture) -> None:
+def test_an_undecodable_input_is_skipped_and_listed_and_the_others_are_written(
+    model: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     photos = tmp_path / "photos"
     write_rgb(photos / "a.png", real_rgb((160, 120)))
     (photos / "b.png").write_bytes(b"\x89PNG not really")
@@ -32,16 +33,19 @@ def test_an_undecodable_input_is_skipped_and_listed_and_the_others_are_written(m
     broken.write_bytes(b"garbage" * 100)
     out = tmp_path / "out"
     assert main([str(model), str(photos), str(broken), "--out", str(out), "--batch-size", "2", "--no-progress"]) == 0
-    assert sorted(p.name for p in out.iterdir()) == sorted(f"{n}{s}" for n in "ac"
-                                                           for s in ("_depth.png", "_depth.npy", "_depth_vis.png"))
+    assert sorted(p.name for p in out.iterdir()) == sorted(
+        f"{n}{s}" for n in "ac" for s in ("_depth.png", "_depth.npy", "_depth_vis.png")
+    )
     printed = capsys.readouterr().out
     assert "2 image(s)" in printed and "skipped 2 input(s) that could not be decoded:" in printed
     assert f"  {photos / 'b.png'}: cannot decode the image (damaged, or not a PNG or JPEG file)" in printed
     assert f"  {broken}: cannot open the video" in printed
     assert main([str(model), str(photos / "b.png"), "--out", str(tmp_path / "none"), "--no-progress"]) == 1
     err = capsys.readouterr().err.strip()
-    assert err == (f"indoor-predict: error: no input could be decoded: {photos / 'b.png'}: cannot decode the image "
-                   "(damaged, or not a PNG or JPEG file)")
+    assert err == (
+        f"indoor-predict: error: no input could be decoded: {photos / 'b.png'}: cannot decode the image "
+        "(damaged, or not a PNG or JPEG file)"
+    )
 
 
 def test_the_colour_picture_spans_the_images_2nd_to_98th_percentile_near_dark_as_in_indoor_eval() -> None:
@@ -78,8 +82,9 @@ def test_the_picture_written_by_indoor_predict_uses_the_images_own_range(model: 
     assert picture.shape[0] == 150 + LEGEND_HEIGHT
 
 
-def test_the_progress_bar_counts_down_to_a_known_total(model: Path, tmp_path: Path,
-                                                       capsys: pytest.CaptureFixture) -> None:
+def test_the_progress_bar_counts_down_to_a_known_total(
+    model: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     photos = tmp_path / "photos"
     for name in ("a", "b"):
         write_rgb(photos / f"{name}.png", real_rgb((160, 120)))

@@ -21,7 +21,7 @@ def test_the_preview_png_holds_one_row_per_sample_in_rgb(tiny_shards: Path, tmp_
     first = sample_row(reader.sample(0))
     reader.close()
     assert picture.shape == (2 * first.shape[0], first.shape[1], 3)
-    np.testing.assert_array_equal(picture[:first.shape[0]], first)
+    np.testing.assert_array_equal(picture[: first.shape[0]], first)
 
 
 def test_the_training_curves_png_is_written(tmp_path: Path) -> None:

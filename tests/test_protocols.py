@@ -133,8 +133,15 @@ def test_bad_protocols() -> None:
     with pytest.raises(ValueError, match="upsample_mode"):
         replace(NYU, upsample_mode="linear")
     with pytest.raises(ValueError, match="clamp"):
-        Protocol(name="nyu", input_crop=16, upsample_mode="bilinear", gt_min=0.01, gt_max=10.0,
-                 eval_window=None, clamp=(10.0, 1.0))
+        Protocol(
+            name="nyu",
+            input_crop=16,
+            upsample_mode="bilinear",
+            gt_min=0.01,
+            gt_max=10.0,
+            eval_window=None,
+            clamp=(10.0, 1.0),
+        )
 
 
 def test_shards_protocol_scores_the_whole_frame_in_nyus_range() -> None:

@@ -125,9 +125,7 @@ def test_bad_headers_and_payloads_raise_naming_the_file(
 
 def test_raw_data_error_survives_pickling_from_worker_processes() -> None:
     err = pickle.loads(pickle.dumps(RawDataError(Path("/a/d-1.0-1.pgm"), "empty file")))
-    assert (err.path, err.reason, str(err)) == (
-        Path("/a/d-1.0-1.pgm"), "empty file", "/a/d-1.0-1.pgm: empty file"
-    )
+    assert (err.path, err.reason, str(err)) == (Path("/a/d-1.0-1.pgm"), "empty file", "/a/d-1.0-1.pgm: empty file")
 
 
 def test_size_other_than_expected_raises(tmp_path: Path) -> None:
@@ -205,11 +203,17 @@ def test_scene_listing_sorts_numerically_and_reports_bad_files(tmp_path: Path) -
     scene = tmp_path / "kitchen_0001"
     _touch(
         scene,
-        "r-10.1-2.ppm", "r-9.5-1.ppm", "r-100.0-3.ppm",  # string order differs from numeric
-        "d-9.9-7.pgm", "d-10.0-5.pgm", "d-10.00-4.pgm",  # 10.0 == 10.00: a duplicate
+        "r-10.1-2.ppm",
+        "r-9.5-1.ppm",
+        "r-100.0-3.ppm",  # string order differs from numeric
+        "d-9.9-7.pgm",
+        "d-10.0-5.pgm",
+        "d-10.00-4.pgm",  # 10.0 == 10.00: a duplicate
         "a-9.6-1.dump",
-        "INDEX.txt", "notes.txt",  # ignored silently
-        "r-abc-1.ppm", "d-10.2-1.ppm",  # frame-like but unparsable
+        "INDEX.txt",
+        "notes.txt",  # ignored silently
+        "r-abc-1.ppm",
+        "d-10.2-1.ppm",  # frame-like but unparsable
     )
     (scene / "r-11.0-1.ppm").mkdir()  # a folder where a frame should be: reported, not read
     listing = list_scene(scene)

@@ -11,13 +11,12 @@ from pathlib import Path
 
 import pytest
 
+from conftest import TINY_BUILD, read_only_folder
 from indoordepth.cli.prep import main
 from indoordepth.pipeline import manifest as manifest_mod
 from indoordepth.pipeline.rawio import list_scene, synchronise
 from indoordepth.provenance import sha256_file
 from test_build_shards import TWO_SCENES, build
-
-from conftest import TINY_BUILD, read_only_folder
 
 PARTS = [*TINY_BUILD, "--shard-frames", "5"]  # tiny_raw_root: one scene per shard, two shards
 LOCK = manifest_mod.LOCK  # in OUT_DIR, held by the build-shards or merge writing there
@@ -32,8 +31,11 @@ def one_line(capsys: pytest.CaptureFixture, prog: str) -> str:
 
 def snapshot(folder: Path) -> dict[str, bytes]:
     """Every file under `folder` and its bytes, the lock of build-shards and merge aside."""
-    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*"))
-            if p.is_file() and p.relative_to(folder) != LOCK}
+    return {
+        p.relative_to(folder).as_posix(): p.read_bytes()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file() and p.relative_to(folder) != LOCK
+    }
 
 
 @pytest.fixture(scope="module")
@@ -64,15 +66,18 @@ def used_rgb_frame(scene: Path, pair: int) -> Path:
 
 
 def test_merge_into_a_folder_holding_another_build_is_refused_and_leaves_it_as_it_was(
-        partitions, tiny_raw_root, tmp_path, capsys):
+    partitions, tiny_raw_root, tmp_path, capsys
+):
     other = tmp_path / "other"
     assert main(["build-shards", str(tiny_raw_root), str(other), *PARTS, "--max-lines", "10"]) == 0
     before = snapshot(other)
     capsys.readouterr()
     assert merge(partitions, "--into", str(other)) == 1
     err = one_line(capsys, "indoor-prep merge")
-    assert err.startswith(f"{other}: its manifest.json describes another dataset (other parameters: "
-                          "lines.max_lines 10 (the partitions merged: 255))"), err
+    assert err.startswith(
+        f"{other}: its manifest.json describes another dataset (other parameters: "
+        "lines.max_lines 10 (the partitions merged: 255))"
+    ), err
     assert snapshot(other) == before
 
 
@@ -82,8 +87,10 @@ def test_merge_refuses_to_overwrite_a_shard_file_that_no_build_recorded(partitio
     (dest / "shards" / "train-00001.h5").write_bytes(b"mine")
     assert merge(partitions, "--into", str(dest)) == 1
     err = one_line(capsys, "indoor-prep merge")
-    assert err == (f"{dest / 'shards' / 'train-00001.h5'}: a shard file that no build of this folder recorded "
-                   "(no .build/train-00001.json); refusing to overwrite it: merge into another folder")
+    assert err == (
+        f"{dest / 'shards' / 'train-00001.h5'}: a shard file that no build of this folder recorded "
+        "(no .build/train-00001.json); refusing to overwrite it: merge into another folder"
+    )
     assert snapshot(dest) == {"shards/train-00001.h5": b"mine"}
 
 
@@ -113,17 +120,20 @@ def test_a_repaired_frame_is_rebuilt_and_its_samples_come_back(two_scene_root, t
     capsys.readouterr()
     assert build(two_scene_root, out) == 0
     printed = capsys.readouterr().out
-    assert (f"train-00000: rebuilding it, its raw input changed (bedroom_0001/{frame.name}: 1000 bytes when the "
-            f"shard was built, {len(good)} now)") in printed
+    assert (
+        f"train-00000: rebuilding it, its raw input changed (bedroom_0001/{frame.name}: 1000 bytes when the "
+        f"shard was built, {len(good)} now)"
+    ) in printed
     assert "1 written, 0 reused" in printed
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["totals"]["samples"] == 6 and manifest["skipped"] == []
     assert build(two_scene_root, tmp_path / "fresh") == 0
-    assert manifest["dataset_sha256"] == json.loads((tmp_path / "fresh" / "manifest.json").read_text())["dataset_sha256"]
+    assert (
+        manifest["dataset_sha256"] == json.loads((tmp_path / "fresh" / "manifest.json").read_text())["dataset_sha256"]
+    )
 
 
-def test_with_hash_inputs_a_frame_changed_in_place_is_rebuilt_and_its_sha256_recorded(two_scene_root, tmp_path,
-                                                                                      capsys):
+def test_with_hash_inputs_a_frame_changed_in_place_is_rebuilt_and_its_sha256_recorded(two_scene_root, tmp_path, capsys):
     out = tmp_path / "out"
     assert build(two_scene_root, out, "--hash-inputs") == 0
     frame = used_rgb_frame(two_scene_root / "living_room_0001", 2)
@@ -191,17 +201,20 @@ def test_merge_into_a_file_is_one_line(partitions, tmp_path, capsys):
 # ---------------------------------------------------------------- item 11: a folder in use, other parameters
 
 
-def test_a_build_or_merge_into_a_folder_another_one_holds_names_the_holder_and_the_lock(partitions, tiny_raw_root,
-                                                                                        tmp_path, capsys):
+def test_a_build_or_merge_into_a_folder_another_one_holds_names_the_holder_and_the_lock(
+    partitions, tiny_raw_root, tmp_path, capsys
+):
     out = tmp_path / "out"
     lock = out / LOCK
     with manifest_mod.hold_folder(out, "build-shards"):
         assert main(["build-shards", str(tiny_raw_root), str(out), *TINY_BUILD]) == 1
         assert one_line(capsys, "indoor-prep build-shards") == (
-            f"{out}: another build-shards (pid {os.getpid()}) holds this folder (lock {lock})")
+            f"{out}: another build-shards (pid {os.getpid()}) holds this folder (lock {lock})"
+        )
         assert merge(partitions, "--into", str(out)) == 1
         assert one_line(capsys, "indoor-prep merge") == (
-            f"{out}: another build-shards (pid {os.getpid()}) holds this folder (lock {lock})")
+            f"{out}: another build-shards (pid {os.getpid()}) holds this folder (lock {lock})"
+        )
         assert not (out / "shards").exists()
     assert main(["build-shards", str(tiny_raw_root), str(out), *TINY_BUILD]) == 0  # released
 
@@ -213,4 +226,5 @@ def test_a_build_into_another_datasets_folder_names_the_parameters_that_differ(t
     assert build(two_scene_root, out, "--stride", "1", "--max-lines", "10") == 1
     assert one_line(capsys, "indoor-prep build-shards") == (
         f"{out / 'manifest.json'} describes another dataset (other parameters: lines.max_lines 255 (this build: 10), "
-        "sampling.stride 2 (this build: 1)); use another OUT_DIR")
+        "sampling.stride 2 (this build: 1)); use another OUT_DIR"
+    )

@@ -14,6 +14,7 @@ import h5py
 import numpy as np
 import pytest
 
+from conftest import TINY_BUILD
 from indoordepth.cli.eval import main as eval_cli
 from indoordepth.cli.prep import main as prep_cli
 from indoordepth.cli.train import main as train_cli
@@ -21,13 +22,24 @@ from test_eval_cli import random_depth_net, write_checkpoint
 from test_predict import real_rgb, write_rgb, write_video
 from test_testsets import make_nyu_testset, make_scannet_root, write_list
 
-from conftest import TINY_BUILD
-
 REPO = Path(__file__).resolve().parent.parent
 # As in a UTF-8 locale (the test machines' C.UTF-8 escapes what stdout cannot encode; en_US.UTF-8 does not).
 STRICT_STDOUT = {**os.environ, "PYTHONIOENCODING": "utf-8:strict"}
-TRAIN_OPTIONS = ["--image-size", "64x64", "--batch-size", "2", "--residual-blocks", "0", "--workers", "0",
-                 "--device", "cpu", "--no-progress", "--max-steps", "1"]
+TRAIN_OPTIONS = [
+    "--image-size",
+    "64x64",
+    "--batch-size",
+    "2",
+    "--residual-blocks",
+    "0",
+    "--workers",
+    "0",
+    "--device",
+    "cpu",
+    "--no-progress",
+    "--max-steps",
+    "1",
+]
 
 
 def odd(folder: Path, name: bytes) -> Path:
@@ -65,20 +77,38 @@ def test_predict_takes_images_folders_videos_and_an_output_folder_whose_names_ar
     write_rgb(tmp_path / "d" / "a.jpg", real_rgb((96, 64))).parent.rename(bad_folder)  # (cv2 writes ASCII names)
     out = odd(tmp_path, b"out\xff")
     # A subprocess: cv2.imread and cv2.VideoCapture crashed the interpreter on such names (exit 139).
-    done = subprocess.run([sys.executable, "-m", "indoordepth.cli.predict", str(model), str(bad_image), str(mixed),
-                           str(bad_video), str(bad_folder), "--out", str(out), "--no-progress"], cwd=REPO,
-                          capture_output=True, env=STRICT_STDOUT, timeout=300)
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "indoordepth.cli.predict",
+            str(model),
+            str(bad_image),
+            str(mixed),
+            str(bad_video),
+            str(bad_folder),
+            "--out",
+            str(out),
+            "--no-progress",
+        ],
+        cwd=REPO,
+        capture_output=True,
+        env=STRICT_STDOUT,
+        timeout=300,
+    )
     assert done.returncode == 0, done.stderr.decode(errors="replace")
     names = sorted(os.fsencode(p.name) for p in out.iterdir())
     stems = [b"bad\xff", b"b\xfe", b"good", b"v\xff_000000", b"v\xff_000001", b"a"]
-    assert names == sorted(stem + suffix for stem in stems for suffix in (b"_depth.npy", b"_depth.png",
-                                                                           b"_depth_vis.png"))
+    assert names == sorted(
+        stem + suffix for stem in stems for suffix in (b"_depth.npy", b"_depth.png", b"_depth_vis.png")
+    )
     printed = done.stdout.decode()
     assert f"6 image(s) → {shown(out)}" in printed
 
 
 def test_build_shards_verify_and_preview_take_scene_and_output_folders_whose_names_are_not_utf8(
-        tiny_raw_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    tiny_raw_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     root = odd(tmp_path, b"raw\xff")
     shutil.copytree(tiny_raw_root / "scene_0000", root / "synth_0001")
     shutil.copytree(tiny_raw_root / "scene_0001", odd(root, b"synth\xff\xfe_0002"))
@@ -98,7 +128,8 @@ def test_build_shards_verify_and_preview_take_scene_and_output_folders_whose_nam
 
 
 def test_train_export_and_eval_take_folders_and_files_whose_names_are_not_utf8(
-        tiny_shards: Path, nyu_set: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    tiny_shards: Path, nyu_set: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     shards, run = odd(tmp_path, b"shards\xff"), odd(tmp_path, b"run\xfe")
     shutil.copytree(tiny_shards, shards)
     assert train_cli([str(shards), "--run", str(run), *TRAIN_OPTIONS]) == 0
@@ -122,12 +153,19 @@ def test_build_testset_takes_inputs_and_outputs_whose_names_are_not_utf8(tmp_pat
     root = root.rename(odd(tmp_path, b"scannet\xff"))
     listing = write_list(odd(tmp_path, b"list\xff.txt"), entries)
     outs = {"nyu": odd(tmp_path, b"nyu\xff.h5"), "scannet": odd(tmp_path, b"scannet\xfe.h5")}
-    commands = {"nyu": ["nyu", "--labeled", str(labeled), "--splits", str(splits), str(outs["nyu"])],
-                "scannet": ["scannet", "--root", str(root), "--list", str(listing), str(outs["scannet"])]}
+    commands = {
+        "nyu": ["nyu", "--labeled", str(labeled), "--splits", str(splits), str(outs["nyu"])],
+        "scannet": ["scannet", "--root", str(root), "--list", str(listing), str(outs["scannet"])],
+    }
     for kind, argv in commands.items():
         # A subprocess: reading ScanNet's frames with cv2.imread crashed the interpreter on such names.
-        done = subprocess.run([sys.executable, "-m", "indoordepth.cli.prep", "build-testset", *argv, "--no-progress"],
-                              cwd=REPO, capture_output=True, env=STRICT_STDOUT, timeout=300)
+        done = subprocess.run(
+            [sys.executable, "-m", "indoordepth.cli.prep", "build-testset", *argv, "--no-progress"],
+            cwd=REPO,
+            capture_output=True,
+            env=STRICT_STDOUT,
+            timeout=300,
+        )
         assert done.returncode == 0, done.stderr.decode(errors="replace")
         assert f"wrote {shown(outs[kind])}" in done.stdout.decode()
         assert outs[kind].is_file() and outs[kind].with_suffix(".json").is_file()
@@ -135,8 +173,26 @@ def test_build_testset_takes_inputs_and_outputs_whose_names_are_not_utf8(tmp_pat
 
 def test_make_demo_writes_into_a_folder_whose_name_is_not_utf8(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     out = odd(tmp_path, b"world\xff")
-    assert prep_cli(["make-demo", str(out), "--scenes", "1", "--frames", "3", "--test-scenes", "1",
-                     "--test-frames", "1", "--workers", "1", "--no-progress"]) == 0
+    assert (
+        prep_cli(
+            [
+                "make-demo",
+                str(out),
+                "--scenes",
+                "1",
+                "--frames",
+                "3",
+                "--test-scenes",
+                "1",
+                "--test-frames",
+                "1",
+                "--workers",
+                "1",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     assert f"to {shown(out / 'raw')}" in capsys.readouterr().out
     assert (out / "world.json").is_file()
 
@@ -146,17 +202,20 @@ def closed_stdout_run(argv: list[str]) -> subprocess.CompletedProcess:
     read, write = os.pipe()
     os.close(read)
     try:
-        return subprocess.run([sys.executable, "-m", *argv], cwd=REPO, stdout=write, stderr=subprocess.PIPE, text=True,
-                              timeout=300)
+        return subprocess.run(
+            [sys.executable, "-m", *argv], cwd=REPO, stdout=write, stderr=subprocess.PIPE, text=True, timeout=300
+        )
     finally:
         os.close(write)
 
 
-def test_eval_into_a_closed_pipe_writes_its_outputs_and_exits_quietly(model: Path, nyu_set: Path,
-                                                                      tmp_path: Path) -> None:
+def test_eval_into_a_closed_pipe_writes_its_outputs_and_exits_quietly(
+    model: Path, nyu_set: Path, tmp_path: Path
+) -> None:
     out = tmp_path / "eval"
-    done = closed_stdout_run(["indoordepth.cli.eval", str(model), str(nyu_set), "--out", str(out), "--save-vis", "1",
-                              "--no-progress"])
+    done = closed_stdout_run(
+        ["indoordepth.cli.eval", str(model), str(nyu_set), "--out", str(out), "--save-vis", "1", "--no-progress"]
+    )
     assert done.returncode in (0, 141) and done.stderr == "", done.stderr
     assert sorted(p.name for p in out.iterdir()) == [".lock", "metrics.json", "per_image.csv", "vis"]
 

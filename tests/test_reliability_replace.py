@@ -24,10 +24,19 @@ def one_line(capsys: pytest.CaptureFixture, prog: str) -> str:
 
 
 def test_build_testset_refuses_to_replace_a_test_set_of_other_content_unless_force(
-        tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     out = make_nyu_testset(tmp_path, count=3, test=(1, 2))[0]
-    argv = ["build-testset", "nyu", "--labeled", str(tmp_path / "labeled.mat"), "--splits",
-            str(tmp_path / "splits.mat"), str(out), "--no-progress"]
+    argv = [
+        "build-testset",
+        "nyu",
+        "--labeled",
+        str(tmp_path / "labeled.mat"),
+        "--splits",
+        str(tmp_path / "splits.mat"),
+        str(out),
+        "--no-progress",
+    ]
     built = sha256_file(out)
     assert prep_cli(argv) == 0  # the same command again: the same bytes
     assert sha256_file(out) == built
@@ -37,14 +46,19 @@ def test_build_testset_refuses_to_replace_a_test_set_of_other_content_unless_for
     assert err.startswith(f"{out}: already exists with other content (sha256 {built[:12]}…, this one ")
     assert err.endswith("give --force to replace it, or write to another file")
     assert sha256_file(out) == built and sorted(p.name for p in tmp_path.iterdir()) == [
-        "labeled.mat", "nyu_test.h5", "nyu_test.json", "splits.mat"]  # no temporary left
+        "labeled.mat",
+        "nyu_test.h5",
+        "nyu_test.json",
+        "splits.mat",
+    ]  # no temporary left
     assert prep_cli([*argv, "--compression", "gzip", "--force"]) == 0
     assert f"replacing {out}, a test set of other content (--force)" in capsys.readouterr().out
     assert sha256_file(out) != built
 
 
-def test_export_refuses_to_replace_a_file_of_other_content_unless_force(tmp_path: Path,
-                                                                        capsys: pytest.CaptureFixture) -> None:
+def test_export_refuses_to_replace_a_file_of_other_content_unless_force(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     first = write_checkpoint(tmp_path / "a.pt", random_depth_net(0), fmt=TRAINING_FORMAT, step=3)
     second = write_checkpoint(tmp_path / "b.pt", random_depth_net(1), fmt=TRAINING_FORMAT, step=3)
     out = tmp_path / "model.pt"
@@ -60,8 +74,9 @@ def test_export_refuses_to_replace_a_file_of_other_content_unless_force(tmp_path
     torch.testing.assert_close(torch.load(out, weights_only=True)["depth_net"], random_depth_net(1).state_dict())
 
 
-def test_import_authors_refuses_to_replace_a_file_of_other_content_unless_force(tmp_path: Path,
-                                                                                capsys: pytest.CaptureFixture) -> None:
+def test_import_authors_refuses_to_replace_a_file_of_other_content_unless_force(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     folder = write_authors_folder(authors_weights(load_golden()), tmp_path / "weights_29", dtype=torch.float32)
     out = write_checkpoint(tmp_path / "model.pt", random_depth_net())  # someone's export
     theirs = sha256_file(out)

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from conftest import TINY_BUILD
 from indoordepth.cli.prep import main as prep_cli
 from indoordepth.cli.train import main as train_cli
 from indoordepth.training import checkpoint as ckpt
@@ -18,10 +19,19 @@ from indoordepth.training.objective import SelfSupervisedObjective
 from indoordepth.training.runtime import setup_placement
 from indoordepth.training.setup import build_train_state
 
-from conftest import TINY_BUILD
-
-OPTIONS = ["--image-size", "64x64", "--batch-size", "2", "--residual-blocks", "0", "--workers", "0",
-           "--device", "cpu", "--no-verify-shards"]
+OPTIONS = [
+    "--image-size",
+    "64x64",
+    "--batch-size",
+    "2",
+    "--residual-blocks",
+    "0",
+    "--workers",
+    "0",
+    "--device",
+    "cpu",
+    "--no-verify-shards",
+]
 
 
 def error_line(capsys: pytest.CaptureFixture) -> str:
@@ -59,31 +69,36 @@ def test_a_line_logged_while_the_progress_bar_is_drawn_starts_a_line_of_its_own(
 
 @pytest.mark.parametrize("max_steps", ["2", "1"])
 def test_resume_with_max_steps_at_or_below_the_runs_step_is_refused_not_reported_complete(
-        trained: tuple[Path, str], max_steps: str, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    trained: tuple[Path, str], max_steps: str, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     run = tmp_path / "run"
     shutil.copytree(trained[0], run)
     before = records(run)
     assert train_cli(["--resume", str(run), "--max-steps", max_steps, "--no-progress"]) == 1
-    assert error_line(capsys) == (f"cannot resume {run}: it is at step 2, and --max-steps {max_steps} stops it there; "
-                                  "give a larger --max-steps")
+    assert error_line(capsys) == (
+        f"cannot resume {run}: it is at step 2, and --max-steps {max_steps} stops it there; give a larger --max-steps"
+    )
     assert "training complete" not in capsys.readouterr().out
     assert records(run) == before  # run.json's total_steps untouched
 
 
-def test_resume_of_a_run_that_trained_every_epoch_says_so(trained: tuple[Path, str], tmp_path: Path,
-                                                          capsys: pytest.CaptureFixture) -> None:
+def test_resume_of_a_run_that_trained_every_epoch_says_so(
+    trained: tuple[Path, str], tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     run = tmp_path / "run"
     shutil.copytree(trained[0], run)
     state = ckpt.load(ckpt.run_checkpoint_path(run))
     state.update(epoch=30, batches_done=0)  # as the last epoch's end writes it
     ckpt.save(ckpt.run_checkpoint_path(run), state)
     assert train_cli(["--resume", str(run), "--max-steps", "1000", "--no-progress"]) == 1
-    assert error_line(capsys) == (f"{run} has trained all its 30 epochs (step 2): nothing left to resume; give a "
-                                  "larger --epochs to train on")
+    assert error_line(capsys) == (
+        f"{run} has trained all its 30 epochs (step 2): nothing left to resume; give a larger --epochs to train on"
+    )
 
 
 def test_resume_refuses_a_checkpoint_of_another_run_and_leaves_the_records_as_they_were(
-        trained: tuple[Path, str], tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    trained: tuple[Path, str], tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     run = tmp_path / "run"
     shutil.copytree(trained[0], run)
     path = ckpt.run_checkpoint_path(run)
@@ -97,27 +112,61 @@ def test_resume_refuses_a_checkpoint_of_another_run_and_leaves_the_records_as_th
     assert train_cli(["--resume", str(run), "--max-steps", "4", "--no-progress"]) == 1
     err = error_line(capsys)
     assert err.startswith(f"{path}: a checkpoint of another run, not of {run} (it has --residual-blocks 1 (the run: 0)")
-    assert err.endswith(f"put back this run's own checkpoint, or start a new run from its weights with --init-from "
-                        f"{path} --run NEW")
+    assert err.endswith(
+        f"put back this run's own checkpoint, or start a new run from its weights with --init-from {path} --run NEW"
+    )
     assert records(run) == before
 
 
 @pytest.mark.parametrize("size", ["32x32", "64x32"])
 def test_an_image_size_whose_deepest_feature_map_is_below_2x2_is_refused_naming_the_smallest(
-        tiny_shards: Path, tmp_path: Path, capsys: pytest.CaptureFixture, size: str) -> None:
-    assert train_cli([str(tiny_shards), "--run", str(tmp_path / "run"), *OPTIONS, "--image-size", size,
-                      "--max-steps", "1", "--no-progress"]) == 1
-    assert error_line(capsys) == (f"--image-size {size}: each side must be a multiple of 32 and at least 64 (the "
-                                  "deepest feature map, 1/32 of the image, must be 2x2 or more); the smallest size is "
-                                  "64x64, e.g. 320x256, 160x128")
+    tiny_shards: Path, tmp_path: Path, capsys: pytest.CaptureFixture, size: str
+) -> None:
+    assert (
+        train_cli(
+            [
+                str(tiny_shards),
+                "--run",
+                str(tmp_path / "run"),
+                *OPTIONS,
+                "--image-size",
+                size,
+                "--max-steps",
+                "1",
+                "--no-progress",
+            ]
+        )
+        == 1
+    )
+    assert error_line(capsys) == (
+        f"--image-size {size}: each side must be a multiple of 32 and at least 64 (the "
+        "deepest feature map, 1/32 of the image, must be 2x2 or more); the smallest size is "
+        "64x64, e.g. 320x256, 160x128"
+    )
     assert not (tmp_path / "run").exists()
 
 
-def test_an_image_size_larger_than_the_shards_is_refused(tiny_shards: Path, tmp_path: Path,
-                                                         capsys: pytest.CaptureFixture) -> None:
-    assert train_cli([str(tiny_shards), "--run", str(tmp_path / "run"), *OPTIONS, "--image-size", "352x256",
-                      "--max-steps", "1", "--no-progress"]) == 1
-    assert error_line(capsys) == ("--image-size 352x256 is larger than the shards' 320x256: every sample would be "
-                                  "upsampled, adding no detail; give 320x256 or smaller (e.g. 160x128)")
+def test_an_image_size_larger_than_the_shards_is_refused(
+    tiny_shards: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    assert (
+        train_cli(
+            [
+                str(tiny_shards),
+                "--run",
+                str(tmp_path / "run"),
+                *OPTIONS,
+                "--image-size",
+                "352x256",
+                "--max-steps",
+                "1",
+                "--no-progress",
+            ]
+        )
+        == 1
+    )
+    assert error_line(capsys) == (
+        "--image-size 352x256 is larger than the shards' 320x256: every sample would be "
+        "upsampled, adding no detail; give 320x256 or smaller (e.g. 160x128)"
+    )
     assert not (tmp_path / "run").exists()
-

@@ -9,16 +9,29 @@ from pathlib import Path
 
 import pytest
 
+from conftest import read_only_folder
 from indoordepth.cli.train import main as train_cli
 from indoordepth.training import checkpoint as ckpt
 from indoordepth.training import run_folder
 from indoordepth.training.run_folder import run_folder_lock
 
-from conftest import read_only_folder
-
 # Tiny but real: 64×64, batch 2 (8 samples: 4 steps an epoch), no residual pose block, every step logged.
-OPTIONS = ["--image-size", "64x64", "--batch-size", "2", "--residual-blocks", "0", "--workers", "0",
-           "--log-every", "1", "--device", "cpu", "--no-progress", "--no-verify-shards"]
+OPTIONS = [
+    "--image-size",
+    "64x64",
+    "--batch-size",
+    "2",
+    "--residual-blocks",
+    "0",
+    "--workers",
+    "0",
+    "--log-every",
+    "1",
+    "--device",
+    "cpu",
+    "--no-progress",
+    "--no-verify-shards",
+]
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 
 
@@ -32,8 +45,9 @@ def metrics(run: Path) -> list[dict]:
     return [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
 
 
-def test_a_second_training_into_a_live_run_folder_is_refused(tiny_shards: Path, tmp_path: Path,
-                                                             capsys: pytest.CaptureFixture) -> None:
+def test_a_second_training_into_a_live_run_folder_is_refused(
+    tiny_shards: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     run = tmp_path / "run"
     with run_folder_lock(run):  # a training holding the folder
         assert train_cli([str(tiny_shards), "--run", str(run), *OPTIONS, "--max-steps", "1"]) == 1
@@ -42,8 +56,9 @@ def test_a_second_training_into_a_live_run_folder_is_refused(tiny_shards: Path, 
     assert train_cli([str(tiny_shards), "--run", str(run), *OPTIONS, "--max-steps", "1"]) == 0  # released
 
 
-def test_a_new_run_never_appends_to_the_metrics_of_an_interrupted_start(tiny_shards: Path, tmp_path: Path,
-                                                                        capsys: pytest.CaptureFixture) -> None:
+def test_a_new_run_never_appends_to_the_metrics_of_an_interrupted_start(
+    tiny_shards: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     run = tmp_path / "run"
     # Killed before its first checkpoint: config and metrics, no checkpoint.
     assert train_cli([str(tiny_shards), "--run", str(run), *OPTIONS, "--max-steps", "1"]) == 0
@@ -76,7 +91,8 @@ class FullDiskAfter:
 
 
 def test_a_full_disk_while_logging_is_one_line_and_the_run_resumes_dropping_the_torn_line(
-        tiny_shards: Path, tmp_path: Path, capsys: pytest.CaptureFixture, monkeypatch: pytest.MonkeyPatch) -> None:
+    tiny_shards: Path, tmp_path: Path, capsys: pytest.CaptureFixture, monkeypatch: pytest.MonkeyPatch
+) -> None:
     run = tmp_path / "run"
     original = run_folder.MetricsLog._open
     monkeypatch.setattr(run_folder.MetricsLog, "_open", lambda self: FullDiskAfter(original(self), lines=2))
@@ -90,8 +106,9 @@ def test_a_full_disk_while_logging_is_one_line_and_the_run_resumes_dropping_the_
     assert [line["step"] for line in metrics(run) if "loss" in line] == [1, 2, 3, 4]
 
 
-def test_a_run_started_with_relative_shards_resumes_from_any_folder(tiny_shards: Path, tmp_path: Path,
-                                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_run_started_with_relative_shards_resumes_from_any_folder(
+    tiny_shards: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     work, elsewhere = tmp_path / "work", tmp_path / "elsewhere"
     work.mkdir(), elsewhere.mkdir()
     (work / "shards").symlink_to(tiny_shards)
@@ -105,8 +122,9 @@ def test_a_run_started_with_relative_shards_resumes_from_any_folder(tiny_shards:
     assert ckpt.load(ckpt.run_checkpoint_path(work / "run"))["step"] == 3
 
 
-def test_resume_names_the_model_option_it_cannot_change(tiny_shards: Path, tmp_path: Path,
-                                                        capsys: pytest.CaptureFixture) -> None:
+def test_resume_names_the_model_option_it_cannot_change(
+    tiny_shards: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     run = tmp_path / "run"
     assert train_cli([str(tiny_shards), "--run", str(run), *OPTIONS, "--max-steps", "1"]) == 0
     capsys.readouterr()
@@ -117,45 +135,71 @@ def test_resume_names_the_model_option_it_cannot_change(tiny_shards: Path, tmp_p
 def test_init_from_accepts_a_run_folder_like_eval_and_predict(tiny_shards: Path, tmp_path: Path) -> None:
     first, second = tmp_path / "first", tmp_path / "second"
     assert train_cli([str(tiny_shards), "--run", str(first), *OPTIONS, "--max-steps", "1"]) == 0
-    assert train_cli([str(tiny_shards), "--run", str(second), *OPTIONS, "--max-steps", "1",
-                      "--init-from", str(first)]) == 0
+    assert (
+        train_cli([str(tiny_shards), "--run", str(second), *OPTIONS, "--max-steps", "1", "--init-from", str(first)])
+        == 0
+    )
     record = json.loads((second / "run.json").read_text())["init_from"]
     assert record["path"] == str(ckpt.run_checkpoint_path(first).resolve())
 
 
-def test_a_preset_with_other_residual_blocks_says_which_stage_weights_to_give(tiny_shards: Path, tmp_path: Path,
-                                                                              capsys: pytest.CaptureFixture) -> None:
-    assert train_cli([str(tiny_shards), "--run", str(tmp_path / "run"), "--config", str(CONFIGS / "plnet.yaml"),
-                      "--residual-blocks", "2"]) == 1
+def test_a_preset_with_other_residual_blocks_says_which_stage_weights_to_give(
+    tiny_shards: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    assert (
+        train_cli(
+            [
+                str(tiny_shards),
+                "--run",
+                str(tmp_path / "run"),
+                "--config",
+                str(CONFIGS / "plnet.yaml"),
+                "--residual-blocks",
+                "2",
+            ]
+        )
+        == 1
+    )
     assert "give --stage-weights (the authors' for --residual-blocks 2: --stage-weights 0,1,1)" in error_line(capsys)
 
 
-def test_a_run_folder_under_a_file_is_one_line(tiny_shards: Path, tmp_path: Path,
-                                               capsys: pytest.CaptureFixture) -> None:
+def test_a_run_folder_under_a_file_is_one_line(
+    tiny_shards: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     (tmp_path / "file").write_text("not a folder")
     run = tmp_path / "file" / "run"
     assert train_cli([str(tiny_shards), "--run", str(run), *OPTIONS, "--max-steps", "1"]) == 1
     assert error_line(capsys).endswith(f"{run}: cannot write (Not a directory)")
 
 
-def test_a_usage_error_is_one_line_and_exit_1_like_the_other_commands(tiny_shards: Path, tmp_path: Path,
-                                                                      capsys: pytest.CaptureFixture) -> None:
+def test_a_usage_error_is_one_line_and_exit_1_like_the_other_commands(
+    tiny_shards: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     assert train_cli([str(tiny_shards), "--run", str(tmp_path / "run"), "--bogus"]) == 1
     assert error_line(capsys) == "indoor-train: error: unrecognized arguments: --bogus (see indoor-train --help)"
     assert not (tmp_path / "run").exists()
 
 
-def test_a_device_index_that_is_not_a_number_is_one_line(tiny_shards: Path, tmp_path: Path,
-                                                         capsys: pytest.CaptureFixture) -> None:
+def test_a_device_index_that_is_not_a_number_is_one_line(
+    tiny_shards: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     assert train_cli([str(tiny_shards), "--run", str(tmp_path / "run"), "--device", "cuda:abc"]) == 1
     assert "cuda:abc" in error_line(capsys)
     assert not (tmp_path / "run").exists()
 
 
-@pytest.mark.parametrize(("text", "field"), [("lr: fast\n", "lr"), ("shards: [1, 2]\n", "shards"),
-                                             ("batch_size: 2.5\n", "batch_size"), ("amp: maybe\n", "amp")])
-def test_a_config_value_of_the_wrong_type_names_the_field(tiny_shards: Path, tmp_path: Path, text: str, field: str,
-                                                          capsys: pytest.CaptureFixture) -> None:
+@pytest.mark.parametrize(
+    ("text", "field"),
+    [
+        ("lr: fast\n", "lr"),
+        ("shards: [1, 2]\n", "shards"),
+        ("batch_size: 2.5\n", "batch_size"),
+        ("amp: maybe\n", "amp"),
+    ],
+)
+def test_a_config_value_of_the_wrong_type_names_the_field(
+    tiny_shards: Path, tmp_path: Path, text: str, field: str, capsys: pytest.CaptureFixture
+) -> None:
     preset = tmp_path / "preset.yaml"
     preset.write_text(text)
     assert train_cli([str(tiny_shards), "--run", str(tmp_path / "run"), "--config", str(preset)]) == 1
@@ -164,16 +208,18 @@ def test_a_config_value_of_the_wrong_type_names_the_field(tiny_shards: Path, tmp
     assert not (tmp_path / "run").exists()
 
 
-def test_a_config_file_naming_one_shard_folder_is_read_as_that_folder(tmp_path: Path,
-                                                                       capsys: pytest.CaptureFixture) -> None:
+def test_a_config_file_naming_one_shard_folder_is_read_as_that_folder(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     preset = tmp_path / "preset.yaml"
     preset.write_text("shards: S\n")  # one folder, not the folders "S"… letter by letter
     assert train_cli(["--run", str(tmp_path / "run"), "--config", str(preset)]) == 1
     assert f"{Path('S').absolute()}" in error_line(capsys)
 
 
-def test_a_run_folder_in_a_read_only_folder_is_one_line(tiny_shards: Path, tmp_path: Path, capsys: pytest.CaptureFixture,
-                                                        monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_run_folder_in_a_read_only_folder_is_one_line(
+    tiny_shards: Path, tmp_path: Path, capsys: pytest.CaptureFixture, monkeypatch: pytest.MonkeyPatch
+) -> None:
     run = read_only_folder(monkeypatch, tmp_path / "read_only") / "run"
     assert train_cli([str(tiny_shards), "--run", str(run), *OPTIONS, "--max-steps", "1"]) == 1
     assert error_line(capsys) == f"indoor-train: error: {run}: cannot write (Permission denied)"

@@ -23,8 +23,22 @@ from test_predict import real_rgb, write_rgb
 from test_testsets import make_nyu_testset
 
 REPO = Path(__file__).resolve().parent.parent
-OPTIONS = ["--image-size", "64x64", "--batch-size", "2", "--residual-blocks", "0", "--workers", "0", "--device", "cpu",
-           "--no-progress", "--no-verify-shards", "--max-steps", "1"]
+OPTIONS = [
+    "--image-size",
+    "64x64",
+    "--batch-size",
+    "2",
+    "--residual-blocks",
+    "0",
+    "--workers",
+    "0",
+    "--device",
+    "cpu",
+    "--no-progress",
+    "--no-verify-shards",
+    "--max-steps",
+    "1",
+]
 
 
 def one_line(capsys: pytest.CaptureFixture, prog: str) -> str:
@@ -38,53 +52,62 @@ def model(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return write_checkpoint(tmp_path_factory.mktemp("model") / "model.pt", random_depth_net())
 
 
-def test_a_json_config_with_a_byte_order_mark_is_read(tiny_shards: Path, tmp_path: Path,
-                                                      capsys: pytest.CaptureFixture) -> None:
+def test_a_json_config_with_a_byte_order_mark_is_read(
+    tiny_shards: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     config = tmp_path / "run.json"
     config.write_text('{"lr": 0}', encoding="utf-8-sig")
     assert train_cli([str(tiny_shards), "--run", str(tmp_path / "run"), "--config", str(config), *OPTIONS]) == 1
     assert one_line(capsys, "indoor-train") == "lr must be a finite number > 0, got 0.0"  # read, then checked
 
 
-def test_a_config_that_is_not_utf8_text_is_one_line(tiny_shards: Path, tmp_path: Path,
-                                                    capsys: pytest.CaptureFixture) -> None:
+def test_a_config_that_is_not_utf8_text_is_one_line(
+    tiny_shards: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     config = tmp_path / "run.yaml"
     config.write_bytes(b"lr: 0.001  # \xff\xfe\n")
     assert train_cli([str(tiny_shards), "--run", str(tmp_path / "run"), "--config", str(config), *OPTIONS]) == 1
-    assert one_line(capsys, "indoor-train") == (f"{config}: not a UTF-8 text file (invalid start byte at byte 13); a "
-                                                "config is YAML or JSON text")
+    assert one_line(capsys, "indoor-train") == (
+        f"{config}: not a UTF-8 text file (invalid start byte at byte 13); a config is YAML or JSON text"
+    )
 
 
 @pytest.mark.parametrize("seed", [str(2**64), str(2**70)])
-def test_a_seed_torch_cannot_take_is_one_line(tiny_shards: Path, tmp_path: Path, capsys: pytest.CaptureFixture,
-                                              seed: str) -> None:
+def test_a_seed_torch_cannot_take_is_one_line(
+    tiny_shards: Path, tmp_path: Path, capsys: pytest.CaptureFixture, seed: str
+) -> None:
     assert train_cli([str(tiny_shards), "--run", str(tmp_path / "run"), "--seed", seed, *OPTIONS]) == 1
-    assert one_line(capsys, "indoor-train") == (f"seed must be in [0, {2**64 - 1}] (what torch.manual_seed takes), "
-                                                f"got {seed}")
+    assert one_line(capsys, "indoor-train") == (
+        f"seed must be in [0, {2**64 - 1}] (what torch.manual_seed takes), got {seed}"
+    )
     assert not (tmp_path / "run").exists()
 
 
-def test_ctrl_c_before_the_training_loop_is_one_line_not_a_traceback(tiny_shards: Path, tmp_path: Path,
-                                                                      monkeypatch: pytest.MonkeyPatch,
-                                                                      capsys: pytest.CaptureFixture) -> None:
+def test_ctrl_c_before_the_training_loop_is_one_line_not_a_traceback(
+    tiny_shards: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture
+) -> None:
     def interrupted(*_args: object) -> None:
         raise KeyboardInterrupt  # while the shards are opened and re-hashed (minutes on the full set)
 
     monkeypatch.setattr(trainer, "open_data", interrupted)
     assert train_cli([str(tiny_shards), "--run", str(tmp_path / "run"), *OPTIONS]) == 130
-    assert capsys.readouterr().err == ("indoor-train: interrupted; a run resumes from its last checkpoint (--resume "
-                                       "RUN), if it has one\n")
+    assert capsys.readouterr().err == (
+        "indoor-train: interrupted; a run resumes from its last checkpoint (--resume RUN), if it has one\n"
+    )
 
 
-def test_a_file_given_as_a_shard_folder_is_named_as_a_file(model: Path, tmp_path: Path,
-                                                           capsys: pytest.CaptureFixture) -> None:
+def test_a_file_given_as_a_shard_folder_is_named_as_a_file(
+    model: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     assert prep_cli(["verify", str(model)]) == 1
     assert one_line(capsys, "indoor-prep verify") == (
-        f"{model}: a file, not a build-shards OUT_DIR (the folder holding manifest.json and shards/)")
+        f"{model}: a file, not a build-shards OUT_DIR (the folder holding manifest.json and shards/)"
+    )
 
 
-def test_a_broken_link_in_an_input_folder_is_listed_as_skipped(model: Path, tmp_path: Path,
-                                                               capsys: pytest.CaptureFixture) -> None:
+def test_a_broken_link_in_an_input_folder_is_listed_as_skipped(
+    model: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     photos = tmp_path / "photos"
     write_rgb(photos / "a.png", real_rgb((96, 64)))
     (photos / "b.jpg").symlink_to(tmp_path / "gone.jpg")
@@ -94,20 +117,22 @@ def test_a_broken_link_in_an_input_folder_is_listed_as_skipped(model: Path, tmp_
     assert sorted(p.name for p in out.iterdir()) == ["a_depth.npy", "a_depth.png", "a_depth_vis.png"]
 
 
-def test_an_input_folder_as_the_output_folder_is_refused(model: Path, tmp_path: Path,
-                                                         capsys: pytest.CaptureFixture) -> None:
+def test_an_input_folder_as_the_output_folder_is_refused(
+    model: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     photos = tmp_path / "photos"
     write_rgb(photos / "a.png", real_rgb((96, 64)))
     assert predict_cli([str(model), str(photos), "--out", str(photos / "."), "--no-progress"]) == 1
     assert one_line(capsys, "indoor-predict") == (
         f"{photos / '.'}: the output folder (--out) is the input folder {photos}: a later run would take the depth "
-        "pictures for photos; choose another --out")
+        "pictures for photos; choose another --out"
+    )
     assert [p.name for p in photos.iterdir()] == ["a.png"]
 
 
-def test_ctrl_c_of_predict_is_one_line_and_leaves_only_whole_outputs(model: Path, tmp_path: Path,
-                                                                     monkeypatch: pytest.MonkeyPatch,
-                                                                     capsys: pytest.CaptureFixture) -> None:
+def test_ctrl_c_of_predict_is_one_line_and_leaves_only_whole_outputs(
+    model: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture
+) -> None:
     photos = tmp_path / "photos"
     for name in ("a", "b"):
         write_rgb(photos / f"{name}.png", real_rgb((96, 64)))
@@ -123,8 +148,10 @@ def test_ctrl_c_of_predict_is_one_line_and_leaves_only_whole_outputs(model: Path
     monkeypatch.setattr(predict_module, "write_prediction", ctrl_c_at_the_second)
     out = tmp_path / "out"
     assert predict_cli([str(model), str(photos), "--out", str(out), "--no-progress"]) == 130
-    assert capsys.readouterr().err == ("indoor-predict: interrupted; the outputs written so far are whole (each file "
-                                       "is written at once): run the same command again for the rest\n")
+    assert capsys.readouterr().err == (
+        "indoor-predict: interrupted; the outputs written so far are whole (each file "
+        "is written at once): run the same command again for the rest\n"
+    )
     assert sorted(p.name for p in out.iterdir()) == ["a_depth.npy", "a_depth.png", "a_depth_vis.png"]
 
 
@@ -143,15 +170,22 @@ def test_verify_into_a_closed_pipe_exits_quietly(tiny_shards: Path) -> None:
     read, write = os.pipe()
     os.close(read)
     try:
-        done = subprocess.run([sys.executable, "-m", "indoordepth.cli.prep", "verify", str(tiny_shards)], cwd=REPO,
-                              stdout=write, stderr=subprocess.PIPE, text=True, timeout=300)
+        done = subprocess.run(
+            [sys.executable, "-m", "indoordepth.cli.prep", "verify", str(tiny_shards)],
+            cwd=REPO,
+            stdout=write,
+            stderr=subprocess.PIPE,
+            text=True,
+            timeout=300,
+        )
     finally:
         os.close(write)
     assert done.returncode in (0, 141) and done.stderr == "", done.stderr
 
 
-def test_a_folder_in_the_place_of_an_output_file_is_one_line_and_stays(model: Path, tmp_path: Path,
-                                                                        capsys: pytest.CaptureFixture) -> None:
+def test_a_folder_in_the_place_of_an_output_file_is_one_line_and_stays(
+    model: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     image = write_rgb(tmp_path / "room.png", real_rgb((96, 64)))
     taken = tmp_path / "out" / "room_depth.png"
     taken.mkdir(parents=True)

@@ -12,17 +12,29 @@ from pathlib import Path
 
 import pytest
 
+from conftest import TINY_BUILD
 from indoordepth.cli.prep import main as prep
 from indoordepth.cli.train import main as train_cli
 from indoordepth.training import checkpoint as ckpt
 from indoordepth.training.config import ConfigError, TrainConfig
 from indoordepth.training.trainer import train
 
-from conftest import TINY_BUILD
-
 # Tiny but real: 64×64, batch 2 (8 samples: 4 steps an epoch), no residual pose block, every step logged.
-RUN_OPTIONS = ["--image-size", "64x64", "--batch-size", "2", "--residual-blocks", "0", "--workers", "0",
-               "--log-every", "1", "--device", "cpu", "--no-progress"]
+RUN_OPTIONS = [
+    "--image-size",
+    "64x64",
+    "--batch-size",
+    "2",
+    "--residual-blocks",
+    "0",
+    "--workers",
+    "0",
+    "--log-every",
+    "1",
+    "--device",
+    "cpu",
+    "--no-progress",
+]
 REPO = Path(__file__).resolve().parent.parent
 
 
@@ -39,13 +51,15 @@ def one_error_line(capsys: pytest.CaptureFixture) -> str:
 
 
 def test_a_run_stopped_by_sigterm_and_resumed_through_the_cli_logs_the_losses_of_an_uninterrupted_run(
-        tiny_shards: Path, tmp_path: Path) -> None:
+    tiny_shards: Path, tmp_path: Path
+) -> None:
     straight, resumed = tmp_path / "straight", tmp_path / "resumed"
     assert train_cli([str(tiny_shards), "--run", str(straight), *RUN_OPTIONS, "--max-steps", "6"]) == 0
     # The same command in its own process, with room for 100 steps, stopped by SIGTERM once it has logged a step.
     command = [sys.executable, "-m", "indoordepth.cli.train", str(tiny_shards), "--run", str(resumed), *RUN_OPTIONS]
-    process = subprocess.Popen([*command, "--max-steps", "100"], cwd=REPO, stdout=subprocess.DEVNULL,
-                               stderr=subprocess.PIPE, text=True)
+    process = subprocess.Popen(
+        [*command, "--max-steps", "100"], cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+    )
     deadline = time.monotonic() + 120
     while not (resumed / "metrics.jsonl").is_file() or not (resumed / "metrics.jsonl").read_text().strip():
         assert process.poll() is None and time.monotonic() < deadline, process.stderr.read() if process.stderr else ""
@@ -55,8 +69,10 @@ def test_a_run_stopped_by_sigterm_and_resumed_through_the_cli_logs_the_losses_of
     stopped_at = ckpt.load(ckpt.run_checkpoint_path(resumed))["step"]
     assert 1 <= stopped_at < 6, "stopped early, so the resumed run has steps left"
     # The original command again plus --resume (re-typed options are accepted; --max-steps may change).
-    assert train_cli([str(tiny_shards), "--run", str(resumed), *RUN_OPTIONS, "--max-steps", "6",
-                      "--resume", str(resumed)]) == 0
+    assert (
+        train_cli([str(tiny_shards), "--run", str(resumed), *RUN_OPTIONS, "--max-steps", "6", "--resume", str(resumed)])
+        == 0
+    )
     expected, got = losses(straight), losses(resumed)
     assert sorted(got) == sorted(expected) == [1, 2, 3, 4, 5, 6]
     for step in expected:
@@ -70,38 +86,68 @@ def test_a_run_stopped_by_sigterm_and_resumed_through_the_cli_logs_the_losses_of
 def run(tiny_shards: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A one-step run of the tiny shards with the options of RUN_OPTIONS (read only)."""
     folder = tmp_path_factory.mktemp("run") / "run"
-    config = TrainConfig.of(shards=(str(tiny_shards),), image_width=64, image_height=64, batch_size=2, residual_blocks=0,
-                         workers=0, log_every=1, device="cpu", max_steps=1)
+    config = TrainConfig.of(
+        shards=(str(tiny_shards),),
+        image_width=64,
+        image_height=64,
+        batch_size=2,
+        residual_blocks=0,
+        workers=0,
+        log_every=1,
+        device="cpu",
+        max_steps=1,
+    )
     train(config, folder, progress=False, log=lambda _: None)
     return folder
 
 
-@pytest.mark.parametrize("options, named", [
-    (["--batch-size", "4"], "cannot change --batch-size when resuming {run}: the run has 2, given 4"),
-    (["--image-size", "128x64"], "cannot change --image-size when resuming {run}: the run has 64x64, given "
-                                 "128x64"),
-    (["--no-augment"], "cannot change --no-augment when resuming {run}: the run has no --no-augment, given --no-augment"),
-    (["{other}"], "cannot change SHARD_DIR when resuming {run}: the run has {shards}, given {other}"),
-    (["--run", "{other}"], "--run {other} and --resume {run} are different folders"),
-])
-def test_resume_refuses_a_real_change_naming_the_option_and_both_values(run: Path, tiny_shards: Path, tmp_path: Path,
-                                                                         capsys: pytest.CaptureFixture,
-                                                                         options: list[str], named: str) -> None:
+@pytest.mark.parametrize(
+    "options, named",
+    [
+        (["--batch-size", "4"], "cannot change --batch-size when resuming {run}: the run has 2, given 4"),
+        (["--image-size", "128x64"], "cannot change --image-size when resuming {run}: the run has 64x64, given 128x64"),
+        (
+            ["--no-augment"],
+            "cannot change --no-augment when resuming {run}: the run has no --no-augment, given --no-augment",
+        ),
+        (["{other}"], "cannot change SHARD_DIR when resuming {run}: the run has {shards}, given {other}"),
+        (["--run", "{other}"], "--run {other} and --resume {run} are different folders"),
+    ],
+)
+def test_resume_refuses_a_real_change_naming_the_option_and_both_values(
+    run: Path, tiny_shards: Path, tmp_path: Path, capsys: pytest.CaptureFixture, options: list[str], named: str
+) -> None:
     values = {"run": run, "shards": tiny_shards, "other": tmp_path}
     assert train_cli(["--resume", str(run), *(o.format(**values) for o in options)]) == 1
     assert named.format(**values) in one_error_line(capsys)
 
 
-def test_resume_accepts_the_original_options_and_a_config_file_with_the_runs_values(run: Path, tiny_shards: Path,
-                                                                                     tmp_path: Path) -> None:
+def test_resume_accepts_the_original_options_and_a_config_file_with_the_runs_values(
+    run: Path, tiny_shards: Path, tmp_path: Path
+) -> None:
     from indoordepth.cli.config_options import config_overrides
     from indoordepth.cli.train import build_parser
     from indoordepth.training.resume import resume_config
 
     preset = tmp_path / "same.yaml"
     preset.write_text("batch_size: 2\nresidual_blocks: 0\n")
-    argv = [str(tiny_shards), "--run", str(run), *RUN_OPTIONS, "--config", str(preset), "--resume", str(run),
-            "--max-steps", "3", "--time-limit", "60", "--checkpoint-every", "2", "--no-verify-shards"]
+    argv = [
+        str(tiny_shards),
+        "--run",
+        str(run),
+        *RUN_OPTIONS,
+        "--config",
+        str(preset),
+        "--resume",
+        str(run),
+        "--max-steps",
+        "3",
+        "--time-limit",
+        "60",
+        "--checkpoint-every",
+        "2",
+        "--no-verify-shards",
+    ]
     args = build_parser().parse_args(argv)
     config, checkpoint = resume_config(args.resume, config_overrides(args), args.config, args.run)
     recorded = ckpt.checkpoint_config(ckpt.load(ckpt.run_checkpoint_path(run)), run)
@@ -112,9 +158,9 @@ def test_resume_accepts_the_original_options_and_a_config_file_with_the_runs_val
         resume_config(args.resume, config_overrides(args), args.config, args.run)
 
 
-def test_resume_refuses_shards_whose_dataset_sha256_is_not_the_runs(tiny_shards: Path, tiny_raw_root: Path,
-                                                                     tmp_path: Path,
-                                                                     capsys: pytest.CaptureFixture) -> None:
+def test_resume_refuses_shards_whose_dataset_sha256_is_not_the_runs(
+    tiny_shards: Path, tiny_raw_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
     shards, run = tmp_path / "shards", tmp_path / "run"
     shutil.copytree(tiny_shards, shards)
     assert train_cli([str(shards), "--run", str(run), *RUN_OPTIONS, "--max-steps", "1"]) == 0

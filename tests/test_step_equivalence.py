@@ -21,8 +21,8 @@ from indoordepth.model.depth_net import coefficients_to_disparity
 from indoordepth.model.geometry import backproject, compose_transforms, norm_pix_coords, warp
 from indoordepth.model.losses import LossFrames, LossResult
 from indoordepth.model.view_synthesis import ViewSynthesis
-from indoordepth.training.config import TrainConfig
 from indoordepth.training.batch import TrainBatch
+from indoordepth.training.config import TrainConfig
 from indoordepth.training.objective import SelfSupervisedObjective
 
 HEIGHT, WIDTH, BATCH = 64, 96, 2
@@ -41,12 +41,22 @@ def float64_batch(seed: int) -> TrainBatch:
     pixels = HEIGHT * WIDTH
     ones = torch.ones(BATCH, dtype=torch.bool)
     return TrainBatch(
-        target=images(), source_before=images(), source_after=images(), target_aug=images(),
-        source_before_aug=images(), source_after_aug=images(), K=K,
+        target=images(),
+        source_before=images(),
+        source_after=images(),
+        target_aug=images(),
+        source_before_aug=images(),
+        source_after_aug=images(),
+        K=K,
         plane_keysets=torch.randint(0, pixels, (BATCH, 4, 16), generator=generator),
         line_keysets=torch.randint(0, pixels, (BATCH, 3, 8), generator=generator),
-        plane_valid=ones, line_valid=ones, flipped=~ones, jittered=ones,
-        index=torch.arange(BATCH), epoch=torch.zeros(BATCH, dtype=torch.int64))
+        plane_valid=ones,
+        line_valid=ones,
+        flipped=~ones,
+        jittered=ones,
+        index=torch.arange(BATCH),
+        epoch=torch.zeros(BATCH, dtype=torch.int64),
+    )
 
 
 def reference_loss(objective: SelfSupervisedObjective, batch: TrainBatch) -> LossResult:
@@ -55,8 +65,10 @@ def reference_loss(objective: SelfSupervisedObjective, batch: TrainBatch) -> Los
     depth = objective.depth_net(batch.target_aug, K_inv)
     pose_net = objective.pose_net
     chains = []
-    for source_aug, source, before in ((batch.source_before_aug, batch.source_before, True),
-                                       (batch.source_after_aug, batch.source_after, False)):
+    for source_aug, source, before in (
+        (batch.source_before_aug, batch.source_before, True),
+        (batch.source_after_aug, batch.source_after, False),
+    ):
         view, colour, transforms, synthesized = source_aug, source, [], []
         for stage in range(pose_net.num_stages):
             transforms.append(pose_net(batch.target_aug, view, stage, before))
@@ -69,9 +81,14 @@ def reference_loss(objective: SelfSupervisedObjective, batch: TrainBatch) -> Los
                 colour = warp(source, depth.depth, total, K, K_inv)
             synthesized.append(colour)
         chains.append(ViewSynthesis(transforms=transforms, synthesized=synthesized))
-    frames = LossFrames(target=batch.target, sources=(batch.source_before, batch.source_after),
-                        plane_keysets=batch.plane_keysets, line_keysets=batch.line_keysets,
-                        plane_valid=batch.plane_valid, line_valid=batch.line_valid)
+    frames = LossFrames(
+        target=batch.target,
+        sources=(batch.source_before, batch.source_after),
+        plane_keysets=batch.plane_keysets,
+        line_keysets=batch.line_keysets,
+        plane_valid=batch.plane_valid,
+        line_valid=batch.line_valid,
+    )
     return objective.loss(frames, depth, chains, backproject(depth.depth, K_inv))
 
 

@@ -14,6 +14,7 @@ import pytest
 import scipy.io
 import torch
 
+from conftest import synthetic_world_shards
 from indoordepth.camera import CROP, KINECT_DEPTH_NUM, KINECT_INVALID, MAX_DEPTH_M, RAW_HEIGHT, RAW_WIDTH
 from indoordepth.evaluate.protocols import NYU_EVAL_WINDOW
 from indoordepth.model.geometry import warp
@@ -60,8 +61,6 @@ from indoordepth.synthetic.world import (
     render_raw_rgb,
 )
 
-from conftest import synthetic_world_shards
-
 SEED = 3
 # Every frame of the 30 Hz stream, rendered at full resolution (the demo's defaults drop frames and render at half).
 TINY = dict(scenes=1, frames=3, test_scenes=1, test_frames=2, progress=False, frame_step=1, render_step=1)
@@ -77,8 +76,11 @@ def depth_edges(depth: np.ndarray, grow: int = 3) -> np.ndarray:
 
 
 def file_hashes(root: Path) -> dict[str, str]:
-    return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(root.rglob("*")) if p.is_file()}
+    return {
+        p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
 
 
 @pytest.fixture(scope="module")
@@ -91,8 +93,13 @@ def view(scene: SyntheticScene) -> dict[str, np.ndarray]:
     """One RGB pose with its raw RGB, raw disparity and the pinhole RGB + z-depth of the same view."""
     pose = scene.trajectory.pose([0.5])[0]
     pinhole_rgb, pinhole_depth = render_pinhole(scene.room, pose)
-    return {"pose": pose, "raw_rgb": render_raw_rgb(scene.room, pose), "raw_depth": render_raw_depth(scene.room, pose),
-            "pinhole_rgb": pinhole_rgb, "pinhole_depth": pinhole_depth}
+    return {
+        "pose": pose,
+        "raw_rgb": render_raw_rgb(scene.room, pose),
+        "raw_depth": render_raw_depth(scene.room, pose),
+        "pinhole_rgb": pinhole_rgb,
+        "pinhole_depth": pinhole_depth,
+    }
 
 
 @pytest.fixture(scope="module")
@@ -234,7 +241,8 @@ def test_streams_are_asynchronous_and_named_like_the_raw_set(tiny_world: Path) -
 
 
 def test_a_frame_step_keeps_every_kth_frame_of_the_stream_and_half_resolution_rendering_stays_close(
-        tmp_path: Path) -> None:
+    tmp_path: Path,
+) -> None:
     make_demo_world(tmp_path / "w", seed=SEED, **{**TINY, "frame_step": 6, "render_step": 2})
     listing = list_scene(tmp_path / "w" / "raw" / "synthetic_0001")
     rgb_t = np.array([f.timestamp for f in listing.rgb])
@@ -270,8 +278,9 @@ def test_labeled_files_have_the_real_layout(tiny_world: Path, tmp_path: Path) ->
     labeled, splits = tiny_world / "labeled" / LABELED_NAME, tiny_world / "labeled" / SPLITS_NAME
     assert labeled.read_bytes()[:19] == b"MATLAB 7.3 MAT-file"
     assert scipy.io.matlab.matfile_version(str(labeled)) == (2, 0)
-    items = labeled_items([make_scene(SEED, 0, TINY["frames"])], [make_scene(SEED, 0, 1, "test")],
-                          TINY["test_frames"], SEED)
+    items = labeled_items(
+        [make_scene(SEED, 0, TINY["frames"])], [make_scene(SEED, 0, 1, "test")], TINY["test_frames"], SEED
+    )
     n = len(items)
     mat = scipy.io.loadmat(str(splits))
     test, train = mat["testNdxs"], mat["trainNdxs"]
@@ -342,12 +351,22 @@ def test_ground_truth_pose_and_depth_warp_the_source_onto_the_target(world_shard
         for source in (before, after):
             poses = {i: ground_truth_pose(names[i], SEED, "nyu-like") for i in (target, source)}
             errors = {}
-            for label, T in (("truth", np.linalg.inv(poses[source]) @ poses[target]), ("identity", np.eye(4)),
-                             ("inverse", np.linalg.inv(poses[target]) @ poses[source])):
-                synth = warp(image(source), depth.clamp(min=0.5), torch.tensor(T, dtype=torch.float32)[None], K,
-                             torch.linalg.inv(K))
+            for label, T in (
+                ("truth", np.linalg.inv(poses[source]) @ poses[target]),
+                ("identity", np.eye(4)),
+                ("inverse", np.linalg.inv(poses[target]) @ poses[source]),
+            ):
+                synth = warp(
+                    image(source),
+                    depth.clamp(min=0.5),
+                    torch.tensor(T, dtype=torch.float32)[None],
+                    K,
+                    torch.linalg.inv(K),
+                )
                 errors[label] = float(((synth - image(target)).abs().mean(1, keepdim=True) * valid).sum() / valid.sum())
-            assert errors["truth"] < 0.02 and errors["truth"] < 0.25 * min(errors["identity"], errors["inverse"]), errors
+            assert errors["truth"] < 0.02 and errors["truth"] < 0.25 * min(errors["identity"], errors["inverse"]), (
+                errors
+            )
 
 
 def test_ground_truth_pose_refuses_a_frame_that_is_not_synthetic() -> None:

@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 import scipy.io
 
-from indoordepth.camera import RGB_K
 import indoordepth.files as files
+from indoordepth.camera import RGB_K
 from indoordepth.cli.prep import main as prep_main
 from indoordepth.files import WriteError
 from indoordepth.pipeline.frames import resize_rgb
@@ -72,12 +72,19 @@ def write_labeled_mat(path: Path, rgbs: np.ndarray, depths: np.ndarray) -> Path:
 
 def write_splits_mat(path: Path, test: list[int], train: list[int]) -> Path:
     """A MATLAB v5 splits.mat with 1-based column vectors (MATLAB doubles)."""
-    scipy.io.savemat(path, {"testNdxs": np.array(test, dtype=np.float64)[:, None],
-                            "trainNdxs": np.array(train, dtype=np.float64)[:, None]})
+    scipy.io.savemat(
+        path,
+        {
+            "testNdxs": np.array(test, dtype=np.float64)[:, None],
+            "trainNdxs": np.array(train, dtype=np.float64)[:, None],
+        },
+    )
     return path
 
 
-def make_nyu_testset(tmp: Path, count: int = 5, test: tuple[int, ...] = (4, 1, 5)) -> tuple[Path, np.ndarray, np.ndarray]:
+def make_nyu_testset(
+    tmp: Path, count: int = 5, test: tuple[int, ...] = (4, 1, 5)
+) -> tuple[Path, np.ndarray, np.ndarray]:
     """Build a NYU test set from `count` labeled frames; returns (OUT.h5, all rgbs, all depths)."""
     rgbs, depths = nyu_like_frames(count)
     labeled = write_labeled_mat(tmp / "labeled.mat", rgbs, depths)
@@ -95,9 +102,11 @@ def sun3d_frame(name: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 # (entry, sun3d frame, colour size): the third is stored at ScanNet's own 1296×968 colour size.
-SCANNET_ENTRIES = (("scene0011_00/color/1860.jpg", "000000", (640, 480)),
-                   ("scene0011_00/color/620.jpg", "000116", (640, 480)),
-                   ("scene0707_00/color/10.jpg", "000116", (1296, 968)))
+SCANNET_ENTRIES = (
+    ("scene0011_00/color/1860.jpg", "000000", (640, 480)),
+    ("scene0011_00/color/620.jpg", "000116", (640, 480)),
+    ("scene0707_00/color/10.jpg", "000116", (1296, 968)),
+)
 
 
 def make_scannet_root(root: Path, layout: str) -> tuple[Path, list[str]]:
@@ -212,8 +221,12 @@ def test_a_damaged_labeled_image_is_an_error_of_that_input_not_of_writing(tmp_pa
     rgbs, depths = nyu_like_frames(3)
     labeled = tmp_path / "labeled.mat"
     with h5py.File(labeled, "w", userblock_size=512) as f:
-        f.create_dataset("images", data=np.stack([rgb.transpose(2, 1, 0) for rgb in rgbs]),
-                         chunks=(1, 3, 640, 480), compression="gzip")
+        f.create_dataset(
+            "images",
+            data=np.stack([rgb.transpose(2, 1, 0) for rgb in rgbs]),
+            chunks=(1, 3, 640, 480),
+            compression="gzip",
+        )
         f["depths"] = np.stack([d.T for d in depths]).astype(np.float32)
         chunk = f["images"].id.get_chunk_info(2)  # image 3's compressed bytes
     with open(labeled, "r+b") as f:
@@ -234,8 +247,20 @@ def test_nyu_cli_builds_and_reports_errors_in_one_line(tmp_path: Path, capsys: p
     assert prep_main([*argv, str(out)]) == 0
     assert "1 nyu test images" in capsys.readouterr().out
     assert manifest_path(out).is_file()
-    assert prep_main(["build-testset", "nyu", "--labeled", str(tmp_path / "missing.mat"), "--splits", str(splits),
-                      str(tmp_path / "u.h5")]) == 1
+    assert (
+        prep_main(
+            [
+                "build-testset",
+                "nyu",
+                "--labeled",
+                str(tmp_path / "missing.mat"),
+                "--splits",
+                str(splits),
+                str(tmp_path / "u.h5"),
+            ]
+        )
+        == 1
+    )
     err = capsys.readouterr().err
     assert err.startswith("indoor-prep build-testset: error: ") and "missing.mat: file not found" in err
     assert err.count("\n") == 1
@@ -252,9 +277,14 @@ def build_with_file_size_limit(labeled: Path, splits: Path, out: Path, limit: in
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit fails instead of killing
         resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
 
-    return subprocess.run([sys.executable, "-m", "indoordepth.cli.prep", *build_nyu_cli(labeled, splits, out)],
-                          cwd=Path(__file__).parent.parent, preexec_fn=limited, capture_output=True, text=True,
-                          timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "indoordepth.cli.prep", *build_nyu_cli(labeled, splits, out)],
+        cwd=Path(__file__).parent.parent,
+        preexec_fn=limited,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
 
 
 def test_a_test_set_that_fills_the_disk_is_one_line_leaves_no_file_and_does_not_crash(tmp_path: Path) -> None:
@@ -269,13 +299,16 @@ def test_a_test_set_that_fills_the_disk_is_one_line_leaves_no_file_and_does_not_
 
 
 # What HDF5 raises when the disk fills while a file closes (seen on a full tmpfs): a RuntimeError, errno in its text.
-HDF5_FULL_AT_CLOSE = ("Unable to flush raw data (file write failed: time = Sat Dec 19 02:26:21 2026\n, filename = "
-                      "'{}', file descriptor = 4, errno = 28, error message = 'No space left on device', buf = "
-                      "0x55d1ea3fdc90, total write size = 677462, bytes this sub-write = 677462, offset = 1060864)")
+HDF5_FULL_AT_CLOSE = (
+    "Unable to flush raw data (file write failed: time = Sat Dec 19 02:26:21 2026\n, filename = "
+    "'{}', file descriptor = 4, errno = 28, error message = 'No space left on device', buf = "
+    "0x55d1ea3fdc90, total write size = 677462, bytes this sub-write = 677462, offset = 1060864)"
+)
 
 
 def test_a_full_disk_when_the_test_set_closes_is_one_line_and_leaves_no_file_open(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture) -> None:
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture
+) -> None:
     labeled, splits = _nyu_inputs(tmp_path, *nyu_like_frames(2), [1])
     out = tmp_path / "out" / "nyu.h5"
     close = h5py.File.close
@@ -308,8 +341,9 @@ def test_a_test_set_under_a_file_is_one_line_naming_it(tmp_path: Path, capsys: p
         build_scannet_testset(root, write_list(tmp_path / "list.txt", entries), notes / "scannet.h5", progress=False)
 
 
-def test_a_test_set_in_a_read_only_folder_is_one_line_naming_it(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
-                                                               capsys: pytest.CaptureFixture) -> None:
+def test_a_test_set_in_a_read_only_folder_is_one_line_naming_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture
+) -> None:
     labeled, splits = _nyu_inputs(tmp_path, *nyu_like_frames(2), [1])
     out = tmp_path / "read_only" / "nyu.h5"
     out.parent.mkdir()
@@ -350,8 +384,9 @@ def test_scannet_testset_in_both_layouts(scannet_sets: dict[str, Path], layout: 
         for k, (entry, frame, size) in enumerate(SCANNET_ENTRIES):
             scene, _, name = entry.split("/")
             number = name.removesuffix(".jpg")
-            colour = (root / scene / "color" / f"{number}.jpg" if layout == "nested"
-                      else root / f"{scene}_color_{number}.jpg")
+            colour = (
+                root / scene / "color" / f"{number}.jpg" if layout == "nested" else root / f"{scene}_color_{number}.jpg"
+            )
             decoded = cv2.cvtColor(cv2.imread(str(colour)), cv2.COLOR_BGR2RGB)
             expected = decoded if size == (640, 480) else resize_rgb(decoded, (640, 480))
             np.testing.assert_array_equal(ts.image(k), expected)

@@ -14,6 +14,7 @@ import pytest
 import torch
 import torch.multiprocessing as mp
 
+from conftest import RAW_FRAME, video_frames
 from indoordepth.cli.prep import main as prep
 from indoordepth.cli.train import main as train_cli
 from indoordepth.model.geometry import resample
@@ -21,20 +22,26 @@ from indoordepth.model.weights import WeightsError
 from indoordepth.pipeline.rawio import read_pgm
 from indoordepth.pipeline.rawscene import write_raw_scene
 from indoordepth.training import checkpoint as ckpt
-from indoordepth.training.config import ConfigError, TrainConfig, resolve_config
-from indoordepth.training.objective import SelfSupervisedObjective
 from indoordepth.training import setup, trainer
+from indoordepth.training.config import ConfigError, TrainConfig, resolve_config
 from indoordepth.training.dataset import ShardDataset
+from indoordepth.training.objective import SelfSupervisedObjective
 from indoordepth.training.runtime import Placement
 from indoordepth.training.trainer import TrainingError, train
 from indoordepth.training.validation import validation_metrics
 
-from conftest import RAW_FRAME, video_frames
-
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 # Tiny but real: 64×64 network input, batch 2, two residual blocks, few key sets.
-TINY = dict(image_width=64, image_height=64, batch_size=2, workers=0, log_every=1, num_plane_sets=16,
-            num_line_sets=8, verify_shards=False)
+TINY = dict(
+    image_width=64,
+    image_height=64,
+    batch_size=2,
+    workers=0,
+    log_every=1,
+    num_plane_sets=16,
+    num_line_sets=8,
+    verify_shards=False,
+)
 
 
 @pytest.fixture(scope="module")
@@ -43,14 +50,35 @@ def raw_root(tmp_path_factory) -> Path:
     depth = read_pgm(RAW_FRAME / "NYU_depth.pgm")
     for k, video in enumerate(("nyu_0", "nyu_1")):
         frames = video_frames(video)
-        write_raw_scene(root / f"scene_{k:04d}", [frames[i % 8] for i in range(12)], [depth] * 12,
-                        start_time=1294851000.0 + 100 * k, seed=k)
+        write_raw_scene(
+            root / f"scene_{k:04d}",
+            [frames[i % 8] for i in range(12)],
+            [depth] * 12,
+            start_time=1294851000.0 + 100 * k,
+            seed=k,
+        )
     return root
 
 
 def _build(raw_root: Path, out: Path, *extra: str) -> Path:
-    assert prep(["build-shards", str(raw_root), str(out), "--stride", "2", "--source-offset", "2",
-                 "--no-progress", "--workers", "1", *extra]) == 0
+    assert (
+        prep(
+            [
+                "build-shards",
+                str(raw_root),
+                str(out),
+                "--stride",
+                "2",
+                "--source-offset",
+                "2",
+                "--no-progress",
+                "--workers",
+                "1",
+                *extra,
+            ]
+        )
+        == 0
+    )
     return out  # 2 scenes × 4 samples
 
 
@@ -70,8 +98,10 @@ def tiny(shards: Path, **changes) -> TrainConfig:
 
 def parameters(run_dir: Path) -> dict[str, torch.Tensor]:
     state = ckpt.load(ckpt.run_checkpoint_path(run_dir))
-    return {**{f"depth.{k}": v for k, v in state["depth_net"].items()},
-            **{f"pose.{k}": v for k, v in state["pose_net"].items()}}
+    return {
+        **{f"depth.{k}": v for k, v in state["depth_net"].items()},
+        **{f"pose.{k}": v for k, v in state["pose_net"].items()},
+    }
 
 
 def test_resume_continues_exactly_like_an_uninterrupted_run(shards, tmp_path):
@@ -88,8 +118,17 @@ def test_resume_continues_exactly_like_an_uninterrupted_run(shards, tmp_path):
         torch.testing.assert_close(a[key].float(), b[key].float(), rtol=0, atol=1e-6, msg=key)
     lines = [json.loads(line) for line in (tmp_path / "resumed" / "metrics.jsonl").read_text().splitlines()]
     assert [line["step"] for line in lines if "loss" in line] == [1, 2, 3, 4, 5]
-    terms = {"loss", "photometric_stage0", "photometric_stage1", "photometric_stage2", "smoothness", "plane",
-             "line", "lr", "samples_per_s"}
+    terms = {
+        "loss",
+        "photometric_stage0",
+        "photometric_stage1",
+        "photometric_stage2",
+        "smoothness",
+        "plane",
+        "line",
+        "lr",
+        "samples_per_s",
+    }
     assert terms <= set(lines[0])
 
 
@@ -99,12 +138,14 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _ddp_worker(rank: int, world_size: int, port: int, shards: str, out: str, steps: int = 2,
-                nan_step_on_rank1: int = 0) -> None:
+def _ddp_worker(
+    rank: int, world_size: int, port: int, shards: str, out: str, steps: int = 2, nan_step_on_rank1: int = 0
+) -> None:
     """One torchrun-like rank: train `steps` steps under DDP (gloo) and save this rank's final
     parameters and skipped-step count; rank 1's loss is NaN at step `nan_step_on_rank1` (0: never)."""
-    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), LOCAL_RANK=str(rank),
-                      WORLD_SIZE=str(world_size))
+    os.environ.update(
+        MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), LOCAL_RANK=str(rank), WORLD_SIZE=str(world_size)
+    )
     torch.set_num_threads(1)
     import indoordepth.training.setup as setup_mod
 
@@ -128,8 +169,13 @@ def _ddp_worker(rank: int, world_size: int, port: int, shards: str, out: str, st
     summary = train(config, Path(out) / "run", progress=False, log=lambda _: None)
     trainer.distributed_cleanup()
     # Parameters, not buffers: each rank's last forward updates its own BatchNorm statistics.
-    torch.save({"parameters": {k: v.detach().clone() for k, v in models[0].named_parameters()},
-                "skipped": summary.nonfinite_skipped}, Path(out) / f"rank{rank}.pt")
+    torch.save(
+        {
+            "parameters": {k: v.detach().clone() for k, v in models[0].named_parameters()},
+            "skipped": summary.nonfinite_skipped,
+        },
+        Path(out) / f"rank{rank}.pt",
+    )
 
 
 def test_two_ddp_ranks_end_with_identical_parameters(shards, tmp_path):
@@ -164,8 +210,10 @@ def test_a_depth_net_that_predicts_nan_at_validation_stops_the_run_in_one_line(d
 
     original = validation_mod.network_disparity
     monkeypatch.setattr(validation_mod, "network_disparity", lambda *a, **k: original(*a, **k) * math.nan)
-    with pytest.raises(TrainingError, match="validation at step 2: the depth net predicts non-finite depth .* "
-                                            "diverged .*last checkpoint is"):
+    with pytest.raises(
+        TrainingError,
+        match="validation at step 2: the depth net predicts non-finite depth .* diverged .*last checkpoint is",
+    ):
         train(tiny(depth_shards, max_steps=2), tmp_path / "run", progress=False, log=lambda _: None)
     assert not any("val_abs_rel" in line for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines())
 
@@ -234,6 +282,7 @@ def test_no_value_is_read_back_from_the_device_between_logging_steps(shards, tmp
         def recorded(self, *args, **kwargs):
             reads.append((steps["n"], name))
             return read(self, *args, **kwargs)
+
         return recorded
 
     monkeypatch.setattr(SelfSupervisedObjective, "forward", counting)
@@ -272,8 +321,7 @@ def test_time_limit_stops_with_a_checkpoint(shards, tmp_path):
 
 def test_kept_checkpoints_hold_the_state_of_their_step_and_last_pt_the_latest(shards, tmp_path):
     run = tmp_path / "run"
-    train(tiny(shards, max_steps=4, checkpoint_every=2, keep_checkpoints=True), run, progress=False,
-          log=lambda _: None)
+    train(tiny(shards, max_steps=4, checkpoint_every=2, keep_checkpoints=True), run, progress=False, log=lambda _: None)
     kept = sorted((run / "checkpoints").glob("step_*.pt"))
     assert [p.name for p in kept] == ["step_0000002.pt", "step_0000004.pt"]
     second, fourth = (ckpt.load(p) for p in kept)
@@ -306,12 +354,22 @@ def test_run_folder_records_config_provenance_and_validation(depth_shards, tmp_p
     manifest = json.loads((shards / "manifest.json").read_text())
     assert run["shards"][0]["dataset_sha256"] == manifest["dataset_sha256"]
     assert {"package_version", "git_commit"} <= set(run)
-    validation = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()
-                  if "val_abs_rel" in line]
+    validation = [
+        json.loads(line)
+        for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()
+        if "val_abs_rel" in line
+    ]
     # The logged figures are the validation of the final weights, recomputed here.
     net, _, _ = ckpt.load_depth_net(ckpt.run_checkpoint_path(tmp_path / "run"))
-    again = validation_metrics(net, ShardDataset([shards], seed=0, augment=False, verify=False), (64, 64),
-                               num_samples=64, batch_size=2, placement=Placement(torch.device("cpu"), None), png=None)
+    again = validation_metrics(
+        net,
+        ShardDataset([shards], seed=0, augment=False, verify=False),
+        (64, 64),
+        num_samples=64,
+        batch_size=2,
+        placement=Placement(torch.device("cpu"), None),
+        png=None,
+    )
     assert validation[-1]["step"] == 2 and validation[-1]["val_images"] == 8
     assert validation[-1]["val_abs_rel"] == pytest.approx(again["val_abs_rel"], rel=1e-6)
     assert list((tmp_path / "run" / "val").glob("step_*.png"))
@@ -351,7 +409,12 @@ def test_presets_layer_under_command_line_options():
         config = resolve_config(preset)
         assert len(config.loss.stage_weights) == config.model.residual_blocks + 1, preset.name
     plnet = resolve_config(CONFIGS / "plnet.yaml", {"lr": 2e-4})
-    assert (plnet.model.residual_blocks, plnet.loss.ssim_k, plnet.optim.lr, plnet.optim.batch_size) == (0, 1.0, 2e-4, 16)
+    assert (plnet.model.residual_blocks, plnet.loss.ssim_k, plnet.optim.lr, plnet.optim.batch_size) == (
+        0,
+        1.0,
+        2e-4,
+        16,
+    )
     assert resolve_config(CONFIGS / "indoordepth.yaml") == TrainConfig.of(stage_weights=(0.0, 1.0, 1.0))
 
 
@@ -382,8 +445,24 @@ def test_export_holds_the_depth_net_and_loads_safely(shards, tmp_path):
 def test_compile_loss_through_the_cli_gives_the_eager_losses(shards, tmp_path):
     def first_losses(name: str, *extra: str) -> tuple[dict, list[float]]:
         run = tmp_path / name
-        args = [str(shards), "--run", str(run), "--image-size", "64x64", "--batch-size", "2", "--workers", "0",
-                "--log-every", "1", "--max-steps", "2", "--no-verify-shards", "--no-progress", *extra]
+        args = [
+            str(shards),
+            "--run",
+            str(run),
+            "--image-size",
+            "64x64",
+            "--batch-size",
+            "2",
+            "--workers",
+            "0",
+            "--log-every",
+            "1",
+            "--max-steps",
+            "2",
+            "--no-verify-shards",
+            "--no-progress",
+            *extra,
+        ]
         assert train_cli(args) == 0
         lines = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
         return json.loads((run / "config.json").read_text()), [line["loss"] for line in lines if "loss" in line]
@@ -406,8 +485,12 @@ def test_a_diverging_run_stops_with_the_non_finite_error_instead_of_crashing(sha
     # At lr 1e4 the second step's depth and pose are not finite; grid_sample's CPU backward used to
     # crash the process (exit 139) on the NaN sampling grid.
     with pytest.raises(TrainingError, match="consecutive non-finite losses"):
-        train(tiny(shards, lr=1e4, max_steps=12, max_nonfinite=2, log_every=1), tmp_path / "run", progress=False,
-              log=lambda _: None)
+        train(
+            tiny(shards, lr=1e4, max_steps=12, max_nonfinite=2, log_every=1),
+            tmp_path / "run",
+            progress=False,
+            log=lambda _: None,
+        )
     assert ckpt.run_checkpoint_path(tmp_path / "run").is_file()
 
 

@@ -20,10 +20,16 @@ from indoordepth.training.authors import import_authors
 # (name the errors give the file, where a test writes the file, the public loader that reads it)
 LOADERS: dict[str, tuple[str, str, Callable[[Path], object]]] = {
     "checkpoint": ("checkpoint", "model.pt", ckpt.load),
-    "encoder-weights": ("PyTorch weights file", "resnet18.pth",
-                        lambda path: load_imagenet_weights(ResnetEncoder(18), path)),
-    "authors": ("PyTorch weights file", "weights_29/encoder.pth",
-                lambda path: import_authors(path.parent, path.parent.parent / "out.pt")),
+    "encoder-weights": (
+        "PyTorch weights file",
+        "resnet18.pth",
+        lambda path: load_imagenet_weights(ResnetEncoder(18), path),
+    ),
+    "authors": (
+        "PyTorch weights file",
+        "weights_29/encoder.pth",
+        lambda path: import_authors(path.parent, path.parent.parent / "out.pt"),
+    ),
 }
 
 
@@ -63,12 +69,20 @@ def test_random_bytes_are_not_a_weights_file(name: str, tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("legacy", [False, True], ids=["zip", "legacy"])
 @pytest.mark.parametrize("name", LOADERS)
-def test_a_file_holding_python_objects_is_refused_as_possibly_running_code(name: str, legacy: bool,
-                                                                          tmp_path: Path) -> None:
-    path, message = refusal(name, tmp_path, lambda p: torch.save(
-        {"conv1.weight": torch.zeros(1), "extra": NotAWeight()}, p, _use_new_zipfile_serialization=not legacy))
-    assert message == (f"{path}: not a {LOADERS[name][0]} this code can load (it holds Python objects besides "
-                       f"tensors, e.g. {__name__}.NotAWeight; refused: loading it could run code)")
+def test_a_file_holding_python_objects_is_refused_as_possibly_running_code(
+    name: str, legacy: bool, tmp_path: Path
+) -> None:
+    path, message = refusal(
+        name,
+        tmp_path,
+        lambda p: torch.save(
+            {"conv1.weight": torch.zeros(1), "extra": NotAWeight()}, p, _use_new_zipfile_serialization=not legacy
+        ),
+    )
+    assert message == (
+        f"{path}: not a {LOADERS[name][0]} this code can load (it holds Python objects besides "
+        f"tensors, e.g. {__name__}.NotAWeight; refused: loading it could run code)"
+    )
 
 
 @pytest.mark.parametrize("name", LOADERS)
@@ -88,7 +102,7 @@ def test_a_truncated_legacy_file_is_told_to_be_partial(name: str, keep: float, t
     def truncated(path: Path) -> None:
         torch.save({"conv1.weight": torch.zeros(64, 3, 7, 7)}, path, _use_new_zipfile_serialization=False)
         data = path.read_bytes()
-        path.write_bytes(data[:int(len(data) * keep)])
+        path.write_bytes(data[: int(len(data) * keep)])
 
     path, message = refusal(name, tmp_path, truncated)
     assert message == f"{path}: not a {LOADERS[name][0]} this code can load (it ends early: a partial file)"
@@ -99,7 +113,9 @@ def test_a_state_that_does_not_fit_names_every_kind_of_mismatch_in_one_line() ->
     state = {"k0": torch.zeros(2), "k1": 7, "extra": torch.zeros(1)}
     with pytest.raises(WeightsError) as caught:
         check_state(expected, state, "model.pt: depth_net does not match the code")
-    assert str(caught.value) == ("model.pt: depth_net does not match the code — missing: k2, k3, k4, k5, k6 and 1 "
-                                 "more; unexpected: extra; not tensors: k1; shape mismatch: k0 (2,) in the file, (3,) "
-                                 "in the model")
+    assert str(caught.value) == (
+        "model.pt: depth_net does not match the code — missing: k2, k3, k4, k5, k6 and 1 "
+        "more; unexpected: extra; not tensors: k1; shape mismatch: k0 (2,) in the file, (3,) "
+        "in the model"
+    )
     check_state(expected, dict(expected), "fits")

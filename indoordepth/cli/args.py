@@ -147,8 +147,13 @@ def _terminate_as_interrupt(enabled: bool) -> Iterator[None]:
         signal.signal(signal.SIGTERM, previous)
 
 
-def run_command(prog: str, parse: Parse, run: Callable[[argparse.Namespace], int], argv: Sequence[str] | None = None,
-                interrupted: str | None = None) -> int:
+def run_command(
+    prog: str,
+    parse: Parse,
+    run: Callable[[argparse.Namespace], int],
+    argv: Sequence[str] | None = None,
+    interrupted: str | None = None,
+) -> int:
     """Parse `argv` and `run` it: the one way a command's `main` turns user errors into exit 1.
 
     An IndoorDepthError (a usage error included) is printed as the one line `PROG: error: …` on

@@ -14,8 +14,13 @@ from typing import Any
 from indoordepth.options import Option, field_option, flag_of
 from indoordepth.training.config import FIELDS, SECTIONS
 
-SECTION_TITLES = {"data": "data", "model": "model (Tables IV–VI ablations)", "loss": "loss (eq. 21)",
-                  "optim": "optimisation", "runtime": "runtime"}
+SECTION_TITLES = {
+    "data": "data",
+    "model": "model (Tables IV–VI ablations)",
+    "loss": "loss (eq. 21)",
+    "optim": "optimisation",
+    "runtime": "runtime",
+}
 
 
 def _list_of(item: Callable[[str], Any]) -> Callable[[str], tuple[Any, ...]]:
@@ -24,6 +29,7 @@ def _list_of(item: Callable[[str], Any]) -> Callable[[str], tuple[Any, ...]]:
             return tuple(item(v) for v in text.split(","))
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected comma-separated {item.__name__} values, got {text!r}") from None
+
     return parse
 
 
@@ -33,6 +39,7 @@ def _checked(parse: Callable[[str], Any], metavar: str | None) -> Callable[[str]
             return parse(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected {metavar or 'a value'}, got {text!r}") from None
+
     return checked
 
 
@@ -58,8 +65,9 @@ def _argument(f: dataclasses.Field, spec: Option) -> tuple[list[str], dict[str, 
         kwargs.update(type=_list_of({"int": int, "float": float}[kind[6:].split(",")[0]]), metavar=spec.metavar)
     else:
         parse = spec.parse or {"int": int, "float": float, "str": str}[kind]
-        kwargs.update(type=_checked(parse, spec.metavar) if spec.parse else parse, metavar=spec.metavar,
-                      choices=spec.choices)
+        kwargs.update(
+            type=_checked(parse, spec.metavar) if spec.parse else parse, metavar=spec.metavar, choices=spec.choices
+        )
     if spec.const is not None:
         kwargs.update(nargs="?", const=spec.const)
     return [flag_of(f)], kwargs

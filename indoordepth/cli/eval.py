@@ -44,20 +44,42 @@ def build_parser() -> argparse.ArgumentParser:
     add = parser.add_argument
     add("checkpoint", type=Path, metavar="CHECKPOINT", help="run folder, training checkpoint or exported model (.pt)")
     add("testset", type=Path, metavar="TESTSET.h5", help="test set written by indoor-prep build-testset")
-    add("--protocol", choices=sorted(PROTOCOLS), default=None,
-        help="evaluation protocol (default: the one the test set was built for)")
-    add("--out", type=Path, default=None, metavar="DIR",
-        help="output folder (default: <run folder or checkpoint folder>/eval-<test set stem>-<protocol>)")
+    add(
+        "--protocol",
+        choices=sorted(PROTOCOLS),
+        default=None,
+        help="evaluation protocol (default: the one the test set was built for)",
+    )
+    add(
+        "--out",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="output folder (default: <run folder or checkpoint folder>/eval-<test set stem>-<protocol>)",
+    )
     add("--batch-size", type=positive_int, default=16, help="images per forward pass")
     add("--device", default="auto", help="auto (CUDA if present), cpu, cuda or cuda:N")
     add("--amp", action="store_true", help="bf16 autocast on CUDA (default: float32)")
-    add("--save-vis", type=non_negative_int, default=0, metavar="N",
+    add(
+        "--save-vis",
+        type=non_negative_int,
+        default=0,
+        metavar="N",
         help="vis/worst.png and vis/best.png: the N worst and N best images by AbsRel "
-             "(input | predicted depth | ground truth | AbsRel error)")
-    add("--save-ply", type=non_negative_int, default=0, metavar="N",
-        help="ply/*.ply: coloured point clouds of the median-scaled prediction of the first N images")
-    add("--force", action="store_true",
-        help="replace the results of another evaluation (another checkpoint, test set or protocol) in --out")
+        "(input | predicted depth | ground truth | AbsRel error)",
+    )
+    add(
+        "--save-ply",
+        type=non_negative_int,
+        default=0,
+        metavar="N",
+        help="ply/*.ply: coloured point clouds of the median-scaled prediction of the first N images",
+    )
+    add(
+        "--force",
+        action="store_true",
+        help="replace the results of another evaluation (another checkpoint, test set or protocol) in --out",
+    )
     add("--no-progress", action="store_true", help="no progress bar")
     return parser
 
@@ -84,26 +106,45 @@ def run(args: argparse.Namespace) -> int:
     if out.exists() and not out.is_dir():
         raise EvalError(f"{out}: the output folder (--out) is a file")
     net, config, state = load_depth_net(checkpoint, device)
-    print(f"checkpoint {checkpoint}: {state['format']}, step {state.get('step')}, ResNet-{config.model.num_layers} "
-          f"depth net; device {device}, {'bf16 autocast' if args.amp else 'float32'}")
+    print(
+        f"checkpoint {checkpoint}: {state['format']}, step {state.get('step')}, ResNet-{config.model.num_layers} "
+        f"depth net; device {device}, {'bf16 autocast' if args.amp else 'float32'}"
+    )
     network_size = (config.data.image_width, config.data.image_height)
     if network_size != (TRAIN_WIDTH, TRAIN_HEIGHT):
-        print(f"note: the model was trained at {config.data.image_width}x{config.data.image_height}: the protocol's "
-              f"{TRAIN_WIDTH}x{TRAIN_HEIGHT} input is resized to that and the disparity back")
+        print(
+            f"note: the model was trained at {config.data.image_width}x{config.data.image_height}: the protocol's "
+            f"{TRAIN_WIDTH}x{TRAIN_HEIGHT} input is resized to that and the disparity back"
+        )
     meta = {
-        "checkpoint": str(checkpoint.resolve()), "checkpoint_format": state["format"],
-        "step": state.get("step"), "epoch": state.get("epoch"), "config": config.to_dict(),
+        "checkpoint": str(checkpoint.resolve()),
+        "checkpoint_format": state["format"],
+        "step": state.get("step"),
+        "epoch": state.get("epoch"),
+        "config": config.to_dict(),
         "dataset_sha256": state.get("dataset_sha256", []),
-        "checkpoint_package_version": state.get("package_version"), "checkpoint_git_commit": state.get("git_commit"),
+        "checkpoint_package_version": state.get("package_version"),
+        "checkpoint_git_commit": state.get("git_commit"),
         "amp": "bf16" if args.amp else "off",
         "checkpoint_source": state.get("source"),  # an `indoor-train import-authors` export: the files' sha256s
     }
-    result = evaluate(partial(network_disparity, net, amp_dtype=torch.bfloat16 if args.amp else None,
-                              network_size=network_size), args.testset, protocol=args.protocol,
-                      batch_size=args.batch_size, device=device, out_dir=out, save_vis=args.save_vis,
-                      save_ply=args.save_ply, progress=not args.no_progress, meta=meta, replace=args.force)
+    result = evaluate(
+        partial(network_disparity, net, amp_dtype=torch.bfloat16 if args.amp else None, network_size=network_size),
+        args.testset,
+        protocol=args.protocol,
+        batch_size=args.batch_size,
+        device=device,
+        out_dir=out,
+        save_vis=args.save_vis,
+        save_ply=args.save_ply,
+        progress=not args.no_progress,
+        meta=meta,
+        replace=args.force,
+    )
     print(result.format_table())
-    written = ["metrics.json", "per_image.csv"] + (["vis/"] if args.save_vis else []) + (["ply/"] if args.save_ply else [])
+    written = (
+        ["metrics.json", "per_image.csv"] + (["vis/"] if args.save_vis else []) + (["ply/"] if args.save_ply else [])
+    )
     print(f"{result.num_evaluated} images in {result.seconds:.1f} s; wrote {', '.join(written)} to {out}")
     return 0
 

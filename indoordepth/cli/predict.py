@@ -40,8 +40,10 @@ from indoordepth.onnx_format import is_onnx_path
 from indoordepth.predict import MAX_PNG_DEPTH_M, DepthFunction, InputError, iter_inputs, predict_inputs
 
 PROG = "indoor-predict"
-INTERRUPTED = "interrupted; the outputs written so far are whole (each file is written at once): run the same " \
-              "command again for the rest"
+INTERRUPTED = (
+    "interrupted; the outputs written so far are whole (each file is written at once): run the same "
+    "command again for the rest"
+)
 
 
 def intrinsics_arg(text: str) -> tuple[float, float, float, float]:
@@ -68,19 +70,33 @@ def max_depth_arg(text: str) -> float:
 def build_parser() -> argparse.ArgumentParser:
     parser = OneLineParser(prog=PROG, formatter_class=HelpFormatter, description=__doc__)
     add = parser.add_argument
-    add("checkpoint", type=Path, metavar="CHECKPOINT",
-        help="run folder, training checkpoint or exported model (.pt, or .onnx: onnxruntime, no PyTorch)")
+    add(
+        "checkpoint",
+        type=Path,
+        metavar="CHECKPOINT",
+        help="run folder, training checkpoint or exported model (.pt, or .onnx: onnxruntime, no PyTorch)",
+    )
     add("inputs", type=Path, nargs="+", metavar="INPUT", help="image files, folders of images, or video files")
     add("--out", type=Path, required=True, metavar="DIR", help="output folder (created if needed)")
-    add("--intrinsics", type=intrinsics_arg, default=None, metavar="fx,fy,cx,cy",
+    add(
+        "--intrinsics",
+        type=intrinsics_arg,
+        default=None,
+        metavar="fx,fy,cx,cy",
         help="camera intrinsics in pixels of the input's own resolution, for every input "
-             "(default: the NYU Kinect RGB camera scaled from 640x480 to each input's size)")
+        "(default: the NYU Kinect RGB camera scaled from 640x480 to each input's size)",
+    )
     add("--ply", action="store_true", help="also write <name>.ply, the depth back-projected with the intrinsics")
     add("--every", type=positive_int, default=1, metavar="N", help="videos: every N-th frame")
     add("--batch-size", type=positive_int, default=8, help="images per forward pass")
     add("--device", default="auto", help="auto (CUDA if present), cpu, cuda or cuda:N (an .onnx model: auto or cpu)")
-    add("--max-depth", type=max_depth_arg, default=MAX_DEPTH_M, metavar="METRES",
-        help="farther pixels are 0 (invalid) in the PNG, the colour map and the PLY (network scale)")
+    add(
+        "--max-depth",
+        type=max_depth_arg,
+        default=MAX_DEPTH_M,
+        metavar="METRES",
+        help="farther pixels are 0 (invalid) in the PNG, the colour map and the PLY (network scale)",
+    )
     add("--no-progress", action="store_true", help="no progress bar")
     return parser
 
@@ -97,10 +113,17 @@ def load_torch_model(args: argparse.Namespace) -> DepthFunction:
     device = resolve_device(args.device)
     checkpoint = resolve_checkpoint(args.checkpoint)
     net, config, state = load_depth_net(checkpoint, device)
-    print(f"checkpoint {checkpoint}: {state['format']}, step {state.get('step')}, "
-          f"ResNet-{config.model.num_layers} depth net; device {device}")
-    return partial(predict_depth, net, device=device, batch_size=args.batch_size,
-                   network_size=(config.data.image_width, config.data.image_height))
+    print(
+        f"checkpoint {checkpoint}: {state['format']}, step {state.get('step')}, "
+        f"ResNet-{config.model.num_layers} depth net; device {device}"
+    )
+    return partial(
+        predict_depth,
+        net,
+        device=device,
+        batch_size=args.batch_size,
+        network_size=(config.data.image_width, config.data.image_height),
+    )
 
 
 def load_onnx_model(args: argparse.Namespace) -> DepthFunction:
@@ -108,14 +131,18 @@ def load_onnx_model(args: argparse.Namespace) -> DepthFunction:
     from indoordepth.predict_onnx import OnnxDepthModel, predict_depth
 
     if args.device not in ("auto", "cpu"):
-        raise UsageError(f"--device {args.device}: an .onnx model runs on the CPU (onnxruntime); use --device cpu, or "
-                         "a .pt model for CUDA")
+        raise UsageError(
+            f"--device {args.device}: an .onnx model runs on the CPU (onnxruntime); use --device cpu, or "
+            "a .pt model for CUDA"
+        )
     model = OnnxDepthModel.load(args.checkpoint)
     info = model.info
     sizes = f"fixed at {size_text(info.image_size)}" if info.image_size else "dynamic"
-    print(f"model {args.checkpoint}: ONNX opset {info.opset} ({sizes}), exported from step {info.step} of "
-          f"{info.source_format} sha256 {info.source_sha256[:12]}…, ResNet-{info.config['model']['num_layers']} depth "
-          f"net at {size_text(info.network_size)}; onnxruntime, CPU")
+    print(
+        f"model {args.checkpoint}: ONNX opset {info.opset} ({sizes}), exported from step {info.step} of "
+        f"{info.source_format} sha256 {info.source_sha256[:12]}…, ResNet-{info.config['model']['num_layers']} depth "
+        f"net at {size_text(info.network_size)}; onnxruntime, CPU"
+    )
     return partial(predict_depth, model, batch_size=args.batch_size)
 
 
@@ -126,14 +153,30 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"{args.out}: the output folder (--out) is a file")
     folder = next((path for path in args.inputs if path.is_dir() and path.resolve() == args.out.resolve()), None)
     if folder is not None:
-        raise InputError(f"{args.out}: the output folder (--out) is the input folder {folder}: a later run would take "
-                         "the depth pictures for photos; choose another --out")
+        raise InputError(
+            f"{args.out}: the output folder (--out) is the input folder {folder}: a later run would take "
+            "the depth pictures for photos; choose another --out"
+        )
     depth_of = load_onnx_model(args) if is_onnx_path(args.checkpoint) else load_torch_model(args)
-    print("intrinsics: " + ("fx={}, fy={}, cx={}, cy={} (given)".format(*args.intrinsics) if args.intrinsics
-                            else "NYU RGB camera scaled from 640x480 to each input's size (default)"))
-    summary = predict_inputs(depth_of, inputs, args.out, intrinsics=args.intrinsics, batch_size=args.batch_size,
-                             max_depth=args.max_depth, ply=args.ply, progress=not args.no_progress,
-                             total=inputs.total if not args.no_progress else None)
+    print(
+        "intrinsics: "
+        + (
+            "fx={}, fy={}, cx={}, cy={} (given)".format(*args.intrinsics)
+            if args.intrinsics
+            else "NYU RGB camera scaled from 640x480 to each input's size (default)"
+        )
+    )
+    summary = predict_inputs(
+        depth_of,
+        inputs,
+        args.out,
+        intrinsics=args.intrinsics,
+        batch_size=args.batch_size,
+        max_depth=args.max_depth,
+        ply=args.ply,
+        progress=not args.no_progress,
+        total=inputs.total if not args.no_progress else None,
+    )
     if not summary.names:
         raise InputError(f"no input could be decoded: {'; '.join(inputs.skipped)}")
     files = "_depth.png (uint16 mm), _depth.npy (float32 m), _depth_vis.png" + (", .ply" if summary.ply else "")
@@ -142,8 +185,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"skipped {len(inputs.skipped)} input(s) that could not be decoded:")
         for reason in inputs.skipped:
             print(f"  {reason}")
-    print("note: depth is in the network's own scale (self-supervised, up to one unknown factor); "
-          f"without ground truth no median scaling is possible. PNG/PLY keep depths up to {args.max_depth} m.")
+    print(
+        "note: depth is in the network's own scale (self-supervised, up to one unknown factor); "
+        f"without ground truth no median scaling is possible. PNG/PLY keep depths up to {args.max_depth} m."
+    )
     return 0
 
 

@@ -8,7 +8,7 @@
     indoor-train import-authors FOLDER OUT.pt           the authors' save_model folder (encoder.pth, depth.pth,
                                                         pose_*.pth) as an export, for indoor-eval/predict/--init-from
     torchrun --nproc_per_node 8 -m indoordepth.cli.train SHARD_DIR...   several GPUs (DDP)
-"""
+"""  # fmt: skip  # --help prints this docstring raw; the formatter would dedent the usage lines
 
 from __future__ import annotations
 
@@ -29,7 +29,6 @@ from indoordepth.training.onnx_export import export_onnx
 from indoordepth.training.resume import resume_config
 from indoordepth.training.trainer import distributed_cleanup, train
 
-
 # Ctrl-C in the training loop writes a checkpoint and says so (trainer.StopFlag); this is the line for
 # one before the loop (loading, checking the shards) or after it, and for export and import-authors.
 INTERRUPTED = "interrupted; a run resumes from its last checkpoint (--resume RUN), if it has one"
@@ -39,10 +38,16 @@ def build_parser() -> argparse.ArgumentParser:
     """Training's parser: the run's folder and files, then one option per config field."""
     parser = OneLineParser(prog="indoor-train", formatter_class=HelpFormatter, description=__doc__)
     parser.add_argument("--run", type=Path, default=None, help="run folder (default: runs/indoordepth-<date>-<time>)")
-    parser.add_argument("--resume", type=Path, default=None, metavar="RUN",
-                        help="continue the run in RUN from its last checkpoint")
-    parser.add_argument("--config", type=Path, default=None, metavar="FILE", help="experiment file (YAML or JSON, "
-                        "e.g. configs/indoordepth.yaml); command-line options override it")
+    parser.add_argument(
+        "--resume", type=Path, default=None, metavar="RUN", help="continue the run in RUN from its last checkpoint"
+    )
+    parser.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="experiment file (YAML or JSON, e.g. configs/indoordepth.yaml); command-line options override it",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_config_options(parser)
     return parser
@@ -57,8 +62,9 @@ def train_command(args: argparse.Namespace) -> int:
     else:
         config = resolve_config(args.config, overrides)
         run_dir = args.run or Path("runs") / time.strftime("indoordepth-%Y%m%d-%H%M%S")
-    summary = train(config, run_dir, resume=checkpoint is not None, progress=not args.no_progress,
-                    checkpoint=checkpoint)
+    summary = train(
+        config, run_dir, resume=checkpoint is not None, progress=not args.no_progress, checkpoint=checkpoint
+    )
     return 0 if summary.stopped_by != "signal" else 130
 
 
@@ -74,26 +80,39 @@ def image_size_arg(text: str) -> tuple[int, int]:
 
 
 def export_parser() -> argparse.ArgumentParser:
-    parser = OneLineParser(prog="indoor-train export", formatter_class=HelpFormatter,
-                           description="Write a run's depth net and config (no optimiser, no pose net) to OUT.pt for "
-                           "indoor-eval and indoor-predict, or to OUT.onnx: an ONNX graph (image batch and K^-1 in, "
-                           "depth out) for onnxruntime and indoor-predict (README, \"Export and deploy\"). RUN may also "
-                           "be a .pt export (e.g. of import-authors) when writing ONNX.")
-    parser.add_argument("run", type=Path, metavar="RUN", help="run folder or training checkpoint (or, for ONNX, an "
-                        "exported .pt)")
+    parser = OneLineParser(
+        prog="indoor-train export",
+        formatter_class=HelpFormatter,
+        description="Write a run's depth net and config (no optimiser, no pose net) to OUT.pt for "
+        "indoor-eval and indoor-predict, or to OUT.onnx: an ONNX graph (image batch and K^-1 in, "
+        'depth out) for onnxruntime and indoor-predict (README, "Export and deploy"). RUN may also '
+        "be a .pt export (e.g. of import-authors) when writing ONNX.",
+    )
+    parser.add_argument(
+        "run", type=Path, metavar="RUN", help="run folder or training checkpoint (or, for ONNX, an exported .pt)"
+    )
     parser.add_argument("out", type=Path, metavar="OUT", help="the file to write: OUT.pt, or OUT.onnx")
-    parser.add_argument("--format", choices=EXPORT_FORMATS, default=None,
-                        help=f"default: onnx for an OUT ending in {SUFFIX}, else pt")
-    parser.add_argument("--image-size", type=image_size_arg, default=None, metavar="WxH",
-                        help="ONNX only: fix the graph's image size (each side a multiple of 32, at least 64; default: "
-                        f"{DYNAMIC}, any such size, the batch always dynamic)")
+    parser.add_argument(
+        "--format", choices=EXPORT_FORMATS, default=None, help=f"default: onnx for an OUT ending in {SUFFIX}, else pt"
+    )
+    parser.add_argument(
+        "--image-size",
+        type=image_size_arg,
+        default=None,
+        metavar="WxH",
+        help="ONNX only: fix the graph's image size (each side a multiple of 32, at least 64; default: "
+        f"{DYNAMIC}, any such size, the batch always dynamic)",
+    )
     add_force(parser)
     return parser
 
 
 def add_force(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--force", action="store_true", help="replace an OUT of other content (without it, one is "
-                        "refused; the same content is written again)")
+    parser.add_argument(
+        "--force",
+        action="store_true",
+        help="replace an OUT of other content (without it, one is refused; the same content is written again)",
+    )
 
 
 def export_format(args: argparse.Namespace) -> str:
@@ -101,11 +120,15 @@ def export_format(args: argparse.Namespace) -> str:
     by_suffix = "onnx" if is_onnx_path(args.out) else "pt"
     chosen = args.format or by_suffix
     if args.out.suffix.lower() in (".pt", SUFFIX) and chosen != by_suffix:
-        raise UsageError(f"{args.out}: --format {chosen} contradicts the suffix {args.out.suffix} (indoor-predict "
-                         "reads the format from it); name the file OUT.pt or OUT.onnx")
+        raise UsageError(
+            f"{args.out}: --format {chosen} contradicts the suffix {args.out.suffix} (indoor-predict "
+            "reads the format from it); name the file OUT.pt or OUT.onnx"
+        )
     if args.image_size is not None and chosen != "onnx":
-        raise UsageError(f"--image-size {size_text(args.image_size)}: fixes the size of an ONNX graph only (OUT.onnx "
-                         "or --format onnx); a .pt model takes the sizes it was trained for")
+        raise UsageError(
+            f"--image-size {size_text(args.image_size)}: fixes the size of an ONNX graph only (OUT.onnx "
+            "or --format onnx); a .pt model takes the sizes it was trained for"
+        )
     return chosen
 
 
@@ -115,8 +138,10 @@ def export_command(args: argparse.Namespace) -> int:
     if chosen == "onnx":
         info = export_onnx(source, args.out, args.image_size, args.force)
         sizes = f"fixed {size_text(info.image_size)}" if info.image_size else "dynamic, multiples of 32"
-        print(f"exported the depth model of {source} (step {info.step}) to {args.out}: ONNX opset {info.opset}, "
-              f"image batch (N, 3, H, W) in [0, 1] and K_inv (N, 3, 3) in, depth out; H and W {sizes}")
+        print(
+            f"exported the depth model of {source} (step {info.step}) to {args.out}: ONNX opset {info.opset}, "
+            f"image batch (N, 3, H, W) in [0, 1] and K_inv (N, 3, 3) in, depth out; H and W {sizes}"
+        )
         if not is_onnx_path(args.out):
             print(f"note: indoor-predict takes a model for ONNX by its suffix: rename {args.out} to end in {SUFFIX}")
         return 0
@@ -126,11 +151,16 @@ def export_command(args: argparse.Namespace) -> int:
 
 
 def import_authors_parser() -> argparse.ArgumentParser:
-    parser = OneLineParser(prog="indoor-train import-authors", description="Convert a folder written by the "
-                           "authors' save_model (fcntes/IndoorDepth) into an export OUT.pt for indoor-eval, "
-                           "indoor-predict and --init-from. Reads encoder.pth and depth.pth, and pose_encoder.pth, "
-                           "pose_rec.pth, pose.pth, pose_third.pth when present (adam.pth is not needed).")
-    parser.add_argument("folder", type=Path, metavar="FOLDER", help="the authors' weights folder (e.g. models/weights_29)")
+    parser = OneLineParser(
+        prog="indoor-train import-authors",
+        description="Convert a folder written by the "
+        "authors' save_model (fcntes/IndoorDepth) into an export OUT.pt for indoor-eval, "
+        "indoor-predict and --init-from. Reads encoder.pth and depth.pth, and pose_encoder.pth, "
+        "pose_rec.pth, pose.pth, pose_third.pth when present (adam.pth is not needed).",
+    )
+    parser.add_argument(
+        "folder", type=Path, metavar="FOLDER", help="the authors' weights folder (e.g. models/weights_29)"
+    )
     parser.add_argument("out", type=Path, metavar="OUT.pt")
     add_force(parser)
     return parser
@@ -139,15 +169,22 @@ def import_authors_parser() -> argparse.ArgumentParser:
 def import_authors_command(args: argparse.Namespace) -> int:
     result = import_authors(args.folder, args.out, args.force)
     model, data = result.config.model, result.config.data
-    what = (f"depth net and pose net ({model.residual_blocks} residual blocks, {model.pose_input_order} pose input "
-            "order)" if result.has_pose_net else
-            "depth net only (no pose_*.pth files: a depth-only export; --init-from starts only the depth net)")
-    print(f"imported the authors' ResNet-{model.num_layers} {what}, trained at "
-          f"{data.image_width}x{data.image_height}, from {args.folder} to {args.out}")
+    what = (
+        f"depth net and pose net ({model.residual_blocks} residual blocks, {model.pose_input_order} pose input order)"
+        if result.has_pose_net
+        else "depth net only (no pose_*.pth files: a depth-only export; --init-from starts only the depth net)"
+    )
+    print(
+        f"imported the authors' ResNet-{model.num_layers} {what}, trained at "
+        f"{data.image_width}x{data.image_height}, from {args.folder} to {args.out}"
+    )
     return 0
 
 
-SUBCOMMANDS = {"export": (export_parser, export_command), "import-authors": (import_authors_parser, import_authors_command)}
+SUBCOMMANDS = {
+    "export": (export_parser, export_command),
+    "import-authors": (import_authors_parser, import_authors_command),
+}
 
 
 def parse(argv: Sequence[str] | None) -> argparse.Namespace:

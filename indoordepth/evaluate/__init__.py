@@ -5,6 +5,16 @@ from indoordepth.evaluate.protocols import PROTOCOLS, Protocol, get_protocol, pr
 from indoordepth.evaluate.runner import PAPER_INDOORDEPTH, EvalResult, ImageRow, Predictor, evaluate
 
 __all__ = [
-    "METRIC_NAMES", "PAPER_INDOORDEPTH", "PROTOCOLS", "EvalResult", "ImageRow", "Predictor", "Protocol",
-    "compute_depth_metrics", "evaluate", "get_protocol", "median_scale", "protocol_for",
+    "METRIC_NAMES",
+    "PAPER_INDOORDEPTH",
+    "PROTOCOLS",
+    "EvalResult",
+    "ImageRow",
+    "Predictor",
+    "Protocol",
+    "compute_depth_metrics",
+    "evaluate",
+    "get_protocol",
+    "median_scale",
+    "protocol_for",
 ]

@@ -59,5 +59,4 @@ def layout_prior_map(shard_folders: Sequence[Path]) -> np.ndarray:
 def layout_prior(shard_folders: Sequence[Path], testset: Path) -> EvalResult:
     """The layout prior of the training shards on every test image."""
     disparity = torch.from_numpy(1.0 / layout_prior_map(shard_folders))[None, None]
-    return evaluate(lambda images, K: disparity.expand(images.shape[0], 1, *images.shape[2:]), testset,
-                    progress=False)
+    return evaluate(lambda images, K: disparity.expand(images.shape[0], 1, *images.shape[2:]), testset, progress=False)

@@ -44,24 +44,36 @@ def eval_folder_lock(out: Path) -> Iterator[None]:
         with hold_lock(out / LOCK, str(os.getpid())):
             yield
     except LockHeld as held:
-        raise EvalFolderError(f"{out}: another indoor-eval is writing this folder (pid {held.holder or '?'}); wait "
-                              "for it to end or choose another --out") from None
+        raise EvalFolderError(
+            f"{out}: another indoor-eval is writing this folder (pid {held.holder or '?'}); wait "
+            "for it to end or choose another --out"
+        ) from None
 
 
 def _recorded_identity(metrics: Path) -> dict[str, Any] | None:
     """checkpoint, test set and protocol of the evaluation whose metrics.json this is; None if not indoor-eval's."""
     try:
         recorded = json.loads(metrics.read_text())
-        return {"checkpoint": recorded["run"].get("checkpoint"), "testset": recorded["testset"]["path"],
-                "protocol": recorded["protocol"]["name"]} if recorded.get("format") == FORMAT else None
+        return (
+            {
+                "checkpoint": recorded["run"].get("checkpoint"),
+                "testset": recorded["testset"]["path"],
+                "protocol": recorded["protocol"]["name"],
+            }
+            if recorded.get("format") == FORMAT
+            else None
+        )
     except (OSError, ValueError, KeyError, TypeError, AttributeError):
         return None
 
 
 def _differences(recorded: dict[str, Any], identity: dict[str, Any]) -> list[str]:
     names = {"checkpoint": "checkpoint", "testset": "test set", "protocol": "protocol"}
-    return [f"{names[key]} {recorded.get(key)}, this one {value}" for key, value in identity.items()
-            if recorded.get(key) != value]
+    return [
+        f"{names[key]} {recorded.get(key)}, this one {value}"
+        for key, value in identity.items()
+        if recorded.get(key) != value
+    ]
 
 
 def _check_earlier_results(out: Path, identity: dict[str, Any], replace: bool, log: Callable[[str], None]) -> None:
@@ -98,8 +110,12 @@ class EvalFolder:
     def commit(self) -> None:
         """Move the staged outputs into OUT, metrics.json last, and remove the earlier evaluation's others."""
         new = {p.relative_to(self.staging).as_posix() for p in self.staging.rglob("*") if p.is_file()}
-        earlier = {p.relative_to(self.out).as_posix() for pattern in OUTPUT_PATTERNS for p in self.out.glob(pattern)
-                   if p.is_file()}
+        earlier = {
+            p.relative_to(self.out).as_posix()
+            for pattern in OUTPUT_PATTERNS
+            for p in self.out.glob(pattern)
+            if p.is_file()
+        }
         stale = sorted(earlier - new)
         try:
             (self.out / METRICS).unlink(missing_ok=True)  # first: never a metrics.json beside a half-moved set
@@ -114,13 +130,16 @@ class EvalFolder:
         except OSError as err:
             raise WriteError.from_os_error(self.out, err) from err
         if stale:
-            self.log(f"removed {len(stale)} file(s) of the earlier evaluation in {self.out} that this one does not "
-                     f"write: {', '.join(stale[:5])}{', …' if len(stale) > 5 else ''}")
+            self.log(
+                f"removed {len(stale)} file(s) of the earlier evaluation in {self.out} that this one does not "
+                f"write: {', '.join(stale[:5])}{', …' if len(stale) > 5 else ''}"
+            )
 
 
 @contextmanager
-def eval_folder(out: Path, identity: dict[str, Any], replace: bool = False,
-                log: Callable[[str], None] = print) -> Iterator[EvalFolder]:
+def eval_folder(
+    out: Path, identity: dict[str, Any], replace: bool = False, log: Callable[[str], None] = print
+) -> Iterator[EvalFolder]:
     """OUT locked, checked against its earlier results and with a fresh staging folder, for the block.
 
     identity: {"checkpoint", "testset", "protocol"} of this evaluation, as metrics.json records them.

@@ -123,8 +123,9 @@ class Protocol:
 
     def network_intrinsics(self, frame_K: np.ndarray) -> np.ndarray:
         """3×3 K at input_size from the frame's K (crop, then scale; `camera.crop_resize_intrinsics`)."""
-        return crop_resize_intrinsics(frame_K, crop=self.input_crop, src_size=self.prediction_size,
-                                      dst_size=self.input_size)
+        return crop_resize_intrinsics(
+            frame_K, crop=self.input_crop, src_size=self.prediction_size, dst_size=self.input_size
+        )
 
     def disparity_to_depth(self, disparity: Tensor) -> Tensor:
         """(B, 1, h, w) predicted disparity → upsample_mode to prediction_size → (B, H, W) depth = 1/disp.
@@ -173,43 +174,70 @@ class Protocol:
     def as_dict(self) -> dict[str, Any]:
         """Every choice, JSON-ready, with the derived windows and sizes spelled out."""
         choices = asdict(self)
-        choices.update({
-            "input_resize": f"crop {self.input_crop} px per side, area resize to {self.input_size[0]}x{self.input_size[1]}",
-            "prediction_window": list(self.prediction_window),
-            "prediction_size": list(self.prediction_size),
-            "effective_window": list(self.effective_window),
-            "depth_from_disparity": f"disparity {self.upsample_mode}-resized to "
-                                    f"{self.prediction_size[0]}x{self.prediction_size[1]}, depth = 1/disparity",
-            "valid": f"{self.gt_min} < gt" + (f" < {self.gt_max}" if self.gt_max is not None else "")
-                     + " inside effective_window",
-            "windows": f"(top, bottom, left, right) of the {self.frame_shape[1]}x{self.frame_shape[0]} frame, "
-                       "0-based, end-exclusive",
-        })
+        choices.update(
+            {
+                "input_resize": f"crop {self.input_crop} px per side, area resize to {self.input_size[0]}x{self.input_size[1]}",
+                "prediction_window": list(self.prediction_window),
+                "prediction_size": list(self.prediction_size),
+                "effective_window": list(self.effective_window),
+                "depth_from_disparity": f"disparity {self.upsample_mode}-resized to "
+                f"{self.prediction_size[0]}x{self.prediction_size[1]}, depth = 1/disparity",
+                "valid": f"{self.gt_min} < gt"
+                + (f" < {self.gt_max}" if self.gt_max is not None else "")
+                + " inside effective_window",
+                "windows": f"(top, bottom, left, right) of the {self.frame_shape[1]}x{self.frame_shape[0]} frame, "
+                "0-based, end-exclusive",
+            }
+        )
         return {k: list(v) if isinstance(v, tuple) else v for k, v in choices.items()}
 
     def describe(self) -> str:
         """One line of the choices, for printing."""
         d = self.as_dict()
         top, bottom, left, right = self.effective_window
-        return (f"protocol {self.name}: input {d['input_resize']}; {d['depth_from_disparity']}; "
-                f"valid {d['valid']} = rows {top}:{bottom}, cols {left}:{right}; "
-                f"median scaling {'on' if self.median_scaling else 'off'}; clamp {d['clamp']} m")
+        return (
+            f"protocol {self.name}: input {d['input_resize']}; {d['depth_from_disparity']}; "
+            f"valid {d['valid']} = rows {top}:{bottom}, cols {left}:{right}; "
+            f"median scaling {'on' if self.median_scaling else 'off'}; clamp {d['clamp']} m"
+        )
 
 
 PROTOCOLS: dict[str, Protocol] = {
-    "nyu": Protocol(name="nyu", input_crop=CROP, upsample_mode="bilinear", gt_min=NYU_DEPTH_RANGE[0],
-                    gt_max=NYU_DEPTH_RANGE[1], eval_window=NYU_EVAL_WINDOW, clamp=NYU_DEPTH_RANGE),
-    "scannet": Protocol(name="scannet", input_crop=0, upsample_mode="nearest", gt_min=0.0, gt_max=None,
-                        eval_window=None, clamp=SCANNET_CLAMP),
+    "nyu": Protocol(
+        name="nyu",
+        input_crop=CROP,
+        upsample_mode="bilinear",
+        gt_min=NYU_DEPTH_RANGE[0],
+        gt_max=NYU_DEPTH_RANGE[1],
+        eval_window=NYU_EVAL_WINDOW,
+        clamp=NYU_DEPTH_RANGE,
+    ),
+    "scannet": Protocol(
+        name="scannet",
+        input_crop=0,
+        upsample_mode="nearest",
+        gt_min=0.0,
+        gt_max=None,
+        eval_window=None,
+        clamp=SCANNET_CLAMP,
+    ),
 }
 
 
 def shards_protocol(size: tuple[int, int] = (TRAIN_WIDTH, TRAIN_HEIGHT)) -> Protocol:
     """Validation on shards with depth whose frames are (W, H) = size: no crop, NYU's depth range and clamp."""
     width, height = size
-    return Protocol(name=SHARDS_PROTOCOL, input_crop=0, upsample_mode="bilinear", gt_min=NYU_DEPTH_RANGE[0],
-                    gt_max=NYU_DEPTH_RANGE[1], eval_window=None, clamp=NYU_DEPTH_RANGE, input_size=(width, height),
-                    frame_shape=(height, width))
+    return Protocol(
+        name=SHARDS_PROTOCOL,
+        input_crop=0,
+        upsample_mode="bilinear",
+        gt_min=NYU_DEPTH_RANGE[0],
+        gt_max=NYU_DEPTH_RANGE[1],
+        eval_window=None,
+        clamp=NYU_DEPTH_RANGE,
+        input_size=(width, height),
+        frame_shape=(height, width),
+    )
 
 
 def get_protocol(name: str) -> Protocol:

@@ -48,8 +48,16 @@ class EvalError(IndoorDepthError):
 Predictor = Callable[[Tensor, Tensor], Tensor]
 
 # The paper's table columns in its order, then the two it does not report.
-TABLE_COLUMNS = (("abs_rel", "AbsRel"), ("log10", "Log10"), ("rmse", "RMS"), ("a1", "d<1.25"),
-                 ("a2", "d<1.25^2"), ("a3", "d<1.25^3"), ("sq_rel", "SqRel"), ("rmse_log", "RMSlog"))
+TABLE_COLUMNS = (
+    ("abs_rel", "AbsRel"),
+    ("log10", "Log10"),
+    ("rmse", "RMS"),
+    ("a1", "d<1.25"),
+    ("a2", "d<1.25^2"),
+    ("a3", "d<1.25^3"),
+    ("sq_rel", "SqRel"),
+    ("rmse_log", "RMSlog"),
+)
 # IndoorDepth's rows of the paper's tables (§IV-C, §IV-D; docs/evaluation.md); ScanNet: trained on NYUv2 only.
 PAPER_INDOORDEPTH: dict[str, dict[str, float]] = {
     "nyu": {"abs_rel": 0.126, "log10": 0.054, "rmse": 0.494, "a1": 0.845, "a2": 0.965, "a3": 0.991},
@@ -98,13 +106,17 @@ class EvalResult:
         label = f"ours ({name}, {self.num_evaluated} img)"
         paper = PAPER_INDOORDEPTH[name]
         width = max(len(label), len("IndoorDepth (paper)"))
-        lines = [" " * width + "".join(f"{title:>10}" for _, title in TABLE_COLUMNS),
-                 f"{label:<{width}}" + "".join(f"{self.means[key]:>10.3f}" for key, _ in TABLE_COLUMNS),
-                 f"{'IndoorDepth (paper)':<{width}}"
-                 + "".join(f"{paper[key]:>10.3f}" if key in paper else f"{'-':>10}" for key, _ in TABLE_COLUMNS)]
+        lines = [
+            " " * width + "".join(f"{title:>10}" for _, title in TABLE_COLUMNS),
+            f"{label:<{width}}" + "".join(f"{self.means[key]:>10.3f}" for key, _ in TABLE_COLUMNS),
+            f"{'IndoorDepth (paper)':<{width}}"
+            + "".join(f"{paper[key]:>10.3f}" if key in paper else f"{'-':>10}" for key, _ in TABLE_COLUMNS),
+        ]
         if self.excluded:
-            lines.append(f"{len(self.excluded)} image(s) without valid ground truth excluded: "
-                         f"{', '.join(self.excluded[:10])}{' …' if len(self.excluded) > 10 else ''}")
+            lines.append(
+                f"{len(self.excluded)} image(s) without valid ground truth excluded: "
+                f"{', '.join(self.excluded[:10])}{' …' if len(self.excluded) > 10 else ''}"
+            )
         return "\n".join(lines)
 
     def as_dict(self) -> dict[str, Any]:
@@ -133,8 +145,9 @@ def _panel(rgb: np.ndarray, caption: str) -> np.ndarray:
     return small
 
 
-def render_row(rgb: np.ndarray, pred: np.ndarray, gt: np.ndarray, mask: np.ndarray, name: str,
-               abs_rel: float) -> np.ndarray:
+def render_row(
+    rgb: np.ndarray, pred: np.ndarray, gt: np.ndarray, mask: np.ndarray, name: str, abs_rel: float
+) -> np.ndarray:
     """One grid row, (240, 1280, 3) uint8: input | predicted depth | GT | AbsRel error.
 
     rgb (480, 640, 3) uint8; pred, gt (480, 640) metres (0 = none); mask: the scored pixels.
@@ -145,12 +158,15 @@ def render_row(rgb: np.ndarray, pred: np.ndarray, gt: np.ndarray, mask: np.ndarr
     error = np.zeros_like(gt)
     error[mask] = np.abs(pred[mask] - gt[mask]) / gt[mask]
     ascii_name = name.encode("ascii", "replace").decode()
-    return np.concatenate([
-        _panel(rgb, ascii_name),
-        _panel(colourise(pred, pred > 0, vmin, vmax), f"pred {vmin:.2f}-{vmax:.2f} m"),
-        _panel(colourise(gt, gt > 0, vmin, vmax), f"GT {vmin:.2f}-{vmax:.2f} m"),
-        _panel(colourise(error, mask, 0.0, ERROR_VMAX), f"AbsRel {abs_rel:.3f} (0-{ERROR_VMAX})"),
-    ], axis=1)
+    return np.concatenate(
+        [
+            _panel(rgb, ascii_name),
+            _panel(colourise(pred, pred > 0, vmin, vmax), f"pred {vmin:.2f}-{vmax:.2f} m"),
+            _panel(colourise(gt, gt > 0, vmin, vmax), f"GT {vmin:.2f}-{vmax:.2f} m"),
+            _panel(colourise(error, mask, 0.0, ERROR_VMAX), f"AbsRel {abs_rel:.3f} (0-{ERROR_VMAX})"),
+        ],
+        axis=1,
+    )
 
 
 class _Extremes:
@@ -182,16 +198,25 @@ class _Extremes:
         return [i for _, i in sorted(self._best, reverse=True)]
 
 
-def _write_grids(folder: EvalFolder, testset: TestSet, protocol: Protocol, rows: list[ImageRow],
-                 extremes: _Extremes) -> None:
+def _write_grids(
+    folder: EvalFolder, testset: TestSet, protocol: Protocol, rows: list[ImageRow], extremes: _Extremes
+) -> None:
     for title, order in (("worst", extremes.worst()), ("best", extremes.best())):
         if not order:
             continue
         grid = []
         for i in order:
             gt = testset.depth(i)
-            grid.append(render_row(testset.image(i), extremes.preds[i], gt, protocol.valid_mask(gt),
-                                   rows[i].name, rows[i].metrics["abs_rel"]))
+            grid.append(
+                render_row(
+                    testset.image(i),
+                    extremes.preds[i],
+                    gt,
+                    protocol.valid_mask(gt),
+                    rows[i].name,
+                    rows[i].metrics["abs_rel"],
+                )
+            )
         write_png(folder.path(f"vis/{title}.png"), np.concatenate(grid, axis=0))
 
 
@@ -205,8 +230,15 @@ def _write_csv(path: Path, rows: list[ImageRow]) -> None:
     writer.writerow(["name", "index", "valid_pixels", "scale", *METRIC_NAMES])
     for row in rows:
         values = [row.metrics[k] for k in METRIC_NAMES] if row.metrics else [""] * len(METRIC_NAMES)
-        writer.writerow([row.name, row.index, row.valid_pixels, "" if row.scale is None else repr(row.scale),
-                         *(repr(v) if v != "" else v for v in values)])
+        writer.writerow(
+            [
+                row.name,
+                row.index,
+                row.valid_pixels,
+                "" if row.scale is None else repr(row.scale),
+                *(repr(v) if v != "" else v for v in values),
+            ]
+        )
     atomic_write_bytes(path, text.getvalue().encode())
 
 
@@ -227,16 +259,25 @@ def _predict_depth(predict_disparity: Predictor, protocol: Protocol, images: np.
     with torch.inference_mode():
         disparity = predict_disparity(batch, K.expand(len(batch), 3, 3).clone())
         if tuple(disparity.shape) != (len(batch), 1, height, width):
-            raise ValueError(f"predict_disparity returned shape {tuple(disparity.shape)}, "
-                             f"expected {(len(batch), 1, height, width)}")
+            raise ValueError(
+                f"predict_disparity returned shape {tuple(disparity.shape)}, expected {(len(batch), 1, height, width)}"
+            )
         return protocol.disparity_to_depth(disparity).cpu().numpy()
 
 
 def evaluate(
-    predict_disparity: Predictor, testset_path: Path, protocol: Protocol | str | None = None,
-    batch_size: int = 16, device: str | torch.device = "cpu", out_dir: Path | None = None,
-    save_vis: int = 0, save_ply: int = 0, progress: bool = True, ply_format: str = "binary",
-    meta: Mapping[str, Any] | None = None, replace: bool = False,
+    predict_disparity: Predictor,
+    testset_path: Path,
+    protocol: Protocol | str | None = None,
+    batch_size: int = 16,
+    device: str | torch.device = "cpu",
+    out_dir: Path | None = None,
+    save_vis: int = 0,
+    save_ply: int = 0,
+    progress: bool = True,
+    ply_format: str = "binary",
+    meta: Mapping[str, Any] | None = None,
+    replace: bool = False,
 ) -> EvalResult:
     """Score `predict_disparity` on a test set built by `indoor-prep build-testset`.
 
@@ -250,7 +291,9 @@ def evaluate(
     The protocol line is printed; the table is `result.format_table()`.
     """
     if batch_size < 1 or save_vis < 0 or save_ply < 0:
-        raise ValueError(f"batch_size must be >= 1 and save_vis, save_ply >= 0, got {batch_size}, {save_vis}, {save_ply}")
+        raise ValueError(
+            f"batch_size must be >= 1 and save_vis, save_ply >= 0, got {batch_size}, {save_vis}, {save_ply}"
+        )
     if ply_format not in PLY_FORMATS:
         raise ValueError(f"ply_format must be one of {PLY_FORMATS}, got {ply_format!r}")
     if (save_vis or save_ply) and out_dir is None:
@@ -263,8 +306,11 @@ def evaluate(
     with TestSet(testset_path) as testset:
         manifest = testset.verify()  # the bytes scored are the ones its manifest (and metrics.json) name
         proto = _resolve_protocol(protocol, testset)
-        identity = {"checkpoint": (meta or {}).get("checkpoint"), "testset": str(Path(testset_path).resolve()),
-                    "protocol": proto.name}
+        identity = {
+            "checkpoint": (meta or {}).get("checkpoint"),
+            "testset": str(Path(testset_path).resolve()),
+            "protocol": proto.name,
+        }
         with eval_folder(out_dir, identity, replace) if out_dir is not None else nullcontext() as folder:
             print(proto.describe())
             if proto.name != testset.protocol:
@@ -282,8 +328,10 @@ def evaluate(
                 depths = _predict_depth(predict_disparity, proto, images, K_device)
                 for b, i in enumerate(range(first, last)):
                     if not np.isfinite(depths[b]).all():
-                        raise EvalError(f"{testset.names[i]} (image {i} of {testset_path}): the model predicts "
-                                        "non-finite depth (NaN or inf); it cannot be scored (a diverged run?)")
+                        raise EvalError(
+                            f"{testset.names[i]} (image {i} of {testset_path}): the model predicts "
+                            "non-finite depth (NaN or inf); it cannot be scored (a diverged run?)"
+                        )
                     pred = proto.frame_depth(depths[b])
                     score = proto.score(gts[b], pred)
                     rows.append(ImageRow(testset.names[i], int(testset.indices[i]), *score))
@@ -296,8 +344,12 @@ def evaluate(
                         extremes.add(i, score.metrics["abs_rel"], scaled)
                         if plys_left:
                             points, pixels = depth_to_points(scaled, testset.intrinsics)
-                            write_ply(folder.path(f"ply/{i:04d}_{_safe_name(testset.names[i])}.ply"), points,
-                                      images[b].reshape(-1, 3)[pixels], binary=ply_format == "binary")
+                            write_ply(
+                                folder.path(f"ply/{i:04d}_{_safe_name(testset.names[i])}.ply"),
+                                points,
+                                images[b].reshape(-1, 3)[pixels],
+                                binary=ply_format == "binary",
+                            )
                             plys_left -= 1
                 bar.update(last - first)
             bar.close()
@@ -312,10 +364,20 @@ def evaluate(
             choices["frame_K"] = testset.intrinsics.tolist()
             choices["batch_size"] = batch_size
             choices["device"] = str(device)
-            info = {"path": str(Path(testset_path).resolve()), "protocol": testset.protocol,
-                    "num_images": len(testset), "sha256": manifest["sha256"] if manifest else None}
-            result = EvalResult(protocol=choices, rows=rows, means=means, testset=info,
-                                seconds=time.perf_counter() - start, meta=dict(meta or {}))
+            info = {
+                "path": str(Path(testset_path).resolve()),
+                "protocol": testset.protocol,
+                "num_images": len(testset),
+                "sha256": manifest["sha256"] if manifest else None,
+            }
+            result = EvalResult(
+                protocol=choices,
+                rows=rows,
+                means=means,
+                testset=info,
+                seconds=time.perf_counter() - start,
+                meta=dict(meta or {}),
+            )
             if folder is not None:
                 if save_vis:
                     _write_grids(folder, testset, proto, rows, extremes)

@@ -24,8 +24,14 @@ def output_size(size: int, kernel: int, stride: int, padding: int, dilation: int
     return (size + 2 * padding - dilation * (kernel - 1) - 1) // stride + 1
 
 
-def conv2d_as_matmul(x: Tensor, weight: Tensor, bias: Tensor | None, stride: tuple[int, int],
-                     padding: tuple[int, int], dilation: tuple[int, int]) -> Tensor:
+def conv2d_as_matmul(
+    x: Tensor,
+    weight: Tensor,
+    bias: Tensor | None,
+    stride: tuple[int, int],
+    padding: tuple[int, int],
+    dilation: tuple[int, int],
+) -> Tensor:
     """F.conv2d (groups 1, zero padding) as unfold → weight matrix @ columns (B, C_out, H_out, W_out)."""
     batch, _, height, width = x.shape
     out_channels, _, kh, kw = weight.shape
@@ -42,9 +48,14 @@ class Conv2d(nn.Conv2d):
     """nn.Conv2d that multiplies matrices on the CPU when the output map has ≤ SMALL_MAP_POSITIONS positions."""
 
     def _conv_forward(self, input: Tensor, weight: Tensor, bias: Tensor | None) -> Tensor:
-        if (input.device.type == "cpu" and self.groups == 1 and self.padding_mode == "zeros"
-                and isinstance(self.padding, tuple) and not torch.jit.is_tracing()
-                and not torch.onnx.is_in_onnx_export()):
+        if (
+            input.device.type == "cpu"
+            and self.groups == 1
+            and self.padding_mode == "zeros"
+            and isinstance(self.padding, tuple)
+            and not torch.jit.is_tracing()
+            and not torch.onnx.is_in_onnx_export()
+        ):
             rows = output_size(input.shape[-2], self.kernel_size[0], self.stride[0], self.padding[0], self.dilation[0])
             cols = output_size(input.shape[-1], self.kernel_size[1], self.stride[1], self.padding[1], self.dilation[1])
             if rows * cols <= SMALL_MAP_POSITIONS:

@@ -99,8 +99,9 @@ def coefficients_to_disparity(features: Tensor, norm_pix_coords: Tensor) -> tupl
     Returns coeff (B, 3, H, W) = f + p̂·|f|/|p̂| (norms over the 3 channels) and
     disparity (B, 1, H, W) = Σ_c coeff·p̂ ≥ 0.
     """
-    check_shape(norm_pix_coords, "B 3 H W", name="norm_pix_coords",
-                dims=check_shape(features, "B 3 H W", name="features"))
+    check_shape(
+        norm_pix_coords, "B 3 H W", name="norm_pix_coords", dims=check_shape(features, "B 3 H W", name="features")
+    )
     # Not torch.linalg.vector_norm: over 3 channels on the CPU it is 10–100× slower than this. Unlike
     # it, sqrt has no gradient at f = 0 exactly (all three raw features 0), which training never meets.
     feature_norm = (features * features).sum(dim=1, keepdim=True).sqrt()

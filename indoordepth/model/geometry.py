@@ -39,8 +39,9 @@ def _no_autocast(x: Tensor) -> torch.autocast:
     return torch.autocast(device_type=x.device.type, enabled=False)
 
 
-def pixel_grid(height: int, width: int, *, device: torch.device | None = None,
-               dtype: torch.dtype = torch.float32) -> Tensor:
+def pixel_grid(
+    height: int, width: int, *, device: torch.device | None = None, dtype: torch.dtype = torch.float32
+) -> Tensor:
     """Homogeneous pixel coordinates (1, 3, H, W): channel 0 = u (column), 1 = v (row), 2 = 1."""
     v, u = torch.meshgrid(
         torch.arange(height, device=device, dtype=dtype),
@@ -77,9 +78,7 @@ def _skew(v: Tensor) -> Tensor:
     """Cross-product matrices (B, 3, 3) of vectors (B, 3): skew(a) @ b = a × b."""
     zero = torch.zeros_like(v[:, 0])
     x, y, z = v.unbind(-1)
-    return torch.stack(
-        [zero, -z, y, z, zero, -x, -y, x, zero], dim=-1
-    ).view(-1, 3, 3)
+    return torch.stack([zero, -z, y, z, zero, -x, -y, x, zero], dim=-1).view(-1, 3, 3)
 
 
 def axis_angle_to_matrix(axisangle: Tensor) -> Tensor:
@@ -199,8 +198,9 @@ def resample(source: Tensor, grid: Tensor) -> Tensor:
     check_shape(grid, "B H W 2", name="grid", dims=check_shape(source, "B C H W", name="source"))
     grid = torch.nan_to_num(grid, nan=OUTSIDE_GRID, posinf=OUTSIDE_GRID, neginf=-OUTSIDE_GRID)
     with _no_autocast(source):
-        return F.grid_sample(_precise(source).to(grid.dtype), grid,
-                             mode="bilinear", padding_mode="border", align_corners=True)
+        return F.grid_sample(
+            _precise(source).to(grid.dtype), grid, mode="bilinear", padding_mode="border", align_corners=True
+        )
 
 
 def warp(source: Tensor, depth: Tensor, T: Tensor, K: Tensor, K_inv: Tensor) -> Tensor:

@@ -163,10 +163,14 @@ class LossConfig:
 
     ssim_k: float = option(5.0, help="k of SSIM′ (1 = plain SSIM)")
     alpha: float = option(0.85, help="SSIM/L1 balance α")
-    stage_weights: tuple[float, ...] = option((0.0, 1.0, 1.0), help="photometric weight per pose stage, "
-                                              "comma-separated", default_text="0,1,…,1 (no loss on the initial pose)")
-    min_reprojection: bool = option(False, help="per-pixel minimum over sources (Monodepth2) instead of the sum "
-                                    "(default: off, as the authors)")
+    stage_weights: tuple[float, ...] = option(
+        (0.0, 1.0, 1.0),
+        help="photometric weight per pose stage, comma-separated",
+        default_text="0,1,…,1 (no loss on the initial pose)",
+    )
+    min_reprojection: bool = option(
+        False, help="per-pixel minimum over sources (Monodepth2) instead of the sum (default: off, as the authors)"
+    )
     automask: bool = option(False, help="Monodepth2 auto-masking; needs --min-reprojection (default: off)")
     smoothness_weight: float = option(0.2, help="α_sm")
     plane_weight: float = option(2.0, help="α_pc", shortcuts=(("--no-plane-loss", 0.0, "α_pc = 0"),))
@@ -175,9 +179,12 @@ class LossConfig:
     # each pixel spans more of the scene, so the same depth map pays more (measured 3× at 96×64 after
     # 100 steps, relative to the photometric term, docs/learning.md); the plane and line terms are
     # scale-free.
-    smoothness_per_paper_pixel: bool = option(False, help="scale α_sm by (network width / 320), so that a "
-                                              "pixel step weighs as at the paper's 320x256 (default: α_sm as "
-                                              "given at every resolution)")
+    smoothness_per_paper_pixel: bool = option(
+        False,
+        help="scale α_sm by (network width / 320), so that a "
+        "pixel step weighs as at the paper's 320x256 (default: α_sm as "
+        "given at every resolution)",
+    )
 
     def __post_init__(self) -> None:
         # A list from a config file becomes a tuple, so the config stays hashable and immutable.
@@ -187,13 +194,9 @@ class LossConfig:
         if not 0.0 <= self.alpha <= 1.0:
             raise ValueError(f"alpha must be in [0, 1], got {self.alpha}")
         if not self.stage_weights or any(w < 0 for w in self.stage_weights):
-            raise ValueError(
-                f"stage_weights must be a non-empty tuple of weights ≥ 0, got {self.stage_weights}"
-            )
+            raise ValueError(f"stage_weights must be a non-empty tuple of weights ≥ 0, got {self.stage_weights}")
         if self.automask and not self.min_reprojection:
-            raise ValueError(
-                "automask compares errors in the per-pixel minimum: it needs min_reprojection=True"
-            )
+            raise ValueError("automask compares errors in the per-pixel minimum: it needs min_reprojection=True")
         for name in ("smoothness_weight", "plane_weight", "line_weight"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be ≥ 0, got {getattr(self, name)}")
@@ -217,8 +220,9 @@ class LossFrames:
     line_valid: Tensor | None = None
 
 
-def _check_loss_inputs(frames: LossFrames, depth: DepthOutput, chains: Sequence[ViewSynthesis],
-                      target_points: Tensor, num_stages: int) -> None:
+def _check_loss_inputs(
+    frames: LossFrames, depth: DepthOutput, chains: Sequence[ViewSynthesis], target_points: Tensor, num_stages: int
+) -> None:
     """Raise ValueError unless the inputs of eq. 21 agree: one chain of num_stages views per source, one size."""
     if len(chains) != len(frames.sources) or not chains:
         raise ValueError(f"need one view synthesis per source, got {len(chains)} for {len(frames.sources)} sources")
@@ -229,8 +233,9 @@ def _check_loss_inputs(frames: LossFrames, depth: DepthOutput, chains: Sequence[
     for index, (source, chain) in enumerate(zip(frames.sources, chains)):
         check_shape(source, "B 3 H W", name=f"sources[{index}]", dims=dims)
         if len(chain.synthesized) != num_stages:
-            raise ValueError(f"each source needs {num_stages} synthesized views (one per stage weight), "
-                             f"got {len(chain.synthesized)}")
+            raise ValueError(
+                f"each source needs {num_stages} synthesized views (one per stage weight), got {len(chain.synthesized)}"
+            )
         for stage, view in enumerate(chain.synthesized):
             check_shape(view, "B 3 H W", name=f"chains[{index}].synthesized[{stage}]", dims=dims)
 
@@ -256,11 +261,19 @@ class IndoorDepthLoss(nn.Module):
         and element-wise maps fused; `--compile loss`)."""
         super().__init__()
         self.config = config or LossConfig()
-        self.photometric_error: Callable[..., Tensor] = (torch.compile(photometric_error) if compile_error_map
-                                                         else photometric_error)
+        self.photometric_error: Callable[..., Tensor] = (
+            torch.compile(photometric_error) if compile_error_map else photometric_error
+        )
 
-    def forward(self, frames: LossFrames, depth: DepthOutput, chains: Sequence[ViewSynthesis],
-                target_points: Tensor, *, weightless_terms: bool = True) -> LossResult:
+    def forward(
+        self,
+        frames: LossFrames,
+        depth: DepthOutput,
+        chains: Sequence[ViewSynthesis],
+        target_points: Tensor,
+        *,
+        weightless_terms: bool = True,
+    ) -> LossResult:
         """The overall loss (eq. 21) of one batch.
 
         frames: the original-colour target and sources and the key sets; depth: DepthNet's output
@@ -296,13 +309,15 @@ class IndoorDepthLoss(nn.Module):
         """The per-pixel photometric error (B, 1, H, W) (eq. 17) with this loss's k and α."""
         return self.photometric_error(_precise(pred), _precise(target), self.config.ssim_k, self.config.alpha)
 
-    def _photometric_terms(self, target: Tensor, sources: Sequence[Tensor], chains: Sequence[ViewSynthesis],
-                           weightless_terms: bool) -> dict[str, Tensor]:
+    def _photometric_terms(
+        self, target: Tensor, sources: Sequence[Tensor], chains: Sequence[ViewSynthesis], weightless_terms: bool
+    ) -> dict[str, Tensor]:
         """photometric_stage{i} of every stage (eq. 20) and their weighted sum, photometric (eq. 21)."""
         config = self.config
         identity_errors = (
             [self.photometric_error(_precise(s), target, config.ssim_k, config.alpha) for s in sources]
-            if config.automask else []
+            if config.automask
+            else []
         )
         terms: dict[str, Tensor] = {}
         photometric = target.new_zeros(())
@@ -321,9 +336,7 @@ class IndoorDepthLoss(nn.Module):
         terms["photometric"] = photometric
         return terms
 
-    def _photometric(
-        self, target: Tensor, views: list[Tensor], identity_errors: list[Tensor]
-    ) -> Tensor:
+    def _photometric(self, target: Tensor, views: list[Tensor], identity_errors: list[Tensor]) -> Tensor:
         """One stage's photometric term over all sources, a scalar."""
         config = self.config
         errors = [self.photometric_error(view, target, config.ssim_k, config.alpha) for view in views]

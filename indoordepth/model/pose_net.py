@@ -49,8 +49,9 @@ class PoseHead(nn.Module):
     scales (Monodepth2's 0.01 for both). Returns axisangle (B, 3) in radians and translation (B, 3).
     """
 
-    def __init__(self, in_channels: int, rotation_scale: float = POSE_OUTPUT_SCALE,
-                 translation_scale: float = POSE_OUTPUT_SCALE) -> None:
+    def __init__(
+        self, in_channels: int, rotation_scale: float = POSE_OUTPUT_SCALE, translation_scale: float = POSE_OUTPUT_SCALE
+    ) -> None:
         super().__init__()
         self.rotation_scale, self.translation_scale = rotation_scale, translation_scale
         self.squeeze = Conv2d(in_channels, POSE_HEAD_CHANNELS, 1)
@@ -75,9 +76,15 @@ class PoseNet(nn.Module):
     translation_scale: the heads' output scales (`PoseHead`).
     """
 
-    def __init__(self, num_residual_blocks: int = 2, num_layers: int = 18,
-                 input_order: PoseInputOrder = "temporal", input_downsample: int = 1,
-                 rotation_scale: float = POSE_OUTPUT_SCALE, translation_scale: float = POSE_OUTPUT_SCALE) -> None:
+    def __init__(
+        self,
+        num_residual_blocks: int = 2,
+        num_layers: int = 18,
+        input_order: PoseInputOrder = "temporal",
+        input_downsample: int = 1,
+        rotation_scale: float = POSE_OUTPUT_SCALE,
+        translation_scale: float = POSE_OUTPUT_SCALE,
+    ) -> None:
         super().__init__()
         if not (rotation_scale > 0 and translation_scale > 0):
             raise ValueError(f"pose output scales must be > 0, got {rotation_scale}, {translation_scale}")
@@ -100,8 +107,9 @@ class PoseNet(nn.Module):
     def num_stages(self) -> int:
         return len(self.heads)
 
-    def forward(self, target: Tensor, view: Tensor, stage: int, source_before: bool | None = None,
-                flipped: Tensor | None = None) -> Tensor:
+    def forward(
+        self, target: Tensor, view: Tensor, stage: int, source_before: bool | None = None, flipped: Tensor | None = None
+    ) -> Tensor:
         """T (B, 4, 4) from the target camera into `view`'s camera, predicted by head `stage` (eq. 2's T_{t→s}).
 
         target, view: (B, 3, H, W) in [0, 1]. source_before: whether `view` comes from a frame

@@ -35,8 +35,8 @@ def _match(shape: Sequence[int], tokens: list[str], dims: dict[str, int]) -> dic
         tail = len(tokens) - star - 1
         if len(shape) < len(tokens) - 1:
             return None
-        shape = [*shape[:star], *shape[len(shape) - tail:]]
-        tokens = tokens[:star] + tokens[star + 1:]
+        shape = [*shape[:star], *shape[len(shape) - tail :]]
+        tokens = tokens[:star] + tokens[star + 1 :]
     if len(shape) != len(tokens):
         return None
     bound = dict(dims)

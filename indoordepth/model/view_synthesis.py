@@ -38,9 +38,18 @@ class ViewSynthesis:
     synthesized: list[Tensor]
 
 
-def synthesize_views(pose_net: PoseNet, target: Tensor, source: Tensor, target_points: Tensor, K: Tensor,
-                     chain: PoseChain = "rewarp", *, source_colour: Tensor | None = None,
-                     source_before: bool | None = None, flipped: Tensor | None = None) -> ViewSynthesis:
+def synthesize_views(
+    pose_net: PoseNet,
+    target: Tensor,
+    source: Tensor,
+    target_points: Tensor,
+    K: Tensor,
+    chain: PoseChain = "rewarp",
+    *,
+    source_colour: Tensor | None = None,
+    source_before: bool | None = None,
+    flipped: Tensor | None = None,
+) -> ViewSynthesis:
     """Every stage's transform and synthesized view I^i_{s→t} of one source (eqs. 2, 19–20).
 
     target, source: (B, 3, H, W) network inputs in [0, 1]; target_points: (B, 3, H, W)

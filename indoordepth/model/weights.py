@@ -93,11 +93,21 @@ def check_state(expected: Mapping[str, Tensor], state: Mapping[str, Any], subjec
     unexpected = sorted(set(state) - set(expected))
     common = sorted(set(expected) & set(state))
     not_tensors = [k for k in common if not isinstance(state[k], Tensor)]
-    shapes = [f"{k} {tuple(state[k].shape)} in the file, {tuple(expected[k].shape)} in the model"
-              for k in common if k not in not_tensors and state[k].shape != expected[k].shape]
-    parts = [f"{label}: {_listing(keys)}" for label, keys in
-             (("missing", missing), ("unexpected", unexpected), ("not tensors", not_tensors),
-              ("shape mismatch", shapes)) if keys]
+    shapes = [
+        f"{k} {tuple(state[k].shape)} in the file, {tuple(expected[k].shape)} in the model"
+        for k in common
+        if k not in not_tensors and state[k].shape != expected[k].shape
+    ]
+    parts = [
+        f"{label}: {_listing(keys)}"
+        for label, keys in (
+            ("missing", missing),
+            ("unexpected", unexpected),
+            ("not tensors", not_tensors),
+            ("shape mismatch", shapes),
+        )
+        if keys
+    ]
     if parts:
         raise WeightsError(f"{subject} — {'; '.join(parts)}")
 

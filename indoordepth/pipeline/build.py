@@ -44,8 +44,17 @@ from indoordepth.pipeline import manifest as manifest_mod
 from indoordepth.pipeline.frames import DepthToRgbProjector, RgbUndistorter, prepare_depth, prepare_rgb, to_gray
 from indoordepth.pipeline.lines import LineParams, compute_lines
 from indoordepth.pipeline.planes import SuperpixelParams, compute_planes
-from indoordepth.pipeline.rawio import (FrameFile, RawDataError, check_pgm, list_scene, read_pgm, read_ppm, scan_root,
-                                        synchronise, text_name)
+from indoordepth.pipeline.rawio import (
+    FrameFile,
+    RawDataError,
+    check_pgm,
+    list_scene,
+    read_pgm,
+    read_ppm,
+    scan_root,
+    synchronise,
+    text_name,
+)
 from indoordepth.pipeline.sampling import SamplingParams, make_triplets
 from indoordepth.pipeline.shards import SCHEMA_VERSION, SceneArrays, ShardWriter, compression_filters, content_sha256
 from indoordepth.provenance import sha256_file, sha256_json
@@ -140,8 +149,9 @@ class BuildPlan:
 
     def digest(self) -> str:
         """Checksum of the shard plan: which frames of which scene go into which shard."""
-        return sha256_json([[sh.name, [[sc.name, [f.rgb.path.name for f in sc.frames]] for sc in sh.scenes]]
-                            for sh in self.shards])
+        return sha256_json(
+            [[sh.name, [[sc.name, [f.rgb.path.name for f in sc.frames]] for sc in sh.scenes]] for sh in self.shards]
+        )
 
 
 def skip_entry(item: str, reason: str) -> dict[str, str]:
@@ -151,8 +161,9 @@ def skip_entry(item: str, reason: str) -> dict[str, str]:
 # ---------------------------------------------------------------- plan
 
 
-def select_scenes(scene_dirs: list[Path], include: SceneFilter | None,
-                  exclude: SceneFilter | None) -> tuple[list[Path], list[dict[str, str]]]:
+def select_scenes(
+    scene_dirs: list[Path], include: SceneFilter | None, exclude: SceneFilter | None
+) -> tuple[list[Path], list[dict[str, str]]]:
     """Scene folders named by `include` (all if None) and not by `exclude`, and the others with the reason."""
     chosen, excluded = [], []
     for path in scene_dirs:
@@ -182,19 +193,28 @@ def plan_scene(path: Path, root: Path, sampling: SamplingParams, strict: bool) -
     unpaired = len(listing.rgb) - len({rgb for _, rgb in pairs})
     if pairs and unpaired:
         # Depth is the primary stream: an RGB frame no depth frame is paired with is never used.
-        skipped.append(skip_entry(name, f"{unpaired} of {len(listing.rgb)} RGB frames have no depth frame "
-                                             f"(missing d-*.pgm?) and are not used; samples are taken over the "
-                                             f"{len(pairs)} synchronised frames"))
+        skipped.append(
+            skip_entry(
+                name,
+                f"{unpaired} of {len(listing.rgb)} RGB frames have no depth frame "
+                f"(missing d-*.pgm?) and are not used; samples are taken over the "
+                f"{len(pairs)} synchronised frames",
+            )
+        )
     problem = None
     if not listing.rgb or not listing.depth:
         problem = f"no {'RGB (r-*.ppm)' if not listing.rgb else 'depth (d-*.pgm)'} frames"
     elif len(pairs) < sampling.min_frames:
-        problem = (f"too few frames: {len(pairs)} synchronised, a sample needs {sampling.min_frames} "
-                   f"(2 × --source-offset {sampling.source_offset} + 1)")
+        problem = (
+            f"too few frames: {len(pairs)} synchronised, a sample needs {sampling.min_frames} "
+            f"(2 × --source-offset {sampling.source_offset} + 1)"
+        )
     triplets = make_triplets(len(pairs), sampling) if problem is None else []
     if problem is None and not triplets:
-        problem = (f"no target has both sources: {len(pairs)} frames, targets every --stride {sampling.stride} "
-                   f"from the first, sources ±{sampling.source_offset}")
+        problem = (
+            f"no target has both sources: {len(pairs)} frames, targets every --stride {sampling.stride} "
+            f"from the first, sources ±{sampling.source_offset}"
+        )
     if problem is not None:
         if strict:
             raise BuildError(f"{path}: {problem}")
@@ -229,34 +249,45 @@ def no_sample_message(root: Path, count: int, reasons: Counter[str], sampling: S
     if all(reason.startswith(("no RGB", "no depth")) for reason in reasons):
         advice = "each scene folder needs both r-*.ppm and d-*.pgm frames: is RAW_ROOT the raw NYUv2 download?"
     else:
-        advice = (f"with --stride {sampling.stride} --source-offset {sampling.source_offset} a scene needs "
-                  f"{sampling.min_frames} frames: for short scenes give a smaller --source-offset (and --stride), "
-                  "e.g. --stride 1 --source-offset 1 (3 frames a scene)")
+        advice = (
+            f"with --stride {sampling.stride} --source-offset {sampling.source_offset} a scene needs "
+            f"{sampling.min_frames} frames: for short scenes give a smaller --source-offset (and --stride), "
+            "e.g. --stride 1 --source-offset 1 (3 frames a scene)"
+        )
     return f"{root}: none of the {count} selected scenes gives a sample ({listed}{more}); {advice}"
 
 
-def make_plan(root: Path, config: PrepConfig, include: SceneFilter | None, exclude: SceneFilter | None,
-              strict: bool = False) -> BuildPlan:
+def make_plan(
+    root: Path, config: PrepConfig, include: SceneFilter | None, exclude: SceneFilter | None, strict: bool = False
+) -> BuildPlan:
     """Plan a build over the selected scenes of `root` (a root of scene folders or of part folders)."""
     root = Path(root)
     found = scan_root(root)
     if not found.scenes:
-        raise BuildError(f"{root}: no scene folders found (a scene folder, e.g. bedroom_0001, holds the raw "
-                         "r-*.ppm and d-*.pgm files, directly in RAW_ROOT or in part folders like bedrooms_part1)")
+        raise BuildError(
+            f"{root}: no scene folders found (a scene folder, e.g. bedroom_0001, holds the raw "
+            "r-*.ppm and d-*.pgm files, directly in RAW_ROOT or in part folders like bedrooms_part1)"
+        )
     scene_dirs, excluded = select_scenes(found.scenes, include, exclude)
     names = [text_name(p.name) for p in found.scenes + found.empty]
-    unmatched = sorted(n for n in include.names if not any(scene_matches(name, {n}) for name in names)) \
-        if include is not None else []
+    unmatched = (
+        sorted(n for n in include.names if not any(scene_matches(name, {n}) for name in names))
+        if include is not None
+        else []
+    )
     if not scene_dirs:
         reasons = "; ".join(f"{n} {reason}" for reason, n in Counter(e["reason"] for e in excluded).items())
-        raise BuildError(f"{root}: no scene selected: all {len(found.scenes)} scene folders found are filtered out "
-                         f"({reasons}; check --scenes / --exclude-scenes)")
+        raise BuildError(
+            f"{root}: no scene selected: all {len(found.scenes)} scene folders found are filtered out "
+            f"({reasons}; check --scenes / --exclude-scenes)"
+        )
     empty, _ = select_scenes(found.empty, include, exclude)
     if strict and empty:
         raise BuildError(f"{empty[0]}: empty scene folder (no r-*.ppm or d-*.pgm file)")
     scenes = []
-    skipped = [skip_entry(p.relative_to(root).as_posix(), "empty scene folder: no r-*.ppm or d-*.pgm file")
-               for p in empty]
+    skipped = [
+        skip_entry(p.relative_to(root).as_posix(), "empty scene folder: no r-*.ppm or d-*.pgm file") for p in empty
+    ]
     reasons: Counter[str] = Counter()
     for path in scene_dirs:
         scene, scene_skips = plan_scene(path, root, config.sampling, strict)
@@ -351,12 +382,22 @@ def process_scene(plan: ScenePlan, config: PrepConfig, hash_inputs: bool = False
             skipped.append(skip_entry(f"{plan.name}/{err.path.name}", err.reason))
     samples = [s for s in plan.samples if all(i in outputs for i in s)]
     if len(samples) < len(plan.samples):
-        skipped.append(skip_entry(plan.name, f"{len(plan.samples) - len(samples)} of {len(plan.samples)} samples "
-                                             "dropped: a frame they use is unreadable"))
+        skipped.append(
+            skip_entry(
+                plan.name,
+                f"{len(plan.samples) - len(samples)} of {len(plan.samples)} samples "
+                "dropped: a frame they use is unreadable",
+            )
+        )
     used = sorted({i for s in samples for i in s})
     local = {k: j for j, k in enumerate(used)}
-    record = {"name": plan.name, "path": plan.rel_path, "num_frames": len(used), "num_samples": len(samples),
-              "files": files}
+    record = {
+        "name": plan.name,
+        "path": plan.rel_path,
+        "num_frames": len(used),
+        "num_samples": len(samples),
+        "files": files,
+    }
     if not samples:
         skipped.append(skip_entry(plan.name, "no sample left after unreadable frames"))
         return SceneResult(None, record, skipped, inputs)
@@ -381,13 +422,18 @@ def _record_path(out_dir: Path, shard: ShardPlan) -> Path:
 
 def _shard_key(shard: ShardPlan, config: PrepConfig, hash_inputs: bool) -> str:
     """What a shard's record must match to be reused: parameters, scenes, frames (their sizes: `input_change`)."""
-    return sha256_json({"params": config.fingerprint(), "hash_inputs": hash_inputs,
-                        "scenes": [[s.name, [[f.rgb.path.name, f.depth.path.name] for f in s.frames]]
-                                   for s in shard.scenes]})
+    return sha256_json(
+        {
+            "params": config.fingerprint(),
+            "hash_inputs": hash_inputs,
+            "scenes": [[s.name, [[f.rgb.path.name, f.depth.path.name] for f in s.frames]] for s in shard.scenes],
+        }
+    )
 
 
-def reusable_record(out_dir: Path, shard: ShardPlan, key: str, hash_inputs: bool,
-                    log: Callable[[str], None]) -> dict[str, Any] | None:
+def reusable_record(
+    out_dir: Path, shard: ShardPlan, key: str, hash_inputs: bool, log: Callable[[str], None]
+) -> dict[str, Any] | None:
     """The shard's record if the shard file on disk is complete and still matches it, and so does the raw input.
 
     A shard whose raw input changed is logged. A record written before shards had a
@@ -455,25 +501,31 @@ def _parallel_results(scenes: list[ScenePlan], config: PrepConfig, options: RunO
     finished = False
     try:
         queue = iter(scenes)
-        pending = deque(executor.submit(process_scene, s, config, options.hash_inputs, options.strict)
-                        for s in islice(queue, 2 * workers))
+        pending = deque(
+            executor.submit(process_scene, s, config, options.hash_inputs, options.strict)
+            for s in islice(queue, 2 * workers)
+        )
         while pending:
             try:
                 result = pending.popleft().result()
             except TerminatedWorkerError:  # killed from outside, most often by the OOM killer
-                raise BuildError(f"a build worker process died (killed, e.g. by the out-of-memory killer) while "
-                                 f"{workers} worked at once; run the same command again with fewer --workers "
-                                 "(finished shards are reused)") from None
-            pending.extend(executor.submit(process_scene, s, config, options.hash_inputs, options.strict)
-                           for s in islice(queue, 1))
+                raise BuildError(
+                    f"a build worker process died (killed, e.g. by the out-of-memory killer) while "
+                    f"{workers} worked at once; run the same command again with fewer --workers "
+                    "(finished shards are reused)"
+                ) from None
+            pending.extend(
+                executor.submit(process_scene, s, config, options.hash_inputs, options.strict) for s in islice(queue, 1)
+            )
             finished = not pending  # closed after the last result: the workers are idle, let them exit
             yield result
     finally:
         executor.shutdown(wait=finished, kill_workers=not finished)
 
 
-def write_shards(plan: BuildPlan, out_dir: Path, config: PrepConfig, options: RunOptions,
-                 log: Callable[[str], None] = print) -> tuple[list[dict], int, int]:
+def write_shards(
+    plan: BuildPlan, out_dir: Path, config: PrepConfig, options: RunOptions, log: Callable[[str], None] = print
+) -> tuple[list[dict], int, int]:
     """Build this partition's shards (reusing verified ones); returns (records, written, reused)."""
     index, count = options.partition
     mine = [sh for sh in plan.shards if sh.index % count == index - 1]
@@ -482,8 +534,9 @@ def write_shards(plan: BuildPlan, out_dir: Path, config: PrepConfig, options: Ru
     records: dict[int, dict] = {}
     todo: list[ShardPlan] = []
     for shard in mine:
-        record = reusable_record(out_dir, shard, _shard_key(shard, config, options.hash_inputs), options.hash_inputs,
-                                 log)
+        record = reusable_record(
+            out_dir, shard, _shard_key(shard, config, options.hash_inputs), options.hash_inputs, log
+        )
         if record is not None:
             records[shard.index] = record
         else:
@@ -494,8 +547,13 @@ def write_shards(plan: BuildPlan, out_dir: Path, config: PrepConfig, options: Ru
     if records:
         log(f"reusing {len(records)} verified shard(s), building {len(todo)}")
     scenes = [sc for sh in todo for sc in sh.scenes]
-    bar = tqdm(total=sum(len(sc.frames) for sc in scenes), unit="frame", disable=not options.progress,
-               desc="build-shards", dynamic_ncols=True)
+    bar = tqdm(
+        total=sum(len(sc.frames) for sc in scenes),
+        unit="frame",
+        disable=not options.progress,
+        desc="build-shards",
+        dynamic_ncols=True,
+    )
     results = _parallel_results(scenes, config, options)
     done_scenes = 0
     try:
@@ -515,11 +573,18 @@ def write_shards(plan: BuildPlan, out_dir: Path, config: PrepConfig, options: Ru
                         bar.set_postfix(scenes=f"{done_scenes}/{len(scenes)}", refresh=False)
                         bar.update(len(scene.frames))
                 # The record first: a kill before the rename leaves a record without its file (rebuilt).
-                record = {"file": f"shards/{final.name}", "index": shard.index,
-                          "key": _shard_key(shard, config, options.hash_inputs), "sha256": sha256_file(tmp),
-                          "content_sha256": content_sha256(tmp), "bytes": tmp.stat().st_size,
-                          **manifest_mod.shard_counts(tmp), "scenes": scene_records, "skipped": skipped,
-                          "inputs": inputs}
+                record = {
+                    "file": f"shards/{final.name}",
+                    "index": shard.index,
+                    "key": _shard_key(shard, config, options.hash_inputs),
+                    "sha256": sha256_file(tmp),
+                    "content_sha256": content_sha256(tmp),
+                    "bytes": tmp.stat().st_size,
+                    **manifest_mod.shard_counts(tmp),
+                    "scenes": scene_records,
+                    "skipped": skipped,
+                    "inputs": inputs,
+                }
                 atomic_write_json(_record_path(out_dir, shard), record)
             records[shard.index] = record
     finally:
@@ -533,15 +598,28 @@ def manifest_input(plan: BuildPlan, config: PrepConfig, options: RunOptions) -> 
     """What the manifest of this partition records about the build besides its shards."""
     index, count = options.partition
     return manifest_mod.ManifestInput(
-        input_root=str(Path(plan.root).resolve()), parameters=config.as_dict(), params_sha256=config.fingerprint(),
-        hash_inputs=options.hash_inputs, plan_sha256=plan.digest(), num_shards=len(plan.shards),
-        partition=options.partition, partition_shards=[sh.index for sh in plan.shards if sh.index % count == index - 1],
-        skipped=plan.skipped, excluded=plan.excluded)
+        input_root=str(Path(plan.root).resolve()),
+        parameters=config.as_dict(),
+        params_sha256=config.fingerprint(),
+        hash_inputs=options.hash_inputs,
+        plan_sha256=plan.digest(),
+        num_shards=len(plan.shards),
+        partition=options.partition,
+        partition_shards=[sh.index for sh in plan.shards if sh.index % count == index - 1],
+        skipped=plan.skipped,
+        excluded=plan.excluded,
+    )
 
 
-def build_shards(root: Path, out_dir: Path, config: PrepConfig, options: RunOptions,
-                 include: SceneFilter | None, exclude: SceneFilter | None,
-                 log: Callable[[str], None] = print) -> BuildSummary:
+def build_shards(
+    root: Path,
+    out_dir: Path,
+    config: PrepConfig,
+    options: RunOptions,
+    include: SceneFilter | None,
+    exclude: SceneFilter | None,
+    log: Callable[[str], None] = print,
+) -> BuildSummary:
     """Plan, then, holding OUT_DIR, process and write the shards of one partition, then its manifest (last)."""
     start = time.perf_counter()
     root, out_dir = Path(root), Path(out_dir)
@@ -553,20 +631,26 @@ def build_shards(root: Path, out_dir: Path, config: PrepConfig, options: RunOpti
     if out_dir.exists() and not out_dir.is_dir():
         raise BuildError(f"{out_dir}: OUT_DIR is a file, not a folder")
     if out_dir.resolve().is_relative_to(root.resolve()):
-        raise BuildError(f"{out_dir}: OUT_DIR is inside RAW_ROOT {root}: its shards would be read as raw input; use "
-                         "an OUT_DIR outside RAW_ROOT")
+        raise BuildError(
+            f"{out_dir}: OUT_DIR is inside RAW_ROOT {root}: its shards would be read as raw input; use "
+            "an OUT_DIR outside RAW_ROOT"
+        )
     manifest_path = out_dir / "manifest.json"
     manifest_mod.refuse_foreign_manifest(manifest_path, root, config.as_dict(), options.partition)
     plan = make_plan(root, config, include, exclude, options.strict)
     if plan.unmatched:
-        log(f"warning: {len(plan.unmatched)} of the {len(include.names)} scene(s) that --scenes names match no scene "
+        log(
+            f"warning: {len(plan.unmatched)} of the {len(include.names)} scene(s) that --scenes names match no scene "
             f"folder under {root} (misspelt, or not unpacked?): {', '.join(plan.unmatched[:10])}"
-            + (f", … ({len(plan.unmatched) - 10} more)" if len(plan.unmatched) > 10 else ""))
+            + (f", … ({len(plan.unmatched) - 10} more)" if len(plan.unmatched) > 10 else "")
+        )
     with manifest_mod.hold_folder(out_dir, "build-shards"):
         manifest_mod.refuse_foreign_manifest(manifest_path, root, config.as_dict(), options.partition, plan.digest())
-        log(f"{len(plan.scenes)} scenes, {sum(len(s.samples) for s in plan.scenes)} planned samples, "
+        log(
+            f"{len(plan.scenes)} scenes, {sum(len(s.samples) for s in plan.scenes)} planned samples, "
             f"{sum(len(s.frames) for s in plan.scenes)} frames to decode, {len(plan.shards)} shard(s)"
-            + (f"; building partition {index}/{count}" if count > 1 else ""))
+            + (f"; building partition {index}/{count}" if count > 1 else "")
+        )
         records, written, reused = write_shards(plan, out_dir, config, options, log)
         manifest = manifest_mod.make_manifest(manifest_input(plan, config, options), records)
         atomic_write_json(manifest_path, manifest)

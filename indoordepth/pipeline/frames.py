@@ -52,15 +52,17 @@ class RgbUndistorter:
     """
 
     def __init__(self) -> None:
-        self._map1, self._map2 = cv2.initUndistortRectifyMap(
-            RGB_K, RGB_DIST, None, RGB_K, RAW_SIZE, cv2.CV_16SC2
-        )
+        self._map1, self._map2 = cv2.initUndistortRectifyMap(RGB_K, RGB_DIST, None, RGB_K, RAW_SIZE, cv2.CV_16SC2)
 
     def __call__(self, rgb: np.ndarray) -> np.ndarray:
         """(480, 640, 3) uint8 raw RGB → (480, 640, 3) uint8 undistorted RGB."""
         _check_image(rgb, (RAW_HEIGHT, RAW_WIDTH, 3), "raw RGB")
         return cv2.remap(
-            rgb, self._map1, self._map2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+            rgb,
+            self._map1,
+            self._map2,
+            cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_CONSTANT,
             borderValue=0,
         )
 
@@ -144,8 +146,10 @@ def encode_kinect_disparity(depth_m: np.ndarray) -> np.ndarray:
 def pixel_centres(step: int = 1) -> np.ndarray:
     """(H·W / step², 2) float64 (u, v) of the 640×480 pixels, row-major; step > 1: centres of step×step blocks."""
     offset = (step - 1) / 2
-    u, v = np.meshgrid(np.arange(0, RAW_WIDTH, step, dtype=np.float64) + offset,
-                       np.arange(0, RAW_HEIGHT, step, dtype=np.float64) + offset)
+    u, v = np.meshgrid(
+        np.arange(0, RAW_WIDTH, step, dtype=np.float64) + offset,
+        np.arange(0, RAW_HEIGHT, step, dtype=np.float64) + offset,
+    )
     return np.stack([u.ravel(), v.ravel()], axis=-1)
 
 

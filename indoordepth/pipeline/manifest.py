@@ -24,8 +24,16 @@ import h5py
 
 from indoordepth import __version__
 from indoordepth.errors import IndoorDepthError
-from indoordepth.files import (LockHeld, WriteError, atomic_path, atomic_write_bytes, atomic_write_json, hold_lock,
-                               lock_holder, make_folder)
+from indoordepth.files import (
+    LockHeld,
+    WriteError,
+    atomic_path,
+    atomic_write_bytes,
+    atomic_write_json,
+    hold_lock,
+    lock_holder,
+    make_folder,
+)
 from indoordepth.pipeline.shards import SCHEMA_VERSION, ShardFormatError, check_shard_file
 from indoordepth.provenance import git_commit, sha256_file, sha256_json
 
@@ -61,8 +69,11 @@ class ManifestInput:
 def shard_counts(path: Path) -> dict[str, int]:
     """Frame, sample and line counts of a shard file."""
     with h5py.File(path, "r") as f:
-        return {"num_frames": int(f["frames"].shape[0]), "num_samples": int(f["samples"].shape[0]),
-                "num_lines": int(f["lines"].shape[0])}
+        return {
+            "num_frames": int(f["frames"].shape[0]),
+            "num_samples": int(f["samples"].shape[0]),
+            "num_lines": int(f["lines"].shape[0]),
+        }
 
 
 def dataset_digest(shards: list[dict[str, Any]]) -> str:
@@ -71,10 +82,15 @@ def dataset_digest(shards: list[dict[str, Any]]) -> str:
 
 
 def _totals(shards: list[dict[str, Any]], skipped: list[dict]) -> dict[str, int]:
-    return {"shards": len(shards), "scenes": sum(len(s["scenes"]) for s in shards),
-            "frames": sum(s["num_frames"] for s in shards), "samples": sum(s["num_samples"] for s in shards),
-            "lines": sum(s["num_lines"] for s in shards), "bytes": sum(s["bytes"] for s in shards),
-            "skipped": len(skipped)}
+    return {
+        "shards": len(shards),
+        "scenes": sum(len(s["scenes"]) for s in shards),
+        "frames": sum(s["num_frames"] for s in shards),
+        "samples": sum(s["num_samples"] for s in shards),
+        "lines": sum(s["num_lines"] for s in shards),
+        "bytes": sum(s["bytes"] for s in shards),
+        "skipped": len(skipped),
+    }
 
 
 def _dedupe(items: list[dict[str, str]]) -> list[dict[str, str]]:
@@ -100,8 +116,12 @@ def make_manifest(build: ManifestInput, records: list[dict[str, Any]]) -> dict[s
         "parameters": build.parameters,
         "params_sha256": build.params_sha256,
         "hash_inputs": build.hash_inputs,
-        "plan": {"sha256": build.plan_sha256, "num_shards": build.num_shards, "partition": list(build.partition),
-                 "shards": build.partition_shards},
+        "plan": {
+            "sha256": build.plan_sha256,
+            "num_shards": build.num_shards,
+            "partition": list(build.partition),
+            "shards": build.partition_shards,
+        },
         "shards": shards,
         "skipped": skipped,
         "excluded": build.excluded,
@@ -114,16 +134,20 @@ def load_manifest(out_dir: Path) -> dict[str, Any]:
     """Read and check OUT_DIR/manifest.json (format and schema version)."""
     path = Path(out_dir) / "manifest.json"
     if Path(out_dir).is_file():
-        raise ManifestError(f"{out_dir}: a file, not a build-shards OUT_DIR (the folder holding manifest.json and "
-                            "shards/)")
+        raise ManifestError(
+            f"{out_dir}: a file, not a build-shards OUT_DIR (the folder holding manifest.json and shards/)"
+        )
     if not path.is_file():
         holder = lock_holder(Path(out_dir) / LOCK)
         if holder is not None:
-            raise ManifestError(f"{path}: no manifest yet: a build is running: {holder or 'another process'}; wait "
-                                "for it to end")
+            raise ManifestError(
+                f"{path}: no manifest yet: a build is running: {holder or 'another process'}; wait for it to end"
+            )
         if (Path(out_dir) / BUILD_DIR).is_dir():
-            raise ManifestError(f"{path}: no manifest: the build of {out_dir} did not finish (interrupted?); run the "
-                                "same build-shards command again, which reuses the shards it finished")
+            raise ManifestError(
+                f"{path}: no manifest: the build of {out_dir} did not finish (interrupted?); run the "
+                "same build-shards command again, which reuses the shards it finished"
+            )
         raise ManifestError(f"{path}: no manifest (is this a build-shards OUT_DIR?)")
     try:
         manifest = json.loads(path.read_text())
@@ -132,7 +156,9 @@ def load_manifest(out_dir: Path) -> dict[str, Any]:
     if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
         raise ManifestError(f"{path}: not an indoordepth shard manifest")
     if manifest.get("schema_version") != SCHEMA_VERSION:
-        raise ManifestError(f"{path}: schema {manifest.get('schema_version')}, this version reads schema {SCHEMA_VERSION}")
+        raise ManifestError(
+            f"{path}: schema {manifest.get('schema_version')}, this version reads schema {SCHEMA_VERSION}"
+        )
     return manifest
 
 
@@ -145,8 +171,10 @@ def refuse_unrecorded_shard(out_dir: Path, shard_file: str, advice: str) -> None
     """ManifestError if OUT_DIR holds `shard_file` (relative) but no build of OUT_DIR recorded it: never overwrite it."""
     path, record = Path(out_dir) / shard_file, build_record_path(out_dir, shard_file)
     if path.exists() and not record.is_file():
-        raise ManifestError(f"{path}: a shard file that no build of this folder recorded "
-                            f"(no {record.relative_to(out_dir)}); refusing to overwrite it: {advice}")
+        raise ManifestError(
+            f"{path}: a shard file that no build of this folder recorded "
+            f"(no {record.relative_to(out_dir)}); refusing to overwrite it: {advice}"
+        )
 
 
 @contextmanager
@@ -166,8 +194,9 @@ def hold_folder(out_dir: Path, command: str) -> Iterator[None]:
         with hold_lock(out_dir / LOCK, f"{command} (pid {os.getpid()})"):
             yield
     except LockHeld as held:
-        raise FolderInUseError(f"{out_dir}: another {held.holder or 'build-shards or merge'} holds this folder "
-                               f"(lock {out_dir / LOCK})") from None
+        raise FolderInUseError(
+            f"{out_dir}: another {held.holder or 'build-shards or merge'} holds this folder (lock {out_dir / LOCK})"
+        ) from None
 
 
 def _flat(parameters: dict[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -184,12 +213,21 @@ def _flat(parameters: dict[str, Any], prefix: str = "") -> dict[str, Any]:
 def _parameter_differences(recorded: Any, wanted: dict[str, Any], ours: str) -> str:
     """The parameters that differ, each with the manifest's value and ours."""
     old, new = _flat(recorded if isinstance(recorded, dict) else {}), _flat(wanted)
-    return ", ".join(f"{key} {json.dumps(old.get(key))} ({ours}: {json.dumps(new.get(key))})"
-                     for key in sorted(old.keys() | new.keys()) if old.get(key) != new.get(key))
+    return ", ".join(
+        f"{key} {json.dumps(old.get(key))} ({ours}: {json.dumps(new.get(key))})"
+        for key in sorted(old.keys() | new.keys())
+        if old.get(key) != new.get(key)
+    )
 
 
-def manifest_differences(manifest: Any, input_root: str, parameters: dict[str, Any], partition: tuple[int, int] | None,
-                         plan_sha256: str | None, ours: str = "this build") -> list[str]:
+def manifest_differences(
+    manifest: Any,
+    input_root: str,
+    parameters: dict[str, Any],
+    partition: tuple[int, int] | None,
+    plan_sha256: str | None,
+    ours: str = "this build",
+) -> list[str]:
     """How `manifest` differs from a build of `input_root` with `parameters` (partition and plan when not None).
 
     ours: whose values these are, in the texts ("this build", "the partitions merged").
@@ -203,8 +241,9 @@ def manifest_differences(manifest: Any, input_root: str, parameters: dict[str, A
         differences.append(f"other parameters: {_parameter_differences(manifest.get('parameters'), parameters, ours)}")
     plan = manifest.get("plan", {})
     if partition is not None and list(plan.get("partition", [])) != list(partition):
-        differences.append(f"partition {'/'.join(map(str, plan.get('partition', [])))} "
-                           f"({ours}: {'/'.join(map(str, partition))})")
+        differences.append(
+            f"partition {'/'.join(map(str, plan.get('partition', [])))} ({ours}: {'/'.join(map(str, partition))})"
+        )
     if plan_sha256 is not None and plan.get("sha256") != plan_sha256:
         differences.append("another scene/frame selection")
     return differences
@@ -220,8 +259,9 @@ def _existing_manifest(path: Path) -> Any:
         raise ManifestError(f"{path}: existing manifest is unreadable ({err}); use another OUT_DIR") from err
 
 
-def refuse_foreign_manifest(path: Path, root: Path, parameters: dict[str, Any], partition: tuple[int, int],
-                            plan_sha256: str | None = None) -> None:
+def refuse_foreign_manifest(
+    path: Path, root: Path, parameters: dict[str, Any], partition: tuple[int, int], plan_sha256: str | None = None
+) -> None:
     """Refuse an OUT_DIR whose manifest describes another dataset (root, parameters, plan or partition)."""
     manifest = _existing_manifest(path)
     if manifest is None:
@@ -263,8 +303,10 @@ def verify(out_dir: Path) -> dict[str, Any]:
     if manifest["totals"] != _totals(manifest["shards"], manifest["skipped"]):
         raise ManifestError(f"{out_dir / 'manifest.json'}: totals do not add up")
     if any("content_sha256" not in s for s in manifest["shards"]):
-        raise ManifestError(f"{out_dir / 'manifest.json'}: written by an older version (no content_sha256); "
-                            "re-run the same build-shards command, which reuses the shards")
+        raise ManifestError(
+            f"{out_dir / 'manifest.json'}: written by an older version (no content_sha256); "
+            "re-run the same build-shards command, which reuses the shards"
+        )
     if manifest.get("dataset_sha256") != dataset_digest(manifest["shards"]):
         raise ManifestError(f"{out_dir / 'manifest.json'}: dataset_sha256 does not match the shard checksums")
     return manifest
@@ -286,11 +328,14 @@ def _refuse_to_overwrite(dest: Path, plan: dict[str, Any], sources: list[tuple[P
     """
     existing = _existing_manifest(dest / "manifest.json")
     if existing is not None:
-        differences = manifest_differences(existing, plan["input_root"], plan["parameters"], None,
-                                           plan["plan"]["sha256"], ours="the partitions merged")
+        differences = manifest_differences(
+            existing, plan["input_root"], plan["parameters"], None, plan["plan"]["sha256"], ours="the partitions merged"
+        )
         if differences:
-            raise ManifestError(f"{dest}: its manifest.json describes another dataset ({'; '.join(differences)}); "
-                                "merge into an empty folder or one of the partition folders")
+            raise ManifestError(
+                f"{dest}: its manifest.json describes another dataset ({'; '.join(differences)}); "
+                "merge into an empty folder or one of the partition folders"
+            )
     for part, entry in sources:
         if (part / entry["file"]).resolve() != (dest / entry["file"]).resolve():
             refuse_unrecorded_shard(dest, entry["file"], "merge into another folder")
@@ -309,8 +354,10 @@ def _check_partitions(parts: list[tuple[Path, dict[str, Any]]]) -> None:
     count = first["plan"]["partition"][1]
     have = sorted(m["plan"]["partition"][0] for _, m in parts)
     if any(m["plan"]["partition"][1] != count for _, m in parts) or len(set(have)) != len(have):
-        raise ManifestError("partitions overlap or come from different partition counts: "
-                            + ", ".join(f"{d} = {'/'.join(map(str, m['plan']['partition']))}" for d, m in parts))
+        raise ManifestError(
+            "partitions overlap or come from different partition counts: "
+            + ", ".join(f"{d} = {'/'.join(map(str, m['plan']['partition']))}" for d, m in parts)
+        )
     missing = sorted(set(range(1, count + 1)) - set(have))
     if missing:
         raise ManifestError(f"missing partition(s) {', '.join(f'{i}/{count}' for i in missing)}")
@@ -343,9 +390,19 @@ def merge(out_dirs: list[Path], dest: Path | None = None) -> dict[str, Any]:
                     atomic_write_bytes(build_record_path(dest, src), record.read_bytes())
         shards = sorted((entry for _, entry in sources), key=lambda e: e["index"])
         skipped = _dedupe([item for _, m in parts for item in m["skipped"]])
-        merged = {**first, "git_commit": git_commit(), "shards": shards, "skipped": skipped,
-                  "totals": _totals(shards, skipped), "dataset_sha256": dataset_digest(shards),
-                  "plan": {**first["plan"], "partition": [1, 1], "shards": [e["index"] for e in shards],
-                           "merged_from": [str(d) for d in out_dirs]}}
+        merged = {
+            **first,
+            "git_commit": git_commit(),
+            "shards": shards,
+            "skipped": skipped,
+            "totals": _totals(shards, skipped),
+            "dataset_sha256": dataset_digest(shards),
+            "plan": {
+                **first["plan"],
+                "partition": [1, 1],
+                "shards": [e["index"] for e in shards],
+                "merged_from": [str(d) for d in out_dirs],
+            },
+        }
         atomic_write_json(dest / "manifest.json", merged)
         return verify(dest)

@@ -24,8 +24,11 @@ AUTHORS_SIZE = (384, 288)  # (W, H) at which the authors segment
 AUTHORS_MIN_AREA = 1000  # px at AUTHORS_SIZE
 # "160x128": 5× faster than 320×256 on the synthetic demo frames (0.07 s against 0.34 s), for
 # networks trained at a quarter of the shards' resolution or less (the demo's 96×64).
-RESOLUTIONS = {"160x128": (TRAIN_WIDTH // 2, TRAIN_HEIGHT // 2), "320x256": (TRAIN_WIDTH, TRAIN_HEIGHT),
-               "384x288": AUTHORS_SIZE}
+RESOLUTIONS = {
+    "160x128": (TRAIN_WIDTH // 2, TRAIN_HEIGHT // 2),
+    "320x256": (TRAIN_WIDTH, TRAIN_HEIGHT),
+    "384x288": AUTHORS_SIZE,
+}
 
 
 @dataclass(frozen=True)
@@ -75,8 +78,9 @@ def compute_planes(crop_rgb: np.ndarray, params: SuperpixelParams = SuperpixelPa
     """
     image = cv2.resize(crop_rgb, params.size, interpolation=cv2.INTER_AREA)
     # felzenszwalb(img_as_float(x)) is felzenszwalb(x / 255) for uint8 input.
-    segments = felzenszwalb(image.astype(np.float64) / 255.0, scale=params.scale, sigma=params.sigma,
-                            min_size=params.min_size)
+    segments = felzenszwalb(
+        image.astype(np.float64) / 255.0, scale=params.scale, sigma=params.sigma, min_size=params.min_size
+    )
     labels = relabel_large_segments(segments, params.min_area)
     if params.size != (TRAIN_WIDTH, TRAIN_HEIGHT):
         labels = cv2.resize(labels, (TRAIN_WIDTH, TRAIN_HEIGHT), interpolation=cv2.INTER_NEAREST)

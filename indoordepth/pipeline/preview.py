@@ -36,10 +36,13 @@ def _label(image: np.ndarray, text: str) -> np.ndarray:
 
 def sample_row(sample: ShardSample) -> np.ndarray:
     """One row: source −, target, source +, planes, lines (and depth)."""
-    tiles = [_label(sample.source_before, "source -"), _label(sample.target, sample.target_name.split("/")[0]),
-             _label(sample.source_after, "source +"),
-             _label(colour_labels(sample.planes), f"{int(sample.planes.max())} planes"),
-             _label(draw_lines(sample.target, sample.lines), f"{len(sample.lines)} lines")]
+    tiles = [
+        _label(sample.source_before, "source -"),
+        _label(sample.target, sample.target_name.split("/")[0]),
+        _label(sample.source_after, "source +"),
+        _label(colour_labels(sample.planes), f"{int(sample.planes.max())} planes"),
+        _label(draw_lines(sample.target, sample.lines), f"{len(sample.lines)} lines"),
+    ]
     if sample.depth is not None:
         tiles.append(_label(colour_depth(sample.depth), "depth"))
     return np.concatenate(tiles, axis=1)

@@ -73,9 +73,7 @@ def parse_frame_name(path: Path) -> FrameFile:
     path = Path(path)
     head = _FRAME_NAME.match(path.name)
     if head is None:
-        raise RawDataError(
-            path, "unparsable frame name (expected r-<t>-<k>.ppm, d-<t>-<k>.pgm or a-<t>-<k>.dump)"
-        )
+        raise RawDataError(path, "unparsable frame name (expected r-<t>-<k>.ppm, d-<t>-<k>.pgm or a-<t>-<k>.dump)")
     kind = head["kind"]
     body = _FRAME_BODY.match(head["rest"])
     if body is None:
@@ -120,9 +118,7 @@ def _unique_sorted(frames: list[FrameFile], problems: list[tuple[Path, str]]) ->
     kept: list[FrameFile] = []
     for frame in frames:
         if kept and kept[-1].timestamp == frame.timestamp:
-            problems.append(
-                (frame.path, f"duplicate timestamp {frame.timestamp!r} (also {kept[-1].name})")
-            )
+            problems.append((frame.path, f"duplicate timestamp {frame.timestamp!r} (also {kept[-1].name})"))
         else:
             kept.append(frame)
     return kept
@@ -206,8 +202,11 @@ def scan_root(root: Path) -> RootScan:
         if _has_frames(child):
             candidates = [child]
         else:
-            subfolders = [child / sub.name for sub in sorted(_scandir(child), key=lambda e: e.name)
-                          if sub.is_dir() and not sub.name.startswith(".")]
+            subfolders = [
+                child / sub.name
+                for sub in sorted(_scandir(child), key=lambda e: e.name)
+                if sub.is_dir() and not sub.name.startswith(".")
+            ]
             candidates = [sub for sub in subfolders if _has_frames(sub)]
             # A part folder's frameless subfolders, or a frameless folder without subfolders itself.
             empty += [sub for sub in subfolders if sub not in candidates] if subfolders else [child]
@@ -272,9 +271,7 @@ def _parse_header(path: Path, data: bytes, magic: bytes, file_size: int) -> tupl
         if pos >= len(data):
             raise truncated(f"no {names[len(values)]}")
         if pos == start:
-            raise RawDataError(
-                path, f"malformed header (no whitespace before {names[len(values)]})"
-            )
+            raise RawDataError(path, f"malformed header (no whitespace before {names[len(values)]})")
         digits_start = pos
         limit = min(len(data), digits_start + _MAX_HEADER_DIGITS + 1)
         while pos < limit and 48 <= data[pos] <= 57:  # ASCII digits
@@ -294,17 +291,16 @@ def _parse_header(path: Path, data: bytes, magic: bytes, file_size: int) -> tupl
     return width, height, maxval, pos + 1
 
 
-def _check_layout(path: Path, header: bytes, file_size: int, magic: bytes, channels: int,
-                  expected_size: tuple[int, int] | None) -> tuple[int, int, int, int, int]:
+def _check_layout(
+    path: Path, header: bytes, file_size: int, magic: bytes, channels: int, expected_size: tuple[int, int] | None
+) -> tuple[int, int, int, int, int]:
     """Header, maxval, size and payload length of a P5/P6 file → (width, height, maxval, offset, sample bytes)."""
     width, height, maxval, offset = _parse_header(path, header, magic, file_size)
     max_allowed = 255 if magic == b"P6" else 65535
     if not 1 <= maxval <= max_allowed:
         raise RawDataError(path, f"maxval {maxval} outside 1..{max_allowed} for {magic.decode()}")
     if expected_size is not None and (width, height) != tuple(expected_size):
-        raise RawDataError(
-            path, f"image is {width}x{height}, expected {expected_size[0]}x{expected_size[1]}"
-        )
+        raise RawDataError(path, f"image is {width}x{height}, expected {expected_size[0]}x{expected_size[1]}")
     sample_bytes = 1 if maxval <= 255 else 2
     expected = width * height * channels * sample_bytes
     got = file_size - offset
@@ -343,9 +339,7 @@ def read_ppm(path: Path, expected_size: tuple[int, int] | None = None) -> np.nda
     return _read_netpbm(Path(path), b"P6", 3, "<", expected_size)
 
 
-def read_pgm(
-    path: Path, byteorder: str = "<", expected_size: tuple[int, int] | None = None
-) -> np.ndarray:
+def read_pgm(path: Path, byteorder: str = "<", expected_size: tuple[int, int] | None = None) -> np.ndarray:
     """Read a binary PGM (P5) → (H, W) uint16.
 
     16-bit payloads (maxval > 255) are decoded with `byteorder`: '<' for raw NYU depth (the

@@ -24,9 +24,16 @@ def raw_name(kind: str, timestamp: float, counter: int) -> str:
     return f"{kind}-{timestamp:.6f}-{counter}.{ext}"
 
 
-def write_raw_scene(scene_dir: Path, rgb_frames: Sequence[np.ndarray], depth_frames: Sequence[np.ndarray],
-                    start_time: float = 1294851097.0, seed: int = 0, jitter_s: float = 0.003,
-                    rgb_times: Sequence[float] | None = None, depth_times: Sequence[float] | None = None) -> list[str]:
+def write_raw_scene(
+    scene_dir: Path,
+    rgb_frames: Sequence[np.ndarray],
+    depth_frames: Sequence[np.ndarray],
+    start_time: float = 1294851097.0,
+    seed: int = 0,
+    jitter_s: float = 0.003,
+    rgb_times: Sequence[float] | None = None,
+    depth_times: Sequence[float] | None = None,
+) -> list[str]:
     """Write RGB (H, W, 3) uint8 and raw Kinect depth (H, W) uint16 frames as one raw scene.
 
     By default the two streams run at ~30 Hz from `start_time`, asynchronously: depth lags RGB by
@@ -57,7 +64,11 @@ def write_raw_scene(scene_dir: Path, rgb_frames: Sequence[np.ndarray], depth_fra
         if depth_times is not None:
             t_depth = float(depth_times[i])
         counter += int(rng.integers(30_000_000, 40_000_000))
-        r, d, a = raw_name("r", t_rgb, counter), raw_name("d", t_depth, counter + 1), raw_name("a", t_depth, counter + 2)
+        r, d, a = (
+            raw_name("r", t_rgb, counter),
+            raw_name("d", t_depth, counter + 1),
+            raw_name("a", t_depth, counter + 2),
+        )
         write_ppm(scene_dir / r, rgb)
         write_pgm(scene_dir / d, depth)
         atomic_write_bytes(scene_dir / a, np.array([0.0, -9.81, 0.0, 0.0], dtype="<f8").tobytes(), durable=False)

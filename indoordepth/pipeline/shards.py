@@ -95,12 +95,20 @@ class ShardWriter:
         h, w = TRAIN_HEIGHT, TRAIN_WIDTH
 
         def image_set(name: str, shape: tuple[int, ...], dtype: str) -> h5py.Dataset:
-            return f.create_dataset(name, shape=(0, *shape), maxshape=(None, *shape), chunks=(1, *shape),
-                                    dtype=dtype, track_times=False, **filters)
+            return f.create_dataset(
+                name,
+                shape=(0, *shape),
+                maxshape=(None, *shape),
+                chunks=(1, *shape),
+                dtype=dtype,
+                track_times=False,
+                **filters,
+            )
 
         def table(name: str, shape: tuple[int, ...], dtype) -> h5py.Dataset:
-            return f.create_dataset(name, shape=(0, *shape), maxshape=(None, *shape), dtype=dtype,
-                                    chunks=(4096, *shape), track_times=False)
+            return f.create_dataset(
+                name, shape=(0, *shape), maxshape=(None, *shape), dtype=dtype, chunks=(4096, *shape), track_times=False
+            )
 
         self._frames = image_set("frames", (h, w, 3), "u1")
         self._planes = image_set("planes", (h, w), "u2")
@@ -172,7 +180,7 @@ class ShardWriter:
             except (OSError, RuntimeError):  # after a failed write; the file is removed anyway
                 pass
 
-    def __enter__(self) -> "ShardWriter":
+    def __enter__(self) -> ShardWriter:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
@@ -216,11 +224,11 @@ def content_sha256(path: Path) -> str:
             step = max(_HASH_BLOCK_BYTES // row_bytes, 1)
             for start in range(0, dataset.shape[0], step):
                 if strings:
-                    for text in dataset.asstr()[start:start + step]:
+                    for text in dataset.asstr()[start : start + step]:
                         encoded = text.encode()
                         digest.update(len(encoded).to_bytes(8, "little") + encoded)
                 else:
-                    digest.update(np.ascontiguousarray(dataset[start:start + step]).tobytes())
+                    digest.update(np.ascontiguousarray(dataset[start : start + step]).tobytes())
         for name in CONTENT_ATTRIBUTES:
             value = np.asarray(f.attrs[name])
             header(f"attrs/{name}", value.dtype.str, value.shape)
@@ -301,7 +309,7 @@ class ShardReader:
         if not 0 <= index < self.num_samples:
             raise IndexError(f"{self.path}: sample {index} out of range 0..{self.num_samples - 1}")
         t, b, a = (int(i) for i in self._table("samples")[index])
-        lo, hi = (int(i) for i in self._table("line_offsets")[t:t + 2])
+        lo, hi = (int(i) for i in self._table("line_offsets")[t : t + 2])
         name = self._table("frame_names")[t]
         return ShardSample(
             target=self._read("frames", t),
@@ -321,8 +329,10 @@ class ShardReader:
         except OSError as err:
             where = rows if isinstance(rows, int) else f"{rows.start}:{rows.stop}"
             reason = str(err).splitlines()[0] if str(err) else type(err).__name__
-            raise ShardFormatError(f"{self.path}: dataset '{name}' [{where}] does not decode ({reason}); the file "
-                                   "is damaged: check it with indoor-prep verify and rebuild") from err
+            raise ShardFormatError(
+                f"{self.path}: dataset '{name}' [{where}] does not decode ({reason}); the file "
+                "is damaged: check it with indoor-prep verify and rebuild"
+            ) from err
 
     def close(self) -> None:
         if self._file is not None and self._pid == os.getpid():

@@ -152,8 +152,16 @@ def _new_hdf5(path: Path) -> Iterator[h5py.File]:
 
 
 def _write_testset(
-    out: Path, protocol: str, K: np.ndarray, source: dict[str, str], names: list[str], indices: np.ndarray,
-    frames: Iterator[tuple[np.ndarray, np.ndarray]], compression: str, progress: bool, force: bool,
+    out: Path,
+    protocol: str,
+    K: np.ndarray,
+    source: dict[str, str],
+    names: list[str],
+    indices: np.ndarray,
+    frames: Iterator[tuple[np.ndarray, np.ndarray]],
+    compression: str,
+    progress: bool,
+    force: bool,
     log: Callable[[str], None],
 ) -> dict[str, Any]:
     """Write `OUT.h5` through a temporary file and a rename; returns its size and sha256.
@@ -166,10 +174,17 @@ def _write_testset(
     n = len(names)
     with atomic_path(out) as tmp:
         with _new_hdf5(tmp) as f:
-            images = f.create_dataset("images", shape=(n, *FRAME_SHAPE, 3), dtype="u1",
-                                      chunks=(1, *FRAME_SHAPE, 3), track_times=False, **filters)
-            depths = f.create_dataset("depths", shape=(n, *FRAME_SHAPE), dtype="f4",
-                                      chunks=(1, *FRAME_SHAPE), track_times=False, **filters)
+            images = f.create_dataset(
+                "images",
+                shape=(n, *FRAME_SHAPE, 3),
+                dtype="u1",
+                chunks=(1, *FRAME_SHAPE, 3),
+                track_times=False,
+                **filters,
+            )
+            depths = f.create_dataset(
+                "depths", shape=(n, *FRAME_SHAPE), dtype="f4", chunks=(1, *FRAME_SHAPE), track_times=False, **filters
+            )
             f.create_dataset("indices", data=np.asarray(indices, dtype=np.int64), track_times=False)
             f.create_dataset("names", data=np.array(names, dtype=object), dtype=_STR, track_times=False)
             f.attrs["format"] = FORMAT
@@ -190,8 +205,9 @@ def _write_testset(
     return record
 
 
-def _write_manifest(out: Path, protocol: str, K: np.ndarray, names: list[str], record: dict[str, Any],
-                    inputs: dict[str, Any]) -> dict[str, Any]:
+def _write_manifest(
+    out: Path, protocol: str, K: np.ndarray, names: list[str], record: dict[str, Any], inputs: dict[str, Any]
+) -> dict[str, Any]:
     manifest = {
         "format": FORMAT,
         "schema_version": SCHEMA_VERSION,
@@ -238,23 +254,36 @@ def read_nyu_test_indices(splits: Path) -> np.ndarray:
 def _check_nyu_labeled(f: h5py.File, labeled: Path, indices: np.ndarray) -> None:
     missing = [k for k in ("images", "depths") if not isinstance(f.get(k), h5py.Dataset)]
     if missing:
-        raise TestSetError(f"{labeled}: no {' or '.join(repr(k) for k in missing)} dataset "
-                           f"(found: {', '.join(sorted(f.keys())) or 'none'})")
+        raise TestSetError(
+            f"{labeled}: no {' or '.join(repr(k) for k in missing)} dataset "
+            f"(found: {', '.join(sorted(f.keys())) or 'none'})"
+        )
     images, depths = f["images"], f["depths"]
     if images.ndim != 4 or images.shape[1:] != NYU_IMAGES_SHAPE or images.dtype != np.uint8:
-        raise TestSetError(f"{labeled}: 'images' must be (N, {', '.join(map(str, NYU_IMAGES_SHAPE))}) uint8, "
-                           f"got {images.shape} {images.dtype}")
+        raise TestSetError(
+            f"{labeled}: 'images' must be (N, {', '.join(map(str, NYU_IMAGES_SHAPE))}) uint8, "
+            f"got {images.shape} {images.dtype}"
+        )
     n = images.shape[0]
     if depths.shape != (n, *NYU_DEPTHS_SHAPE) or depths.dtype.kind != "f":
-        raise TestSetError(f"{labeled}: 'depths' must be ({n}, {', '.join(map(str, NYU_DEPTHS_SHAPE))}) float "
-                           f"to match 'images', got {depths.shape} {depths.dtype}")
+        raise TestSetError(
+            f"{labeled}: 'depths' must be ({n}, {', '.join(map(str, NYU_DEPTHS_SHAPE))}) float "
+            f"to match 'images', got {depths.shape} {depths.dtype}"
+        )
     bad = indices[(indices < 1) | (indices > n)]
     if bad.size:
         raise TestSetError(f"{labeled}: {bad.size} test index(es) outside 1..{n}: {bad[:_MAX_LISTED].tolist()}")
 
 
-def build_nyu_testset(labeled: Path, splits: Path, out: Path, compression: str = "lzf", progress: bool = True,
-                      force: bool = False, log: Callable[[str], None] = print) -> dict[str, Any]:
+def build_nyu_testset(
+    labeled: Path,
+    splits: Path,
+    out: Path,
+    compression: str = "lzf",
+    progress: bool = True,
+    force: bool = False,
+    log: Callable[[str], None] = print,
+) -> dict[str, Any]:
     """NYUv2 labeled v7.3 `.mat` + v5 `splits.mat` → `OUT.h5` of the `testNdxs` images; returns the manifest.
 
     images[i].transpose(2, 1, 0) is the (480, 640, 3) RGB and depths[i].T the (480, 640) metres of
@@ -285,8 +314,7 @@ def build_nyu_testset(labeled: Path, splits: Path, out: Path, compression: str =
                 yield rgb, depth
 
         source = {"labeled": str(labeled.resolve()), "splits": str(splits.resolve())}
-        record = _write_testset(out, "nyu", RGB_K, source, names, indices, frames(), compression, progress, force,
-                                log)
+        record = _write_testset(out, "nyu", RGB_K, source, names, indices, frames(), compression, progress, force, log)
     inputs = {"labeled": _file_record(labeled), "splits": _file_record(splits)}
     return _write_manifest(out, "nyu", RGB_K, names, record, inputs)
 
@@ -336,8 +364,10 @@ def resolve_scannet_frames(root: Path, entries: list[str], list_file: Path) -> l
             frames.append(ScanNetFrame(entry, found[1], found[2], found[0]))
     if missing:
         more = f", … ({len(missing) - _MAX_LISTED} more)" if len(missing) > _MAX_LISTED else ""
-        raise TestSetError(f"{list_file}: {len(missing)} of {len(entries)} entries missing under {root}: "
-                           f"{', '.join(missing[:_MAX_LISTED])}{more}")
+        raise TestSetError(
+            f"{list_file}: {len(missing)} of {len(entries)} entries missing under {root}: "
+            f"{', '.join(missing[:_MAX_LISTED])}{more}"
+        )
     return frames
 
 
@@ -353,20 +383,31 @@ def read_scannet_frame(frame: ScanNetFrame) -> tuple[np.ndarray, np.ndarray, tup
     except ImageFileError as err:
         raise TestSetError(str(err)) from None
     if depth_mm.shape != FRAME_SHAPE or depth_mm.dtype != np.uint16:
-        raise TestSetError(f"{frame.depth}: depth must be {FRAME_SIZE[0]}×{FRAME_SIZE[1]} uint16 mm, "
-                           f"got shape {depth_mm.shape} {depth_mm.dtype}")
+        raise TestSetError(
+            f"{frame.depth}: depth must be {FRAME_SIZE[0]}×{FRAME_SIZE[1]} uint16 mm, "
+            f"got shape {depth_mm.shape} {depth_mm.dtype}"
+        )
     size = (bgr.shape[1], bgr.shape[0])
     if size not in (FRAME_SIZE, SCANNET_COLOR_SIZE):
-        raise TestSetError(f"{frame.color}: colour must be {FRAME_SIZE[0]}×{FRAME_SIZE[1]} or "
-                           f"{SCANNET_COLOR_SIZE[0]}×{SCANNET_COLOR_SIZE[1]}, got {size[0]}×{size[1]}")
+        raise TestSetError(
+            f"{frame.color}: colour must be {FRAME_SIZE[0]}×{FRAME_SIZE[1]} or "
+            f"{SCANNET_COLOR_SIZE[0]}×{SCANNET_COLOR_SIZE[1]}, got {size[0]}×{size[1]}"
+        )
     rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
     if size != FRAME_SIZE:
         rgb = resize_rgb(rgb, FRAME_SIZE)
     return rgb, (depth_mm.astype(np.float32) / np.float32(SCANNET_MM_PER_M)), size
 
 
-def build_scannet_testset(root: Path, list_file: Path, out: Path, compression: str = "lzf", progress: bool = True,
-                          force: bool = False, log: Callable[[str], None] = print) -> dict[str, Any]:
+def build_scannet_testset(
+    root: Path,
+    list_file: Path,
+    out: Path,
+    compression: str = "lzf",
+    progress: bool = True,
+    force: bool = False,
+    log: Callable[[str], None] = print,
+) -> dict[str, Any]:
     """ScanNet frames named by `list_file` under `root` → `OUT.h5`; returns the manifest.
 
     Intrinsics: `SCANNET_K` (ScanNet's colour intrinsics scaled from 1296×968 to 640×480).
@@ -380,16 +421,29 @@ def build_scannet_testset(root: Path, list_file: Path, out: Path, compression: s
     def load() -> Iterator[tuple[np.ndarray, np.ndarray]]:
         for frame in frames:
             rgb, depth, size = read_scannet_frame(frame)
-            files.append({"entry": frame.entry, "layout": frame.layout, "color_size": list(size),
-                          "color": str(frame.color.relative_to(root)), "color_bytes": frame.color.stat().st_size,
-                          "depth": str(frame.depth.relative_to(root)), "depth_bytes": frame.depth.stat().st_size})
+            files.append(
+                {
+                    "entry": frame.entry,
+                    "layout": frame.layout,
+                    "color_size": list(size),
+                    "color": str(frame.color.relative_to(root)),
+                    "color_bytes": frame.color.stat().st_size,
+                    "depth": str(frame.depth.relative_to(root)),
+                    "depth_bytes": frame.depth.stat().st_size,
+                }
+            )
             yield rgb, depth
 
     source = {"root": str(root.resolve()), "list": str(list_file.resolve())}
-    record = _write_testset(out, "scannet", SCANNET_K, source, entries, np.arange(len(entries)), load(),
-                            compression, progress, force, log)
-    inputs = {"root": str(root.resolve()), "list": _file_record(list_file),
-              "layouts": sorted({frame.layout for frame in frames}), "files": files}
+    record = _write_testset(
+        out, "scannet", SCANNET_K, source, entries, np.arange(len(entries)), load(), compression, progress, force, log
+    )
+    inputs = {
+        "root": str(root.resolve()),
+        "list": _file_record(list_file),
+        "layouts": sorted({frame.layout for frame in frames}),
+        "files": files,
+    }
     return _write_manifest(out, "scannet", SCANNET_K, entries, record, inputs)
 
 
@@ -410,8 +464,9 @@ class TestSet:
         self.path = Path(path)
         self._file: h5py.File | None = None
         if self.path.is_dir():
-            raise TestSetError(f"{self.path}: a folder, not a test set; give the OUT.h5 file that indoor-prep "
-                               "build-testset wrote")
+            raise TestSetError(
+                f"{self.path}: a folder, not a test set; give the OUT.h5 file that indoor-prep build-testset wrote"
+            )
         if not self.path.is_file():
             raise TestSetError(f"{self.path}: file not found")
         try:
@@ -492,10 +547,11 @@ class TestSet:
         digest = sha256_file(self.path) if size == manifest.get("bytes") else None
         if digest != manifest.get("sha256"):
             found = f"sha256 {digest[:12]}…" if digest else f"{size} bytes"
-            recorded = (f"sha256 {str(manifest.get('sha256'))[:12]}…" if digest
-                        else f"{manifest.get('bytes')} bytes")
-            raise TestSetError(f"{self.path}: {found}, its manifest {manifest_path(self.path)} says {recorded}: the "
-                               "file changed after build-testset (rebuild it)")
+            recorded = f"sha256 {str(manifest.get('sha256'))[:12]}…" if digest else f"{manifest.get('bytes')} bytes"
+            raise TestSetError(
+                f"{self.path}: {found}, its manifest {manifest_path(self.path)} says {recorded}: the "
+                "file changed after build-testset (rebuild it)"
+            )
         return manifest
 
     def close(self) -> None:
@@ -503,7 +559,7 @@ class TestSet:
             self._file.close()
             self._file = None
 
-    def __enter__(self) -> "TestSet":
+    def __enter__(self) -> TestSet:
         return self
 
     def __exit__(self, *exc: object) -> None:

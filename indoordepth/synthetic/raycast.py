@@ -115,13 +115,18 @@ def _cull(box: Box, camera_to_world: np.ndarray, rays: RayGrid) -> np.ndarray:
     hull = np.concatenate(points)
     x = hull[:, 0] / hull[:, 2]
     y = hull[:, 1] / hull[:, 2]
-    touching = ((rays.tile_hi[:, 0] >= x.min()) & (rays.tile_lo[:, 0] <= x.max())
-                & (rays.tile_hi[:, 1] >= y.min()) & (rays.tile_lo[:, 1] <= y.max()))
+    touching = (
+        (rays.tile_hi[:, 0] >= x.min())
+        & (rays.tile_lo[:, 0] <= x.max())
+        & (rays.tile_hi[:, 1] >= y.min())
+        & (rays.tile_lo[:, 1] <= y.max())
+    )
     return rays.tile_rays[touching].ravel()
 
 
-def _slab(half_size: np.ndarray, origin: np.ndarray, direction: tuple[np.ndarray, ...]
-          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _slab(
+    half_size: np.ndarray, origin: np.ndarray, direction: tuple[np.ndarray, ...]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Ray–box intersection in the box frame (slab method) → (entry t, exit t, entry face) per ray.
 
     half_size: (3,) box half-size; origin: (3,) ray origin in the box frame; direction: x, y, z
@@ -209,8 +214,15 @@ def cast(room: Room, camera_to_world: np.ndarray, rays: RayGrid) -> Hits:
     return Hits(depth=depth, box=box, face=face, u=u, v=v)
 
 
-def _set_uv(u: np.ndarray, v: np.ndarray, rays: np.ndarray | slice, face: np.ndarray, origin: np.ndarray,
-            direction: tuple[np.ndarray, ...], depth: np.ndarray) -> None:
+def _set_uv(
+    u: np.ndarray,
+    v: np.ndarray,
+    rays: np.ndarray | slice,
+    face: np.ndarray,
+    origin: np.ndarray,
+    direction: tuple[np.ndarray, ...],
+    depth: np.ndarray,
+) -> None:
     """Write u[rays], v[rays] of the hits at `depth` on boxes whose frame (min corner at 0) has the
     ray origin `origin` (3,) and ray directions `direction` (x, y, z arrays for `rays`)."""
     t, axis = depth[rays], face[rays] // 2
@@ -283,8 +295,9 @@ def _palette_pick(material: Material, value: np.ndarray) -> np.ndarray:
 
 def _plain(m: Material, u: np.ndarray, v: np.ndarray, seed: int) -> np.ndarray:
     """Large low-texture surface: the base colour with faint (±4 %) low-frequency noise."""
-    shade = (1 + 0.06 * (value_noise(u, v, m.scale, seed) - 0.5)
-             + 0.02 * (value_noise(u, v, m.scale / 6, seed + 1) - 0.5))
+    shade = (
+        1 + 0.06 * (value_noise(u, v, m.scale, seed) - 0.5) + 0.02 * (value_noise(u, v, m.scale / 6, seed + 1) - 0.5)
+    )
     return np.asarray(m.colour, dtype=np.float32) * shade[:, None]
 
 
@@ -377,8 +390,7 @@ def _door(m: Material, u: np.ndarray, v: np.ndarray, seed: int) -> np.ndarray:
     dark = np.zeros(u.shape, dtype=bool)
     for bottom, top in panels:
         in_outer = (u > inset) & (u < width - inset) & (v > bottom) & (v < top)
-        in_inner = ((u > inset + groove) & (u < width - inset - groove)
-                    & (v > bottom + groove) & (v < top - groove))
+        in_inner = (u > inset + groove) & (u < width - inset - groove) & (v > bottom + groove) & (v < top - groove)
         dark |= in_outer & ~in_inner
     return np.where(dark[:, None], albedo * np.float32(0.45), albedo)
 
@@ -389,8 +401,9 @@ def _wallpaper(m: Material, u: np.ndarray, v: np.ndarray, seed: int) -> np.ndarr
     `m.pattern` 0: plaster (noise at 1.5·`scale` and `scale`/2 only), 1: vertical stripes `scale`
     wide in two tones, 2: a staggered brick bond `scale` high with dark 1 cm joints.
     """
-    shade = (0.75 + 0.35 * value_noise(u, v, 1.5 * m.scale, seed)
-             + 0.15 * (value_noise(u, v, m.scale / 2, seed + 1) - 0.5))
+    shade = (
+        0.75 + 0.35 * value_noise(u, v, 1.5 * m.scale, seed) + 0.15 * (value_noise(u, v, m.scale / 2, seed + 1) - 0.5)
+    )
     if m.pattern == 1:
         shade = shade * np.where(np.floor(u / m.scale) % 2 == 0, np.float32(1.0), np.float32(0.72))
     elif m.pattern == 2:
@@ -404,8 +417,17 @@ def _wallpaper(m: Material, u: np.ndarray, v: np.ndarray, seed: int) -> np.ndarr
     return np.asarray(m.colour, dtype=np.float32) * shade[:, None]
 
 
-TEXTURES = {"plain": _plain, "wallpaper": _wallpaper, "planks": _planks, "tiles": _tiles, "wood": _wood, "fabric": _fabric,
-            "poster": _poster, "books": _books, "door": _door}
+TEXTURES = {
+    "plain": _plain,
+    "wallpaper": _wallpaper,
+    "planks": _planks,
+    "tiles": _tiles,
+    "wood": _wood,
+    "fabric": _fabric,
+    "poster": _poster,
+    "books": _books,
+    "door": _door,
+}
 
 
 _FACE_SEED_STRIDES = (7919, 104729)  # per box, per face: each face of each box has its own stream

@@ -117,12 +117,17 @@ def _faces(body: int, front: int | None = None) -> tuple[int, int, int, int, int
 
 def random_room_size(rng: np.random.Generator) -> np.ndarray:
     """(3,) float64 (W, D, H) metres: floor sides in ROOM_SIDE_RANGE_M, height in ROOM_HEIGHT_RANGE_M."""
-    return np.array([rng.uniform(*ROOM_SIDE_RANGE_M), rng.uniform(*ROOM_SIDE_RANGE_M),
-                     rng.uniform(*ROOM_HEIGHT_RANGE_M)])
+    return np.array(
+        [rng.uniform(*ROOM_SIDE_RANGE_M), rng.uniform(*ROOM_SIDE_RANGE_M), rng.uniform(*ROOM_HEIGHT_RANGE_M)]
+    )
 
 
-def _colour(rng: np.random.Generator, saturation: tuple[float, float], value: tuple[float, float],
-            hue: tuple[float, float] = (0.0, 1.0)) -> tuple[float, float, float]:
+def _colour(
+    rng: np.random.Generator,
+    saturation: tuple[float, float],
+    value: tuple[float, float],
+    hue: tuple[float, float] = (0.0, 1.0),
+) -> tuple[float, float, float]:
     r, g, b = colorsys.hsv_to_rgb(rng.uniform(*hue) % 1.0, rng.uniform(*saturation), rng.uniform(*value))
     return (float(r), float(g), float(b))
 
@@ -165,8 +170,9 @@ def _overlaps(box: Box, others: list[Box]) -> bool:
 _WALL_NORMALS = ((1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0))
 
 
-def _against_wall(size: np.ndarray, wall: int, along: float, offset: float, bottom: float,
-                  half: np.ndarray) -> tuple[np.ndarray, float]:
+def _against_wall(
+    size: np.ndarray, wall: int, along: float, offset: float, bottom: float, half: np.ndarray
+) -> tuple[np.ndarray, float]:
     """(centre, yaw) of a box with half-size `half` whose back is `offset` m in front of `wall`.
 
     along: position of the box centre along the wall (metres from the wall's start); bottom: z of
@@ -213,8 +219,16 @@ class _RoomBuilder:
         clear = self.keep_out.size == 0 or _distance_to_box(self.keep_out, box).min() >= self.clearance
         return bool(inside and clear and not _overlaps(box, self.boxes))
 
-    def place_on_wall(self, kind: str, width: float, depth: float, height: float, offset: float,
-                      bottom: float, faces: tuple[int, int, int, int, int, int]) -> bool:
+    def place_on_wall(
+        self,
+        kind: str,
+        width: float,
+        depth: float,
+        height: float,
+        offset: float,
+        bottom: float,
+        faces: tuple[int, int, int, int, int, int],
+    ) -> bool:
         """Try random walls and positions for one box; add it and return True if one fits."""
         half = np.array([width, depth, height]) / 2
         for _ in range(_PLACEMENT_TRIES):
@@ -234,21 +248,32 @@ class _RoomBuilder:
 ROOM_STYLES: tuple[str, ...] = ("nyu-like", "learnable")
 
 
-def _add_posters(b: "_RoomBuilder", count: tuple[int, int], width: tuple[float, float], lowest: float,
-                 cell: tuple[float, float], colours: tuple[int, int]) -> None:
+def _add_posters(
+    b: _RoomBuilder,
+    count: tuple[int, int],
+    width: tuple[float, float],
+    lowest: float,
+    cell: tuple[float, float],
+    colours: tuple[int, int],
+) -> None:
     """A random number in [count) of posters on the walls: a print of `colours` hues on a white board."""
     rng = b.rng
     white = b.material("plain", (0.88, 0.88, 0.86), 0.5)
     for _ in range(int(rng.integers(*count))):
         w, height = rng.uniform(*width), rng.uniform(0.5, 1.0)
         bottom = rng.uniform(lowest, 1.9 - height / 2)
-        print_ = b.material("poster", (1.0, 1.0, 1.0), rng.uniform(*cell),
-                            palette=_palette(rng, int(rng.integers(*colours))), extent=(float(w), float(height)),
-                            pattern=int(rng.integers(3)))
+        print_ = b.material(
+            "poster",
+            (1.0, 1.0, 1.0),
+            rng.uniform(*cell),
+            palette=_palette(rng, int(rng.integers(*colours))),
+            extent=(float(w), float(height)),
+            pattern=int(rng.integers(3)),
+        )
         b.place_on_wall("poster", w, 0.01, height, 0.0, bottom, _faces(white, print_))
 
 
-def _add_wall_shelves(b: "_RoomBuilder", count: tuple[int, int], bottom: tuple[float, float]) -> None:
+def _add_wall_shelves(b: _RoomBuilder, count: tuple[int, int], bottom: tuple[float, float]) -> None:
     """A random number in [count) of wall shelves with books, their underside at a height in `bottom`."""
     rng = b.rng
     for _ in range(int(rng.integers(*count))):
@@ -258,8 +283,13 @@ def _add_wall_shelves(b: "_RoomBuilder", count: tuple[int, int], bottom: tuple[f
         b.place_on_wall("wall_shelf", width, depth, height, 0.0, rng.uniform(*bottom), _faces(board, books))
 
 
-def make_room(size: np.ndarray, rng: np.random.Generator, keep_out: np.ndarray,
-              clearance: float = FURNITURE_CLEARANCE_M, style: str = "nyu-like") -> Room:
+def make_room(
+    size: np.ndarray,
+    rng: np.random.Generator,
+    keep_out: np.ndarray,
+    clearance: float = FURNITURE_CLEARANCE_M,
+    style: str = "nyu-like",
+) -> Room:
     """A furnished room of `size` (W, D, H) metres, every piece ≥ `clearance` m from `keep_out`.
 
     keep_out: (P, 3) world points the camera passes through (the whole closed camera loop).
@@ -280,8 +310,9 @@ def make_room(size: np.ndarray, rng: np.random.Generator, keep_out: np.ndarray,
     keep_out = np.asarray(keep_out, dtype=np.float64).reshape(-1, 3)
     b = _RoomBuilder(size, rng, keep_out, clearance)
     if style == "learnable":
-        wall = b.material("wallpaper", _colour(rng, (0.1, 0.45), (0.45, 0.8)), rng.uniform(0.15, 0.3),
-                          pattern=int(rng.integers(3)))
+        wall = b.material(
+            "wallpaper", _colour(rng, (0.1, 0.45), (0.45, 0.8)), rng.uniform(0.15, 0.3), pattern=int(rng.integers(3))
+        )
         ceiling = b.material("wallpaper", _colour(rng, (0.0, 0.1), (0.7, 0.85)), rng.uniform(0.3, 0.5), pattern=0)
     else:
         wall = b.material("plain", _colour(rng, (0.05, 0.3), (0.6, 0.85)), 0.8)
@@ -303,8 +334,9 @@ def make_room(size: np.ndarray, rng: np.random.Generator, keep_out: np.ndarray,
             body = b.material("fabric", _colour(rng, (0.2, 0.7), (0.2, 0.7)), rng.uniform(0.03, 0.08))
         front = body
         if kind == "bookshelf":
-            front = b.material("books", b.materials[body].colour, rng.uniform(0.3, 0.4),
-                               palette=_palette(rng, int(rng.integers(5, 9))))
+            front = b.material(
+                "books", b.materials[body].colour, rng.uniform(0.3, 0.4), palette=_palette(rng, int(rng.integers(5, 9)))
+            )
         b.place_on_wall(kind, width, depth, height, rng.uniform(0.0, 0.05), 0.0, _faces(body, front))
 
     _add_posters(b, count=(2, 6), width=(0.4, 1.0), lowest=1.0, cell=(0.04, 0.1), colours=(2, 6))
@@ -312,8 +344,12 @@ def make_room(size: np.ndarray, rng: np.random.Generator, keep_out: np.ndarray,
 
     for _ in range(int(rng.integers(0, 3))):
         width, height = rng.uniform(0.8, 0.95), rng.uniform(2.0, 2.1)
-        leaf = b.material("door", _wood_colour(rng) if rng.uniform() < 0.5 else _colour(rng, (0.0, 0.15), (0.7, 0.9)),
-                          0.2, extent=(float(width), float(height)))
+        leaf = b.material(
+            "door",
+            _wood_colour(rng) if rng.uniform() < 0.5 else _colour(rng, (0.0, 0.15), (0.7, 0.9)),
+            0.2,
+            extent=(float(width), float(height)),
+        )
         # 4 cm leaf set into the wall: its centre is on the wall plane, 2 cm protrude.
         b.place_on_wall("door", width, 0.04, height, -0.02, 0.0, _faces(leaf))
 
@@ -334,10 +370,18 @@ def make_room(size: np.ndarray, rng: np.random.Generator, keep_out: np.ndarray,
     side = rng.uniform(0, 2 * np.pi)
     fill = np.array([np.cos(side), np.sin(side), rng.uniform(-0.1, 0.4)])
     bounce = np.array([-np.cos(side + 1.0), -np.sin(side + 1.0), -0.8])
-    lights = tuple(Light(tuple(float(x) for x in d / np.linalg.norm(d)), intensity)
-                   for d, intensity in ((key, 0.45), (fill, 0.25), (bounce, 0.15)))
-    return Room(size=tuple(float(x) for x in size), shell=shell, furniture=tuple(b.boxes),
-                materials=tuple(b.materials), lights=lights, ambient=0.35)
+    lights = tuple(
+        Light(tuple(float(x) for x in d / np.linalg.norm(d)), intensity)
+        for d, intensity in ((key, 0.45), (fill, 0.25), (bounce, 0.15))
+    )
+    return Room(
+        size=tuple(float(x) for x in size),
+        shell=shell,
+        furniture=tuple(b.boxes),
+        materials=tuple(b.materials),
+        lights=lights,
+        ambient=0.35,
+    )
 
 
 # Free-standing pieces of the learnable world: (width, depth, height) ranges in metres.
@@ -368,8 +412,14 @@ def _learnable_extras(b: _RoomBuilder) -> None:
         if texture == "books":
             body = b.material("books", _wood_colour(rng), rng.uniform(0.25, 0.4), palette=_palette(rng, 6))
         elif texture == "poster":
-            body = b.material("poster", (1.0, 1.0, 1.0), rng.uniform(0.08, 0.2), palette=_palette(rng, 4),
-                              extent=(float(2 * half.max()), float(2 * half[2])), pattern=int(rng.integers(3)))
+            body = b.material(
+                "poster",
+                (1.0, 1.0, 1.0),
+                rng.uniform(0.08, 0.2),
+                palette=_palette(rng, 4),
+                extent=(float(2 * half.max()), float(2 * half[2])),
+                pattern=int(rng.integers(3)),
+            )
         elif texture == "fabric":
             body = b.material("fabric", _colour(rng, (0.3, 0.8), (0.25, 0.75)), rng.uniform(0.1, 0.2))
         else:

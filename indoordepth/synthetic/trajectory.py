@@ -66,9 +66,14 @@ class HandheldTrajectory:
         lam = np.asarray(lam, dtype=np.float64)
         (cx, cy), (ax, ay), (bx, by) = self.centre, self.radii, self.harmonics
         px, py, pz = self.loop_phases
-        return np.stack([cx + ax * np.cos(lam) + bx * np.cos(2 * lam + px),
-                         cy + ay * np.sin(lam) + by * np.sin(3 * lam + py),
-                         self.height + self.height_wobble * np.sin(2 * lam + pz)], axis=1)
+        return np.stack(
+            [
+                cx + ax * np.cos(lam) + bx * np.cos(2 * lam + px),
+                cy + ay * np.sin(lam) + by * np.sin(3 * lam + py),
+                self.height + self.height_wobble * np.sin(2 * lam + pz),
+            ],
+            axis=1,
+        )
 
     @cached_property
     def _arc_table(self) -> tuple[np.ndarray, np.ndarray]:
@@ -88,7 +93,8 @@ class HandheldTrajectory:
         t = np.asarray(t, dtype=np.float64)
         w = 2 * np.pi * self.speed_frequency
         return self.speed_mean * t + self.speed_amplitude / w * (
-            np.cos(self.speed_phase) - np.cos(w * t + self.speed_phase))
+            np.cos(self.speed_phase) - np.cos(w * t + self.speed_phase)
+        )
 
     def position(self, t: np.ndarray) -> np.ndarray:
         """(T, 3) camera centres, world metres, at times t (T,) seconds."""
@@ -133,8 +139,9 @@ def make_handheld_trajectory(room_size: np.ndarray, rng: np.random.Generator) ->
     size = np.asarray(room_size, dtype=np.float64)
     free = size[:2] / 2 - WALL_CLEARANCE_M
     if np.any(free <= 0.2):
-        raise ValueError(f"room {size[:2].round(2).tolist()} m is too small for a camera loop "
-                         f"{WALL_CLEARANCE_M} m from the walls")
+        raise ValueError(
+            f"room {size[:2].round(2).tolist()} m is too small for a camera loop {WALL_CLEARANCE_M} m from the walls"
+        )
     offset = rng.uniform(-0.25, 0.25, 2) * free
     budget = free - np.abs(offset)  # a + b ≤ budget keeps the loop inside
     radii = budget * rng.uniform(0.55, 0.85, 2)
@@ -143,9 +150,11 @@ def make_handheld_trajectory(room_size: np.ndarray, rng: np.random.Generator) ->
     low, high = TRANSLATION_SPEED_RANGE_M_S
     speed_amplitude = rng.uniform(0.0, 1.0) * min(0.25, speed_mean - low, high - speed_mean)
     deg = np.pi / 180
-    yaw_sweeps = ((rng.uniform(25, 45) * deg, rng.uniform(0.03, 0.08), rng.uniform(0, 2 * np.pi)),
-                  (rng.uniform(8, 20) * deg, rng.uniform(0.1, 0.3), rng.uniform(0, 2 * np.pi)),
-                  (rng.uniform(2, 5) * deg, rng.uniform(0.4, 0.8), rng.uniform(0, 2 * np.pi)))
+    yaw_sweeps = (
+        (rng.uniform(25, 45) * deg, rng.uniform(0.03, 0.08), rng.uniform(0, 2 * np.pi)),
+        (rng.uniform(8, 20) * deg, rng.uniform(0.1, 0.3), rng.uniform(0, 2 * np.pi)),
+        (rng.uniform(2, 5) * deg, rng.uniform(0.4, 0.8), rng.uniform(0, 2 * np.pi)),
+    )
     headings = rng.uniform(-np.pi, np.pi, _HEADING_CANDIDATES)
     trajectory = HandheldTrajectory(
         centre=tuple(float(x) for x in size[:2] / 2 + offset),
@@ -162,10 +171,18 @@ def make_handheld_trajectory(room_size: np.ndarray, rng: np.random.Generator) ->
         speed_phase=float(rng.uniform(0, 2 * np.pi)),
         yaw_start=0.0,
         yaw_sweeps=tuple(tuple(float(x) for x in s) for s in yaw_sweeps),
-        pitch_down=(float(rng.uniform(5, 20) * deg), float(rng.uniform(3, 8) * deg),
-                    float(rng.uniform(0.1, 0.4)), float(rng.uniform(0, 2 * np.pi))),
-        roll=(float(rng.uniform(-3, 3) * deg), float(rng.uniform(1, 4) * deg),
-              float(rng.uniform(0.2, 0.6)), float(rng.uniform(0, 2 * np.pi))),
+        pitch_down=(
+            float(rng.uniform(5, 20) * deg),
+            float(rng.uniform(3, 8) * deg),
+            float(rng.uniform(0.1, 0.4)),
+            float(rng.uniform(0, 2 * np.pi)),
+        ),
+        roll=(
+            float(rng.uniform(-3, 3) * deg),
+            float(rng.uniform(1, 4) * deg),
+            float(rng.uniform(0.2, 0.6)),
+            float(rng.uniform(0, 2 * np.pi)),
+        ),
     )
     start = trajectory.position(np.zeros(1))[0]
     heading = max(headings, key=lambda h: _sightline(start[:2], h, size[:2]))
@@ -215,8 +232,11 @@ WALK_MAX_ANGULAR_SPEED_DEG_S = 15.0
 #   in yaw, pitch and roll (`WALK_STEADY_SWAY`): the motion between frames is nearly the same in
 #   every walk, which a pose network from random weights finds within the demo's first hundred
 #   steps; two-sided "oblique" leaves it a sign to guess (docs/learning.md).
-WALK_HEADING_OFFSETS_DEG: dict[str, tuple[float, float]] = {"forward": (-15.0, 15.0), "oblique": (35.0, 55.0),
-                                                            "steady": (35.0, 55.0)}
+WALK_HEADING_OFFSETS_DEG: dict[str, tuple[float, float]] = {
+    "forward": (-15.0, 15.0),
+    "oblique": (35.0, 55.0),
+    "steady": (35.0, 55.0),
+}
 WALK_STEADY_SWAY = 0.25
 
 WALK_STYLES: tuple[str, ...] = tuple(WALK_HEADING_OFFSETS_DEG)
@@ -301,14 +321,17 @@ def _level_camera(yaw: np.ndarray, pitch: np.ndarray, roll: np.ndarray) -> np.nd
     """(T, 3, 3) camera-to-world rotations: a level camera looking along yaw, tilted down by pitch, rolled."""
     cy, sy = np.cos(yaw), np.sin(yaw)
     zeros, ones = np.zeros_like(yaw), np.ones_like(yaw)
-    level = np.stack([np.stack([sy, zeros, cy], -1), np.stack([-cy, zeros, sy], -1),
-                      np.stack([zeros, -ones, zeros], -1)], axis=1)
+    level = np.stack(
+        [np.stack([sy, zeros, cy], -1), np.stack([-cy, zeros, sy], -1), np.stack([zeros, -ones, zeros], -1)], axis=1
+    )
     cp, sp = np.cos(pitch), np.sin(pitch)
-    tilt = np.stack([np.stack([ones, zeros, zeros], -1), np.stack([zeros, cp, sp], -1),
-                     np.stack([zeros, -sp, cp], -1)], axis=1)
+    tilt = np.stack(
+        [np.stack([ones, zeros, zeros], -1), np.stack([zeros, cp, sp], -1), np.stack([zeros, -sp, cp], -1)], axis=1
+    )
     cr, sr = np.cos(roll), np.sin(roll)
-    spin = np.stack([np.stack([cr, -sr, zeros], -1), np.stack([sr, cr, zeros], -1),
-                     np.stack([zeros, zeros, ones], -1)], axis=1)
+    spin = np.stack(
+        [np.stack([cr, -sr, zeros], -1), np.stack([sr, cr, zeros], -1), np.stack([zeros, zeros, ones], -1)], axis=1
+    )
     return level @ tilt @ spin
 
 
@@ -325,8 +348,9 @@ def make_walk_trajectory(room_size: np.ndarray, rng: np.random.Generator, style:
     size = np.asarray(room_size, dtype=np.float64)
     lo, hi = np.full(2, WALL_CLEARANCE_M), size[:2] - WALL_CLEARANCE_M
     if np.any(hi - lo <= 0.4):
-        raise ValueError(f"room {size[:2].round(2).tolist()} m is too small for a walk "
-                         f"{WALL_CLEARANCE_M} m from the walls")
+        raise ValueError(
+            f"room {size[:2].round(2).tolist()} m is too small for a walk {WALL_CLEARANCE_M} m from the walls"
+        )
     centre = lo + (hi - lo) * rng.uniform(0.3, 0.7, 2)
     angle = rng.uniform(-np.pi, np.pi)
     direction = np.array([np.cos(angle), np.sin(angle)])
@@ -340,23 +364,38 @@ def make_walk_trajectory(room_size: np.ndarray, rng: np.random.Generator, style:
     speed = rng.uniform(0.6, 0.9)
     deg = np.pi / 180
     walk = WalkTrajectory(
-        a=tuple(float(x) for x in a), b=tuple(float(x) for x in b),
+        a=tuple(float(x) for x in a),
+        b=tuple(float(x) for x in b),
         start=float(rng.uniform(0.25, 0.5) * length),
         speed=float(speed),
         speed_wobble=(float(rng.uniform(0.0, 0.1)), float(rng.uniform(0.2, 0.5)), float(rng.uniform(0, 2 * np.pi))),
         heading_offset=float(rng.uniform(*WALK_HEADING_OFFSETS_DEG[style]) * deg),
-        yaw_sweeps=((float(rng.uniform(4, 10) * deg), float(rng.uniform(0.05, 0.12)), float(rng.uniform(0, 2 * np.pi))),
-                    (float(rng.uniform(0.5, 1.5) * deg), float(rng.uniform(0.3, 0.5)), float(rng.uniform(0, 2 * np.pi)))),
-        pitch_down=(float(rng.uniform(-2, 4) * deg), float(rng.uniform(0.5, 1.5) * deg),
-                    float(rng.uniform(0.05, 0.2)), float(rng.uniform(0, 2 * np.pi))),
-        roll=(float(rng.uniform(-2, 2) * deg), float(rng.uniform(0.5, 1.5) * deg),
-              float(rng.uniform(0.1, 0.3)), float(rng.uniform(0, 2 * np.pi))),
+        yaw_sweeps=(
+            (float(rng.uniform(4, 10) * deg), float(rng.uniform(0.05, 0.12)), float(rng.uniform(0, 2 * np.pi))),
+            (float(rng.uniform(0.5, 1.5) * deg), float(rng.uniform(0.3, 0.5)), float(rng.uniform(0, 2 * np.pi))),
+        ),
+        pitch_down=(
+            float(rng.uniform(-2, 4) * deg),
+            float(rng.uniform(0.5, 1.5) * deg),
+            float(rng.uniform(0.05, 0.2)),
+            float(rng.uniform(0, 2 * np.pi)),
+        ),
+        roll=(
+            float(rng.uniform(-2, 2) * deg),
+            float(rng.uniform(0.5, 1.5) * deg),
+            float(rng.uniform(0.1, 0.3)),
+            float(rng.uniform(0, 2 * np.pi)),
+        ),
     )
     if style == "oblique" and rng.uniform() < 0.5:
         walk = replace(walk, heading_offset=-walk.heading_offset)
     if style == "steady":
-        sway = tuple((WALK_STEADY_SWAY * amplitude, frequency, phase) for amplitude, frequency, phase in walk.yaw_sweeps)
-        pitch, roll = ((mean, WALK_STEADY_SWAY * amplitude, frequency, phase)
-                       for mean, amplitude, frequency, phase in (walk.pitch_down, walk.roll))
+        sway = tuple(
+            (WALK_STEADY_SWAY * amplitude, frequency, phase) for amplitude, frequency, phase in walk.yaw_sweeps
+        )
+        pitch, roll = (
+            (mean, WALK_STEADY_SWAY * amplitude, frequency, phase)
+            for mean, amplitude, frequency, phase in (walk.pitch_down, walk.roll)
+        )
         walk = replace(walk, yaw_sweeps=sway, pitch_down=pitch, roll=roll)
     return walk

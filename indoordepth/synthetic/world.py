@@ -32,7 +32,7 @@ import time
 from collections import Counter
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache, lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -89,8 +89,12 @@ DEFAULT_SEED = 0
 PRESETS: tuple[str, ...] = ("steady", "oblique", "learnable", "nyu-like")
 DEFAULT_PRESET = "steady"
 # preset → (camera path: a walk style or "handheld", room style)
-_PRESET_PARTS = {"steady": ("steady", "learnable"), "oblique": ("oblique", "learnable"), "learnable": ("forward", "learnable"),
-                 "nyu-like": ("handheld", "nyu-like")}
+_PRESET_PARTS = {
+    "steady": ("steady", "learnable"),
+    "oblique": ("oblique", "learnable"),
+    "learnable": ("forward", "learnable"),
+    "nyu-like": ("handheld", "nyu-like"),
+}
 TIMESTAMP_JITTER_S = 0.002
 # Raw training frames rendered with one ray per pixel (1) or per 2×2 block (2, then upsampled). The
 # pipeline reduces 608×448 to 320×256 and the demo trains at 96×64, so a 2×2 block is still several
@@ -101,8 +105,15 @@ DEFAULT_RENDER_STEP = 2
 # ±1 frame; superpixels at 160×128 (5× faster, ample for the demo's 96×64); the exact depth kept
 # for validation and the layout prior.
 DEMO_SOURCE_OFFSET = 1
-DEMO_BUILD_OPTIONS = ("--with-depth", "--stride", "1", "--source-offset", str(DEMO_SOURCE_OFFSET),
-                      "--superpixel-resolution", "160x128")
+DEMO_BUILD_OPTIONS = (
+    "--with-depth",
+    "--stride",
+    "1",
+    "--source-offset",
+    str(DEMO_SOURCE_OFFSET),
+    "--superpixel-resolution",
+    "160x128",
+)
 DEPTH_DELAY_RANGE_S = (0.003, 0.012)  # + jitter stays < half a frame: depth i pairs with RGB i
 FIRST_FRAME_S = 0.01  # scene-relative time of frame 0 (keeps jittered times positive)
 SCENE_START_TIME = 1300000000.0  # Unix time of training scene 0; scenes are 1000 s apart
@@ -121,7 +132,7 @@ _MAT5_TEXT = b"MATLAB 5.0 MAT-file, Platform: posix, Created by: indoordepth syn
 # ------------------------------------------------------------------------------- NYU cameras
 
 
-@lru_cache(maxsize=None)
+@cache
 def camera_rays(camera: str, step: int = 1) -> RayGrid:
     """The rays of a 640×480 NYU camera (normalised coordinates (x/z, y/z), row-major).
 
@@ -199,8 +210,9 @@ class SyntheticScene:
     files_seed: int  # seed of the raw file counters
 
 
-def make_scene(seed: int, index: int, frames: int, split: str = "train",
-               preset: str = DEFAULT_PRESET, frame_step: int = 1) -> SyntheticScene:
+def make_scene(
+    seed: int, index: int, frames: int, split: str = "train", preset: str = DEFAULT_PRESET, frame_step: int = 1
+) -> SyntheticScene:
     """Scene `index` (0-based) of `split` for `seed` and `preset`, with `frames` RGB and `frames` depth times.
 
     frame_step: the frames are every `frame_step`-th of the Kinect's 30 Hz stream (the raw download
@@ -215,7 +227,8 @@ def make_scene(seed: int, index: int, frames: int, split: str = "train",
     if preset not in PRESETS:
         raise ValueError(f"world preset must be one of {', '.join(PRESETS)}, got {preset!r}")
     room_rng, path_rng, time_rng, files_rng = (
-        np.random.default_rng(s) for s in np.random.SeedSequence([seed, int(split == "test"), index]).spawn(4))
+        np.random.default_rng(s) for s in np.random.SeedSequence([seed, int(split == "test"), index]).spawn(4)
+    )
     size = random_room_size(room_rng)
     path, style = _PRESET_PARTS[preset]
     if path == "handheld":
@@ -229,8 +242,9 @@ def make_scene(seed: int, index: int, frames: int, split: str = "train",
     depth_times = ticks + delay + time_rng.uniform(-TIMESTAMP_JITTER_S, TIMESTAMP_JITTER_S, frames)
     name = f"synthetic_{index + 1:04d}" if split == "train" else f"synthetic_test_{index + 1:04d}"
     start = SCENE_START_TIME + 1000.0 * index + (500.0 if split == "test" else 0.0)
-    return SyntheticScene(name, split, room, trajectory, start, rgb_times, depth_times, delay,
-                          int(files_rng.integers(2**31)))
+    return SyntheticScene(
+        name, split, room, trajectory, start, rgb_times, depth_times, delay, int(files_rng.integers(2**31))
+    )
 
 
 @lru_cache(maxsize=256)
@@ -255,8 +269,9 @@ def ground_truth_pose(frame_name: str, seed: int = DEFAULT_SEED, preset: str = D
 class _RenderedFrames(Sequence[np.ndarray]):
     """Frames rendered on access, so a scene is streamed to disk instead of held in memory."""
 
-    def __init__(self, render: Callable[[Room, np.ndarray, int], np.ndarray], room: Room, poses: np.ndarray,
-                 step: int) -> None:
+    def __init__(
+        self, render: Callable[[Room, np.ndarray, int], np.ndarray], room: Room, poses: np.ndarray, step: int
+    ) -> None:
         self._render, self._room, self._poses, self._step = render, room, poses, step
 
     def __len__(self) -> int:
@@ -272,12 +287,18 @@ def write_scene(scene: SyntheticScene, raw_root: Path, render_step: int = 1) -> 
     """Render and write one training scene as `raw_root/<name>/`; returns the file names written."""
     rgb = _RenderedFrames(render_raw_rgb, scene.room, scene.trajectory.pose(scene.rgb_times), render_step)
     depth = _RenderedFrames(render_raw_depth, scene.room, scene.trajectory.pose(scene.depth_times), render_step)
-    return write_raw_scene(Path(raw_root) / scene.name, rgb, depth, start_time=scene.start_time,
-                           seed=scene.files_seed, rgb_times=list(scene.start_time + scene.rgb_times),
-                           depth_times=list(scene.start_time + scene.depth_times))
+    return write_raw_scene(
+        Path(raw_root) / scene.name,
+        rgb,
+        depth,
+        start_time=scene.start_time,
+        seed=scene.files_seed,
+        rgb_times=list(scene.start_time + scene.rgb_times),
+        depth_times=list(scene.start_time + scene.depth_times),
+    )
 
 
-def _render_labeled(item: "LabeledItem") -> tuple[np.ndarray, np.ndarray]:
+def _render_labeled(item: LabeledItem) -> tuple[np.ndarray, np.ndarray]:
     return render_pinhole(item.scene.room, item.scene.trajectory.pose([item.time])[0])
 
 
@@ -303,12 +324,24 @@ def write_labeled_mat(path: Path, frames: Iterator[tuple[np.ndarray, np.ndarray]
     """
     with atomic_path(path, durable=False) as tmp:
         with h5py.File(tmp, "w", userblock_size=_MAT73_USERBLOCK, libver="earliest") as f:
-            images = f.create_dataset("images", shape=(count, 3, RAW_WIDTH, RAW_HEIGHT), dtype="u1",
-                                      chunks=(1, 3, RAW_WIDTH, RAW_HEIGHT), compression="gzip",
-                                      compression_opts=3, track_times=False)
-            depths = f.create_dataset("depths", shape=(count, RAW_WIDTH, RAW_HEIGHT), dtype="<f4",
-                                      chunks=(1, RAW_WIDTH, RAW_HEIGHT), compression="gzip",
-                                      compression_opts=3, track_times=False)
+            images = f.create_dataset(
+                "images",
+                shape=(count, 3, RAW_WIDTH, RAW_HEIGHT),
+                dtype="u1",
+                chunks=(1, 3, RAW_WIDTH, RAW_HEIGHT),
+                compression="gzip",
+                compression_opts=3,
+                track_times=False,
+            )
+            depths = f.create_dataset(
+                "depths",
+                shape=(count, RAW_WIDTH, RAW_HEIGHT),
+                dtype="<f4",
+                chunks=(1, RAW_WIDTH, RAW_HEIGHT),
+                compression="gzip",
+                compression_opts=3,
+                track_times=False,
+            )
             images.attrs.create("MATLAB_class", np.bytes_("uint8"))
             depths.attrs.create("MATLAB_class", np.bytes_("single"))
             written = 0
@@ -329,15 +362,21 @@ def write_splits_mat(path: Path, test_indices: np.ndarray, train_indices: np.nda
     The header's free text (scipy writes the creation time) is fixed so the file is reproducible.
     """
     buffer = io.BytesIO()
-    scipy.io.savemat(buffer, {"testNdxs": np.asarray(test_indices, dtype=np.float64).reshape(-1, 1),
-                              "trainNdxs": np.asarray(train_indices, dtype=np.float64).reshape(-1, 1)})
+    scipy.io.savemat(
+        buffer,
+        {
+            "testNdxs": np.asarray(test_indices, dtype=np.float64).reshape(-1, 1),
+            "trainNdxs": np.asarray(train_indices, dtype=np.float64).reshape(-1, 1),
+        },
+    )
     data = bytearray(buffer.getvalue())
     data[:116] = _MAT5_TEXT.ljust(116, b" ")
     atomic_write_bytes(path, bytes(data), durable=False)
 
 
-def labeled_items(train: list[SyntheticScene], test: list[SyntheticScene], test_frames: int,
-                  seed: int) -> list[LabeledItem]:
+def labeled_items(
+    train: list[SyntheticScene], test: list[SyntheticScene], test_frames: int, seed: int
+) -> list[LabeledItem]:
     """The labeled set in file order: test frames every LABELED_TEST_SPACING_S s of each test scene,
     LABELED_PER_TRAIN_SCENE raw RGB frames (evenly spread) of each of the first LABELED_TRAIN_SCENES
     training scenes, shuffled by seed."""
@@ -371,8 +410,11 @@ class WorldSummary:
 
 
 def _speed_stats(values: np.ndarray) -> dict[str, float]:
-    return {"min": round(float(values.min()), 4), "mean": round(float(values.mean()), 4),
-            "max": round(float(values.max()), 4)}
+    return {
+        "min": round(float(values.min()), 4),
+        "mean": round(float(values.mean()), 4),
+        "max": round(float(values.max()), 4),
+    }
 
 
 def _scene_record(scene: SyntheticScene) -> dict[str, Any]:
@@ -382,7 +424,8 @@ def _scene_record(scene: SyntheticScene) -> dict[str, Any]:
         times = FIRST_FRAME_S + np.arange(0.0, 10.0, 1 / KINECT_FPS)
     translation, rotation = motion_speeds(scene.trajectory.pose(times), times)
     return {
-        "name": scene.name, "split": scene.split,
+        "name": scene.name,
+        "split": scene.split,
         "frames": len(scene.rgb_times) if scene.split == "train" else 0,
         "room_size_m": [round(x, 4) for x in scene.room.size],
         "objects": dict(sorted(Counter(b.kind for b in scene.room.furniture).items())),
@@ -398,10 +441,19 @@ def _folder_bytes(folder: Path) -> int:
     return sum(p.stat().st_size for p in Path(folder).rglob("*") if p.is_file())
 
 
-def make_demo_world(out: Path, scenes: int = DEFAULT_SCENES, frames: int = DEFAULT_FRAMES, seed: int = DEFAULT_SEED,
-                    test_scenes: int = DEFAULT_TEST_SCENES, test_frames: int = DEFAULT_TEST_FRAMES,
-                    progress: bool = True, preset: str = DEFAULT_PRESET, frame_step: int = DEFAULT_FRAME_STEP,
-                    render_step: int = DEFAULT_RENDER_STEP, workers: int | None = None) -> WorldSummary:
+def make_demo_world(
+    out: Path,
+    scenes: int = DEFAULT_SCENES,
+    frames: int = DEFAULT_FRAMES,
+    seed: int = DEFAULT_SEED,
+    test_scenes: int = DEFAULT_TEST_SCENES,
+    test_frames: int = DEFAULT_TEST_FRAMES,
+    progress: bool = True,
+    preset: str = DEFAULT_PRESET,
+    frame_step: int = DEFAULT_FRAME_STEP,
+    render_step: int = DEFAULT_RENDER_STEP,
+    workers: int | None = None,
+) -> WorldSummary:
     """Render `scenes` raw training scenes of `frames` frames and a labeled set into `out` (see module).
 
     frame_step: every frame_step-th frame of the 30 Hz stream (`make_scene`); render_step: rays per
@@ -409,8 +461,13 @@ def make_demo_world(out: Path, scenes: int = DEFAULT_SCENES, frames: int = DEFAU
     `out` must not exist or be empty (a half-overwritten world would mix scenes). Deterministic:
     the same arguments give byte-identical files, for any number of workers.
     """
-    for name, value in (("scenes", scenes), ("frames", frames), ("test scenes", test_scenes),
-                        ("test frames", test_frames), ("frame step", frame_step)):
+    for name, value in (
+        ("scenes", scenes),
+        ("frames", frames),
+        ("test scenes", test_scenes),
+        ("test frames", test_frames),
+        ("frame step", frame_step),
+    ):
         if value < 1:
             raise ValueError(f"number of {name} must be >= 1, got {value}")
     if render_step not in RENDER_STEPS:
@@ -425,8 +482,9 @@ def make_demo_world(out: Path, scenes: int = DEFAULT_SCENES, frames: int = DEFAU
     make_folder(out / "labeled")
     # Scenes are independent and seeded by their index: any worker count writes the same bytes.
     parallel = Parallel(n_jobs=workers or available_cpus(), return_as="generator")
-    with tqdm(total=2 * frames * scenes + len(items), unit="frame", desc="synthetic world",
-              disable=not progress) as bar:
+    with tqdm(
+        total=2 * frames * scenes + len(items), unit="frame", desc="synthetic world", disable=not progress
+    ) as bar:
         scene_started = time.perf_counter()
         for _ in parallel(delayed(write_scene)(scene, out / "raw", render_step) for scene in train):
             bar.update(2 * frames)
@@ -441,21 +499,46 @@ def make_demo_world(out: Path, scenes: int = DEFAULT_SCENES, frames: int = DEFAU
     test_indices = [k + 1 for k, item in enumerate(items) if item.split == "test"]
     train_indices = [k + 1 for k, item in enumerate(items) if item.split == "train"]
     write_splits_mat(out / "labeled" / SPLITS_NAME, np.array(test_indices), np.array(train_indices))
-    atomic_write_json(out / "world.json", {
-        "format": FORMAT, "schema_version": SCHEMA_VERSION, "package_version": __version__,
-        "seed": seed, "preset": preset, "frames_per_scene": frames, "fps": KINECT_FPS, "frame_step": frame_step,
-        "render_step": render_step, "timestamp_jitter_s": TIMESTAMP_JITTER_S,
-        "kinect_depth_range_m": [KINECT_MIN_DEPTH_M, MAX_DEPTH_M],
-        "cameras": {"raw_rgb": "RGB_K with RGB_DIST applied (distorted, as the Kinect delivers it)",
-                    "raw_depth": "depth camera DEPTH_K with DEPTH_DIST, pose = RGB pose · depth→RGB extrinsics",
-                    "labeled": "pinhole RGB_K (undistorted), exact z-depth in the RGB camera, no white border"},
-        "scenes": [_scene_record(s) for s in train + test],
-        "labeled": {"file": f"labeled/{LABELED_NAME}", "splits": f"labeled/{SPLITS_NAME}", "images": len(items),
-                    "test": len(test_indices), "train": len(train_indices),
-                    # time_s: seconds from the scene's start_time; index: 1-based, as in splits.mat
-                    "items": [{"index": k + 1, "scene": item.scene.name, "split": item.split,
-                               "time_s": round(item.time, 6)} for k, item in enumerate(items)]},
-    })
-    return WorldSummary(out=out, scenes=[s.name for s in train], test_scenes=[s.name for s in test],
-                        labeled_images=len(items), bytes=_folder_bytes(out),
-                        seconds=time.perf_counter() - started, seconds_per_scene=scene_seconds)
+    atomic_write_json(
+        out / "world.json",
+        {
+            "format": FORMAT,
+            "schema_version": SCHEMA_VERSION,
+            "package_version": __version__,
+            "seed": seed,
+            "preset": preset,
+            "frames_per_scene": frames,
+            "fps": KINECT_FPS,
+            "frame_step": frame_step,
+            "render_step": render_step,
+            "timestamp_jitter_s": TIMESTAMP_JITTER_S,
+            "kinect_depth_range_m": [KINECT_MIN_DEPTH_M, MAX_DEPTH_M],
+            "cameras": {
+                "raw_rgb": "RGB_K with RGB_DIST applied (distorted, as the Kinect delivers it)",
+                "raw_depth": "depth camera DEPTH_K with DEPTH_DIST, pose = RGB pose · depth→RGB extrinsics",
+                "labeled": "pinhole RGB_K (undistorted), exact z-depth in the RGB camera, no white border",
+            },
+            "scenes": [_scene_record(s) for s in train + test],
+            "labeled": {
+                "file": f"labeled/{LABELED_NAME}",
+                "splits": f"labeled/{SPLITS_NAME}",
+                "images": len(items),
+                "test": len(test_indices),
+                "train": len(train_indices),
+                # time_s: seconds from the scene's start_time; index: 1-based, as in splits.mat
+                "items": [
+                    {"index": k + 1, "scene": item.scene.name, "split": item.split, "time_s": round(item.time, 6)}
+                    for k, item in enumerate(items)
+                ],
+            },
+        },
+    )
+    return WorldSummary(
+        out=out,
+        scenes=[s.name for s in train],
+        test_scenes=[s.name for s in test],
+        labeled_images=len(items),
+        bytes=_folder_bytes(out),
+        seconds=time.perf_counter() - started,
+        seconds_per_scene=scene_seconds,
+    )

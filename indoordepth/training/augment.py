@@ -80,7 +80,7 @@ class ColorJitterParams:
             raise ValueError(f"order must be a permutation of {JITTER_OPERATIONS}, got {self.order}")
 
     @classmethod
-    def draw(cls, rng: np.random.Generator, config: AugmentConfig) -> "ColorJitterParams":
+    def draw(cls, rng: np.random.Generator, config: AugmentConfig) -> ColorJitterParams:
         """Uniform factors in the configured ranges and a uniformly random order."""
         return cls(
             brightness=float(rng.uniform(*config.brightness)),
@@ -185,7 +185,7 @@ class Augmentation:
     jitter: ColorJitterParams | None = None
 
     @classmethod
-    def draw(cls, rng: np.random.Generator, config: AugmentConfig) -> "Augmentation":
+    def draw(cls, rng: np.random.Generator, config: AugmentConfig) -> Augmentation:
         """Flip with p = config.flip_p, then jitter with p = config.jitter_p (in this draw order)."""
         flip = bool(rng.random() < config.flip_p)
         jittered = bool(rng.random() < config.jitter_p)

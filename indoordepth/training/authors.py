@@ -28,12 +28,12 @@ from typing import Any
 from torch import Tensor, nn
 
 from indoordepth.model.depth_net import DepthNet
-from indoordepth.training.objective import pose_net_of
 from indoordepth.model.resnet import AUTHORS_ENCODER_EXTRAS
 from indoordepth.model.weights import check_state, load_state_dict_file
 from indoordepth.provenance import sha256_file
 from indoordepth.training.checkpoint import EXPORT_FORMAT, VERSION, CheckpointError, provenance, save_model_file
 from indoordepth.training.config import ConfigError, TrainConfig
+from indoordepth.training.objective import pose_net_of
 
 ENCODER_FILE = "encoder.pth"
 DEPTH_FILE = "depth.pth"
@@ -88,8 +88,13 @@ def _pose_file(key: str) -> str:
     return POSE_ENCODER_FILE if key.startswith("encoder.") else POSE_HEAD_FILES[int(key.split(".")[1])]
 
 
-def _map_state(module: nn.Module, files: dict[str, dict[str, Any]], file_of: Callable[[str], str],
-               authors_key: Callable[[str], str], folder: Path) -> dict[str, Tensor]:
+def _map_state(
+    module: nn.Module,
+    files: dict[str, dict[str, Any]],
+    file_of: Callable[[str], str],
+    authors_key: Callable[[str], str],
+    folder: Path,
+) -> dict[str, Tensor]:
     """The module's state dict from the authors' files: every key present, none left over, shapes equal."""
     own = module.state_dict()
     expected: dict[str, dict[str, Tensor]] = {name: {} for name in files}  # per file, by the authors' keys
@@ -124,38 +129,59 @@ def import_authors(folder: Path, out: Path, force: bool = False, log: Callable[[
     encoder_path = folder / ENCODER_FILE
     encoder = load_state_dict_file(encoder_path)
     width, height = _image_size(encoder, encoder_path)
-    encoder = {k: v for k, v in encoder.items() if k not in AUTHORS_ENCODER_EXTRAS and not k.startswith(CLASSIFIER_PREFIX)}
+    encoder = {
+        k: v for k, v in encoder.items() if k not in AUTHORS_ENCODER_EXTRAS and not k.startswith(CLASSIFIER_PREFIX)
+    }
     depth = load_state_dict_file(folder / DEPTH_FILE)
     pose_present = [name for name in POSE_FILES if (folder / name).exists()]
     if pose_present and len(pose_present) < len(POSE_FILES):
         missing = next(name for name in POSE_FILES if name not in pose_present)
-        raise CheckpointError(f"{folder / missing}: no such file (the folder has {', '.join(pose_present)}: a pose net "
-                              f"needs all of {', '.join(POSE_FILES)}; without any of them the import is depth-only)")
+        raise CheckpointError(
+            f"{folder / missing}: no such file (the folder has {', '.join(pose_present)}: a pose net "
+            f"needs all of {', '.join(POSE_FILES)}; without any of them the import is depth-only)"
+        )
     try:
-        config = TrainConfig.of(num_layers=_encoder_layers(encoder), residual_blocks=AUTHORS_RESIDUAL_BLOCKS,
-                             pose_input_order=AUTHORS_POSE_INPUT_ORDER, image_width=width, image_height=height)
+        config = TrainConfig.of(
+            num_layers=_encoder_layers(encoder),
+            residual_blocks=AUTHORS_RESIDUAL_BLOCKS,
+            pose_input_order=AUTHORS_POSE_INPUT_ORDER,
+            image_width=width,
+            image_height=height,
+        )
     except ConfigError as err:
         raise CheckpointError(f"{encoder_path}: {err}") from err
 
     depth_net = DepthNet(config.model.num_layers)
     num_stages = len(depth_net.decoder.upconvs_0)
     export: dict[str, Any] = {
-        "format": EXPORT_FORMAT, "version": VERSION, "config": config.to_dict(),
-        "depth_net": _map_state(depth_net, {ENCODER_FILE: encoder, DEPTH_FILE: depth},
-                                lambda key: ENCODER_FILE if key.startswith("encoder.") else DEPTH_FILE,
-                                lambda key: _depth_key(key, num_stages), folder),
-        "step": None, "epoch": None, "dataset_sha256": [],
+        "format": EXPORT_FORMAT,
+        "version": VERSION,
+        "config": config.to_dict(),
+        "depth_net": _map_state(
+            depth_net,
+            {ENCODER_FILE: encoder, DEPTH_FILE: depth},
+            lambda key: ENCODER_FILE if key.startswith("encoder.") else DEPTH_FILE,
+            lambda key: _depth_key(key, num_stages),
+            folder,
+        ),
+        "step": None,
+        "epoch": None,
+        "dataset_sha256": [],
     }
     read = [ENCODER_FILE, DEPTH_FILE]
     if pose_present:
         pose_files = {name: load_state_dict_file(folder / name) for name in POSE_FILES}
-        pose_files[POSE_ENCODER_FILE] = {k: v for k, v in pose_files[POSE_ENCODER_FILE].items()
-                                         if not k.startswith(CLASSIFIER_PREFIX)}
+        pose_files[POSE_ENCODER_FILE] = {
+            k: v for k, v in pose_files[POSE_ENCODER_FILE].items() if not k.startswith(CLASSIFIER_PREFIX)
+        }
         pose_net = pose_net_of(config)
         export["pose_net"] = _map_state(pose_net, pose_files, _pose_file, _pose_key, folder)
         read += list(POSE_FILES)
-    export["source"] = {"kind": SOURCE_KIND, "folder": str(folder.resolve()),
-                        "sha256": {name: sha256_file(folder / name) for name in read}}
+    export["source"] = {
+        "kind": SOURCE_KIND,
+        "folder": str(folder.resolve()),
+        "sha256": {name: sha256_file(folder / name) for name in read},
+    }
     export.update(provenance())
     save_model_file(Path(out), export, force, log)
     return AuthorsImport(export=export, config=config, has_pose_net=bool(pose_present))

@@ -68,15 +68,16 @@ class TrainBatch:
     def __len__(self) -> int:
         return self.target.shape[0]
 
-    def _map(self, fn: Callable[[Tensor], Tensor]) -> "TrainBatch":
-        return replace(self, **{f.name: fn(getattr(self, f.name)) for f in fields(self)
-                                if getattr(self, f.name) is not None})
+    def _map(self, fn: Callable[[Tensor], Tensor]) -> TrainBatch:
+        return replace(
+            self, **{f.name: fn(getattr(self, f.name)) for f in fields(self) if getattr(self, f.name) is not None}
+        )
 
-    def to(self, device: torch.device | str, non_blocking: bool = True) -> "TrainBatch":
+    def to(self, device: torch.device | str, non_blocking: bool = True) -> TrainBatch:
         """The batch on `device` (asynchronous copies from pinned memory when non_blocking)."""
         return self._map(lambda t: t.to(device, non_blocking=non_blocking))
 
-    def pin_memory(self) -> "TrainBatch":
+    def pin_memory(self) -> TrainBatch:
         """The batch in page-locked memory; called by DataLoader(pin_memory=True)."""
         return self._map(lambda t: t.pin_memory())
 
@@ -138,11 +139,13 @@ def resize_batch(batch: TrainBatch, width: int, height: int) -> TrainBatch:
     return replace(batch, **changes)
 
 
-def prepare_batch(batch: TrainBatch, device: torch.device, size: tuple[int, int],
-                  channels_last: bool = False) -> TrainBatch:
+def prepare_batch(
+    batch: TrainBatch, device: torch.device, size: tuple[int, int], channels_last: bool = False
+) -> TrainBatch:
     """The batch on `device` at network size (W, H), its images channels_last on CUDA when asked."""
     batch = resize_batch(batch.to(device), *size)
     if device.type == "cuda" and channels_last:
-        batch = replace(batch, **{name: getattr(batch, name).contiguous(memory_format=torch.channels_last)
-                                  for name in IMAGE_FIELDS})
+        batch = replace(
+            batch, **{name: getattr(batch, name).contiguous(memory_format=torch.channels_last) for name in IMAGE_FIELDS}
+        )
     return batch

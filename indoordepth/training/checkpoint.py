@@ -90,12 +90,25 @@ class TrainState:
 
 def save_training(path: Path, state: TrainState, config: TrainConfig, extras: dict[str, Any]) -> None:
     """Write a training checkpoint of `state`, the RNG streams, `config` and `extras` (provenance)."""
-    save(path, {"format": TRAINING_FORMAT, "version": VERSION, "config": config.to_dict(),
-                "depth_net": state.depth_net.state_dict(), "pose_net": state.pose_net.state_dict(),
-                "optimizer": state.optimizer.state_dict(),
-                "scaler": state.scaler.state_dict(), "epoch": state.epoch, "batches_done": state.batches_done,
-                "step": state.step, "nonfinite_skipped": state.nonfinite_skipped, "rng": rng_state(),
-                **extras, **provenance()})
+    save(
+        path,
+        {
+            "format": TRAINING_FORMAT,
+            "version": VERSION,
+            "config": config.to_dict(),
+            "depth_net": state.depth_net.state_dict(),
+            "pose_net": state.pose_net.state_dict(),
+            "optimizer": state.optimizer.state_dict(),
+            "scaler": state.scaler.state_dict(),
+            "epoch": state.epoch,
+            "batches_done": state.batches_done,
+            "step": state.step,
+            "nonfinite_skipped": state.nonfinite_skipped,
+            "rng": rng_state(),
+            **extras,
+            **provenance(),
+        },
+    )
 
 
 def load_training(checkpoint: dict[str, Any], state: TrainState, path: Path) -> None:
@@ -136,8 +149,9 @@ def provenance() -> dict[str, str]:
     return {"package_version": __version__, "git_commit": git_commit()}
 
 
-def export_depth_model(checkpoint: Path, out: Path, force: bool = False,
-                       log: Callable[[str], None] = print) -> dict[str, Any]:
+def export_depth_model(
+    checkpoint: Path, out: Path, force: bool = False, log: Callable[[str], None] = print
+) -> dict[str, Any]:
     """Write the depth net's weights and the config of a training checkpoint (loads anywhere, no CUDA).
 
     An `out` of other content is refused unless force (`save_model_file`).
@@ -148,9 +162,16 @@ def export_depth_model(checkpoint: Path, out: Path, force: bool = False,
     if state["format"] != TRAINING_FORMAT:
         raise CheckpointError(f"{checkpoint}: already an exported model")
     config = checkpoint_config(state, checkpoint)
-    export = {"format": EXPORT_FORMAT, "version": VERSION, "config": config.to_dict(),
-              "depth_net": state["depth_net"], "step": state["step"], "epoch": state["epoch"],
-              "dataset_sha256": state.get("dataset_sha256", []), **provenance()}
+    export = {
+        "format": EXPORT_FORMAT,
+        "version": VERSION,
+        "config": config.to_dict(),
+        "depth_net": state["depth_net"],
+        "step": state["step"],
+        "epoch": state["epoch"],
+        "dataset_sha256": state.get("dataset_sha256", []),
+        **provenance(),
+    }
     save_model_file(out, export, force, log)
     return export
 
@@ -169,8 +190,13 @@ def load_depth_net(path: Path, device: torch.device | str = "cpu") -> tuple[Dept
 
 # Options that decide what a network's weights mean: a file's and the run's must agree.
 DEPTH_NET_OPTIONS = ("num_layers",)
-POSE_NET_OPTIONS = ("num_layers", "residual_blocks", "pose_input_order", "pose_rotation_scale",
-                    "pose_translation_scale")
+POSE_NET_OPTIONS = (
+    "num_layers",
+    "residual_blocks",
+    "pose_input_order",
+    "pose_rotation_scale",
+    "pose_translation_scale",
+)
 
 
 def init_networks(path: Path, depth_net: nn.Module, pose_net: nn.Module, config: TrainConfig) -> dict[str, Any]:
@@ -189,13 +215,19 @@ def init_networks(path: Path, depth_net: nn.Module, pose_net: nn.Module, config:
     for name in DEPTH_NET_OPTIONS + (POSE_NET_OPTIONS if "pose_net" in state else ()):
         theirs, ours = getattr(file_config.model, name), getattr(config.model, name)
         if theirs != ours:
-            raise CheckpointError(f"{path}: its networks have {name} {theirs!r}, this run {ours!r} "
-                                  f"(set --{name.replace('_', '-')} {theirs})")
+            raise CheckpointError(
+                f"{path}: its networks have {name} {theirs!r}, this run {ours!r} "
+                f"(set --{name.replace('_', '-')} {theirs})"
+            )
     load_state_strict(depth_net, state["depth_net"], f"{path}: depth_net does not match the code")
     if "pose_net" in state:
         load_state_strict(pose_net, state["pose_net"], f"{path}: pose_net does not match the code")
-    record = {"path": str(Path(path).resolve()), "sha256": sha256_file(path), "format": state["format"],
-              "networks": networks}
+    record = {
+        "path": str(Path(path).resolve()),
+        "sha256": sha256_file(path),
+        "format": state["format"],
+        "networks": networks,
+    }
     if "source" in state:
         record["source"] = state["source"]
     return record
@@ -231,6 +263,7 @@ def resolve_checkpoint(path: Path) -> Path:
     for candidate in (run_checkpoint_path(path), path / "last.pt"):
         if candidate.is_file():
             return candidate
-    raise CheckpointError(f"{path}: a folder without a checkpoint (no checkpoints/last.pt or last.pt in it); give a "
-                          "run folder, a training checkpoint or an exported model (.pt)")
-
+    raise CheckpointError(
+        f"{path}: a folder without a checkpoint (no checkpoints/last.pt or last.pt in it); give a "
+        "run folder, a training checkpoint or an exported model (.pt)"
+    )

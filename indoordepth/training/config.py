@@ -20,7 +20,12 @@ from indoordepth.camera import FLIP_CONVENTIONS, TRAIN_HEIGHT, TRAIN_WIDTH
 from indoordepth.errors import IndoorDepthError
 from indoordepth.machine import available_cpus
 from indoordepth.model.losses import LossConfig, default_stage_weights
-from indoordepth.model.pose_net import POSE_INPUT_DOWNSAMPLES, POSE_INPUT_ORDERS, POSE_OUTPUT_SCALE, RESIDUAL_BLOCK_CHOICES
+from indoordepth.model.pose_net import (
+    POSE_INPUT_DOWNSAMPLES,
+    POSE_INPUT_ORDERS,
+    POSE_OUTPUT_SCALE,
+    RESIDUAL_BLOCK_CHOICES,
+)
 from indoordepth.model.resnet import RESNET_DEPTHS
 from indoordepth.model.view_synthesis import POSE_CHAINS
 from indoordepth.network_size import network_size_problem, parse_size
@@ -69,26 +74,46 @@ class DataConfig:
     """The shards (folders written by `indoor-prep build-shards`) and how samples are drawn from them."""
 
     shards: tuple[str, ...] = option((), help="build-shards OUT_DIRs to train on", flag="SHARD_DIR")
-    val_shards: tuple[str, ...] = option((), help="validation shard folders built --with-depth", metavar="DIR",
-                                         default_text="the training shards if they carry depth")
-    verify_shards: bool = option(True, help="skip re-hashing the shards against their manifests at start "
-                                 "(default: verify)")
-    image_width: int = option(TRAIN_WIDTH, help="network resolution; smaller than the shards' 320x256 resizes on "
-                              "the fly", flag="--image-size", metavar="WxH", parse=parse_size,
-                              sets=("image_width", "image_height"), default_text=f"{TRAIN_WIDTH}x{TRAIN_HEIGHT}")
+    val_shards: tuple[str, ...] = option(
+        (),
+        help="validation shard folders built --with-depth",
+        metavar="DIR",
+        default_text="the training shards if they carry depth",
+    )
+    verify_shards: bool = option(
+        True, help="skip re-hashing the shards against their manifests at start (default: verify)"
+    )
+    image_width: int = option(
+        TRAIN_WIDTH,
+        help="network resolution; smaller than the shards' 320x256 resizes on the fly",
+        flag="--image-size",
+        metavar="WxH",
+        parse=parse_size,
+        sets=("image_width", "image_height"),
+        default_text=f"{TRAIN_WIDTH}x{TRAIN_HEIGHT}",
+    )
     image_height: int = option(TRAIN_HEIGHT, help="network height (set with --image-size)", flag="")
     augment: bool = option(True, help="no colour jitter or flip (default: both, p = 0.5)")
     # "pixel": W − 1 − cx, exact for the array flip with pixel centres at integer columns, the
     # geometry's convention; "authors": W − cx, their code's, one pixel off.
-    flip_cx: str = option("pixel", help="cx of a flipped sample: pixel = W − 1 − cx, exact for the array flip; "
-                          "authors = W − cx, their code's, one pixel off", choices=FLIP_CONVENTIONS)
+    flip_cx: str = option(
+        "pixel",
+        help="cx of a flipped sample: pixel = W − 1 − cx, exact for the array flip; "
+        "authors = W − cx, their code's, one pixel off",
+        choices=FLIP_CONVENTIONS,
+    )
     num_plane_sets: int = option(NUM_PLANE_SETS, help="plane key sets drawn per sample")
     num_line_sets: int = option(NUM_LINE_SETS, help="line key sets drawn per sample")
 
     def __post_init__(self) -> None:
         check_image_size(self.image_width, self.image_height)
-        _check([(self.num_plane_sets >= 1, "num_plane_sets must be >= 1"),
-                (self.num_line_sets >= 1, "num_line_sets must be >= 1")], self)
+        _check(
+            [
+                (self.num_plane_sets >= 1, "num_plane_sets must be >= 1"),
+                (self.num_line_sets >= 1, "num_line_sets must be >= 1"),
+            ],
+            self,
+        )
 
 
 @dataclass(frozen=True)
@@ -97,32 +122,56 @@ class ModelConfig:
 
     num_layers: int = option(18, help="ResNet depth of both encoders", choices=RESNET_DEPTHS)
     residual_blocks: int = option(2, help="residual pose blocks n", choices=RESIDUAL_BLOCK_CHOICES)
-    pose_chain: str = option("rewarp", help="rewarp: the authors' re-warping; compose: T0·T1·T2, one resampling",
-                             choices=POSE_CHAINS)
+    pose_chain: str = option(
+        "rewarp", help="rewarp: the authors' re-warping; compose: T0·T1·T2, one resampling", choices=POSE_CHAINS
+    )
     # "temporal": frames enter the pose encoder in time order, a source before the target's pose is
     # inverted (the authors', Monodepth2); "target-first": always cat(target, source), never inverted.
-    pose_input_order: str = option("temporal", help="temporal: frames in time order, the pose of a source before "
-                                   "the target inverted (the authors'); target-first: always (target, source)",
-                                   choices=POSE_INPUT_ORDERS)
-    pose_input_downsample: int = option(1, help="average the frame pairs over k×k pixels before the pose encoder "
-                                        "(2: its work ÷ 4; the warps stay at full resolution)",
-                                        choices=POSE_INPUT_DOWNSAMPLES)
-    pose_rotation_scale: float = option(POSE_OUTPUT_SCALE, help="scale of the pose heads' rotation output, radians "
-                                        "(Monodepth2's)")
-    pose_translation_scale: float = option(POSE_OUTPUT_SCALE, help="scale of the pose heads' translation output "
-                                           "(Monodepth2's; larger reaches a scene's step in fewer updates)")
-    pose_unflip: bool = option(False, help="the pose network sees flipped samples mirrored back and mirrors its "
-                               "transform (flip-equivariant pose; default: it sees the flipped frames, as the authors')")
-    encoder_weights: str | None = option(None, help="torchvision ImageNet ResNet state dict (.pth), or the "
-                                         "authors' encoder.pth, for both encoders", metavar="PATH")
-    init_from: str | None = option(None, help="start from every network in this export (indoor-train export or "
-                                   "import-authors) or training checkpoint; a new run, not a resume",
-                                   metavar="MODEL.pt")
+    pose_input_order: str = option(
+        "temporal",
+        help="temporal: frames in time order, the pose of a source before "
+        "the target inverted (the authors'); target-first: always (target, source)",
+        choices=POSE_INPUT_ORDERS,
+    )
+    pose_input_downsample: int = option(
+        1,
+        help="average the frame pairs over k×k pixels before the pose encoder "
+        "(2: its work ÷ 4; the warps stay at full resolution)",
+        choices=POSE_INPUT_DOWNSAMPLES,
+    )
+    pose_rotation_scale: float = option(
+        POSE_OUTPUT_SCALE, help="scale of the pose heads' rotation output, radians (Monodepth2's)"
+    )
+    pose_translation_scale: float = option(
+        POSE_OUTPUT_SCALE,
+        help="scale of the pose heads' translation output "
+        "(Monodepth2's; larger reaches a scene's step in fewer updates)",
+    )
+    pose_unflip: bool = option(
+        False,
+        help="the pose network sees flipped samples mirrored back and mirrors its "
+        "transform (flip-equivariant pose; default: it sees the flipped frames, as the authors')",
+    )
+    encoder_weights: str | None = option(
+        None,
+        help="torchvision ImageNet ResNet state dict (.pth), or the authors' encoder.pth, for both encoders",
+        metavar="PATH",
+    )
+    init_from: str | None = option(
+        None,
+        help="start from every network in this export (indoor-train export or "
+        "import-authors) or training checkpoint; a new run, not a resume",
+        metavar="MODEL.pt",
+    )
 
     def __post_init__(self) -> None:
-        _check([(0 < self.pose_rotation_scale < math.inf, "pose_rotation_scale must be a finite number > 0"),
-                (0 < self.pose_translation_scale < math.inf, "pose_translation_scale must be a finite number > 0")],
-               self)
+        _check(
+            [
+                (0 < self.pose_rotation_scale < math.inf, "pose_rotation_scale must be a finite number > 0"),
+                (0 < self.pose_translation_scale < math.inf, "pose_translation_scale must be a finite number > 0"),
+            ],
+            self,
+        )
 
 
 @dataclass(frozen=True)
@@ -132,27 +181,37 @@ class OptimConfig:
     batch_size: int = option(16, help="samples per step and rank")
     epochs: int = option(30, help="epochs")
     lr: float = option(1e-4, help="Adam learning rate")
-    pose_lr: float | None = option(None, help="Adam learning rate of the pose network (the schedule and warm-up "
-                                   "scale it like --lr)", default_text="--lr")
-    lr_schedule: str = option("step", help="step: lr ×= --lr-decay after each of --lr-decay-epochs (the paper); "
-                              "cosine: from lr down to lr × --lr-decay over the run's steps (--max-steps, else every "
-                              "epoch; a resume with another --max-steps reshapes the rest of the curve)",
-                              choices=LR_SCHEDULES)
+    pose_lr: float | None = option(
+        None,
+        help="Adam learning rate of the pose network (the schedule and warm-up scale it like --lr)",
+        default_text="--lr",
+    )
+    lr_schedule: str = option(
+        "step",
+        help="step: lr ×= --lr-decay after each of --lr-decay-epochs (the paper); "
+        "cosine: from lr down to lr × --lr-decay over the run's steps (--max-steps, else every "
+        "epoch; a resume with another --max-steps reshapes the rest of the curve)",
+        choices=LR_SCHEDULES,
+    )
     lr_decay_epochs: tuple[int, ...] = option((20,), help="epochs after which lr ×= --lr-decay")
     lr_decay: float = option(0.1, help="learning-rate decay factor")
     lr_warmup_steps: int = option(0, help="linear learning-rate warm-up over this many steps")
     grad_clip: float | None = option(None, help="clip the global gradient norm", default_text="no clipping")
 
     def __post_init__(self) -> None:
-        _check([(self.batch_size >= 1, "batch_size must be >= 1"),
+        _check(
+            [
+                (self.batch_size >= 1, "batch_size must be >= 1"),
                 (self.epochs >= 1, "epochs must be >= 1"),
                 (0 < self.lr < math.inf, "lr must be a finite number > 0"),
                 (self.pose_lr is None or 0 < self.pose_lr < math.inf, "pose_lr must be a finite number > 0"),
                 (0 < self.lr_decay <= 1, "lr_decay must be in (0, 1]"),
                 (self.lr_warmup_steps >= 0, "lr_warmup_steps must be >= 0"),
                 (all(e >= 1 for e in self.lr_decay_epochs), "lr_decay_epochs must be >= 1"),
-                (self.grad_clip is None or 0 < self.grad_clip < math.inf, "grad_clip must be a finite number > 0")],
-               self)
+                (self.grad_clip is None or 0 < self.grad_clip < math.inf, "grad_clip must be a finite number > 0"),
+            ],
+            self,
+        )
 
 
 MAX_SEED = 2**64  # torch.manual_seed takes 64-bit seeds
@@ -164,34 +223,55 @@ class RuntimeConfig:
 
     seed: int = option(0, help="run seed (model init, shuffle, augmentation, key sets)")
     device: str = option("auto", help="auto (CUDA if present), cpu, cuda or cuda:N")
-    amp: str = option("auto", help="mixed precision: auto = bf16 (fp16 + grad scaler without bf16) on CUDA, off "
-                      "on CPU", choices=AMP_MODES)
+    amp: str = option(
+        "auto",
+        help="mixed precision: auto = bf16 (fp16 + grad scaler without bf16) on CUDA, off on CPU",
+        choices=AMP_MODES,
+    )
     # On the CPU channels_last measured no faster here and changes rounding: CUDA only.
     channels_last: bool = option(True, help="keep NCHW on CUDA (default: channels_last)")
-    compile: str = option("off", help="torch.compile: 'loss' the photometric error map (CPU step ≈ 0.93×, ~1 min "
-                          "to compile), 'all' (or --compile alone) the whole objective", choices=COMPILE_MODES,
-                          const="all")
-    workers: int = option(help="DataLoader worker processes", factory=lambda: min(4, available_cpus()),
-                          default_text="4, at most one per available CPU")
+    compile: str = option(
+        "off",
+        help="torch.compile: 'loss' the photometric error map (CPU step ≈ 0.93×, ~1 min "
+        "to compile), 'all' (or --compile alone) the whole objective",
+        choices=COMPILE_MODES,
+        const="all",
+    )
+    workers: int = option(
+        help="DataLoader worker processes",
+        factory=lambda: min(4, available_cpus()),
+        default_text="4, at most one per available CPU",
+    )
     log_every: int = option(50, help="steps between metrics.jsonl lines")
     checkpoint_every: int = option(1000, help="steps between checkpoints (also at each epoch end)")
-    keep_checkpoints: bool = option(False, help="also keep every --checkpoint-every checkpoint as "
-                                    "checkpoints/step_NNNNNNN.pt (default: only last.pt)")
+    keep_checkpoints: bool = option(
+        False,
+        help="also keep every --checkpoint-every checkpoint as checkpoints/step_NNNNNNN.pt (default: only last.pt)",
+    )
     val_every: int = option(0, help="steps between validations (0: at each epoch end)")
     val_samples: int = option(64, help="validation images per validation")
-    max_steps: int | None = option(None, help="stop after this many steps (a checkpoint is written)",
-                                   default_text="every epoch")
-    time_limit: float | None = option(None, help="stop after this many seconds (a checkpoint is written)",
-                                      default_text="none")
+    max_steps: int | None = option(
+        None, help="stop after this many steps (a checkpoint is written)", default_text="every epoch"
+    )
+    time_limit: float | None = option(
+        None, help="stop after this many seconds (a checkpoint is written)", default_text="none"
+    )
     max_nonfinite: int = option(10, help="consecutive non-finite losses that stop the run")
-    on_collapse: str = option("warn", help="a sign of scale collapse (depth or pose scale running away, degenerate "
-                              "views; logged on every --log-every step): warn, or stop with a checkpoint",
-                              choices=COLLAPSE_ACTIONS)
+    on_collapse: str = option(
+        "warn",
+        help="a sign of scale collapse (depth or pose scale running away, degenerate "
+        "views; logged on every --log-every step): warn, or stop with a checkpoint",
+        choices=COLLAPSE_ACTIONS,
+    )
 
     def __post_init__(self) -> None:
-        _check([(0 <= self.seed < MAX_SEED, f"seed must be in [0, {MAX_SEED - 1}] (what torch.manual_seed takes)"),
-                (self.device in ("auto", "cpu") or self.device.startswith("cuda"),
-                 "device must be auto, cpu, cuda or cuda:N"),
+        _check(
+            [
+                (0 <= self.seed < MAX_SEED, f"seed must be in [0, {MAX_SEED - 1}] (what torch.manual_seed takes)"),
+                (
+                    self.device in ("auto", "cpu") or self.device.startswith("cuda"),
+                    "device must be auto, cpu, cuda or cuda:N",
+                ),
                 (self.workers >= 0, "workers must be >= 0"),
                 (self.log_every >= 1, "log_every must be >= 1"),
                 (self.checkpoint_every >= 1, "checkpoint_every must be >= 1"),
@@ -199,14 +279,23 @@ class RuntimeConfig:
                 (self.val_samples >= 1, "val_samples must be >= 1"),
                 (self.max_steps is None or self.max_steps >= 1, "max_steps must be >= 1"),
                 (self.time_limit is None or self.time_limit > 0, "time_limit must be > 0"),
-                (self.max_nonfinite >= 1, "max_nonfinite must be >= 1")], self)
+                (self.max_nonfinite >= 1, "max_nonfinite must be >= 1"),
+            ],
+            self,
+        )
 
 
-SECTIONS: dict[str, type] = {"data": DataConfig, "model": ModelConfig, "loss": LossConfig, "optim": OptimConfig,
-                             "runtime": RuntimeConfig}
+SECTIONS: dict[str, type] = {
+    "data": DataConfig,
+    "model": ModelConfig,
+    "loss": LossConfig,
+    "optim": OptimConfig,
+    "runtime": RuntimeConfig,
+}
 # Field name → (section name, dataclass field); names are unique across sections.
 FIELDS: dict[str, tuple[str, dataclasses.Field]] = {
-    f.name: (section, f) for section, cls in SECTIONS.items() for f in dataclasses.fields(cls)}
+    f.name: (section, f) for section, cls in SECTIONS.items() for f in dataclasses.fields(cls)
+}
 
 
 @dataclass(frozen=True)
@@ -224,12 +313,14 @@ class TrainConfig:
         if len(self.loss.stage_weights) != stages:
             authors = ",".join(f"{w:g}" for w in default_stage_weights(self.model.residual_blocks))
             weights, blocks = flag("stage_weights"), flag("residual_blocks")
-            raise ConfigError(f"stage_weights needs {stages} weights (1 + residual_blocks), "
-                              f"got {list(self.loss.stage_weights)}; give {weights} (the authors' for "
-                              f"{blocks} {self.model.residual_blocks}: {weights} {authors})")
+            raise ConfigError(
+                f"stage_weights needs {stages} weights (1 + residual_blocks), "
+                f"got {list(self.loss.stage_weights)}; give {weights} (the authors' for "
+                f"{blocks} {self.model.residual_blocks}: {weights} {authors})"
+            )
 
     @classmethod
-    def of(cls, **values: Any) -> "TrainConfig":
+    def of(cls, **values: Any) -> TrainConfig:
         """A config from flat `field=value` pairs, each checked for its type; `stage_weights`, when not
         given, follows `residual_blocks` (the authors' (0, 1, …, 1))."""
         unknown = sorted(set(values) - FIELDS.keys())
@@ -252,15 +343,18 @@ class TrainConfig:
         """Every field by its name, as `of` takes them."""
         return {name: getattr(getattr(self, section), name) for name, (section, _) in FIELDS.items()}
 
-    def replace(self, **changes: Any) -> "TrainConfig":
+    def replace(self, **changes: Any) -> TrainConfig:
         """A copy with flat `field=value` changes."""
         return TrainConfig.of(**{**self.flat(), **changes})
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-able values by section (tuples as lists)."""
-        return {section: {k: list(v) if isinstance(v, tuple) else v
-                          for k, v in dataclasses.asdict(getattr(self, section)).items()}
-                for section in SECTIONS}
+        return {
+            section: {
+                k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(getattr(self, section)).items()
+            }
+            for section in SECTIONS
+        }
 
 
 def flag(name: str) -> str:
@@ -290,7 +384,7 @@ def field_value(name: str, value: Any) -> Any:
         if message is not None:
             raise ConfigError(message)
         return value
-    item = kind[len("tuple["):].split(",")[0]
+    item = kind[len("tuple[") :].split(",")[0]
     if isinstance(value, str) and item == "str":
         return (value,)  # one folder
     if not isinstance(value, (list, tuple)):
@@ -304,9 +398,12 @@ def _scalar(name: str, value: Any, kind: str) -> Any:
             value = float(value)
         except ValueError:
             pass
-    ok = {"int": isinstance(value, int) and not isinstance(value, bool),
-          "float": isinstance(value, (int, float)) and not isinstance(value, bool),
-          "str": isinstance(value, str), "bool": isinstance(value, bool)}[kind]
+    ok = {
+        "int": isinstance(value, int) and not isinstance(value, bool),
+        "float": isinstance(value, (int, float)) and not isinstance(value, bool),
+        "str": isinstance(value, str),
+        "bool": isinstance(value, bool),
+    }[kind]
     if not ok:
         raise ConfigError(f"{name} must be {_KINDS[kind]}, got {value!r}")
     return float(value) if kind == "float" else value
@@ -329,15 +426,18 @@ def read_config_file(path: Path) -> dict[str, Any]:
     except OSError as err:
         raise ConfigError(f"{path}: cannot read config ({err.strerror or err})") from err
     except UnicodeDecodeError as err:
-        raise ConfigError(f"{path}: not a UTF-8 text file ({err.reason} at byte {err.start}); a config is YAML or "
-                          "JSON text") from None
+        raise ConfigError(
+            f"{path}: not a UTF-8 text file ({err.reason} at byte {err.start}); a config is YAML or JSON text"
+        ) from None
     is_yaml = path.suffix in (".yaml", ".yml")
     if is_yaml:
         try:
             import yaml
         except ImportError:
-            raise ConfigError(f"{path}: reading YAML needs PyYAML, which is not installed (pip install pyyaml), "
-                              "or give the config as JSON") from None
+            raise ConfigError(
+                f"{path}: reading YAML needs PyYAML, which is not installed (pip install pyyaml), "
+                "or give the config as JSON"
+            ) from None
     try:
         values = (yaml.safe_load(text) or {}) if is_yaml else json.loads(text)
     except Exception as err:  # yaml.YAMLError or json.JSONDecodeError: both are the file's mistakes
@@ -367,8 +467,9 @@ def absolute_path_value(name: str, value: Any) -> Any:
     return str(Path(value).absolute())
 
 
-def resolve_config(file: Path | None = None, overrides: dict[str, Any] | None = None,
-                   base: TrainConfig | None = None) -> TrainConfig:
+def resolve_config(
+    file: Path | None = None, overrides: dict[str, Any] | None = None, base: TrainConfig | None = None
+) -> TrainConfig:
     """defaults (or `base`) → file → flat overrides (None values in overrides mean "not given").
 
     The paths a file or an override gives are made absolute (from the current folder).

@@ -29,13 +29,20 @@ from torch.utils.data import DataLoader, Dataset, Sampler
 from indoordepth.errors import IndoorDepthError
 from indoordepth.machine import exit_with
 from indoordepth.network_input import to_unit_float
-from indoordepth.pipeline.manifest import ManifestError, load_manifest, verify as verify_manifest
+from indoordepth.pipeline.manifest import ManifestError, load_manifest
+from indoordepth.pipeline.manifest import verify as verify_manifest
 from indoordepth.pipeline.shards import ShardFormatError, ShardReader
 from indoordepth.provenance import sha256_file
-from indoordepth.training.augment import AugmentConfig, Augmentation, hflip_sample, jitter
+from indoordepth.training.augment import Augmentation, AugmentConfig, hflip_sample, jitter
 from indoordepth.training.batch import TrainSample, collate
-from indoordepth.training.keysets import (NUM_LINE_SETS, NUM_PLANE_SETS, POINTS_PER_LINE_SET,
-                                          POINTS_PER_PLANE_SET, line_keysets, plane_keysets)
+from indoordepth.training.keysets import (
+    NUM_LINE_SETS,
+    NUM_PLANE_SETS,
+    POINTS_PER_LINE_SET,
+    POINTS_PER_PLANE_SET,
+    line_keysets,
+    plane_keysets,
+)
 
 SampleKey = tuple[int, int]  # (epoch, global sample index)
 
@@ -53,9 +60,16 @@ class ShardDataset(Dataset[TrainSample]):
     The HDF5 files are opened lazily, once per process (DataLoader worker).
     """
 
-    def __init__(self, folders: Sequence[Path], seed: int, augment: bool = True,
-                 num_plane_sets: int = NUM_PLANE_SETS, num_line_sets: int = NUM_LINE_SETS,
-                 verify: bool = True, augment_config: AugmentConfig | None = None) -> None:
+    def __init__(
+        self,
+        folders: Sequence[Path],
+        seed: int,
+        augment: bool = True,
+        num_plane_sets: int = NUM_PLANE_SETS,
+        num_line_sets: int = NUM_LINE_SETS,
+        verify: bool = True,
+        augment_config: AugmentConfig | None = None,
+    ) -> None:
         if seed < 0:
             raise DatasetError(f"the seed must be >= 0, got {seed}")
         if num_plane_sets < 0 or num_line_sets < 0:
@@ -80,8 +94,13 @@ class ShardDataset(Dataset[TrainSample]):
                 raise DatasetError(f"refusing shard folder {folder}: {err}") from err
             if not manifest["shards"]:
                 raise DatasetError(f"refusing shard folder {folder}: no shards in its manifest")
-            self.provenance.append({"folder": str(folder.resolve()), "dataset_sha256": str(manifest.get("dataset_sha256", "")),
-                                    "manifest_sha256": sha256_file(folder / "manifest.json")})
+            self.provenance.append(
+                {
+                    "folder": str(folder.resolve()),
+                    "dataset_sha256": str(manifest.get("dataset_sha256", "")),
+                    "manifest_sha256": sha256_file(folder / "manifest.json"),
+                }
+            )
             for entry in manifest["shards"]:
                 path = (folder / entry["file"]).resolve()
                 if path in seen:
@@ -138,13 +157,21 @@ class ShardDataset(Dataset[TrainSample]):
         planes = plane_keysets(sample.planes, rng, self.num_plane_sets, POINTS_PER_PLANE_SET)
         lines = line_keysets(sample.lines, width, height, rng, self.num_line_sets, POINTS_PER_LINE_SET)
         return TrainSample(
-            target=originals[0], source_before=originals[1], source_after=originals[2],
-            target_aug=inputs[0], source_before_aug=inputs[1], source_after_aug=inputs[2],
+            target=originals[0],
+            source_before=originals[1],
+            source_after=originals[2],
+            target_aug=inputs[0],
+            source_before_aug=inputs[1],
+            source_after_aug=inputs[2],
             K=torch.from_numpy(sample.K.astype(np.float32)),
-            plane_keysets=torch.from_numpy(planes.indices), line_keysets=torch.from_numpy(lines.indices),
-            plane_valid=planes.valid, line_valid=lines.valid,
-            flipped=augmentation.flip, jittered=augmentation.jitter is not None,
-            index=index, epoch=epoch,
+            plane_keysets=torch.from_numpy(planes.indices),
+            line_keysets=torch.from_numpy(lines.indices),
+            plane_valid=planes.valid,
+            line_valid=lines.valid,
+            flipped=augmentation.flip,
+            jittered=augmentation.jitter is not None,
+            index=index,
+            epoch=epoch,
             depth=None if sample.depth is None else torch.from_numpy(np.ascontiguousarray(sample.depth))[None],
         )
 
@@ -159,8 +186,15 @@ class ResumableSampler(Sampler[SampleKey]):
     epoch e after n samples sees the same remaining order.
     """
 
-    def __init__(self, num_samples: int, seed: int, shuffle: bool = True, drop_last: bool = False,
-                 rank: int = 0, world_size: int = 1) -> None:
+    def __init__(
+        self,
+        num_samples: int,
+        seed: int,
+        shuffle: bool = True,
+        drop_last: bool = False,
+        rank: int = 0,
+        world_size: int = 1,
+    ) -> None:
         if num_samples <= 0:
             raise ValueError(f"num_samples must be > 0, got {num_samples}")
         if world_size < 1 or not 0 <= rank < world_size:
@@ -207,10 +241,10 @@ class ResumableSampler(Sampler[SampleKey]):
             order = (order * math.ceil(total / n))[:total]
         else:
             order = order[:total]
-        return order[self.rank:total:self.world_size]
+        return order[self.rank : total : self.world_size]
 
     def __iter__(self) -> Iterator[SampleKey]:
-        return iter([(self.epoch, i) for i in self.indices()[self._skip:]])
+        return iter([(self.epoch, i) for i in self.indices()[self._skip :]])
 
     def __len__(self) -> int:
         return self.samples_per_rank - self._skip
@@ -226,9 +260,19 @@ def _init_worker(owner: int, worker_id: int) -> None:
     cv2.setNumThreads(1)
 
 
-def make_loader(dataset: ShardDataset, batch_size: int, shuffle: bool, num_workers: int, seed: int,
-                drop_last: bool, rank: int = 0, world_size: int = 1, prefetch_factor: int = 4,
-                pin_memory: bool | None = None, start_method: str = "forkserver") -> DataLoader:
+def make_loader(
+    dataset: ShardDataset,
+    batch_size: int,
+    shuffle: bool,
+    num_workers: int,
+    seed: int,
+    drop_last: bool,
+    rank: int = 0,
+    world_size: int = 1,
+    prefetch_factor: int = 4,
+    pin_memory: bool | None = None,
+    start_method: str = "forkserver",
+) -> DataLoader:
     """A DataLoader of TrainBatch over `dataset` with a ResumableSampler (`loader.sampler`).
 
     Call `loader.sampler.set_epoch(e)` before each epoch (and `skip(n)` to resume mid-epoch).
@@ -245,13 +289,27 @@ def make_loader(dataset: ShardDataset, batch_size: int, shuffle: bool, num_worke
         raise ValueError(f"need batch_size >= 1 and num_workers >= 0, got {batch_size}, {num_workers}")
     if start_method not in ("forkserver", "spawn"):
         raise ValueError(f"start_method must be 'forkserver' or 'spawn', got {start_method!r}")
-    sampler = ResumableSampler(len(dataset), seed, shuffle=shuffle, drop_last=drop_last,
-                               rank=rank, world_size=world_size)
-    workers = {"persistent_workers": True, "prefetch_factor": prefetch_factor,
-               "worker_init_fn": partial(_init_worker, os.getpid()),
-               "multiprocessing_context": start_method} if num_workers > 0 else {}
+    sampler = ResumableSampler(
+        len(dataset), seed, shuffle=shuffle, drop_last=drop_last, rank=rank, world_size=world_size
+    )
+    workers = (
+        {
+            "persistent_workers": True,
+            "prefetch_factor": prefetch_factor,
+            "worker_init_fn": partial(_init_worker, os.getpid()),
+            "multiprocessing_context": start_method,
+        }
+        if num_workers > 0
+        else {}
+    )
     return DataLoader(
-        dataset, batch_size=batch_size, sampler=sampler, num_workers=num_workers, collate_fn=collate,
-        pin_memory=torch.cuda.is_available() if pin_memory is None else pin_memory, drop_last=drop_last,
-        generator=torch.Generator().manual_seed(seed), **workers,
+        dataset,
+        batch_size=batch_size,
+        sampler=sampler,
+        num_workers=num_workers,
+        collate_fn=collate,
+        pin_memory=torch.cuda.is_available() if pin_memory is None else pin_memory,
+        drop_last=drop_last,
+        generator=torch.Generator().manual_seed(seed),
+        **workers,
     )

@@ -61,7 +61,7 @@ class WorldData:
     after: Tensor
 
     @classmethod
-    def open(cls, shards: Path, world_seed: int, preset: str, seed: int = 0) -> "WorldData":
+    def open(cls, shards: Path, world_seed: int, preset: str, seed: int = 0) -> WorldData:
         """The shards of world (`world_seed`, `preset`) built --with-depth; `seed` draws the augmentation."""
         dataset = ShardDataset([shards], seed=seed, verify=False)
         before, after = [], []
@@ -72,16 +72,21 @@ class WorldData:
                     pose = {i: ground_truth_pose(names[i], world_seed, preset) for i in (t, b, a)}
                     before.append(np.linalg.inv(pose[b]) @ pose[t])
                     after.append(np.linalg.inv(pose[a]) @ pose[t])
-        return cls(dataset, ShardDataset([shards], seed=seed, augment=False, verify=False),
-                   torch.tensor(np.array(before), dtype=torch.float32),
-                   torch.tensor(np.array(after), dtype=torch.float32))
+        return cls(
+            dataset,
+            ShardDataset([shards], seed=seed, augment=False, verify=False),
+            torch.tensor(np.array(before), dtype=torch.float32),
+            torch.tensor(np.array(after), dtype=torch.float32),
+        )
 
     def true_transforms(self, batch: TrainBatch) -> tuple[Tensor, Tensor]:
         """The batch's true (before, after) transforms, mirrored where its samples are flipped."""
         mirror = torch.diag(torch.tensor(MIRROR_X))
         flipped = batch.flipped[:, None, None]
-        return tuple(torch.where(flipped, mirror @ table[batch.index] @ mirror, table[batch.index])
-                     for table in (self.before, self.after))
+        return tuple(
+            torch.where(flipped, mirror @ table[batch.index] @ mirror, table[batch.index])
+            for table in (self.before, self.after)
+        )
 
     def measured_batch(self, size: tuple[int, int], count: int = MEASURED_SAMPLES) -> TrainBatch:
         """The first `count` training samples without augmentation, at network size (W, H)."""
@@ -116,8 +121,9 @@ class PoseReading:
 
 
 @torch.no_grad()
-def read_pose(pose_net: PoseNet, world: WorldData, config: TrainConfig,
-              depth_net: DepthNet | None = None) -> PoseReading:
+def read_pose(
+    pose_net: PoseNet, world: WorldData, config: TrainConfig, depth_net: DepthNet | None = None
+) -> PoseReading:
     """`pose_net`'s composed transform (every stage of the config's chain) on the measured samples.
 
     The chain warps with the true depth, or with `depth_net`'s (a full model; the translation ratio
@@ -141,31 +147,46 @@ def read_pose(pose_net: PoseNet, world: WorldData, config: TrainConfig,
         return float((error_map * valid).sum() / valid.sum())
 
     readings = []
-    for source, truth, before in zip((batch.source_before, batch.source_after), world.true_transforms(batch),
-                                     (True, False)):
-        chain = synthesize_views(pose_net, batch.target, source, points, batch.K, config.model.pose_chain,
-                                 source_before=before)
+    for source, truth, before in zip(
+        (batch.source_before, batch.source_after), world.true_transforms(batch), (True, False)
+    ):
+        chain = synthesize_views(
+            pose_net, batch.target, source, points, batch.K, config.model.pose_chain, source_before=before
+        )
         T = compose_transforms(chain.transforms).clone()
         T[:, :3, 3] *= scale[:, None]  # in the true depth's scale
         t, t_true = T[:, :3, 3], truth[:, :3, 3]
-        readings.append([
-            F.cosine_similarity(t, t_true, dim=1).mean(), rotation_degrees(T[:, :3, :3].transpose(1, 2) @ truth[:, :3, :3]).mean(),
-            rotation_degrees(truth[:, :3, :3]).mean(), (t.norm(dim=1) / t_true.norm(dim=1)).median(),
-            error(resample(source, warp_grid(true_points, batch.K, T))),
-            error(resample(source, warp_grid(true_points, batch.K, truth))), error(source)])
+        readings.append(
+            [
+                F.cosine_similarity(t, t_true, dim=1).mean(),
+                rotation_degrees(T[:, :3, :3].transpose(1, 2) @ truth[:, :3, :3]).mean(),
+                rotation_degrees(truth[:, :3, :3]).mean(),
+                (t.norm(dim=1) / t_true.norm(dim=1)).median(),
+                error(resample(source, warp_grid(true_points, batch.K, T))),
+                error(resample(source, warp_grid(true_points, batch.K, truth))),
+                error(source),
+            ]
+        )
     pose_net.train(was_training)
     return PoseReading(*(float(np.mean([float(r[k]) for r in readings])) for k in range(7)))
 
 
-def train_with_readings(optimiser: torch.optim.Optimizer, loss_fn: Callable[[TrainBatch], Tensor],
-                        world: WorldData, config: TrainConfig, steps: int, read_at: Sequence[int],
-                        read: Callable[[], dict[str, float]]) -> dict[int, dict[str, float]]:
+def train_with_readings(
+    optimiser: torch.optim.Optimizer,
+    loss_fn: Callable[[TrainBatch], Tensor],
+    world: WorldData,
+    config: TrainConfig,
+    steps: int,
+    read_at: Sequence[int],
+    read: Callable[[], dict[str, float]],
+) -> dict[int, dict[str, float]]:
     """`steps` optimiser steps on loss_fn over shuffled, augmented batches, every group's rate scaled by
     the schedule as the trainer does; `read()` after each step in read_at."""
     size = (config.data.image_width, config.data.image_height)
     base_rates = [group["lr"] for group in optimiser.param_groups]
-    loader = make_loader(world.dataset, config.optim.batch_size, shuffle=True, num_workers=0,
-                         seed=config.runtime.seed, drop_last=True)
+    loader = make_loader(
+        world.dataset, config.optim.batch_size, shuffle=True, num_workers=0, seed=config.runtime.seed, drop_last=True
+    )
     readings: dict[int, dict[str, float]] = {}
     step, epoch = 0, 0
     while step < steps:
@@ -197,8 +218,9 @@ def _pose_lr(config: TrainConfig) -> float:
     return config.optim.pose_lr if config.optim.pose_lr is not None else config.optim.lr
 
 
-def pose_through_true_depth(world: WorldData, config: TrainConfig, steps: int,
-                            read_at: Sequence[int]) -> dict[int, dict[str, float]]:
+def pose_through_true_depth(
+    world: WorldData, config: TrainConfig, steps: int, read_at: Sequence[int]
+) -> dict[int, dict[str, float]]:
     """PoseNet (the config's pose options) trained by the photometric loss of both sources through
     the true depth; a `PoseReading` at every step of read_at."""
     model = _objective(config)
@@ -210,35 +232,68 @@ def pose_through_true_depth(world: WorldData, config: TrainConfig, steps: int,
         valid = (batch.depth > 0).float()
         flipped = batch.flipped if config.model.pose_unflip else None
         total = batch.target.new_zeros(())
-        for source, source_input, before in ((batch.source_before, batch.source_before_aug, True),
-                                             (batch.source_after, batch.source_after_aug, False)):
-            chain = synthesize_views(pose_net, batch.target_aug, source_input, points, batch.K,
-                                     config.model.pose_chain, source_colour=source, source_before=before,
-                                     flipped=flipped)
+        for source, source_input, before in (
+            (batch.source_before, batch.source_before_aug, True),
+            (batch.source_after, batch.source_after_aug, False),
+        ):
+            chain = synthesize_views(
+                pose_net,
+                batch.target_aug,
+                source_input,
+                points,
+                batch.K,
+                config.model.pose_chain,
+                source_colour=source,
+                source_before=before,
+                flipped=flipped,
+            )
             total = total + (model.loss.error_map(chain.synthesized[-1], batch.target) * valid).mean()
         return total
 
-    return train_with_readings(torch.optim.Adam(pose_net.parameters(), lr=_pose_lr(config)), loss_fn, world, config, steps,
-                               read_at, lambda: read_pose(pose_net, world, config).as_dict())
+    return train_with_readings(
+        torch.optim.Adam(pose_net.parameters(), lr=_pose_lr(config)),
+        loss_fn,
+        world,
+        config,
+        steps,
+        read_at,
+        lambda: read_pose(pose_net, world, config).as_dict(),
+    )
 
 
-def pose_supervised(world: WorldData, config: TrainConfig, steps: int,
-                    read_at: Sequence[int]) -> dict[int, dict[str, float]]:
+def pose_supervised(
+    world: WorldData, config: TrainConfig, steps: int, read_at: Sequence[int]
+) -> dict[int, dict[str, float]]:
     """PoseNet's stage-0 transform fitted to the true transforms (squared error of [R | t])."""
     pose_net = _objective(config).pose_net
 
     def loss_fn(batch: TrainBatch) -> Tensor:
         flipped = batch.flipped if config.model.pose_unflip else None
-        return sum(((pose_net(batch.target_aug, source, 0, before, flipped) - truth)[:, :3] ** 2).mean()
-                   for source, truth, before in zip((batch.source_before_aug, batch.source_after_aug),
-                                                    world.true_transforms(batch), (True, False)))
+        return sum(
+            ((pose_net(batch.target_aug, source, 0, before, flipped) - truth)[:, :3] ** 2).mean()
+            for source, truth, before in zip(
+                (batch.source_before_aug, batch.source_after_aug), world.true_transforms(batch), (True, False)
+            )
+        )
 
-    return train_with_readings(torch.optim.Adam(pose_net.parameters(), lr=_pose_lr(config)), loss_fn, world, config, steps,
-                               read_at, lambda: read_pose(pose_net, world, config).as_dict())
+    return train_with_readings(
+        torch.optim.Adam(pose_net.parameters(), lr=_pose_lr(config)),
+        loss_fn,
+        world,
+        config,
+        steps,
+        read_at,
+        lambda: read_pose(pose_net, world, config).as_dict(),
+    )
 
 
-def depth_through_true_poses(world: WorldData, config: TrainConfig, steps: int, read_at: Sequence[int],
-                             read: Callable[[DepthNet], dict[str, float]]) -> dict[int, dict[str, float]]:
+def depth_through_true_poses(
+    world: WorldData,
+    config: TrainConfig,
+    steps: int,
+    read_at: Sequence[int],
+    read: Callable[[DepthNet], dict[str, float]],
+) -> dict[int, dict[str, float]]:
     """DepthNet trained by the config's IndoorDepth loss through the true poses (one stage, weight 1);
     read(depth_net) at read_at."""
     config = config.replace(residual_blocks=0, stage_weights=(1.0,))
@@ -247,19 +302,38 @@ def depth_through_true_poses(world: WorldData, config: TrainConfig, steps: int, 
     def loss_fn(batch: TrainBatch) -> Tensor:
         K_inv = torch.linalg.inv(batch.K)
         depth = model.depth_net(batch.target_aug, K_inv)
-        frames = LossFrames(target=batch.target, sources=(batch.source_before, batch.source_after),
-                            plane_keysets=batch.plane_keysets, line_keysets=batch.line_keysets,
-                            plane_valid=batch.plane_valid, line_valid=batch.line_valid)
-        chains = [ViewSynthesis(transforms=[T], synthesized=[warp(source, depth.depth, T, batch.K, K_inv)])
-                  for source, T in zip(frames.sources, world.true_transforms(batch))]
+        frames = LossFrames(
+            target=batch.target,
+            sources=(batch.source_before, batch.source_after),
+            plane_keysets=batch.plane_keysets,
+            line_keysets=batch.line_keysets,
+            plane_valid=batch.plane_valid,
+            line_valid=batch.line_valid,
+        )
+        chains = [
+            ViewSynthesis(transforms=[T], synthesized=[warp(source, depth.depth, T, batch.K, K_inv)])
+            for source, T in zip(frames.sources, world.true_transforms(batch))
+        ]
         return model.loss(frames, depth, chains, backproject(depth.depth, K_inv)).total
 
-    return train_with_readings(torch.optim.Adam(model.depth_net.parameters(), lr=config.optim.lr), loss_fn, world, config, steps,
-                               read_at, lambda: read(model.depth_net))
+    return train_with_readings(
+        torch.optim.Adam(model.depth_net.parameters(), lr=config.optim.lr),
+        loss_fn,
+        world,
+        config,
+        steps,
+        read_at,
+        lambda: read(model.depth_net),
+    )
 
 
-def depth_supervised(world: WorldData, config: TrainConfig, steps: int, read_at: Sequence[int],
-                     read: Callable[[DepthNet], dict[str, float]]) -> dict[int, dict[str, float]]:
+def depth_supervised(
+    world: WorldData,
+    config: TrainConfig,
+    steps: int,
+    read_at: Sequence[int],
+    read: Callable[[DepthNet], dict[str, float]],
+) -> dict[int, dict[str, float]]:
     """DepthNet trained on the true depth by the scale-invariant log loss; read(depth_net) at read_at."""
     model = _objective(config)
 
@@ -269,5 +343,12 @@ def depth_supervised(world: WorldData, config: TrainConfig, steps: int, read_at:
         log_ratio = torch.log(depth[valid].clamp(min=1e-3)) - torch.log(batch.depth[valid])
         return (log_ratio**2).mean() - SI_LOG_LAMBDA * log_ratio.mean() ** 2
 
-    return train_with_readings(torch.optim.Adam(model.depth_net.parameters(), lr=config.optim.lr), loss_fn, world, config, steps,
-                               read_at, lambda: read(model.depth_net))
+    return train_with_readings(
+        torch.optim.Adam(model.depth_net.parameters(), lr=config.optim.lr),
+        loss_fn,
+        world,
+        config,
+        steps,
+        read_at,
+        lambda: read(model.depth_net),
+    )

@@ -52,8 +52,13 @@ def rotation_degrees(R: Tensor) -> Tensor:
 
 
 @torch.no_grad()
-def health_stats(depth: Tensor, chains: Sequence[ViewSynthesis], target: Tensor, sources: Sequence[Tensor],
-                 photometric_error: Callable[[Tensor, Tensor], Tensor]) -> dict[str, Tensor]:
+def health_stats(
+    depth: Tensor,
+    chains: Sequence[ViewSynthesis],
+    target: Tensor,
+    sources: Sequence[Tensor],
+    photometric_error: Callable[[Tensor, Tensor], Tensor],
+) -> dict[str, Tensor]:
     """Device scalars describing one batch's outputs (float32, no host sync).
 
     depth: (B, 1, H, W) predicted depth; chains: one pose chain per source; target, sources:
@@ -72,11 +77,14 @@ def health_stats(depth: Tensor, chains: Sequence[ViewSynthesis], target: Tensor,
         stats[f"pose_t_stage{stage}"] = transforms[:, :3, 3].norm(dim=1).mean()
         stats[f"pose_rot_deg_stage{stage}"] = rotation_degrees(transforms[:, :3, :3]).mean()
     image_median = depth.detach().float().flatten(1).median(dim=1).values  # (B,)
-    relative = [compose_transforms([t.detach().float() for t in chain.transforms])[:, :3, 3].norm(dim=1)
-                / image_median for chain in chains]
+    relative = [
+        compose_transforms([t.detach().float() for t in chain.transforms])[:, :3, 3].norm(dim=1) / image_median
+        for chain in chains
+    ]
     stats["relative_translation"] = torch.cat(relative).mean()
     stats["photometric_identity"] = torch.stack(
-        [photometric_error(source.float(), target.float()).mean() for source in sources]).sum()
+        [photometric_error(source.float(), target.float()).mean() for source in sources]
+    ).sum()
     return stats
 
 
@@ -98,25 +106,40 @@ class CollapseDetector:
             self.reference_depth = depth
         relative = means.get("relative_translation", 0.0)
         if not relative <= MAX_RELATIVE_TRANSLATION:  # also NaN
-            signs.append(("translation", f"the pose network moves the camera {relative:.3g}× the median depth between "
-                                         f"frames (depth median {depth:.3g}, |t| "
-                                         f"{', '.join(self._stage_values(means, 'pose_t_stage'))} by stage)"))
+            signs.append(
+                (
+                    "translation",
+                    f"the pose network moves the camera {relative:.3g}× the median depth between "
+                    f"frames (depth median {depth:.3g}, |t| "
+                    f"{', '.join(self._stage_values(means, 'pose_t_stage'))} by stage)",
+                )
+            )
         if self.reference_depth is not None and not (
-                1 / MAX_DEPTH_SCALE_CHANGE <= depth / self.reference_depth <= MAX_DEPTH_SCALE_CHANGE):
+            1 / MAX_DEPTH_SCALE_CHANGE <= depth / self.reference_depth <= MAX_DEPTH_SCALE_CHANGE
+        ):
             signs.append(("depth", f"the depth median went from {self.reference_depth:.3g} to {depth:.3g}"))
         stages = [means.get(f"photometric_stage{i}") for i in range(self.num_stages)]
         identity = means.get("photometric_identity")
         if self.num_stages > 1 and None not in stages and identity is not None:
             mean = sum(stages) / len(stages)
-            if max(stages) - min(stages) <= EQUAL_STAGES_SPREAD * mean and min(stages) >= WORSE_THAN_UNWARPED * identity:
-                signs.append(("stages", f"every stage's photometric loss is {mean:.4f}, worse than the unwarped "
-                                        f"sources' {identity:.4f}: the synthesized views are degenerate"))
+            if (
+                max(stages) - min(stages) <= EQUAL_STAGES_SPREAD * mean
+                and min(stages) >= WORSE_THAN_UNWARPED * identity
+            ):
+                signs.append(
+                    (
+                        "stages",
+                        f"every stage's photometric loss is {mean:.4f}, worse than the unwarped "
+                        f"sources' {identity:.4f}: the synthesized views are degenerate",
+                    )
+                )
         lines = []
         for kind, text in signs:
             if kind not in self.reported:
                 self.reported.add(kind)
-                lines.append(f"scale collapse at step {step}: {text}; lower --lr (the paper's is 1e-4) or add "
-                             "--lr-warmup-steps")
+                lines.append(
+                    f"scale collapse at step {step}: {text}; lower --lr (the paper's is 1e-4) or add --lr-warmup-steps"
+                )
         return lines
 
     @staticmethod

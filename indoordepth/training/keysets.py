@@ -46,8 +46,12 @@ def _check_counts(num_sets: int, points_per_set: int) -> None:
         raise ValueError(f"need num_sets >= 0 and points_per_set >= 1, got {num_sets}, {points_per_set}")
 
 
-def plane_keysets(labels: np.ndarray, rng: np.random.Generator, num_sets: int = NUM_PLANE_SETS,
-                  points_per_set: int = POINTS_PER_PLANE_SET) -> KeySets:
+def plane_keysets(
+    labels: np.ndarray,
+    rng: np.random.Generator,
+    num_sets: int = NUM_PLANE_SETS,
+    points_per_set: int = POINTS_PER_PLANE_SET,
+) -> KeySets:
     """Plane key sets from superpixel labels (H, W) uint16, 0 = no plane.
 
     The segment of each set is drawn with probability ∝ its area (with replacement); its points
@@ -73,8 +77,14 @@ def plane_keysets(labels: np.ndarray, rng: np.random.Generator, num_sets: int = 
     return KeySets(order[starts[segment] + offsets].astype(np.int64), True)
 
 
-def line_keysets(lines: np.ndarray, width: int, height: int, rng: np.random.Generator,
-                 num_sets: int = NUM_LINE_SETS, points_per_set: int = POINTS_PER_LINE_SET) -> KeySets:
+def line_keysets(
+    lines: np.ndarray,
+    width: int,
+    height: int,
+    rng: np.random.Generator,
+    num_sets: int = NUM_LINE_SETS,
+    points_per_set: int = POINTS_PER_LINE_SET,
+) -> KeySets:
     """Line key sets from segments (L, 4) float32 (x1, y1, x2, y2) in pixels of the W×H image.
 
     The segment of each set is drawn with probability ∝ its length (with replacement); each point

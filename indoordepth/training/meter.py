@@ -63,10 +63,18 @@ class StepMeter:
     def read(self) -> MeterReading:
         """One host read of everything, then the sums restart (the counters do not)."""
         names = list(self._sums)
-        values = torch.stack([self.skipped.double(), self.tripped.double(),
-                              *(self._sums[n] / self._counts[n].clamp(min=1) for n in names),
-                              *(self._counts[n] for n in names)]).tolist()
+        values = torch.stack(
+            [
+                self.skipped.double(),
+                self.tripped.double(),
+                *(self._sums[n] / self._counts[n].clamp(min=1) for n in names),
+                *(self._counts[n] for n in names),
+            ]
+        ).tolist()
         self._sums, self._counts = {}, {}
-        means, counts = values[2:2 + len(names)], values[2 + len(names):]
-        return MeterReading(means={n: m for n, m, c in zip(names, means, counts) if c > 0},
-                            nonfinite_skipped=int(values[0]), tripped=values[1] > 0)
+        means, counts = values[2 : 2 + len(names)], values[2 + len(names) :]
+        return MeterReading(
+            means={n: m for n, m, c in zip(names, means, counts) if c > 0},
+            nonfinite_skipped=int(values[0]),
+            tripped=values[1] > 0,
+        )

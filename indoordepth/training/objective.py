@@ -35,8 +35,14 @@ class ObjectiveResult:
 def pose_net_of(config: TrainConfig) -> PoseNet:
     """The PoseNet that `config`'s model options describe."""
     model = config.model
-    return PoseNet(model.residual_blocks, model.num_layers, model.pose_input_order, model.pose_input_downsample,
-                   model.pose_rotation_scale, model.pose_translation_scale)
+    return PoseNet(
+        model.residual_blocks,
+        model.num_layers,
+        model.pose_input_order,
+        model.pose_input_downsample,
+        model.pose_rotation_scale,
+        model.pose_translation_scale,
+    )
 
 
 class SelfSupervisedObjective(nn.Module):
@@ -63,16 +69,34 @@ class SelfSupervisedObjective(nn.Module):
         depth = self.depth_net(batch.target_aug, K_inv)
         # Every warp of both sources and the plane and line terms share one back-projection.
         points = backproject(depth.depth, K_inv)
-        frames = LossFrames(target=batch.target, sources=(batch.source_before, batch.source_after),
-                            plane_keysets=batch.plane_keysets, line_keysets=batch.line_keysets,
-                            plane_valid=batch.plane_valid, line_valid=batch.line_valid)
+        frames = LossFrames(
+            target=batch.target,
+            sources=(batch.source_before, batch.source_after),
+            plane_keysets=batch.plane_keysets,
+            line_keysets=batch.line_keysets,
+            plane_valid=batch.plane_valid,
+            line_valid=batch.line_valid,
+        )
         source_inputs = (batch.source_before_aug, batch.source_after_aug)
         flipped = batch.flipped if self.config.model.pose_unflip else None
-        chains = [synthesize_views(self.pose_net, batch.target_aug, source_input, points, K,
-                                   self.config.model.pose_chain, source_colour=source, source_before=before,
-                                   flipped=flipped)
-                  for source_input, source, before in zip(source_inputs, frames.sources, (True, False))]
+        chains = [
+            synthesize_views(
+                self.pose_net,
+                batch.target_aug,
+                source_input,
+                points,
+                K,
+                self.config.model.pose_chain,
+                source_colour=source,
+                source_before=before,
+                flipped=flipped,
+            )
+            for source_input, source, before in zip(source_inputs, frames.sources, (True, False))
+        ]
         loss = self.loss(frames, depth, chains, points, weightless_terms=weightless_terms)
-        health = (health_stats(depth.depth, chains, batch.target, frames.sources, self.loss.error_map)
-                  if weightless_terms else {})
+        health = (
+            health_stats(depth.depth, chains, batch.target, frames.sources, self.loss.error_map)
+            if weightless_terms
+            else {}
+        )
         return ObjectiveResult(loss.total, loss.terms, health)

@@ -61,9 +61,16 @@ def trace(net: nn.Module, size: tuple[int, int], dynamic: bool) -> bytes:
         warnings.filterwarnings("ignore", category=torch.jit.TracerWarning)
         warnings.filterwarnings("ignore", category=DeprecationWarning)
         warnings.filterwarnings("ignore", message="Constant folding - Only steps=1", category=UserWarning)
-        torch.onnx.export(DepthGraph(net).eval(), (image, K_inv), buffer, dynamo=False, opset_version=OPSET,
-                          input_names=[IMAGE, K_INV], output_names=[DEPTH, DISPARITY],
-                          dynamic_axes={IMAGE: axes, K_INV: {0: "N"}, DEPTH: axes, DISPARITY: axes})
+        torch.onnx.export(
+            DepthGraph(net).eval(),
+            (image, K_inv),
+            buffer,
+            dynamo=False,
+            opset_version=OPSET,
+            input_names=[IMAGE, K_INV],
+            output_names=[DEPTH, DISPARITY],
+            dynamic_axes={IMAGE: axes, K_INV: {0: "N"}, DEPTH: axes, DISPARITY: axes},
+        )
     return buffer.getvalue()
 
 
@@ -78,19 +85,32 @@ def with_metadata(onnx: ModuleType, graph: bytes, info: ModelInfo) -> bytes:
     return model.SerializeToString()
 
 
-def model_info(checkpoint: Path, state: dict[str, Any], config: dict[str, Any],
-               image_size: tuple[int, int] | None) -> ModelInfo:
+def model_info(
+    checkpoint: Path, state: dict[str, Any], config: dict[str, Any], image_size: tuple[int, int] | None
+) -> ModelInfo:
     """The metadata of an export of `checkpoint` (loaded: `state`) with its resolved `config`."""
     origin = provenance()
-    return ModelInfo(image_size=image_size, config=config, source_sha256=sha256_file(checkpoint),
-                     source_format=state["format"], step=state.get("step"),
-                     dataset_sha256=list(state.get("dataset_sha256", [])), source=state.get("source"),
-                     package_version=origin["package_version"], git_commit=origin["git_commit"],
-                     exporter=f"torch {torch.__version__} torch.onnx.export(dynamo=False)")
+    return ModelInfo(
+        image_size=image_size,
+        config=config,
+        source_sha256=sha256_file(checkpoint),
+        source_format=state["format"],
+        step=state.get("step"),
+        dataset_sha256=list(state.get("dataset_sha256", [])),
+        source=state.get("source"),
+        package_version=origin["package_version"],
+        git_commit=origin["git_commit"],
+        exporter=f"torch {torch.__version__} torch.onnx.export(dynamo=False)",
+    )
 
 
-def export_onnx(checkpoint: Path, out: Path, image_size: tuple[int, int] | None = None, force: bool = False,
-                log: Callable[[str], None] = print) -> ModelInfo:
+def export_onnx(
+    checkpoint: Path,
+    out: Path,
+    image_size: tuple[int, int] | None = None,
+    force: bool = False,
+    log: Callable[[str], None] = print,
+) -> ModelInfo:
     """Write the depth net of a training checkpoint or a .pt export (e.g. an authors' import) as ONNX to `out`.
 
     image_size (W, H): fix the graph's H and W (checked as --image-size: multiples of 32, at least

@@ -9,13 +9,36 @@ from typing import Any
 
 from indoordepth.errors import IndoorDepthError
 from indoordepth.training.checkpoint import checkpoint_config, load, run_checkpoint_path
-from indoordepth.training.config import (FIELDS, ConfigError, TrainConfig, absolute_path_value, config_from_dict,
-                                         field_value, flag, read_config_file, resolve_config)
+from indoordepth.training.config import (
+    FIELDS,
+    ConfigError,
+    TrainConfig,
+    absolute_path_value,
+    config_from_dict,
+    field_value,
+    flag,
+    read_config_file,
+    resolve_config,
+)
 
 # Options that may change when resuming; the others may be given again only with the run's own value.
-RESUMABLE = frozenset({"max_steps", "time_limit", "workers", "device", "log_every", "checkpoint_every",
-                       "keep_checkpoints", "val_every",
-                       "val_samples", "compile", "epochs", "verify_shards", "on_collapse"})
+RESUMABLE = frozenset(
+    {
+        "max_steps",
+        "time_limit",
+        "workers",
+        "device",
+        "log_every",
+        "checkpoint_every",
+        "keep_checkpoints",
+        "val_every",
+        "val_samples",
+        "compile",
+        "epochs",
+        "verify_shards",
+        "on_collapse",
+    }
+)
 
 
 def _same_folders(a: tuple[str, ...], b: tuple[str, ...]) -> bool:
@@ -52,8 +75,11 @@ def _changed_options(theirs: TrainConfig, ours: TrainConfig) -> list[str]:
     ours_flat = ours.flat()
     for name, value in theirs.flat().items():
         run_value = ours_flat[name]
-        if (name in RESUMABLE or value == run_value
-                or (name in ("shards", "val_shards") and _same_folders(value, run_value))):
+        if (
+            name in RESUMABLE
+            or value == run_value
+            or (name in ("shards", "val_shards") and _same_folders(value, run_value))
+        ):
             continue
         if name == "image_height" and theirs.data.image_width != ours.data.image_width:
             continue  # one --image-size for both sides
@@ -74,32 +100,43 @@ def check_checkpoint_of_run(run_dir: Path, checkpoint: dict[str, Any], path: Pat
         shards = json.loads(run_path.read_text())["shards"] if run_path.is_file() else None
         run_data = None if shards is None else [entry["dataset_sha256"] for entry in shards]
     except (OSError, ValueError, KeyError, TypeError, IndoorDepthError) as err:
-        raise ConfigError(f"{run_dir}: its config.json or run.json is unreadable ({type(err).__name__}: {err}), so "
-                          f"{path} cannot be checked against the run") from err
+        raise ConfigError(
+            f"{run_dir}: its config.json or run.json is unreadable ({type(err).__name__}: {err}), so "
+            f"{path} cannot be checked against the run"
+        ) from err
     differences = _changed_options(recorded, run_config) if run_config is not None else []
     theirs = list(checkpoint.get("dataset_sha256", []))
     if run_data is not None and theirs != run_data:
-        differences.append(f"shards of dataset_sha256 {', '.join(d[:12] + '…' for d in theirs)} (the run: "
-                           f"{', '.join(d[:12] + '…' for d in run_data)})")
+        differences.append(
+            f"shards of dataset_sha256 {', '.join(d[:12] + '…' for d in theirs)} (the run: "
+            f"{', '.join(d[:12] + '…' for d in run_data)})"
+        )
     if differences:
-        raise ConfigError(f"{path}: a checkpoint of another run, not of {run_dir} (it has {'; '.join(differences[:3])}"
-                          f"{'; …' if len(differences) > 3 else ''}); put back this run's own checkpoint, or start a "
-                          f"new run from its weights with --init-from {path} --run NEW")
+        raise ConfigError(
+            f"{path}: a checkpoint of another run, not of {run_dir} (it has {'; '.join(differences[:3])}"
+            f"{'; …' if len(differences) > 3 else ''}); put back this run's own checkpoint, or start a "
+            f"new run from its weights with --init-from {path} --run NEW"
+        )
 
 
 def check_steps_left(run_dir: Path, config: TrainConfig, checkpoint: dict[str, Any]) -> None:
     """ConfigError when a resume of the run would train no step: its --max-steps reached, or every epoch trained."""
     step, max_steps, epochs = checkpoint["step"], config.runtime.max_steps, config.optim.epochs
     if max_steps is not None and max_steps <= step:
-        raise ConfigError(f"cannot resume {run_dir}: it is at step {step}, and --max-steps {max_steps} stops it "
-                          "there; give a larger --max-steps")
+        raise ConfigError(
+            f"cannot resume {run_dir}: it is at step {step}, and --max-steps {max_steps} stops it "
+            "there; give a larger --max-steps"
+        )
     if checkpoint["epoch"] >= epochs:
-        raise ConfigError(f"{run_dir} has trained all its {epochs} epochs (step {step}): nothing left to resume; "
-                          "give a larger --epochs to train on")
+        raise ConfigError(
+            f"{run_dir} has trained all its {epochs} epochs (step {step}): nothing left to resume; "
+            "give a larger --epochs to train on"
+        )
 
 
-def resume_config(run_dir: Path, overrides: dict[str, Any], config_file: Path | None = None,
-                  run: Path | None = None) -> tuple[TrainConfig, dict[str, Any]]:
+def resume_config(
+    run_dir: Path, overrides: dict[str, Any], config_file: Path | None = None, run: Path | None = None
+) -> tuple[TrainConfig, dict[str, Any]]:
     """The run's own config with the RESUMABLE options given, and its checkpoint (loaded once).
 
     So the original command with `--resume RUN` added works: `--run RUN`, `--config FILE` and every
@@ -108,21 +145,26 @@ def resume_config(run_dir: Path, overrides: dict[str, Any], config_file: Path | 
     and a resume that would train no step (`check_steps_left`).
     """
     if run is not None and run.resolve() != run_dir.resolve():
-        raise ConfigError(f"--run {run} and --resume {run_dir} are different folders; a resumed run "
-                          "stays in its own folder")
+        raise ConfigError(
+            f"--run {run} and --resume {run_dir} are different folders; a resumed run stays in its own folder"
+        )
     if overrides.get("init_from") is not None:
         raise ConfigError("--init-from starts a new run from a model's weights; --resume continues a run: use one")
     path = run_checkpoint_path(run_dir)
     checkpoint = load(path)
     check_checkpoint_of_run(run_dir, checkpoint, path)
     recorded = checkpoint_config(checkpoint, path)
-    given = {**(read_config_file(config_file) if config_file is not None else {}),
-             **{name: value for name, value in overrides.items() if value is not None}}
+    given = {
+        **(read_config_file(config_file) if config_file is not None else {}),
+        **{name: value for name, value in overrides.items() if value is not None},
+    }
     for name, value in sorted(given.items()):
         change = _difference(name, value, recorded)
         if change is not None:
-            raise ConfigError(f"cannot change {flag(name)} when resuming {run_dir}: the run has {change[0]}, given "
-                              f"{change[1]} (options that may change: {', '.join(sorted(map(flag, RESUMABLE)))})")
+            raise ConfigError(
+                f"cannot change {flag(name)} when resuming {run_dir}: the run has {change[0]}, given "
+                f"{change[1]} (options that may change: {', '.join(sorted(map(flag, RESUMABLE)))})"
+            )
     config = resolve_config(config_file, overrides, base=recorded)
     check_steps_left(run_dir, config, checkpoint)
     return config, checkpoint

@@ -15,8 +15,15 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from indoordepth.errors import IndoorDepthError
-from indoordepth.files import (LockHeld, WriteError, atomic_write_bytes, atomic_write_json, hold_lock, make_folder,
-                               remove_stale_temporaries)
+from indoordepth.files import (
+    LockHeld,
+    WriteError,
+    atomic_write_bytes,
+    atomic_write_json,
+    hold_lock,
+    make_folder,
+    remove_stale_temporaries,
+)
 from indoordepth.training.checkpoint import run_checkpoint_path
 from indoordepth.training.config import TrainConfig, config_from_dict
 from indoordepth.training.resume import RESUMABLE
@@ -39,14 +46,17 @@ def check_run_folder(run_dir: Path, resume: bool, config: TrainConfig) -> None:
         return
     try:
         recorded = config_from_dict(json.loads(path.read_text())).flat()
-        others = sorted(name for name, value in config.flat().items() if name not in RESUMABLE
-                        and recorded[name] != value)
+        others = sorted(
+            name for name, value in config.flat().items() if name not in RESUMABLE and recorded[name] != value
+        )
     except (OSError, ValueError, IndoorDepthError):  # unreadable records, or a version's this code cannot read
         others = ["its config.json is unreadable"]
     if others:
-        raise TrainingError(f"{run_dir} holds the records of a run started with other options ({', '.join(others[:3])}"
-                            f"{', …' if len(others) > 3 else ''}) and stopped before its first checkpoint; choose "
-                            "another --run, or delete the folder to reuse it")
+        raise TrainingError(
+            f"{run_dir} holds the records of a run started with other options ({', '.join(others[:3])}"
+            f"{', …' if len(others) > 3 else ''}) and stopped before its first checkpoint; choose "
+            "another --run, or delete the folder to reuse it"
+        )
 
 
 @contextmanager
@@ -68,8 +78,10 @@ def run_folder_lock(run_dir: Path) -> Iterator[None]:
                     (run_dir / LOCK).unlink()
                     run_dir.rmdir()
     except LockHeld as held:
-        raise TrainingError(f"{run_dir}: another training is running in this folder (pid {held.holder or '?'}); wait "
-                            "for it to end or choose another --run") from None
+        raise TrainingError(
+            f"{run_dir}: another training is running in this folder (pid {held.holder or '?'}); wait "
+            "for it to end or choose another --run"
+        ) from None
 
 
 def remove_interrupted_writes(run_dir: Path, log: Callable[[str], None]) -> None:
@@ -85,14 +97,18 @@ def check_same_data(run_dir: Path, provenance: list[dict[str, str]]) -> None:
     try:
         recorded = [entry["dataset_sha256"] for entry in json.loads(path.read_text())["shards"]]
     except (OSError, ValueError, KeyError, TypeError) as err:
-        raise TrainingError(f"{path}: unreadable ({type(err).__name__}: {err}), so the shards cannot be checked "
-                            "against the ones the run was trained on") from err
+        raise TrainingError(
+            f"{path}: unreadable ({type(err).__name__}: {err}), so the shards cannot be checked "
+            "against the ones the run was trained on"
+        ) from err
     for k, shards in enumerate(provenance):
         now, then = shards["dataset_sha256"], recorded[k] if k < len(recorded) else None
         if now != then:
-            raise TrainingError(f"cannot resume {run_dir}: the shards in {shards['folder']} have dataset_sha256 "
-                                f"{now[:12]}…, the run was trained on {str(then)[:12]}… ({path}); rebuild the run's "
-                                "shards or start a new run")
+            raise TrainingError(
+                f"cannot resume {run_dir}: the shards in {shards['folder']} have dataset_sha256 "
+                f"{now[:12]}…, the run was trained on {str(then)[:12]}… ({path}); rebuild the run's "
+                "shards or start a new run"
+            )
 
 
 def write_run_records(run_dir: Path, config: dict[str, Any], run: dict[str, Any]) -> None:

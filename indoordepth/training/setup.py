@@ -38,25 +38,37 @@ def open_data(config: TrainConfig, placement: Placement) -> Data:
     if not data.shards:
         raise TrainingError("no shard folder given (indoor-train SHARD_DIR ...)")
     if data.image_width > TRAIN_WIDTH or data.image_height > TRAIN_HEIGHT:  # shards hold 320×256 frames
-        raise TrainingError(f"--image-size {data.image_width}x{data.image_height} is larger than the shards' "
-                            f"{TRAIN_WIDTH}x{TRAIN_HEIGHT}: every sample would be upsampled, adding no detail; give "
-                            f"{TRAIN_WIDTH}x{TRAIN_HEIGHT} or smaller (e.g. 160x128)")
-    train = ShardDataset([Path(p) for p in data.shards], seed=config.runtime.seed, augment=data.augment,
-                         augment_config=AugmentConfig(flip_cx=data.flip_cx), num_plane_sets=data.num_plane_sets,
-                         num_line_sets=data.num_line_sets,
-                         verify=data.verify_shards and placement.is_main)  # torchrun stops all if it fails
+        raise TrainingError(
+            f"--image-size {data.image_width}x{data.image_height} is larger than the shards' "
+            f"{TRAIN_WIDTH}x{TRAIN_HEIGHT}: every sample would be upsampled, adding no detail; give "
+            f"{TRAIN_WIDTH}x{TRAIN_HEIGHT} or smaller (e.g. 160x128)"
+        )
+    train = ShardDataset(
+        [Path(p) for p in data.shards],
+        seed=config.runtime.seed,
+        augment=data.augment,
+        augment_config=AugmentConfig(flip_cx=data.flip_cx),
+        num_plane_sets=data.num_plane_sets,
+        num_line_sets=data.num_line_sets,
+        verify=data.verify_shards and placement.is_main,
+    )  # torchrun stops all if it fails
     val_folders = data.val_shards or (data.shards if train.has_depth else ())
     if not val_folders:
         return Data(train, None)
-    val = ShardDataset([Path(p) for p in val_folders], seed=config.runtime.seed, augment=False,
-                       verify=data.verify_shards and bool(data.val_shards))
+    val = ShardDataset(
+        [Path(p) for p in val_folders],
+        seed=config.runtime.seed,
+        augment=False,
+        verify=data.verify_shards and bool(data.val_shards),
+    )
     if not val.has_depth:
         raise TrainingError(f"validation shards {', '.join(val_folders)} carry no depth (build them with --with-depth)")
     return Data(train, val)
 
 
-def build_objective(config: TrainConfig, placement: Placement,
-                    checkpoint: dict[str, Any] | None) -> tuple[SelfSupervisedObjective, dict[str, Any] | None]:
+def build_objective(
+    config: TrainConfig, placement: Placement, checkpoint: dict[str, Any] | None
+) -> tuple[SelfSupervisedObjective, dict[str, Any] | None]:
     """The networks and loss on the run's device, and where their weights came from (run.json's init_from).
 
     A new run starts from --encoder-weights and/or --init-from; a resumed one keeps its
@@ -91,12 +103,19 @@ def parameter_groups(objective: SelfSupervisedObjective, optim: OptimConfig) -> 
     latter's rate `lr_scale` = pose_lr / lr times the schedule's."""
     if optim.pose_lr is None:
         return [{"params": list(objective.parameters())}]
-    return [{"params": list(objective.depth_net.parameters())},
-            {"params": list(objective.pose_net.parameters()), "lr_scale": optim.pose_lr / optim.lr}]
+    return [
+        {"params": list(objective.depth_net.parameters())},
+        {"params": list(objective.pose_net.parameters()), "lr_scale": optim.pose_lr / optim.lr},
+    ]
 
 
-def build_train_state(objective: SelfSupervisedObjective, config: TrainConfig, placement: Placement,
-                      checkpoint: dict[str, Any] | None, path: Path) -> ckpt.TrainState:
+def build_train_state(
+    objective: SelfSupervisedObjective,
+    config: TrainConfig,
+    placement: Placement,
+    checkpoint: dict[str, Any] | None,
+    path: Path,
+) -> ckpt.TrainState:
     """Adam (fused: its step takes the grad scaler's device-side skip flag) and the grad scaler,
     restored with the networks and counters from `checkpoint` (read from `path`) when resuming."""
     optimizer = torch.optim.Adam(parameter_groups(objective, config.optim), lr=config.optim.lr, fused=True)
@@ -111,17 +130,26 @@ def wrap_for_training(objective: SelfSupervisedObjective, config: TrainConfig, p
     model: nn.Module = objective
     if placement.distributed:
         model = nn.parallel.DistributedDataParallel(
-            objective, device_ids=[placement.device.index] if placement.device.type == "cuda" else None)
+            objective, device_ids=[placement.device.index] if placement.device.type == "cuda" else None
+        )
     return torch.compile(model) if config.runtime.compile == "all" else model
 
 
-def make_train_loader(dataset: ShardDataset, config: TrainConfig,
-                      placement: Placement) -> tuple[torch.utils.data.DataLoader, int]:
+def make_train_loader(
+    dataset: ShardDataset, config: TrainConfig, placement: Placement
+) -> tuple[torch.utils.data.DataLoader, int]:
     """The shuffled loader of this rank's full batches, and the run's number of optimiser steps."""
     optim = config.optim
-    loader = make_loader(dataset, optim.batch_size, shuffle=True, num_workers=config.runtime.workers,
-                         seed=config.runtime.seed, drop_last=True, rank=placement.rank,
-                         world_size=placement.world_size)
+    loader = make_loader(
+        dataset,
+        optim.batch_size,
+        shuffle=True,
+        num_workers=config.runtime.workers,
+        seed=config.runtime.seed,
+        drop_last=True,
+        rank=placement.rank,
+        world_size=placement.world_size,
+    )
     loader.sampler.set_epoch(0)
     if len(loader) == 0:
         raise TrainingError(f"{len(dataset)} samples give no full batch of {optim.batch_size} per rank")

@@ -34,11 +34,23 @@ from indoordepth.training.dataset import ShardDataset
 from indoordepth.training.health import CollapseDetector
 from indoordepth.training.meter import StepMeter
 from indoordepth.training.objective import SelfSupervisedObjective
-from indoordepth.training.run_folder import (MetricsLog, check_run_folder, check_same_data,
-                                             remove_interrupted_writes, run_folder_lock, write_run_records)
+from indoordepth.training.run_folder import (
+    MetricsLog,
+    check_run_folder,
+    check_same_data,
+    remove_interrupted_writes,
+    run_folder_lock,
+    write_run_records,
+)
 from indoordepth.training.runtime import Placement, TrainingError, setup_placement
 from indoordepth.training.schedule import learning_rate
-from indoordepth.training.setup import build_objective, build_train_state, make_train_loader, open_data, wrap_for_training
+from indoordepth.training.setup import (
+    build_objective,
+    build_train_state,
+    make_train_loader,
+    open_data,
+    wrap_for_training,
+)
 from indoordepth.training.validation import validation_metrics
 
 __all__ = ["TrainSummary", "TrainingError", "distributed_cleanup", "train", "train_step"]
@@ -51,7 +63,7 @@ class StopFlag:
         self.signal: int | None = None
         self._previous: dict[int, Any] = {}
 
-    def __enter__(self) -> "StopFlag":
+    def __enter__(self) -> StopFlag:
         for sig in (signal.SIGINT, signal.SIGTERM):
             self._previous[sig] = signal.signal(sig, self._handle)
         return self
@@ -73,8 +85,15 @@ def _all_ranks_agree(flag: bool, placement: Placement, any_: bool) -> bool:
     return bool(value.item() > 0.5)
 
 
-def train_step(forward: nn.Module, batch: TrainBatch, state: ckpt.TrainState, meter: StepMeter,
-               grad_clip: float | None, placement: Placement, log_step: bool) -> None:
+def train_step(
+    forward: nn.Module,
+    batch: TrainBatch,
+    state: ckpt.TrainState,
+    meter: StepMeter,
+    grad_clip: float | None,
+    placement: Placement,
+    log_step: bool,
+) -> None:
     """One optimiser step without a host sync: forward → loss → scaled backward → clip → step → zero_grad.
 
     A step whose loss is not finite, on any rank (`meter.skip_flag`), changes no weight and no
@@ -171,17 +190,24 @@ class Session:
         self.validated_step = step
         config = self.config
         try:
-            results = validation_metrics(self.objective.depth_net, self.val_dataset,
-                                         (config.data.image_width, config.data.image_height),
-                                         config.runtime.val_samples, config.optim.batch_size, self.placement,
-                                         self.run_dir / "val" / f"step_{step:07d}.png")
+            results = validation_metrics(
+                self.objective.depth_net,
+                self.val_dataset,
+                (config.data.image_width, config.data.image_height),
+                config.runtime.val_samples,
+                config.optim.batch_size,
+                self.placement,
+                self.run_dir / "val" / f"step_{step:07d}.png",
+            )
         except TrainingError as err:
             saved = f"; the last checkpoint is {self.last_path}" if self.last_path.exists() else ""
             raise TrainingError(f"validation at step {step}: {err}{saved}") from None
         if results:
             self.metrics_log.write({"step": step, "epoch": self.state.epoch, **results})
-            self.log(f"validation at step {step}: AbsRel {results['val_abs_rel']:.3f}, δ1 {results['val_a1']:.3f} "
-                     f"({results['val_images']} images)")
+            self.log(
+                f"validation at step {step}: AbsRel {results['val_abs_rel']:.3f}, δ1 {results['val_a1']:.3f} "
+                f"({results['val_images']} images)"
+            )
         return results
 
     def write_log(self) -> None:
@@ -190,8 +216,10 @@ class Session:
         state, runtime = self.state, self.config.runtime
         if reading.tripped:
             self.save_checkpoint()
-            raise TrainingError(f"{runtime.max_nonfinite} consecutive non-finite losses by step {state.step}; "
-                                f"the last good state is in {self.last_path}")
+            raise TrainingError(
+                f"{runtime.max_nonfinite} consecutive non-finite losses by step {state.step}; "
+                f"the last good state is in {self.last_path}"
+            )
         for line in self.collapse.check(state.step, reading.means):
             if runtime.on_collapse == "stop":
                 self.save_checkpoint()
@@ -202,13 +230,21 @@ class Session:
             return
         elapsed = time.perf_counter() - self.interval_start
         self.last_metrics = reading.means
-        record = {"step": state.step, "epoch": state.epoch, "lr": state.optimizer.param_groups[0]["lr"],
-                  **reading.means, "samples_per_s": self.interval_samples / max(elapsed, 1e-9),
-                  "nonfinite_skipped": reading.nonfinite_skipped}
+        record = {
+            "step": state.step,
+            "epoch": state.epoch,
+            "lr": state.optimizer.param_groups[0]["lr"],
+            **reading.means,
+            "samples_per_s": self.interval_samples / max(elapsed, 1e-9),
+            "nonfinite_skipped": reading.nonfinite_skipped,
+        }
         self.metrics_log.write(record)
-        self.bar.set_postfix(loss=f"{reading.means.get('loss', math.nan):.4f}",
-                             depth=f"{reading.means.get('depth_median', math.nan):.3g}",
-                             samples_s=f"{record['samples_per_s']:.1f}", refresh=False)
+        self.bar.set_postfix(
+            loss=f"{reading.means.get('loss', math.nan):.4f}",
+            depth=f"{reading.means.get('depth_median', math.nan):.3g}",
+            samples_s=f"{record['samples_per_s']:.1f}",
+            refresh=False,
+        )
         self.interval_samples, self.interval_start = 0, time.perf_counter()
 
     def on_step_end(self, log_step: bool, batch_size: int, stop: StopFlag) -> str | None:
@@ -245,8 +281,14 @@ class Session:
             self.run_validation()
 
 
-def train(config: TrainConfig, run_dir: Path, resume: bool = False, progress: bool = True,
-          log: Callable[[str], None] = print, checkpoint: dict[str, Any] | None = None) -> TrainSummary:
+def train(
+    config: TrainConfig,
+    run_dir: Path,
+    resume: bool = False,
+    progress: bool = True,
+    log: Callable[[str], None] = print,
+    checkpoint: dict[str, Any] | None = None,
+) -> TrainSummary:
     """Train (or resume) a run in `run_dir`; returns when done, at a limit, or after a signal.
 
     resume: continue from RUN/checkpoints/last.pt, or from `checkpoint` when the caller already
@@ -274,11 +316,15 @@ def _train_loop(session: Session) -> str | None:
                 for batch in session.loader:
                     log_step = session.is_log_step()
                     session.set_learning_rate()
-                    batch = prepare_batch(batch, session.placement.device,
-                                          (config.data.image_width, config.data.image_height),
-                                          config.runtime.channels_last)
-                    train_step(session.forward, batch, state, session.meter, optim.grad_clip, session.placement,
-                               log_step)
+                    batch = prepare_batch(
+                        batch,
+                        session.placement.device,
+                        (config.data.image_width, config.data.image_height),
+                        config.runtime.channels_last,
+                    )
+                    train_step(
+                        session.forward, batch, state, session.meter, optim.grad_clip, session.placement, log_step
+                    )
                     stopped_by = session.on_step_end(log_step, len(batch), stop)
                     if stopped_by is not None:
                         break
@@ -300,16 +346,27 @@ def _summary(session: Session, stopped_by: str) -> TrainSummary:
     state, runtime = session.state, session.config.runtime
     nonfinite = int(session.meter.skipped)
     if session.placement.is_main:
-        message = {"completed": "training complete", "max_steps": f"stopped at --max-steps {runtime.max_steps}",
-                   "time_limit": f"stopped at --time-limit {runtime.time_limit:g} s" if runtime.time_limit else "",
-                   "signal": "interrupted"}[stopped_by]
-        session.log(f"{message}: step {state.step}, epoch {state.epoch}; checkpoint {session.last_path}"
-                    + (f"; {nonfinite} non-finite step(s) skipped" if nonfinite else ""))
+        message = {
+            "completed": "training complete",
+            "max_steps": f"stopped at --max-steps {runtime.max_steps}",
+            "time_limit": f"stopped at --time-limit {runtime.time_limit:g} s" if runtime.time_limit else "",
+            "signal": "interrupted",
+        }[stopped_by]
+        session.log(
+            f"{message}: step {state.step}, epoch {state.epoch}; checkpoint {session.last_path}"
+            + (f"; {nonfinite} non-finite step(s) skipped" if nonfinite else "")
+        )
     return TrainSummary(session.run_dir, state.step, state.epoch, stopped_by, nonfinite, session.last_metrics)
 
 
-def start_session(config: TrainConfig, run_dir: Path, resume: bool, checkpoint: dict[str, Any] | None,
-                  progress: bool, log: Callable[[str], None]) -> Session:
+def start_session(
+    config: TrainConfig,
+    run_dir: Path,
+    resume: bool,
+    checkpoint: dict[str, Any] | None,
+    progress: bool,
+    log: Callable[[str], None],
+) -> Session:
     """Check the run folder, build networks, data, optimiser and loader, restore a resumed run, write its records."""
     placement = setup_placement(config.runtime.device, config.runtime.amp)
     last_path = ckpt.run_checkpoint_path(run_dir)
@@ -327,24 +384,56 @@ def start_session(config: TrainConfig, run_dir: Path, resume: bool, checkpoint: 
     loader, total_steps = make_train_loader(data.train, config, placement)
     metrics_log = None
     if placement.is_main:
-        write_run_records(run_dir, config.to_dict(), {
-            **ckpt.provenance(), "shards": data.train.provenance, "init_from": init_record,
-            "device": str(placement.device), "world_size": placement.world_size, "amp": placement.amp_name,
-            "samples": len(data.train), "steps_per_epoch": len(loader), "total_steps": total_steps})
+        write_run_records(
+            run_dir,
+            config.to_dict(),
+            {
+                **ckpt.provenance(),
+                "shards": data.train.provenance,
+                "init_from": init_record,
+                "device": str(placement.device),
+                "world_size": placement.world_size,
+                "amp": placement.amp_name,
+                "samples": len(data.train),
+                "steps_per_epoch": len(loader),
+                "total_steps": total_steps,
+            },
+        )
         metrics_log = MetricsLog(run_dir, state.step if resume else None, log)
-        log(f"{len(data.train)} samples, {len(loader)} steps/epoch × {config.optim.epochs} epochs "
+        log(
+            f"{len(data.train)} samples, {len(loader)} steps/epoch × {config.optim.epochs} epochs "
             f"(batch {config.optim.batch_size} × {placement.world_size} rank(s)) on {placement.device}, "
-            f"amp {placement.amp_name}" + (f"; resuming at step {state.step} (epoch {state.epoch})" if resume else ""))
-    bar = tqdm(total=total_steps, initial=state.step, unit="step", disable=not (progress and placement.is_main),
-               dynamic_ncols=True, desc="indoor-train")
+            f"amp {placement.amp_name}" + (f"; resuming at step {state.step} (epoch {state.epoch})" if resume else "")
+        )
+    bar = tqdm(
+        total=total_steps,
+        initial=state.step,
+        unit="step",
+        disable=not (progress and placement.is_main),
+        dynamic_ncols=True,
+        desc="indoor-train",
+    )
     log = _beside_bars(log)
-    return Session(config=config, placement=placement, run_dir=run_dir, state=state, objective=objective,
-                   forward=wrap_for_training(objective, config, placement), loader=loader, val_dataset=data.val,
-                   meter=StepMeter(placement.device, config.runtime.max_nonfinite, state.nonfinite_skipped),
-                   collapse=CollapseDetector(config.model.residual_blocks + 1), metrics_log=metrics_log, bar=bar,
-                   checkpoint_extras={"dataset_sha256": [p["dataset_sha256"] for p in data.train.provenance],
-                                      "init_from": init_record},
-                   total_steps=total_steps, log=log)
+    return Session(
+        config=config,
+        placement=placement,
+        run_dir=run_dir,
+        state=state,
+        objective=objective,
+        forward=wrap_for_training(objective, config, placement),
+        loader=loader,
+        val_dataset=data.val,
+        meter=StepMeter(placement.device, config.runtime.max_nonfinite, state.nonfinite_skipped),
+        collapse=CollapseDetector(config.model.residual_blocks + 1),
+        metrics_log=metrics_log,
+        bar=bar,
+        checkpoint_extras={
+            "dataset_sha256": [p["dataset_sha256"] for p in data.train.provenance],
+            "init_from": init_record,
+        },
+        total_steps=total_steps,
+        log=log,
+    )
 
 
 def _beside_bars(log: Callable[[str], None]) -> Callable[[str], None]:

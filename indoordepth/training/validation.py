@@ -22,8 +22,15 @@ STRIP_ROWS = 4  # the PNG strip: image | median-scaled prediction | ground truth
 
 
 @torch.no_grad()
-def validation_metrics(depth_net: nn.Module, dataset: ShardDataset, network_size: tuple[int, int],
-                       num_samples: int, batch_size: int, placement: Placement, png: Path | None) -> dict[str, float]:
+def validation_metrics(
+    depth_net: nn.Module,
+    dataset: ShardDataset,
+    network_size: tuple[int, int],
+    num_samples: int,
+    batch_size: int,
+    placement: Placement,
+    png: Path | None,
+) -> dict[str, float]:
     """Mean `shards_protocol` metrics (`val_abs_rel`, …) of the first `num_samples` samples, predicted
     at `network_size` (W, H) through the inference path, and a PNG strip of the first ones.
 
@@ -43,11 +50,23 @@ def validation_metrics(depth_net: nn.Module, dataset: ShardDataset, network_size
     return {f"val_{k}": float(np.mean([r[k] for r in rows])) for k in rows[0]} | {"val_images": len(rows)}
 
 
-def _scored(depth_net: nn.Module, dataset: ShardDataset, network_size: tuple[int, int], num_samples: int,
-            batch_size: int, placement: Placement) -> tuple[list[dict[str, float]], list[np.ndarray]]:
+def _scored(
+    depth_net: nn.Module,
+    dataset: ShardDataset,
+    network_size: tuple[int, int],
+    num_samples: int,
+    batch_size: int,
+    placement: Placement,
+) -> tuple[list[dict[str, float]], list[np.ndarray]]:
     """The metrics of each scored image, and the PNG strip's rows (`validation_metrics`)."""
-    loader = make_loader(dataset, batch_size=min(batch_size, MAX_BATCH_SIZE, num_samples), shuffle=False,
-                         num_workers=0, seed=0, drop_last=False)
+    loader = make_loader(
+        dataset,
+        batch_size=min(batch_size, MAX_BATCH_SIZE, num_samples),
+        shuffle=False,
+        num_workers=0,
+        seed=0,
+        drop_last=False,
+    )
     loader.sampler.set_epoch(0)
     rows, strip = [], []
     for batch in loader:
@@ -56,8 +75,10 @@ def _scored(depth_net: nn.Module, dataset: ShardDataset, network_size: tuple[int
         disparity = network_disparity(depth_net, target, K, placement.amp_dtype, network_size)
         depth = protocol.disparity_to_depth(disparity).cpu().numpy()
         if not np.isfinite(depth).all():
-            raise TrainingError("the depth net predicts non-finite depth (NaN or inf) on the validation images: "
-                                "the run has diverged (try a lower --lr)")
+            raise TrainingError(
+                "the depth net predicts non-finite depth (NaN or inf) on the validation images: "
+                "the run has diverged (try a lower --lr)"
+            )
         for i in range(len(batch)):
             gt = batch.depth[i, 0].numpy()
             score = protocol.score(gt, depth[i])
@@ -66,8 +87,11 @@ def _scored(depth_net: nn.Module, dataset: ShardDataset, network_size: tuple[int
             rows.append(score.metrics)
             if len(strip) < STRIP_ROWS:
                 image = (batch.target[i].permute(1, 2, 0).numpy() * 255).astype(np.uint8)
-                strip.append(np.concatenate([image, colour_depth(np.where(gt > 0, depth[i] * score.scale, 0)),
-                                             colour_depth(gt)], axis=1))
+                strip.append(
+                    np.concatenate(
+                        [image, colour_depth(np.where(gt > 0, depth[i] * score.scale, 0)), colour_depth(gt)], axis=1
+                    )
+                )
         if len(rows) >= num_samples:
             break
     return rows, strip
