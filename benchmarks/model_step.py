@@ -135,7 +135,7 @@ def measure(config: Config) -> dict:
             points = backproject(depth.depth, K_inv)
             chains = [
                 synthesize_views(pose_net, target, s, points, K, config.pose_chain, source_before=before)
-                for s, before in zip(sources, (True, False))
+                for s, before in zip(sources, (True, False), strict=True)
             ]
         result = loss_fn(frames, depth, chains, points, weightless_terms=False)
         scaler.scale(result.total).backward()

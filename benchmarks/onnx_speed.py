@@ -100,7 +100,7 @@ def main() -> None:
             run()
             seconds[name].append(time.perf_counter() - start)
     per_second = {name: round(args.images / statistics.median(times), 2) for name, times in seconds.items()}
-    max_rel = max(float(np.max(np.abs(o - t) / t)) for o, t in zip(depths["onnxruntime"], depths["torch"]))
+    max_rel = max(float(np.max(np.abs(o - t) / t)) for o, t in zip(depths["onnxruntime"], depths["torch"], strict=True))
     print(
         json.dumps(
             {

@@ -63,8 +63,8 @@ def train_rate(
         start = time.perf_counter()
         train(config, Path(run), progress=False, log=lambda _: None)
         wall = time.perf_counter() - start
-        lines = [json.loads(l) for l in (Path(run) / "metrics.jsonl").read_text().splitlines()]
-    timed = [l["samples_per_s"] for l in lines if "loss" in l][warmup:]
+        lines = [json.loads(line) for line in (Path(run) / "metrics.jsonl").read_text().splitlines()]
+    timed = [row["samples_per_s"] for row in lines if "loss" in row][warmup:]
     peak = torch.cuda.max_memory_allocated() / 2**20 if device.startswith("cuda") else None
     return {
         "device": device,

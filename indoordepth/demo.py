@@ -267,7 +267,8 @@ def write_report(
         "",
         f"A synthetic NYU-format world (`{world.root}`, preset `{args.preset}`, world seed {args.world_seed}) → "
         f"shards (every frame with both sources a target, sources ±{DEMO_SOURCE_OFFSET} frames) → "
-        f"{args.steps} training steps (a fixed step count, the same on every machine; {timings['train (IndoorDepth)']:.0f} s "
+        f"{args.steps} training steps (a fixed step count, the same on every machine; "
+        f"{timings['train (IndoorDepth)']:.0f} s "
         f"here) from random weights, seed {args.seed}, the paper's IndoorDepth loss and two residual pose blocks, "
         f"with the demo's recipe ({recipe}; `run.recipe.json`) → the NYUv2 evaluation protocol on "
         f"{world.testset.name}. These are CPU-sized settings (see `indoordepth/demo.py`); the paper trains 87,840 "

@@ -48,7 +48,7 @@ def write_ply(path: Path, points: np.ndarray, colours: np.ndarray, binary: bool 
         body = vertices.tobytes()
     else:
         text = io.StringIO()
-        for (x, y, z), (r, g, b) in zip(points.tolist(), colours.tolist()):
+        for (x, y, z), (r, g, b) in zip(points.tolist(), colours.tolist(), strict=True):
             text.write(f"{x:.6g} {y:.6g} {z:.6g} {r} {g} {b}\n")
         body = text.getvalue().encode("ascii")
     atomic_write_bytes(Path(path), header + body)

@@ -420,14 +420,14 @@ def predict_inputs(
 
         def flush(batch: list[tuple[str, np.ndarray, np.ndarray]]) -> None:
             depths = depth_of([rgb for _, rgb, _ in batch], [K for _, _, K in batch])
-            for (name, _, _), depth in zip(batch, depths):
+            for (name, _, _), depth in zip(batch, depths, strict=True):
                 bad = int(np.count_nonzero(~np.isfinite(depth)))
                 if bad:
                     raise PredictionError(
                         f"{name}: the model predicts non-finite depth (NaN or inf) at {bad} of "
                         f"{depth.size} pixels; nothing written for it (has the model diverged?)"
                     )
-            for (name, rgb, K), depth in zip(batch, depths):
+            for (name, rgb, K), depth in zip(batch, depths, strict=True):
                 write_prediction(out_dir, name, rgb, depth, K, max_depth, ply)
                 names.append(name)
             bar.update(len(batch))

@@ -125,7 +125,7 @@ def predict_depth(
     depths: list[np.ndarray] = []
     for first in range(0, len(images), batch_size):
         chunk = images[first : first + batch_size]
-        prepared = [prepare_input(rgb, K) for rgb, K in zip(chunk, K_list[first : first + batch_size])]
+        prepared = [prepare_input(rgb, K) for rgb, K in zip(chunk, K_list[first : first + batch_size], strict=True)]
         batch = np.stack([small for small, _ in prepared]).transpose(0, 3, 1, 2).astype(np.float32) / np.float32(255)
         K_net = np.stack([k for _, k in prepared]).astype(np.float32)
         disparity = network_disparity(model, batch, K_net)

@@ -40,7 +40,7 @@ def predict_depth(
     for first in range(0, len(images), batch_size):
         prepared = [
             prepare_input(rgb, K)
-            for rgb, K in zip(images[first : first + batch_size], K_list[first : first + batch_size])
+            for rgb, K in zip(images[first : first + batch_size], K_list[first : first + batch_size], strict=True)
         ]
         batch = to_unit_float(torch.from_numpy(np.stack([small for small, _ in prepared])).to(device))
         K_net = torch.as_tensor(np.stack([k for _, k in prepared]), dtype=torch.float32, device=device)

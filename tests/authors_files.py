@@ -34,7 +34,7 @@ def authors_weights(golden: dict[str, Any]) -> dict[str, dict[str, np.ndarray]]:
     entries = [
         (str(model), str(key), str(kind), shape)
         for model, key, kind, shape in zip(
-            golden["authors_models"], golden["authors_keys"], golden["authors_kinds"], golden["shapes"]
+            golden["authors_models"], golden["authors_keys"], golden["authors_kinds"], golden["shapes"], strict=True
         )
     ]
     weights: dict[str, dict[str, np.ndarray]] = {}

@@ -129,7 +129,7 @@ def test_flip_keeps_frames_labels_lines_and_K_consistent():
     # ... exactly onto the pixel where the array flip moved the mark, label, depth and line end.
     for image in (flipped.target, flipped.source_before, flipped.source_after, flipped.planes, flipped.depth):
         rows, cols = np.nonzero(image if image.ndim == 2 else image.max(-1))
-        assert list(zip(rows, cols)) == [(v, W - 1 - u)]
+        assert list(zip(rows, cols, strict=True)) == [(v, W - 1 - u)]
     np.testing.assert_allclose([u_f, v_f], [W - 1 - u, v], atol=1e-9)
     np.testing.assert_allclose(flipped.lines[0, :2], [u_f, v_f], atol=1e-4)
     np.testing.assert_allclose(flipped.lines[0, 2:], [W - 1 - (u + 30.25), v + 10.5])

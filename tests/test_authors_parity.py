@@ -237,7 +237,7 @@ def project(golden: dict[str, Any], export: dict[str, Any]) -> dict[str, Any]:
 def test_regenerated_weights_match_the_goldens_checksum(
     golden: dict[str, Any], weights: dict[str, dict[str, np.ndarray]]
 ) -> None:
-    for model, (total, squares) in zip(golden["weights_checksum_models"], golden["weights_checksum"]):
+    for model, (total, squares) in zip(golden["weights_checksum_models"], golden["weights_checksum"], strict=True):
         ours = weights_checksum(weights[str(model)])
         assert ours[0] == pytest.approx(total, rel=1e-12, abs=1e-9) and ours[1] == pytest.approx(squares, rel=1e-12)
 
@@ -305,17 +305,18 @@ def grad_projections(golden: dict[str, Any]) -> Iterator[tuple[tuple[str, str], 
     """The golden's fixed random unit vector per parameter tensor, in `grad_param_keys` order."""
     shapes = {
         (str(m), str(k)): tuple(s)
-        for m, k, s in zip(golden["authors_models"], golden["authors_keys"], golden["shapes"])
+        for m, k, s in zip(golden["authors_models"], golden["authors_keys"], golden["shapes"], strict=True)
     }
     rng = np.random.RandomState(golden["meta"]["grad_projection_seed"])
-    for model, key in zip(golden["grad_param_models"], golden["grad_param_keys"]):
+    for model, key in zip(golden["grad_param_models"], golden["grad_param_keys"], strict=True):
         r = rng.standard_normal(shapes[(str(model), str(key))])
         yield (str(model), str(key)), r / np.linalg.norm(r)
 
 
 def test_gradients_match_with_the_authors_arithmetic(golden: dict[str, Any], aligned: dict[str, Any]) -> None:
     index = {
-        (str(m), str(k)): i for i, (m, k) in enumerate(zip(golden["grad_param_models"], golden["grad_param_keys"]))
+        (str(m), str(k)): i
+        for i, (m, k) in enumerate(zip(golden["grad_param_models"], golden["grad_param_keys"], strict=True))
     }
     directions = dict(grad_projections(golden))
     squares: dict[str, float] = {}
@@ -367,7 +368,7 @@ def test_project_maths_moves_poses_and_losses_only_by_the_documented_epsilons(
             assert rel_error(heads[stage][1], golden[f"translation_s{stage}_{source}"]) <= PROJECT_POSE_RTOL
         views = [chain.synthesized[0][..., ::2, ::2], *chain.synthesized[1:]]
         stored = [golden[f"warped_s0_{source}_sub2"], golden[f"warped_s1_{source}"], golden[f"warped_s2_{source}"]]
-        for view, theirs in zip(views, stored):
+        for view, theirs in zip(views, stored, strict=True):
             assert np.abs(view.numpy() - theirs).mean() <= PROJECT_VIEW_MEAN_ATOL
     terms = project["loss"].terms
     assert rel_error(terms["smoothness"], golden["loss_smooth"]) <= ALIGNED_LOSS_RTOL

@@ -123,8 +123,8 @@ def test_a_sample_depends_only_on_seed_epoch_and_index(shards):
     # Another epoch draws other key sets and another augmentation.
     epoch0 = [dataset[(0, i)] for i in range(len(dataset))]
     epoch1 = [dataset[(1, i)] for i in range(len(dataset))]
-    assert all(not torch.equal(a.plane_keysets, b.plane_keysets) for a, b in zip(epoch0, epoch1))
-    assert any(not torch.equal(a.target_aug, b.target_aug) for a, b in zip(epoch0, epoch1))
+    assert all(not torch.equal(a.plane_keysets, b.plane_keysets) for a, b in zip(epoch0, epoch1, strict=True))
+    assert any(not torch.equal(a.target_aug, b.target_aug) for a, b in zip(epoch0, epoch1, strict=True))
 
 
 def test_batches_do_not_depend_on_the_number_of_workers(shards):
@@ -138,7 +138,7 @@ def test_batches_do_not_depend_on_the_number_of_workers(shards):
             batches += list(loader)
         runs.append(batches)
     assert [len(b) for b in runs[0]] == [4, 2, 4, 2]
-    for a, b in zip(*runs):
+    for a, b in zip(*runs, strict=True):
         assert isinstance(a, TrainBatch) and a.depth is not None and a.depth.shape == (len(a), 1, H, W)
         for f in fields(a):
             assert torch.equal(getattr(a, f.name), getattr(b, f.name)), f.name
@@ -178,7 +178,7 @@ def test_resumed_loader_continues_the_epoch(shards):
     resumed.sampler.skip(1 * 2)  # one batch done
     rest = list(resumed)
     assert len(resumed) == 2 and len(rest) == 2
-    for a, b in zip(full[1:], rest):
+    for a, b in zip(full[1:], rest, strict=True):
         assert torch.equal(a.index, b.index) and torch.equal(a.target_aug, b.target_aug)
 
 

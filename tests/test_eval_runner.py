@@ -54,7 +54,7 @@ def expected_constant_baseline(
 ) -> dict[str, float]:
     """Means of the metrics of the median-scaled constant prediction, written out independently."""
     rows = []
-    for gt, mask in zip(gts, masks):
+    for gt, mask in zip(gts, masks, strict=True):
         g = gt[mask].astype(np.float64)
         d = np.clip(np.full_like(g, np.median(g)), *clamp)
         ratio = np.maximum(d / g, g / d)

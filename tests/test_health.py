@@ -118,5 +118,5 @@ def test_the_cosine_schedule_warms_up_then_falls_to_lr_times_decay() -> None:
     config = TrainConfig.of(lr=1e-3, lr_schedule="cosine", lr_warmup_steps=10, lr_decay=0.1)
     rates = [learning_rate(config.optim, step, 0, 100) for step in range(100)]
     assert rates[0] == pytest.approx(1e-4) and rates[0] < rates[5] < rates[9]
-    assert all(a >= b for a, b in zip(rates[10:], rates[11:]))
+    assert all(a >= b for a, b in zip(rates[10:], rates[11:], strict=False))
     assert rates[-1] == pytest.approx(1e-4)

@@ -2,8 +2,8 @@
 
 The collapse probe's world is the oblique walk, the others the demo's, at a tiny size; training runs
 through the trainer (`train`) and no ground truth reaches the loss, except where a part of the model
-is trained alone against the world's exact poses or depth (`training/diagnostics.py`). Thresholds were chosen from measured seeds with a
-margin (figures at each constant).
+is trained alone against the world's exact poses or depth (`training/diagnostics.py`). Thresholds were chosen
+from measured seeds with a margin (figures at each constant).
 """
 
 from __future__ import annotations
@@ -147,7 +147,7 @@ def test_the_demo_recipe_overfits_one_room_depth_ordered_like_the_truth_and_bett
     with torch.no_grad():
         depth = depth_net(batch.target, torch.linalg.inv(batch.K)).depth
     model, constant, correlation = [], [], []
-    for predicted, true in zip(depth, batch.depth):
+    for predicted, true in zip(depth, batch.depth, strict=True):
         valid = true > 0
         predicted, true = predicted[valid].double().numpy(), true[valid].double().numpy()
         model.append(compute_depth_metrics(true, predicted * np.median(true) / np.median(predicted))["abs_rel"])

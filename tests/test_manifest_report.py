@@ -1,4 +1,5 @@
-"""What build-shards records and prints: excluded scenes and why, frames lost to missing depth, empty folders, bad PGMs."""
+"""What build-shards records and prints: excluded scenes and why, frames lost to missing depth, empty folders,
+bad PGMs."""
 
 from __future__ import annotations
 

@@ -438,7 +438,7 @@ def test_gradients_reach_every_pose_head_and_the_depth_net(pose_chain: str) -> N
     points = backproject(depth.depth, K_inv)
     chains = [
         synthesize_views(pose_net, target, source, points, K, pose_chain, source_before=before)
-        for source, before in zip(sources, (True, False))
+        for source, before in zip(sources, (True, False), strict=True)
     ]
     pixels = HEIGHT * WIDTH
     frames = LossFrames(

@@ -1,4 +1,5 @@
-"""`indoor-train export RUN OUT.onnx` and `indoor-predict MODEL.onnx`: parity with PyTorch, provenance, no torch, errors.
+"""`indoor-train export RUN OUT.onnx` and `indoor-predict MODEL.onnx`: parity with PyTorch, provenance, no torch,
+errors.
 
 The models are a run trained for two steps at 64x64 on the tiny shards (its .pt predicts at 64x64:
 the area-resize path) and an import of the authors' weights (320x256: the direct path).
@@ -222,7 +223,7 @@ def test_a_fixed_size_export_takes_its_size_only_and_predicts_the_torch_depth_at
     K_list = [default_intrinsics(500, 375)] * 2
     net, _, _ = ckpt.load_depth_net(ckpt.resolve_checkpoint(run))
     expected = torch_depth(net, frames, K_list, network_size=(160, 128))  # the .pt model run at 160x128
-    for depth, reference in zip(onnx_depth(model, frames, K_list), expected):
+    for depth, reference in zip(onnx_depth(model, frames, K_list), expected, strict=True):
         assert np.max(np.abs(depth - reference) / reference) <= PARITY
     with pytest.raises(
         OnnxModelError,

@@ -1,4 +1,5 @@
-"""kill -9 of `indoor-train --workers 2`: no process it started (loader workers, forkserver, resource tracker) outlives it."""
+"""kill -9 of `indoor-train --workers 2`: no process it started (loader workers, forkserver, resource tracker)
+outlives it."""
 
 from __future__ import annotations
 

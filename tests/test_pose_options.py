@@ -119,7 +119,7 @@ def test_the_small_map_convolution_equals_torchs_forward_and_backward(shape: tup
     torch.testing.assert_close(ours, reference, rtol=1e-5, atol=1e-5)
     grads = torch.autograd.grad((reference * reference).sum(), (x, weight, bias))
     ours_grads = torch.autograd.grad((ours * ours).sum(), (x, weight, bias))
-    for a, b in zip(ours_grads, grads):
+    for a, b in zip(ours_grads, grads, strict=True):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-4)
 
 

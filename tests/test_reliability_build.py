@@ -99,7 +99,7 @@ def test_merge_into_a_new_folder_again_and_into_a_partition_folder_still_works(p
     assert merge(partitions, "--into", str(dest)) == 0
     assert merge(partitions, "--into", str(dest)) == 0  # the same merge again: its own files
     copies = [tmp_path / "p1", tmp_path / "p2"]
-    for src, dst in zip(partitions, copies):
+    for src, dst in zip(partitions, copies, strict=True):
         shutil.copytree(src, dst)
     assert merge(copies) == 0  # into the first partition folder
     merged = [json.loads((d / "manifest.json").read_text())["dataset_sha256"] for d in (dest, copies[0])]

@@ -126,7 +126,7 @@ def test_a_truncated_image_is_skipped_and_listed_as_damaged_and_the_others_are_w
     model: Path, tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
     photos = tmp_path / "photos"
-    good = write_rgb(photos / "good.png", real_rgb((96, 64)))
+    write_rgb(photos / "good.png", real_rgb((96, 64)))
     for name in ("cut_a.jpg", "cut_b.png"):  # a copy or download that stopped halfway
         data = write_rgb(tmp_path / name, real_rgb((96, 64), "4")).read_bytes()
         (photos / name).write_bytes(data[: len(data) // 2])

@@ -67,7 +67,7 @@ def test_ssim_prime_with_larger_k_is_never_above() -> None:
     """Eq. 15: SSIM′_k1 ≤ SSIM′_k2 for k1 > k2 > 1."""
     x, y = _image_pair(seed=6)
     indices = [ssim(x, y, k) for k in (1.0, 1.5, 2.0, 5.0, 10.0, 50.0)]
-    for larger_k, smaller_k in zip(indices[1:], indices[:-1]):
+    for larger_k, smaller_k in zip(indices[1:], indices[:-1], strict=True):
         assert (larger_k <= smaller_k + 1e-12).all()
 
 

@@ -99,7 +99,7 @@ def config_overrides(args: argparse.Namespace) -> dict[str, Any]:
             continue
         spec = field_option(f)
         if spec is not None and spec.sets:
-            values.update(zip(spec.sets, value))
+            values.update(zip(spec.sets, value, strict=True))
         else:
             values[name] = tuple(value) if isinstance(value, list) else value
     return values

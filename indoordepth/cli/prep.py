@@ -396,7 +396,8 @@ def run_verify(args: argparse.Namespace) -> int:
     m = verify(args.out_dir)
     t = m["totals"]
     print(
-        f"OK: {t['shards']} shard(s), {t['frames']} frames, {t['samples']} samples match {args.out_dir / 'manifest.json'}"
+        f"OK: {t['shards']} shard(s), {t['frames']} frames, {t['samples']} samples match "
+        f"{args.out_dir / 'manifest.json'}"
         f" (dataset sha256 {m['dataset_sha256']})"
     )
     return 0

@@ -176,7 +176,8 @@ class Protocol:
         choices = asdict(self)
         choices.update(
             {
-                "input_resize": f"crop {self.input_crop} px per side, area resize to {self.input_size[0]}x{self.input_size[1]}",
+                "input_resize": f"crop {self.input_crop} px per side, "
+                f"area resize to {self.input_size[0]}x{self.input_size[1]}",
                 "prediction_window": list(self.prediction_window),
                 "prediction_size": list(self.prediction_size),
                 "effective_window": list(self.effective_window),

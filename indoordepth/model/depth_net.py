@@ -83,7 +83,7 @@ class CoefficientDecoder(nn.Module):
 
     def forward(self, features: list[Tensor]) -> Tensor:
         x = features[-1]
-        for stage, (conv_0, conv_1) in enumerate(zip(self.upconvs_0, self.upconvs_1)):
+        for stage, (conv_0, conv_1) in enumerate(zip(self.upconvs_0, self.upconvs_1, strict=True)):
             i = 4 - stage
             x = F.interpolate(conv_0(x), scale_factor=2, mode="nearest")
             if i > 0:

@@ -230,7 +230,7 @@ def _check_loss_inputs(
     check_shape(depth.coeff, "B 3 H W", name="coeff", dims=dims)
     check_shape(depth.depth, "B 1 H W", name="depth", dims=dims)
     check_shape(target_points, "B 3 H W", name="target_points", dims=dims)
-    for index, (source, chain) in enumerate(zip(frames.sources, chains)):
+    for index, (source, chain) in enumerate(zip(frames.sources, chains, strict=True)):
         check_shape(source, "B 3 H W", name=f"sources[{index}]", dims=dims)
         if len(chain.synthesized) != num_stages:
             raise ValueError(

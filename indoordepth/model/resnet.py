@@ -112,7 +112,7 @@ class ResnetEncoder(nn.Module):
         self.maxpool = nn.MaxPool2d(3, 2, 1)
         in_channels = 64
         layers = []
-        for index, (channels, depth) in enumerate(zip((64, 128, 256, 512), depths)):
+        for index, (channels, depth) in enumerate(zip((64, 128, 256, 512), depths, strict=True)):
             stride = 1 if index == 0 else 2
             blocks = []
             for block_index in range(depth):

@@ -40,7 +40,7 @@ def _match(shape: Sequence[int], tokens: list[str], dims: dict[str, int]) -> dic
     if len(shape) != len(tokens):
         return None
     bound = dict(dims)
-    for size, token in zip(shape, tokens):
+    for size, token in zip(shape, tokens, strict=True):
         expected = int(token) if token.isdecimal() else bound.setdefault(token, size)
         if size != expected:
             return None

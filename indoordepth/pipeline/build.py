@@ -473,7 +473,8 @@ def input_change(record: dict[str, Any], shard: ShardPlan, hash_inputs: bool) ->
     for scene in shard.scenes:
         if scene.name not in recorded:
             return f"{scene.name}: its raw files are not recorded (an older version built the shard)"
-        for then, path in zip(recorded[scene.name], _input_paths(scene)):
+        # The shard key pins the frame list, so the lengths match (strict=False: a damaged record stays no error).
+        for then, path in zip(recorded[scene.name], _input_paths(scene), strict=False):
             now = _file_entry(path, hash_inputs)
             if now != then:
                 return f"{scene.name}/{path.name}: {_describe_change(then, now)}"

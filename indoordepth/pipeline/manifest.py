@@ -168,7 +168,8 @@ def build_record_path(out_dir: Path, shard_file: str | Path) -> Path:
 
 
 def refuse_unrecorded_shard(out_dir: Path, shard_file: str, advice: str) -> None:
-    """ManifestError if OUT_DIR holds `shard_file` (relative) but no build of OUT_DIR recorded it: never overwrite it."""
+    """ManifestError if OUT_DIR holds `shard_file` (relative) but no build of OUT_DIR recorded it: never overwrite
+    it."""
     path, record = Path(out_dir) / shard_file, build_record_path(out_dir, shard_file)
     if path.exists() and not record.is_file():
         raise ManifestError(

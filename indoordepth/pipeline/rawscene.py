@@ -55,7 +55,7 @@ def write_raw_scene(
     make_folder(scene_dir)
     names = []
     counter = int(rng.integers(1_000_000, 2_000_000_000))
-    for i, (rgb, depth) in enumerate(zip(rgb_frames, depth_frames)):
+    for i, (rgb, depth) in enumerate(zip(rgb_frames, depth_frames, strict=True)):
         # The jitter is drawn even when times are given, so the counters depend on `seed` only.
         t_rgb = start_time + i / KINECT_FPS + rng.uniform(-jitter_s, jitter_s)
         t_depth = start_time + i / KINECT_FPS + 0.005 + rng.uniform(-jitter_s, jitter_s)

@@ -202,7 +202,7 @@ def cast(room: Room, camera_to_world: np.ndarray, rays: RayGrid) -> Hits:
     u = np.empty(n, dtype=np.float32)
     v = np.empty(n, dtype=np.float32)
     _set_uv(u, v, slice(None), face, origin, directions, depth)
-    for index, (piece, winners) in enumerate(zip(room.furniture, won), start=1):
+    for index, (piece, winners) in enumerate(zip(room.furniture, won, strict=True), start=1):
         winners = winners[box[winners] == index]  # a later piece may have taken some
         if winners.size == 0:
             continue
@@ -454,7 +454,7 @@ def albedo(room: Room, hits: Hits) -> np.ndarray:
     u, v = hits.u[order], hits.v[order]
     materials = room.face_material_table().ravel()
     colours = np.empty((keys.shape[0], 3), dtype=np.float32)
-    for start, stop in zip(bounds[:-1], bounds[1:]):
+    for start, stop in zip(bounds[:-1], bounds[1:], strict=True):
         key = int(sorted_keys[start])
         m = room.materials[materials[key]]
         box, face = divmod(key, NUM_FACES)

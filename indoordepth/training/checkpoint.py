@@ -2,9 +2,9 @@
 
 A training checkpoint (`RUN/checkpoints/last.pt`; with --keep-checkpoints also `step_NNNNNNN.pt`)
 holds both networks, optimiser, grad scaler, epoch, step, the position inside the epoch, the RNG
-states, the resolved config and the data's checksums. An exported model holds the depth net and config; `indoor-train export`
-writes nothing else, `indoor-train import-authors` (training/authors.py) adds the pose net when the
-authors' folder has one ("pose_net", optional) and a "source" entry with the files' sha256s. Both
+states, the resolved config and the data's checksums. An exported model holds the depth net and config;
+`indoor-train export` writes nothing else, `indoor-train import-authors` (training/authors.py) adds the pose net
+when the authors' folder has one ("pose_net", optional) and a "source" entry with the files' sha256s. Both
 load with `torch.load(weights_only=True)`: plain tensors and containers, no pickled code.
 """
 

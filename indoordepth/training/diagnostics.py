@@ -139,7 +139,7 @@ def read_pose(
     points = true_points
     if depth_net is not None:
         depth = depth_net.eval()(batch.target, K_inv).depth
-        scale = torch.stack([t[t > 0].median() / d[t > 0].median() for d, t in zip(depth, batch.depth)])
+        scale = torch.stack([t[t > 0].median() / d[t > 0].median() for d, t in zip(depth, batch.depth, strict=True)])
         points = backproject(depth, K_inv)
 
     def error(view: Tensor) -> float:
@@ -148,7 +148,7 @@ def read_pose(
 
     readings = []
     for source, truth, before in zip(
-        (batch.source_before, batch.source_after), world.true_transforms(batch), (True, False)
+        (batch.source_before, batch.source_after), world.true_transforms(batch), (True, False), strict=True
     ):
         chain = synthesize_views(
             pose_net, batch.target, source, points, batch.K, config.model.pose_chain, source_before=before
@@ -194,7 +194,7 @@ def train_with_readings(
         loader.sampler.set_epoch(epoch)
         for batch in loader:
             factor = learning_rate(config.optim, step, epoch, steps) / config.optim.lr
-            for group, base in zip(optimiser.param_groups, base_rates):
+            for group, base in zip(optimiser.param_groups, base_rates, strict=True):
                 group["lr"] = base * factor
             loss = loss_fn(resize_batch(batch, *size))
             optimiser.zero_grad(set_to_none=True)
@@ -272,7 +272,10 @@ def pose_supervised(
         return sum(
             ((pose_net(batch.target_aug, source, 0, before, flipped) - truth)[:, :3] ** 2).mean()
             for source, truth, before in zip(
-                (batch.source_before_aug, batch.source_after_aug), world.true_transforms(batch), (True, False)
+                (batch.source_before_aug, batch.source_after_aug),
+                world.true_transforms(batch),
+                (True, False),
+                strict=True,
             )
         )
 
@@ -312,7 +315,7 @@ def depth_through_true_poses(
         )
         chains = [
             ViewSynthesis(transforms=[T], synthesized=[warp(source, depth.depth, T, batch.K, K_inv)])
-            for source, T in zip(frames.sources, world.true_transforms(batch))
+            for source, T in zip(frames.sources, world.true_transforms(batch), strict=True)
         ]
         return model.loss(frames, depth, chains, backproject(depth.depth, K_inv)).total
 

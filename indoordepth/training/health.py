@@ -71,7 +71,7 @@ def health_stats(
     values = depth.detach().float().flatten()
     stride = max(values.numel() // _QUANTILE_SAMPLES, 1)
     quantiles = torch.quantile(values[::stride], torch.tensor(list(DEPTH_QUANTILES.values()), device=depth.device))
-    stats = dict(zip(DEPTH_QUANTILES, quantiles.unbind()))
+    stats = dict(zip(DEPTH_QUANTILES, quantiles.unbind(), strict=True))
     for stage in range(len(chains[0].transforms)):
         transforms = torch.cat([chain.transforms[stage].detach().float() for chain in chains])
         stats[f"pose_t_stage{stage}"] = transforms[:, :3, 3].norm(dim=1).mean()

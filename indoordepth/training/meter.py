@@ -74,7 +74,7 @@ class StepMeter:
         self._sums, self._counts = {}, {}
         means, counts = values[2 : 2 + len(names)], values[2 + len(names) :]
         return MeterReading(
-            means={n: m for n, m, c in zip(names, means, counts) if c > 0},
+            means={n: m for n, m, c in zip(names, means, counts, strict=True) if c > 0},
             nonfinite_skipped=int(values[0]),
             tripped=values[1] > 0,
         )

@@ -91,7 +91,7 @@ class SelfSupervisedObjective(nn.Module):
                 source_before=before,
                 flipped=flipped,
             )
-            for source_input, source, before in zip(source_inputs, frames.sources, (True, False))
+            for source_input, source, before in zip(source_inputs, frames.sources, (True, False), strict=True)
         ]
         loss = self.loss(frames, depth, chains, points, weightless_terms=weightless_terms)
         health = (

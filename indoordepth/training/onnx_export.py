@@ -29,7 +29,8 @@ from indoordepth.training.config import check_image_size
 
 
 class DepthGraph(nn.Module):
-    """The exported function: (image (N, 3, H, W) in [0, 1], K_inv (N, 3, 3)) → (depth, disparity), each (N, 1, H, W)."""
+    """The exported function: (image (N, 3, H, W) in [0, 1], K_inv (N, 3, 3)) → (depth, disparity), each
+    (N, 1, H, W)."""
 
     def __init__(self, net: nn.Module) -> None:
         super().__init__()
