@@ -25,7 +25,7 @@ import math
 import shutil
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -101,7 +101,7 @@ class World:
         return json.loads((self.shards / "manifest.json").read_text())["totals"]["samples"]
 
 
-def prepare_world(out: Path, timings: dict[str, float], progress: bool = True, world_args: list[str] = ()) -> World:
+def prepare_world(out: Path, timings: dict[str, float], progress: bool = True, world_args: Sequence[str] = ()) -> World:
     """Render the synthetic world, build its shards (with depth) and its NYU-protocol test set."""
     quiet = [] if progress else ["--no-progress"]
     world = World.at(out)

@@ -34,6 +34,7 @@ class WriteError(OSError, IndoorDepthError):
 
     def __init__(self, path: Path | str, errno: int | None, reason: str) -> None:
         super().__init__(errno, reason, str(path))
+        self.reason = reason
 
     @classmethod
     def from_os_error(cls, path: Path | str, err: OSError) -> WriteError:
@@ -45,7 +46,7 @@ class WriteError(OSError, IndoorDepthError):
         return f"{self.filename}: cannot write ({self.strerror})"
 
     def __reduce__(self) -> tuple[type[WriteError], tuple[str, int | None, str]]:
-        return (WriteError, (self.filename, self.errno, self.strerror))
+        return (WriteError, (self.filename, self.errno, self.reason))
 
 
 class ReplaceRefused(IndoorDepthError):

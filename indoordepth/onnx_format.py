@@ -120,7 +120,8 @@ class ModelInfo:
             )
         try:
             image_size = None if metadata["image_size"] == DYNAMIC else parse_size(metadata["image_size"])
-            values = {key: json.loads(metadata[key]) for key in _JSON_KEYS} | {key: metadata[key] for key in _TEXT_KEYS}
+            values: dict[str, Any] = {key: json.loads(metadata[key]) for key in _JSON_KEYS}
+            values |= {key: metadata[key] for key in _TEXT_KEYS}
             opset = int(metadata["opset"])
             trained_size(values["config"])
         except (KeyError, ValueError, TypeError) as err:

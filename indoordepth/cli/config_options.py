@@ -46,7 +46,8 @@ def _checked(parse: Callable[[str], Any], metavar: str | None) -> Callable[[str]
 def _default_text(f: dataclasses.Field, spec: Option) -> str:
     if spec.default_text is not None:
         return spec.default_text
-    value = f.default_factory() if f.default is dataclasses.MISSING else f.default
+    factory = f.default_factory  # a field has a default or a default factory, never both
+    value = f.default if factory is dataclasses.MISSING else factory()
     if isinstance(value, tuple):
         return ",".join(str(v) for v in value) or "none"
     return "none" if value is None else str(value)

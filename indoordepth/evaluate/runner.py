@@ -207,6 +207,8 @@ def _write_grids(
         grid = []
         for i in order:
             gt = testset.depth(i)
+            metrics = rows[i].metrics
+            assert metrics is not None  # the extremes are scored images
             grid.append(
                 render_row(
                     testset.image(i),
@@ -214,7 +216,7 @@ def _write_grids(
                     gt,
                     protocol.valid_mask(gt),
                     rows[i].name,
-                    rows[i].metrics["abs_rel"],
+                    metrics["abs_rel"],
                 )
             )
         write_png(folder.path(f"vis/{title}.png"), np.concatenate(grid, axis=0))
@@ -343,6 +345,7 @@ def evaluate(
                         scaled[inside] = np.clip(pred[inside] * score.scale, *proto.clamp)
                         extremes.add(i, score.metrics["abs_rel"], scaled)
                         if plys_left:
+                            assert folder is not None  # save_ply needs out_dir (checked above)
                             points, pixels = depth_to_points(scaled, testset.intrinsics)
                             write_ply(
                                 folder.path(f"ply/{i:04d}_{_safe_name(testset.names[i])}.ply"),

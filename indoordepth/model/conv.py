@@ -28,9 +28,9 @@ def conv2d_as_matmul(
     x: Tensor,
     weight: Tensor,
     bias: Tensor | None,
-    stride: tuple[int, int],
-    padding: tuple[int, int],
-    dilation: tuple[int, int],
+    stride: tuple[int, ...],
+    padding: tuple[int, ...],
+    dilation: tuple[int, ...],
 ) -> Tensor:
     """F.conv2d (groups 1, zero padding) as unfold → weight matrix @ columns (B, C_out, H_out, W_out)."""
     batch, _, height, width = x.shape

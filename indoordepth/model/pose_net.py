@@ -76,6 +76,8 @@ class PoseNet(nn.Module):
     translation_scale: the heads' output scales (`PoseHead`).
     """
 
+    mirror: Tensor  # a buffer (register_buffer in __init__)
+
     def __init__(
         self,
         num_residual_blocks: int = 2,

@@ -88,6 +88,9 @@ def synthesize_views(
         if not separate or stage + 1 < pose_net.num_stages:
             view = resample(view_input, grid)
         if separate:
+            assert colour_input is not None  # separate: source_colour is given
             colour_view = resample(colour_input, grid)
-        synthesized.append(colour_view if separate else view)
+            synthesized.append(colour_view)
+        else:
+            synthesized.append(view)
     return ViewSynthesis(transforms=transforms, synthesized=synthesized)

@@ -276,10 +276,10 @@ def make_plan(
         else []
     )
     if not scene_dirs:
-        reasons = "; ".join(f"{n} {reason}" for reason, n in Counter(e["reason"] for e in excluded).items())
+        filtered = "; ".join(f"{n} {reason}" for reason, n in Counter(e["reason"] for e in excluded).items())
         raise BuildError(
             f"{root}: no scene selected: all {len(found.scenes)} scene folders found are filtered out "
-            f"({reasons}; check --scenes / --exclude-scenes)"
+            f"({filtered}; check --scenes / --exclude-scenes)"
         )
     empty, _ = select_scenes(found.empty, include, exclude)
     if strict and empty:
@@ -640,6 +640,7 @@ def build_shards(
     manifest_mod.refuse_foreign_manifest(manifest_path, root, config.as_dict(), options.partition)
     plan = make_plan(root, config, include, exclude, options.strict)
     if plan.unmatched:
+        assert include is not None  # unmatched: names that --scenes gives
         log(
             f"warning: {len(plan.unmatched)} of the {len(include.names)} scene(s) that --scenes names match no scene "
             f"folder under {root} (misspelt, or not unpacked?): {', '.join(plan.unmatched[:10])}"

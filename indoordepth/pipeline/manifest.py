@@ -190,7 +190,7 @@ def hold_folder(out_dir: Path, command: str) -> Iterator[None]:
     try:
         make_folder(out_dir / LOCK.parent)
     except WriteError as err:  # named as OUT_DIR: the folder the user gave cannot be written
-        raise WriteError(out_dir, err.errno, err.strerror) from None
+        raise WriteError(out_dir, err.errno, err.reason) from None
     try:
         with hold_lock(out_dir / LOCK, f"{command} (pid {os.getpid()})"):
             yield

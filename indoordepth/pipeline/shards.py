@@ -150,6 +150,7 @@ class ShardWriter:
         self._append(self._frames, scene.frames)
         self._append(self._planes, scene.planes)
         if self._depth is not None:
+            assert scene.depth is not None  # checked above: depth presence matches the shard
             self._append(self._depth, scene.depth)
         self._append(self._samples, scene.samples.astype(np.int32) + base)
         line_base = self._lines.shape[0]

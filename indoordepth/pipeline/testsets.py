@@ -197,7 +197,7 @@ def _write_testset(
             for i, (rgb, depth) in enumerate(bar):
                 images[i] = rgb
                 depths[i] = depth
-        record = {"file": out.name, "bytes": tmp.stat().st_size, "sha256": sha256_file(tmp)}
+        record: dict[str, Any] = {"file": out.name, "bytes": tmp.stat().st_size, "sha256": sha256_file(tmp)}
         if check_replace(out, record["sha256"], force):
             log(f"replacing {out}, a test set of other content (--force)")
         # A manifest left from an earlier build must never describe the new file.

@@ -18,6 +18,7 @@ same colour in every view: brightness constancy holds exactly.
 
 from __future__ import annotations
 
+import typing
 from dataclasses import dataclass
 
 import numpy as np
@@ -209,8 +210,10 @@ def cast(room: Room, camera_to_world: np.ndarray, rays: RayGrid) -> Hits:
         rotation = _rotation_z(piece.yaw)
         local_origin = rotation.T @ (origin - piece.centre) + piece.half_size
         world_dir = tuple(d[winners] for d in directions)
-        local_dir = tuple(sum(np.float32(rotation[r, a]) * world_dir[r] for r in range(3)) for a in range(3))
-        _set_uv(u, v, winners, face, local_origin, local_dir, depth)
+        box_dir = tuple(
+            typing.cast(np.ndarray, sum(np.float32(rotation[r, a]) * world_dir[r] for r in range(3))) for a in range(3)
+        )
+        _set_uv(u, v, winners, face, local_origin, box_dir, depth)
     return Hits(depth=depth, box=box, face=face, u=u, v=v)
 
 

@@ -13,6 +13,7 @@ nearest surface stays beyond the Kinect's minimum range.
 from __future__ import annotations
 
 import colorsys
+from collections.abc import Iterable
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -108,11 +109,17 @@ class Room:
         return self._tables[1]
 
 
+def _floats3(values: Iterable[float]) -> tuple[float, float, float]:
+    x, y, z = (float(v) for v in values)
+    return x, y, z
+
+
 def _faces(body: int, front: int | None = None) -> tuple[int, int, int, int, int, int]:
     """Face materials of a box: `body` on every face, `front` (if given) on FRONT_FACE."""
     faces = [body] * 6
     faces[FRONT_FACE] = body if front is None else front
-    return tuple(faces)
+    a, b, c, d, e, f = faces
+    return a, b, c, d, e, f
 
 
 def random_room_size(rng: np.random.Generator) -> np.ndarray:
@@ -371,11 +378,11 @@ def make_room(
     fill = np.array([np.cos(side), np.sin(side), rng.uniform(-0.1, 0.4)])
     bounce = np.array([-np.cos(side + 1.0), -np.sin(side + 1.0), -0.8])
     lights = tuple(
-        Light(tuple(float(x) for x in d / np.linalg.norm(d)), intensity)
+        Light(_floats3(d / np.linalg.norm(d)), intensity)
         for d, intensity in ((key, 0.45), (fill, 0.25), (bounce, 0.15))
     )
     return Room(
-        size=tuple(float(x) for x in size),
+        size=_floats3(size),
         shell=shell,
         furniture=tuple(b.boxes),
         materials=tuple(b.materials),

@@ -15,10 +15,12 @@ y down, z forward; poses are 4×4 camera-to-world.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, replace
 from functools import cached_property
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 TRANSLATION_SPEED_RANGE_M_S = (0.3, 1.0)
 WALL_CLEARANCE_M = 1.0  # camera loop to walls; the room must be wider than 2 × this
@@ -113,7 +115,7 @@ class HandheldTrajectory:
         roll = rm + ra * np.sin(2 * np.pi * rf * t + rp)
         return _level_camera(yaw, pitch, roll)
 
-    def pose(self, t: np.ndarray) -> np.ndarray:
+    def pose(self, t: ArrayLike) -> np.ndarray:
         """(T, 4, 4) float64 camera-to-world poses at times t (T,) seconds."""
         return _poses(self, t)
 
@@ -157,10 +159,10 @@ def make_handheld_trajectory(room_size: np.ndarray, rng: np.random.Generator) ->
     )
     headings = rng.uniform(-np.pi, np.pi, _HEADING_CANDIDATES)
     trajectory = HandheldTrajectory(
-        centre=tuple(float(x) for x in size[:2] / 2 + offset),
-        radii=tuple(float(x) for x in radii),
-        harmonics=tuple(float(x) for x in harmonics),
-        loop_phases=tuple(float(x) for x in rng.uniform(0, 2 * np.pi, 3)),
+        centre=_floats2(size[:2] / 2 + offset),
+        radii=_floats2(radii),
+        harmonics=_floats2(harmonics),
+        loop_phases=_floats3(rng.uniform(0, 2 * np.pi, 3)),
         height=float(rng.uniform(CAMERA_HEIGHT_RANGE_M[0] + 0.05, CAMERA_HEIGHT_RANGE_M[1] - 0.05)),
         height_wobble=float(rng.uniform(0.0, 0.05)),
         direction=int(rng.choice([-1, 1])),
@@ -170,7 +172,7 @@ def make_handheld_trajectory(room_size: np.ndarray, rng: np.random.Generator) ->
         speed_frequency=float(rng.uniform(0.1, 0.4)),
         speed_phase=float(rng.uniform(0, 2 * np.pi)),
         yaw_start=0.0,
-        yaw_sweeps=tuple(tuple(float(x) for x in s) for s in yaw_sweeps),
+        yaw_sweeps=tuple(_floats3(s) for s in yaw_sweeps),
         pitch_down=(
             float(rng.uniform(5, 20) * deg),
             float(rng.uniform(3, 8) * deg),
@@ -294,7 +296,7 @@ class WalkTrajectory:
         sweeps = np.array(self.yaw_sweeps, dtype=np.float64).reshape(-1, 3)
         return _level_camera(heading + _sweep(t, *sweeps.T), _sinusoid(t, self.pitch_down), _sinusoid(t, self.roll))
 
-    def pose(self, t: np.ndarray) -> np.ndarray:
+    def pose(self, t: ArrayLike) -> np.ndarray:
         """(T, 4, 4) float64 camera-to-world poses at times t (T,) seconds."""
         return _poses(self, t)
 
@@ -303,13 +305,23 @@ class WalkTrajectory:
         return np.asarray(self.a) + np.linspace(0.0, 1.0, count)[:, None] * np.subtract(self.b, self.a)
 
 
-def _poses(trajectory: HandheldTrajectory | WalkTrajectory, t: np.ndarray) -> np.ndarray:
+def _poses(trajectory: HandheldTrajectory | WalkTrajectory, t: ArrayLike) -> np.ndarray:
     """(T, 4, 4) float64 camera-to-world poses of `trajectory` at times t (T,) seconds."""
     t = np.atleast_1d(np.asarray(t, dtype=np.float64))
     poses = np.tile(np.eye(4), (t.shape[0], 1, 1))
     poses[:, :3, :3] = trajectory.rotation(t)
     poses[:, :3, 3] = trajectory.position(t)
     return poses
+
+
+def _floats2(values: Iterable[float]) -> tuple[float, float]:
+    x, y = (float(v) for v in values)
+    return x, y
+
+
+def _floats3(values: Iterable[float]) -> tuple[float, float, float]:
+    x, y, z = (float(v) for v in values)
+    return x, y, z
 
 
 def _sinusoid(t: np.ndarray, params: tuple[float, float, float, float]) -> np.ndarray:
@@ -364,8 +376,8 @@ def make_walk_trajectory(room_size: np.ndarray, rng: np.random.Generator, style:
     speed = rng.uniform(0.6, 0.9)
     deg = np.pi / 180
     walk = WalkTrajectory(
-        a=tuple(float(x) for x in a),
-        b=tuple(float(x) for x in b),
+        a=_floats3(a),
+        b=_floats3(b),
         start=float(rng.uniform(0.25, 0.5) * length),
         speed=float(speed),
         speed_wobble=(float(rng.uniform(0.0, 0.1)), float(rng.uniform(0.2, 0.5)), float(rng.uniform(0, 2 * np.pi))),

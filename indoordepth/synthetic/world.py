@@ -34,7 +34,7 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from functools import cache, lru_cache
 from pathlib import Path
-from typing import Any
+from typing import Any, overload
 
 import cv2
 import h5py
@@ -231,6 +231,7 @@ def make_scene(
     )
     size = random_room_size(room_rng)
     path, style = _PRESET_PARTS[preset]
+    trajectory: HandheldTrajectory | WalkTrajectory
     if path == "handheld":
         trajectory = make_handheld_trajectory(size, path_rng)
     else:
@@ -277,7 +278,15 @@ class _RenderedFrames(Sequence[np.ndarray]):
     def __len__(self) -> int:
         return len(self._poses)
 
-    def __getitem__(self, i: int) -> np.ndarray:
+    @overload
+    def __getitem__(self, i: int) -> np.ndarray: ...
+
+    @overload
+    def __getitem__(self, i: slice) -> list[np.ndarray]: ...
+
+    def __getitem__(self, i: int | slice) -> np.ndarray | list[np.ndarray]:
+        if isinstance(i, slice):
+            return [self[j] for j in range(len(self._poses))[i]]
         if not 0 <= i < len(self._poses):
             raise IndexError(i)
         return self._render(self._room, self._poses[i], self._step)

@@ -113,7 +113,7 @@ def _shift_hue(frames: np.ndarray, shift: float) -> np.ndarray:
     # cv2's float HSV: H in degrees [0, 360), S and V in [0, 1]; a per-pixel map, so the frames
     # can be stacked into one image.
     hsv = cv2.cvtColor(np.ascontiguousarray(frames.reshape(n * h, w, 3)), cv2.COLOR_RGB2HSV)
-    hue = hsv[..., 0].copy()  # contiguous: masked arithmetic on the strided channel is slow
+    hue: np.ndarray = hsv[..., 0].copy()  # contiguous: masked arithmetic on the strided channel is slow
     hue += np.float32(360.0 * shift)
     # |shift| ≤ 0.5 turn: one wrap at either end brings H back into [0, 360).
     np.subtract(hue, np.float32(360.0), out=hue, where=hue >= 360.0)

@@ -14,7 +14,7 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from indoordepth.camera import FLIP_CONVENTIONS, TRAIN_HEIGHT, TRAIN_WIDTH
 from indoordepth.errors import IndoorDepthError
@@ -35,6 +35,9 @@ from indoordepth.training.keysets import NUM_LINE_SETS, NUM_PLANE_SETS
 from indoordepth.training.runtime import AMP_MODES, COMPILE_MODES
 from indoordepth.training.schedule import LR_SCHEDULES
 
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
 
 class ConfigError(IndoorDepthError):
     """A configuration value or file that cannot be used."""
@@ -48,7 +51,7 @@ def _choice_error(f: dataclasses.Field, value: Any) -> str | None:
     return f"{f.name} must be one of {tuple(spec.choices)}, got {value!r}"
 
 
-def _check(checks: list[tuple[bool, str]], section: object) -> None:
+def _check(checks: list[tuple[bool, str]], section: DataclassInstance) -> None:
     """Raise ConfigError for a field outside its option's choices, then for the first failed check;
     each check's message starts with the field it checks."""
     for f in dataclasses.fields(section):
@@ -329,7 +332,7 @@ class TrainConfig:
         values = {name: field_value(name, value) for name, value in values.items()}
         if "stage_weights" not in values:
             values["stage_weights"] = default_stage_weights(values.get("residual_blocks", ModelConfig.residual_blocks))
-        sections = {section: {} for section in SECTIONS}
+        sections: dict[str, dict[str, Any]] = {section: {} for section in SECTIONS}
         for name, value in values.items():
             sections[FIELDS[name][0]][name] = value
         try:

@@ -20,6 +20,7 @@ import os
 from collections.abc import Iterator, Sequence
 from functools import partial
 from pathlib import Path
+from typing import Any, cast
 
 import cv2
 import numpy as np
@@ -260,6 +261,11 @@ def _init_worker(owner: int, worker_id: int) -> None:
     cv2.setNumThreads(1)
 
 
+def loader_sampler(loader: DataLoader) -> ResumableSampler:
+    """The ResumableSampler of a loader that `make_loader` made (DataLoader types it as any sampler)."""
+    return cast(ResumableSampler, loader.sampler)
+
+
 def make_loader(
     dataset: ShardDataset,
     batch_size: int,
@@ -275,7 +281,7 @@ def make_loader(
 ) -> DataLoader:
     """A DataLoader of TrainBatch over `dataset` with a ResumableSampler (`loader.sampler`).
 
-    Call `loader.sampler.set_epoch(e)` before each epoch (and `skip(n)` to resume mid-epoch).
+    Call `loader_sampler(loader).set_epoch(e)` before each epoch (and `skip(n)` to resume mid-epoch).
     rank/world_size split the data as DistributedSampler does (world_size 1: one process).
     drop_last drops the incomplete last batch, and with several ranks the tail that does not
     divide evenly. Workers persist across epochs and prefetch `prefetch_factor` batches each;
@@ -292,7 +298,7 @@ def make_loader(
     sampler = ResumableSampler(
         len(dataset), seed, shuffle=shuffle, drop_last=drop_last, rank=rank, world_size=world_size
     )
-    workers = (
+    workers: dict[str, Any] = (
         {
             "persistent_workers": True,
             "prefetch_factor": prefetch_factor,

@@ -23,6 +23,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import cast
 
 import h5py
 import numpy as np
@@ -34,11 +35,11 @@ from indoordepth.model.depth_net import DepthNet
 from indoordepth.model.geometry import backproject, compose_transforms, resample, warp, warp_grid
 from indoordepth.model.losses import LossFrames, photometric_error
 from indoordepth.model.pose_net import MIRROR_X, PoseNet
-from indoordepth.model.view_synthesis import ViewSynthesis, synthesize_views
+from indoordepth.model.view_synthesis import PoseChain, ViewSynthesis, synthesize_views
 from indoordepth.synthetic.world import ground_truth_pose
 from indoordepth.training.batch import TrainBatch, collate, resize_batch
 from indoordepth.training.config import TrainConfig
-from indoordepth.training.dataset import ShardDataset, make_loader
+from indoordepth.training.dataset import ShardDataset, loader_sampler, make_loader
 from indoordepth.training.health import rotation_degrees
 from indoordepth.training.objective import SelfSupervisedObjective
 from indoordepth.training.schedule import learning_rate
@@ -83,10 +84,11 @@ class WorldData:
         """The batch's true (before, after) transforms, mirrored where its samples are flipped."""
         mirror = torch.diag(torch.tensor(MIRROR_X))
         flipped = batch.flipped[:, None, None]
-        return tuple(
-            torch.where(flipped, mirror @ table[batch.index] @ mirror, table[batch.index])
-            for table in (self.before, self.after)
-        )
+
+        def mirrored(table: Tensor) -> Tensor:
+            return torch.where(flipped, mirror @ table[batch.index] @ mirror, table[batch.index])
+
+        return mirrored(self.before), mirrored(self.after)
 
     def measured_batch(self, size: tuple[int, int], count: int = MEASURED_SAMPLES) -> TrainBatch:
         """The first `count` training samples without augmentation, at network size (W, H)."""
@@ -132,6 +134,7 @@ def read_pose(
     was_training = pose_net.training
     pose_net.eval()
     batch = world.measured_batch((config.data.image_width, config.data.image_height))
+    assert batch.depth is not None  # the world's shards have depth
     K_inv = torch.linalg.inv(batch.K)
     valid = (batch.depth > 0).float()
     true_points = backproject(batch.depth.clamp(min=MIN_TRUE_DEPTH_M), K_inv)
@@ -151,7 +154,13 @@ def read_pose(
         (batch.source_before, batch.source_after), world.true_transforms(batch), (True, False), strict=True
     ):
         chain = synthesize_views(
-            pose_net, batch.target, source, points, batch.K, config.model.pose_chain, source_before=before
+            pose_net,
+            batch.target,
+            source,
+            points,
+            batch.K,
+            cast(PoseChain, config.model.pose_chain),
+            source_before=before,
         )
         T = compose_transforms(chain.transforms).clone()
         T[:, :3, 3] *= scale[:, None]  # in the true depth's scale
@@ -191,7 +200,7 @@ def train_with_readings(
     step, epoch = 0, 0
     while step < steps:
         world.dataset.set_epoch(epoch)
-        loader.sampler.set_epoch(epoch)
+        loader_sampler(loader).set_epoch(epoch)
         for batch in loader:
             factor = learning_rate(config.optim, step, epoch, steps) / config.optim.lr
             for group, base in zip(optimiser.param_groups, base_rates, strict=True):
@@ -227,6 +236,7 @@ def pose_through_true_depth(
     pose_net = model.pose_net
 
     def loss_fn(batch: TrainBatch) -> Tensor:
+        assert batch.depth is not None  # the world's shards have depth
         K_inv = torch.linalg.inv(batch.K)
         points = backproject(batch.depth.clamp(min=MIN_TRUE_DEPTH_M), K_inv)
         valid = (batch.depth > 0).float()
@@ -242,7 +252,7 @@ def pose_through_true_depth(
                 source_input,
                 points,
                 batch.K,
-                config.model.pose_chain,
+                cast(PoseChain, config.model.pose_chain),
                 source_colour=source,
                 source_before=before,
                 flipped=flipped,
@@ -269,7 +279,7 @@ def pose_supervised(
 
     def loss_fn(batch: TrainBatch) -> Tensor:
         flipped = batch.flipped if config.model.pose_unflip else None
-        return sum(
+        total = sum(
             ((pose_net(batch.target_aug, source, 0, before, flipped) - truth)[:, :3] ** 2).mean()
             for source, truth, before in zip(
                 (batch.source_before_aug, batch.source_after_aug),
@@ -278,6 +288,7 @@ def pose_supervised(
                 strict=True,
             )
         )
+        return cast(Tensor, total)  # a sum of tensors (sum's signature adds its start, 0)
 
     return train_with_readings(
         torch.optim.Adam(pose_net.parameters(), lr=_pose_lr(config)),
@@ -341,6 +352,7 @@ def depth_supervised(
     model = _objective(config)
 
     def loss_fn(batch: TrainBatch) -> Tensor:
+        assert batch.depth is not None  # the world's shards have depth
         depth = model.depth_net(batch.target_aug, torch.linalg.inv(batch.K)).depth
         valid = batch.depth > 0
         log_ratio = torch.log(depth[valid].clamp(min=1e-3)) - torch.log(batch.depth[valid])

@@ -118,9 +118,10 @@ class CollapseDetector:
             1 / MAX_DEPTH_SCALE_CHANGE <= depth / self.reference_depth <= MAX_DEPTH_SCALE_CHANGE
         ):
             signs.append(("depth", f"the depth median went from {self.reference_depth:.3g} to {depth:.3g}"))
-        stages = [means.get(f"photometric_stage{i}") for i in range(self.num_stages)]
+        found = [means.get(f"photometric_stage{i}") for i in range(self.num_stages)]
+        stages = [s for s in found if s is not None]
         identity = means.get("photometric_identity")
-        if self.num_stages > 1 and None not in stages and identity is not None:
+        if self.num_stages > 1 and len(stages) == len(found) and identity is not None:
             mean = sum(stages) / len(stages)
             if (
                 max(stages) - min(stages) <= EQUAL_STAGES_SPREAD * mean

@@ -7,6 +7,7 @@ the photometric loss compares the *original* colours of the target and of the sy
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import cast
 
 import torch
 from torch import Tensor, nn
@@ -14,9 +15,9 @@ from torch import Tensor, nn
 from indoordepth.model.depth_net import DepthNet
 from indoordepth.model.geometry import backproject
 from indoordepth.model.losses import IndoorDepthLoss, LossFrames
-from indoordepth.model.pose_net import PoseNet
+from indoordepth.model.pose_net import PoseInputOrder, PoseNet
 from indoordepth.model.resnet import load_imagenet_weights
-from indoordepth.model.view_synthesis import synthesize_views
+from indoordepth.model.view_synthesis import PoseChain, synthesize_views
 from indoordepth.training.batch import TrainBatch
 from indoordepth.training.config import TrainConfig
 from indoordepth.training.health import health_stats
@@ -38,7 +39,7 @@ def pose_net_of(config: TrainConfig) -> PoseNet:
     return PoseNet(
         model.residual_blocks,
         model.num_layers,
-        model.pose_input_order,
+        cast(PoseInputOrder, model.pose_input_order),
         model.pose_input_downsample,
         model.pose_rotation_scale,
         model.pose_translation_scale,
@@ -86,7 +87,7 @@ class SelfSupervisedObjective(nn.Module):
                 source_input,
                 points,
                 K,
-                self.config.model.pose_chain,
+                cast(PoseChain, self.config.model.pose_chain),
                 source_colour=source,
                 source_before=before,
                 flipped=flipped,

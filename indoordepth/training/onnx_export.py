@@ -65,7 +65,7 @@ def trace(net: nn.Module, size: tuple[int, int], dynamic: bool) -> bytes:
         torch.onnx.export(
             DepthGraph(net).eval(),
             (image, K_inv),
-            buffer,
+            buffer,  # type: ignore[arg-type]  # the TorchScript exporter (dynamo=False) writes to a file object too
             dynamo=False,
             opset_version=OPSET,
             input_names=[IMAGE, K_INV],

@@ -151,7 +151,7 @@ class MetricsLog:
         try:
             from torch.utils.tensorboard import SummaryWriter
 
-            self._tensorboard = SummaryWriter(str(run_dir / "tensorboard"))
+            self._tensorboard: SummaryWriter | None = SummaryWriter(str(run_dir / "tensorboard"))
         except ImportError:  # tensorboard is an optional extra
             self._tensorboard = None
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import torch
 from torch import nn
@@ -17,7 +17,7 @@ from indoordepth.camera import TRAIN_HEIGHT, TRAIN_WIDTH
 from indoordepth.training import checkpoint as ckpt
 from indoordepth.training.augment import AugmentConfig
 from indoordepth.training.config import OptimConfig, TrainConfig
-from indoordepth.training.dataset import ShardDataset, make_loader
+from indoordepth.training.dataset import ShardDataset, loader_sampler, make_loader
 from indoordepth.training.objective import SelfSupervisedObjective
 from indoordepth.training.runtime import Placement, TrainingError
 
@@ -87,7 +87,7 @@ def build_objective(
             raise TrainingError(f"--encoder-weights has no effect: {model.init_from} replaces both networks")
     objective.to(placement.device)
     if placement.device.type == "cuda" and config.runtime.channels_last:
-        objective.to(memory_format=torch.channels_last)
+        objective.to(memory_format=torch.channels_last)  # type: ignore[call-overload]  # Module.to takes it; the stubs omit it
     return objective, init_record
 
 
@@ -132,7 +132,8 @@ def wrap_for_training(objective: SelfSupervisedObjective, config: TrainConfig, p
         model = nn.parallel.DistributedDataParallel(
             objective, device_ids=[placement.device.index] if placement.device.type == "cuda" else None
         )
-    return torch.compile(model) if config.runtime.compile == "all" else model
+    # torch.compile of a module is an nn.Module (OptimizedModule); its signature says Callable.
+    return cast(nn.Module, torch.compile(model)) if config.runtime.compile == "all" else model
 
 
 def make_train_loader(
@@ -150,7 +151,7 @@ def make_train_loader(
         rank=placement.rank,
         world_size=placement.world_size,
     )
-    loader.sampler.set_epoch(0)
+    loader_sampler(loader).set_epoch(0)
     if len(loader) == 0:
         raise TrainingError(f"{len(dataset)} samples give no full batch of {optim.batch_size} per rank")
     total_steps = optim.epochs * len(loader)

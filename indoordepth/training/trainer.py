@@ -30,7 +30,7 @@ from tqdm import tqdm
 from indoordepth.training import checkpoint as ckpt
 from indoordepth.training.batch import TrainBatch, prepare_batch
 from indoordepth.training.config import TrainConfig
-from indoordepth.training.dataset import ShardDataset
+from indoordepth.training.dataset import ShardDataset, loader_sampler
 from indoordepth.training.health import CollapseDetector
 from indoordepth.training.meter import StepMeter
 from indoordepth.training.objective import SelfSupervisedObjective
@@ -203,6 +203,7 @@ class Session:
             saved = f"; the last checkpoint is {self.last_path}" if self.last_path.exists() else ""
             raise TrainingError(f"validation at step {step}: {err}{saved}") from None
         if results:
+            assert self.metrics_log is not None  # run_validation returns results on rank 0 only
             self.metrics_log.write({"step": step, "epoch": self.state.epoch, **results})
             self.log(
                 f"validation at step {step}: AbsRel {results['val_abs_rel']:.3f}, δ1 {results['val_a1']:.3f} "
@@ -238,6 +239,7 @@ class Session:
             "samples_per_s": self.interval_samples / max(elapsed, 1e-9),
             "nonfinite_skipped": reading.nonfinite_skipped,
         }
+        assert self.metrics_log is not None  # rank 0 (the others returned above)
         self.metrics_log.write(record)
         self.bar.set_postfix(
             loss=f"{reading.means.get('loss', math.nan):.4f}",
@@ -311,8 +313,8 @@ def _train_loop(session: Session) -> str | None:
     try:
         with StopFlag() as stop:
             while state.epoch < optim.epochs and state.step < session.total_steps:
-                session.loader.sampler.set_epoch(state.epoch)
-                session.loader.sampler.skip(state.batches_done * optim.batch_size)
+                loader_sampler(session.loader).set_epoch(state.epoch)
+                loader_sampler(session.loader).skip(state.batches_done * optim.batch_size)
                 for batch in session.loader:
                     log_step = session.is_log_step()
                     session.set_learning_rate()

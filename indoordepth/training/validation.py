@@ -13,7 +13,7 @@ from indoordepth.evaluate.protocols import shards_protocol
 from indoordepth.files import atomic_write_bytes
 from indoordepth.inference import network_disparity
 from indoordepth.pictures import colour_depth
-from indoordepth.training.dataset import ShardDataset, make_loader
+from indoordepth.training.dataset import ShardDataset, loader_sampler, make_loader
 from indoordepth.training.runtime import Placement, TrainingError
 
 MAX_BATCH_SIZE = 8  # validation batches: at most the training batch size, this, and val_samples
@@ -67,8 +67,9 @@ def _scored(
         seed=0,
         drop_last=False,
     )
-    loader.sampler.set_epoch(0)
-    rows, strip = [], []
+    loader_sampler(loader).set_epoch(0)
+    rows: list[dict[str, float]] = []
+    strip: list[np.ndarray] = []
     for batch in loader:
         target, K = batch.target.to(placement.device), batch.K.to(placement.device)
         protocol = shards_protocol((target.shape[-1], target.shape[-2]))
@@ -84,6 +85,7 @@ def _scored(
             score = protocol.score(gt, depth[i])
             if score.valid_pixels < MIN_VALID_PIXELS:
                 continue
+            assert score.metrics is not None  # it has valid pixels
             rows.append(score.metrics)
             if len(strip) < STRIP_ROWS:
                 image = (batch.target[i].permute(1, 2, 0).numpy() * 255).astype(np.uint8)
