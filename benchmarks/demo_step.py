@@ -8,10 +8,16 @@ input ÷2) on real batches of a synthetic world's shards. Variants, each in a fr
   after         tiny output maps as one matrix product (`indoordepth/model/conv.py`): the default
   compile_loss  `after` with --compile loss (the photometric error map compiled)
   compile_all   `after` with --compile all (the whole objective compiled)
+  loop_before   the whole training loop (`train`: the loader with the demo's one worker, logging
+                every 10 steps, no validation or checkpoint) with every convolution through oneDNN
+                and each batch resized to 96×64 after the colour jitter (the loader working at 320×256)
+  loop_after    the same loop as the demo runs it: matrix-product convolutions and each sample
+                resized before the jitter (`ShardDataset(size=)`, the loader working at 96×64)
 
-Each prints the median, min and max step time over --steps timed steps (after --warmup steps; a
-compiled variant's first step, the compilation, is reported apart) and the first step's loss, so
-that every variant is checked equal to float32 rounding. --profile adds torch.profiler's top
+Each step variant prints the median, min and max step time over --steps timed steps (after
+--warmup steps; a compiled variant's first step, the compilation, is reported apart) and the
+first step's loss, so that every variant is checked equal to float32 rounding; a loop variant
+prints the seconds a step over --loop-steps steps, start-up included. --profile adds torch.profiler's top
 operators of the `before` and `after` steps. Prints one JSON object.
 
     .venv/bin/python benchmarks/demo_step.py --world demo_out [--threads 2] [--profile]
@@ -31,7 +37,34 @@ from pathlib import Path
 import torch
 
 VARIANTS = {"before": {"small_map": 0, "compile": "off"}, "after": {"small_map": None, "compile": "off"},
-            "compile_loss": {"small_map": None, "compile": "loss"}, "compile_all": {"small_map": None, "compile": "all"}}
+            "compile_loss": {"small_map": None, "compile": "loss"}, "compile_all": {"small_map": None, "compile": "all"},
+            "loop_before": {"small_map": 0, "sized_samples": False}, "loop_after": {"small_map": None,
+                                                                                    "sized_samples": True}}
+
+
+def time_loop(name: str, shards: str, threads: int, steps: int, queue: multiprocessing.Queue) -> None:
+    import tempfile
+
+    import indoordepth.model.conv as conv
+    import indoordepth.training.setup as setup
+    from indoordepth.demo import DEMO_TRAINING
+    from indoordepth.training.config import TrainConfig
+    from indoordepth.training.trainer import train
+
+    torch.set_num_threads(threads)
+    variant = VARIANTS[name]
+    if variant["small_map"] is not None:
+        conv.SMALL_MAP_POSITIONS = variant["small_map"]
+    if not variant["sized_samples"]:  # the loader at the shards' size; prepare_batch resizes the batch
+        dataset = setup.ShardDataset
+        setup.ShardDataset = lambda *args, size=None, **kwargs: dataset(*args, **kwargs)
+    config = TrainConfig.of(**DEMO_TRAINING, shards=(shards,), max_steps=steps, epochs=10**4, workers=1,
+                            log_every=10, val_every=10**6, checkpoint_every=10**6, verify_shards=False)
+    with tempfile.TemporaryDirectory() as tmp:
+        started = time.perf_counter()
+        summary = train(config, Path(tmp) / "run", progress=False, log=lambda line: None)
+        seconds = time.perf_counter() - started
+    queue.put({"loop_s_per_step": seconds / steps, "steps": steps, "last_loss": summary.last_metrics["loss"]})
 
 
 def time_variant(name: str, shards: str, threads: int, steps: int, warmup: int, profile: bool,
@@ -97,6 +130,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--steps", type=int, default=20, help="timed steps of each variant")
     parser.add_argument("--warmup", type=int, default=3)
+    parser.add_argument("--loop-steps", type=int, default=60, help="steps of each loop variant")
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     parser.add_argument("--profile", action="store_true")
     args = parser.parse_args()
@@ -107,17 +141,24 @@ def main() -> None:
     rows = {}
     for name in args.variants:
         queue = context.Queue()
-        process = context.Process(target=time_variant, args=(name, str(shards), args.threads, args.steps,
-                                                             args.warmup, args.profile and name in ("before", "after"),
-                                                             queue))
+        if name.startswith("loop_"):
+            process = context.Process(target=time_loop, args=(name, str(shards), args.threads, args.loop_steps, queue))
+        else:
+            process = context.Process(target=time_variant, args=(name, str(shards), args.threads, args.steps,
+                                                                 args.warmup, args.profile and name in ("before", "after"),
+                                                                 queue))
         process.start()
         rows[name] = queue.get()
         process.join()
-        print(f"{name}: median {rows[name]['median_s']:.3f} s", file=sys.stderr, flush=True)
-    reference = rows.get("before", next(iter(rows.values())))
-    for row in rows.values():
+        print(f"{name}: {rows[name]}", file=sys.stderr, flush=True)
+    steps = {name: row for name, row in rows.items() if "median_s" in row}
+    reference = steps.get("before", next(iter(steps.values()), None))
+    for row in steps.values():
         row["speedup_vs_before"] = reference["median_s"] / row["median_s"]
         row["first_loss_rel_diff"] = abs(row["first_loss"] - reference["first_loss"]) / abs(reference["first_loss"])
+    if "loop_before" in rows and "loop_after" in rows:
+        rows["loop_after"]["speedup_vs_loop_before"] = (rows["loop_before"]["loop_s_per_step"]
+                                                        / rows["loop_after"]["loop_s_per_step"])
     print(json.dumps({"benchmark": "demo_step", "threads": args.threads, "cores": os.cpu_count(),
                       "torch": torch.__version__, "rows": rows}, indent=1))
 

@@ -18,7 +18,7 @@ from indoordepth.camera import TRAIN_HEIGHT as H, TRAIN_K, TRAIN_WIDTH as W
 from indoordepth.cli.prep import main
 from indoordepth.pipeline.shards import ShardReader
 from indoordepth.training.augment import Augmentation, hflip_sample, jitter
-from indoordepth.training.batch import IMAGE_FIELDS, TrainBatch, collate
+from indoordepth.training.batch import IMAGE_FIELDS, TrainBatch, collate, resize_batch
 from indoordepth.training.dataset import DatasetError, ResumableSampler, ShardDataset, make_loader
 
 SMALL = ["--stride", "2", "--source-offset", "2", "--no-progress", "--workers", "1"]
@@ -254,3 +254,23 @@ def test_sample_images_are_the_bytes_over_255_and_the_inputs_their_jitter_exactl
     assert seen_jitter
     batch = collate([dataset[i] for i in range(len(dataset))])
     assert all(getattr(batch, name).is_contiguous() for name in IMAGE_FIELDS)
+
+
+def test_a_dataset_at_the_network_size_equals_the_resized_batch_and_jitters_the_small_images(shards):
+    """`size=` resizes each sample as `resize_batch` resizes a batch (images, K, key sets, depth
+    identical), and the colour jitter is then applied to the resized originals."""
+    full = ShardDataset([shards], seed=0, verify=False)
+    small = ShardDataset([shards], seed=0, verify=False, size=(96, 64))
+    keys = [(epoch, index) for epoch in range(2) for index in range(len(full))]
+    resized = resize_batch(collate([full[key] for key in keys]), 96, 64)
+    batch = collate([small[key] for key in keys])
+    for name in ("target", "source_before", "source_after", "K", "plane_keysets", "line_keysets", "depth",
+                 "flipped", "jittered"):
+        assert torch.equal(getattr(batch, name), getattr(resized, name)), name
+    assert batch.jittered.any()
+    for key, sample in zip(keys, (small[key] for key in keys)):
+        augmentation = Augmentation.draw(small.generator(*key), small.augment_config)
+        if augmentation.jitter is not None:
+            frames = torch.stack([sample.target, sample.source_before, sample.source_after]).permute(0, 2, 3, 1)
+            inputs = jitter(frames.numpy(), augmentation.jitter)
+            np.testing.assert_array_equal(sample.target_aug.permute(1, 2, 0).numpy(), inputs[0])

@@ -48,10 +48,11 @@ def two_rooms(tmp_path_factory: pytest.TempPathFactory) -> Path:
                                   build_options=DEMO_BUILD, frame_step=6, render_step=2)
 
 
-def test_the_detector_stops_a_run_whose_scale_collapses_at_lr_1e_3(two_rooms: Path, tmp_path: Path) -> None:
-    # Measured (96×64, two threads): at step 10 the camera moves 1.4e3× the median depth between
-    # frames and the depth median has fallen from 5.06 to 0.002 (at 64×64 the same run does not collapse).
-    config = TrainConfig.of(shards=(str(two_rooms),), lr=1e-3, max_steps=20, on_collapse="stop", **TINY)
+def test_the_detector_stops_a_run_whose_scale_collapses_at_lr_2e_3(two_rooms: Path, tmp_path: Path) -> None:
+    # Measured (96×64, two threads): at step 5 the camera moves 481× the median depth between frames
+    # and the depth median has fallen from 5.06 to 0.003 (at 3e-3: 4e3× at step 5; at 1e-3 this run
+    # collapses or not by the float rounding of the first steps).
+    config = TrainConfig.of(shards=(str(two_rooms),), lr=2e-3, max_steps=20, on_collapse="stop", **TINY)
     with pytest.raises(TrainingError, match=r"scale collapse at step (5|10): .*stopped by --on-collapse stop"):
         train(config, tmp_path / "run", progress=False, log=lambda line: None)
     assert (tmp_path / "run" / "checkpoints" / "last.pt").is_file()

@@ -19,7 +19,7 @@ from indoordepth.network_input import resize_with_intrinsics
 
 @dataclass
 class TrainSample:
-    """One training sample at H×W = 256×320. Images are RGB float32 in [0, 1].
+    """One training sample at H×W: the shards' 256×320 or the network's size. Images are RGB float32 in [0, 1].
 
     `target`, `source_before`, `source_after` keep the original colours (for the losses);
     the `*_aug` images are the network inputs, colour-jittered when `jittered` (otherwise the
@@ -110,7 +110,7 @@ def collate(samples: Sequence[TrainSample]) -> TrainBatch:
     )
 
 
-def _resize_keysets(keysets: Tensor, src: tuple[int, int], dst: tuple[int, int]) -> Tensor:
+def resize_keysets(keysets: Tensor, src: tuple[int, int], dst: tuple[int, int]) -> Tensor:
     """Flat pixel indices v·W + u at src (W, H) → nearest pixel at dst (W, H)."""
     (sw, sh), (dw, dh) = src, dst
     v, u = keysets // sw, keysets % sw
@@ -131,8 +131,8 @@ def resize_batch(batch: TrainBatch, width: int, height: int) -> TrainBatch:
     changes: dict[str, Tensor] = {}
     for name in IMAGE_FIELDS:  # the six images share K: each call scales it alike
         changes[name], changes["K"] = resize_with_intrinsics(getattr(batch, name), batch.K, (width, height))
-    changes["plane_keysets"] = _resize_keysets(batch.plane_keysets, src, (width, height))
-    changes["line_keysets"] = _resize_keysets(batch.line_keysets, src, (width, height))
+    changes["plane_keysets"] = resize_keysets(batch.plane_keysets, src, (width, height))
+    changes["line_keysets"] = resize_keysets(batch.line_keysets, src, (width, height))
     if batch.depth is not None:
         changes["depth"] = F.interpolate(batch.depth, size=(height, width), mode="nearest")
     return replace(batch, **changes)

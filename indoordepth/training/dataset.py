@@ -24,16 +24,17 @@ from pathlib import Path
 import cv2
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch.utils.data import DataLoader, Dataset, Sampler
 
 from indoordepth.errors import IndoorDepthError
 from indoordepth.machine import exit_with
-from indoordepth.network_input import to_unit_float
+from indoordepth.network_input import resize_with_intrinsics, to_unit_float
 from indoordepth.pipeline.manifest import ManifestError, load_manifest, verify as verify_manifest
 from indoordepth.pipeline.shards import ShardFormatError, ShardReader
 from indoordepth.provenance import sha256_file
 from indoordepth.training.augment import AugmentConfig, Augmentation, hflip_sample, jitter
-from indoordepth.training.batch import TrainSample, collate
+from indoordepth.training.batch import TrainSample, collate, resize_keysets
 from indoordepth.training.keysets import (NUM_LINE_SETS, NUM_PLANE_SETS, POINTS_PER_LINE_SET,
                                           POINTS_PER_PLANE_SET, line_keysets, plane_keysets)
 
@@ -49,13 +50,17 @@ class ShardDataset(Dataset[TrainSample]):
 
     folders: shard folders (each with manifest.json and shards/); seed ≥ 0: the run seed;
     augment: flip and colour jitter as `augment_config` says; verify: re-hash every shard against
-    its manifest first (slow on the full set; False lists the shards from the manifest unchecked).
+    its manifest first (slow on the full set; False lists the shards from the manifest unchecked);
+    size: the network's (W, H) when smaller than the shards' — each sample is area-resized there
+    (K scaled, key sets remapped, depth nearest) before the colour jitter, which then works on
+    the pixels the network sees (at 96×64 a tenth of the work, in the loader's processes).
     The HDF5 files are opened lazily, once per process (DataLoader worker).
     """
 
     def __init__(self, folders: Sequence[Path], seed: int, augment: bool = True,
                  num_plane_sets: int = NUM_PLANE_SETS, num_line_sets: int = NUM_LINE_SETS,
-                 verify: bool = True, augment_config: AugmentConfig | None = None) -> None:
+                 verify: bool = True, augment_config: AugmentConfig | None = None,
+                 size: tuple[int, int] | None = None) -> None:
         if seed < 0:
             raise DatasetError(f"the seed must be >= 0, got {seed}")
         if num_plane_sets < 0 or num_line_sets < 0:
@@ -67,6 +72,7 @@ class ShardDataset(Dataset[TrainSample]):
         self.augment_config = augment_config or AugmentConfig()
         self.num_plane_sets = num_plane_sets
         self.num_line_sets = num_line_sets
+        self.size = size
         self.epoch = 0
         self.folders = [Path(f) for f in folders]
         # Per folder, from its manifest: what names the training data in run.json and checkpoints.
@@ -128,24 +134,34 @@ class ShardDataset(Dataset[TrainSample]):
             sample = hflip_sample(sample, self.augment_config.flip_cx)
         # Views (3, H, W) of one NHWC block: no transposing copy here; collate stacks them contiguous.
         frames = to_unit_float(torch.from_numpy(np.stack([sample.target, sample.source_before, sample.source_after])))
+        height, width = sample.planes.shape
+        K = torch.from_numpy(sample.K.astype(np.float32))
+        depth = None if sample.depth is None else torch.from_numpy(np.ascontiguousarray(sample.depth))[None]
+        size = self.size or (width, height)
+        if size != (width, height):
+            frames, K = resize_with_intrinsics(frames, K[None], size)
+            frames, K = frames.contiguous(memory_format=torch.channels_last), K[0]
+            depth = None if depth is None else F.interpolate(depth[None], size=size[::-1], mode="nearest")[0]
         originals = frames.unbind(0)
         if augmentation.jitter is None:
             inputs = originals
         else:
             jittered = jitter(frames.permute(0, 2, 3, 1).numpy(), augmentation.jitter)
             inputs = torch.from_numpy(jittered).permute(0, 3, 1, 2).unbind(0)
-        height, width = sample.planes.shape
         planes = plane_keysets(sample.planes, rng, self.num_plane_sets, POINTS_PER_PLANE_SET)
         lines = line_keysets(sample.lines, width, height, rng, self.num_line_sets, POINTS_PER_LINE_SET)
+        plane_indices, line_indices = torch.from_numpy(planes.indices), torch.from_numpy(lines.indices)
+        if size != (width, height):
+            plane_indices = resize_keysets(plane_indices, (width, height), size)
+            line_indices = resize_keysets(line_indices, (width, height), size)
         return TrainSample(
             target=originals[0], source_before=originals[1], source_after=originals[2],
             target_aug=inputs[0], source_before_aug=inputs[1], source_after_aug=inputs[2],
-            K=torch.from_numpy(sample.K.astype(np.float32)),
-            plane_keysets=torch.from_numpy(planes.indices), line_keysets=torch.from_numpy(lines.indices),
+            K=K, plane_keysets=plane_indices, line_keysets=line_indices,
             plane_valid=planes.valid, line_valid=lines.valid,
             flipped=augmentation.flip, jittered=augmentation.jitter is not None,
             index=index, epoch=epoch,
-            depth=None if sample.depth is None else torch.from_numpy(np.ascontiguousarray(sample.depth))[None],
+            depth=depth,
         )
 
 

@@ -43,7 +43,7 @@ def open_data(config: TrainConfig, placement: Placement) -> Data:
                             f"{TRAIN_WIDTH}x{TRAIN_HEIGHT} or smaller (e.g. 160x128)")
     train = ShardDataset([Path(p) for p in data.shards], seed=config.runtime.seed, augment=data.augment,
                          augment_config=AugmentConfig(flip_cx=data.flip_cx), num_plane_sets=data.num_plane_sets,
-                         num_line_sets=data.num_line_sets,
+                         num_line_sets=data.num_line_sets, size=(data.image_width, data.image_height),
                          verify=data.verify_shards and placement.is_main)  # torchrun stops all if it fails
     val_folders = data.val_shards or (data.shards if train.has_depth else ())
     if not val_folders:
