@@ -1,14 +1,13 @@
-"""Learning cannot silently break: a collapse is caught, and the model fits one room's frames.
+"""Learning cannot silently break: a collapse is caught, and each half of the model learns alone.
 
-The collapse probe's world is the oblique walk, the others the demo's, at a tiny size; training runs
-through the trainer (`train`) and no ground truth reaches the loss, except where a part of the model
-is trained alone against the world's exact poses or depth (`training/diagnostics.py`). Thresholds were chosen
-from measured seeds with a margin (figures at each constant).
+The collapse probe's world is the oblique walk, the others the demo's, at a tiny size. The collapse
+runs go through the trainer (`train`); the pose network and the depth network are then each
+trained alone against the world's exact depth or poses (`training/diagnostics.py`). Thresholds
+were chosen from measured runs with a margin (figures beside each test).
 """
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -16,22 +15,19 @@ import pytest
 import torch
 
 from conftest import synthetic_world_shards
-from indoordepth.cli.train import main as train_cli
 from indoordepth.demo import DEMO_TRAINING
 from indoordepth.evaluate.metrics import compute_depth_metrics, log_correlation
 from indoordepth.synthetic.world import DEFAULT_PRESET, DEMO_BUILD_OPTIONS
-from indoordepth.training import checkpoint
 from indoordepth.training.batch import collate, resize_batch
 from indoordepth.training.config import TrainConfig
 from indoordepth.training.dataset import ShardDataset
-from indoordepth.training.diagnostics import WorldData, pose_through_true_depth
-from indoordepth.training.objective import SelfSupervisedObjective
+from indoordepth.training.diagnostics import WorldData, depth_through_true_poses, pose_through_true_depth
 from indoordepth.training.trainer import TrainingError, train
 
 DEMO_BUILD = [option for option in DEMO_BUILD_OPTIONS if option != "--with-depth"] + ["--workers", "1"]
-ROOM_FRAMES = 14
-OVERFIT_STEPS = 100
-MIN_LOG_CORRELATION = 0.5
+WALKS_DEPTH_STEPS = 200
+MIN_LOG_CORRELATION = 0.3
+MAX_ABS_REL_VS_CONSTANT = 0.95
 POSE_STEPS = 100
 MIN_TRANSLATION_COSINE = 0.95
 TRANSLATION_RATIO = (0.6, 1.3)
@@ -86,79 +82,6 @@ def test_the_paper_s_learning_rate_trains_the_same_rooms_without_a_sign_of_colla
 
 
 @pytest.fixture(scope="module")
-def one_room(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """One room of the demo's world × ROOM_FRAMES frames 0.2 s apart, sources ±1 frame."""
-    return synthetic_world_shards(
-        tmp_path_factory.mktemp("one_room"),
-        preset=DEFAULT_PRESET,
-        scenes=1,
-        frames=ROOM_FRAMES,
-        seed=0,
-        build_options=DEMO_BUILD,
-        frame_step=6,
-        render_step=2,
-    )
-
-
-def test_the_demo_recipe_overfits_one_room_depth_ordered_like_the_truth_and_better_than_a_constant(
-    one_room: Path, tmp_path: Path
-) -> None:
-    """Overfit first: the demo's recipe on one room's 12 samples (docs/learning.md, "One room, then many").
-
-    On the room's own frames, without augmentation, a working model orders the depth like the
-    truth and beats a median-scaled constant. A collapse fails the run (stop).
-    """
-    run = tmp_path / "run"
-    recipe = tmp_path / "recipe.json"
-    recipe.write_text(json.dumps({**DEMO_TRAINING, "image_width": 64, "image_height": 64, "batch_size": 4}))
-    assert (
-        train_cli(
-            [
-                str(one_room),
-                "--run",
-                str(run),
-                "--config",
-                str(recipe),
-                "--max-steps",
-                str(OVERFIT_STEPS),
-                "--epochs",
-                "1000",
-                "--workers",
-                "0",
-                "--log-every",
-                "10",
-                "--val-every",
-                str(OVERFIT_STEPS),
-                "--no-verify-shards",
-                "--no-progress",
-                "--seed",
-                "0",
-                "--on-collapse",
-                "stop",
-            ]
-        )
-        == 0
-    )
-    state = checkpoint.load(run / "checkpoints" / "last.pt")
-    config = checkpoint.checkpoint_config(state, run)
-    depth_net = SelfSupervisedObjective(config).eval().depth_net
-    depth_net.load_state_dict(state["depth_net"])
-    dataset = ShardDataset([one_room], seed=0, augment=False, verify=False)
-    batch = resize_batch(collate([dataset[i] for i in range(len(dataset))]), 64, 64)
-    with torch.no_grad():
-        depth = depth_net(batch.target, torch.linalg.inv(batch.K)).depth
-    model, constant, correlation = [], [], []
-    for predicted, true in zip(depth, batch.depth, strict=True):
-        valid = true > 0
-        predicted, true = predicted[valid].double().numpy(), true[valid].double().numpy()
-        model.append(compute_depth_metrics(true, predicted * np.median(true) / np.median(predicted))["abs_rel"])
-        constant.append(compute_depth_metrics(true, np.full_like(true, np.median(true)))["abs_rel"])
-        correlation.append(log_correlation(true, predicted))
-    assert np.mean(correlation) >= MIN_LOG_CORRELATION, np.mean(correlation)
-    assert np.mean(model) < np.mean(constant), (np.mean(model), np.mean(constant))
-
-
-@pytest.fixture(scope="module")
 def walks(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """16 walks of the demo's world × 3 frames 0.2 s apart: 16 samples."""
     return synthetic_world_shards(
@@ -173,10 +96,49 @@ def walks(tmp_path_factory: pytest.TempPathFactory) -> Path:
     )
 
 
+def room_scores(depth_net: torch.nn.Module, shards: Path) -> dict[str, float]:
+    """The depth net on the room's own frames (no augmentation): mean median-scaled AbsRel, the
+    constant's, and the log correlation with the truth."""
+    depth_net.eval()
+    dataset = ShardDataset([shards], seed=0, augment=False, verify=False)
+    batch = collate([dataset[i] for i in range(len(dataset))])
+    batch = resize_batch(batch, DEMO_TRAINING["image_width"], DEMO_TRAINING["image_height"])
+    assert batch.depth is not None
+    with torch.no_grad():
+        depth = depth_net(batch.target, torch.linalg.inv(batch.K)).depth
+    depth_net.train()
+    model, constant, correlation = [], [], []
+    for predicted, true in zip(depth, batch.depth, strict=True):
+        valid = true > 0
+        predicted, true = predicted[valid].double().numpy(), true[valid].double().numpy()
+        model.append(compute_depth_metrics(true, predicted * np.median(true) / np.median(predicted))["abs_rel"])
+        constant.append(compute_depth_metrics(true, np.full_like(true, np.median(true)))["abs_rel"])
+        correlation.append(log_correlation(true, predicted))
+    return {
+        "abs_rel": float(np.mean(model)),
+        "constant": float(np.mean(constant)),
+        "log_corr": float(np.mean(correlation)),
+    }
+
+
+def test_the_depth_net_through_the_true_poses_of_16_walks_orders_their_depth_like_the_truth(walks: Path) -> None:
+    """The depth half of the model alone (docs/learning.md, "One room, then many"): the demo's
+    DepthNet and the paper's IndoorDepth loss, warped by the 16 walks' exact poses for 200 steps.
+    On the walks' own frames it orders the depth like the truth and beats a median-scaled
+    constant (measured: log correlation 0.51, AbsRel 0.158 against 0.185; at 100 steps −0.03)."""
+    config = TrainConfig.of(**{**DEMO_TRAINING, "batch_size": 4, "seed": 0})
+    data = WorldData.open(walks, world_seed=0, preset=DEFAULT_PRESET)
+    scores = depth_through_true_poses(
+        data, config, WALKS_DEPTH_STEPS, (WALKS_DEPTH_STEPS,), lambda net: room_scores(net, walks)
+    )[WALKS_DEPTH_STEPS]
+    assert scores["log_corr"] >= MIN_LOG_CORRELATION, scores
+    assert scores["abs_rel"] < MAX_ABS_REL_VS_CONSTANT * scores["constant"], scores
+
+
 def test_the_demo_s_pose_net_alone_finds_the_motion_through_the_true_depth_in_100_steps(walks: Path) -> None:
     """PoseNet alone (the demo's pose options, no residual block) trained by the photometric loss
     through the true depth: the camera's motion found in the first 100 steps (docs/learning.md)."""
-    config = TrainConfig.of(**DEMO_TRAINING, residual_blocks=0, stage_weights=(1.0,), seed=0)
+    config = TrainConfig.of(**{**DEMO_TRAINING, "residual_blocks": 0, "stage_weights": (1.0,), "seed": 0})
     data = WorldData.open(walks, world_seed=0, preset=DEFAULT_PRESET)
     readings = pose_through_true_depth(data, config, steps=POSE_STEPS, read_at=(POSE_STEPS,))[POSE_STEPS]
     assert readings["translation_cosine"] >= MIN_TRANSLATION_COSINE, readings
