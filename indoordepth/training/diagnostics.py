@@ -223,8 +223,25 @@ def _objective(config: TrainConfig) -> SelfSupervisedObjective:
     return SelfSupervisedObjective(config)
 
 
-def _pose_lr(config: TrainConfig) -> float:
-    return config.optim.pose_lr if config.optim.pose_lr is not None else config.optim.lr
+def _train_pose_net(
+    pose_net: PoseNet,
+    loss_fn: Callable[[TrainBatch], Tensor],
+    world: WorldData,
+    config: TrainConfig,
+    steps: int,
+    read_at: Sequence[int],
+) -> dict[int, dict[str, float]]:
+    """Adam on the pose net alone (at --pose-lr when given), a `PoseReading` at every step of read_at."""
+    lr = config.optim.pose_lr if config.optim.pose_lr is not None else config.optim.lr
+    return train_with_readings(
+        torch.optim.Adam(pose_net.parameters(), lr=lr),
+        loss_fn,
+        world,
+        config,
+        steps,
+        read_at,
+        lambda: read_pose(pose_net, world, config).as_dict(),
+    )
 
 
 def pose_through_true_depth(
@@ -260,15 +277,7 @@ def pose_through_true_depth(
             total = total + (model.loss.error_map(chain.synthesized[-1], batch.target) * valid).mean()
         return total
 
-    return train_with_readings(
-        torch.optim.Adam(pose_net.parameters(), lr=_pose_lr(config)),
-        loss_fn,
-        world,
-        config,
-        steps,
-        read_at,
-        lambda: read_pose(pose_net, world, config).as_dict(),
-    )
+    return _train_pose_net(pose_net, loss_fn, world, config, steps, read_at)
 
 
 def pose_supervised(
@@ -290,15 +299,7 @@ def pose_supervised(
         )
         return cast(Tensor, total)  # a sum of tensors (sum's signature adds its start, 0)
 
-    return train_with_readings(
-        torch.optim.Adam(pose_net.parameters(), lr=_pose_lr(config)),
-        loss_fn,
-        world,
-        config,
-        steps,
-        read_at,
-        lambda: read_pose(pose_net, world, config).as_dict(),
-    )
+    return _train_pose_net(pose_net, loss_fn, world, config, steps, read_at)
 
 
 def depth_through_true_poses(
