@@ -14,7 +14,7 @@ from indoordepth.model.pose_net import POSE_OUTPUT_SCALE, PoseNet
 from indoordepth.model.view_synthesis import synthesize_views
 from indoordepth.training.config import ConfigError, TrainConfig
 from indoordepth.training.objective import SelfSupervisedObjective, pose_net_of
-from indoordepth.training.schedule import learning_rate, rotation_gain
+from indoordepth.training.schedule import learning_rate
 from indoordepth.training.setup import parameter_groups
 
 MIRROR = torch.diag(torch.tensor([-1.0, 1.0, 1.0, 1.0]))
@@ -103,23 +103,6 @@ def test_a_pose_learning_rate_gives_the_pose_net_its_own_group_scaled_by_the_sch
     assert lr * pose_group["lr_scale"] == pytest.approx(lr * 1e-3 / 3e-4)
     [single] = parameter_groups(objective, TrainConfig.of(residual_blocks=0).optim)  # the paper's: one group
     assert len(single["params"]) == len(list(objective.parameters()))
-
-
-def test_the_rotation_warm_up_ramps_only_the_rotation_and_is_off_by_default() -> None:
-    ramped = TrainConfig.of(pose_rotation_warmup_steps=4).optim
-    assert [rotation_gain(ramped, step) for step in range(6)] == [0.25, 0.5, 0.75, 1.0, 1.0, 1.0]
-    assert rotation_gain(TrainConfig().optim, 0) == 1.0
-    target, view = _pair(2)
-    torch.manual_seed(0)
-    net = PoseNet(num_residual_blocks=0, input_order="target-first").eval()
-    with torch.no_grad():
-        full = net(target, view, 0)
-        net.set_rotation_gain(0.0)
-        translation_only = net(target, view, 0)
-    torch.testing.assert_close(translation_only[:, :3, :3], torch.eye(3).expand(len(full), 3, 3))
-    torch.testing.assert_close(translation_only[:, :3, 3], full[:, :3, 3])
-    with pytest.raises(ConfigError, match="pose_rotation_warmup_steps"):
-        TrainConfig.of(pose_rotation_warmup_steps=-1)
 
 
 @pytest.mark.parametrize(

@@ -77,7 +77,6 @@ class PoseNet(nn.Module):
     """
 
     mirror: Tensor  # a buffer (register_buffer in __init__)
-    rotation_gain: Tensor  # a buffer: a scalar factor on every head's rotation (a training schedule's)
 
     def __init__(
         self,
@@ -105,11 +104,6 @@ class PoseNet(nn.Module):
             for _ in range(1 + num_residual_blocks)
         )
         self.register_buffer("mirror", torch.diag(torch.tensor(MIRROR_X)), persistent=False)
-        self.register_buffer("rotation_gain", torch.tensor(1.0), persistent=False)
-
-    def set_rotation_gain(self, gain: float) -> None:
-        """Every head's rotation × gain from now on (1: the network's own; a warm-up's ramp below 1)."""
-        self.rotation_gain.fill_(gain)
 
     @property
     def num_stages(self) -> int:
@@ -141,7 +135,7 @@ class PoseNet(nn.Module):
             pair = F.avg_pool2d(pair, self.input_downsample)
         features = self.encoder(pair)
         axisangle, translation = self.heads[stage](features[-1])
-        transform = pose_vector_to_matrix(axisangle * self.rotation_gain.to(axisangle.dtype), translation)
+        transform = pose_vector_to_matrix(axisangle, translation)
         if swap:
             transform = invert_transform(transform)
         if flipped is not None:

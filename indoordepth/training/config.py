@@ -199,11 +199,6 @@ class OptimConfig:
     lr_decay_epochs: tuple[int, ...] = option((20,), help="epochs after which lr ×= --lr-decay")
     lr_decay: float = option(0.1, help="learning-rate decay factor")
     lr_warmup_steps: int = option(0, help="linear learning-rate warm-up over this many steps")
-    pose_rotation_warmup_steps: int = option(
-        0,
-        help="scale the pose heads' rotation by step/N over the first N steps, so that the early, "
-        "flat depth cannot explain the motion by rotation (0: off, the paper)",
-    )
     grad_clip: float | None = option(None, help="clip the global gradient norm", default_text="no clipping")
 
     def __post_init__(self) -> None:
@@ -215,7 +210,6 @@ class OptimConfig:
                 (self.pose_lr is None or 0 < self.pose_lr < math.inf, "pose_lr must be a finite number > 0"),
                 (0 < self.lr_decay <= 1, "lr_decay must be in (0, 1]"),
                 (self.lr_warmup_steps >= 0, "lr_warmup_steps must be >= 0"),
-                (self.pose_rotation_warmup_steps >= 0, "pose_rotation_warmup_steps must be >= 0"),
                 (all(e >= 1 for e in self.lr_decay_epochs), "lr_decay_epochs must be >= 1"),
                 (self.grad_clip is None or 0 < self.grad_clip < math.inf, "grad_clip must be a finite number > 0"),
             ],

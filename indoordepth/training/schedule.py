@@ -27,11 +27,3 @@ def learning_rate(optim: OptimConfig, step: int, epoch: int, total_steps: int) -
     if optim.lr_warmup_steps:
         lr *= min(1.0, (step + 1) / optim.lr_warmup_steps)
     return lr
-
-
-def rotation_gain(optim: OptimConfig, step: int) -> float:
-    """The factor on the pose heads' rotation at optimiser step `step` (0-based): a linear ramp
-    from 1/N to 1 over pose_rotation_warmup_steps = N, then 1."""
-    if not optim.pose_rotation_warmup_steps:
-        return 1.0
-    return min(1.0, (step + 1) / optim.pose_rotation_warmup_steps)

@@ -20,14 +20,13 @@ from collections.abc import Callable
 from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, cast
+from typing import Any
 
 import torch
 import torch.distributed as dist
 from torch import Tensor, nn
 from tqdm import tqdm
 
-from indoordepth.model.pose_net import PoseNet
 from indoordepth.training import checkpoint as ckpt
 from indoordepth.training.batch import TrainBatch, prepare_batch
 from indoordepth.training.config import TrainConfig
@@ -44,7 +43,7 @@ from indoordepth.training.run_folder import (
     write_run_records,
 )
 from indoordepth.training.runtime import Placement, TrainingError, setup_placement
-from indoordepth.training.schedule import learning_rate, rotation_gain
+from indoordepth.training.schedule import learning_rate
 from indoordepth.training.setup import (
     build_objective,
     build_train_state,
@@ -173,11 +172,10 @@ class Session:
         return step == 1 or step % self.config.runtime.log_every == 0 or step == self.total_steps
 
     def set_learning_rate(self) -> None:
-        """The schedule's rate, and the pose's rotation gain, for the step about to run (`training/schedule.py`)."""
+        """The schedule's rate for the step about to run (`training/schedule.py`)."""
         lr = learning_rate(self.config.optim, self.state.step, self.state.epoch, self.total_steps)
         for group in self.state.optimizer.param_groups:
             group["lr"] = lr * group.get("lr_scale", 1.0)
-        cast(PoseNet, self.state.pose_net).set_rotation_gain(rotation_gain(self.config.optim, self.state.step))
 
     def save_checkpoint(self) -> None:
         if self.placement.is_main:
