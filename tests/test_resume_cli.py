@@ -149,10 +149,9 @@ def test_resume_accepts_the_original_options_and_a_config_file_with_the_runs_val
         "--no-verify-shards",
     ]
     args = build_parser().parse_args(argv)
-    config, checkpoint = resume_config(args.resume, config_overrides(args), args.config, args.run)
+    config = resume_config(args.resume, config_overrides(args), args.config, args.run)
     recorded = ckpt.checkpoint_config(ckpt.load(ckpt.run_checkpoint_path(run)), run)
     assert config == recorded.replace(max_steps=3, time_limit=60.0, checkpoint_every=2, verify_shards=False)
-    assert checkpoint["step"] == 1 and checkpoint["format"] == ckpt.TRAINING_FORMAT
     preset.write_text("ssim_k: 3\n")
     with pytest.raises(ConfigError, match=r"cannot change --ssim-k when resuming .*: the run has 5\.0, given 3\.0 "):
         resume_config(args.resume, config_overrides(args), args.config, args.run)
@@ -172,5 +171,5 @@ def test_resume_refuses_shards_whose_dataset_sha256_is_not_the_runs(
     assert train_cli(["--resume", str(run), "--max-steps", "2"]) == 1
     err = one_error_line(capsys)
     assert f"cannot resume {run}: the shards in {shards} have dataset_sha256" in err
-    assert f"the run was trained on {recorded[:12]}" in err and str(run / "run.json") in err
+    assert f"the run was trained on {recorded[:12]}" in err and str(ckpt.run_checkpoint_path(run)) in err
     assert ckpt.load(ckpt.run_checkpoint_path(run))["step"] == 1

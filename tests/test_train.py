@@ -104,6 +104,17 @@ def parameters(run_dir: Path) -> dict[str, torch.Tensor]:
     }
 
 
+def test_train_refuses_to_resume_a_run_with_another_model_or_no_step_left(shards, tmp_path):
+    run = tmp_path / "run"
+    train(tiny(shards, max_steps=1), run, progress=False, log=lambda _: None)
+    before = ckpt.load(ckpt.run_checkpoint_path(run))["step"]
+    with pytest.raises(ConfigError, match=r"cannot change --residual-blocks when resuming .*: the run has 2, given 1"):
+        train(tiny(shards, max_steps=2, residual_blocks=1), run, resume=True, progress=False, log=lambda _: None)
+    with pytest.raises(ConfigError, match=r"it is at step 1, and --max-steps 1 stops it there"):
+        train(tiny(shards, max_steps=1), run, resume=True, progress=False, log=lambda _: None)
+    assert ckpt.load(ckpt.run_checkpoint_path(run))["step"] == before == 1
+
+
 def test_resume_continues_exactly_like_an_uninterrupted_run(shards, tmp_path):
     # 8 samples per epoch / batch 2 = 4 steps per epoch: 3 + 2 steps cross an epoch boundary.
     straight = train(tiny(shards, max_steps=5), tmp_path / "straight", progress=False, log=lambda _: None)

@@ -55,16 +55,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 def train_command(args: argparse.Namespace) -> int:
     overrides = config_overrides(args)
-    checkpoint = None
     if args.resume is not None:
-        config, checkpoint = resume_config(args.resume, overrides, args.config, args.run)
+        config = resume_config(args.resume, overrides, args.config, args.run)
         run_dir = args.resume
     else:
         config = resolve_config(args.config, overrides)
         run_dir = args.run or Path("runs") / time.strftime("indoordepth-%Y%m%d-%H%M%S")
-    summary = train(
-        config, run_dir, resume=checkpoint is not None, progress=not args.no_progress, checkpoint=checkpoint
-    )
+    summary = train(config, run_dir, resume=args.resume is not None, progress=not args.no_progress)
     return 0 if summary.stopped_by != "signal" else 130
 
 

@@ -134,15 +134,34 @@ def check_steps_left(run_dir: Path, config: TrainConfig, checkpoint: dict[str, A
         )
 
 
+def _refuse_changes(run_dir: Path, given: dict[str, Any], recorded: TrainConfig) -> None:
+    """ConfigError naming the first option (by name) of `given` that a resume of the run may not change."""
+    for name, value in sorted(given.items()):
+        change = _difference(name, value, recorded)
+        if change is not None:
+            raise ConfigError(
+                f"cannot change {flag(name)} when resuming {run_dir}: the run has {change[0]}, given "
+                f"{change[1]} (options that may change: {', '.join(sorted(map(flag, RESUMABLE)))})"
+            )
+
+
+def check_resume(run_dir: Path, config: TrainConfig, checkpoint: dict[str, Any], path: Path) -> None:
+    """ConfigError unless `config` may continue the run in `run_dir` from `checkpoint` (read from `path`):
+    the checkpoint is the run's own (`check_checkpoint_of_run`), `config` differs from the checkpoint's
+    only in RESUMABLE options, and it leaves a step to train (`check_steps_left`)."""
+    check_checkpoint_of_run(run_dir, checkpoint, path)
+    _refuse_changes(run_dir, config.flat(), checkpoint_config(checkpoint, path))
+    check_steps_left(run_dir, config, checkpoint)
+
+
 def resume_config(
     run_dir: Path, overrides: dict[str, Any], config_file: Path | None = None, run: Path | None = None
-) -> tuple[TrainConfig, dict[str, Any]]:
-    """The run's own config with the RESUMABLE options given, and its checkpoint (loaded once).
+) -> TrainConfig:
+    """The run's own config (its checkpoint's) with the options given: what `train(..., resume=True)` takes.
 
     So the original command with `--resume RUN` added works: `--run RUN`, `--config FILE` and every
     option may be given again unchanged. A real change raises ConfigError naming the option, the
-    run's value and the new one; so do a checkpoint that another run wrote (`check_checkpoint_of_run`)
-    and a resume that would train no step (`check_steps_left`).
+    run's value and the new one (the rules of `check_resume`, which `train` applies again).
     """
     if run is not None and run.resolve() != run_dir.resolve():
         raise ConfigError(
@@ -158,13 +177,5 @@ def resume_config(
         **(read_config_file(config_file) if config_file is not None else {}),
         **{name: value for name, value in overrides.items() if value is not None},
     }
-    for name, value in sorted(given.items()):
-        change = _difference(name, value, recorded)
-        if change is not None:
-            raise ConfigError(
-                f"cannot change {flag(name)} when resuming {run_dir}: the run has {change[0]}, given "
-                f"{change[1]} (options that may change: {', '.join(sorted(map(flag, RESUMABLE)))})"
-            )
-    config = resolve_config(config_file, overrides, base=recorded)
-    check_steps_left(run_dir, config, checkpoint)
-    return config, checkpoint
+    _refuse_changes(run_dir, given, recorded)
+    return resolve_config(config_file, overrides, base=recorded)

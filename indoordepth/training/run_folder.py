@@ -91,16 +91,9 @@ def remove_interrupted_writes(run_dir: Path, log: Callable[[str], None]) -> None
             log(f"removed {stale}, left by an interrupted write")
 
 
-def check_same_data(run_dir: Path, provenance: list[dict[str, str]]) -> None:
-    """Refuse to resume on shards whose dataset_sha256 is not the one recorded in RUN/run.json."""
-    path = run_dir / "run.json"
-    try:
-        recorded = [entry["dataset_sha256"] for entry in json.loads(path.read_text())["shards"]]
-    except (OSError, ValueError, KeyError, TypeError) as err:
-        raise TrainingError(
-            f"{path}: unreadable ({type(err).__name__}: {err}), so the shards cannot be checked "
-            "against the ones the run was trained on"
-        ) from err
+def check_same_data(run_dir: Path, provenance: list[dict[str, str]], checkpoint: dict[str, Any], path: Path) -> None:
+    """Refuse to resume on shards whose dataset_sha256 is not the one the run's checkpoint (at `path`) holds."""
+    recorded = list(checkpoint.get("dataset_sha256", []))
     for k, shards in enumerate(provenance):
         now, then = shards["dataset_sha256"], recorded[k] if k < len(recorded) else None
         if now != then:

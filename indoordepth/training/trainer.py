@@ -34,6 +34,7 @@ from indoordepth.training.dataset import ShardDataset, loader_sampler
 from indoordepth.training.health import CollapseDetector
 from indoordepth.training.meter import StepMeter
 from indoordepth.training.objective import SelfSupervisedObjective
+from indoordepth.training.resume import check_resume
 from indoordepth.training.run_folder import (
     MetricsLog,
     check_run_folder,
@@ -289,17 +290,17 @@ def train(
     resume: bool = False,
     progress: bool = True,
     log: Callable[[str], None] = print,
-    checkpoint: dict[str, Any] | None = None,
 ) -> TrainSummary:
     """Train (or resume) a run in `run_dir`; returns when done, at a limit, or after a signal.
 
-    resume: continue from RUN/checkpoints/last.pt, or from `checkpoint` when the caller already
-    loaded it (the CLI does, to read the run's config).
+    resume: continue from RUN/checkpoints/last.pt, which must be the run's own and hold its config,
+    the RESUMABLE options aside (`resume.check_resume`: a ConfigError otherwise), and trained on the
+    same shards (a TrainingError otherwise). `resume.resume_config` gives the config to resume with.
     """
     run_dir = Path(run_dir)
     # Rank 0 alone holds the lock under torchrun: every rank trains into this one folder.
     with run_folder_lock(run_dir) if int(os.environ.get("RANK", "0")) == 0 else nullcontext():
-        session = start_session(config, run_dir, resume, checkpoint, progress, log)
+        session = start_session(config, run_dir, resume, progress, log)
         stopped_by = _train_loop(session)
     return _summary(session, stopped_by or "completed")
 
@@ -365,7 +366,6 @@ def start_session(
     config: TrainConfig,
     run_dir: Path,
     resume: bool,
-    checkpoint: dict[str, Any] | None,
     progress: bool,
     log: Callable[[str], None],
 ) -> Session:
@@ -373,13 +373,14 @@ def start_session(
     placement = setup_placement(config.runtime.device, config.runtime.amp)
     last_path = ckpt.run_checkpoint_path(run_dir)
     check_run_folder(run_dir, resume, config)
-    if resume and checkpoint is None:
-        checkpoint = ckpt.load(last_path)
+    checkpoint = ckpt.load(last_path) if resume else None
+    if checkpoint is not None:
+        check_resume(run_dir, config, checkpoint, last_path)
     torch.manual_seed(config.runtime.seed)
     objective, init_record = build_objective(config, placement, checkpoint)
     data = open_data(config, placement)
-    if resume:
-        check_same_data(run_dir, data.train.provenance)
+    if checkpoint is not None:
+        check_same_data(run_dir, data.train.provenance, checkpoint, last_path)
     if placement.is_main:
         remove_interrupted_writes(run_dir, log)
     state = build_train_state(objective, config, placement, checkpoint, last_path)
