@@ -24,6 +24,9 @@ class Option:
     another's `sets`). parse: text → value (defaults to the field's type). sets: the fields a
     parsed tuple fills (e.g. --image-size WxH fills image_width, image_height). const: the value of
     the flag given alone (nargs "?"). shortcuts: extra flags that set the field to a value.
+    resumable: the option may change when a run is resumed. path: its value names files or folders
+    (recorded absolute). networks: the networks whose weights' meaning it decides ("depth_net",
+    "pose_net"): a weights file's value and the run's must agree.
     """
 
     help: str
@@ -35,6 +38,9 @@ class Option:
     const: Any = None
     default_text: str | None = None
     shortcuts: tuple[tuple[str, Any, str], ...] = ()
+    resumable: bool = False
+    path: bool = False
+    networks: tuple[str, ...] = ()
 
 
 def option(default: Any = MISSING, *, help: str, factory: Callable[[], Any] | None = None, **spelling: Any) -> Any:
@@ -57,3 +63,15 @@ def flag_of(f: dataclasses.Field) -> str:
         return spec.flag
     dashed = f.name.replace("_", "-")
     return f"--no-{dashed}" if f.default is True else f"--{dashed}"
+
+
+def fields_by_name(sections: dict[str, type]) -> dict[str, tuple[str, dataclasses.Field]]:
+    """Field name → (section, field) over config dataclasses that share one flag namespace;
+    ValueError when two sections declare the same name (one flag could not set both)."""
+    fields: dict[str, tuple[str, dataclasses.Field]] = {}
+    for section, cls in sections.items():
+        for f in dataclasses.fields(cls):
+            if f.name in fields:
+                raise ValueError(f"config field {f.name!r} is declared in both {fields[f.name][0]} and {section}")
+            fields[f.name] = (section, f)
+    return fields

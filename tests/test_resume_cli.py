@@ -173,3 +173,32 @@ def test_resume_refuses_shards_whose_dataset_sha256_is_not_the_runs(
     assert f"cannot resume {run}: the shards in {shards} have dataset_sha256" in err
     assert f"the run was trained on {recorded[:12]}" in err and str(ckpt.run_checkpoint_path(run)) in err
     assert ckpt.load(ckpt.run_checkpoint_path(run))["step"] == 1
+
+
+def test_two_config_sections_declaring_one_field_name_are_refused() -> None:
+    from dataclasses import dataclass
+
+    from indoordepth.options import fields_by_name, option
+
+    @dataclass(frozen=True)
+    class First:
+        seed: int = option(0, help="a")
+
+    @dataclass(frozen=True)
+    class Second:
+        seed: int = option(1, help="b")
+
+    assert set(fields_by_name({"first": First})) == {"seed"}
+    with pytest.raises(ValueError, match="'seed' is declared in both first and second"):
+        fields_by_name({"first": First, "second": Second})
+
+
+def test_the_per_option_rules_are_read_from_the_options_themselves() -> None:
+    from indoordepth.training.config import PATH_FIELDS, RESUMABLE, network_options
+
+    assert {"max_steps", "time_limit", "epochs", "device", "verify_shards"} <= RESUMABLE
+    assert not {"lr", "num_layers", "shards", "seed", "image_width"} & RESUMABLE
+    assert PATH_FIELDS == {"shards", "val_shards", "encoder_weights", "init_from"}
+    assert network_options("depth_net") == ("num_layers",)
+    assert {"num_layers", "residual_blocks", "pose_input_order"} <= set(network_options("pose_net"))
+    assert "pose_unflip" not in network_options("pose_net")  # a training choice: the weights mean the same

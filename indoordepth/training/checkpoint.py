@@ -27,7 +27,7 @@ from indoordepth.files import atomic_path, atomic_write_bytes, check_replace
 from indoordepth.model.depth_net import DepthNet
 from indoordepth.model.weights import WeightsError, load_state_strict, load_weights
 from indoordepth.provenance import git_commit, sha256_file
-from indoordepth.training.config import ConfigError, TrainConfig, config_from_dict
+from indoordepth.training.config import ConfigError, TrainConfig, config_from_dict, network_options
 
 TRAINING_FORMAT = "indoordepth-training-checkpoint"
 EXPORT_FORMAT = "indoordepth-depth-model"
@@ -188,23 +188,12 @@ def load_depth_net(path: Path, device: torch.device | str = "cpu") -> tuple[Dept
     return net, config, state
 
 
-# Options that decide what a network's weights mean: a file's and the run's must agree.
-DEPTH_NET_OPTIONS = ("num_layers",)
-POSE_NET_OPTIONS = (
-    "num_layers",
-    "residual_blocks",
-    "pose_input_order",
-    "pose_rotation_scale",
-    "pose_translation_scale",
-)
-
-
 def init_networks(path: Path, depth_net: nn.Module, pose_net: nn.Module, config: TrainConfig) -> dict[str, Any]:
     """Load every network a training checkpoint or an export holds (strict shapes) for a new run.
 
-    The file's model options (`DEPTH_NET_OPTIONS`, and `POSE_NET_OPTIONS` when it holds a pose
-    net) must equal `config`'s. Returns what run.json records: path, sha256, format, networks and,
-    for an import of the authors' weights, its "source". A run folder means its last checkpoint.
+    The options that define the file's networks (`network_options`) must equal `config`'s. Returns
+    what run.json records: path, sha256, format, networks and, for an import of the authors'
+    weights, its "source". A run folder means its last checkpoint.
     """
     path = resolve_checkpoint(path)
     state = load(path)
@@ -212,7 +201,8 @@ def init_networks(path: Path, depth_net: nn.Module, pose_net: nn.Module, config:
     if "depth_net" not in state:
         raise CheckpointError(f"{path}: no depth_net weights in the checkpoint")
     networks = ["depth_net"] + (["pose_net"] if "pose_net" in state else [])
-    for name in DEPTH_NET_OPTIONS + (POSE_NET_OPTIONS if "pose_net" in state else ()):
+    defining = network_options("depth_net") + (network_options("pose_net") if "pose_net" in state else ())
+    for name in dict.fromkeys(defining):
         theirs, ours = getattr(file_config.model, name), getattr(config.model, name)
         if theirs != ours:
             raise CheckpointError(

@@ -29,7 +29,7 @@ from indoordepth.model.pose_net import (
 from indoordepth.model.resnet import RESNET_DEPTHS
 from indoordepth.model.view_synthesis import POSE_CHAINS
 from indoordepth.network_size import network_size_problem, parse_size
-from indoordepth.options import field_option, flag_of, option
+from indoordepth.options import Option, field_option, fields_by_name, flag_of, option
 from indoordepth.training.health import COLLAPSE_ACTIONS
 from indoordepth.training.keysets import NUM_LINE_SETS, NUM_PLANE_SETS
 from indoordepth.training.runtime import AMP_MODES, COMPILE_MODES
@@ -76,15 +76,16 @@ def check_image_size(width: int, height: int) -> None:
 class DataConfig:
     """The shards (folders written by `indoor-prep build-shards`) and how samples are drawn from them."""
 
-    shards: tuple[str, ...] = option((), help="build-shards OUT_DIRs to train on", flag="SHARD_DIR")
+    shards: tuple[str, ...] = option((), help="build-shards OUT_DIRs to train on", flag="SHARD_DIR", path=True)
     val_shards: tuple[str, ...] = option(
         (),
         help="validation shard folders built --with-depth",
         metavar="DIR",
         default_text="the training shards if they carry depth",
+        path=True,
     )
     verify_shards: bool = option(
-        True, help="skip re-hashing the shards against their manifests at start (default: verify)"
+        True, help="skip re-hashing the shards against their manifests at start (default: verify)", resumable=True
     )
     image_width: int = option(
         TRAIN_WIDTH,
@@ -123,8 +124,12 @@ class DataConfig:
 class ModelConfig:
     """DepthNet and PoseNet (Tables IV–VI ablations) and where their weights start from."""
 
-    num_layers: int = option(18, help="ResNet depth of both encoders", choices=RESNET_DEPTHS)
-    residual_blocks: int = option(2, help="residual pose blocks n", choices=RESIDUAL_BLOCK_CHOICES)
+    num_layers: int = option(
+        18, help="ResNet depth of both encoders", choices=RESNET_DEPTHS, networks=("depth_net", "pose_net")
+    )
+    residual_blocks: int = option(
+        2, help="residual pose blocks n", choices=RESIDUAL_BLOCK_CHOICES, networks=("pose_net",)
+    )
     pose_chain: str = option(
         "rewarp", help="rewarp: the authors' re-warping; compose: T0·T1·T2, one resampling", choices=POSE_CHAINS
     )
@@ -135,6 +140,7 @@ class ModelConfig:
         help="temporal: frames in time order, the pose of a source before "
         "the target inverted (the authors'); target-first: always (target, source)",
         choices=POSE_INPUT_ORDERS,
+        networks=("pose_net",),
     )
     pose_input_downsample: int = option(
         1,
@@ -143,12 +149,15 @@ class ModelConfig:
         choices=POSE_INPUT_DOWNSAMPLES,
     )
     pose_rotation_scale: float = option(
-        POSE_OUTPUT_SCALE, help="scale of the pose heads' rotation output, radians (Monodepth2's)"
+        POSE_OUTPUT_SCALE,
+        help="scale of the pose heads' rotation output, radians (Monodepth2's)",
+        networks=("pose_net",),
     )
     pose_translation_scale: float = option(
         POSE_OUTPUT_SCALE,
         help="scale of the pose heads' translation output "
         "(Monodepth2's; larger reaches a scene's step in fewer updates)",
+        networks=("pose_net",),
     )
     pose_unflip: bool = option(
         False,
@@ -159,12 +168,14 @@ class ModelConfig:
         None,
         help="torchvision ImageNet ResNet state dict (.pth), or the authors' encoder.pth, for both encoders",
         metavar="PATH",
+        path=True,
     )
     init_from: str | None = option(
         None,
         help="start from every network in this export (indoor-train export or "
         "import-authors) or training checkpoint; a new run, not a resume",
         metavar="MODEL.pt",
+        path=True,
     )
 
     def __post_init__(self) -> None:
@@ -182,7 +193,7 @@ class OptimConfig:
     """Adam and its learning-rate schedule (`training/schedule.py`)."""
 
     batch_size: int = option(16, help="samples per step and rank")
-    epochs: int = option(30, help="epochs")
+    epochs: int = option(30, help="epochs", resumable=True)
     lr: float = option(1e-4, help="Adam learning rate")
     pose_lr: float | None = option(
         None,
@@ -225,7 +236,7 @@ class RuntimeConfig:
     """Where and how a run executes, and when it logs, checkpoints, validates and stops."""
 
     seed: int = option(0, help="run seed (model init, shuffle, augmentation, key sets)")
-    device: str = option("auto", help="auto (CUDA if present), cpu, cuda or cuda:N")
+    device: str = option("auto", help="auto (CUDA if present), cpu, cuda or cuda:N", resumable=True)
     amp: str = option(
         "auto",
         help="mixed precision: auto = bf16 (fp16 + grad scaler without bf16) on CUDA, off on CPU",
@@ -239,25 +250,28 @@ class RuntimeConfig:
         "to compile), 'all' (or --compile alone) the whole objective",
         choices=COMPILE_MODES,
         const="all",
+        resumable=True,
     )
     workers: int = option(
         help="DataLoader worker processes",
         factory=lambda: min(4, available_cpus()),
         default_text="4, at most one per available CPU",
+        resumable=True,
     )
-    log_every: int = option(50, help="steps between metrics.jsonl lines")
-    checkpoint_every: int = option(1000, help="steps between checkpoints (also at each epoch end)")
+    log_every: int = option(50, help="steps between metrics.jsonl lines", resumable=True)
+    checkpoint_every: int = option(1000, help="steps between checkpoints (also at each epoch end)", resumable=True)
     keep_checkpoints: bool = option(
         False,
         help="also keep every --checkpoint-every checkpoint as checkpoints/step_NNNNNNN.pt (default: only last.pt)",
+        resumable=True,
     )
-    val_every: int = option(0, help="steps between validations (0: at each epoch end)")
-    val_samples: int = option(64, help="validation images per validation")
+    val_every: int = option(0, help="steps between validations (0: at each epoch end)", resumable=True)
+    val_samples: int = option(64, help="validation images per validation", resumable=True)
     max_steps: int | None = option(
-        None, help="stop after this many steps (a checkpoint is written)", default_text="every epoch"
+        None, help="stop after this many steps (a checkpoint is written)", default_text="every epoch", resumable=True
     )
     time_limit: float | None = option(
-        None, help="stop after this many seconds (a checkpoint is written)", default_text="none"
+        None, help="stop after this many seconds (a checkpoint is written)", default_text="none", resumable=True
     )
     max_nonfinite: int = option(10, help="consecutive non-finite losses that stop the run")
     on_collapse: str = option(
@@ -265,6 +279,7 @@ class RuntimeConfig:
         help="a sign of scale collapse (depth or pose scale running away, degenerate "
         "views; logged on every --log-every step): warn, or stop with a checkpoint",
         choices=COLLAPSE_ACTIONS,
+        resumable=True,
     )
 
     def __post_init__(self) -> None:
@@ -295,10 +310,23 @@ SECTIONS: dict[str, type] = {
     "optim": OptimConfig,
     "runtime": RuntimeConfig,
 }
-# Field name → (section name, dataclass field); names are unique across sections.
-FIELDS: dict[str, tuple[str, dataclasses.Field]] = {
-    f.name: (section, f) for section, cls in SECTIONS.items() for f in dataclasses.fields(cls)
-}
+# Field name → (section name, dataclass field); a name declared twice is an error at import.
+FIELDS: dict[str, tuple[str, dataclasses.Field]] = fields_by_name(SECTIONS)
+
+
+def _option(f: dataclasses.Field) -> Option:
+    spec = field_option(f)
+    assert spec is not None, f"config field {f.name} has no option()"
+    return spec
+
+
+# Options that may change when resuming (`Option.resumable`); the others only with the run's own value.
+RESUMABLE = frozenset(name for name, (_, f) in FIELDS.items() if _option(f).resumable)
+
+
+def network_options(network: str) -> tuple[str, ...]:
+    """The options that decide what `network`'s ("depth_net", "pose_net") weights mean (`Option.networks`)."""
+    return tuple(name for name, (_, f) in FIELDS.items() if network in _option(f).networks)
 
 
 @dataclass(frozen=True)
@@ -457,8 +485,8 @@ def read_config_file(path: Path) -> dict[str, Any]:
         raise ConfigError(f"{path}: {err}") from err
 
 
-# Fields that name files or folders: recorded absolute, so that a run resumes from any folder.
-PATH_FIELDS = ("shards", "val_shards", "encoder_weights", "init_from")
+# Fields that name files or folders (`Option.path`): recorded absolute, so that a run resumes from any folder.
+PATH_FIELDS = frozenset(name for name, (_, f) in FIELDS.items() if _option(f).path)
 
 
 def absolute_path_value(name: str, value: Any) -> Any:

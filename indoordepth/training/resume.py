@@ -11,6 +11,7 @@ from indoordepth.errors import IndoorDepthError
 from indoordepth.training.checkpoint import checkpoint_config, load, run_checkpoint_path
 from indoordepth.training.config import (
     FIELDS,
+    RESUMABLE,
     ConfigError,
     TrainConfig,
     absolute_path_value,
@@ -19,25 +20,6 @@ from indoordepth.training.config import (
     flag,
     read_config_file,
     resolve_config,
-)
-
-# Options that may change when resuming; the others may be given again only with the run's own value.
-RESUMABLE = frozenset(
-    {
-        "max_steps",
-        "time_limit",
-        "workers",
-        "device",
-        "log_every",
-        "checkpoint_every",
-        "keep_checkpoints",
-        "val_every",
-        "val_samples",
-        "compile",
-        "epochs",
-        "verify_shards",
-        "on_collapse",
-    }
 )
 
 

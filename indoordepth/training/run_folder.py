@@ -25,8 +25,7 @@ from indoordepth.files import (
     remove_stale_temporaries,
 )
 from indoordepth.training.checkpoint import run_checkpoint_path
-from indoordepth.training.config import TrainConfig, config_from_dict
-from indoordepth.training.resume import RESUMABLE
+from indoordepth.training.config import RESUMABLE, TrainConfig, config_from_dict
 from indoordepth.training.runtime import TrainingError
 
 RECORDS = ("config.json", "run.json", "metrics.jsonl")
