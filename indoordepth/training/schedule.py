@@ -4,15 +4,27 @@ needs no scheduler state (nanoGPT's `get_lr`)."""
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
-
-if TYPE_CHECKING:
-    from indoordepth.training.config import OptimConfig
+from typing import Protocol
 
 LR_SCHEDULES = ("step", "cosine")
 
 
-def learning_rate(optim: OptimConfig, step: int, epoch: int, total_steps: int) -> float:
+class Schedule(Protocol):
+    """What the learning rate depends on (`OptimConfig` is one)."""
+
+    @property
+    def lr(self) -> float: ...
+    @property
+    def lr_schedule(self) -> str: ...
+    @property
+    def lr_decay(self) -> float: ...
+    @property
+    def lr_decay_epochs(self) -> tuple[int, ...]: ...
+    @property
+    def lr_warmup_steps(self) -> int: ...
+
+
+def learning_rate(optim: Schedule, step: int, epoch: int, total_steps: int) -> float:
     """lr of optimiser step `step` (0-based) in `epoch` (0-based) of a run of `total_steps` steps.
 
     "step" (the paper's): lr × lr_decay after each of lr_decay_epochs; "cosine": from lr down to
