@@ -7,8 +7,9 @@ PGMs, asynchronous timestamps) with exact ground truth, so every stage runs as o
 It is make-demo's default world (`indoordepth/synthetic/world.py`): many short walks through
 textured rooms, the camera turned 35–55° off the walking direction and panning toward it, and
 held-out test rooms. The training settings fit about 10 minutes on a 2-core CPU, install included,
-so they are CPU-sized, not the paper's (`DEMO_TRAINING`, written to OUT/recipe.json and given to
-indoor-train as `--config`; docs/learning.md has the measurements behind each). The demo trains a
+so they are CPU-sized, not the paper's (configs/demo.yaml, with the command line's batch and image
+size written to OUT/recipe.json and given to indoor-train as `--config`; docs/learning.md has the
+measurements behind each). The demo trains a
 fixed number of steps, the same on every machine. The report compares the model with a
 median-scaled constant depth and with the layout prior (the per-pixel median of the training
 depth maps) on the same images, and the learnt pose with the world's true one; OUT/summary.json
@@ -41,30 +42,15 @@ from indoordepth.files import atomic_write_bytes, atomic_write_json
 from indoordepth.report import metrics_table, plot_training, read_metrics
 from indoordepth.synthetic.world import DEFAULT_PRESET, DEMO_BUILD_OPTIONS, DEMO_SOURCE_OFFSET, PRESETS
 from indoordepth.training import checkpoint
-from indoordepth.training.config import TrainConfig, parse_size
+from indoordepth.training.config import TrainConfig, parse_size, read_config_file
 from indoordepth.training.diagnostics import WorldData, read_pose
 from indoordepth.training.objective import SelfSupervisedObjective
 
 DEMO_STEPS = 500
 # The recipe: the TrainConfig fields where the demo deviates from the paper's defaults, each
-# measured (docs/learning.md). CPU-sized batch and resolution; a higher rate with warm-up and
-# cosine decay; every pose stage weighted, composed rather than re-warped; the pose network on
-# half-resolution pairs, flip-equivariant, with a translation output that reaches the scene's step
-# in tens of updates and a faster rate of its own.
-DEMO_TRAINING: dict[str, Any] = {
-    "image_width": 96,
-    "image_height": 64,
-    "batch_size": 8,
-    "lr": 3e-4,
-    "lr_warmup_steps": 20,
-    "lr_schedule": "cosine",
-    "stage_weights": [1.0, 1.0, 1.0],
-    "pose_chain": "compose",
-    "pose_input_downsample": 2,
-    "pose_unflip": True,
-    "pose_translation_scale": 0.1,
-    "pose_lr": 1e-3,
-}
+# measured (docs/learning.md); a preset that indoor-train's --config also takes.
+DEMO_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "demo.yaml"
+DEMO_TRAINING: dict[str, Any] = read_config_file(DEMO_CONFIG)
 PAPER_NYU = {"abs_rel": 0.126, "log10": 0.054, "rmse": 0.494, "a1": 0.845, "a2": 0.965, "a3": 0.991}
 PICK = ("abs_rel", "a1", "rmse", "log10", "log_corr")
 
@@ -355,7 +341,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def demo_recipe(args: argparse.Namespace) -> dict[str, Any]:
-    """DEMO_TRAINING with the command line's batch size and image size, checked as a TrainConfig."""
+    """configs/demo.yaml's recipe with the command line's batch size and image size, checked as a TrainConfig."""
     width, height = parse_size(args.image_size)
     recipe = {**DEMO_TRAINING, "batch_size": args.batch_size, "image_width": width, "image_height": height}
     TrainConfig.of(**recipe)  # a ConfigError names a bad size or batch before any work

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import json
 
-from indoordepth.demo import epochs_for, main
+from indoordepth.demo import DEMO_CONFIG, DEMO_TRAINING, epochs_for, main
+from indoordepth.training.config import TrainConfig, read_config_file, resolve_config
 
 
 def test_demo_runs_every_stage_and_writes_the_report_and_summary(tmp_path, capsys):
@@ -66,3 +67,11 @@ def test_demo_runs_every_stage_and_writes_the_report_and_summary(tmp_path, capsy
 def test_the_demo_gives_its_runs_enough_epochs_for_every_step_asked() -> None:
     # 256 samples of batch 8 are 32 steps an epoch: 1200 steps need 38 epochs (30, the paper's, stop at 960).
     assert epochs_for(1200, 256, 8) == 38 and epochs_for(2, 2, 2) == 2 and epochs_for(5, 1, 8) == 5
+
+
+def test_the_demos_recipe_is_a_preset_that_indoor_train_takes() -> None:
+    recipe = read_config_file(DEMO_CONFIG)
+    assert recipe == DEMO_TRAINING and DEMO_CONFIG.name == "demo.yaml"
+    config = resolve_config(DEMO_CONFIG)
+    assert config == TrainConfig.of(**DEMO_TRAINING)
+    assert (config.data.image_width, config.optim.batch_size, config.model.pose_chain) == (96, 8, "compose")
