@@ -1,7 +1,7 @@
 """The demo's training step on the CPU, before and after its speed-ups, side by side in one run.
 
 The step is the trainer's (`SelfSupervisedObjective` forward, backward, fused Adam) with the demo's
-recipe (`indoordepth.demo.DEMO_TRAINING`: 96×64, batch 8, two residual pose blocks, compose, pose
+recipe (`indoordepth.demo.run.DEMO_TRAINING`: 96×64, batch 8, two residual pose blocks, compose, pose
 input ÷2) on real batches of a synthetic world's shards. Variants, each in a fresh process:
 
   before        every convolution through oneDNN (nn.Conv2d; `SMALL_MAP_POSITIONS = 0`)
@@ -51,7 +51,7 @@ def time_loop(name: str, shards: str, threads: int, steps: int, queue: multiproc
 
     import indoordepth.model.conv as conv
     import indoordepth.training.setup as setup
-    from indoordepth.demo import DEMO_TRAINING
+    from indoordepth.demo.run import DEMO_TRAINING
     from indoordepth.training.config import TrainConfig
     from indoordepth.training.trainer import train
 
@@ -84,7 +84,7 @@ def time_variant(
     name: str, shards: str, threads: int, steps: int, warmup: int, profile: bool, queue: multiprocessing.Queue
 ) -> None:
     import indoordepth.model.conv as conv
-    from indoordepth.demo import DEMO_TRAINING
+    from indoordepth.demo.run import DEMO_TRAINING
     from indoordepth.training.batch import collate, resize_batch
     from indoordepth.training.config import TrainConfig
     from indoordepth.training.dataset import ShardDataset

@@ -1,8 +1,8 @@
 """Does the self-supervised model learn depth? The demo's recipe against the floors: seeds, rooms, and the curve.
 
 Every trained row is the full model (DepthNet + PoseNet with two residual pose blocks, random
-initial weights, the demo's recipe `indoordepth.demo.DEMO_TRAINING`) trained for exactly `--steps`
-steps by `indoordepth.demo.train_and_evaluate` and scored with the NYUv2 protocol (per-image median
+initial weights, the demo's recipe `indoordepth.demo.run.DEMO_TRAINING`) trained for exactly `--steps`
+steps by `indoordepth.demo.run.train_and_evaluate` and scored with the NYUv2 protocol (per-image median
 scaling) on held-out test rooms. No ground truth reaches a trained row's loss. Every row carries the
 run's health (the last logging step: depth p05/median/p95, |t| and rotation per stage, photometric
 per stage and unwarped) and its pose against the world's exact one.
@@ -43,7 +43,8 @@ from pathlib import Path
 import torch
 
 from indoordepth.cli.prep import main as prep_main
-from indoordepth.demo import (
+from indoordepth.demo.report import line_chart, read_metrics
+from indoordepth.demo.run import (
     DEMO_STEPS,
     DEMO_TRAINING,
     World,
@@ -58,7 +59,6 @@ from indoordepth.evaluate.baselines import constant_baseline, layout_prior
 from indoordepth.inference import network_disparity
 from indoordepth.model.depth_net import DepthNet
 from indoordepth.pictures import write_png
-from indoordepth.report import line_chart, read_metrics
 from indoordepth.synthetic.world import DEMO_BUILD_OPTIONS
 from indoordepth.training import checkpoint
 from indoordepth.training.config import TrainConfig

@@ -40,7 +40,7 @@ from pathlib import Path
 
 import torch
 
-from indoordepth.demo import DEMO_STEPS, DEMO_TRAINING, World, prepare_world
+from indoordepth.demo.run import DEMO_STEPS, DEMO_TRAINING, World, prepare_world
 from indoordepth.evaluate import evaluate
 from indoordepth.evaluate.baselines import constant_baseline, layout_prior
 from indoordepth.inference import network_disparity

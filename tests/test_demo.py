@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from indoordepth.demo import DEMO_CONFIG, DEMO_TRAINING, epochs_for, main
+from indoordepth.demo.run import DEMO_CONFIG, DEMO_TRAINING, epochs_for, main
 from indoordepth.training.config import TrainConfig, read_config_file, resolve_config
 
 

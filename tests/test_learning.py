@@ -15,7 +15,7 @@ import pytest
 import torch
 
 from conftest import synthetic_world_shards
-from indoordepth.demo import DEMO_TRAINING
+from indoordepth.demo.run import DEMO_TRAINING
 from indoordepth.evaluate.metrics import compute_depth_metrics, log_correlation
 from indoordepth.synthetic.world import DEFAULT_PRESET, DEMO_BUILD_OPTIONS
 from indoordepth.training.batch import collate, resize_batch

@@ -8,10 +8,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from indoordepth.demo.report import plot_training
 from indoordepth.pipeline.manifest import load_manifest
 from indoordepth.pipeline.preview import sample_row, write_preview
 from indoordepth.pipeline.shards import ShardReader
-from indoordepth.report import plot_training
 
 
 def test_the_preview_png_holds_one_row_per_sample_in_rgb(tiny_shards: Path, tmp_path: Path) -> None:

@@ -36,10 +36,10 @@ import torch
 from indoordepth.cli.eval import main as eval_main
 from indoordepth.cli.prep import main as prep_main
 from indoordepth.cli.train import main as train_main
+from indoordepth.demo.report import metrics_table, plot_training, read_metrics
 from indoordepth.errors import IndoorDepthError
 from indoordepth.evaluate.baselines import constant_baseline, layout_prior
 from indoordepth.files import atomic_write_bytes, atomic_write_json
-from indoordepth.report import metrics_table, plot_training, read_metrics
 from indoordepth.synthetic.world import DEFAULT_PRESET, DEMO_BUILD_OPTIONS, DEMO_SOURCE_OFFSET, PRESETS
 from indoordepth.training import checkpoint
 from indoordepth.training.config import TrainConfig, parse_size, read_config_file
@@ -49,7 +49,7 @@ from indoordepth.training.objective import SelfSupervisedObjective
 DEMO_STEPS = 500
 # The recipe: the TrainConfig fields where the demo deviates from the paper's defaults, each
 # measured (docs/learning.md); a preset that indoor-train's --config also takes.
-DEMO_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "demo.yaml"
+DEMO_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "demo.yaml"
 DEMO_TRAINING: dict[str, Any] = read_config_file(DEMO_CONFIG)
 PAPER_NYU = {"abs_rel": 0.126, "log10": 0.054, "rmse": 0.494, "a1": 0.845, "a2": 0.965, "a3": 0.991}
 PICK = ("abs_rel", "a1", "rmse", "log10", "log_corr")
@@ -257,7 +257,7 @@ def write_report(
         f"{timings['train (IndoorDepth)']:.0f} s "
         f"here) from random weights, seed {args.seed}, the paper's IndoorDepth loss and two residual pose blocks, "
         f"with the demo's recipe ({recipe}; `run.recipe.json`) → the NYUv2 evaluation protocol on "
-        f"{world.testset.name}. These are CPU-sized settings (see `indoordepth/demo.py`); the paper trains 87,840 "
+        f"{world.testset.name}. These are CPU-sized settings (see `indoordepth/demo/run.py`); the paper trains 87,840 "
         "steps of batch 16 at 320×256 from ImageNet weights.",
         "",
         "## Depth on the held-out test rooms",
@@ -314,7 +314,9 @@ def write_report(
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="python -m indoordepth.demo", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("out", type=Path, help="demo output folder (replaced)")
     parser.add_argument("--seed", type=int, default=0, help="training seed (initial weights, shuffle, augmentation)")
     parser.add_argument(
@@ -411,7 +413,3 @@ def main(argv: list[str] | None = None) -> int:
         f"layout prior {rows['layout_prior']['abs_rel']:.3f}"
     )
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

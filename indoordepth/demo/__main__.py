@@ -1,0 +1,5 @@
+import sys
+
+from indoordepth.demo.run import main
+
+sys.exit(main())
