@@ -47,7 +47,7 @@ TINY = dict(
 
 @pytest.fixture(scope="module")
 def two_rooms(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """2 oblique-walk rooms × 6 frames 0.2 s apart, sources ±1 frame: 8 samples (the issue's collapse probe)."""
+    """2 oblique-walk rooms × 6 frames 0.2 s apart, sources ±1 frame: 8 samples (the collapse probe)."""
     return synthetic_world_shards(
         tmp_path_factory.mktemp("two_rooms"),
         preset="oblique",

@@ -18,6 +18,7 @@ from indoordepth.training.config import TrainConfig
 
 REPO = Path(__file__).resolve().parent.parent
 README = (REPO / "README.md").read_text()
+TROUBLESHOOTING = (REPO / "docs" / "troubleshooting.md").read_text()
 COMMANDS = [
     (prep_cli, []),
     (prep_cli, ["build-shards"]),
@@ -42,8 +43,8 @@ def help_text(command, words: list[str], capsys: pytest.CaptureFixture) -> str:
     return " ".join(capsys.readouterr().out.split())  # argparse's line wrapping undone
 
 
-def section(title: str) -> str:
-    return README.split(f"\n## {title}\n", 1)[1].split("\n## ", 1)[0]
+def section(title: str, text: str = README) -> str:
+    return text.split(f"\n## {title}\n", 1)[1].split("\n## ", 1)[0]
 
 
 def test_the_readme_set_up_installs_and_activates_the_virtualenv() -> None:
@@ -108,7 +109,7 @@ def printed_texts() -> list[str]:
 
 
 def test_every_troubleshooting_message_is_one_the_commands_print() -> None:
-    rows = re.findall(r"^\| `([^`]+)`", section("Troubleshooting"), re.MULTILINE)
+    rows = re.findall(r"^\| `([^`]+)`", section("Messages", TROUBLESHOOTING), re.MULTILINE)
     assert len(rows) >= 15
     texts = printed_texts()
     for message in rows:
@@ -117,5 +118,5 @@ def test_every_troubleshooting_message_is_one_the_commands_print() -> None:
         assert fragments, message
         for fragment in fragments:
             assert any(fragment in text for text in texts), (
-                f"README message {message!r}: {fragment!r} is printed nowhere"
+                f"docs/troubleshooting.md message {message!r}: {fragment!r} is printed nowhere"
             )

@@ -1,6 +1,5 @@
 """build-shards and merge never overwrite another dataset, never reuse a shard of changed raw input,
-and say in one line why a folder cannot be written or is in use (issue 19: items 4, 5, 10, 11),
-make-demo's folder included."""
+and say in one line why a folder cannot be written or is in use, make-demo's folder included."""
 
 from __future__ import annotations
 
@@ -62,7 +61,7 @@ def used_rgb_frame(scene: Path, pair: int) -> Path:
     return listing.rgb[synchronise(listing.depth, listing.rgb)[pair][1]].path
 
 
-# ---------------------------------------------------------------- item 4: merge --into another dataset
+# ---------------------------------------------------------------- merge --into another dataset
 
 
 def test_merge_into_a_folder_holding_another_build_is_refused_and_leaves_it_as_it_was(
@@ -106,7 +105,7 @@ def test_merge_into_a_new_folder_again_and_into_a_partition_folder_still_works(p
     assert merged[0] == merged[1] and main(["verify", str(dest)]) == 0
 
 
-# ---------------------------------------------------------------- item 5: stale shards of changed raw input
+# ---------------------------------------------------------------- stale shards of changed raw input
 
 
 def test_a_repaired_frame_is_rebuilt_and_its_samples_come_back(two_scene_root, tmp_path, capsys):
@@ -158,7 +157,7 @@ def test_unchanged_raw_input_is_still_reused_with_hash_inputs(two_scene_root, tm
     assert "0 written, 1 reused" in printed and "rebuilding" not in printed
 
 
-# ---------------------------------------------------------------- item 10: folders that cannot be written
+# ---------------------------------------------------------------- folders that cannot be written
 
 
 def test_an_out_dir_whose_parent_is_a_file_is_one_line(tiny_raw_root, tmp_path, capsys):
@@ -198,7 +197,7 @@ def test_merge_into_a_file_is_one_line(partitions, tmp_path, capsys):
     assert afile.read_text() == "mine"
 
 
-# ---------------------------------------------------------------- item 11: a folder in use, other parameters
+# ---------------------------------------------------------------- a folder in use, other parameters
 
 
 def test_a_build_or_merge_into_a_folder_another_one_holds_names_the_holder_and_the_lock(

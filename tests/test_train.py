@@ -482,8 +482,8 @@ def test_configs_saved_with_a_boolean_compile_still_load():
 
 
 def test_a_diverging_run_stops_with_the_non_finite_error_instead_of_crashing(shards, tmp_path):
-    # At lr 1e4 the second step's depth and pose are not finite; grid_sample's CPU backward used to
-    # crash the process (exit 139) on the NaN sampling grid.
+    # At lr 1e4 the second step's depth and pose are not finite; grid_sample's CPU backward can
+    # crash the process (exit 139) on a NaN sampling grid, so a non-finite step's backward is skipped.
     with pytest.raises(TrainingError, match="consecutive non-finite losses"):
         train(
             tiny(shards, lr=1e4, max_steps=12, max_nonfinite=2, log_every=1),
