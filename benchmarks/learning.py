@@ -55,7 +55,7 @@ from indoordepth.demo import (
 )
 from indoordepth.evaluate import evaluate
 from indoordepth.evaluate.baselines import constant_baseline, layout_prior
-from indoordepth.inference import network_disparity
+from indoordepth.inference.disparity import network_disparity
 from indoordepth.model.depth_net import DepthNet
 from indoordepth.pictures import write_png
 from indoordepth.report import line_chart, read_metrics

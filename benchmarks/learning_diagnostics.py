@@ -43,7 +43,7 @@ import torch
 from indoordepth.demo import DEMO_STEPS, DEMO_TRAINING, World, prepare_world
 from indoordepth.evaluate import evaluate
 from indoordepth.evaluate.baselines import constant_baseline, layout_prior
-from indoordepth.inference import network_disparity
+from indoordepth.inference.disparity import network_disparity
 from indoordepth.model.depth_net import DepthNet
 from indoordepth.training.config import TrainConfig, parse_size
 from indoordepth.training.diagnostics import (

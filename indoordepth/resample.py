@@ -1,7 +1,7 @@
 """torch's `F.interpolate` resizes in numpy, for the torch-free ONNX path of predict.
 
 Both modes are separable: a resize of (…, H, W) maps to (…, H′, W′) is rows @ maps @ colsᵀ with
-one (H′, H) and one (W′, W) weight matrix, so the ONNX path resamples exactly as `inference` does
+one (H′, H) and one (W′, W) weight matrix, so the ONNX path resamples exactly as `inference.disparity` does
 with torch (the same weights, float32 rounding apart).
 """
 

@@ -79,7 +79,8 @@ def imported_modules(path: Path) -> set[str]:
 
 def test_predict_does_not_reach_into_evaluate_nor_the_manifest_into_build() -> None:
     package = REPO / "indoordepth"
-    assert not {m for m in imported_modules(package / "predict.py") if m.startswith("indoordepth.evaluate")}
+    predict = imported_modules(package / "inference" / "predict.py")
+    assert not {m for m in predict if m.startswith("indoordepth.evaluate")}
     manifest = imported_modules(package / "pipeline" / "manifest.py")
     assert not {m for m in manifest if m.startswith("indoordepth.pipeline.build")}
 
@@ -94,7 +95,7 @@ def test_indoor_prep_starts_without_loading_torch() -> None:
 def test_indoor_predicts_onnx_path_imports_no_torch() -> None:
     """An .onnx model runs on machines without torch (tests/test_onnx.py predicts with one in a subprocess)."""
     code = (
-        "import sys, indoordepth.cli.predict, indoordepth.predict, indoordepth.predict_onnx; "
+        "import sys, indoordepth.cli.predict, indoordepth.inference.predict, indoordepth.inference.predict_onnx; "
         "assert 'torch' not in sys.modules, 'torch imported'"
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
@@ -102,9 +103,9 @@ def test_indoor_predicts_onnx_path_imports_no_torch() -> None:
 
 
 def test_the_preview_pictures_and_point_clouds_import_no_torch() -> None:
-    """The shards' preview draws with `pictures`, not with the network code (inference.py loads torch)."""
+    """The shards' preview draws with `pictures`, not with the network code (inference/disparity.py loads torch)."""
     code = (
-        "import sys, indoordepth.pipeline.preview, indoordepth.pictures, indoordepth.point_cloud; "
+        "import sys, indoordepth.pipeline.preview, indoordepth.pictures, indoordepth.inference.point_cloud; "
         "assert 'torch' not in sys.modules, 'torch imported'"
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)

@@ -8,7 +8,7 @@ import torch
 import torch.nn.functional as F
 
 from indoordepth.camera import TRAIN_K
-from indoordepth.network_input import resize_with_intrinsics, to_unit_float
+from indoordepth.inference.network_input import resize_with_intrinsics, to_unit_float
 
 
 def test_unit_float_is_every_byte_over_255_exactly_in_nchw_order() -> None:

@@ -22,12 +22,12 @@ from authors_files import authors_weights, load_golden, write_authors_folder
 from conftest import video_frames
 from indoordepth.cli.predict import main as predict_cli
 from indoordepth.cli.train import main as train_cli
-from indoordepth.onnx_format import DEPTH, FORMAT, IMAGE, K_INV, OPSET, OnnxModelError
+from indoordepth.inference.onnx_format import DEPTH, FORMAT, IMAGE, K_INV, OPSET, OnnxModelError
+from indoordepth.inference.predict import default_intrinsics
+from indoordepth.inference.predict_onnx import OnnxDepthModel
+from indoordepth.inference.predict_onnx import predict_depth as onnx_depth
+from indoordepth.inference.predict_torch import predict_depth as torch_depth
 from indoordepth.pipeline.frames import resize_rgb
-from indoordepth.predict import default_intrinsics
-from indoordepth.predict_onnx import OnnxDepthModel
-from indoordepth.predict_onnx import predict_depth as onnx_depth
-from indoordepth.predict_torch import predict_depth as torch_depth
 from indoordepth.provenance import sha256_file
 from indoordepth.training import checkpoint as ckpt
 

@@ -6,8 +6,8 @@ import cv2
 import numpy as np
 
 from indoordepth.camera import TRAIN_K
+from indoordepth.inference.point_cloud import depth_to_points
 from indoordepth.pictures import colour_depth, write_png
-from indoordepth.point_cloud import depth_to_points
 
 
 def test_write_png_stores_the_rgb_picture_losslessly(tmp_path) -> None:

@@ -1,4 +1,4 @@
-"""`indoor-predict` and `indoordepth.predict`: images of any size, folders, videos, intrinsics, errors."""
+"""`indoor-predict` and `indoordepth.inference.predict`: images of any size, folders, videos, intrinsics, errors."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ import torch
 
 from indoordepth.camera import RGB_K
 from indoordepth.cli.predict import main
-from indoordepth.predict import LEGEND_HEIGHT, InputError, default_intrinsics, depth_to_png_mm, iter_inputs
-from indoordepth.predict_torch import predict_depth
+from indoordepth.inference.predict import LEGEND_HEIGHT, InputError, default_intrinsics, depth_to_png_mm, iter_inputs
+from indoordepth.inference.predict_torch import predict_depth
 from test_eval_cli import random_depth_net, write_checkpoint
 from test_testsets import nyu_frame
 
@@ -188,7 +188,7 @@ def test_bad_inputs_name_the_file(model: Path, tmp_path: Path, capsys: pytest.Ca
 def test_a_model_trained_at_another_size_sees_its_own_resolution():
     import torch
 
-    from indoordepth.inference import network_disparity
+    from indoordepth.inference.disparity import network_disparity
     from indoordepth.model.depth_net import DepthNet
 
     torch.manual_seed(0)

@@ -11,8 +11,8 @@ import pytest
 
 from indoordepth.cli.predict import main
 from indoordepth.evaluate.runner import render_row
+from indoordepth.inference.predict import LEGEND_HEIGHT, depth_picture
 from indoordepth.pictures import colourise
-from indoordepth.predict import LEGEND_HEIGHT, depth_picture
 from test_eval_cli import random_depth_net, write_checkpoint
 from test_predict import real_rgb, write_rgb, write_video
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from indoordepth.cli.predict import main
-from indoordepth.predict import iter_inputs
+from indoordepth.inference.predict import iter_inputs
 from test_eval_cli import random_depth_net, write_checkpoint
 from test_predict import real_rgb, write_rgb, write_video
 

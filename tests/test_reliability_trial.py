@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-import indoordepth.predict as predict_module
+import indoordepth.inference.predict as predict_module
 from indoordepth.cli.eval import main as eval_cli
 from indoordepth.cli.predict import main as predict_cli
 from indoordepth.cli.prep import main as prep_cli

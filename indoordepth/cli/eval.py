@@ -31,7 +31,7 @@ from indoordepth.cli.args import HelpFormatter, OneLineParser, UsageError, non_n
 from indoordepth.devices import resolve_device
 from indoordepth.evaluate import PROTOCOLS, evaluate
 from indoordepth.evaluate.runner import EvalError
-from indoordepth.inference import network_disparity
+from indoordepth.inference.disparity import network_disparity
 from indoordepth.pipeline.testsets import TestSet
 from indoordepth.training.checkpoint import load_depth_net, resolve_checkpoint
 

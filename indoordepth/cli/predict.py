@@ -35,9 +35,9 @@ from pathlib import Path
 
 from indoordepth.camera import MAX_DEPTH_M
 from indoordepth.cli.args import HelpFormatter, OneLineParser, UsageError, positive_int, run_command
+from indoordepth.inference.onnx_format import is_onnx_path
+from indoordepth.inference.predict import MAX_PNG_DEPTH_M, DepthFunction, InputError, iter_inputs, predict_inputs
 from indoordepth.network_size import size_text
-from indoordepth.onnx_format import is_onnx_path
-from indoordepth.predict import MAX_PNG_DEPTH_M, DepthFunction, InputError, iter_inputs, predict_inputs
 
 PROG = "indoor-predict"
 INTERRUPTED = (
@@ -107,7 +107,7 @@ def build_parser() -> argparse.ArgumentParser:
 def load_torch_model(args: argparse.Namespace) -> DepthFunction:
     """The depth function of a run, checkpoint or .pt export on --device, saying what was loaded."""
     from indoordepth.devices import resolve_device
-    from indoordepth.predict_torch import predict_depth
+    from indoordepth.inference.predict_torch import predict_depth
     from indoordepth.training.checkpoint import load_depth_net, resolve_checkpoint
 
     device = resolve_device(args.device)
@@ -128,7 +128,7 @@ def load_torch_model(args: argparse.Namespace) -> DepthFunction:
 
 def load_onnx_model(args: argparse.Namespace) -> DepthFunction:
     """The depth function of an exported .onnx model (onnxruntime on the CPU, no torch), saying what was loaded."""
-    from indoordepth.predict_onnx import OnnxDepthModel, predict_depth
+    from indoordepth.inference.predict_onnx import OnnxDepthModel, predict_depth
 
     if args.device not in ("auto", "cpu"):
         raise UsageError(

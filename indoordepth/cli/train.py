@@ -20,8 +20,8 @@ from pathlib import Path
 
 from indoordepth.cli.args import HelpFormatter, OneLineParser, UsageError, run_command
 from indoordepth.cli.config_options import add_config_options, config_overrides
+from indoordepth.inference.onnx_format import DYNAMIC, SUFFIX, is_onnx_path
 from indoordepth.network_size import parse_size, size_text
-from indoordepth.onnx_format import DYNAMIC, SUFFIX, is_onnx_path
 from indoordepth.training.authors import import_authors
 from indoordepth.training.checkpoint import export_depth_model, resolve_checkpoint
 from indoordepth.training.config import resolve_config

@@ -36,7 +36,7 @@ from torch import Tensor
 
 from indoordepth.camera import CROP, MAX_DEPTH_M, TRAIN_HEIGHT, TRAIN_WIDTH, crop_resize_intrinsics
 from indoordepth.evaluate.metrics import compute_depth_metrics, median_scale
-from indoordepth.inference import UPSAMPLE_MODES, disparity_to_depth
+from indoordepth.inference.disparity import UPSAMPLE_MODES, disparity_to_depth
 from indoordepth.pipeline.frames import crop, resize_rgb
 from indoordepth.pipeline.testsets import FRAME_SHAPE, PROTOCOL_NAMES, TestSet
 
@@ -130,7 +130,7 @@ class Protocol:
     def disparity_to_depth(self, disparity: Tensor) -> Tensor:
         """(B, 1, h, w) predicted disparity → upsample_mode to prediction_size → (B, H, W) depth = 1/disp.
 
-        `inference.disparity_to_depth`: disparity ≤ 0 becomes far but finite depth, which the clamp
+        `disparity.disparity_to_depth`: disparity ≤ 0 becomes far but finite depth, which the clamp
         then sets to the far limit.
         """
         return disparity_to_depth(disparity, self.prediction_size, self.upsample_mode)

@@ -33,10 +33,10 @@ from indoordepth.evaluate.metrics import METRIC_NAMES
 from indoordepth.evaluate.outputs import FORMAT, EvalFolder, eval_folder
 from indoordepth.evaluate.protocols import Protocol, get_protocol, protocol_for
 from indoordepth.files import atomic_write_bytes, atomic_write_json
-from indoordepth.network_input import to_unit_float
+from indoordepth.inference.network_input import to_unit_float
+from indoordepth.inference.point_cloud import depth_to_points, write_ply
 from indoordepth.pictures import colourise, draw_caption, write_png
 from indoordepth.pipeline.testsets import TestSet
-from indoordepth.point_cloud import depth_to_points, write_ply
 from indoordepth.provenance import git_commit
 
 

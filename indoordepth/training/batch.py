@@ -14,7 +14,7 @@ import torch.nn.functional as F
 from torch import Tensor
 from torch.utils.data import default_collate
 
-from indoordepth.network_input import resize_with_intrinsics
+from indoordepth.inference.network_input import resize_with_intrinsics
 
 
 @dataclass

@@ -29,8 +29,8 @@ import torch.nn.functional as F
 from torch.utils.data import DataLoader, Dataset, Sampler
 
 from indoordepth.errors import IndoorDepthError
+from indoordepth.inference.network_input import resize_with_intrinsics, to_unit_float
 from indoordepth.machine import exit_with
-from indoordepth.network_input import resize_with_intrinsics, to_unit_float
 from indoordepth.pipeline.manifest import ManifestError, load_manifest
 from indoordepth.pipeline.manifest import verify as verify_manifest
 from indoordepth.pipeline.shards import ShardFormatError, ShardReader

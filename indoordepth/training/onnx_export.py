@@ -22,7 +22,7 @@ import torch
 from torch import Tensor, nn
 
 from indoordepth.files import atomic_write_bytes, check_replace
-from indoordepth.onnx_format import DEPTH, DISPARITY, EXTRA, IMAGE, K_INV, OPSET, ModelInfo, OnnxModelError
+from indoordepth.inference.onnx_format import DEPTH, DISPARITY, EXTRA, IMAGE, K_INV, OPSET, ModelInfo, OnnxModelError
 from indoordepth.provenance import sha256_file
 from indoordepth.training.checkpoint import CheckpointError, load_depth_net, provenance
 from indoordepth.training.config import check_image_size

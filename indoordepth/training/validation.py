@@ -11,7 +11,7 @@ from torch import nn
 
 from indoordepth.evaluate.protocols import shards_protocol
 from indoordepth.files import atomic_write_bytes
-from indoordepth.inference import network_disparity
+from indoordepth.inference.disparity import network_disparity
 from indoordepth.pictures import colour_depth
 from indoordepth.training.dataset import ShardDataset, loader_sampler, make_loader
 from indoordepth.training.runtime import Placement, TrainingError

@@ -11,7 +11,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from indoordepth.network_input import resize_with_intrinsics
+from indoordepth.inference.network_input import resize_with_intrinsics
 
 # torch.nn.functional.interpolate modes allowed for the disparity upsampling.
 UPSAMPLE_MODES = ("bilinear", "bicubic", "nearest", "nearest-exact")

@@ -2,7 +2,7 @@
 
 Imports no torch (nor does anything it imports): numpy, OpenCV, onnxruntime and the torch-free
 helpers. The steps are the PyTorch path's (`predict_torch.predict_depth`,
-`inference.network_disparity`) written in numpy, with torch's resampling weights (`resample`):
+`disparity.network_disparity`) written in numpy, with torch's resampling weights (`resample`):
 the 320×256 frame of `predict.prepare_input` in [0, 1]; at a model size other than 320×256 it is
 area-resized to it, K scaled along, and the disparity resized back bilinearly; then the disparity
 is resized bilinearly to each input's size and depth = 1/disparity.
@@ -17,9 +17,9 @@ from typing import Any
 
 import numpy as np
 
+from indoordepth.inference.onnx_format import DISPARITY, EXTRA, IMAGE, K_INV, ModelInfo, OnnxModelError
+from indoordepth.inference.predict import prepare_input
 from indoordepth.network_size import network_size_problem, size_text
-from indoordepth.onnx_format import DISPARITY, EXTRA, IMAGE, K_INV, ModelInfo, OnnxModelError
-from indoordepth.predict import prepare_input
 from indoordepth.resample import resize
 
 _WARNINGS_OFF = 3  # onnxruntime's log severity "error": a model that loads prints nothing
@@ -95,7 +95,7 @@ def _first_line(err: Exception) -> str:
 def network_disparity(model: OnnxDepthModel, images: np.ndarray, K: np.ndarray) -> np.ndarray:
     """images (N, 3, H, W) float32 in [0, 1], K (N, 3, 3) float32 at H×W → (N, 1, H, W) float32 disparity.
 
-    At the model's `network_size`, as `inference.network_disparity` does with a .pt model's
+    At the model's `network_size`, as `disparity.network_disparity` does with a .pt model's
     trained size: other images are area-resized to it with K scaled, the disparity resized back.
     """
     height, width = images.shape[-2:]
@@ -109,7 +109,7 @@ def network_disparity(model: OnnxDepthModel, images: np.ndarray, K: np.ndarray) 
 
 def disparity_to_depth(disparity: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     """(h, w) disparity → bilinear to size = (W, H) → (H, W) float32 depth = 1/disparity, as
-    `inference.disparity_to_depth` (disparity ≤ 0 becomes the smallest positive float32)."""
+    `disparity.disparity_to_depth` (disparity ≤ 0 becomes the smallest positive float32)."""
     return 1.0 / np.maximum(resize(disparity, size, "bilinear"), np.finfo(np.float32).tiny)
 
 

@@ -11,9 +11,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from indoordepth.inference import disparity_to_depth, network_disparity
-from indoordepth.network_input import to_unit_float
-from indoordepth.predict import prepare_input
+from indoordepth.inference.disparity import disparity_to_depth, network_disparity
+from indoordepth.inference.network_input import to_unit_float
+from indoordepth.inference.predict import prepare_input
 
 
 def predict_depth(
@@ -29,7 +29,7 @@ def predict_depth(
 
     Depth in the network's own scale (see `predict`'s module docstring), at each input's size.
     Images of any sizes may be mixed: each is resized to 320×256 for the network. amp_dtype,
-    network_size: see `inference.network_disparity`.
+    network_size: see `disparity.network_disparity`.
     """
     if len(images) != len(K_list):
         raise ValueError(f"{len(images)} images but {len(K_list)} intrinsics")

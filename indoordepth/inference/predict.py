@@ -10,11 +10,11 @@ frame is area-resized to 320×256 and its intrinsics are scaled by 320/W, 256/H
 The NYU evaluation protocol (`indoordepth.evaluate.protocols`) differs only in first cropping
 16 px per side, which removes the undistortion border of NYU frames; arbitrary photos have none.
 
-Output (`inference.disparity_to_depth`): the (256, 320) disparity is bilinearly resized to W×H
+Output (`disparity.disparity_to_depth`): the (256, 320) disparity is bilinearly resized to W×H
 (align_corners=False, the pixel-centre grid of cv2.resize) and depth = 1/disparity, as the NYU
 protocol does. A model trained at another size (or an ONNX graph fixed at one) gets the 320×256
 frame area-resized to its size, K scaled along, and its disparity bilinearly resized back to
-320×256 first (`inference.network_disparity`).
+320×256 first (`disparity.network_disparity`).
 
 Scale: a self-supervised monocular network knows depth only up to one unknown factor. Evaluation
 fixes it per image by median scaling against ground truth; predict has no ground truth, so its
@@ -53,9 +53,9 @@ from indoordepth.camera import (
 )
 from indoordepth.errors import IndoorDepthError
 from indoordepth.files import WriteError, atomic_write_bytes, make_folder
+from indoordepth.inference.point_cloud import depth_to_points, write_ply
 from indoordepth.pictures import ImageFileError, colourise, draw_caption, read_image_file
 from indoordepth.pipeline.frames import resize_rgb
-from indoordepth.point_cloud import depth_to_points, write_ply
 
 NETWORK_SIZE = (TRAIN_WIDTH, TRAIN_HEIGHT)  # (W, H) the network sees, as in training and evaluation
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
