@@ -55,6 +55,7 @@ from indoordepth.demo import (
 )
 from indoordepth.evaluate import evaluate
 from indoordepth.evaluate.baselines import constant_baseline, layout_prior
+from indoordepth.inference import model_file
 from indoordepth.inference.disparity import network_disparity
 from indoordepth.model.depth_net import DepthNet
 from indoordepth.pictures import write_png
@@ -201,7 +202,7 @@ def curve_study(out: Path, args: argparse.Namespace, timings: dict[str, float]) 
         timings["full"] = time.perf_counter() - started
     full = {}
     for step in read_at:
-        state = checkpoint.load(checkpoint.kept_checkpoint_path(run_dir, step))
+        state = model_file.load(checkpoint.kept_checkpoint_path(run_dir, step))
         net = DepthNet(TrainConfig().model.num_layers)
         net.load_state_dict(state["depth_net"])
         full[step] = test_metrics(net, world, size)

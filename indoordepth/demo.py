@@ -38,6 +38,7 @@ from indoordepth.cli.train import main as train_main
 from indoordepth.errors import IndoorDepthError
 from indoordepth.evaluate.baselines import constant_baseline, layout_prior
 from indoordepth.files import atomic_write_bytes, atomic_write_json
+from indoordepth.inference import model_file
 from indoordepth.report import metrics_table, plot_training, read_metrics
 from indoordepth.synthetic.world import DEFAULT_PRESET, DEMO_BUILD_OPTIONS, DEMO_SOURCE_OFFSET, PRESETS
 from indoordepth.training import checkpoint
@@ -229,7 +230,7 @@ def health_line(health: dict[str, float]) -> str:
 def pose_against_truth(world: World, run_dir: Path) -> dict[str, float]:
     """The trained pose net's composed transform against the world's exact poses on its first training
     samples (`training/diagnostics.read_pose`, through the trained depth, median-scaled to the truth)."""
-    state = checkpoint.load(checkpoint.run_checkpoint_path(run_dir))
+    state = model_file.load(model_file.run_checkpoint_path(run_dir))
     config = checkpoint.checkpoint_config(state, run_dir)
     model = SelfSupervisedObjective(config)
     model.depth_net.load_state_dict(state["depth_net"])

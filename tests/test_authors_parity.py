@@ -25,6 +25,7 @@ import torch
 from torch import Tensor
 
 from authors_files import authors_weights, load_golden, weights_checksum, write_authors_folder
+from indoordepth.inference import model_file
 from indoordepth.model import geometry, losses
 from indoordepth.model.losses import photometric_error
 from indoordepth.model.view_synthesis import ViewSynthesis, synthesize_views
@@ -217,7 +218,7 @@ def weights(golden: dict[str, Any]) -> dict[str, dict[str, np.ndarray]]:
 def export(weights: dict[str, dict[str, np.ndarray]], tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     root = tmp_path_factory.mktemp("authors")
     import_authors(write_authors_folder(weights, root / "weights"), root / "model.pt")
-    return ckpt.load(root / "model.pt")
+    return model_file.load(root / "model.pt")
 
 
 @pytest.fixture(scope="module")

@@ -29,7 +29,7 @@ from indoordepth.cli.prep import main as prep_cli
 from indoordepth.cli.prep import run_subcommand
 from indoordepth.cli.train import main as train_cli
 from indoordepth.errors import IndoorDepthError
-from indoordepth.training.checkpoint import TRAINING_FORMAT
+from indoordepth.inference.model_file import TRAINING_FORMAT
 from test_eval_cli import random_depth_net, write_checkpoint
 from test_testsets import make_nyu_testset, nyu_frame
 

@@ -21,8 +21,8 @@ import indoordepth.files as files
 from conftest import TINY_BUILD, video_frames
 from indoordepth.cli.predict import main as predict_cli
 from indoordepth.cli.train import main as train_cli
+from indoordepth.inference import model_file
 from indoordepth.pipeline.rawscene import write_raw_scene
-from indoordepth.training import checkpoint as ckpt
 from indoordepth.training.config import TrainConfig
 from indoordepth.training.trainer import TrainingError, train
 from test_eval_cli import random_depth_net, write_checkpoint
@@ -118,7 +118,7 @@ def test_a_full_disk_while_checkpointing_is_one_line_and_leaves_no_partial_check
         == 1
     )
     assert full.failed == 1
-    last = ckpt.run_checkpoint_path(run)
+    last = model_file.run_checkpoint_path(run)
     assert one_line(capsys.readouterr().err, "indoor-train") == f"{last}: cannot write (No space left on device)"
     assert list(last.parent.iterdir()) == []
 

@@ -22,6 +22,7 @@ from authors_files import authors_weights, load_golden, write_authors_folder
 from conftest import video_frames
 from indoordepth.cli.predict import main as predict_cli
 from indoordepth.cli.train import main as train_cli
+from indoordepth.inference import model_file
 from indoordepth.inference.onnx_format import DEPTH, FORMAT, IMAGE, K_INV, OPSET, OnnxModelError
 from indoordepth.inference.predict import default_intrinsics
 from indoordepth.inference.predict_onnx import OnnxDepthModel
@@ -134,7 +135,7 @@ def graph_errors(checkpoint: Path, model: Path) -> dict[tuple[int, int, int], fl
 def test_an_onnx_export_of_a_trained_run_gives_the_torch_depth_within_1e_4_at_two_sizes_and_two_batches(
     run: Path, run_onnx: Path
 ) -> None:
-    errors = graph_errors(ckpt.resolve_checkpoint(run), run_onnx)
+    errors = graph_errors(model_file.resolve_checkpoint(run), run_onnx)
     assert max(errors.values()) <= PARITY, errors
 
 
@@ -156,7 +157,7 @@ def test_indoor_predict_writes_the_same_outputs_from_the_onnx_export_as_from_the
     source: str, request: pytest.FixtureRequest, inputs: list[Path], tmp_path: Path
 ) -> None:
     pt, model = (
-        (ckpt.resolve_checkpoint(request.getfixturevalue("run")), request.getfixturevalue("run_onnx"))
+        (model_file.resolve_checkpoint(request.getfixturevalue("run")), request.getfixturevalue("run_onnx"))
         if source == "run"
         else (request.getfixturevalue("authors_pt"), request.getfixturevalue("authors_onnx"))
     )
@@ -196,8 +197,8 @@ def test_predicting_from_an_onnx_model_imports_no_torch(run_onnx: Path, inputs: 
 def test_the_onnx_metadata_records_the_opset_and_the_checkpoints_sha256_step_and_config(
     run: Path, run_onnx: Path, authors_pt: Path, authors_onnx: Path
 ) -> None:
-    checkpoint = ckpt.resolve_checkpoint(run)
-    state = ckpt.load(checkpoint)
+    checkpoint = model_file.resolve_checkpoint(run)
+    state = model_file.load(checkpoint)
     model = onnx.load(str(run_onnx))
     assert [entry.version for entry in model.opset_import if entry.domain in ("", "ai.onnx")] == [OPSET]
     metadata = {entry.key: entry.value for entry in model.metadata_props}
@@ -208,7 +209,7 @@ def test_the_onnx_metadata_records_the_opset_and_the_checkpoints_sha256_step_and
     assert "dynamo=False" in metadata["exporter"]
     info = OnnxDepthModel.load(authors_onnx).info
     assert info.source_sha256 == sha256_file(authors_pt) and info.step is None
-    assert info.source == ckpt.load(authors_pt)["source"] and info.trained_size == (320, 256)
+    assert info.source == model_file.load(authors_pt)["source"] and info.trained_size == (320, 256)
 
 
 def test_a_fixed_size_export_takes_its_size_only_and_predicts_the_torch_depth_at_it(
@@ -221,7 +222,7 @@ def test_a_fixed_size_export_takes_its_size_only_and_predicts_the_torch_depth_at
     assert model.session.get_inputs()[0].shape == ["N", 3, 128, 160]
     frames = [cv2.resize(frame, (500, 375)) for frame in video_frames("nyu_1")[:2]]
     K_list = [default_intrinsics(500, 375)] * 2
-    net, _, _ = ckpt.load_depth_net(ckpt.resolve_checkpoint(run))
+    net, _, _ = ckpt.load_depth_net(model_file.resolve_checkpoint(run))
     expected = torch_depth(net, frames, K_list, network_size=(160, 128))  # the .pt model run at 160x128
     for depth, reference in zip(onnx_depth(model, frames, K_list), expected, strict=True):
         assert np.max(np.abs(depth - reference) / reference) <= PARITY

@@ -12,7 +12,7 @@ import indoordepth.evaluate.runner as runner
 from indoordepth.cli.eval import main as eval_cli
 from indoordepth.cli.predict import main as predict_cli
 from indoordepth.files import hold_lock
-from indoordepth.training.checkpoint import TRAINING_FORMAT, load, save
+from indoordepth.inference.model_file import TRAINING_FORMAT, load, save
 from test_eval_cli import random_depth_net, write_checkpoint
 from test_predict import real_rgb, write_rgb
 from test_testsets import make_nyu_testset

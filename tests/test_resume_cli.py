@@ -15,6 +15,7 @@ import pytest
 from conftest import TINY_BUILD
 from indoordepth.cli.prep import main as prep
 from indoordepth.cli.train import main as train_cli
+from indoordepth.inference import model_file
 from indoordepth.training import checkpoint as ckpt
 from indoordepth.training.config import ConfigError, TrainConfig
 from indoordepth.training.trainer import train
@@ -66,7 +67,7 @@ def test_a_run_stopped_by_sigterm_and_resumed_through_the_cli_logs_the_losses_of
         time.sleep(0.05)
     process.send_signal(signal.SIGTERM)
     assert process.wait(timeout=120) == 130, process.stderr.read() if process.stderr else ""
-    stopped_at = ckpt.load(ckpt.run_checkpoint_path(resumed))["step"]
+    stopped_at = model_file.load(model_file.run_checkpoint_path(resumed))["step"]
     assert 1 <= stopped_at < 6, "stopped early, so the resumed run has steps left"
     # The original command again plus --resume (re-typed options are accepted; --max-steps may change).
     assert (
@@ -79,7 +80,7 @@ def test_a_run_stopped_by_sigterm_and_resumed_through_the_cli_logs_the_losses_of
         assert got[step].keys() == expected[step].keys()
         for key, value in expected[step].items():
             assert got[step][key] == pytest.approx(value, rel=1e-5, abs=1e-7), (step, key)
-    assert ckpt.load(ckpt.run_checkpoint_path(resumed))["step"] == 6
+    assert model_file.load(model_file.run_checkpoint_path(resumed))["step"] == 6
 
 
 @pytest.fixture(scope="module")
@@ -150,9 +151,9 @@ def test_resume_accepts_the_original_options_and_a_config_file_with_the_runs_val
     ]
     args = build_parser().parse_args(argv)
     config, checkpoint = resume_config(args.resume, config_overrides(args), args.config, args.run)
-    recorded = ckpt.checkpoint_config(ckpt.load(ckpt.run_checkpoint_path(run)), run)
+    recorded = ckpt.checkpoint_config(model_file.load(model_file.run_checkpoint_path(run)), run)
     assert config == recorded.replace(max_steps=3, time_limit=60.0, checkpoint_every=2, verify_shards=False)
-    assert checkpoint["step"] == 1 and checkpoint["format"] == ckpt.TRAINING_FORMAT
+    assert checkpoint["step"] == 1 and checkpoint["format"] == model_file.TRAINING_FORMAT
     preset.write_text("ssim_k: 3\n")
     with pytest.raises(ConfigError, match=r"cannot change --ssim-k when resuming .*: the run has 5\.0, given 3\.0 "):
         resume_config(args.resume, config_overrides(args), args.config, args.run)
@@ -173,4 +174,4 @@ def test_resume_refuses_shards_whose_dataset_sha256_is_not_the_runs(
     err = one_error_line(capsys)
     assert f"cannot resume {run}: the shards in {shards} have dataset_sha256" in err
     assert f"the run was trained on {recorded[:12]}" in err and str(run / "run.json") in err
-    assert ckpt.load(ckpt.run_checkpoint_path(run))["step"] == 1
+    assert model_file.load(model_file.run_checkpoint_path(run))["step"] == 1

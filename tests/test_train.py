@@ -17,6 +17,7 @@ import torch.multiprocessing as mp
 from conftest import RAW_FRAME, video_frames
 from indoordepth.cli.prep import main as prep
 from indoordepth.cli.train import main as train_cli
+from indoordepth.inference import model_file
 from indoordepth.model.geometry import resample
 from indoordepth.model.weights import WeightsError
 from indoordepth.pipeline.rawio import read_pgm
@@ -97,7 +98,7 @@ def tiny(shards: Path, **changes) -> TrainConfig:
 
 
 def parameters(run_dir: Path) -> dict[str, torch.Tensor]:
-    state = ckpt.load(ckpt.run_checkpoint_path(run_dir))
+    state = model_file.load(model_file.run_checkpoint_path(run_dir))
     return {
         **{f"depth.{k}": v for k, v in state["depth_net"].items()},
         **{f"pose.{k}": v for k, v in state["pose_net"].items()},
@@ -189,7 +190,7 @@ def test_two_ddp_ranks_end_with_identical_parameters(shards, tmp_path):
         torch.testing.assert_close(rank0[key], rank1[key], rtol=0, atol=0, msg=key)
         changed |= not torch.equal(rank0[key], initial[key])
     assert changed, "the ranks trained"
-    assert ckpt.run_checkpoint_path(tmp_path / "run").is_file()  # written by rank 0
+    assert model_file.run_checkpoint_path(tmp_path / "run").is_file()  # written by rank 0
 
 
 def test_a_non_finite_loss_on_one_ddp_rank_skips_that_step_on_every_rank(shards, tmp_path):
@@ -232,7 +233,7 @@ def test_nonfinite_losses_are_skipped_and_counted_then_stop_the_run(shards, tmp_
     monkeypatch.setattr(SelfSupervisedObjective, "forward", sometimes_nan)
     with pytest.raises(TrainingError, match="3 consecutive non-finite"):
         train(tiny(shards, max_nonfinite=3, max_steps=8), tmp_path / "run", progress=False, log=lambda _: None)
-    state = ckpt.load(ckpt.run_checkpoint_path(tmp_path / "run"))
+    state = model_file.load(model_file.run_checkpoint_path(tmp_path / "run"))
     assert state["nonfinite_skipped"] == 4 and state["step"] == 6
     logged = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     assert [line["nonfinite_skipped"] for line in logged] == [0, 1, 1, 2, 3]  # step 6 trips before its line
@@ -310,13 +311,13 @@ def test_sigterm_writes_a_checkpoint_and_stops(shards, tmp_path, monkeypatch):
     monkeypatch.setattr(SelfSupervisedObjective, "forward", terminate_on_second_step)
     summary = train(tiny(shards, max_steps=8), tmp_path / "run", progress=False, log=lambda _: None)
     assert summary.stopped_by == "signal" and summary.step == 2
-    assert ckpt.load(ckpt.run_checkpoint_path(tmp_path / "run"))["step"] == 2
+    assert model_file.load(model_file.run_checkpoint_path(tmp_path / "run"))["step"] == 2
 
 
 def test_time_limit_stops_with_a_checkpoint(shards, tmp_path):
     summary = train(tiny(shards, time_limit=1e-3), tmp_path / "run", progress=False, log=lambda _: None)
     assert summary.stopped_by == "time_limit" and summary.step == 1
-    assert ckpt.load(ckpt.run_checkpoint_path(tmp_path / "run"))["step"] == 1
+    assert model_file.load(model_file.run_checkpoint_path(tmp_path / "run"))["step"] == 1
 
 
 def test_kept_checkpoints_hold_the_state_of_their_step_and_last_pt_the_latest(shards, tmp_path):
@@ -324,8 +325,8 @@ def test_kept_checkpoints_hold_the_state_of_their_step_and_last_pt_the_latest(sh
     train(tiny(shards, max_steps=4, checkpoint_every=2, keep_checkpoints=True), run, progress=False, log=lambda _: None)
     kept = sorted((run / "checkpoints").glob("step_*.pt"))
     assert [p.name for p in kept] == ["step_0000002.pt", "step_0000004.pt"]
-    second, fourth = (ckpt.load(p) for p in kept)
-    assert (second["step"], fourth["step"], ckpt.load(ckpt.run_checkpoint_path(run))["step"]) == (2, 4, 4)
+    second, fourth = (model_file.load(p) for p in kept)
+    assert (second["step"], fourth["step"], model_file.load(model_file.run_checkpoint_path(run))["step"]) == (2, 4, 4)
     assert any(not torch.equal(second["depth_net"][k], fourth["depth_net"][k]) for k in second["depth_net"])
 
 
@@ -360,7 +361,7 @@ def test_run_folder_records_config_provenance_and_validation(depth_shards, tmp_p
         if "val_abs_rel" in line
     ]
     # The logged figures are the validation of the final weights, recomputed here.
-    net, _, _ = ckpt.load_depth_net(ckpt.run_checkpoint_path(tmp_path / "run"))
+    net, _, _ = ckpt.load_depth_net(model_file.run_checkpoint_path(tmp_path / "run"))
     again = validation_metrics(
         net,
         ShardDataset([shards], seed=0, augment=False, verify=False),
@@ -432,12 +433,12 @@ def test_export_holds_the_depth_net_and_loads_safely(shards, tmp_path):
     train(tiny(shards, max_steps=1), tmp_path / "run", progress=False, log=lambda _: None)
     assert train_cli(["export", str(tmp_path / "run"), str(tmp_path / "model.pt")]) == 0
     net, config, state = ckpt.load_depth_net(tmp_path / "model.pt")
-    assert state["format"] == ckpt.EXPORT_FORMAT and "pose_net" not in state and "optimizer" not in state
-    trained = ckpt.load(ckpt.run_checkpoint_path(tmp_path / "run"))["depth_net"]
+    assert state["format"] == model_file.EXPORT_FORMAT and "pose_net" not in state and "optimizer" not in state
+    trained = model_file.load(model_file.run_checkpoint_path(tmp_path / "run"))["depth_net"]
     for key, value in net.state_dict().items():
         torch.testing.assert_close(value, trained[key])
     wrong = {**state, "depth_net": {k: v for k, v in state["depth_net"].items() if not k.startswith("decoder")}}
-    ckpt.save(tmp_path / "broken.pt", wrong)
+    model_file.save(tmp_path / "broken.pt", wrong)
     with pytest.raises(WeightsError, match="missing"):
         ckpt.load_depth_net(tmp_path / "broken.pt")
 
@@ -491,7 +492,7 @@ def test_a_diverging_run_stops_with_the_non_finite_error_instead_of_crashing(sha
             progress=False,
             log=lambda _: None,
         )
-    assert ckpt.run_checkpoint_path(tmp_path / "run").is_file()
+    assert model_file.run_checkpoint_path(tmp_path / "run").is_file()
 
 
 def test_resampling_a_non_finite_grid_gives_the_edge_and_finite_gradients() -> None:

@@ -32,8 +32,9 @@ from indoordepth.devices import resolve_device
 from indoordepth.evaluate import PROTOCOLS, evaluate
 from indoordepth.evaluate.runner import EvalError
 from indoordepth.inference.disparity import network_disparity
+from indoordepth.inference.model_file import resolve_checkpoint
 from indoordepth.pipeline.testsets import TestSet
-from indoordepth.training.checkpoint import load_depth_net, resolve_checkpoint
+from indoordepth.training.checkpoint import load_depth_net
 
 PROG = "indoor-eval"
 INTERRUPTED = "interrupted; nothing was written (the results already in --out are as they were)"

@@ -107,8 +107,9 @@ def build_parser() -> argparse.ArgumentParser:
 def load_torch_model(args: argparse.Namespace) -> DepthFunction:
     """The depth function of a run, checkpoint or .pt export on --device, saying what was loaded."""
     from indoordepth.devices import resolve_device
+    from indoordepth.inference.model_file import resolve_checkpoint
     from indoordepth.inference.predict_torch import predict_depth
-    from indoordepth.training.checkpoint import load_depth_net, resolve_checkpoint
+    from indoordepth.training.checkpoint import load_depth_net
 
     device = resolve_device(args.device)
     checkpoint = resolve_checkpoint(args.checkpoint)

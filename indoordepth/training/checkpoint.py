@@ -1,17 +1,14 @@
-"""Checkpoints: one complete, atomically written dict, loaded without running code.
+"""Training checkpoints: what a run saves and resumes from, and the networks a new run starts from.
 
-A training checkpoint (`RUN/checkpoints/last.pt`; with --keep-checkpoints also `step_NNNNNNN.pt`)
-holds both networks, optimiser, grad scaler, epoch, step, the position inside the epoch, the RNG
-states, the resolved config and the data's checksums. An exported model holds the depth net and config;
-`indoor-train export` writes nothing else, `indoor-train import-authors` (training/authors.py) adds the pose net
-when the authors' folder has one ("pose_net", optional) and a "source" entry with the files' sha256s. Both
-load with `torch.load(weights_only=True)`: plain tensors and containers, no pickled code.
+A training checkpoint (`RUN/checkpoints/last.pt`; with --keep-checkpoints also `step_NNNNNNN.pt`) and an
+exported model are the two formats of one .pt file, which `inference/model_file.py` reads and writes. This
+module saves and resumes a run's state (`save_training`, `load_training`), exports its depth net
+(`export_depth_model`), starts a new run from a file's networks (`init_networks`), and reads the config
+either format carries (`checkpoint_config`; the depth net with it: `load_depth_net`).
 """
 
 from __future__ import annotations
 
-import hashlib
-import io
 import os
 import shutil
 from collections.abc import Callable
@@ -22,51 +19,22 @@ from typing import Any
 import torch
 from torch import nn
 
-from indoordepth import __version__
-from indoordepth.files import atomic_path, atomic_write_bytes, check_replace
+from indoordepth.files import atomic_path
+from indoordepth.inference.model_file import (
+    EXPORT_FORMAT,
+    TRAINING_FORMAT,
+    VERSION,
+    CheckpointError,
+    load,
+    provenance,
+    resolve_checkpoint,
+    save,
+    save_model_file,
+)
 from indoordepth.model.depth_net import DepthNet
-from indoordepth.model.weights import WeightsError, load_state_strict, load_weights
-from indoordepth.provenance import git_commit, sha256_file
+from indoordepth.model.weights import load_state_strict
+from indoordepth.provenance import sha256_file
 from indoordepth.training.config import ConfigError, TrainConfig, config_from_dict
-
-TRAINING_FORMAT = "indoordepth-training-checkpoint"
-EXPORT_FORMAT = "indoordepth-depth-model"
-VERSION = 1
-
-
-class CheckpointError(WeightsError):
-    """A checkpoint of another format or version, or with an unusable config (the file itself: WeightsError)."""
-
-
-def serialize(state: dict[str, Any]) -> bytes:
-    """The bytes torch.save writes for `state` (the same state, the same bytes)."""
-    buffer = io.BytesIO()
-    torch.save(state, buffer)
-    return buffer.getvalue()
-
-
-def save(path: Path, state: dict[str, Any]) -> None:
-    """torch.save to a temporary file, then rename: a crash never leaves half a checkpoint."""
-    atomic_write_bytes(Path(path), serialize(state))
-
-
-def save_model_file(path: Path, state: dict[str, Any], force: bool, log: Callable[[str], None] = print) -> None:
-    """`save` an export to OUT.pt under the writers' rule (`files.check_replace`): a file of other content
-    there is refused, or with force replaced, saying so."""
-    data = serialize(state)
-    if check_replace(path, hashlib.sha256(data).hexdigest(), force):
-        log(f"replacing {path}, which held other content (--force)")
-    atomic_write_bytes(Path(path), data)
-
-
-def load(path: Path) -> dict[str, Any]:
-    """A checkpoint dict, loaded with weights_only=True onto the CPU (WeightsError if the file is not one)."""
-    state = load_weights(path, "checkpoint")
-    if not isinstance(state, dict) or state.get("format") not in (TRAINING_FORMAT, EXPORT_FORMAT):
-        raise CheckpointError(f"{path}: not an indoordepth checkpoint")
-    if state.get("version") != VERSION:
-        raise CheckpointError(f"{path}: checkpoint version {state.get('version')}, this code reads {VERSION}")
-    return state
 
 
 @dataclass
@@ -143,10 +111,6 @@ def set_rng_state(state: dict[str, Any]) -> None:
     torch.set_rng_state(state["torch"])
     if "cuda" in state and torch.cuda.is_available() and len(state["cuda"]) == torch.cuda.device_count():
         torch.cuda.set_rng_state_all(state["cuda"])
-
-
-def provenance() -> dict[str, str]:
-    return {"package_version": __version__, "git_commit": git_commit()}
 
 
 def export_depth_model(
@@ -248,22 +212,3 @@ def keep_copy(last: Path, step: int) -> Path:
         with atomic_path(kept) as tmp:
             shutil.copyfile(last, tmp)
     return kept
-
-
-def run_checkpoint_path(run_dir: Path) -> Path:
-    return Path(run_dir) / "checkpoints" / "last.pt"
-
-
-def resolve_checkpoint(path: Path) -> Path:
-    """A run folder means its last checkpoint, RUN/checkpoints/last.pt, and so does RUN/checkpoints; a file is
-    itself. CheckpointError for a folder that is neither."""
-    path = Path(path)
-    if not path.is_dir():
-        return path
-    for candidate in (run_checkpoint_path(path), path / "last.pt"):
-        if candidate.is_file():
-            return candidate
-    raise CheckpointError(
-        f"{path}: a folder without a checkpoint (no checkpoints/last.pt or last.pt in it); give a "
-        "run folder, a training checkpoint or an exported model (.pt)"
-    )

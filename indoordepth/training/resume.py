@@ -8,7 +8,8 @@ from pathlib import Path
 from typing import Any
 
 from indoordepth.errors import IndoorDepthError
-from indoordepth.training.checkpoint import checkpoint_config, load, run_checkpoint_path
+from indoordepth.inference.model_file import load, run_checkpoint_path
+from indoordepth.training.checkpoint import checkpoint_config
 from indoordepth.training.config import (
     FIELDS,
     ConfigError,

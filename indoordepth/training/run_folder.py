@@ -24,7 +24,7 @@ from indoordepth.files import (
     make_folder,
     remove_stale_temporaries,
 )
-from indoordepth.training.checkpoint import run_checkpoint_path
+from indoordepth.inference.model_file import run_checkpoint_path
 from indoordepth.training.config import TrainConfig, config_from_dict
 from indoordepth.training.resume import RESUMABLE
 from indoordepth.training.runtime import TrainingError

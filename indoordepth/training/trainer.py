@@ -27,6 +27,7 @@ import torch.distributed as dist
 from torch import Tensor, nn
 from tqdm import tqdm
 
+from indoordepth.inference import model_file
 from indoordepth.model.pose_net import PoseNet
 from indoordepth.training import checkpoint as ckpt
 from indoordepth.training.batch import TrainBatch, prepare_batch
@@ -161,7 +162,7 @@ class Session:
 
     @property
     def last_path(self) -> Path:
-        return ckpt.run_checkpoint_path(self.run_dir)
+        return model_file.run_checkpoint_path(self.run_dir)
 
     @property
     def steps_per_epoch(self) -> int:
@@ -373,10 +374,10 @@ def start_session(
 ) -> Session:
     """Check the run folder, build networks, data, optimiser and loader, restore a resumed run, write its records."""
     placement = setup_placement(config.runtime.device, config.runtime.amp)
-    last_path = ckpt.run_checkpoint_path(run_dir)
+    last_path = model_file.run_checkpoint_path(run_dir)
     check_run_folder(run_dir, resume, config)
     if resume and checkpoint is None:
-        checkpoint = ckpt.load(last_path)
+        checkpoint = model_file.load(last_path)
     torch.manual_seed(config.runtime.seed)
     objective, init_record = build_objective(config, placement, checkpoint)
     data = open_data(config, placement)
@@ -392,7 +393,7 @@ def start_session(
             run_dir,
             config.to_dict(),
             {
-                **ckpt.provenance(),
+                **model_file.provenance(),
                 "shards": data.train.provenance,
                 "init_from": init_record,
                 "device": str(placement.device),

@@ -1,0 +1,88 @@
+"""The .pt model file: one complete, atomically written dict, loaded without running code.
+
+Two formats share it. A training checkpoint (`RUN/checkpoints/last.pt`; with --keep-checkpoints also
+`step_NNNNNNN.pt`, training/checkpoint.py) holds both networks, optimiser, grad scaler, epoch, step,
+the position inside the epoch, the RNG states, the resolved config and the data's checksums. An
+exported model holds the depth net and config; `indoor-train export` writes nothing else,
+`indoor-train import-authors` (training/authors.py) adds the pose net when the authors' folder has one
+("pose_net", optional) and a "source" entry with the files' sha256s. Both load with
+`torch.load(weights_only=True)`: plain tensors and containers, no pickled code. A run folder stands for
+its last checkpoint (`resolve_checkpoint`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from indoordepth import __version__
+from indoordepth.files import atomic_write_bytes, check_replace
+from indoordepth.model.weights import WeightsError, load_weights
+from indoordepth.provenance import git_commit
+
+TRAINING_FORMAT = "indoordepth-training-checkpoint"
+EXPORT_FORMAT = "indoordepth-depth-model"
+VERSION = 1
+
+
+class CheckpointError(WeightsError):
+    """A checkpoint of another format or version, or with an unusable config (the file itself: WeightsError)."""
+
+
+def serialize(state: dict[str, Any]) -> bytes:
+    """The bytes torch.save writes for `state` (the same state, the same bytes)."""
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    return buffer.getvalue()
+
+
+def save(path: Path, state: dict[str, Any]) -> None:
+    """torch.save to a temporary file, then rename: a crash never leaves half a checkpoint."""
+    atomic_write_bytes(Path(path), serialize(state))
+
+
+def save_model_file(path: Path, state: dict[str, Any], force: bool, log: Callable[[str], None] = print) -> None:
+    """`save` an export to OUT.pt under the writers' rule (`files.check_replace`): a file of other content
+    there is refused, or with force replaced, saying so."""
+    data = serialize(state)
+    if check_replace(path, hashlib.sha256(data).hexdigest(), force):
+        log(f"replacing {path}, which held other content (--force)")
+    atomic_write_bytes(Path(path), data)
+
+
+def load(path: Path) -> dict[str, Any]:
+    """A checkpoint dict, loaded with weights_only=True onto the CPU (WeightsError if the file is not one)."""
+    state = load_weights(path, "checkpoint")
+    if not isinstance(state, dict) or state.get("format") not in (TRAINING_FORMAT, EXPORT_FORMAT):
+        raise CheckpointError(f"{path}: not an indoordepth checkpoint")
+    if state.get("version") != VERSION:
+        raise CheckpointError(f"{path}: checkpoint version {state.get('version')}, this code reads {VERSION}")
+    return state
+
+
+def provenance() -> dict[str, str]:
+    return {"package_version": __version__, "git_commit": git_commit()}
+
+
+def run_checkpoint_path(run_dir: Path) -> Path:
+    return Path(run_dir) / "checkpoints" / "last.pt"
+
+
+def resolve_checkpoint(path: Path) -> Path:
+    """A run folder means its last checkpoint, RUN/checkpoints/last.pt, and so does RUN/checkpoints; a file is
+    itself. CheckpointError for a folder that is neither."""
+    path = Path(path)
+    if not path.is_dir():
+        return path
+    for candidate in (run_checkpoint_path(path), path / "last.pt"):
+        if candidate.is_file():
+            return candidate
+    raise CheckpointError(
+        f"{path}: a folder without a checkpoint (no checkpoints/last.pt or last.pt in it); give a "
+        "run folder, a training checkpoint or an exported model (.pt)"
+    )
