@@ -34,7 +34,7 @@ from indoordepth.evaluate.runner import EvalError
 from indoordepth.inference.disparity import network_disparity
 from indoordepth.inference.model_file import resolve_checkpoint
 from indoordepth.pipeline.testsets import TestSet
-from indoordepth.training.checkpoint import load_depth_net
+from indoordepth.training.checkpoint import open_depth_net
 
 PROG = "indoor-eval"
 INTERRUPTED = "interrupted; nothing was written (the results already in --out are as they were)"
@@ -106,12 +106,9 @@ def run(args: argparse.Namespace) -> int:
     out = args.out if args.out is not None else default_out_dir(checkpoint, args.testset, protocol)
     if out.exists() and not out.is_dir():
         raise EvalError(f"{out}: the output folder (--out) is a file")
-    net, config, state = load_depth_net(checkpoint, device)
-    print(
-        f"checkpoint {checkpoint}: {state['format']}, step {state.get('step')}, ResNet-{config.model.num_layers} "
-        f"depth net; device {device}, {'bf16 autocast' if args.amp else 'float32'}"
-    )
-    network_size = (config.data.image_width, config.data.image_height)
+    model = open_depth_net(checkpoint, device)
+    net, config, state, network_size = model.net, model.config, model.state, model.network_size
+    print(f"{model.summary()}, {'bf16 autocast' if args.amp else 'float32'}")
     if network_size != (TRAIN_WIDTH, TRAIN_HEIGHT):
         print(
             f"note: the model was trained at {config.data.image_width}x{config.data.image_height}: the protocol's "

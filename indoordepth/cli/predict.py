@@ -107,23 +107,13 @@ def build_parser() -> argparse.ArgumentParser:
 def load_torch_model(args: argparse.Namespace) -> DepthFunction:
     """The depth function of a run, checkpoint or .pt export on --device, saying what was loaded."""
     from indoordepth.devices import resolve_device
-    from indoordepth.inference.model_file import resolve_checkpoint
     from indoordepth.inference.predict_torch import predict_depth
-    from indoordepth.training.checkpoint import load_depth_net
+    from indoordepth.training.checkpoint import open_depth_net
 
-    device = resolve_device(args.device)
-    checkpoint = resolve_checkpoint(args.checkpoint)
-    net, config, state = load_depth_net(checkpoint, device)
-    print(
-        f"checkpoint {checkpoint}: {state['format']}, step {state.get('step')}, "
-        f"ResNet-{config.model.num_layers} depth net; device {device}"
-    )
+    model = open_depth_net(args.checkpoint, resolve_device(args.device))
+    print(model.summary())
     return partial(
-        predict_depth,
-        net,
-        device=device,
-        batch_size=args.batch_size,
-        network_size=(config.data.image_width, config.data.image_height),
+        predict_depth, model.net, device=model.device, batch_size=args.batch_size, network_size=model.network_size
     )
 
 

@@ -4,7 +4,7 @@ A training checkpoint (`RUN/checkpoints/last.pt`; with --keep-checkpoints also `
 exported model are the two formats of one .pt file, which `inference/model_file.py` reads and writes. This
 module saves and resumes a run's state (`save_training`, `load_training`), exports its depth net
 (`export_depth_model`), starts a new run from a file's networks (`init_networks`), and reads the config
-either format carries (`checkpoint_config`; the depth net with it: `load_depth_net`).
+either format carries (`checkpoint_config`; the depth net with it: `load_depth_net`, `open_depth_net`).
 """
 
 from __future__ import annotations
@@ -150,6 +150,37 @@ def load_depth_net(path: Path, device: torch.device | str = "cpu") -> tuple[Dept
     load_state_strict(net, state["depth_net"], f"{path}: depth_net does not match the code")
     net.eval().to(device)
     return net, config, state
+
+
+@dataclass(frozen=True)
+class LoadedDepthNet:
+    """The depth net that `indoor-eval` and `indoor-predict` run, and the file it came from."""
+
+    path: Path  # the checkpoint or export file (a run folder resolved to its last checkpoint)
+    device: torch.device
+    net: DepthNet
+    config: TrainConfig
+    state: dict[str, Any]
+
+    @property
+    def network_size(self) -> tuple[int, int]:
+        """(W, H) the net was trained at."""
+        return self.config.data.image_width, self.config.data.image_height
+
+    def summary(self) -> str:
+        """What was loaded, in one line."""
+        return (
+            f"checkpoint {self.path}: {self.state['format']}, step {self.state.get('step')}, "
+            f"ResNet-{self.config.model.num_layers} depth net; device {self.device}"
+        )
+
+
+def open_depth_net(checkpoint: Path, device: torch.device) -> LoadedDepthNet:
+    """The depth net of a run folder, a training checkpoint or an exported model, in eval mode on `device`
+    (from `devices.resolve_device`)."""
+    path = resolve_checkpoint(checkpoint)
+    net, config, state = load_depth_net(path, device)
+    return LoadedDepthNet(path, device, net, config, state)
 
 
 # Options that decide what a network's weights mean: a file's and the run's must agree.
