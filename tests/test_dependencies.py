@@ -85,6 +85,31 @@ def test_predict_does_not_reach_into_evaluate_nor_the_manifest_into_build() -> N
     assert not {m for m in manifest if m.startswith("indoordepth.pipeline.build")}
 
 
+def test_evaluate_and_inference_load_nothing_of_training() -> None:
+    """Scoring and predicting run a trained model without the training code: every module of evaluate/ and
+    inference/ imported, no indoordepth.training module is loaded (training imports them, never the reverse)."""
+    code = (
+        "import importlib, pkgutil, sys\n"
+        "for name in ('indoordepth.evaluate', 'indoordepth.inference'):\n"
+        "    package = importlib.import_module(name)\n"
+        "    for module in pkgutil.iter_modules(package.__path__, name + '.'):\n"
+        "        importlib.import_module(module.name)\n"
+        "loaded = sorted(m for m in sys.modules if m.startswith('indoordepth.training'))\n"
+        "assert not loaded, f'loaded {loaded}'\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+
+
+def test_indoor_eval_and_predict_take_from_training_only_the_checkpoint_config() -> None:
+    """The two commands load the depth net with the config its file carries, whose class is training's
+    (`training.checkpoint.open_depth_net`); nothing else of training."""
+    cli = REPO / "indoordepth" / "cli"
+    for command in ("eval.py", "predict.py"):
+        training = {m for m in imported_modules(cli / command) if m.startswith("indoordepth.training")}
+        assert training == {"indoordepth.training.checkpoint"}, (command, training)
+
+
 def test_indoor_prep_starts_without_loading_torch() -> None:
     """build-shards runs on machines without a GPU stack."""
     code = "import sys, indoordepth.cli.prep; print('torch' in sys.modules)"
