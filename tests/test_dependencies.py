@@ -79,9 +79,35 @@ def imported_modules(path: Path) -> set[str]:
 
 def test_predict_does_not_reach_into_evaluate_nor_the_manifest_into_build() -> None:
     package = REPO / "indoordepth"
-    assert not {m for m in imported_modules(package / "predict.py") if m.startswith("indoordepth.evaluate")}
+    predict = imported_modules(package / "inference" / "predict.py")
+    assert not {m for m in predict if m.startswith("indoordepth.evaluate")}
     manifest = imported_modules(package / "pipeline" / "manifest.py")
     assert not {m for m in manifest if m.startswith("indoordepth.pipeline.build")}
+
+
+def test_evaluate_and_inference_load_nothing_of_training() -> None:
+    """Scoring and predicting run a trained model without the training code: every module of evaluate/ and
+    inference/ imported, no indoordepth.training module is loaded (training imports them, never the reverse)."""
+    code = (
+        "import importlib, pkgutil, sys\n"
+        "for name in ('indoordepth.evaluate', 'indoordepth.inference'):\n"
+        "    package = importlib.import_module(name)\n"
+        "    for module in pkgutil.iter_modules(package.__path__, name + '.'):\n"
+        "        importlib.import_module(module.name)\n"
+        "loaded = sorted(m for m in sys.modules if m.startswith('indoordepth.training'))\n"
+        "assert not loaded, f'loaded {loaded}'\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+
+
+def test_indoor_eval_and_predict_take_from_training_only_the_checkpoint_config() -> None:
+    """The two commands load the depth net with the config its file carries, whose class is training's
+    (`training.checkpoint.open_depth_net`); nothing else of training."""
+    cli = REPO / "indoordepth" / "cli"
+    for command in ("eval.py", "predict.py"):
+        training = {m for m in imported_modules(cli / command) if m.startswith("indoordepth.training")}
+        assert training == {"indoordepth.training.checkpoint"}, (command, training)
 
 
 def test_indoor_prep_starts_without_loading_torch() -> None:
@@ -94,7 +120,7 @@ def test_indoor_prep_starts_without_loading_torch() -> None:
 def test_indoor_predicts_onnx_path_imports_no_torch() -> None:
     """An .onnx model runs on machines without torch (tests/test_onnx.py predicts with one in a subprocess)."""
     code = (
-        "import sys, indoordepth.cli.predict, indoordepth.predict, indoordepth.predict_onnx; "
+        "import sys, indoordepth.cli.predict, indoordepth.inference.predict, indoordepth.inference.predict_onnx; "
         "assert 'torch' not in sys.modules, 'torch imported'"
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
@@ -102,9 +128,9 @@ def test_indoor_predicts_onnx_path_imports_no_torch() -> None:
 
 
 def test_the_preview_pictures_and_point_clouds_import_no_torch() -> None:
-    """The shards' preview draws with `pictures`, not with the network code (inference.py loads torch)."""
+    """The shards' preview draws with `pictures`, not with the network code (inference/disparity.py loads torch)."""
     code = (
-        "import sys, indoordepth.pipeline.preview, indoordepth.pictures, indoordepth.point_cloud; "
+        "import sys, indoordepth.pipeline.preview, indoordepth.pictures, indoordepth.inference.point_cloud; "
         "assert 'torch' not in sys.modules, 'torch imported'"
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)

@@ -40,6 +40,7 @@ from indoordepth.demo.report import metrics_table, plot_training, read_metrics
 from indoordepth.errors import IndoorDepthError
 from indoordepth.evaluate.baselines import constant_baseline, layout_prior
 from indoordepth.files import atomic_write_bytes, atomic_write_json
+from indoordepth.inference import model_file
 from indoordepth.synthetic.world import DEFAULT_PRESET, DEMO_BUILD_OPTIONS, DEMO_SOURCE_OFFSET, PRESETS
 from indoordepth.training import checkpoint
 from indoordepth.training.config import TrainConfig, parse_size, read_config_file
@@ -215,7 +216,7 @@ def health_line(health: dict[str, float]) -> str:
 def pose_against_truth(world: World, run_dir: Path) -> dict[str, float]:
     """The trained pose net's composed transform against the world's exact poses on its first training
     samples (`training/diagnostics.read_pose`, through the trained depth, median-scaled to the truth)."""
-    state = checkpoint.load(checkpoint.run_checkpoint_path(run_dir))
+    state = model_file.load(model_file.run_checkpoint_path(run_dir))
     config = checkpoint.checkpoint_config(state, run_dir)
     model = SelfSupervisedObjective(config)
     model.depth_net.load_state_dict(state["depth_net"])

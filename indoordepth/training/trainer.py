@@ -27,6 +27,7 @@ import torch.distributed as dist
 from torch import Tensor, nn
 from tqdm import tqdm
 
+from indoordepth.inference import model_file
 from indoordepth.training import checkpoint as ckpt
 from indoordepth.training.batch import TrainBatch, prepare_batch
 from indoordepth.training.config import TrainConfig
@@ -161,7 +162,7 @@ class Session:
 
     @property
     def last_path(self) -> Path:
-        return ckpt.run_checkpoint_path(self.run_dir)
+        return model_file.run_checkpoint_path(self.run_dir)
 
     @property
     def steps_per_epoch(self) -> int:
@@ -371,9 +372,9 @@ def start_session(
 ) -> Session:
     """Check the run folder, build networks, data, optimiser and loader, restore a resumed run, write its records."""
     placement = setup_placement(config.runtime.device, config.runtime.amp)
-    last_path = ckpt.run_checkpoint_path(run_dir)
+    last_path = model_file.run_checkpoint_path(run_dir)
     check_run_folder(run_dir, resume, config)
-    checkpoint = ckpt.load(last_path) if resume else None
+    checkpoint = model_file.load(last_path) if resume else None
     if checkpoint is not None:
         check_resume(run_dir, config, checkpoint, last_path)
     torch.manual_seed(config.runtime.seed)
@@ -391,7 +392,7 @@ def start_session(
             run_dir,
             config.to_dict(),
             {
-                **ckpt.provenance(),
+                **model_file.provenance(),
                 "shards": data.train.provenance,
                 "init_from": init_record,
                 "device": str(placement.device),
