@@ -6,6 +6,7 @@ evaluation. Constants are the toolbox's `camera_params.m` (docs/shards.md, "Came
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 RAW_WIDTH, RAW_HEIGHT = 640, 480
@@ -122,3 +123,58 @@ def flip_intrinsics(K: np.ndarray, width: int, convention: str = "pixel") -> np.
     flipped = np.array(K, dtype=np.float64, copy=True)
     flipped[0, 2] = (width - 1 if convention == "pixel" else width) - K[0, 2]
     return flipped
+
+
+# The Kinect v1 returns nothing nearer than about 0.5 m; beyond MAX_DEPTH_M the pipeline drops
+# readings. Disparity of [0.5, 10] m is 390..1057, decoding back inside [0.5, 10] m.
+KINECT_MIN_DEPTH_M = 0.5
+
+
+def _metres_lut() -> np.ndarray:
+    """Raw disparity value (0..65535) → metres, float32; invalid readings → 0."""
+    d = np.arange(65536, dtype=np.float64)
+    metres = KINECT_DEPTH_NUM / (KINECT_DEPTH_DEN - d)  # never 0/0: d is an integer
+    metres[(metres <= 0) | (metres > MAX_DEPTH_M) | (d == KINECT_INVALID)] = 0.0
+    return metres.astype(np.float32)
+
+
+_METRES_LUT = _metres_lut()
+
+
+def raw_depth_to_metres(raw: np.ndarray) -> np.ndarray:
+    """Raw Kinect disparity (uint16, any shape) → float32 metres, 351.3 / (1092.5 − d).
+
+    0 marks no depth: d == 2047 (no reading), d ≥ 1093 (negative) and depths beyond 10 m
+    (1058 ≤ d ≤ 1092). The toolbox instead clamps > 10 m to 10; we keep them out of the data.
+    """
+    if raw.dtype != np.uint16:
+        raise ValueError(f"raw depth must be uint16, got {raw.dtype}")
+    return _METRES_LUT[raw]
+
+
+def encode_kinect_disparity(depth_m: np.ndarray) -> np.ndarray:
+    """z-depth in metres (any shape) → raw Kinect disparity uint16: round(1092.5 − 351.3 / z), for synthetic frames.
+
+    2047 (no reading) outside [KINECT_MIN_DEPTH_M, MAX_DEPTH_M] or where not finite. Decoding
+    (`raw_depth_to_metres`) is within half a disparity step: |351.3/z − 351.3/decoded| ≤ 0.5.
+    """
+    z = np.asarray(depth_m, dtype=np.float64)
+    valid = np.isfinite(z) & (z >= KINECT_MIN_DEPTH_M) & (z <= MAX_DEPTH_M)
+    disparity = np.full(z.shape, KINECT_INVALID, dtype=np.uint16)
+    disparity[valid] = np.rint(KINECT_DEPTH_DEN - KINECT_DEPTH_NUM / z[valid]).astype(np.uint16)
+    return disparity
+
+
+def pixel_centres(step: int = 1) -> np.ndarray:
+    """(H·W / step², 2) float64 (u, v) of the 640×480 pixels, row-major; step > 1: centres of step×step blocks."""
+    offset = (step - 1) / 2
+    u, v = np.meshgrid(
+        np.arange(0, RAW_WIDTH, step, dtype=np.float64) + offset,
+        np.arange(0, RAW_HEIGHT, step, dtype=np.float64) + offset,
+    )
+    return np.stack([u.ravel(), v.ravel()], axis=-1)
+
+
+def undistorted_rays(K: np.ndarray, dist: np.ndarray, step: int = 1) -> np.ndarray:
+    """(N, 2) undistorted normalised coordinates (x/z, y/z) of `pixel_centres(step)` in a camera (K, dist)."""
+    return cv2.undistortPoints(pixel_centres(step).reshape(-1, 1, 2), K, dist).reshape(-1, 2)

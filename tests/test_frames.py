@@ -15,6 +15,7 @@ from indoordepth.camera import (
     DEPTH_TO_RGB_T,
     RGB_DIST,
     RGB_K,
+    raw_depth_to_metres,
 )
 from indoordepth.pipeline.frames import (
     DepthToRgbProjector,
@@ -22,7 +23,6 @@ from indoordepth.pipeline.frames import (
     crop,
     prepare_depth,
     prepare_rgb,
-    raw_depth_to_metres,
     resize_nearest,
     resize_rgb,
     to_gray,

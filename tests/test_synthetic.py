@@ -15,25 +15,32 @@ import scipy.io
 import torch
 
 from conftest import synthetic_world_shards
-from indoordepth.camera import CROP, KINECT_DEPTH_NUM, KINECT_INVALID, MAX_DEPTH_M, RAW_HEIGHT, RAW_WIDTH
+from indoordepth.camera import (
+    CROP,
+    KINECT_DEPTH_NUM,
+    KINECT_INVALID,
+    KINECT_MIN_DEPTH_M,
+    MAX_DEPTH_M,
+    RAW_HEIGHT,
+    RAW_WIDTH,
+    encode_kinect_disparity,
+    raw_depth_to_metres,
+)
 from indoordepth.evaluate.protocols import NYU_EVAL_WINDOW
 from indoordepth.model.geometry import warp
 from indoordepth.pipeline.build import plan_scene
 from indoordepth.pipeline.frames import (
-    KINECT_MIN_DEPTH_M,
     TRAIN_SIZE,
     DepthToRgbProjector,
     RgbUndistorter,
     crop,
-    encode_kinect_disparity,
-    raw_depth_to_metres,
     resize_nearest,
     resize_rgb,
 )
 from indoordepth.pipeline.rawio import list_scene, read_pgm, read_ppm
 from indoordepth.pipeline.sampling import SamplingParams
+from indoordepth.pipeline.splits import NYU_TEST_RAW_RGB, read_scene_list, scene_matches
 from indoordepth.pipeline.testsets import build_nyu_testset
-from indoordepth.splits import NYU_TEST_RAW_RGB, read_scene_list, scene_matches
 from indoordepth.synthetic.raycast import cast
 from indoordepth.synthetic.room import FURNITURE_CLEARANCE_M
 from indoordepth.synthetic.trajectory import (

@@ -17,8 +17,8 @@ from indoordepth.pipeline.planes import RESOLUTIONS, SuperpixelParams
 from indoordepth.pipeline.preview import write_preview
 from indoordepth.pipeline.sampling import SamplingParams
 from indoordepth.pipeline.shards import COMPRESSIONS
+from indoordepth.pipeline.splits import NYU_TEST_RAW_RGB, read_scene_list
 from indoordepth.pipeline.testsets import SCANNET_TEST_LIST, build_nyu_testset, build_scannet_testset
-from indoordepth.splits import NYU_TEST_RAW_RGB, read_scene_list
 from indoordepth.synthetic.world import (
     DEFAULT_FRAME_STEP,
     DEFAULT_FRAMES,

@@ -57,8 +57,8 @@ from indoordepth.pipeline.rawio import (
 )
 from indoordepth.pipeline.sampling import SamplingParams, make_triplets
 from indoordepth.pipeline.shards import SCHEMA_VERSION, SceneArrays, ShardWriter, compression_filters, content_sha256
+from indoordepth.pipeline.splits import scene_matches
 from indoordepth.provenance import sha256_file, sha256_json
-from indoordepth.splits import scene_matches
 
 
 class BuildError(IndoorDepthError):

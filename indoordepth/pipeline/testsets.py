@@ -47,8 +47,8 @@ from indoordepth.files import WriteError, atomic_path, atomic_write_json, check_
 from indoordepth.pictures import ImageFileError, read_image_file
 from indoordepth.pipeline.frames import resize_rgb
 from indoordepth.pipeline.shards import compression_filters
+from indoordepth.pipeline.splits import DATA_MANIFESTS, list_entries
 from indoordepth.provenance import git_commit, sha256_file
-from indoordepth.splits import DATA_MANIFESTS, list_entries
 
 FORMAT = "indoordepth-testset"
 SCHEMA_VERSION = 1

@@ -49,16 +49,19 @@ from indoordepth.camera import (
     DEPTH_K,
     DEPTH_TO_RGB_ROTATION,
     DEPTH_TO_RGB_TRANSLATION,
+    KINECT_MIN_DEPTH_M,
     MAX_DEPTH_M,
     RAW_HEIGHT,
     RAW_WIDTH,
     RGB_DIST,
     RGB_K,
+    encode_kinect_disparity,
+    pixel_centres,
+    undistorted_rays,
 )
 from indoordepth.errors import IndoorDepthError
 from indoordepth.files import atomic_path, atomic_write_bytes, atomic_write_json, make_folder
 from indoordepth.machine import available_cpus
-from indoordepth.pipeline.frames import KINECT_MIN_DEPTH_M, encode_kinect_disparity, pixel_centres, undistorted_rays
 from indoordepth.pipeline.rawscene import KINECT_FPS, write_raw_scene
 from indoordepth.synthetic.raycast import RayGrid, cast, shade
 from indoordepth.synthetic.room import Room, make_room, random_room_size

@@ -8,7 +8,7 @@ from pathlib import Path
 from indoordepth.errors import IndoorDepthError
 
 # The committed lists live at the top of the source tree (data_manifests/).
-DATA_MANIFESTS = Path(__file__).resolve().parent.parent / "data_manifests"
+DATA_MANIFESTS = Path(__file__).resolve().parents[2] / "data_manifests"
 NYU_TEST_RAW_RGB = DATA_MANIFESTS / "nyu_test_654_raw_rgb.txt"
 
 _SUBCAPTURE = re.compile(r"^(.*\d)[a-z]$")
