@@ -59,7 +59,7 @@ from indoordepth.inference import network_disparity
 from indoordepth.model.depth_net import DepthNet
 from indoordepth.pictures import write_png
 from indoordepth.report import line_chart, read_metrics
-from indoordepth.synthetic.world import DEMO_BUILD_OPTIONS
+from indoordepth.synthetic.world import demo_build_config
 from indoordepth.training import checkpoint
 from indoordepth.training.config import TrainConfig
 from indoordepth.training.diagnostics import WorldData, depth_supervised, depth_through_true_poses
@@ -136,7 +136,8 @@ def rooms_study(out: Path, args: argparse.Namespace, timings: dict[str, float]) 
                     str(shards),
                     "--scenes",
                     str(names),
-                    *DEMO_BUILD_OPTIONS,
+                    "--config",
+                    str(demo_build_config()),
                     "--no-progress",
                 ],
             )

@@ -16,10 +16,11 @@ from pathlib import Path
 
 import cv2
 
-from indoordepth.pipeline.build import PlannedFrame, PrepConfig, ScenePlan, process_scene
 from indoordepth.pipeline.frames import DepthToRgbProjector, RgbUndistorter, prepare_depth, prepare_rgb, to_gray
 from indoordepth.pipeline.lines import compute_lines
 from indoordepth.pipeline.planes import SuperpixelParams, compute_planes
+from indoordepth.pipeline.planning import PlannedFrame, PrepConfig, ScenePlan
+from indoordepth.pipeline.processing import process_scene
 from indoordepth.pipeline.rawio import list_scene, read_pgm, read_ppm, synchronise
 from indoordepth.pipeline.rawscene import write_raw_scene
 from indoordepth.pipeline.shards import COMPRESSIONS, ShardReader, ShardWriter

@@ -39,7 +39,7 @@ from indoordepth.errors import IndoorDepthError
 from indoordepth.evaluate.baselines import constant_baseline, layout_prior
 from indoordepth.files import atomic_write_bytes, atomic_write_json
 from indoordepth.report import metrics_table, plot_training, read_metrics
-from indoordepth.synthetic.world import DEFAULT_PRESET, DEMO_BUILD_OPTIONS, DEMO_SOURCE_OFFSET, PRESETS
+from indoordepth.synthetic.world import DEFAULT_PRESET, DEMO_SOURCE_OFFSET, PRESETS, demo_build_config
 from indoordepth.training import checkpoint
 from indoordepth.training.config import TrainConfig, parse_size
 from indoordepth.training.diagnostics import WorldData, read_pose
@@ -109,7 +109,7 @@ def prepare_world(out: Path, timings: dict[str, float], progress: bool = True, w
     timings["build-shards"] = run_step(
         "indoor-prep",
         prep_main,
-        ["build-shards", str(world.root / "raw"), str(world.shards), *DEMO_BUILD_OPTIONS, *quiet],
+        ["build-shards", str(world.root / "raw"), str(world.shards), "--config", str(demo_build_config()), *quiet],
     )
     timings["build-testset"] = run_step(
         "indoor-prep",

@@ -7,6 +7,7 @@ choices and its help live in one line of the module that owns the knob.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -31,6 +32,7 @@ class Option:
     choices: Sequence[Any] | None = None
     metavar: str | None = None
     parse: Callable[[str], Any] | None = None
+    argtype: Callable[[str], Any] | None = None
     sets: tuple[str, ...] = ()
     const: Any = None
     default_text: str | None = None
@@ -57,3 +59,19 @@ def flag_of(f: dataclasses.Field) -> str:
         return spec.flag
     dashed = f.name.replace("_", "-")
     return f"--no-{dashed}" if f.default is True else f"--{dashed}"
+
+
+def non_negative_int(text: str) -> int:
+    """argparse type: an integer >= 0."""
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value

@@ -13,7 +13,7 @@ import pytest
 
 from indoordepth.camera import TRAIN_K
 from indoordepth.cli.prep import main
-from indoordepth.pipeline import build as build_mod
+from indoordepth.pipeline import processing
 from indoordepth.pipeline.lines import LineParams
 from indoordepth.pipeline.manifest import ManifestError, verify
 from indoordepth.pipeline.planes import SuperpixelParams
@@ -138,20 +138,20 @@ def test_killed_build_leaves_no_partial_shard_and_resumes(two_scene_root, tmp_pa
     reference = tmp_path / "reference"
     assert build(two_scene_root, reference, "--shard-frames", "5") == 0
     out = tmp_path / "out"
-    real = build_mod.process_scene
+    real = processing.process_scene
 
     def die_on_second_scene(plan, *args, **kwargs):
         if plan.name == "living_room_0001":
             raise KeyboardInterrupt
         return real(plan, *args, **kwargs)
 
-    monkeypatch.setattr(build_mod, "process_scene", die_on_second_scene)
+    monkeypatch.setattr(processing, "process_scene", die_on_second_scene)
     assert build(two_scene_root, out, "--shard-frames", "5") == 130
     assert [p.name for p in shard_paths(out)] == ["train-00000.h5"]
     assert not (out / "manifest.json").exists()
     with pytest.raises(ManifestError):
         verify(out)
-    monkeypatch.setattr(build_mod, "process_scene", real)
+    monkeypatch.setattr(processing, "process_scene", real)
     (out / "shards" / ".train-00001.h5.k9x2m1.tmp").write_bytes(b"half")  # what a kill -9 mid-write leaves
     assert build(two_scene_root, out, "--shard-frames", "5") == 0
     assert not list((out / "shards").glob("*.tmp"))

@@ -16,6 +16,8 @@ from packaging.utils import canonicalize_name
 from packaging.version import Version
 
 REPO = Path(__file__).resolve().parent.parent
+# The shard build, in its three stages.
+BUILD_MODULES = ("indoordepth.pipeline.planning", "indoordepth.pipeline.processing", "indoordepth.pipeline.writing")
 
 
 def declared() -> list[Requirement]:
@@ -81,7 +83,13 @@ def test_predict_does_not_reach_into_evaluate_nor_the_manifest_into_build() -> N
     package = REPO / "indoordepth"
     assert not {m for m in imported_modules(package / "predict.py") if m.startswith("indoordepth.evaluate")}
     manifest = imported_modules(package / "pipeline" / "manifest.py")
-    assert not {m for m in manifest if m.startswith("indoordepth.pipeline.build")}
+    assert not {m for m in manifest if m.startswith(BUILD_MODULES)}
+
+
+def test_evaluate_reads_test_sets_with_the_reader_alone() -> None:
+    """Evaluating never loads the test-set builders (scipy.io, the NYU and ScanNet input readers)."""
+    for path in [*(REPO / "indoordepth" / "evaluate").glob("*.py"), REPO / "indoordepth" / "cli" / "eval.py"]:
+        assert "indoordepth.pipeline.testset_builders" not in imported_modules(path), path
 
 
 def test_indoor_prep_starts_without_loading_torch() -> None:

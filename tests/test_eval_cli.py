@@ -20,7 +20,7 @@ from indoordepth.cli.eval import main
 from indoordepth.evaluate import METRIC_NAMES, compute_depth_metrics, median_scale
 from indoordepth.model.depth_net import DepthNet
 from indoordepth.pipeline.frames import crop, resize_rgb
-from indoordepth.pipeline.testsets import TestSet
+from indoordepth.pipeline.testset_reader import TestSet
 from indoordepth.training.checkpoint import EXPORT_FORMAT, TRAINING_FORMAT, VERSION, save
 from indoordepth.training.config import TrainConfig
 from test_testsets import make_nyu_testset

@@ -17,7 +17,8 @@ from torch import Tensor
 from indoordepth.camera import TRAIN_K
 from indoordepth.evaluate import PROTOCOLS, EvalResult, evaluate
 from indoordepth.pipeline.frames import resize_nearest
-from indoordepth.pipeline.testsets import TestSet, build_nyu_testset, build_scannet_testset
+from indoordepth.pipeline.testset_builders import build_nyu_testset, build_scannet_testset
+from indoordepth.pipeline.testset_reader import TestSet
 from indoordepth.point_cloud import write_ply
 from test_testsets import make_nyu_testset, make_scannet_root, write_labeled_mat, write_list, write_splits_mat
 

@@ -17,14 +17,14 @@ import torch
 from conftest import synthetic_world_shards
 from indoordepth.demo import DEMO_TRAINING
 from indoordepth.evaluate.metrics import compute_depth_metrics, log_correlation
-from indoordepth.synthetic.world import DEFAULT_PRESET, DEMO_BUILD_OPTIONS
+from indoordepth.synthetic.world import DEFAULT_PRESET, demo_build_config
 from indoordepth.training.batch import collate, resize_batch
 from indoordepth.training.config import TrainConfig
 from indoordepth.training.dataset import ShardDataset
 from indoordepth.training.diagnostics import WorldData, depth_through_true_poses, pose_through_true_depth
 from indoordepth.training.trainer import TrainingError, train
 
-DEMO_BUILD = [option for option in DEMO_BUILD_OPTIONS if option != "--with-depth"] + ["--workers", "1"]
+DEMO_BUILD = ["--config", str(demo_build_config()), "--workers", "1"]
 WALKS_DEPTH_STEPS = 200
 MIN_LOG_CORRELATION = 0.3
 MAX_ABS_REL_VS_CONSTANT = 0.95

@@ -9,11 +9,13 @@ from pathlib import Path
 import pytest
 
 import indoordepth.training.config as config_mod
+from indoordepth.cli.config_options import read_options_file
 from indoordepth.cli.eval import main as eval_cli
 from indoordepth.cli.predict import main as predict_cli
+from indoordepth.cli.prep import BUILD_FIELDS, BUILD_SECTIONS
 from indoordepth.cli.prep import main as prep_cli
 from indoordepth.cli.train import main as train_cli
-from indoordepth.synthetic.world import DEFAULT_FRAMES, DEMO_BUILD_OPTIONS, DEMO_SOURCE_OFFSET
+from indoordepth.synthetic.world import DEFAULT_FRAMES, DEMO_BUILD_CONFIG, DEMO_SOURCE_OFFSET, demo_build_config
 from indoordepth.training.config import TrainConfig
 
 REPO = Path(__file__).resolve().parent.parent
@@ -61,14 +63,12 @@ def test_the_default_number_of_loader_workers_is_at_most_the_cpu_count(monkeypat
 
 def test_make_demo_help_gives_the_build_shards_options_its_worlds_need(capsys: pytest.CaptureFixture) -> None:
     text = help_text(prep_cli, ["make-demo"], capsys)
-    assert f"indoor-prep build-shards OUT/raw SHARDS {' '.join(DEMO_BUILD_OPTIONS)}" in text
+    assert f"indoor-prep build-shards OUT/raw SHARDS --config {DEMO_BUILD_CONFIG}" in text
     assert 2 * DEMO_SOURCE_OFFSET + 1 <= DEFAULT_FRAMES, "a sample in every scene of the default world"
     # The rule it states covers what `make demo` runs.
     assert "sources ±K frames with 2K + 1 ≤ --frames" in text
-    stride, offset = (
-        int(DEMO_BUILD_OPTIONS[DEMO_BUILD_OPTIONS.index(flag) + 1]) for flag in ("--stride", "--source-offset")
-    )
-    assert stride == 1 and offset == DEMO_SOURCE_OFFSET
+    recipe = read_options_file(demo_build_config(), BUILD_SECTIONS, BUILD_FIELDS)
+    assert recipe["stride"] == 1 and recipe["source_offset"] == DEMO_SOURCE_OFFSET
     assert (
         "indoor-prep build-testset nyu --labeled OUT/labeled/nyu_depth_v2_labeled.mat --splits OUT/labeled/splits.mat"
     ) in text

@@ -13,7 +13,7 @@ from indoordepth.camera import RGB_K, TRAIN_K
 from indoordepth.evaluate import PROTOCOLS, Protocol, compute_depth_metrics, get_protocol
 from indoordepth.evaluate.protocols import Score, shards_protocol
 from indoordepth.pipeline.frames import resize_rgb
-from indoordepth.pipeline.testsets import SCANNET_K
+from indoordepth.pipeline.testset_builders import SCANNET_K
 
 NYU = PROTOCOLS["nyu"]
 SCANNET = PROTOCOLS["scannet"]

@@ -125,8 +125,8 @@ def test_resume_refuses_a_real_change_naming_the_option_and_both_values(
 def test_resume_accepts_the_original_options_and_a_config_file_with_the_runs_values(
     run: Path, tiny_shards: Path, tmp_path: Path
 ) -> None:
-    from indoordepth.cli.config_options import config_overrides
     from indoordepth.cli.train import build_parser
+    from indoordepth.cli.train_options import config_overrides
     from indoordepth.training.resume import resume_config
 
     preset = tmp_path / "same.yaml"

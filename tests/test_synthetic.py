@@ -28,7 +28,6 @@ from indoordepth.camera import (
 )
 from indoordepth.evaluate.protocols import NYU_EVAL_WINDOW
 from indoordepth.model.geometry import warp
-from indoordepth.pipeline.build import plan_scene
 from indoordepth.pipeline.frames import (
     TRAIN_SIZE,
     DepthToRgbProjector,
@@ -37,10 +36,11 @@ from indoordepth.pipeline.frames import (
     resize_nearest,
     resize_rgb,
 )
+from indoordepth.pipeline.planning import plan_scene
 from indoordepth.pipeline.rawio import list_scene, read_pgm, read_ppm
 from indoordepth.pipeline.sampling import SamplingParams
 from indoordepth.pipeline.splits import NYU_TEST_RAW_RGB, read_scene_list, scene_matches
-from indoordepth.pipeline.testsets import build_nyu_testset
+from indoordepth.pipeline.testset_builders import build_nyu_testset
 from indoordepth.synthetic.raycast import cast
 from indoordepth.synthetic.room import FURNITURE_CLEARANCE_M
 from indoordepth.synthetic.trajectory import (

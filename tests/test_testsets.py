@@ -24,14 +24,8 @@ from indoordepth.camera import RGB_K
 from indoordepth.cli.prep import main as prep_main
 from indoordepth.files import WriteError
 from indoordepth.pipeline.frames import resize_rgb
-from indoordepth.pipeline.testsets import (
-    SCANNET_K,
-    TestSet,
-    TestSetError,
-    build_nyu_testset,
-    build_scannet_testset,
-    manifest_path,
-)
+from indoordepth.pipeline.testset_builders import SCANNET_K, build_nyu_testset, build_scannet_testset
+from indoordepth.pipeline.testset_reader import TestSet, TestSetError, manifest_path
 from indoordepth.provenance import sha256_file
 
 RGBD = Path(__file__).parent / "data" / "rgbd"

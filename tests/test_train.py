@@ -405,7 +405,7 @@ def test_bad_input_is_one_line_before_training(shards, tmp_path, capsys):
 
 
 def test_presets_layer_under_command_line_options():
-    for preset in sorted(CONFIGS.glob("*.yaml")):
+    for preset in sorted(set(CONFIGS.glob("*.yaml")) - {CONFIGS / "demo_build.yaml"}):  # that one builds shards
         config = resolve_config(preset)
         assert len(config.loss.stage_weights) == config.model.residual_blocks + 1, preset.name
     plnet = resolve_config(CONFIGS / "plnet.yaml", {"lr": 2e-4})

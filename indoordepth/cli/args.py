@@ -1,4 +1,4 @@
-"""What the four commands share: `run_command`, one-line usage errors, defaults in --help, int types,
+"""What the four commands share: `run_command`, one-line usage errors, defaults in --help,
 and output streams that take any file name and a reader that goes away."""
 
 from __future__ import annotations
@@ -41,22 +41,6 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescript
         if "default" in text or action.default is None or action.default is False:
             return text
         return super()._get_help_string(action)
-
-
-def non_negative_int(text: str) -> int:
-    """argparse type: an integer >= 0."""
-    value = int(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
-    return value
-
-
-def positive_int(text: str) -> int:
-    """argparse type: an integer >= 1."""
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
 
 
 def error_line(err: BaseException) -> str:

@@ -1,26 +1,53 @@
-"""`indoor-train`'s options, generated from the config fields' `Option` metadata (indoordepth/options.py).
+"""A command's options generated from config fields' `Option` metadata (indoordepth/options.py), and
+the values of a `--config FILE` for them.
 
-Every option defaults to None ("not given"), so that a config file or a resumed run's own config
-stays in force for what the command line leaves out; --help shows the config's default instead.
+A command names its config sections (section name → dataclass); every field of theirs that holds a
+value (not another section) is one option, spelled by its `Option`. Every option defaults to None
+("not given"), so that a config file (or a resumed run's own config) stays in force for what the
+command line leaves out; --help shows the field's default instead.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-from collections.abc import Callable
+import json
+from collections.abc import Callable, Mapping
+from pathlib import Path
 from typing import Any
 
+from indoordepth.errors import IndoorDepthError
 from indoordepth.options import Option, field_option, flag_of
-from indoordepth.training.config import FIELDS, SECTIONS
 
-SECTION_TITLES = {
-    "data": "data",
-    "model": "model (Tables IV–VI ablations)",
-    "loss": "loss (eq. 21)",
-    "optim": "optimisation",
-    "runtime": "runtime",
-}
+Sections = Mapping[str, type]
+# Field name → (section name, dataclass field).
+Fields = dict[str, tuple[str, dataclasses.Field]]
+
+
+class ConfigFileError(IndoorDepthError):
+    """A --config file that cannot be used: unreadable, not YAML or JSON, an unknown key or a bad value."""
+
+
+def _holds_section(f: dataclasses.Field) -> bool:
+    factory = f.default_factory
+    return factory is not dataclasses.MISSING and dataclasses.is_dataclass(factory)
+
+
+def section_fields(sections: Sections) -> Fields:
+    """The value fields of `sections` by name; ValueError if two sections share a name, since their
+    options share one command line (and one flat config file)."""
+    fields: Fields = {}
+    for section, cls in sections.items():
+        for f in dataclasses.fields(cls):
+            if _holds_section(f):
+                continue
+            if f.name in fields:
+                raise ValueError(
+                    f"config field {f.name!r} is in both section {fields[f.name][0]!r} and {section!r}; "
+                    "sections that share one command line need unique field names"
+                )
+            fields[f.name] = (section, f)
+    return fields
 
 
 def _list_of(item: Callable[[str], Any]) -> Callable[[str], tuple[Any, ...]]:
@@ -43,6 +70,10 @@ def _checked(parse: Callable[[str], Any], metavar: str | None) -> Callable[[str]
     return checked
 
 
+def _required(f: dataclasses.Field) -> bool:
+    return f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+
+
 def _default_text(f: dataclasses.Field, spec: Option) -> str:
     if spec.default_text is not None:
         return spec.default_text
@@ -53,19 +84,32 @@ def _default_text(f: dataclasses.Field, spec: Option) -> str:
     return "none" if value is None else str(value)
 
 
+_SCALARS: dict[str, Callable[[str], Any]] = {"int": int, "float": float, "str": str, "Path": Path}
+
+
+def _kind(f: dataclasses.Field) -> str:
+    return str(f.type).removesuffix(" | None")
+
+
 def _argument(f: dataclasses.Field, spec: Option) -> tuple[list[str], dict[str, Any]]:
     """The add_argument call of field `f`: its flags and keywords."""
-    kind = str(f.type).removesuffix(" | None")
-    help_ = spec.help if "default" in spec.help else f"{spec.help} (default: {_default_text(f, spec)})"
+    kind = _kind(f)
+    required = _required(f)
+    shown = required or "default" in spec.help
+    help_ = spec.help if shown else f"{spec.help} (default: {_default_text(f, spec)})"
     kwargs: dict[str, Any] = {"dest": f.name, "default": None, "help": help_}
+    if required:
+        kwargs["required"] = True
     if kind == "bool":
         return [flag_of(f)], {**kwargs, "action": "store_false" if f.default else "store_true", "help": spec.help}
-    if kind == "tuple[str, ...]":
+    if spec.argtype is not None:
+        kwargs.update(type=spec.argtype, metavar=spec.metavar, choices=spec.choices)
+    elif kind == "tuple[str, ...]":
         kwargs.update(nargs="+", metavar=spec.metavar)
     elif kind.startswith("tuple["):
         kwargs.update(type=_list_of({"int": int, "float": float}[kind[6:].split(",")[0]]), metavar=spec.metavar)
     else:
-        parse = spec.parse or {"int": int, "float": float, "str": str}[kind]
+        parse = spec.parse or _SCALARS[kind]
         kwargs.update(
             type=_checked(parse, spec.metavar) if spec.parse else parse, metavar=spec.metavar, choices=spec.choices
         )
@@ -74,27 +118,34 @@ def _argument(f: dataclasses.Field, spec: Option) -> tuple[list[str], dict[str, 
     return [flag_of(f)], kwargs
 
 
-def add_config_options(parser: argparse.ArgumentParser) -> None:
-    """One option per config field (in argument groups by section), and each field's shortcuts."""
-    for section, cls in SECTIONS.items():
-        group = parser.add_argument_group(SECTION_TITLES[section])
-        for f in dataclasses.fields(cls):
-            spec = field_option(f)
-            if spec is None or spec.flag == "":
-                continue
-            if spec.flag is not None and not spec.flag.startswith("-"):  # a positional, e.g. SHARD_DIR...
-                parser.add_argument(f.name, nargs="*", metavar=spec.flag, help=spec.help)
-                continue
-            flags, kwargs = _argument(f, spec)
-            group.add_argument(*flags, **kwargs)
-            for flag, value, help_ in spec.shortcuts:
-                group.add_argument(flag, dest=f.name, action="store_const", const=value, help=help_)
+def add_section_options(
+    parser: argparse.ArgumentParser, sections: Sections, titles: Mapping[str, str] | None = None
+) -> Fields:
+    """One option per value field of `sections` (in an argument group per section where `titles`
+    names them), and each field's shortcuts; the fields, checked unique (`section_fields`)."""
+    fields = section_fields(sections)
+    for name, (section, f) in fields.items():
+        spec = field_option(f)
+        if spec is None or spec.flag == "":
+            continue
+        if spec.flag is not None and not spec.flag.startswith("-"):  # a positional, e.g. SHARD_DIR...
+            parser.add_argument(name, nargs="*", metavar=spec.flag, help=spec.help)
+            continue
+        group: Any = parser
+        if titles is not None:
+            group = next((g for g in parser._action_groups if g.title == titles[section]), None)
+            group = group or parser.add_argument_group(titles[section])
+        flags, kwargs = _argument(f, spec)
+        group.add_argument(*flags, **kwargs)
+        for flag, value, help_ in spec.shortcuts:
+            group.add_argument(flag, dest=name, action="store_const", const=value, help=help_)
+    return fields
 
 
-def config_overrides(args: argparse.Namespace) -> dict[str, Any]:
-    """The config fields given on the command line, flat (a positional given no value is not given)."""
+def given_values(args: argparse.Namespace, fields: Fields) -> dict[str, Any]:
+    """The fields given on the command line, flat (a positional given no value is not given)."""
     values: dict[str, Any] = {}
-    for name, (_, f) in FIELDS.items():
+    for name, (_, f) in fields.items():
         value = getattr(args, name, None)
         if value is None or value == []:
             continue
@@ -104,3 +155,84 @@ def config_overrides(args: argparse.Namespace) -> dict[str, Any]:
         else:
             values[name] = tuple(value) if isinstance(value, list) else value
     return values
+
+
+def section_values(values: Mapping[str, Any], fields: Fields) -> dict[str, dict[str, Any]]:
+    """Flat `field: value` pairs grouped by their section."""
+    grouped: dict[str, dict[str, Any]] = {section: {} for section, _ in fields.values()}
+    for name, value in values.items():
+        grouped[fields[name][0]][name] = value
+    return grouped
+
+
+def read_options_file(path: Path, sections: Sections, fields: Fields) -> dict[str, Any]:
+    """The flat values of a YAML or JSON file (flat `field: value`, or nested by section), each read
+    as its field's option reads its text; ConfigFileError in one line naming the file."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8-sig")  # a byte-order mark, as some editors write, is no text
+    except OSError as err:
+        raise ConfigFileError(f"{path}: cannot read config ({err.strerror or err})") from err
+    except UnicodeDecodeError as err:
+        raise ConfigFileError(
+            f"{path}: not a UTF-8 text file ({err.reason} at byte {err.start}); a config is YAML or JSON text"
+        ) from None
+    is_yaml = path.suffix in (".yaml", ".yml")
+    try:
+        values = _load(text, is_yaml, path)
+    except ConfigFileError:
+        raise
+    except Exception as err:  # yaml.YAMLError or json.JSONDecodeError: both are the file's mistakes
+        raise ConfigFileError(f"{path}: not valid {'YAML' if is_yaml else 'JSON'} ({err})") from err
+    if not isinstance(values, dict):
+        raise ConfigFileError(f"{path}: a config file must hold a mapping of option: value")
+    flat = {k: v for k, v in values.items() if k not in sections or not isinstance(v, dict)}
+    for section in sections:
+        if isinstance(values.get(section), dict):
+            flat.update(values[section])
+    unknown = sorted(set(flat) - fields.keys())
+    if unknown:
+        raise ConfigFileError(f"{path}: unknown option(s) {', '.join(unknown)}")
+    try:
+        return {name: _file_value(fields[name][1], value) for name, value in flat.items()}
+    except (ValueError, TypeError, argparse.ArgumentTypeError) as err:
+        raise ConfigFileError(f"{path}: {err}") from None
+
+
+def _load(text: str, is_yaml: bool, path: Path) -> Any:
+    if not is_yaml:
+        return json.loads(text)
+    try:
+        import yaml
+    except ImportError:
+        raise ConfigFileError(
+            f"{path}: reading YAML needs PyYAML, which is not installed (pip install pyyaml), "
+            "or give the config as JSON"
+        ) from None
+    return yaml.safe_load(text) or {}
+
+
+def _file_value(f: dataclasses.Field, value: Any) -> Any:
+    """A file's `value` for field `f`: a bool as a bool, None where the field may be None, anything
+    else read as the field's option reads its text (so checked as on the command line)."""
+    kind = _kind(f)
+    if value is None and str(f.type).endswith(" | None"):
+        return None
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise ValueError(f"{f.name} must be true or false, got {value!r}")
+        return value
+    if isinstance(value, (dict, bool)) or value is None:
+        raise ValueError(f"{f.name} needs a {kind} value, got {value!r}")
+    spec = field_option(f) or Option(help="")
+    text = ",".join(str(v) for v in value) if isinstance(value, list) else str(value)
+    _, kwargs = _argument(f, spec)
+    parse = kwargs.get("type", str)
+    try:
+        parsed = parse(text)
+    except (ValueError, argparse.ArgumentTypeError) as err:
+        raise ValueError(f"{f.name}: {err}") from None
+    choices = kwargs.get("choices")
+    if choices is not None and parsed not in choices:
+        raise ValueError(f"{f.name} must be one of {tuple(choices)}, got {parsed!r}")
+    return parsed

@@ -27,12 +27,13 @@ from pathlib import Path
 import torch
 
 from indoordepth.camera import TRAIN_HEIGHT, TRAIN_WIDTH
-from indoordepth.cli.args import HelpFormatter, OneLineParser, UsageError, non_negative_int, positive_int, run_command
+from indoordepth.cli.args import HelpFormatter, OneLineParser, UsageError, run_command
 from indoordepth.devices import resolve_device
 from indoordepth.evaluate import PROTOCOLS, evaluate
 from indoordepth.evaluate.runner import EvalError
 from indoordepth.inference import network_disparity
-from indoordepth.pipeline.testsets import TestSet
+from indoordepth.options import non_negative_int, positive_int
+from indoordepth.pipeline.testset_reader import TestSet
 from indoordepth.training.checkpoint import load_depth_net, resolve_checkpoint
 
 PROG = "indoor-eval"

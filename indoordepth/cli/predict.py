@@ -34,9 +34,10 @@ from functools import partial
 from pathlib import Path
 
 from indoordepth.camera import MAX_DEPTH_M
-from indoordepth.cli.args import HelpFormatter, OneLineParser, UsageError, positive_int, run_command
+from indoordepth.cli.args import HelpFormatter, OneLineParser, UsageError, run_command
 from indoordepth.network_size import size_text
 from indoordepth.onnx_format import is_onnx_path
+from indoordepth.options import positive_int
 from indoordepth.predict import MAX_PNG_DEPTH_M, DepthFunction, InputError, iter_inputs, predict_inputs
 
 PROG = "indoor-predict"

@@ -19,7 +19,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from indoordepth.cli.args import HelpFormatter, OneLineParser, UsageError, run_command
-from indoordepth.cli.config_options import add_config_options, config_overrides
+from indoordepth.cli.train_options import add_config_options, config_overrides
 from indoordepth.network_size import parse_size, size_text
 from indoordepth.onnx_format import DYNAMIC, SUFFIX, is_onnx_path
 from indoordepth.training.authors import import_authors

@@ -13,7 +13,7 @@ NYUv2 (the authors' protocol):
   scale   per image s = median(gt)/median(pred) over the masked pixels, then clamp to [0.01, 10].
 ScanNet:
   input   no crop: the 640×480 image area-resized to 320×256; K = the test set's intrinsics
-          (ScanNet colour K scaled from 1296×968 to 640×480, `testsets.SCANNET_K`) scaled by
+          (ScanNet colour K scaled from 1296×968 to 640×480, `testset_builders.SCANNET_K`) scaled by
           320/640, 256/480 (fx·sx, fy·sy, cx·sx, cy·sy, no half-pixel shift);
   output  disparity resized to 640×480 with torch's 'nearest' (source pixel floor(x·in/out), the
           same as cv2.INTER_NEAREST), depth = 1/disparity;
@@ -38,7 +38,7 @@ from indoordepth.camera import CROP, MAX_DEPTH_M, TRAIN_HEIGHT, TRAIN_WIDTH, cro
 from indoordepth.evaluate.metrics import compute_depth_metrics, median_scale
 from indoordepth.inference import UPSAMPLE_MODES, disparity_to_depth
 from indoordepth.pipeline.frames import crop, resize_rgb
-from indoordepth.pipeline.testsets import FRAME_SHAPE, PROTOCOL_NAMES, TestSet
+from indoordepth.pipeline.testset_reader import FRAME_SHAPE, PROTOCOL_NAMES, TestSet
 
 # NYU eval window (docs/evaluation.md): toolbox 1-based mask(45:471, 41:601) → 0-based, end-exclusive.
 NYU_EVAL_WINDOW = (44, 471, 40, 601)  # (top, bottom, left, right) in 640×480

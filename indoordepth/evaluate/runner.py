@@ -35,7 +35,7 @@ from indoordepth.evaluate.protocols import Protocol, get_protocol, protocol_for
 from indoordepth.files import atomic_write_bytes, atomic_write_json
 from indoordepth.network_input import to_unit_float
 from indoordepth.pictures import colourise, draw_caption, write_png
-from indoordepth.pipeline.testsets import TestSet
+from indoordepth.pipeline.testset_reader import TestSet
 from indoordepth.point_cloud import depth_to_points, write_ply
 from indoordepth.provenance import git_commit
 

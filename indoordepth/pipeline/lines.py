@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 
 from indoordepth.camera import CROP_HEIGHT, CROP_WIDTH, TRAIN_HEIGHT, TRAIN_WIDTH
+from indoordepth.options import non_negative_int, option
 
 
 @dataclass(frozen=True)
@@ -23,7 +24,7 @@ class LineParams:
     """Segment selection: longer than `min_length_fraction` of the crop diagonal, at most `max_lines`."""
 
     min_length_fraction: float = 0.1
-    max_lines: int = 255
+    max_lines: int = option(255, help="keep at most this many segments, longest first", argtype=non_negative_int)
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.min_length_fraction < 1.0:

@@ -34,6 +34,7 @@ from indoordepth.files import (
     lock_holder,
     make_folder,
 )
+from indoordepth.options import option
 from indoordepth.pipeline.shards import SCHEMA_VERSION, ShardFormatError, check_shard_file
 from indoordepth.provenance import git_commit, sha256_file, sha256_json
 
@@ -362,6 +363,13 @@ def _check_partitions(parts: list[tuple[Path, dict[str, Any]]]) -> None:
     missing = sorted(set(range(1, count + 1)) - set(have))
     if missing:
         raise ManifestError(f"missing partition(s) {', '.join(f'{i}/{count}' for i in missing)}")
+
+
+@dataclass(frozen=True)
+class MergeOptions:
+    """Where `merge` joins the partitions."""
+
+    into: Path | None = option(None, help="destination folder; default: the first OUT_DIR")
 
 
 def merge(out_dirs: list[Path], dest: Path | None = None) -> dict[str, Any]:

@@ -19,6 +19,7 @@ import numpy as np
 from skimage.segmentation import felzenszwalb
 
 from indoordepth.camera import TRAIN_HEIGHT, TRAIN_WIDTH
+from indoordepth.options import option
 
 AUTHORS_SIZE = (384, 288)  # (W, H) at which the authors segment
 AUTHORS_MIN_AREA = 1000  # px at AUTHORS_SIZE
@@ -35,7 +36,14 @@ RESOLUTIONS = {
 class SuperpixelParams:
     """Felzenszwalb parameters (the authors') and the resolution the segmentation runs at."""
 
-    resolution: str = "320x256"
+    resolution: str = option(
+        "320x256",
+        help="resolution of the Felzenszwalb segmentation: 320x256 with the area threshold scaled "
+        "(~741 px), the authors' 384x288 with 1000 px, or 160x128 (5× faster, for networks at "
+        "160x128 or less)",
+        flag="--superpixel-resolution",
+        choices=sorted(RESOLUTIONS),
+    )
     scale: float = 100.0
     sigma: float = 0.5
     min_size: int = 50

@@ -4,13 +4,20 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from indoordepth.options import option, positive_int
+
 
 @dataclass(frozen=True)
 class SamplingParams:
     """The paper's frames (0, −10, +10) on every 5th frame of the synchronised sequence."""
 
-    stride: int = 5
-    source_offset: int = 10
+    stride: int = option(5, help="every STRIDE-th synchronised frame is a target", argtype=positive_int)
+    source_offset: int = option(
+        10,
+        help="the sources are the frames OFFSET before and after the target",
+        argtype=positive_int,
+        metavar="OFFSET",
+    )
 
     def __post_init__(self) -> None:
         if self.stride < 1:

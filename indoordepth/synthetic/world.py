@@ -27,6 +27,7 @@ i]), test scene i from SeedSequence([seed, 1, i]), so adding scenes never change
 
 from __future__ import annotations
 
+import argparse
 import io
 import time
 from collections import Counter
@@ -43,6 +44,7 @@ import scipy.io
 from joblib import Parallel, delayed
 from tqdm import tqdm
 
+import indoordepth
 from indoordepth import __version__
 from indoordepth.camera import (
     DEPTH_DIST,
@@ -62,6 +64,7 @@ from indoordepth.camera import (
 from indoordepth.errors import IndoorDepthError
 from indoordepth.files import atomic_path, atomic_write_bytes, atomic_write_json, make_folder
 from indoordepth.machine import available_cpus
+from indoordepth.options import non_negative_int, option, positive_int
 from indoordepth.pipeline.rawscene import KINECT_FPS, write_raw_scene
 from indoordepth.synthetic.raycast import RayGrid, cast, shade
 from indoordepth.synthetic.room import Room, make_room, random_room_size
@@ -104,19 +107,11 @@ TIMESTAMP_JITTER_S = 0.002
 # rays per training pixel; the labeled test images are always rendered at every pixel.
 RENDER_STEPS = (1, 2)
 DEFAULT_RENDER_STEP = 2
-# build-shards options for a world of the defaults: every frame with both sources a target, sources
-# ±1 frame; superpixels at 160×128 (5× faster, ample for the demo's 96×64); the exact depth kept
-# for validation and the layout prior.
+# The build of a world of the defaults (every frame with both sources a target, sources ±1 frame;
+# superpixels at 160×128, 5× faster and ample for the demo's 96×64; the exact depth kept for
+# validation and the layout prior) is the build-shards config configs/demo_build.yaml.
 DEMO_SOURCE_OFFSET = 1
-DEMO_BUILD_OPTIONS = (
-    "--with-depth",
-    "--stride",
-    "1",
-    "--source-offset",
-    str(DEMO_SOURCE_OFFSET),
-    "--superpixel-resolution",
-    "160x128",
-)
+DEMO_BUILD_CONFIG = Path("configs") / "demo_build.yaml"  # from the repository root
 DEPTH_DELAY_RANGE_S = (0.003, 0.012)  # + jitter stays < half a frame: depth i pairs with RGB i
 FIRST_FRAME_S = 0.01  # scene-relative time of frame 0 (keeps jittered times positive)
 SCENE_START_TIME = 1300000000.0  # Unix time of training scene 0; scenes are 1000 s apart
@@ -451,6 +446,67 @@ def _scene_record(scene: SyntheticScene) -> dict[str, Any]:
 
 def _folder_bytes(folder: Path) -> int:
     return sum(p.stat().st_size for p in Path(folder).rglob("*") if p.is_file())
+
+
+def demo_build_config() -> Path:
+    """configs/demo_build.yaml of the source tree: the `indoor-prep build-shards --config` of a world of
+    the defaults; WorldError if it is missing (an installed package without its source tree)."""
+    path = Path(indoordepth.__file__).resolve().parents[1] / DEMO_BUILD_CONFIG
+    if not path.is_file():
+        raise WorldError(
+            f"{path}: the demo's build-shards config is missing; it ships with the source tree "
+            f"({DEMO_BUILD_CONFIG}), run from a checkout of the repository"
+        )
+    return path
+
+
+def demo_frames(text: str) -> int:
+    """argparse type: frames of a demo scene, enough for one sample of the demo's build (a frame and
+    --source-offset frames on each side)."""
+    value = int(text)
+    minimum = 2 * DEMO_SOURCE_OFFSET + 1
+    if value < minimum:
+        raise argparse.ArgumentTypeError(
+            f"must be >= {minimum}, got {value}: a sample is a frame with "
+            f"{DEMO_SOURCE_OFFSET} on each side, so fewer frames never give one"
+        )
+    return value
+
+
+@dataclass(frozen=True)
+class WorldParams:
+    """What `make_demo_world` renders besides where: its keywords, each with its make-demo option."""
+
+    scenes: int = option(DEFAULT_SCENES, help="training scenes (raw sequences)", argtype=positive_int)
+    frames: int = option(
+        DEFAULT_FRAMES,
+        help="RGB and depth frames per training scene (every --frame-step-th of the 30 Hz stream)",
+        argtype=demo_frames,
+    )
+    test_scenes: int = option(DEFAULT_TEST_SCENES, help="held-out scenes of the labeled test set", argtype=positive_int)
+    test_frames: int = option(DEFAULT_TEST_FRAMES, help="labeled test images per test scene", argtype=positive_int)
+    seed: int = option(DEFAULT_SEED, help="world seed (same seed, same bytes)", argtype=non_negative_int)
+    preset: str = option(
+        DEFAULT_PRESET,
+        help="steady: a walk (0.5–1 m/s) through richly textured rooms with free-standing "
+        "furniture, the camera turned 35–55° off the walk, always to the same side, with little "
+        "sway (what the demo trains on); oblique: the same to either side with the full sway "
+        "(≤ 15 °/s); learnable: that walk looking ahead (±15°); nyu-like: hand-held, "
+        "rotation-heavy motion in rooms of nearly plain walls, as the real NYUv2",
+        choices=PRESETS,
+    )
+    frame_step: int = option(
+        DEFAULT_FRAME_STEP,
+        help="render every N-th frame of the 30 Hz stream (fewer frames for the same motion)",
+        argtype=positive_int,
+    )
+    render_step: int = option(
+        DEFAULT_RENDER_STEP,
+        help="raw training frames: one ray per pixel (1) or per 2×2 block, upsampled (2: 4× faster)",
+        choices=RENDER_STEPS,
+    )
+    workers: int = option(help="rendering processes (one per CPU)", factory=available_cpus, argtype=positive_int)
+    progress: bool = option(True, help="no progress bar")
 
 
 def make_demo_world(

@@ -1,0 +1,182 @@
+"""Processing the planned scenes of a shard build (stage 2 of 3; after `planning`, before `writing`).
+
+Per scene, in parallel over worker processes, decode only the used frames, undistort, crop,
+resize, superpixels, lines (and depth). The worker processes exit when the build process dies,
+even by kill -9.
+"""
+
+from __future__ import annotations
+
+import os
+from collections import deque
+from collections.abc import Iterator
+from dataclasses import dataclass
+from functools import lru_cache
+from itertools import islice
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from joblib.externals.loky import ProcessPoolExecutor
+from joblib.externals.loky.process_executor import TerminatedWorkerError
+
+from indoordepth.camera import RAW_HEIGHT, RAW_WIDTH
+from indoordepth.machine import available_cpus, exit_with
+from indoordepth.pipeline.frames import DepthToRgbProjector, RgbUndistorter, prepare_depth, prepare_rgb, to_gray
+from indoordepth.pipeline.lines import compute_lines
+from indoordepth.pipeline.planes import compute_planes
+from indoordepth.pipeline.planning import BuildError, PlannedFrame, PrepConfig, RunOptions, ScenePlan, skip_entry
+from indoordepth.pipeline.rawio import (
+    RawDataError,
+    check_pgm,
+    read_pgm,
+    read_ppm,
+)
+from indoordepth.pipeline.shards import (
+    SceneArrays,
+)
+from indoordepth.provenance import sha256_file
+
+
+@dataclass
+class SceneResult:
+    arrays: SceneArrays | None
+    record: dict[str, Any]  # the scene's manifest entry
+    skipped: list[dict[str, str]]
+    inputs: list[dict[str, Any]]  # `scene_inputs` as the scene was processed
+
+
+class FrameProcessor:
+    """Turns one raw frame pair into shard arrays; holds the precomputed undistortion and projection."""
+
+    def __init__(self, config: PrepConfig) -> None:
+        self.config = config
+        self.undistorter = RgbUndistorter()
+        self.projector = DepthToRgbProjector() if config.with_depth else None
+
+    def __call__(self, frame: PlannedFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+        """(rgb (256, 320, 3), planes (256, 320), lines (L, 4), depth (256, 320) or None); RawDataError if unreadable.
+
+        Without depth the depth frame's header and size are still checked, so that a frame with a
+        damaged PGM is dropped either way and the samples do not depend on --with-depth.
+        """
+        if self.projector is None:
+            check_pgm(frame.depth.path, expected_size=(RAW_WIDTH, RAW_HEIGHT))
+        prepared = prepare_rgb(read_ppm(frame.rgb.path, expected_size=(RAW_WIDTH, RAW_HEIGHT)), self.undistorter)
+        planes = compute_planes(prepared.crop, self.config.superpixels)
+        lines = compute_lines(to_gray(prepared.crop), self.config.lines)
+        depth = None
+        if self.projector is not None:
+            depth = prepare_depth(read_pgm(frame.depth.path, expected_size=(RAW_WIDTH, RAW_HEIGHT)), self.projector)
+        return prepared.small, planes, lines, depth
+
+
+@lru_cache(maxsize=1)
+def _frame_processor(config: PrepConfig) -> FrameProcessor:
+    """One processor per worker process and config: its tables take ~0.1 s to build, a short scene a second."""
+    return FrameProcessor(config)
+
+
+def file_entry(path: Path, hash_inputs: bool) -> dict[str, Any]:
+    """Name and size of a raw file, and its sha256 if hash_inputs; size None if it is gone (it then fails to read)."""
+    try:
+        entry: dict[str, Any] = {"name": path.name, "size": path.stat().st_size}
+        if hash_inputs:
+            entry["sha256"] = sha256_file(path)
+    except OSError:
+        return {"name": path.name, "size": None}
+    return entry
+
+
+def input_paths(plan: ScenePlan) -> list[Path]:
+    """The raw files a scene's samples depend on: the RGB and depth file of every planned frame, in order."""
+    return [path for frame in plan.frames for path in (frame.rgb.path, frame.depth.path)]
+
+
+def scene_inputs(plan: ScenePlan, hash_inputs: bool) -> list[dict[str, Any]]:
+    """`file_entry` of each of the scene's `input_paths`."""
+    return [file_entry(path, hash_inputs) for path in input_paths(plan)]
+
+
+def process_scene(plan: ScenePlan, config: PrepConfig, hash_inputs: bool = False, strict: bool = False) -> SceneResult:
+    """Decode and process the frames of one planned scene; unreadable frames drop the samples using them."""
+    cv2.setNumThreads(1)  # one core per worker: parallelism is over scenes
+    process = _frame_processor(config)
+    outputs: dict[int, tuple] = {}
+    skipped, files = [], []
+    inputs = scene_inputs(plan, hash_inputs)
+    for k, frame in enumerate(plan.frames):
+        try:
+            outputs[k] = process(frame)
+            rgb, depth = inputs[2 * k], inputs[2 * k + 1]  # `input_paths` order
+            files += [rgb, depth] if config.with_depth else [rgb]
+        except RawDataError as err:
+            if strict:
+                raise BuildError(str(err)) from err
+            skipped.append(skip_entry(f"{plan.name}/{err.path.name}", err.reason))
+    samples = [s for s in plan.samples if all(i in outputs for i in s)]
+    if len(samples) < len(plan.samples):
+        skipped.append(
+            skip_entry(
+                plan.name,
+                f"{len(plan.samples) - len(samples)} of {len(plan.samples)} samples "
+                "dropped: a frame they use is unreadable",
+            )
+        )
+    used = sorted({i for s in samples for i in s})
+    local = {k: j for j, k in enumerate(used)}
+    record = {
+        "name": plan.name,
+        "path": plan.rel_path,
+        "num_frames": len(used),
+        "num_samples": len(samples),
+        "files": files,
+    }
+    if not samples:
+        skipped.append(skip_entry(plan.name, "no sample left after unreadable frames"))
+        return SceneResult(None, record, skipped, inputs)
+    arrays = SceneArrays(
+        name=plan.name,
+        frame_names=[f"{plan.name}/{plan.frames[k].rgb.path.name}" for k in used],
+        frames=np.stack([outputs[k][0] for k in used]),
+        planes=np.stack([outputs[k][1] for k in used]),
+        lines=[outputs[k][2] for k in used],
+        samples=np.array([[local[i] for i in s] for s in samples], dtype=np.int32),
+        depth=np.stack([outputs[k][3] for k in used]) if config.with_depth else None,
+    )
+    return SceneResult(arrays, record, skipped, inputs)
+
+
+def parallel_results(scenes: list[ScenePlan], config: PrepConfig, options: RunOptions) -> Iterator[SceneResult]:
+    """The processed scenes in order; over worker processes, at most two per worker in flight."""
+    workers = min(options.workers or available_cpus(), len(scenes))
+    if workers <= 1:
+        yield from (process_scene(s, config, options.hash_inputs, options.strict) for s in scenes)
+        return
+    threads = str(max(available_cpus() // workers, 1))  # as joblib does: no BLAS/OpenMP oversubscription
+    env = {name: threads for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
+    executor = ProcessPoolExecutor(workers, initializer=exit_with, initargs=(os.getpid(),), env=env)
+    finished = False
+    try:
+        queue = iter(scenes)
+        pending = deque(
+            executor.submit(process_scene, s, config, options.hash_inputs, options.strict)
+            for s in islice(queue, 2 * workers)
+        )
+        while pending:
+            try:
+                result = pending.popleft().result()
+            except TerminatedWorkerError:  # killed from outside, most often by the OOM killer
+                raise BuildError(
+                    f"a build worker process died (killed, e.g. by the out-of-memory killer) while "
+                    f"{workers} worked at once; run the same command again with fewer --workers "
+                    "(finished shards are reused)"
+                ) from None
+            pending.extend(
+                executor.submit(process_scene, s, config, options.hash_inputs, options.strict) for s in islice(queue, 1)
+            )
+            finished = not pending  # closed after the last result: the workers are idle, let them exit
+            yield result
+    finally:
+        executor.shutdown(wait=finished, kill_workers=not finished)

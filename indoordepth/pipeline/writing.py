@@ -1,0 +1,257 @@
+"""Writing a shard build (stage 3 of 3, after `planning` and `processing`) and the whole build, `build_shards`.
+
+`indoor-prep build-shards`: raw NYUv2 scenes → planned samples → processed frames → shards + manifest.
+
+Stages:
+1. plan: discover and select scenes, list and synchronise each (file names only), choose the
+   sample triplets and so the frames to decode, group whole scenes into shards;
+2. process: per scene, in parallel, decode only the used frames, undistort, crop, resize,
+   superpixels, lines (and depth);
+3. write: append the scenes of each shard in order to a temporary `shards/.<name>.h5.<random>.tmp`,
+   record it in `.build/<name>.json` and rename it when complete; the manifest is written last.
+
+A re-run skips the shards whose record, checksum and raw input (names and sizes of every planned
+file, and sha256 with --hash-inputs) still match, so a killed build resumes and a changed raw frame
+is rebuilt. One build holds OUT_DIR at a time (`manifest.hold_folder`). A shard file that no record
+of this folder describes is never overwritten. A write that fails (a full disk) removes the partial
+shard and stops with one line. The worker processes exit when the build process dies, even by
+kill -9.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from indoordepth.files import atomic_path, atomic_write_json, make_folder, remove_stale_temporaries
+from indoordepth.pipeline import manifest as manifest_mod
+from indoordepth.pipeline.planning import (
+    BuildError,
+    BuildPlan,
+    PrepConfig,
+    RunOptions,
+    SceneFilter,
+    ShardPlan,
+    make_plan,
+)
+from indoordepth.pipeline.processing import file_entry, input_paths, parallel_results
+from indoordepth.pipeline.shards import (
+    ShardWriter,
+    content_sha256,
+)
+from indoordepth.provenance import sha256_file, sha256_json
+
+
+def _record_path(out_dir: Path, shard: ShardPlan) -> Path:
+    return manifest_mod.build_record_path(out_dir, shard.name)
+
+
+def _shard_key(shard: ShardPlan, config: PrepConfig, hash_inputs: bool) -> str:
+    """What a shard's record must match to be reused: parameters, scenes, frames (their sizes: `input_change`)."""
+    return sha256_json(
+        {
+            "params": config.fingerprint(),
+            "hash_inputs": hash_inputs,
+            "scenes": [[s.name, [[f.rgb.path.name, f.depth.path.name] for f in s.frames]] for s in shard.scenes],
+        }
+    )
+
+
+def reusable_record(
+    out_dir: Path, shard: ShardPlan, key: str, hash_inputs: bool, log: Callable[[str], None]
+) -> dict[str, Any] | None:
+    """The shard's record if the shard file on disk is complete and still matches it, and so does the raw input.
+
+    A shard whose raw input changed is logged. A record written before shards had a
+    `content_sha256` gets one (the arrays are hashed once).
+    """
+    record_path = _record_path(out_dir, shard)
+    if not record_path.is_file():
+        return None
+    try:
+        record = json.loads(record_path.read_text())
+    except (OSError, ValueError):  # ValueError: not JSON, or not UTF-8 text
+        return None
+    path = out_dir / record.get("file", "")
+    if record.get("key") != key or not path.is_file() or path.stat().st_size != record.get("bytes"):
+        return None
+    if sha256_file(path) != record.get("sha256"):
+        return None
+    change = input_change(record, shard, hash_inputs)
+    if change is not None:
+        log(f"{shard.name}: rebuilding it, its raw input changed ({change})")
+        return None
+    if "content_sha256" not in record:
+        record["content_sha256"] = content_sha256(path)
+        atomic_write_json(record_path, record)
+    return record
+
+
+def _describe_change(then: dict[str, Any], now: dict[str, Any]) -> str:
+    if then.get("size") != now["size"]:
+        return f"{then.get('size')} bytes when the shard was built, {now['size']} now"
+    return "same size, another sha256 than when the shard was built"
+
+
+def input_change(record: dict[str, Any], shard: ShardPlan, hash_inputs: bool) -> str | None:
+    """How the raw input of a shard differs from what its record says it was built from; None if it does not."""
+    recorded = record.get("inputs", {})
+    for scene in shard.scenes:
+        if scene.name not in recorded:
+            return f"{scene.name}: its raw files are not recorded (an older version built the shard)"
+        # The shard key pins the frame list, so the lengths match (strict=False: a damaged record stays no error).
+        for then, path in zip(recorded[scene.name], input_paths(scene), strict=False):
+            now = file_entry(path, hash_inputs)
+            if now != then:
+                return f"{scene.name}/{path.name}: {_describe_change(then, now)}"
+    return None
+
+
+@dataclass
+class BuildSummary:
+    manifest_path: Path
+    manifest: dict[str, Any]
+    shards_written: int
+    shards_reused: int
+    seconds: float
+
+
+def write_shards(
+    plan: BuildPlan, out_dir: Path, config: PrepConfig, options: RunOptions, log: Callable[[str], None] = print
+) -> tuple[list[dict], int, int]:
+    """Build this partition's shards (reusing verified ones); returns (records, written, reused)."""
+    index, count = options.partition
+    mine = [sh for sh in plan.shards if sh.index % count == index - 1]
+    shard_dir = out_dir / "shards"
+    make_folder(shard_dir)
+    records: dict[int, dict] = {}
+    todo: list[ShardPlan] = []
+    for shard in mine:
+        record = reusable_record(
+            out_dir, shard, _shard_key(shard, config, options.hash_inputs), options.hash_inputs, log
+        )
+        if record is not None:
+            records[shard.index] = record
+        else:
+            todo.append(shard)
+    for shard in todo:
+        manifest_mod.refuse_unrecorded_shard(out_dir, f"shards/{shard.name}.h5", "use another OUT_DIR")
+        remove_stale_temporaries(shard_dir / f"{shard.name}.h5")
+    if records:
+        log(f"reusing {len(records)} verified shard(s), building {len(todo)}")
+    scenes = [sc for sh in todo for sc in sh.scenes]
+    bar = tqdm(
+        total=sum(len(sc.frames) for sc in scenes),
+        unit="frame",
+        disable=not options.progress,
+        desc="build-shards",
+        dynamic_ncols=True,
+    )
+    results = parallel_results(scenes, config, options)
+    done_scenes = 0
+    try:
+        for shard in todo:
+            final = shard_dir / f"{shard.name}.h5"
+            scene_records, skipped, inputs = [], [], {}
+            with atomic_path(final) as tmp:
+                with ShardWriter(tmp, config.compression, config.with_depth, config.fingerprint()) as writer:
+                    for scene in shard.scenes:
+                        result = next(results)
+                        if result.arrays is not None:
+                            writer.add_scene(result.arrays)
+                            scene_records.append({**result.record, "shard": final.name})
+                        skipped += result.skipped
+                        inputs[scene.name] = result.inputs
+                        done_scenes += 1
+                        bar.set_postfix(scenes=f"{done_scenes}/{len(scenes)}", refresh=False)
+                        bar.update(len(scene.frames))
+                # The record first: a kill before the rename leaves a record without its file (rebuilt).
+                record = {
+                    "file": f"shards/{final.name}",
+                    "index": shard.index,
+                    "key": _shard_key(shard, config, options.hash_inputs),
+                    "sha256": sha256_file(tmp),
+                    "content_sha256": content_sha256(tmp),
+                    "bytes": tmp.stat().st_size,
+                    **manifest_mod.shard_counts(tmp),
+                    "scenes": scene_records,
+                    "skipped": skipped,
+                    "inputs": inputs,
+                }
+                atomic_write_json(_record_path(out_dir, shard), record)
+            records[shard.index] = record
+    finally:
+        bar.close()
+        if hasattr(results, "close"):
+            results.close()
+    return [records[i] for i in sorted(records)], len(todo), len(mine) - len(todo)
+
+
+def manifest_input(plan: BuildPlan, config: PrepConfig, options: RunOptions) -> manifest_mod.ManifestInput:
+    """What the manifest of this partition records about the build besides its shards."""
+    index, count = options.partition
+    return manifest_mod.ManifestInput(
+        input_root=str(Path(plan.root).resolve()),
+        parameters=config.as_dict(),
+        params_sha256=config.fingerprint(),
+        hash_inputs=options.hash_inputs,
+        plan_sha256=plan.digest(),
+        num_shards=len(plan.shards),
+        partition=options.partition,
+        partition_shards=[sh.index for sh in plan.shards if sh.index % count == index - 1],
+        skipped=plan.skipped,
+        excluded=plan.excluded,
+    )
+
+
+def build_shards(
+    root: Path,
+    out_dir: Path,
+    config: PrepConfig,
+    options: RunOptions,
+    include: SceneFilter | None,
+    exclude: SceneFilter | None,
+    log: Callable[[str], None] = print,
+) -> BuildSummary:
+    """Plan, then, holding OUT_DIR, process and write the shards of one partition, then its manifest (last)."""
+    start = time.perf_counter()
+    root, out_dir = Path(root), Path(out_dir)
+    index, count = options.partition
+    if not 1 <= index <= count:
+        raise BuildError(f"partition {index}/{count}: expected 1 <= I <= N")
+    if not root.is_dir():
+        raise BuildError(f"{root}: raw root does not exist or is not a folder")
+    if out_dir.exists() and not out_dir.is_dir():
+        raise BuildError(f"{out_dir}: OUT_DIR is a file, not a folder")
+    if out_dir.resolve().is_relative_to(root.resolve()):
+        raise BuildError(
+            f"{out_dir}: OUT_DIR is inside RAW_ROOT {root}: its shards would be read as raw input; use "
+            "an OUT_DIR outside RAW_ROOT"
+        )
+    manifest_path = out_dir / "manifest.json"
+    manifest_mod.refuse_foreign_manifest(manifest_path, root, config.as_dict(), options.partition)
+    plan = make_plan(root, config, include, exclude, options.strict)
+    if plan.unmatched:
+        assert include is not None  # unmatched: names that --scenes gives
+        log(
+            f"warning: {len(plan.unmatched)} of the {len(include.names)} scene(s) that --scenes names match no scene "
+            f"folder under {root} (misspelt, or not unpacked?): {', '.join(plan.unmatched[:10])}"
+            + (f", … ({len(plan.unmatched) - 10} more)" if len(plan.unmatched) > 10 else "")
+        )
+    with manifest_mod.hold_folder(out_dir, "build-shards"):
+        manifest_mod.refuse_foreign_manifest(manifest_path, root, config.as_dict(), options.partition, plan.digest())
+        log(
+            f"{len(plan.scenes)} scenes, {sum(len(s.samples) for s in plan.scenes)} planned samples, "
+            f"{sum(len(s.frames) for s in plan.scenes)} frames to decode, {len(plan.shards)} shard(s)"
+            + (f"; building partition {index}/{count}" if count > 1 else "")
+        )
+        records, written, reused = write_shards(plan, out_dir, config, options, log)
+        manifest = manifest_mod.make_manifest(manifest_input(plan, config, options), records)
+        atomic_write_json(manifest_path, manifest)
+    return BuildSummary(manifest_path, manifest, written, reused, time.perf_counter() - start)
