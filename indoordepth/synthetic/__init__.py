@@ -1,7 +1,8 @@
 """A synthetic NYU Depth V2: ray-cast box rooms rendered through the Kinect's calibrated cameras.
 
-`room` builds seeded rooms, `trajectory` hand-held camera paths, `raycast` the exact renderer,
-`world` the raw-layout scenes and the labeled .mat files (`indoor-prep make-demo`).
+`room` builds seeded rooms, `trajectory` hand-held camera paths, `raycast` the exact renderer and
+`textures` its colours, `world` the raw-layout scenes and labeled set (`indoor-prep make-demo`),
+`matfiles` the labeled set's .mat files.
 """
 
 from indoordepth.synthetic.world import (

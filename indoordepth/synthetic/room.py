@@ -34,7 +34,7 @@ FRONT_FACE = 3
 
 @dataclass(frozen=True)
 class Material:
-    """A procedural surface texture; `kind` names a function in `raycast.TEXTURES`.
+    """A procedural surface texture; `kind` names a function in `textures.TEXTURES`.
 
     colour: base linear albedo (r, g, b) in [0, 1]; scale: the pattern's length scale in metres
     (noise lattice, plank width, tile size, poster cell, shelf level height); palette: colours of
