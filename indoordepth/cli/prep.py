@@ -6,8 +6,9 @@ import argparse
 import dataclasses
 import sys
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 from indoordepth.cli.args import HelpFormatter, OneLineParser, run_command
 from indoordepth.cli.config_options import (
@@ -60,33 +61,26 @@ for _sections in (MERGE_SECTIONS, NYU_TESTSET_SECTIONS, SCANNET_TESTSET_SECTIONS
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """indoor-prep's parser: one subcommand per step; each subcommand's `run` handles it."""
+    """indoor-prep's parser: one subcommand per step (`SUBCOMMANDS`); each subcommand's `run` handles it."""
     parser = OneLineParser(
         prog=PROG,
         formatter_class=HelpFormatter,
         description="Offline data preparation for IndoorDepth: raw NYU Depth V2 sequences → verified HDF5 shards.",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for add in (_add_build_shards, _add_verify, _add_merge, _add_preview, _add_build_testset, _add_make_demo):
-        add(sub)
+    for name, help_, description, run, add_arguments in SUBCOMMANDS:
+        add_arguments(_subcommand(sub, name, help_, description, run=run))
     return parser
 
 
-def _subcommand(sub: Subcommands, name: str, help: str, description: str) -> argparse.ArgumentParser:
-    return sub.add_parser(name, formatter_class=HelpFormatter, help=help, description=description)
+def _subcommand(sub: Subcommands, name: str, help: str, description: str, **defaults: Any) -> argparse.ArgumentParser:
+    """A subcommand's parser; `defaults`: what its namespace holds besides the options (`run`: its handler)."""
+    parser = sub.add_parser(name, formatter_class=HelpFormatter, help=help, description=description)
+    parser.set_defaults(**defaults)
+    return parser
 
 
-def _add_build_shards(sub: Subcommands) -> None:
-    b = _subcommand(
-        sub,
-        "build-shards",
-        "raw NYUv2 scenes → HDF5 shards + manifest.json",
-        "Read the raw NYUv2 scenes under RAW_ROOT (scene folders, or part folders of scene "
-        "folders), synchronise, sample targets and sources, undistort, crop, resize to 320×256, "
-        "compute superpixel pseudo-planes and LSD lines, and write OUT_DIR/shards/*.h5 and "
-        "OUT_DIR/manifest.json. Re-running on the same OUT_DIR reuses the shards that verify.",
-    )
-    b.set_defaults(run=run_build)
+def _build_shards_arguments(b: argparse.ArgumentParser) -> None:
     b.add_argument("raw_root", type=Path, metavar="RAW_ROOT", help="root of the raw NYUv2 scene folders")
     b.add_argument("out_dir", type=Path, metavar="OUT_DIR", help="output folder (shards/, manifest.json)")
     b.add_argument(
@@ -99,95 +93,44 @@ def _add_build_shards(sub: Subcommands) -> None:
     add_section_options(b, BUILD_SECTIONS)
 
 
-def _add_verify(sub: Subcommands) -> None:
-    v = _subcommand(
-        sub,
-        "verify",
-        "re-hash the shards and check them against the manifest",
-        "Re-hash every shard of OUT_DIR and check its schema and counts against "
-        "OUT_DIR/manifest.json; exits 1 naming the first mismatch.",
-    )
-    v.set_defaults(run=run_verify)
+def _verify_arguments(v: argparse.ArgumentParser) -> None:
     v.add_argument("out_dir", type=Path, metavar="OUT_DIR")
 
 
-def _add_merge(sub: Subcommands) -> None:
-    m = _subcommand(
-        sub,
-        "merge",
-        "join the partition builds of one plan",
-        "Join the manifests of the N partition builds (--partition I/N) of one plan into one "
-        "manifest in the first OUT_DIR (or --into), linking the shards there, then verify the result.",
-    )
-    m.set_defaults(run=run_merge)
+def _merge_arguments(m: argparse.ArgumentParser) -> None:
     m.add_argument("out_dirs", type=Path, nargs="+", metavar="OUT_DIR")
     add_section_options(m, MERGE_SECTIONS)
 
 
-def _add_preview(sub: Subcommands) -> None:
-    p = _subcommand(
-        sub,
-        "preview",
-        "draw a PNG of samples from the shards",
-        "Draw, for samples spread over the dataset in OUT_DIR, the source and target frames, the "
-        "pseudo-planes, the line segments and (with --with-depth) depth.",
-    )
-    p.set_defaults(run=run_preview)
+def _preview_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("out_dir", type=Path, metavar="OUT_DIR")
     p.add_argument("--out", type=Path, default=None, help="PNG to write; default: OUT_DIR/preview.png")
     p.add_argument("--samples", type=positive_int, default=4, help="number of samples (rows)")
 
 
-def _add_build_testset(sub: Subcommands) -> None:
-    t = _subcommand(
-        sub,
-        "build-testset",
-        "NYUv2 or ScanNet test images → one HDF5",
-        "Write an evaluation test set (640×480 RGB, depth in metres, indices, names, protocol "
-        "and intrinsics) to OUT.h5 and its checksummed manifest to OUT.json.",
-    )
-    t.set_defaults(run=run_build_testset)
+def _build_testset_arguments(t: argparse.ArgumentParser) -> None:
     tsub = t.add_subparsers(dest="testset", required=True, metavar="TESTSET")
-    tn = _subcommand(
-        tsub,
+    nyu = (
         "nyu",
         "the 654 NYUv2 labeled test images",
         "The testNdxs (1-based) images and depths of the labeled NYUv2 set, in splits.mat order.",
+        NYU_TESTSET_SECTIONS,
     )
-    tn.set_defaults(sections=NYU_TESTSET_SECTIONS)
-    add_section_options(tn, NYU_TESTSET_SECTIONS)
-    ts = _subcommand(
-        tsub,
+    scannet = (
         "scannet",
         "the ScanNet test frames of a list",
         "The frames named by --list under --root, laid out as scene/color/N.jpg + "
         "scene/depth/N.png or flattened as scene_color_N.jpg + scene_depth_N.png "
         "(depth uint16 mm, 640×480; 1296×968 colour is area-resized to 640×480).",
+        SCANNET_TESTSET_SECTIONS,
     )
-    ts.set_defaults(sections=SCANNET_TESTSET_SECTIONS)
-    add_section_options(ts, SCANNET_TESTSET_SECTIONS)
-    for q in (tn, ts):
+    for name, help_, description, sections in (nyu, scannet):
+        q = _subcommand(tsub, name, help_, description, sections=sections)
+        add_section_options(q, sections)
         q.add_argument("out", type=Path, metavar="OUT.h5", help="test set to write (manifest: OUT.json)")
 
 
-def _add_make_demo(sub: Subcommands) -> None:
-    d = _subcommand(
-        sub,
-        "make-demo",
-        "render a small synthetic NYUv2 (raw + labeled)",
-        "Render seeded box rooms by exact ray casting through the NYU Kinect calibration: "
-        "OUT/raw/<scene>/ as the raw download (distorted RGB PPM, little-endian Kinect "
-        "disparity PGM, asynchronous timestamps, INDEX.txt), held-out test scenes as "
-        "OUT/labeled/nyu_depth_v2_labeled.mat (v7.3) + splits.mat (v5), and "
-        "OUT/world.json. Then, for the default world: "
-        f"indoor-prep build-shards OUT/raw SHARDS --config {DEMO_BUILD_CONFIG} (short "
-        "scenes: every frame a target, sources ±K frames with 2K + 1 ≤ --frames, here "
-        f"{DEFAULT_FRAMES}; the build-shards defaults need 21 frames a scene; these "
-        "defaults are `make demo`'s world) "
-        "and indoor-prep build-testset nyu --labeled OUT/labeled/nyu_depth_v2_labeled.mat "
-        "--splits OUT/labeled/splits.mat TEST.h5.",
-    )
-    d.set_defaults(run=run_make_demo)
+def _make_demo_arguments(d: argparse.ArgumentParser) -> None:
     d.add_argument("out", type=Path, metavar="OUT", help="output folder; must not exist or be empty")
     add_section_options(d, DEMO_SECTIONS)
 
@@ -293,6 +236,72 @@ def run_make_demo(args: argparse.Namespace) -> int:
         f"{w.seconds:.1f} s ({w.seconds_per_scene:.1f} s per scene); description: {w.out / 'world.json'}"
     )
     return 0
+
+
+# name, help, description, handler, arguments
+SUBCOMMANDS: tuple[
+    tuple[str, str, str, Callable[[argparse.Namespace], int], Callable[[argparse.ArgumentParser], None]], ...
+] = (
+    (
+        "build-shards",
+        "raw NYUv2 scenes → HDF5 shards + manifest.json",
+        "Read the raw NYUv2 scenes under RAW_ROOT (scene folders, or part folders of scene "
+        "folders), synchronise, sample targets and sources, undistort, crop, resize to 320×256, "
+        "compute superpixel pseudo-planes and LSD lines, and write OUT_DIR/shards/*.h5 and "
+        "OUT_DIR/manifest.json. Re-running on the same OUT_DIR reuses the shards that verify.",
+        run_build,
+        _build_shards_arguments,
+    ),
+    (
+        "verify",
+        "re-hash the shards and check them against the manifest",
+        "Re-hash every shard of OUT_DIR and check its schema and counts against "
+        "OUT_DIR/manifest.json; exits 1 naming the first mismatch.",
+        run_verify,
+        _verify_arguments,
+    ),
+    (
+        "merge",
+        "join the partition builds of one plan",
+        "Join the manifests of the N partition builds (--partition I/N) of one plan into one "
+        "manifest in the first OUT_DIR (or --into), linking the shards there, then verify the result.",
+        run_merge,
+        _merge_arguments,
+    ),
+    (
+        "preview",
+        "draw a PNG of samples from the shards",
+        "Draw, for samples spread over the dataset in OUT_DIR, the source and target frames, the "
+        "pseudo-planes, the line segments and (with --with-depth) depth.",
+        run_preview,
+        _preview_arguments,
+    ),
+    (
+        "build-testset",
+        "NYUv2 or ScanNet test images → one HDF5",
+        "Write an evaluation test set (640×480 RGB, depth in metres, indices, names, protocol "
+        "and intrinsics) to OUT.h5 and its checksummed manifest to OUT.json.",
+        run_build_testset,
+        _build_testset_arguments,
+    ),
+    (
+        "make-demo",
+        "render a small synthetic NYUv2 (raw + labeled)",
+        "Render seeded box rooms by exact ray casting through the NYU Kinect calibration: "
+        "OUT/raw/<scene>/ as the raw download (distorted RGB PPM, little-endian Kinect "
+        "disparity PGM, asynchronous timestamps, INDEX.txt), held-out test scenes as "
+        "OUT/labeled/nyu_depth_v2_labeled.mat (v7.3) + splits.mat (v5), and "
+        "OUT/world.json. Then, for the default world: "
+        f"indoor-prep build-shards OUT/raw SHARDS --config {DEMO_BUILD_CONFIG} (short "
+        "scenes: every frame a target, sources ±K frames with 2K + 1 ≤ --frames, here "
+        f"{DEFAULT_FRAMES}; the build-shards defaults need 21 frames a scene; these "
+        "defaults are `make demo`'s world) "
+        "and indoor-prep build-testset nyu --labeled OUT/labeled/nyu_depth_v2_labeled.mat "
+        "--splits OUT/labeled/splits.mat TEST.h5.",
+        run_make_demo,
+        _make_demo_arguments,
+    ),
+)
 
 
 def run_subcommand(args: argparse.Namespace) -> int:
