@@ -33,7 +33,7 @@ from indoordepth.pipeline.testset_builders import (
     build_nyu_testset,
     build_scannet_testset,
 )
-from indoordepth.pipeline.writing import BuildSummary, build_shards
+from indoordepth.pipeline.writing import build_shards
 from indoordepth.synthetic.world import DEFAULT_FRAMES, DEMO_BUILD_CONFIG, WorldParams, make_demo_world
 
 PROG = "indoor-prep"
@@ -147,12 +147,7 @@ def run_build(args: argparse.Namespace) -> int:
         **given["shards"],
     )
     include, exclude = SceneSelection(**given["scenes"]).filters()
-    print_build_summary(build_shards(args.raw_root, args.out_dir, config, RunOptions(**given["run"]), include, exclude))
-    return 0
-
-
-def print_build_summary(summary: BuildSummary) -> None:
-    """What a build wrote: totals, the scenes excluded and the items skipped, the manifest."""
+    summary = build_shards(args.raw_root, args.out_dir, config, RunOptions(**given["run"]), include, exclude)
     m = summary.manifest
     t = m["totals"]
     print(
@@ -173,6 +168,7 @@ def print_build_summary(summary: BuildSummary) -> None:
         if len(m["skipped"]) > 10:
             print(f"  … and {len(m['skipped']) - 10} more")
     print(f"manifest: {summary.manifest_path}  dataset sha256: {m['dataset_sha256']}")
+    return 0
 
 
 def run_verify(args: argparse.Namespace) -> int:

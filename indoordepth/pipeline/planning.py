@@ -196,12 +196,13 @@ def skip_entry(item: str, reason: str) -> dict[str, str]:
 
 
 def select_scenes(
-    scene_dirs: list[Path], include: SceneFilter | None, exclude: SceneFilter | None
+    scene_dirs: list[Path], names: dict[Path, str], include: SceneFilter | None, exclude: SceneFilter | None
 ) -> tuple[list[Path], list[dict[str, str]]]:
-    """Scene folders named by `include` (all if None) and not by `exclude`, and the others with the reason."""
+    """Scene folders named by `include` (all if None) and not by `exclude`, and the others with the reason
+    (`names`: each folder's scene name, `text_name`)."""
     chosen, excluded = [], []
     for path in scene_dirs:
-        name = text_name(path.name)
+        name = names[path]
         if include is not None and not scene_matches(name, include.names):
             excluded.append({"scene": name, "reason": include.reason})
         elif exclude is not None and scene_matches(name, exclude.names):
@@ -302,10 +303,10 @@ def make_plan(
             f"{root}: no scene folders found (a scene folder, e.g. bedroom_0001, holds the raw "
             "r-*.ppm and d-*.pgm files, directly in RAW_ROOT or in part folders like bedrooms_part1)"
         )
-    scene_dirs, excluded = select_scenes(found.scenes, include, exclude)
-    names = [text_name(p.name) for p in found.scenes + found.empty]
+    names = {p: text_name(p.name) for p in found.scenes + found.empty}
+    scene_dirs, excluded = select_scenes(found.scenes, names, include, exclude)
     unmatched = (
-        sorted(n for n in include.names if not any(scene_matches(name, {n}) for name in names))
+        sorted(n for n in include.names if not any(scene_matches(name, {n}) for name in names.values()))
         if include is not None
         else []
     )
@@ -315,7 +316,7 @@ def make_plan(
             f"{root}: no scene selected: all {len(found.scenes)} scene folders found are filtered out "
             f"({filtered}; check --scenes / --exclude-scenes)"
         )
-    empty, _ = select_scenes(found.empty, include, exclude)
+    empty, _ = select_scenes(found.empty, names, include, exclude)
     if strict and empty:
         raise BuildError(f"{empty[0]}: empty scene folder (no r-*.ppm or d-*.pgm file)")
     scenes = []

@@ -1,8 +1,9 @@
 """Processing the planned scenes of a shard build (stage 2 of 3; after `planning`, before `writing`).
 
 Per scene, in parallel over worker processes, decode only the used frames, undistort, crop,
-resize, superpixels, lines (and depth). The worker processes exit when the build process dies,
-even by kill -9.
+resize, superpixels, lines (and depth), and record the raw input each scene is processed from
+(names and sizes of its files, sha256 with --hash-inputs), by which a re-run tells a changed input
+(`input_change`). The worker processes exit when the build process dies, even by kill -9.
 """
 
 from __future__ import annotations
@@ -26,7 +27,15 @@ from indoordepth.machine import available_cpus, exit_with
 from indoordepth.pipeline.frames import DepthToRgbProjector, RgbUndistorter, prepare_depth, prepare_rgb, to_gray
 from indoordepth.pipeline.lines import compute_lines
 from indoordepth.pipeline.planes import compute_planes
-from indoordepth.pipeline.planning import BuildError, PlannedFrame, PrepConfig, RunOptions, ScenePlan, skip_entry
+from indoordepth.pipeline.planning import (
+    BuildError,
+    PlannedFrame,
+    PrepConfig,
+    RunOptions,
+    ScenePlan,
+    ShardPlan,
+    skip_entry,
+)
 from indoordepth.pipeline.rawio import (
     RawDataError,
     check_pgm,
@@ -97,6 +106,26 @@ def input_paths(plan: ScenePlan) -> list[Path]:
 def scene_inputs(plan: ScenePlan, hash_inputs: bool) -> list[dict[str, Any]]:
     """`file_entry` of each of the scene's `input_paths`."""
     return [file_entry(path, hash_inputs) for path in input_paths(plan)]
+
+
+def _describe_change(then: dict[str, Any], now: dict[str, Any]) -> str:
+    if then.get("size") != now["size"]:
+        return f"{then.get('size')} bytes when the shard was built, {now['size']} now"
+    return "same size, another sha256 than when the shard was built"
+
+
+def input_change(record: dict[str, Any], shard: ShardPlan, hash_inputs: bool) -> str | None:
+    """How the raw input of a shard differs from what its record says it was built from; None if it does not."""
+    recorded = record.get("inputs", {})
+    for scene in shard.scenes:
+        if scene.name not in recorded:
+            return f"{scene.name}: its raw files are not recorded (an older version built the shard)"
+        # The shard key pins the frame list, so the lengths match (strict=False: a damaged record stays no error).
+        for then, path in zip(recorded[scene.name], input_paths(scene), strict=False):
+            now = file_entry(path, hash_inputs)
+            if now != then:
+                return f"{scene.name}/{path.name}: {_describe_change(then, now)}"
+    return None
 
 
 def process_scene(plan: ScenePlan, config: PrepConfig, hash_inputs: bool = False, strict: bool = False) -> SceneResult:

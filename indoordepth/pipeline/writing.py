@@ -40,7 +40,7 @@ from indoordepth.pipeline.planning import (
     ShardPlan,
     make_plan,
 )
-from indoordepth.pipeline.processing import file_entry, input_paths, parallel_results
+from indoordepth.pipeline.processing import input_change, parallel_results
 from indoordepth.pipeline.shards import (
     ShardWriter,
     content_sha256,
@@ -93,26 +93,6 @@ def reusable_record(
     return record
 
 
-def _describe_change(then: dict[str, Any], now: dict[str, Any]) -> str:
-    if then.get("size") != now["size"]:
-        return f"{then.get('size')} bytes when the shard was built, {now['size']} now"
-    return "same size, another sha256 than when the shard was built"
-
-
-def input_change(record: dict[str, Any], shard: ShardPlan, hash_inputs: bool) -> str | None:
-    """How the raw input of a shard differs from what its record says it was built from; None if it does not."""
-    recorded = record.get("inputs", {})
-    for scene in shard.scenes:
-        if scene.name not in recorded:
-            return f"{scene.name}: its raw files are not recorded (an older version built the shard)"
-        # The shard key pins the frame list, so the lengths match (strict=False: a damaged record stays no error).
-        for then, path in zip(recorded[scene.name], input_paths(scene), strict=False):
-            now = file_entry(path, hash_inputs)
-            if now != then:
-                return f"{scene.name}/{path.name}: {_describe_change(then, now)}"
-    return None
-
-
 @dataclass
 class BuildSummary:
     manifest_path: Path
@@ -128,18 +108,17 @@ def write_shards(
     """Build this partition's shards (reusing verified ones); returns (records, written, reused)."""
     index, count = options.partition
     mine = [sh for sh in plan.shards if sh.index % count == index - 1]
-    shard_dir = out_dir / "shards"
-    make_folder(shard_dir)
+    keys = {shard.index: _shard_key(shard, config, options.hash_inputs) for shard in mine}
     records: dict[int, dict] = {}
     todo: list[ShardPlan] = []
     for shard in mine:
-        record = reusable_record(
-            out_dir, shard, _shard_key(shard, config, options.hash_inputs), options.hash_inputs, log
-        )
+        record = reusable_record(out_dir, shard, keys[shard.index], options.hash_inputs, log)
         if record is not None:
             records[shard.index] = record
         else:
             todo.append(shard)
+    shard_dir = out_dir / "shards"
+    make_folder(shard_dir)
     for shard in todo:
         manifest_mod.refuse_unrecorded_shard(out_dir, f"shards/{shard.name}.h5", "use another OUT_DIR")
         remove_stale_temporaries(shard_dir / f"{shard.name}.h5")
@@ -175,7 +154,7 @@ def write_shards(
                 record = {
                     "file": f"shards/{final.name}",
                     "index": shard.index,
-                    "key": _shard_key(shard, config, options.hash_inputs),
+                    "key": keys[shard.index],
                     "sha256": sha256_file(tmp),
                     "content_sha256": content_sha256(tmp),
                     "bytes": tmp.stat().st_size,
@@ -193,15 +172,18 @@ def write_shards(
     return [records[i] for i in sorted(records)], len(todo), len(mine) - len(todo)
 
 
-def manifest_input(plan: BuildPlan, config: PrepConfig, options: RunOptions) -> manifest_mod.ManifestInput:
-    """What the manifest of this partition records about the build besides its shards."""
+def manifest_input(
+    plan: BuildPlan, plan_sha256: str, config: PrepConfig, options: RunOptions
+) -> manifest_mod.ManifestInput:
+    """What the manifest of this partition records about the build besides its shards (`plan_sha256`:
+    `plan.digest()`)."""
     index, count = options.partition
     return manifest_mod.ManifestInput(
         input_root=str(Path(plan.root).resolve()),
         parameters=config.as_dict(),
         params_sha256=config.fingerprint(),
         hash_inputs=options.hash_inputs,
-        plan_sha256=plan.digest(),
+        plan_sha256=plan_sha256,
         num_shards=len(plan.shards),
         partition=options.partition,
         partition_shards=[sh.index for sh in plan.shards if sh.index % count == index - 1],
@@ -237,6 +219,7 @@ def build_shards(
     manifest_path = out_dir / "manifest.json"
     manifest_mod.refuse_foreign_manifest(manifest_path, root, config.as_dict(), options.partition)
     plan = make_plan(root, config, include, exclude, options.strict)
+    plan_sha256 = plan.digest()
     if plan.unmatched:
         assert include is not None  # unmatched: names that --scenes gives
         log(
@@ -245,13 +228,14 @@ def build_shards(
             + (f", … ({len(plan.unmatched) - 10} more)" if len(plan.unmatched) > 10 else "")
         )
     with manifest_mod.hold_folder(out_dir, "build-shards"):
-        manifest_mod.refuse_foreign_manifest(manifest_path, root, config.as_dict(), options.partition, plan.digest())
+        manifest_mod.refuse_foreign_manifest(manifest_path, root, config.as_dict(), options.partition, plan_sha256)
         log(
             f"{len(plan.scenes)} scenes, {sum(len(s.samples) for s in plan.scenes)} planned samples, "
             f"{sum(len(s.frames) for s in plan.scenes)} frames to decode, {len(plan.shards)} shard(s)"
             + (f"; building partition {index}/{count}" if count > 1 else "")
         )
+        described = manifest_input(plan, plan_sha256, config, options)
         records, written, reused = write_shards(plan, out_dir, config, options, log)
-        manifest = manifest_mod.make_manifest(manifest_input(plan, config, options), records)
+        manifest = manifest_mod.make_manifest(described, records)
         atomic_write_json(manifest_path, manifest)
     return BuildSummary(manifest_path, manifest, written, reused, time.perf_counter() - start)
