@@ -7,9 +7,12 @@ choices and its help live in one line of the module that owns the knob.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
-from collections.abc import Callable, Sequence
+import json
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 MISSING: Any = dataclasses.MISSING
@@ -34,6 +37,7 @@ class Option:
     choices: Sequence[Any] | None = None
     metavar: str | None = None
     parse: Callable[[str], Any] | None = None
+    argtype: Callable[[str], Any] | None = None
     sets: tuple[str, ...] = ()
     const: Any = None
     default_text: str | None = None
@@ -65,13 +69,69 @@ def flag_of(f: dataclasses.Field) -> str:
     return f"--no-{dashed}" if f.default is True else f"--{dashed}"
 
 
-def fields_by_name(sections: dict[str, type]) -> dict[str, tuple[str, dataclasses.Field]]:
-    """Field name → (section, field) over config dataclasses that share one flag namespace;
-    ValueError when two sections declare the same name (one flag could not set both)."""
+def _holds_section(f: dataclasses.Field) -> bool:
+    factory = f.default_factory
+    return factory is not dataclasses.MISSING and dataclasses.is_dataclass(factory)
+
+
+def section_fields(sections: Mapping[str, type]) -> dict[str, tuple[str, dataclasses.Field]]:
+    """Field name → (section name, field) over the value fields of `sections` (not those holding a
+    section); ValueError if two sections share a name, since their options share one command line
+    (and one flat config file)."""
     fields: dict[str, tuple[str, dataclasses.Field]] = {}
     for section, cls in sections.items():
         for f in dataclasses.fields(cls):
+            if _holds_section(f):
+                continue
             if f.name in fields:
-                raise ValueError(f"config field {f.name!r} is declared in both {fields[f.name][0]} and {section}")
+                raise ValueError(
+                    f"config field {f.name!r} is in both section {fields[f.name][0]!r} and {section!r}; "
+                    "sections that share one command line need unique field names"
+                )
             fields[f.name] = (section, f)
     return fields
+
+
+def non_negative_int(text: str) -> int:
+    """argparse type: an integer >= 0."""
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def read_config_mapping(path: Path, error: Callable[[str], Exception]) -> dict[str, Any]:
+    """The mapping a YAML (.yaml, .yml) or JSON config file holds; `error(message)` raised, the
+    message one line naming the file, when it is unreadable, not UTF-8, invalid or not a mapping."""
+    try:
+        text = Path(path).read_text(encoding="utf-8-sig")  # a byte-order mark, as some editors write, is no text
+    except OSError as err:
+        raise error(f"{path}: cannot read config ({err.strerror or err})") from err
+    except UnicodeDecodeError as err:
+        raise error(
+            f"{path}: not a UTF-8 text file ({err.reason} at byte {err.start}); a config is YAML or JSON text"
+        ) from None
+    is_yaml = Path(path).suffix in (".yaml", ".yml")
+    if is_yaml:
+        try:
+            import yaml
+        except ImportError:
+            raise error(
+                f"{path}: reading YAML needs PyYAML, which is not installed (pip install pyyaml), "
+                "or give the config as JSON"
+            ) from None
+    try:
+        values = (yaml.safe_load(text) or {}) if is_yaml else json.loads(text)
+    except Exception as err:  # yaml.YAMLError or json.JSONDecodeError: both are the file's mistakes
+        raise error(f"{path}: not valid {'YAML' if is_yaml else 'JSON'} ({err})") from err
+    if not isinstance(values, dict):
+        raise error(f"{path}: a config file must hold a mapping of option: value")
+    return values

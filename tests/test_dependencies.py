@@ -16,6 +16,8 @@ from packaging.utils import canonicalize_name
 from packaging.version import Version
 
 REPO = Path(__file__).resolve().parent.parent
+# The shard build, in its three stages.
+BUILD_MODULES = ("indoordepth.pipeline.planning", "indoordepth.pipeline.processing", "indoordepth.pipeline.writing")
 
 
 def declared() -> list[Requirement]:
@@ -82,7 +84,13 @@ def test_predict_does_not_reach_into_evaluate_nor_the_manifest_into_build() -> N
     predict = imported_modules(package / "inference" / "predict.py")
     assert not {m for m in predict if m.startswith("indoordepth.evaluate")}
     manifest = imported_modules(package / "pipeline" / "manifest.py")
-    assert not {m for m in manifest if m.startswith("indoordepth.pipeline.build")}
+    assert not {m for m in manifest if m.startswith(BUILD_MODULES)}
+
+
+def test_evaluate_reads_test_sets_with_the_reader_alone() -> None:
+    """Evaluating never loads the test-set builders (scipy.io, the NYU and ScanNet input readers)."""
+    for path in [*(REPO / "indoordepth" / "evaluate").glob("*.py"), REPO / "indoordepth" / "cli" / "eval.py"]:
+        assert "indoordepth.pipeline.testset_builders" not in imported_modules(path), path
 
 
 def test_evaluate_and_inference_load_nothing_of_training() -> None:

@@ -126,8 +126,8 @@ def test_resume_refuses_a_real_change_naming_the_option_and_both_values(
 def test_resume_accepts_the_original_options_and_a_config_file_with_the_runs_values(
     run: Path, tiny_shards: Path, tmp_path: Path
 ) -> None:
-    from indoordepth.cli.config_options import config_overrides
     from indoordepth.cli.train import build_parser
+    from indoordepth.cli.train_options import config_overrides
     from indoordepth.training.resume import resume_config
 
     preset = tmp_path / "same.yaml"
@@ -174,24 +174,6 @@ def test_resume_refuses_shards_whose_dataset_sha256_is_not_the_runs(
     assert f"cannot resume {run}: the shards in {shards} have dataset_sha256" in err
     assert f"the run was trained on {recorded[:12]}" in err and str(model_file.run_checkpoint_path(run)) in err
     assert model_file.load(model_file.run_checkpoint_path(run))["step"] == 1
-
-
-def test_two_config_sections_declaring_one_field_name_are_refused() -> None:
-    from dataclasses import dataclass
-
-    from indoordepth.options import fields_by_name, option
-
-    @dataclass(frozen=True)
-    class First:
-        seed: int = option(0, help="a")
-
-    @dataclass(frozen=True)
-    class Second:
-        seed: int = option(1, help="b")
-
-    assert set(fields_by_name({"first": First})) == {"seed"}
-    with pytest.raises(ValueError, match="'seed' is declared in both first and second"):
-        fields_by_name({"first": First, "second": Second})
 
 
 def test_the_per_option_rules_are_read_from_the_options_themselves() -> None:

@@ -36,7 +36,7 @@ from indoordepth.files import atomic_write_bytes, atomic_write_json
 from indoordepth.inference.network_input import to_unit_float
 from indoordepth.inference.point_cloud import depth_to_points, write_ply
 from indoordepth.pictures import colourise, draw_caption, write_png
-from indoordepth.pipeline.testsets import TestSet
+from indoordepth.pipeline.testset_reader import TestSet
 from indoordepth.provenance import git_commit
 
 

@@ -23,11 +23,12 @@ depth a per-scene 3–12 ms after RGB (less than half a frame, so each depth fra
 RGB frame of its index), and each frame is rendered at its own timestamp, i.e. its own pose.
 Everything is a function of (seed, scene index): train scene i draws from SeedSequence([seed, 0,
 i]), test scene i from SeedSequence([seed, 1, i]), so adding scenes never changes existing ones.
+The .mat files are written by `matfiles`.
 """
 
 from __future__ import annotations
 
-import io
+import argparse
 import time
 from collections import Counter
 from collections.abc import Callable, Iterator, Sequence
@@ -37,31 +38,36 @@ from pathlib import Path
 from typing import Any, overload
 
 import cv2
-import h5py
 import numpy as np
-import scipy.io
 from joblib import Parallel, delayed
 from tqdm import tqdm
 
+import indoordepth
 from indoordepth import __version__
 from indoordepth.camera import (
     DEPTH_DIST,
     DEPTH_K,
     DEPTH_TO_RGB_ROTATION,
     DEPTH_TO_RGB_TRANSLATION,
+    KINECT_MIN_DEPTH_M,
     MAX_DEPTH_M,
     RAW_HEIGHT,
     RAW_WIDTH,
     RGB_DIST,
     RGB_K,
+    encode_kinect_disparity,
+    pixel_centres,
+    undistorted_rays,
 )
 from indoordepth.errors import IndoorDepthError
-from indoordepth.files import atomic_path, atomic_write_bytes, atomic_write_json, make_folder
+from indoordepth.files import atomic_write_json, make_folder
 from indoordepth.machine import available_cpus
-from indoordepth.pipeline.frames import KINECT_MIN_DEPTH_M, encode_kinect_disparity, pixel_centres, undistorted_rays
+from indoordepth.options import non_negative_int, option, positive_int
 from indoordepth.pipeline.rawscene import KINECT_FPS, write_raw_scene
-from indoordepth.synthetic.raycast import RayGrid, cast, shade
+from indoordepth.synthetic.matfiles import write_labeled_mat, write_splits_mat
+from indoordepth.synthetic.raycast import RayGrid, cast
 from indoordepth.synthetic.room import Room, make_room, random_room_size
+from indoordepth.synthetic.textures import shade
 from indoordepth.synthetic.trajectory import (
     HandheldTrajectory,
     WalkTrajectory,
@@ -101,19 +107,11 @@ TIMESTAMP_JITTER_S = 0.002
 # rays per training pixel; the labeled test images are always rendered at every pixel.
 RENDER_STEPS = (1, 2)
 DEFAULT_RENDER_STEP = 2
-# build-shards options for a world of the defaults: every frame with both sources a target, sources
-# ±1 frame; superpixels at 160×128 (5× faster, ample for the demo's 96×64); the exact depth kept
-# for validation and the layout prior.
+# The build of a world of the defaults (every frame with both sources a target, sources ±1 frame;
+# superpixels at 160×128, 5× faster and ample for the demo's 96×64; the exact depth kept for
+# validation and the layout prior) is the build-shards config configs/demo_build.yaml.
 DEMO_SOURCE_OFFSET = 1
-DEMO_BUILD_OPTIONS = (
-    "--with-depth",
-    "--stride",
-    "1",
-    "--source-offset",
-    str(DEMO_SOURCE_OFFSET),
-    "--superpixel-resolution",
-    "160x128",
-)
+DEMO_BUILD_CONFIG = Path("configs") / "demo_build.yaml"  # from the repository root
 DEPTH_DELAY_RANGE_S = (0.003, 0.012)  # + jitter stays < half a frame: depth i pairs with RGB i
 FIRST_FRAME_S = 0.01  # scene-relative time of frame 0 (keeps jittered times positive)
 SCENE_START_TIME = 1300000000.0  # Unix time of training scene 0; scenes are 1000 s apart
@@ -123,10 +121,6 @@ LABELED_PER_TRAIN_SCENE = 2  # frames of each training scene in the labeled set 
 LABELED_TRAIN_SCENES = 16
 LABELED_TEST_SPACING_S = 0.7  # time between the labeled frames of a test scene
 LABELED_NAME, SPLITS_NAME = "nyu_depth_v2_labeled.mat", "splits.mat"
-# MATLAB v7.3 = HDF5 with a 512-byte user block whose first 128 bytes are the MAT header.
-_MAT73_USERBLOCK = 512
-_MAT73_TEXT = b"MATLAB 7.3 MAT-file, Platform: GLNXA64, Created by: indoordepth synthetic world HDF5 schema 1.00 ."
-_MAT5_TEXT = b"MATLAB 5.0 MAT-file, Platform: posix, Created by: indoordepth synthetic world"
 
 
 # ------------------------------------------------------------------------------- NYU cameras
@@ -323,66 +317,6 @@ class LabeledItem:
     split: str
 
 
-def write_labeled_mat(path: Path, frames: Iterator[tuple[np.ndarray, np.ndarray]], count: int) -> None:
-    """Write a MATLAB v7.3 `nyu_depth_v2_labeled.mat` of `count` frames, atomically.
-
-    frames: (480, 640, 3) uint8 RGB and (480, 640) float32 metres each. Layout as MATLAB writes
-    the real file (column-major, so h5py sees it transposed): `images` (N, 3, 640, 480) uint8 with
-    images[i].transpose(2, 1, 0) the RGB image, `depths` (N, 640, 480) float32 with depths[i].T
-    the depth; MATLAB_class attributes 'uint8' and 'single'; gzip level 3 chunks of one frame.
-    """
-    with atomic_path(path, durable=False) as tmp:
-        with h5py.File(tmp, "w", userblock_size=_MAT73_USERBLOCK, libver="earliest") as f:
-            images = f.create_dataset(
-                "images",
-                shape=(count, 3, RAW_WIDTH, RAW_HEIGHT),
-                dtype="u1",
-                chunks=(1, 3, RAW_WIDTH, RAW_HEIGHT),
-                compression="gzip",
-                compression_opts=3,
-                track_times=False,
-            )
-            depths = f.create_dataset(
-                "depths",
-                shape=(count, RAW_WIDTH, RAW_HEIGHT),
-                dtype="<f4",
-                chunks=(1, RAW_WIDTH, RAW_HEIGHT),
-                compression="gzip",
-                compression_opts=3,
-                track_times=False,
-            )
-            images.attrs.create("MATLAB_class", np.bytes_("uint8"))
-            depths.attrs.create("MATLAB_class", np.bytes_("single"))
-            written = 0
-            for rgb, depth in frames:
-                images[written] = rgb.transpose(2, 1, 0)
-                depths[written] = depth.T
-                written += 1
-            if written != count:
-                raise ValueError(f"{path}: got {written} labeled frames, expected {count}")
-        header = _MAT73_TEXT.ljust(116, b" ") + bytes(8) + np.uint16(0x0200).tobytes() + b"IM"
-        with open(tmp, "r+b") as f:
-            f.write(header)
-
-
-def write_splits_mat(path: Path, test_indices: np.ndarray, train_indices: np.ndarray) -> None:
-    """Write a MATLAB v5 `splits.mat` with 1-based `testNdxs`, `trainNdxs` as (n, 1) float64, atomically.
-
-    The header's free text (scipy writes the creation time) is fixed so the file is reproducible.
-    """
-    buffer = io.BytesIO()
-    scipy.io.savemat(
-        buffer,
-        {
-            "testNdxs": np.asarray(test_indices, dtype=np.float64).reshape(-1, 1),
-            "trainNdxs": np.asarray(train_indices, dtype=np.float64).reshape(-1, 1),
-        },
-    )
-    data = bytearray(buffer.getvalue())
-    data[:116] = _MAT5_TEXT.ljust(116, b" ")
-    atomic_write_bytes(path, bytes(data), durable=False)
-
-
 def labeled_items(
     train: list[SyntheticScene], test: list[SyntheticScene], test_frames: int, seed: int
 ) -> list[LabeledItem]:
@@ -448,6 +382,67 @@ def _scene_record(scene: SyntheticScene) -> dict[str, Any]:
 
 def _folder_bytes(folder: Path) -> int:
     return sum(p.stat().st_size for p in Path(folder).rglob("*") if p.is_file())
+
+
+def demo_build_config() -> Path:
+    """configs/demo_build.yaml of the source tree: the `indoor-prep build-shards --config` of a world of
+    the defaults; WorldError if it is missing (an installed package without its source tree)."""
+    path = Path(indoordepth.__file__).resolve().parents[1] / DEMO_BUILD_CONFIG
+    if not path.is_file():
+        raise WorldError(
+            f"{path}: the demo's build-shards config is missing; it ships with the source tree "
+            f"({DEMO_BUILD_CONFIG}), run from a checkout of the repository"
+        )
+    return path
+
+
+def demo_frames(text: str) -> int:
+    """argparse type: frames of a demo scene, enough for one sample of the demo's build (a frame and
+    --source-offset frames on each side)."""
+    value = int(text)
+    minimum = 2 * DEMO_SOURCE_OFFSET + 1
+    if value < minimum:
+        raise argparse.ArgumentTypeError(
+            f"must be >= {minimum}, got {value}: a sample is a frame with "
+            f"{DEMO_SOURCE_OFFSET} on each side, so fewer frames never give one"
+        )
+    return value
+
+
+@dataclass(frozen=True)
+class WorldParams:
+    """What `make_demo_world` renders besides where: its keywords, each with its make-demo option."""
+
+    scenes: int = option(DEFAULT_SCENES, help="training scenes (raw sequences)", argtype=positive_int)
+    frames: int = option(
+        DEFAULT_FRAMES,
+        help="RGB and depth frames per training scene (every --frame-step-th of the 30 Hz stream)",
+        argtype=demo_frames,
+    )
+    test_scenes: int = option(DEFAULT_TEST_SCENES, help="held-out scenes of the labeled test set", argtype=positive_int)
+    test_frames: int = option(DEFAULT_TEST_FRAMES, help="labeled test images per test scene", argtype=positive_int)
+    seed: int = option(DEFAULT_SEED, help="world seed (same seed, same bytes)", argtype=non_negative_int)
+    preset: str = option(
+        DEFAULT_PRESET,
+        help="steady: a walk (0.5–1 m/s) through richly textured rooms with free-standing "
+        "furniture, the camera turned 35–55° off the walk, always to the same side, with little "
+        "sway (what the demo trains on); oblique: the same to either side with the full sway "
+        "(≤ 15 °/s); learnable: that walk looking ahead (±15°); nyu-like: hand-held, "
+        "rotation-heavy motion in rooms of nearly plain walls, as the real NYUv2",
+        choices=PRESETS,
+    )
+    frame_step: int = option(
+        DEFAULT_FRAME_STEP,
+        help="render every N-th frame of the 30 Hz stream (fewer frames for the same motion)",
+        argtype=positive_int,
+    )
+    render_step: int = option(
+        DEFAULT_RENDER_STEP,
+        help="raw training frames: one ray per pixel (1) or per 2×2 block, upsampled (2: 4× faster)",
+        choices=RENDER_STEPS,
+    )
+    workers: int = option(help="rendering processes (one per CPU)", factory=available_cpus, argtype=positive_int)
+    progress: bool = option(True, help="no progress bar")
 
 
 def make_demo_world(

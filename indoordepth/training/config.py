@@ -10,7 +10,6 @@ resolved config is saved with every run; configs saved flat by older versions st
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,7 +28,7 @@ from indoordepth.model.pose_net import (
 from indoordepth.model.resnet import RESNET_DEPTHS
 from indoordepth.model.view_synthesis import POSE_CHAINS
 from indoordepth.network_size import network_size_problem, parse_size
-from indoordepth.options import Option, field_option, fields_by_name, flag_of, option
+from indoordepth.options import Option, field_option, flag_of, option, read_config_mapping, section_fields
 from indoordepth.training.health import COLLAPSE_ACTIONS
 from indoordepth.training.keysets import NUM_LINE_SETS, NUM_PLANE_SETS
 from indoordepth.training.runtime import AMP_MODES, COMPILE_MODES
@@ -311,7 +310,7 @@ SECTIONS: dict[str, type] = {
     "runtime": RuntimeConfig,
 }
 # Field name → (section name, dataclass field); a name declared twice is an error at import.
-FIELDS: dict[str, tuple[str, dataclasses.Field]] = fields_by_name(SECTIONS)
+FIELDS: dict[str, tuple[str, dataclasses.Field]] = section_fields(SECTIONS)
 
 
 def _option(f: dataclasses.Field) -> Option:
@@ -451,30 +450,7 @@ def _flatten(values: dict[str, Any]) -> dict[str, Any]:
 
 def read_config_file(path: Path) -> dict[str, Any]:
     """The flat values of a YAML or JSON experiment file, checked against the config's fields."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8-sig")  # a byte-order mark, as some editors write, is no text
-    except OSError as err:
-        raise ConfigError(f"{path}: cannot read config ({err.strerror or err})") from err
-    except UnicodeDecodeError as err:
-        raise ConfigError(
-            f"{path}: not a UTF-8 text file ({err.reason} at byte {err.start}); a config is YAML or JSON text"
-        ) from None
-    is_yaml = path.suffix in (".yaml", ".yml")
-    if is_yaml:
-        try:
-            import yaml
-        except ImportError:
-            raise ConfigError(
-                f"{path}: reading YAML needs PyYAML, which is not installed (pip install pyyaml), "
-                "or give the config as JSON"
-            ) from None
-    try:
-        values = (yaml.safe_load(text) or {}) if is_yaml else json.loads(text)
-    except Exception as err:  # yaml.YAMLError or json.JSONDecodeError: both are the file's mistakes
-        raise ConfigError(f"{path}: not valid {'YAML' if is_yaml else 'JSON'} ({err})") from err
-    if not isinstance(values, dict):
-        raise ConfigError(f"{path}: a config file must hold a mapping of option: value")
+    values = read_config_mapping(Path(path), ConfigError)
     values = _flatten(values)
     unknown = sorted(set(values) - FIELDS.keys())
     if unknown:
