@@ -51,8 +51,8 @@ def time_loop(name: str, shards: str, threads: int, steps: int, queue: multiproc
 
     import indoordepth.model.conv as conv
     import indoordepth.training.setup as setup
+    from indoordepth.config import TrainConfig
     from indoordepth.demo.run import DEMO_TRAINING
-    from indoordepth.training.config import TrainConfig
     from indoordepth.training.trainer import train
 
     torch.set_num_threads(threads)
@@ -84,9 +84,9 @@ def time_variant(
     name: str, shards: str, threads: int, steps: int, warmup: int, profile: bool, queue: multiprocessing.Queue
 ) -> None:
     import indoordepth.model.conv as conv
+    from indoordepth.config import TrainConfig
     from indoordepth.demo.run import DEMO_TRAINING
     from indoordepth.training.batch import collate, resize_batch
-    from indoordepth.training.config import TrainConfig
     from indoordepth.training.dataset import ShardDataset
     from indoordepth.training.objective import SelfSupervisedObjective
     from indoordepth.training.setup import parameter_groups

@@ -43,6 +43,7 @@ from pathlib import Path
 import torch
 
 from indoordepth.cli.prep import main as prep_main
+from indoordepth.config import TrainConfig
 from indoordepth.demo.report import line_chart, read_metrics
 from indoordepth.demo.run import (
     DEMO_STEPS,
@@ -62,7 +63,6 @@ from indoordepth.model.depth_net import DepthNet
 from indoordepth.pictures import write_png
 from indoordepth.synthetic.world import demo_build_config
 from indoordepth.training import checkpoint
-from indoordepth.training.config import TrainConfig
 from indoordepth.training.diagnostics import WorldData, depth_supervised, depth_through_true_poses
 
 PICK = ("abs_rel", "a1", "rmse", "log10", "log_corr")

@@ -40,12 +40,12 @@ from pathlib import Path
 
 import torch
 
+from indoordepth.config import TrainConfig, parse_size
 from indoordepth.demo.run import DEMO_STEPS, DEMO_TRAINING, World, prepare_world
 from indoordepth.evaluate import evaluate
 from indoordepth.evaluate.baselines import constant_baseline, layout_prior
 from indoordepth.inference.disparity import network_disparity
 from indoordepth.model.depth_net import DepthNet
-from indoordepth.training.config import TrainConfig, parse_size
 from indoordepth.training.diagnostics import (
     WorldData,
     depth_supervised,

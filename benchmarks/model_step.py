@@ -31,12 +31,12 @@ import numpy as np
 import torch
 
 from indoordepth.camera import TRAIN_HEIGHT, TRAIN_K, TRAIN_WIDTH
+from indoordepth.config import NUM_LINE_SETS, NUM_PLANE_SETS
 from indoordepth.model.depth_net import DepthNet
 from indoordepth.model.geometry import backproject
 from indoordepth.model.losses import IndoorDepthLoss, LossConfig, LossFrames, default_stage_weights
 from indoordepth.model.pose_net import PoseNet
 from indoordepth.model.view_synthesis import POSE_CHAINS, synthesize_views
-from indoordepth.training.keysets import NUM_LINE_SETS, NUM_PLANE_SETS
 
 PLANE_SETS, LINE_SETS = NUM_PLANE_SETS, NUM_LINE_SETS  # key sets per sample (docs/model.md, "Key sets")
 LEARNING_RATE = 1e-4

@@ -21,7 +21,7 @@ from pathlib import Path
 import torch
 from loader_throughput import build_shards
 
-from indoordepth.training.config import TrainConfig
+from indoordepth.config import TrainConfig
 from indoordepth.training.dataset import ShardDataset, make_loader
 from indoordepth.training.trainer import train
 

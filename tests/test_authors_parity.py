@@ -30,7 +30,6 @@ from indoordepth.model import geometry, losses
 from indoordepth.model.losses import photometric_error
 from indoordepth.model.view_synthesis import ViewSynthesis, synthesize_views
 from indoordepth.model.weights import load_state_strict
-from indoordepth.training import checkpoint as ckpt
 from indoordepth.training import objective as training_objective
 from indoordepth.training.authors import import_authors
 from indoordepth.training.batch import TrainBatch
@@ -163,7 +162,7 @@ def run_pass(export: dict[str, Any], batch: TrainBatch, *, backward: bool) -> di
     per source the pose head outputs and its ViewSynthesis, the LossResult, and the batch mean and
     variance each pose-encoder call gave its first BatchNorm, in call order.
     """
-    objective = SelfSupervisedObjective(ckpt.checkpoint_config(export, Path("export"))).double()
+    objective = SelfSupervisedObjective(model_file.checkpoint_config(export, Path("export"))).double()
     load_state_strict(objective.depth_net, export["depth_net"], "export: depth_net")
     load_state_strict(objective.pose_net, export["pose_net"], "export: pose_net")
     record: dict[str, Any] = {"objective": objective, "heads": [], "chains": {}, "pose_bn_stats": []}

@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 import torch
 
+from indoordepth.config import TrainConfig
 from indoordepth.model.depth_net import DepthNet
-from indoordepth.training.config import TrainConfig
 from indoordepth.training.trainer import train
 
 pytestmark = pytest.mark.cuda

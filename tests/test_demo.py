@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import json
 
+from indoordepth.config import TrainConfig, read_config_file, resolve_config
 from indoordepth.demo.run import DEMO_CONFIG, DEMO_TRAINING, epochs_for, main
-from indoordepth.training.config import TrainConfig, read_config_file, resolve_config
 
 
 def test_demo_runs_every_stage_and_writes_the_report_and_summary(tmp_path, capsys):

@@ -95,13 +95,15 @@ def test_evaluate_reads_test_sets_with_the_reader_alone() -> None:
 
 def test_evaluate_and_inference_load_nothing_of_training() -> None:
     """Scoring and predicting run a trained model without the training code: every module of evaluate/ and
-    inference/ imported, no indoordepth.training module is loaded (training imports them, never the reverse)."""
+    inference/ and the two commands imported, no indoordepth.training module is loaded (training imports
+    them, never the reverse)."""
     code = (
         "import importlib, pkgutil, sys\n"
         "for name in ('indoordepth.evaluate', 'indoordepth.inference'):\n"
         "    package = importlib.import_module(name)\n"
         "    for module in pkgutil.iter_modules(package.__path__, name + '.'):\n"
         "        importlib.import_module(module.name)\n"
+        "import indoordepth.cli.eval, indoordepth.cli.predict\n"
         "loaded = sorted(m for m in sys.modules if m.startswith('indoordepth.training'))\n"
         "assert not loaded, f'loaded {loaded}'\n"
     )
@@ -109,13 +111,12 @@ def test_evaluate_and_inference_load_nothing_of_training() -> None:
     assert result.returncode == 0, result.stderr
 
 
-def test_indoor_eval_and_predict_take_from_training_only_the_checkpoint_config() -> None:
-    """The two commands load the depth net with the config its file carries, whose class is training's
-    (`training.checkpoint.open_depth_net`); nothing else of training."""
+def test_indoor_eval_and_predict_import_nothing_of_training() -> None:
+    """The two commands load the depth net and the config its file carries through inference/ alone."""
     cli = REPO / "indoordepth" / "cli"
     for command in ("eval.py", "predict.py"):
         training = {m for m in imported_modules(cli / command) if m.startswith("indoordepth.training")}
-        assert training == {"indoordepth.training.checkpoint"}, (command, training)
+        assert training == set(), (command, training)
 
 
 def test_indoor_prep_starts_without_loading_torch() -> None:

@@ -17,12 +17,12 @@ import torch.nn.functional as F
 
 from indoordepth.camera import TRAIN_K
 from indoordepth.cli.eval import main
+from indoordepth.config import TrainConfig
 from indoordepth.evaluate import METRIC_NAMES, compute_depth_metrics, median_scale
 from indoordepth.inference.model_file import EXPORT_FORMAT, TRAINING_FORMAT, VERSION, save
 from indoordepth.model.depth_net import DepthNet
 from indoordepth.pipeline.frames import crop, resize_rgb
 from indoordepth.pipeline.testset_reader import TestSet
-from indoordepth.training.config import TrainConfig
 from test_testsets import make_nyu_testset
 
 DATA_SHA = ["ab" * 32]  # stands for the sha256 of the training shards' manifest

@@ -21,9 +21,9 @@ import indoordepth.files as files
 from conftest import TINY_BUILD, video_frames
 from indoordepth.cli.predict import main as predict_cli
 from indoordepth.cli.train import main as train_cli
+from indoordepth.config import TrainConfig
 from indoordepth.inference import model_file
 from indoordepth.pipeline.rawscene import write_raw_scene
-from indoordepth.training.config import TrainConfig
 from indoordepth.training.trainer import TrainingError, train
 from test_eval_cli import random_depth_net, write_checkpoint
 from test_testsets import nyu_frame

@@ -7,10 +7,10 @@ import math
 import pytest
 import torch
 
+from indoordepth.config import TrainConfig
 from indoordepth.model.geometry import pose_vector_to_matrix
 from indoordepth.model.losses import photometric_error
 from indoordepth.model.view_synthesis import ViewSynthesis
-from indoordepth.training.config import TrainConfig
 from indoordepth.training.health import MAX_RELATIVE_TRANSLATION, CollapseDetector, health_stats, rotation_degrees
 from indoordepth.training.schedule import learning_rate
 

@@ -117,7 +117,7 @@ def test_import_writes_an_export_with_both_networks_and_their_provenance(folder:
     assert state["source"]["sha256"] == {
         name: sha256_file(folder / name) for name in ("encoder.pth", "depth.pth", *POSE_FILES)
     }
-    objective = SelfSupervisedObjective(ckpt.checkpoint_config(state, imported))
+    objective = SelfSupervisedObjective(model_file.checkpoint_config(state, imported))
     record = ckpt.init_networks(imported, objective.depth_net, objective.pose_net, objective.config)
     assert record["networks"] == ["depth_net", "pose_net"] and record["sha256"] == sha256_file(imported)
     authors_head = torch.load(folder / "pose_third.pth", weights_only=True)
@@ -141,7 +141,7 @@ def test_indoor_eval_and_predict_run_on_an_imported_export(
     from indoordepth.inference.predict import default_intrinsics, read_image
     from indoordepth.inference.predict_torch import predict_depth
 
-    net, _, _ = ckpt.load_depth_net(imported)
+    net, _, _ = model_file.load_depth_net(imported)
     rgb = read_image(image)
     expected = predict_depth(net.eval(), [rgb], [default_intrinsics(640, 480)])[0]
     np.testing.assert_allclose(np.load(tmp_path / "depth" / "000_depth.npy"), expected, rtol=1e-5)
@@ -170,7 +170,7 @@ def test_a_depth_only_folder_gives_a_depth_only_export_and_says_so(
     assert "depth net only" in capsys.readouterr().out
     state = model_file.load(tmp_path / "depth.pt")
     assert "pose_net" not in state and set(state["source"]["sha256"]) == {"encoder.pth", "depth.pth"}
-    net, config, _ = ckpt.load_depth_net(tmp_path / "depth.pt")
+    net, config, _ = model_file.load_depth_net(tmp_path / "depth.pt")
     assert isinstance(net, DepthNet) and config.model.num_layers == 18
 
 

@@ -15,11 +15,11 @@ import pytest
 import torch
 
 from conftest import synthetic_world_shards
+from indoordepth.config import TrainConfig
 from indoordepth.demo.run import DEMO_TRAINING
 from indoordepth.evaluate.metrics import compute_depth_metrics, log_correlation
 from indoordepth.synthetic.world import DEFAULT_PRESET, demo_build_config
 from indoordepth.training.batch import collate, resize_batch
-from indoordepth.training.config import TrainConfig
 from indoordepth.training.dataset import ShardDataset
 from indoordepth.training.diagnostics import WorldData, depth_through_true_poses, pose_through_true_depth
 from indoordepth.training.trainer import TrainingError, train

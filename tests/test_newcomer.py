@@ -8,15 +8,15 @@ from pathlib import Path
 
 import pytest
 
-import indoordepth.training.config as config_mod
+import indoordepth.config as config_mod
 from indoordepth.cli.config_options import read_options_file
 from indoordepth.cli.eval import main as eval_cli
 from indoordepth.cli.predict import main as predict_cli
 from indoordepth.cli.prep import BUILD_FIELDS, BUILD_SECTIONS
 from indoordepth.cli.prep import main as prep_cli
 from indoordepth.cli.train import main as train_cli
+from indoordepth.config import TrainConfig
 from indoordepth.synthetic.world import DEFAULT_FRAMES, DEMO_BUILD_CONFIG, DEMO_SOURCE_OFFSET, demo_build_config
-from indoordepth.training.config import TrainConfig
 
 REPO = Path(__file__).resolve().parent.parent
 README = (REPO / "README.md").read_text()

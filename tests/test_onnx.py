@@ -30,7 +30,6 @@ from indoordepth.inference.predict_onnx import predict_depth as onnx_depth
 from indoordepth.inference.predict_torch import predict_depth as torch_depth
 from indoordepth.pipeline.frames import resize_rgb
 from indoordepth.provenance import sha256_file
-from indoordepth.training import checkpoint as ckpt
 
 TINY_RUN = [
     "--image-size",
@@ -114,7 +113,7 @@ def export_error_starts(capsys: pytest.CaptureFixture, start: str) -> bool:
 
 def graph_errors(checkpoint: Path, model: Path) -> dict[tuple[int, int, int], float]:
     """Max relative error of the ONNX graph's depth against the DepthNet's on the same images and K⁻¹, per (W, H, N)."""
-    net, _, _ = ckpt.load_depth_net(checkpoint)
+    net, _, _ = model_file.load_depth_net(checkpoint)
     session = OnnxDepthModel.load(model).session
     frames = video_frames("nyu_0")
     errors = {}
@@ -222,7 +221,7 @@ def test_a_fixed_size_export_takes_its_size_only_and_predicts_the_torch_depth_at
     assert model.session.get_inputs()[0].shape == ["N", 3, 128, 160]
     frames = [cv2.resize(frame, (500, 375)) for frame in video_frames("nyu_1")[:2]]
     K_list = [default_intrinsics(500, 375)] * 2
-    net, _, _ = ckpt.load_depth_net(model_file.resolve_checkpoint(run))
+    net, _, _ = model_file.load_depth_net(model_file.resolve_checkpoint(run))
     expected = torch_depth(net, frames, K_list, network_size=(160, 128))  # the .pt model run at 160x128
     for depth, reference in zip(onnx_depth(model, frames, K_list), expected, strict=True):
         assert np.max(np.abs(depth - reference) / reference) <= PARITY

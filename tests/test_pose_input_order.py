@@ -5,9 +5,9 @@ from __future__ import annotations
 import pytest
 import torch
 
+from indoordepth.config import ConfigError, TrainConfig, config_from_dict
 from indoordepth.model.geometry import invert_transform, pose_vector_to_matrix
 from indoordepth.model.pose_net import PoseNet
-from indoordepth.training.config import ConfigError, TrainConfig, config_from_dict
 from indoordepth.training.objective import SelfSupervisedObjective
 
 HEIGHT, WIDTH = 64, 64

@@ -13,9 +13,9 @@ import pytest
 from conftest import TINY_BUILD
 from indoordepth.cli.prep import main as prep_cli
 from indoordepth.cli.train import main as train_cli
+from indoordepth.config import config_from_dict
 from indoordepth.inference import model_file
 from indoordepth.training import checkpoint as ckpt
-from indoordepth.training.config import config_from_dict
 from indoordepth.training.objective import SelfSupervisedObjective
 from indoordepth.training.runtime import setup_placement
 from indoordepth.training.setup import build_train_state

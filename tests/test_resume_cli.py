@@ -15,9 +15,8 @@ import pytest
 from conftest import TINY_BUILD
 from indoordepth.cli.prep import main as prep
 from indoordepth.cli.train import main as train_cli
+from indoordepth.config import ConfigError, TrainConfig
 from indoordepth.inference import model_file
-from indoordepth.training import checkpoint as ckpt
-from indoordepth.training.config import ConfigError, TrainConfig
 from indoordepth.training.trainer import train
 
 # Tiny but real: 64×64, batch 2 (8 samples: 4 steps an epoch), no residual pose block, every step logged.
@@ -151,7 +150,7 @@ def test_resume_accepts_the_original_options_and_a_config_file_with_the_runs_val
     ]
     args = build_parser().parse_args(argv)
     config = resume_config(args.resume, config_overrides(args), args.config, args.run)
-    recorded = ckpt.checkpoint_config(model_file.load(model_file.run_checkpoint_path(run)), run)
+    recorded = model_file.checkpoint_config(model_file.load(model_file.run_checkpoint_path(run)), run)
     assert config == recorded.replace(max_steps=3, time_limit=60.0, checkpoint_every=2, verify_shards=False)
     preset.write_text("ssim_k: 3\n")
     with pytest.raises(ConfigError, match=r"cannot change --ssim-k when resuming .*: the run has 5\.0, given 3\.0 "):
@@ -177,7 +176,7 @@ def test_resume_refuses_shards_whose_dataset_sha256_is_not_the_runs(
 
 
 def test_the_per_option_rules_are_read_from_the_options_themselves() -> None:
-    from indoordepth.training.config import PATH_FIELDS, RESUMABLE, network_options
+    from indoordepth.config import PATH_FIELDS, RESUMABLE, network_options
 
     assert {"max_steps", "time_limit", "epochs", "device", "verify_shards"} <= RESUMABLE
     assert not {"lr", "num_layers", "shards", "seed", "image_width"} & RESUMABLE

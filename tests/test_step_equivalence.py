@@ -17,12 +17,12 @@ import torch
 from torch import Tensor
 
 from indoordepth.camera import TRAIN_HEIGHT, TRAIN_K, TRAIN_WIDTH
+from indoordepth.config import TrainConfig
 from indoordepth.model.depth_net import coefficients_to_disparity
 from indoordepth.model.geometry import backproject, compose_transforms, norm_pix_coords, warp
 from indoordepth.model.losses import LossFrames, LossResult
 from indoordepth.model.view_synthesis import ViewSynthesis
 from indoordepth.training.batch import TrainBatch
-from indoordepth.training.config import TrainConfig
 from indoordepth.training.objective import SelfSupervisedObjective
 
 HEIGHT, WIDTH, BATCH = 64, 96, 2

@@ -17,14 +17,13 @@ import torch.multiprocessing as mp
 from conftest import RAW_FRAME, video_frames
 from indoordepth.cli.prep import main as prep
 from indoordepth.cli.train import main as train_cli
+from indoordepth.config import ConfigError, TrainConfig, resolve_config
 from indoordepth.inference import model_file
 from indoordepth.model.geometry import resample
 from indoordepth.model.weights import WeightsError
 from indoordepth.pipeline.rawio import read_pgm
 from indoordepth.pipeline.rawscene import write_raw_scene
-from indoordepth.training import checkpoint as ckpt
 from indoordepth.training import setup, trainer
-from indoordepth.training.config import ConfigError, TrainConfig, resolve_config
 from indoordepth.training.dataset import ShardDataset
 from indoordepth.training.objective import SelfSupervisedObjective
 from indoordepth.training.runtime import Placement
@@ -372,7 +371,7 @@ def test_run_folder_records_config_provenance_and_validation(depth_shards, tmp_p
         if "val_abs_rel" in line
     ]
     # The logged figures are the validation of the final weights, recomputed here.
-    net, _, _ = ckpt.load_depth_net(model_file.run_checkpoint_path(tmp_path / "run"))
+    net, _, _ = model_file.load_depth_net(model_file.run_checkpoint_path(tmp_path / "run"))
     again = validation_metrics(
         net,
         ShardDataset([shards], seed=0, augment=False, verify=False),
@@ -443,7 +442,7 @@ def test_config_file_errors_name_the_file(tmp_path):
 def test_export_holds_the_depth_net_and_loads_safely(shards, tmp_path):
     train(tiny(shards, max_steps=1), tmp_path / "run", progress=False, log=lambda _: None)
     assert train_cli(["export", str(tmp_path / "run"), str(tmp_path / "model.pt")]) == 0
-    net, config, state = ckpt.load_depth_net(tmp_path / "model.pt")
+    net, config, state = model_file.load_depth_net(tmp_path / "model.pt")
     assert state["format"] == model_file.EXPORT_FORMAT and "pose_net" not in state and "optimizer" not in state
     trained = model_file.load(model_file.run_checkpoint_path(tmp_path / "run"))["depth_net"]
     for key, value in net.state_dict().items():
@@ -451,7 +450,7 @@ def test_export_holds_the_depth_net_and_loads_safely(shards, tmp_path):
     wrong = {**state, "depth_net": {k: v for k, v in state["depth_net"].items() if not k.startswith("decoder")}}
     model_file.save(tmp_path / "broken.pt", wrong)
     with pytest.raises(WeightsError, match="missing"):
-        ckpt.load_depth_net(tmp_path / "broken.pt")
+        model_file.load_depth_net(tmp_path / "broken.pt")
 
 
 def test_compile_loss_through_the_cli_gives_the_eager_losses(shards, tmp_path):
@@ -487,7 +486,7 @@ def test_compile_loss_through_the_cli_gives_the_eager_losses(shards, tmp_path):
 
 
 def test_configs_saved_with_a_boolean_compile_still_load():
-    from indoordepth.training.config import config_from_dict
+    from indoordepth.config import config_from_dict
 
     assert config_from_dict({"compile": True}).runtime.compile == "all"
     assert config_from_dict({"compile": False}).runtime.compile == "off"

@@ -32,10 +32,9 @@ from indoordepth.devices import resolve_device
 from indoordepth.evaluate import PROTOCOLS, evaluate
 from indoordepth.evaluate.runner import EvalError
 from indoordepth.inference.disparity import network_disparity
-from indoordepth.inference.model_file import resolve_checkpoint
+from indoordepth.inference.model_file import open_depth_net, resolve_checkpoint
 from indoordepth.options import non_negative_int, positive_int
 from indoordepth.pipeline.testset_reader import TestSet
-from indoordepth.training.checkpoint import open_depth_net
 
 PROG = "indoor-eval"
 INTERRUPTED = "interrupted; nothing was written (the results already in --out are as they were)"

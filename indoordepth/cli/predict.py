@@ -108,8 +108,8 @@ def build_parser() -> argparse.ArgumentParser:
 def load_torch_model(args: argparse.Namespace) -> DepthFunction:
     """The depth function of a run, checkpoint or .pt export on --device, saying what was loaded."""
     from indoordepth.devices import resolve_device
+    from indoordepth.inference.model_file import open_depth_net
     from indoordepth.inference.predict_torch import predict_depth
-    from indoordepth.training.checkpoint import open_depth_net
 
     model = open_depth_net(args.checkpoint, resolve_device(args.device))
     print(model.summary())

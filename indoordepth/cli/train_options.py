@@ -1,4 +1,4 @@
-"""`indoor-train`'s options: one per training config field (indoordepth/training/config.py), by section."""
+"""`indoor-train`'s options: one per training config field (indoordepth/config.py), by section."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import argparse
 from typing import Any
 
 from indoordepth.cli.config_options import add_section_options, given_values
-from indoordepth.training.config import FIELDS, SECTIONS
+from indoordepth.config import FIELDS, SECTIONS
 
 SECTION_TITLES = {
     "data": "data",

@@ -36,14 +36,13 @@ import torch
 from indoordepth.cli.eval import main as eval_main
 from indoordepth.cli.prep import main as prep_main
 from indoordepth.cli.train import main as train_main
+from indoordepth.config import TrainConfig, parse_size, read_config_file
 from indoordepth.demo.report import metrics_table, plot_training, read_metrics
 from indoordepth.errors import IndoorDepthError
 from indoordepth.evaluate.baselines import constant_baseline, layout_prior
 from indoordepth.files import atomic_write_bytes, atomic_write_json
 from indoordepth.inference import model_file
 from indoordepth.synthetic.world import DEFAULT_PRESET, DEMO_SOURCE_OFFSET, PRESETS, demo_build_config
-from indoordepth.training import checkpoint
-from indoordepth.training.config import TrainConfig, parse_size, read_config_file
 from indoordepth.training.diagnostics import WorldData, read_pose
 from indoordepth.training.objective import SelfSupervisedObjective
 
@@ -217,7 +216,7 @@ def pose_against_truth(world: World, run_dir: Path) -> dict[str, float]:
     """The trained pose net's composed transform against the world's exact poses on its first training
     samples (`training/diagnostics.read_pose`, through the trained depth, median-scaled to the truth)."""
     state = model_file.load(model_file.run_checkpoint_path(run_dir))
-    config = checkpoint.checkpoint_config(state, run_dir)
+    config = model_file.checkpoint_config(state, run_dir)
     model = SelfSupervisedObjective(config)
     model.depth_net.load_state_dict(state["depth_net"])
     model.pose_net.load_state_dict(state["pose_net"])

@@ -27,12 +27,12 @@ from typing import Any
 
 from torch import Tensor, nn
 
+from indoordepth.config import ConfigError, TrainConfig
 from indoordepth.inference.model_file import EXPORT_FORMAT, VERSION, CheckpointError, provenance, save_model_file
 from indoordepth.model.depth_net import DepthNet
 from indoordepth.model.resnet import AUTHORS_ENCODER_EXTRAS
 from indoordepth.model.weights import check_state, load_state_dict_file
 from indoordepth.provenance import sha256_file
-from indoordepth.training.config import ConfigError, TrainConfig
 from indoordepth.training.objective import pose_net_of
 
 ENCODER_FILE = "encoder.pth"

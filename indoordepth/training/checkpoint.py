@@ -4,7 +4,7 @@ A training checkpoint (`RUN/checkpoints/last.pt`; with --keep-checkpoints also `
 exported model are the two formats of one .pt file, which `inference/model_file.py` reads and writes. This
 module saves and resumes a run's state (`save_training`, `load_training`), exports its depth net
 (`export_depth_model`), starts a new run from a file's networks (`init_networks`), and reads the config
-either format carries (`checkpoint_config`; the depth net with it: `load_depth_net`, `open_depth_net`).
+either format carries through `inference/model_file.py` (`checkpoint_config`).
 """
 
 from __future__ import annotations
@@ -19,22 +19,22 @@ from typing import Any
 import torch
 from torch import nn
 
+from indoordepth.config import TrainConfig, network_options
 from indoordepth.files import atomic_path
 from indoordepth.inference.model_file import (
     EXPORT_FORMAT,
     TRAINING_FORMAT,
     VERSION,
     CheckpointError,
+    checkpoint_config,
     load,
     provenance,
     resolve_checkpoint,
     save,
     save_model_file,
 )
-from indoordepth.model.depth_net import DepthNet
 from indoordepth.model.weights import load_state_strict
 from indoordepth.provenance import sha256_file
-from indoordepth.training.config import ConfigError, TrainConfig, config_from_dict, network_options
 
 
 @dataclass
@@ -93,13 +93,6 @@ def load_training(checkpoint: dict[str, Any], state: TrainState, path: Path) -> 
     set_rng_state(checkpoint["rng"])
 
 
-def checkpoint_config(state: dict[str, Any], path: Path) -> TrainConfig:
-    try:
-        return config_from_dict(state["config"])
-    except (KeyError, TypeError, ConfigError) as err:
-        raise CheckpointError(f"{path}: checkpoint config is unusable ({err})") from err
-
-
 def rng_state() -> dict[str, Any]:
     state: dict[str, Any] = {"torch": torch.get_rng_state()}
     if torch.cuda.is_available():
@@ -138,49 +131,6 @@ def export_depth_model(
     }
     save_model_file(out, export, force, log)
     return export
-
-
-def load_depth_net(path: Path, device: torch.device | str = "cpu") -> tuple[DepthNet, TrainConfig, dict[str, Any]]:
-    """The depth net of a training checkpoint or an exported model, in eval mode on `device`."""
-    state = load(path)
-    config = checkpoint_config(state, path)
-    net = DepthNet(config.model.num_layers)
-    if "depth_net" not in state:
-        raise CheckpointError(f"{path}: no depth_net weights in the checkpoint")
-    load_state_strict(net, state["depth_net"], f"{path}: depth_net does not match the code")
-    net.eval().to(device)
-    return net, config, state
-
-
-@dataclass(frozen=True)
-class LoadedDepthNet:
-    """The depth net that `indoor-eval` and `indoor-predict` run, and the file it came from."""
-
-    path: Path  # the checkpoint or export file (a run folder resolved to its last checkpoint)
-    device: torch.device
-    net: DepthNet
-    config: TrainConfig
-    state: dict[str, Any]
-
-    @property
-    def network_size(self) -> tuple[int, int]:
-        """(W, H) the net was trained at."""
-        return self.config.data.image_width, self.config.data.image_height
-
-    def summary(self) -> str:
-        """What was loaded, in one line."""
-        return (
-            f"checkpoint {self.path}: {self.state['format']}, step {self.state.get('step')}, "
-            f"ResNet-{self.config.model.num_layers} depth net; device {self.device}"
-        )
-
-
-def open_depth_net(checkpoint: Path, device: torch.device) -> LoadedDepthNet:
-    """The depth net of a run folder, a training checkpoint or an exported model, in eval mode on `device`
-    (from `devices.resolve_device`)."""
-    path = resolve_checkpoint(checkpoint)
-    net, config, state = load_depth_net(path, device)
-    return LoadedDepthNet(path, device, net, config, state)
 
 
 def init_networks(path: Path, depth_net: nn.Module, pose_net: nn.Module, config: TrainConfig) -> dict[str, Any]:

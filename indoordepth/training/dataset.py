@@ -28,6 +28,7 @@ import torch
 import torch.nn.functional as F
 from torch.utils.data import DataLoader, Dataset, Sampler
 
+from indoordepth.config import NUM_LINE_SETS, NUM_PLANE_SETS
 from indoordepth.errors import IndoorDepthError
 from indoordepth.inference.network_input import resize_with_intrinsics, to_unit_float
 from indoordepth.machine import exit_with
@@ -38,8 +39,6 @@ from indoordepth.provenance import sha256_file
 from indoordepth.training.augment import Augmentation, AugmentConfig, hflip_sample, jitter
 from indoordepth.training.batch import TrainSample, collate, resize_keysets
 from indoordepth.training.keysets import (
-    NUM_LINE_SETS,
-    NUM_PLANE_SETS,
     POINTS_PER_LINE_SET,
     POINTS_PER_PLANE_SET,
     line_keysets,

@@ -31,6 +31,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from indoordepth.config import TrainConfig
 from indoordepth.model.depth_net import DepthNet
 from indoordepth.model.geometry import backproject, compose_transforms, resample, warp, warp_grid
 from indoordepth.model.losses import LossFrames, photometric_error
@@ -38,7 +39,6 @@ from indoordepth.model.pose_net import MIRROR_X, PoseNet
 from indoordepth.model.view_synthesis import PoseChain, ViewSynthesis, synthesize_views
 from indoordepth.synthetic.world import ground_truth_pose
 from indoordepth.training.batch import TrainBatch, collate, resize_batch
-from indoordepth.training.config import TrainConfig
 from indoordepth.training.dataset import ShardDataset, loader_sampler, make_loader
 from indoordepth.training.health import rotation_degrees
 from indoordepth.training.objective import SelfSupervisedObjective

@@ -42,8 +42,6 @@ MAX_DEPTH_SCALE_CHANGE = 1e3
 EQUAL_STAGES_SPREAD = 0.005
 WORSE_THAN_UNWARPED = 1.1
 
-COLLAPSE_ACTIONS = ("warn", "stop")
-
 
 def rotation_degrees(R: Tensor) -> Tensor:
     """Rotation angles (B,) in degrees of rotation matrices (B, 3, 3)."""

@@ -23,9 +23,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-NUM_PLANE_SETS = 512
+from indoordepth.config import NUM_LINE_SETS, NUM_PLANE_SETS
+
 POINTS_PER_PLANE_SET = 4
-NUM_LINE_SETS = 128
 POINTS_PER_LINE_SET = 3
 
 

@@ -12,6 +12,7 @@ from typing import cast
 import torch
 from torch import Tensor, nn
 
+from indoordepth.config import TrainConfig
 from indoordepth.model.depth_net import DepthNet
 from indoordepth.model.geometry import backproject
 from indoordepth.model.losses import IndoorDepthLoss, LossFrames
@@ -19,7 +20,6 @@ from indoordepth.model.pose_net import PoseInputOrder, PoseNet
 from indoordepth.model.resnet import load_imagenet_weights
 from indoordepth.model.view_synthesis import PoseChain, synthesize_views
 from indoordepth.training.batch import TrainBatch
-from indoordepth.training.config import TrainConfig
 from indoordepth.training.health import health_stats
 
 

@@ -21,12 +21,11 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
+from indoordepth.config import check_image_size
 from indoordepth.files import atomic_write_bytes, check_replace
-from indoordepth.inference.model_file import CheckpointError, provenance
+from indoordepth.inference.model_file import CheckpointError, load_depth_net, provenance
 from indoordepth.inference.onnx_format import DEPTH, DISPARITY, EXTRA, IMAGE, K_INV, OPSET, ModelInfo, OnnxModelError
 from indoordepth.provenance import sha256_file
-from indoordepth.training.checkpoint import load_depth_net
-from indoordepth.training.config import check_image_size
 
 
 class DepthGraph(nn.Module):

@@ -7,10 +7,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from indoordepth.errors import IndoorDepthError
-from indoordepth.inference.model_file import load, run_checkpoint_path
-from indoordepth.training.checkpoint import checkpoint_config
-from indoordepth.training.config import (
+from indoordepth.config import (
     FIELDS,
     RESUMABLE,
     ConfigError,
@@ -22,6 +19,8 @@ from indoordepth.training.config import (
     read_config_file,
     resolve_config,
 )
+from indoordepth.errors import IndoorDepthError
+from indoordepth.inference.model_file import checkpoint_config, load, run_checkpoint_path
 
 
 def _same_folders(a: tuple[str, ...], b: tuple[str, ...]) -> bool:

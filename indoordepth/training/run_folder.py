@@ -14,6 +14,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, TextIO
 
+from indoordepth.config import RESUMABLE, TrainConfig, config_from_dict
 from indoordepth.errors import IndoorDepthError
 from indoordepth.files import (
     LockHeld,
@@ -25,7 +26,6 @@ from indoordepth.files import (
     remove_stale_temporaries,
 )
 from indoordepth.inference.model_file import run_checkpoint_path
-from indoordepth.training.config import RESUMABLE, TrainConfig, config_from_dict
 from indoordepth.training.runtime import TrainingError
 
 RECORDS = ("config.json", "run.json", "metrics.jsonl")

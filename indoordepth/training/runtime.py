@@ -11,11 +11,6 @@ import torch.distributed as dist
 from indoordepth.devices import resolve_device
 from indoordepth.errors import IndoorDepthError
 
-AMP_MODES = ("auto", "bf16", "fp16", "off")
-# torch.compile: nothing; the photometric error map (SSIM′'s pooling and element-wise maps fused);
-# the whole objective.
-COMPILE_MODES = ("off", "loss", "all")
-
 
 class TrainingError(IndoorDepthError):
     """A run that cannot start or must stop (bad input, a foreign run folder, diverged losses)."""

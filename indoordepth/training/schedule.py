@@ -6,8 +6,6 @@ from __future__ import annotations
 import math
 from typing import Protocol
 
-LR_SCHEDULES = ("step", "cosine")
-
 
 class Schedule(Protocol):
     """What the learning rate depends on (`OptimConfig` is one)."""

@@ -14,9 +14,9 @@ import torch
 from torch import nn
 
 from indoordepth.camera import TRAIN_HEIGHT, TRAIN_WIDTH
+from indoordepth.config import OptimConfig, TrainConfig
 from indoordepth.training import checkpoint as ckpt
 from indoordepth.training.augment import AugmentConfig
-from indoordepth.training.config import OptimConfig, TrainConfig
 from indoordepth.training.dataset import ShardDataset, loader_sampler, make_loader
 from indoordepth.training.objective import SelfSupervisedObjective
 from indoordepth.training.runtime import Placement, TrainingError

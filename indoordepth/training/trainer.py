@@ -27,10 +27,10 @@ import torch.distributed as dist
 from torch import Tensor, nn
 from tqdm import tqdm
 
+from indoordepth.config import TrainConfig
 from indoordepth.inference import model_file
 from indoordepth.training import checkpoint as ckpt
 from indoordepth.training.batch import TrainBatch, prepare_batch
-from indoordepth.training.config import TrainConfig
 from indoordepth.training.dataset import ShardDataset, loader_sampler
 from indoordepth.training.health import CollapseDetector
 from indoordepth.training.meter import StepMeter

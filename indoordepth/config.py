@@ -29,10 +29,18 @@ from indoordepth.model.resnet import RESNET_DEPTHS
 from indoordepth.model.view_synthesis import POSE_CHAINS
 from indoordepth.network_size import network_size_problem, parse_size
 from indoordepth.options import Option, field_option, flag_of, option, read_config_mapping, section_fields
-from indoordepth.training.health import COLLAPSE_ACTIONS
-from indoordepth.training.keysets import NUM_LINE_SETS, NUM_PLANE_SETS
-from indoordepth.training.runtime import AMP_MODES, COMPILE_MODES
-from indoordepth.training.schedule import LR_SCHEDULES
+
+# The choices of options whose modules sit above this one (training/), declared here so that
+# reading a config (as inference does) loads nothing of training.
+AMP_MODES = ("auto", "bf16", "fp16", "off")
+# torch.compile: nothing; the photometric error map (SSIM′'s pooling and element-wise maps fused);
+# the whole objective.
+COMPILE_MODES = ("off", "loss", "all")
+LR_SCHEDULES = ("step", "cosine")
+COLLAPSE_ACTIONS = ("warn", "stop")
+# Key sets drawn per sample (training/keysets.py): planes of 4 points, lines of 3.
+NUM_PLANE_SETS = 512
+NUM_LINE_SETS = 128
 
 if TYPE_CHECKING:
     from _typeshed import DataclassInstance
