@@ -2,7 +2,7 @@
 
 `tests/data/authors_forward_golden.npz` holds one float64 forward and backward pass of the
 authors' IndoorDepth code (fcntes/IndoorDepth at 0d56543) on two NYU triplets, one of them flipped,
-with colour jitter and the authors' key sets; `tests/authors_files.py` regenerates its weights
+with colour jitter and the authors' key sets; `tests/helpers/authors_files.py` regenerates its weights
 from the stored fill rule. Here they are written in the authors' file layout, imported with
 `import_authors`, and the project's own objective runs on the same batch in float64 with batch
 norm in train mode.
@@ -24,7 +24,7 @@ import pytest
 import torch
 from torch import Tensor
 
-from authors_files import authors_weights, load_golden, weights_checksum, write_authors_folder
+from helpers.authors_files import authors_weights, load_golden, weights_checksum, write_authors_folder
 from indoordepth.model import geometry, losses
 from indoordepth.model.losses import photometric_error
 from indoordepth.model.view_synthesis import ViewSynthesis, synthesize_views

@@ -11,6 +11,7 @@ import h5py
 import numpy as np
 import pytest
 
+from helpers.shards import SMALL, TWO_SCENES, build
 from indoordepth.camera import TRAIN_K
 from indoordepth.cli.prep import main
 from indoordepth.pipeline import build as build_mod
@@ -20,14 +21,6 @@ from indoordepth.pipeline.planes import SuperpixelParams
 from indoordepth.pipeline.rawio import list_scene, synchronise
 from indoordepth.pipeline.shards import ShardReader, content_sha256
 from indoordepth.provenance import sha256_file
-
-# 10 frames a scene, targets every 2nd frame with sources ±2: targets 2, 4, 6 → 3 samples, 5 frames.
-SMALL = ["--stride", "2", "--source-offset", "2", "--no-progress"]
-TWO_SCENES = {"bedroom_0001": ("nyu_0", 10), "living_room_0001": ("nyu_1", 10)}
-
-
-def build(root: Path, out: Path, *extra: str) -> int:
-    return main(["build-shards", str(root), str(out), *SMALL, "--workers", "1", *extra])
 
 
 def shard_paths(out: Path) -> list[Path]:

@@ -17,7 +17,10 @@ import pytest
 import torch
 
 import indoordepth
-from conftest import TINY_BUILD
+from helpers.checkpoints import random_depth_net, write_checkpoint
+from helpers.frames import nyu_frame
+from helpers.shards import TINY_BUILD
+from helpers.testsets import make_nyu_testset
 from indoordepth.cli.eval import build_parser as eval_parser
 from indoordepth.cli.eval import main as eval_cli
 from indoordepth.cli.eval import run as eval_run
@@ -30,8 +33,6 @@ from indoordepth.cli.prep import run_subcommand
 from indoordepth.cli.train import main as train_cli
 from indoordepth.errors import IndoorDepthError
 from indoordepth.training.checkpoint import TRAINING_FORMAT
-from test_eval_cli import random_depth_net, write_checkpoint
-from test_testsets import make_nyu_testset, nyu_frame
 
 TRAIN_OPTIONS = [
     "--image-size",

@@ -1,7 +1,4 @@
-"""`indoor-eval` end to end: a randomly initialised ResNet-18 DepthNet on a tiny NYU test set.
-
-The helpers that write checkpoints also serve tests/test_predict.py.
-"""
+"""`indoor-eval` end to end: a randomly initialised ResNet-18 DepthNet on a tiny NYU test set."""
 
 from __future__ import annotations
 
@@ -15,41 +12,16 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+from helpers.checkpoints import DATA_SHA, random_depth_net, write_checkpoint
+from helpers.testsets import make_nyu_testset
 from indoordepth.camera import TRAIN_K
 from indoordepth.cli.eval import main
 from indoordepth.evaluate import METRIC_NAMES, compute_depth_metrics, median_scale
 from indoordepth.model.depth_net import DepthNet
 from indoordepth.pipeline.frames import crop, resize_rgb
 from indoordepth.pipeline.testsets import TestSet
-from indoordepth.training.checkpoint import EXPORT_FORMAT, TRAINING_FORMAT, VERSION, save
+from indoordepth.training.checkpoint import EXPORT_FORMAT, TRAINING_FORMAT
 from indoordepth.training.config import TrainConfig
-from test_testsets import make_nyu_testset
-
-DATA_SHA = ["ab" * 32]  # stands for the sha256 of the training shards' manifest
-
-
-def random_depth_net(seed: int = 0) -> DepthNet:
-    torch.manual_seed(seed)
-    return DepthNet(18).eval()
-
-
-def write_checkpoint(path: Path, net: DepthNet, fmt: str = EXPORT_FORMAT, step: int = 0, **config: object) -> Path:
-    """An exported model (default) or a training checkpoint holding `net`'s weights and TrainConfig.of(**config)."""
-    state: dict[str, object] = {
-        "format": fmt,
-        "version": VERSION,
-        "config": TrainConfig.of(**config).to_dict(),
-        "depth_net": net.state_dict(),
-        "step": step,
-        "epoch": 0,
-        "dataset_sha256": DATA_SHA,
-        "package_version": "0.1.0",
-        "git_commit": "test",
-    }
-    if fmt == TRAINING_FORMAT:
-        state["batches_done"] = 0
-    save(path, state)
-    return path
 
 
 def one_error_line(capsys: pytest.CaptureFixture) -> str:

@@ -14,12 +14,12 @@ import pytest
 import torch
 from torch import Tensor
 
+from helpers.testsets import make_nyu_testset, make_scannet_root, write_labeled_mat, write_list, write_splits_mat
 from indoordepth.camera import TRAIN_K
 from indoordepth.evaluate import PROTOCOLS, EvalResult, evaluate
 from indoordepth.pipeline.frames import resize_nearest
 from indoordepth.pipeline.testsets import TestSet, build_nyu_testset, build_scannet_testset
 from indoordepth.point_cloud import write_ply
-from test_testsets import make_nyu_testset, make_scannet_root, write_labeled_mat, write_list, write_splits_mat
 
 METRICS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "log10", "a1", "a2", "a3", "log_corr")
 

@@ -9,26 +9,22 @@ import signal
 import subprocess
 import sys
 import tempfile
-import time
-from collections.abc import Callable
 from pathlib import Path
 
 import cv2
-import numpy as np
 import pytest
 
 import indoordepth.files as files
-from conftest import TINY_BUILD, video_frames
+from helpers.checkpoints import random_depth_net, write_checkpoint
+from helpers.frames import nyu_frame
+from helpers.paths import REPO
+from helpers.processes import alive, children, start_two_worker_build, wait_for
+from helpers.shards import TINY_BUILD
 from indoordepth.cli.predict import main as predict_cli
 from indoordepth.cli.train import main as train_cli
-from indoordepth.pipeline.rawscene import write_raw_scene
 from indoordepth.training import checkpoint as ckpt
 from indoordepth.training.config import TrainConfig
 from indoordepth.training.trainer import TrainingError, train
-from test_eval_cli import random_depth_net, write_checkpoint
-from test_testsets import nyu_frame
-
-REPO = Path(__file__).resolve().parent.parent
 
 
 def one_line(stderr: str, prog: str) -> str:
@@ -140,84 +136,6 @@ def test_a_full_disk_while_predicting_is_one_line_and_leaves_no_file_of_that_ima
         == f"{out / 'b_depth.npy'}: cannot write (No space left on device)"
     )
     assert sorted(p.name for p in out.iterdir()) == ["a_depth.npy", "a_depth.png", "a_depth_vis.png"]
-
-
-def children(pid: int) -> list[int]:
-    """PIDs of the live processes whose parent is `pid` (Linux /proc)."""
-    found = []
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
-            except OSError:
-                continue
-            if int(fields[1]) == pid and fields[0] != "Z":
-                found.append(int(entry.name))
-    return found
-
-
-def alive(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except OSError:
-        return False
-    return state != "Z"
-
-
-def wait_for(condition: Callable[[], bool], seconds: float) -> bool:
-    deadline = time.monotonic() + seconds
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(0.1)
-    return condition()
-
-
-def start_two_worker_build(raw_depth: np.ndarray, tmp_path: Path, stderr: int) -> tuple[subprocess.Popen, list[int]]:
-    """build-shards --workers 2 of two 40-frame scenes (enough that the workers are busy for a while),
-    started once both worker processes run: (the build, their pids)."""
-    root = tmp_path / "raw"
-    for k, video in enumerate(("nyu_0", "nyu_1")):
-        frames = video_frames(video)
-        write_raw_scene(
-            root / f"scene_{k:04d}",
-            [frames[i % 8] for i in range(40)],
-            [raw_depth] * 40,
-            start_time=1294851000.0 + 100 * k,
-            seed=k,
-        )
-    build = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "indoordepth.cli.prep",
-            "build-shards",
-            str(root),
-            str(tmp_path / "out"),
-            "--stride",
-            "1",
-            "--source-offset",
-            "1",
-            "--no-progress",
-            "--workers",
-            "2",
-        ],
-        cwd=REPO,
-        stdout=subprocess.DEVNULL,
-        stderr=stderr,
-        text=True,
-    )
-    workers: list[int] = []
-
-    def started() -> bool:
-        workers[:] = [pid for pid in children(build.pid) if b"LokyProcess" in Path(f"/proc/{pid}/cmdline").read_bytes()]
-        return len(workers) == 2
-
-    if not wait_for(started, 120):
-        build.kill()
-        pytest.fail("two worker processes start")
-    time.sleep(1.0)  # into the first scenes
-    return build, workers
 
 
 def test_kill_9_of_a_two_worker_build_leaves_no_worker_process(raw_depth, tmp_path: Path) -> None:

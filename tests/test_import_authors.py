@@ -1,6 +1,6 @@
 """`indoor-train import-authors` and `--init-from`: the authors' save_model folders as exports, fine-tuning.
 
-The folders are written in the authors' layout and key names (tests/authors_files.py, from the
+The folders are written in the authors' layout and key names (tests/helpers/authors_files.py, from the
 golden file's fill rule), in float32 as their released files are.
 """
 
@@ -15,8 +15,10 @@ import numpy as np
 import pytest
 import torch
 
-from authors_files import authors_weights, load_golden, write_authors_folder
-from conftest import RAW_FRAME, VIDEOS, video_frames
+from helpers.authors_files import authors_weights, load_golden, write_authors_folder
+from helpers.frames import video_frames
+from helpers.paths import RAW_FRAME, VIDEOS
+from helpers.testsets import make_nyu_testset
 from indoordepth.cli.eval import main as eval_cli
 from indoordepth.cli.predict import main as predict_cli
 from indoordepth.cli.prep import main as prep_cli
@@ -29,7 +31,6 @@ from indoordepth.pipeline.rawscene import write_raw_scene
 from indoordepth.provenance import sha256_file
 from indoordepth.training import checkpoint as ckpt
 from indoordepth.training.objective import SelfSupervisedObjective
-from test_testsets import make_nyu_testset
 
 POSE_FILES = ("pose_encoder.pth", "pose_rec.pth", "pose.pth", "pose_third.pth")
 # A CPU-sized fine-tuning run (the networks stay ResNet-18 with two residual blocks).

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import synthetic_world_shards
+from helpers.worlds import synthetic_world_shards
 from indoordepth.demo import DEMO_TRAINING
 from indoordepth.evaluate.metrics import compute_depth_metrics, log_correlation
 from indoordepth.synthetic.world import DEFAULT_PRESET, DEMO_BUILD_OPTIONS

@@ -18,8 +18,8 @@ import onnx
 import pytest
 import torch
 
-from authors_files import authors_weights, load_golden, write_authors_folder
-from conftest import video_frames
+from helpers.authors_files import authors_weights, load_golden, write_authors_folder
+from helpers.frames import video_frames
 from indoordepth.cli.predict import main as predict_cli
 from indoordepth.cli.train import main as train_cli
 from indoordepth.onnx_format import DEPTH, FORMAT, IMAGE, K_INV, OPSET, OnnxModelError

@@ -11,7 +11,7 @@ import sys
 import time
 from pathlib import Path
 
-from test_faults import alive, children, wait_for
+from helpers.processes import alive, children, wait_for
 
 REPO = Path(__file__).resolve().parent.parent
 OPTIONS = [

@@ -9,39 +9,17 @@ import numpy as np
 import pytest
 import torch
 
+from helpers.checkpoints import random_depth_net, write_checkpoint
+from helpers.frames import real_rgb, write_rgb, write_video
 from indoordepth.camera import RGB_K
 from indoordepth.cli.predict import main
 from indoordepth.predict import LEGEND_HEIGHT, InputError, default_intrinsics, depth_to_png_mm, iter_inputs
 from indoordepth.predict_torch import predict_depth
-from test_eval_cli import random_depth_net, write_checkpoint
-from test_testsets import nyu_frame
 
 
 @pytest.fixture(scope="module")
 def model(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return write_checkpoint(tmp_path_factory.mktemp("model") / "model.pt", random_depth_net())
-
-
-def real_rgb(size: tuple[int, int], frame: str = "1") -> np.ndarray:
-    """A real NYU frame resized to size = (W, H), (H, W, 3) uint8 RGB."""
-    return cv2.resize(nyu_frame(frame)[0], size, interpolation=cv2.INTER_AREA)
-
-
-def write_rgb(path: Path, rgb: np.ndarray) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    assert cv2.imwrite(str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-    return path
-
-
-def write_video(path: Path, frames: list[np.ndarray]) -> Path:
-    """An MJPG .avi of (H, W, 3) uint8 RGB frames."""
-    height, width = frames[0].shape[:2]
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (width, height))
-    assert writer.isOpened()
-    for frame in frames:
-        writer.write(cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
-    writer.release()
-    return path
 
 
 def read_outputs(out: Path, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

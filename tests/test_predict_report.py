@@ -9,12 +9,12 @@ import cv2
 import numpy as np
 import pytest
 
+from helpers.checkpoints import random_depth_net, write_checkpoint
+from helpers.frames import real_rgb, write_rgb, write_video
 from indoordepth.cli.predict import main
 from indoordepth.evaluate.runner import render_row
 from indoordepth.pictures import colourise
 from indoordepth.predict import LEGEND_HEIGHT, depth_picture
-from test_eval_cli import random_depth_net, write_checkpoint
-from test_predict import real_rgb, write_rgb, write_video
 
 
 @pytest.fixture(scope="module")

@@ -11,12 +11,12 @@ from pathlib import Path
 
 import pytest
 
-from conftest import TINY_BUILD, read_only_folder
+from helpers.folders import read_only_folder
+from helpers.shards import TINY_BUILD, TWO_SCENES, build
 from indoordepth.cli.prep import main
 from indoordepth.pipeline import manifest as manifest_mod
 from indoordepth.pipeline.rawio import list_scene, synchronise
 from indoordepth.provenance import sha256_file
-from test_build_shards import TWO_SCENES, build
 
 PARTS = [*TINY_BUILD, "--shard-frames", "5"]  # tiny_raw_root: one scene per shard, two shards
 LOCK = manifest_mod.LOCK  # in OUT_DIR, held by the build-shards or merge writing there

@@ -9,13 +9,13 @@ from pathlib import Path
 import pytest
 
 import indoordepth.evaluate.runner as runner
+from helpers.checkpoints import random_depth_net, write_checkpoint
+from helpers.frames import real_rgb, write_rgb
+from helpers.testsets import make_nyu_testset
 from indoordepth.cli.eval import main as eval_cli
 from indoordepth.cli.predict import main as predict_cli
 from indoordepth.files import hold_lock
 from indoordepth.training.checkpoint import TRAINING_FORMAT, load, save
-from test_eval_cli import random_depth_net, write_checkpoint
-from test_predict import real_rgb, write_rgb
-from test_testsets import make_nyu_testset
 
 
 def one_line(capsys: pytest.CaptureFixture, prog: str = "indoor-eval") -> str:

@@ -14,13 +14,13 @@ import h5py
 import numpy as np
 import pytest
 
-from conftest import TINY_BUILD
+from helpers.checkpoints import random_depth_net, write_checkpoint
+from helpers.frames import real_rgb, write_rgb, write_video
+from helpers.shards import TINY_BUILD
+from helpers.testsets import make_nyu_testset, make_scannet_root, write_list
 from indoordepth.cli.eval import main as eval_cli
 from indoordepth.cli.prep import main as prep_cli
 from indoordepth.cli.train import main as train_cli
-from test_eval_cli import random_depth_net, write_checkpoint
-from test_predict import real_rgb, write_rgb, write_video
-from test_testsets import make_nyu_testset, make_scannet_root, write_list
 
 REPO = Path(__file__).resolve().parent.parent
 # As in a UTF-8 locale (the test machines' C.UTF-8 escapes what stdout cannot encode; en_US.UTF-8 does not).

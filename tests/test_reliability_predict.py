@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from helpers.checkpoints import random_depth_net, write_checkpoint
+from helpers.frames import real_rgb, write_rgb, write_video
 from indoordepth.cli.predict import main
 from indoordepth.predict import iter_inputs
-from test_eval_cli import random_depth_net, write_checkpoint
-from test_predict import real_rgb, write_rgb, write_video
 
 
 @pytest.fixture(scope="module")

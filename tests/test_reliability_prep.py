@@ -12,10 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import TINY_BUILD
+from helpers.processes import start_two_worker_build
+from helpers.shards import TINY_BUILD
 from indoordepth.cli.prep import main as prep_cli
 from indoordepth.pipeline.manifest import hold_folder
-from test_faults import start_two_worker_build
 
 
 def one_line(capsys: pytest.CaptureFixture, prog: str = "indoor-prep build-shards") -> str:

@@ -8,13 +8,13 @@ from pathlib import Path
 import pytest
 import torch
 
-from authors_files import authors_weights, load_golden, write_authors_folder
+from helpers.authors_files import authors_weights, load_golden, write_authors_folder
+from helpers.checkpoints import random_depth_net, write_checkpoint
+from helpers.testsets import make_nyu_testset
 from indoordepth.cli.prep import main as prep_cli
 from indoordepth.cli.train import main as train_cli
 from indoordepth.provenance import sha256_file
 from indoordepth.training.checkpoint import TRAINING_FORMAT
-from test_eval_cli import random_depth_net, write_checkpoint
-from test_testsets import make_nyu_testset
 
 
 def one_line(capsys: pytest.CaptureFixture, prog: str) -> str:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import read_only_folder
+from helpers.folders import read_only_folder
 from indoordepth.cli.train import main as train_cli
 from indoordepth.training import checkpoint as ckpt
 from indoordepth.training import run_folder

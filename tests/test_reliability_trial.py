@@ -13,14 +13,14 @@ from pathlib import Path
 import pytest
 
 import indoordepth.predict as predict_module
+from helpers.checkpoints import random_depth_net, write_checkpoint
+from helpers.frames import real_rgb, write_rgb
+from helpers.testsets import make_nyu_testset
 from indoordepth.cli.eval import main as eval_cli
 from indoordepth.cli.predict import main as predict_cli
 from indoordepth.cli.prep import main as prep_cli
 from indoordepth.cli.train import main as train_cli
 from indoordepth.training import trainer
-from test_eval_cli import random_depth_net, write_checkpoint
-from test_predict import real_rgb, write_rgb
-from test_testsets import make_nyu_testset
 
 REPO = Path(__file__).resolve().parent.parent
 OPTIONS = [

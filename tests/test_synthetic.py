@@ -14,7 +14,7 @@ import pytest
 import scipy.io
 import torch
 
-from conftest import synthetic_world_shards
+from helpers.worlds import synthetic_world_shards
 from indoordepth.camera import CROP, KINECT_DEPTH_NUM, KINECT_INVALID, MAX_DEPTH_M, RAW_HEIGHT, RAW_WIDTH
 from indoordepth.evaluate.protocols import NYU_EVAL_WINDOW
 from indoordepth.model.geometry import warp

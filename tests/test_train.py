@@ -14,7 +14,8 @@ import pytest
 import torch
 import torch.multiprocessing as mp
 
-from conftest import RAW_FRAME, video_frames
+from helpers.frames import video_frames
+from helpers.paths import RAW_FRAME
 from indoordepth.cli.prep import main as prep
 from indoordepth.cli.train import main as train_cli
 from indoordepth.model.geometry import resample

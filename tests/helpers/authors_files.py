@@ -14,7 +14,9 @@ from typing import Any
 import numpy as np
 import torch
 
-GOLDEN = Path(__file__).parent / "data" / "authors_forward_golden.npz"
+from helpers.paths import DATA
+
+GOLDEN = DATA / "authors_forward_golden.npz"
 HE_GAIN = float(np.sqrt(2.0))
 
 

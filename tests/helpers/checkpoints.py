@@ -1,0 +1,37 @@
+"""Model files: a randomly initialised DepthNet saved as an exported model or a training checkpoint."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from indoordepth.model.depth_net import DepthNet
+from indoordepth.training.checkpoint import EXPORT_FORMAT, TRAINING_FORMAT, VERSION, save
+from indoordepth.training.config import TrainConfig
+
+DATA_SHA = ["ab" * 32]  # stands for the sha256 of the training shards' manifest
+
+
+def random_depth_net(seed: int = 0) -> DepthNet:
+    torch.manual_seed(seed)
+    return DepthNet(18).eval()
+
+
+def write_checkpoint(path: Path, net: DepthNet, fmt: str = EXPORT_FORMAT, step: int = 0, **config: object) -> Path:
+    """An exported model (default) or a training checkpoint holding `net`'s weights and TrainConfig.of(**config)."""
+    state: dict[str, object] = {
+        "format": fmt,
+        "version": VERSION,
+        "config": TrainConfig.of(**config).to_dict(),
+        "depth_net": net.state_dict(),
+        "step": step,
+        "epoch": 0,
+        "dataset_sha256": DATA_SHA,
+        "package_version": "0.1.0",
+        "git_commit": "test",
+    }
+    if fmt == TRAINING_FORMAT:
+        state["batches_done"] = 0
+    save(path, state)
+    return path
