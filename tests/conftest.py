@@ -12,6 +12,7 @@ import pytest
 
 from helpers.frames import video_frames
 from helpers.paths import RAW_FRAME
+from helpers.rawscenes import write_two_raw_scenes
 from helpers.shards import TINY_BUILD
 from indoordepth.pipeline.rawio import read_pgm
 from indoordepth.pipeline.rawscene import write_raw_scene
@@ -42,16 +43,7 @@ def make_raw_root(tmp_path: Path, raw_depth: np.ndarray) -> Callable[..., Path]:
 def tiny_raw_root(tmp_path_factory: pytest.TempPathFactory, raw_depth: np.ndarray) -> Path:
     """Two raw scenes of 12 real frames each (read only: copy it to change it)."""
     root = tmp_path_factory.mktemp("tiny_raw")
-    for k, video in enumerate(("nyu_0", "nyu_1")):
-        frames = video_frames(video)
-        write_raw_scene(
-            root / f"scene_{k:04d}",
-            [frames[i % 8] for i in range(12)],
-            [raw_depth] * 12,
-            start_time=1294851000.0 + 100 * k,
-            seed=k,
-        )
-    return root
+    return write_two_raw_scenes(root, raw_depth, 12)
 
 
 @pytest.fixture(scope="session")

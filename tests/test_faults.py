@@ -19,6 +19,7 @@ from helpers.checkpoints import random_depth_net, write_checkpoint
 from helpers.frames import nyu_frame
 from helpers.paths import REPO
 from helpers.processes import alive, children, start_two_worker_build, wait_for
+from helpers.runs import TINY_TRAIN
 from helpers.shards import TINY_BUILD
 from indoordepth.cli.predict import main as predict_cli
 from indoordepth.cli.train import main as train_cli
@@ -96,16 +97,7 @@ def test_a_full_disk_while_checkpointing_is_one_line_and_leaves_no_partial_check
                 str(tiny_shards),
                 "--run",
                 str(run),
-                "--image-size",
-                "64x64",
-                "--batch-size",
-                "2",
-                "--residual-blocks",
-                "0",
-                "--workers",
-                "0",
-                "--device",
-                "cpu",
+                *TINY_TRAIN,
                 "--max-steps",
                 "1",
                 "--no-progress",

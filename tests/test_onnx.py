@@ -20,6 +20,7 @@ import torch
 
 from helpers.authors_files import authors_weights, load_golden, write_authors_folder
 from helpers.frames import video_frames
+from helpers.runs import TINY_TRAIN
 from indoordepth.cli.predict import main as predict_cli
 from indoordepth.cli.train import main as train_cli
 from indoordepth.onnx_format import DEPTH, FORMAT, IMAGE, K_INV, OPSET, OnnxModelError
@@ -31,22 +32,7 @@ from indoordepth.predict_torch import predict_depth as torch_depth
 from indoordepth.provenance import sha256_file
 from indoordepth.training import checkpoint as ckpt
 
-TINY_RUN = [
-    "--image-size",
-    "64x64",
-    "--batch-size",
-    "2",
-    "--residual-blocks",
-    "0",
-    "--workers",
-    "0",
-    "--device",
-    "cpu",
-    "--max-steps",
-    "2",
-    "--no-progress",
-    "--no-verify-shards",
-]
+TINY_RUN = [*TINY_TRAIN, "--max-steps", "2", "--no-progress", "--no-verify-shards"]
 PARITY = 1e-4  # max relative error of the ONNX depth against PyTorch's
 SIZES = ((320, 256), (160, 128))
 BATCHES = (1, 2)

@@ -11,18 +11,14 @@ import sys
 import time
 from pathlib import Path
 
+from helpers.paths import REPO
 from helpers.processes import alive, children, wait_for
+from helpers.runs import TINY_NET
 
-REPO = Path(__file__).resolve().parent.parent
 OPTIONS = [
+    *TINY_NET,
     "--workers",
     "2",
-    "--image-size",
-    "64x64",
-    "--batch-size",
-    "2",
-    "--residual-blocks",
-    "0",
     "--log-every",
     "1",
     "--device",

@@ -16,30 +16,17 @@ import pytest
 
 from helpers.checkpoints import random_depth_net, write_checkpoint
 from helpers.frames import real_rgb, write_rgb, write_video
+from helpers.paths import REPO
+from helpers.runs import TINY_TRAIN
 from helpers.shards import TINY_BUILD
 from helpers.testsets import make_nyu_testset, make_scannet_root, write_list
 from indoordepth.cli.eval import main as eval_cli
 from indoordepth.cli.prep import main as prep_cli
 from indoordepth.cli.train import main as train_cli
 
-REPO = Path(__file__).resolve().parent.parent
 # As in a UTF-8 locale (the test machines' C.UTF-8 escapes what stdout cannot encode; en_US.UTF-8 does not).
 STRICT_STDOUT = {**os.environ, "PYTHONIOENCODING": "utf-8:strict"}
-TRAIN_OPTIONS = [
-    "--image-size",
-    "64x64",
-    "--batch-size",
-    "2",
-    "--residual-blocks",
-    "0",
-    "--workers",
-    "0",
-    "--device",
-    "cpu",
-    "--no-progress",
-    "--max-steps",
-    "1",
-]
+TRAIN_OPTIONS = [*TINY_TRAIN, "--no-progress", "--max-steps", "1"]
 
 
 def odd(folder: Path, name: bytes) -> Path:

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from helpers.runs import TINY_TRAIN
 from helpers.shards import TINY_BUILD
 from indoordepth.cli.prep import main as prep_cli
 from indoordepth.cli.train import main as train_cli
@@ -19,19 +20,7 @@ from indoordepth.training.objective import SelfSupervisedObjective
 from indoordepth.training.runtime import setup_placement
 from indoordepth.training.setup import build_train_state
 
-OPTIONS = [
-    "--image-size",
-    "64x64",
-    "--batch-size",
-    "2",
-    "--residual-blocks",
-    "0",
-    "--workers",
-    "0",
-    "--device",
-    "cpu",
-    "--no-verify-shards",
-]
+OPTIONS = [*TINY_TRAIN, "--no-verify-shards"]
 
 
 def error_line(capsys: pytest.CaptureFixture) -> str:

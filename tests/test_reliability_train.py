@@ -10,29 +10,15 @@ from pathlib import Path
 import pytest
 
 from helpers.folders import read_only_folder
+from helpers.paths import CONFIGS
+from helpers.runs import TINY_TRAIN
 from indoordepth.cli.train import main as train_cli
 from indoordepth.training import checkpoint as ckpt
 from indoordepth.training import run_folder
 from indoordepth.training.run_folder import run_folder_lock
 
 # Tiny but real: 64×64, batch 2 (8 samples: 4 steps an epoch), no residual pose block, every step logged.
-OPTIONS = [
-    "--image-size",
-    "64x64",
-    "--batch-size",
-    "2",
-    "--residual-blocks",
-    "0",
-    "--workers",
-    "0",
-    "--log-every",
-    "1",
-    "--device",
-    "cpu",
-    "--no-progress",
-    "--no-verify-shards",
-]
-CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+OPTIONS = [*TINY_TRAIN, "--log-every", "1", "--no-progress", "--no-verify-shards"]
 
 
 def error_line(capsys: pytest.CaptureFixture) -> str:

@@ -15,6 +15,8 @@ import pytest
 import indoordepth.predict as predict_module
 from helpers.checkpoints import random_depth_net, write_checkpoint
 from helpers.frames import real_rgb, write_rgb
+from helpers.paths import REPO
+from helpers.runs import TINY_TRAIN
 from helpers.testsets import make_nyu_testset
 from indoordepth.cli.eval import main as eval_cli
 from indoordepth.cli.predict import main as predict_cli
@@ -22,23 +24,7 @@ from indoordepth.cli.prep import main as prep_cli
 from indoordepth.cli.train import main as train_cli
 from indoordepth.training import trainer
 
-REPO = Path(__file__).resolve().parent.parent
-OPTIONS = [
-    "--image-size",
-    "64x64",
-    "--batch-size",
-    "2",
-    "--residual-blocks",
-    "0",
-    "--workers",
-    "0",
-    "--device",
-    "cpu",
-    "--no-progress",
-    "--no-verify-shards",
-    "--max-steps",
-    "1",
-]
+OPTIONS = [*TINY_TRAIN, "--no-progress", "--no-verify-shards", "--max-steps", "1"]
 
 
 def one_line(capsys: pytest.CaptureFixture, prog: str) -> str:

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import pytest
 
+from helpers.paths import REPO
+from helpers.runs import TINY_TRAIN
 from helpers.shards import TINY_BUILD
 from indoordepth.cli.prep import main as prep
 from indoordepth.cli.train import main as train_cli
@@ -20,22 +22,7 @@ from indoordepth.training.config import ConfigError, TrainConfig
 from indoordepth.training.trainer import train
 
 # Tiny but real: 64×64, batch 2 (8 samples: 4 steps an epoch), no residual pose block, every step logged.
-RUN_OPTIONS = [
-    "--image-size",
-    "64x64",
-    "--batch-size",
-    "2",
-    "--residual-blocks",
-    "0",
-    "--workers",
-    "0",
-    "--log-every",
-    "1",
-    "--device",
-    "cpu",
-    "--no-progress",
-]
-REPO = Path(__file__).resolve().parent.parent
+RUN_OPTIONS = [*TINY_TRAIN, "--log-every", "1", "--no-progress"]
 
 
 def losses(run: Path) -> dict[int, dict[str, float]]:

@@ -14,14 +14,13 @@ import pytest
 import torch
 import torch.multiprocessing as mp
 
-from helpers.frames import video_frames
-from helpers.paths import RAW_FRAME
+from helpers.paths import CONFIGS, RAW_FRAME
+from helpers.rawscenes import write_two_raw_scenes
 from indoordepth.cli.prep import main as prep
 from indoordepth.cli.train import main as train_cli
 from indoordepth.model.geometry import resample
 from indoordepth.model.weights import WeightsError
 from indoordepth.pipeline.rawio import read_pgm
-from indoordepth.pipeline.rawscene import write_raw_scene
 from indoordepth.training import checkpoint as ckpt
 from indoordepth.training import setup, trainer
 from indoordepth.training.config import ConfigError, TrainConfig, resolve_config
@@ -31,7 +30,6 @@ from indoordepth.training.runtime import Placement
 from indoordepth.training.trainer import TrainingError, train
 from indoordepth.training.validation import validation_metrics
 
-CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 # Tiny but real: 64×64 network input, batch 2, two residual blocks, few key sets.
 TINY = dict(
     image_width=64,
@@ -49,16 +47,7 @@ TINY = dict(
 def raw_root(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("raw")
     depth = read_pgm(RAW_FRAME / "NYU_depth.pgm")
-    for k, video in enumerate(("nyu_0", "nyu_1")):
-        frames = video_frames(video)
-        write_raw_scene(
-            root / f"scene_{k:04d}",
-            [frames[i % 8] for i in range(12)],
-            [depth] * 12,
-            start_time=1294851000.0 + 100 * k,
-            seed=k,
-        )
-    return root
+    return write_two_raw_scenes(root, depth, 12)
 
 
 def _build(raw_root: Path, out: Path, *extra: str) -> Path:

@@ -12,9 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from helpers.frames import video_frames
 from helpers.paths import REPO
-from indoordepth.pipeline.rawscene import write_raw_scene
+from helpers.rawscenes import write_two_raw_scenes
 
 
 def children(pid: int) -> list[int]:
@@ -52,15 +51,7 @@ def start_two_worker_build(raw_depth: np.ndarray, tmp_path: Path, stderr: int) -
     """build-shards --workers 2 of two 40-frame scenes (enough that the workers are busy for a while),
     started once both worker processes run: (the build, their pids)."""
     root = tmp_path / "raw"
-    for k, video in enumerate(("nyu_0", "nyu_1")):
-        frames = video_frames(video)
-        write_raw_scene(
-            root / f"scene_{k:04d}",
-            [frames[i % 8] for i in range(40)],
-            [raw_depth] * 40,
-            start_time=1294851000.0 + 100 * k,
-            seed=k,
-        )
+    write_two_raw_scenes(root, raw_depth, 40)
     build = subprocess.Popen(
         [
             sys.executable,
