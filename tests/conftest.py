@@ -54,3 +54,14 @@ def tiny_shards(tmp_path_factory: pytest.TempPathFactory, tiny_raw_root: Path) -
     out = tmp_path_factory.mktemp("tiny_shards")
     assert prep(["build-shards", str(tiny_raw_root), str(out), *TINY_BUILD]) == 0
     return out
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """The GPU tests (marker `cuda`) run only when -m names them (`pytest -m cuda`): any other selection,
+    none included, deselects them, so `pytest -m "not slow"` leaves them out as plain `pytest` does."""
+    if "cuda" in config.getoption("markexpr"):
+        return
+    cuda = [item for item in items if item.get_closest_marker("cuda")]
+    if cuda:
+        config.hook.pytest_deselected(items=cuda)
+        items[:] = [item for item in items if not item.get_closest_marker("cuda")]

@@ -3,7 +3,11 @@
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
+
+import pytest
 
 TESTS = Path(__file__).resolve().parent
 
@@ -64,3 +68,31 @@ def test_the_helpers_are_a_package_without_tests() -> None:
         tree = ast.parse(path.read_text(encoding="utf-8"))
         tests = [node.name for node in tree.body if isinstance(node, ast.FunctionDef) and node.name.startswith("test")]
         assert tests == [], f"{path.name} defines tests, which pytest would not collect there: {tests}"
+
+
+def collected(*options: str) -> str:
+    """The last line of `pytest --collect-only OPTIONS tests/test_cuda.py`, run as `make test` runs it."""
+    done = subprocess.run(
+        [sys.executable, "-m", "pytest", "-p", "no:cacheprovider", "--collect-only", *options, "tests/test_cuda.py"],
+        cwd=TESTS.parent,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    return done.stdout.strip().splitlines()[-1]
+
+
+@pytest.mark.parametrize("options", [(), ("-m", "not slow")], ids=["make test", "make test-fast"])
+def test_the_cuda_tests_are_deselected_unless_asked_for(options: tuple[str, ...]) -> None:
+    assert collected(*options).startswith("no tests collected (5 deselected)")
+
+
+@pytest.mark.slow
+def test_the_cuda_tests_are_collected_when_asked_for() -> None:
+    assert collected("-m", "cuda").startswith("5 tests collected")
+
+
+def test_make_test_runs_every_test_and_test_fast_leaves_out_the_slow_ones() -> None:
+    makefile = (TESTS.parent / "Makefile").read_text()
+    assert "\ntest: $(STAMP)\n\t$(BIN)/python -m pytest\n" in makefile
+    assert '\ntest-fast: $(STAMP)\n\t$(BIN)/python -m pytest -m "not slow"\n' in makefile
