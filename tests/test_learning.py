@@ -8,6 +8,7 @@ were chosen from measured runs with a margin (figures beside each test).
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +23,7 @@ from indoordepth.training.batch import collate, resize_batch
 from indoordepth.training.config import TrainConfig
 from indoordepth.training.dataset import ShardDataset
 from indoordepth.training.diagnostics import WorldData, depth_through_true_poses, pose_through_true_depth
-from indoordepth.training.trainer import TrainingError, train
+from indoordepth.training.trainer import TrainingError, TrainSummary, train
 
 DEMO_BUILD = [option for option in DEMO_BUILD_OPTIONS if option != "--with-depth"] + ["--workers", "1"]
 WALKS_DEPTH_STEPS = 200
@@ -70,15 +71,42 @@ def test_the_detector_stops_a_run_whose_scale_collapses_at_lr_2e_3(two_rooms: Pa
     assert (tmp_path / "run" / "checkpoints" / "last.pt").is_file()
 
 
-def test_the_paper_s_learning_rate_trains_the_same_rooms_without_a_sign_of_collapse(
-    two_rooms: Path, tmp_path: Path
-) -> None:
-    # Measured: relative translation 0.0003 → 0.029 over 20 steps (the truth ≈ 0.07), depth median 5.06 → 1.02.
+@pytest.fixture(scope="module")
+def paper_lr_run(two_rooms: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[TrainSummary, list[str], Path]:
+    """20 steps of the two rooms at the paper's learning rate, 1e-4: (summary, log lines, run folder)."""
     lines: list[str] = []
+    run = tmp_path_factory.mktemp("paper_lr") / "run"
     config = TrainConfig.of(shards=(str(two_rooms),), lr=1e-4, max_steps=20, on_collapse="stop", **TINY)
-    summary = train(config, tmp_path / "run", progress=False, log=lines.append)
+    return train(config, run, progress=False, log=lines.append), lines, run
+
+
+def logged(run: Path) -> list[dict[str, float]]:
+    return [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+
+
+def test_the_paper_s_learning_rate_trains_the_same_rooms_without_a_sign_of_collapse(
+    paper_lr_run: tuple[TrainSummary, list[str], Path],
+) -> None:
+    # Measured (96×64, one thread): the loss 1.58 → 1.25 over 20 steps, relative translation
+    # 0.0003 → 0.049 (the truth ≈ 0.07), depth median 5.06 → 0.73; the detector stays quiet.
+    summary, lines, run = paper_lr_run
     assert summary.stopped_by == "max_steps" and not [line for line in lines if "collapse" in line]
     assert 0 < summary.last_metrics["relative_translation"] < 0.2
+    losses = [line["loss"] for line in logged(run) if "loss" in line]
+    assert losses[-1] < 0.9 * losses[0], losses
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="measured at step 20: validation log correlation -0.62 (AbsRel 0.366); 20 steps train the loss, not "
+    "the depth's order",
+)
+def test_the_paper_s_learning_rate_orders_the_two_rooms_depth_like_the_truth_in_20_steps(
+    paper_lr_run: tuple[TrainSummary, list[str], Path],
+) -> None:
+    _, _, run = paper_lr_run
+    validation = [line for line in logged(run) if "val_log_corr" in line]
+    assert validation and validation[-1]["val_log_corr"] >= MIN_LOG_CORRELATION, validation
 
 
 @pytest.fixture(scope="module")
