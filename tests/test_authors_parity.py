@@ -35,6 +35,8 @@ from indoordepth.training.authors import import_authors
 from indoordepth.training.batch import TrainBatch
 from indoordepth.training.objective import SelfSupervisedObjective
 
+pytestmark = pytest.mark.slow
+
 SOURCES = ("m2", "p2")  # frame −2 (before the target) and +2 (after)
 STAGE_FILES = ("pose_rec", "pose", "pose_third")  # the authors' stage-0, 1, 2 pose heads
 HEAD_LAYERS = ("squeeze", "conv1", "conv2", "out")

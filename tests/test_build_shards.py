@@ -22,6 +22,8 @@ from indoordepth.pipeline.rawio import list_scene, synchronise
 from indoordepth.pipeline.shards import ShardReader, content_sha256
 from indoordepth.provenance import sha256_file
 
+pytestmark = pytest.mark.slow
+
 
 def shard_paths(out: Path) -> list[Path]:
     return sorted((out / "shards").glob("*.h5"))

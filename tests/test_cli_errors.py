@@ -82,6 +82,7 @@ def test_out_dir_of_build_shards_that_is_a_file_is_refused(
     assert afile.read_text() == "mine"
 
 
+@pytest.mark.slow
 def test_out_and_run_that_are_files_are_refused(
     model: Path, image: Path, nyu_set: Path, tiny_shards: Path, tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
@@ -131,6 +132,7 @@ def damage_compressed_planes(shards: Path) -> Path:
     return path
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("workers", ["0", "1"])  # in the training process, and in a DataLoader worker
 def test_a_shard_chunk_that_does_not_decode_names_the_shard_and_the_dataset(
     tiny_shards: Path, tmp_path: Path, capsys: pytest.CaptureFixture, workers: str
@@ -232,6 +234,7 @@ def diverged_model(path: Path) -> Path:
     return write_checkpoint(path, net)
 
 
+@pytest.mark.slow
 def test_non_finite_predictions_are_refused_naming_the_image(
     image: Path, tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
@@ -243,6 +246,7 @@ def test_non_finite_predictions_are_refused_naming_the_image(
     assert not out.exists() or not list(out.iterdir())
 
 
+@pytest.mark.slow
 def test_evaluating_a_model_that_predicts_nan_is_one_line_naming_the_image(
     nyu_set: Path, tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:

@@ -61,6 +61,7 @@ def assert_samples_equal(a, b) -> None:
             assert x == y, f.name
 
 
+@pytest.mark.slow
 def test_samples_come_from_the_shards_with_keysets_on_the_target(shards):
     dataset = ShardDataset([shards], seed=0, augment=False)
     readers = [ShardReader(p) for p in shard_paths(shards)]
@@ -127,6 +128,7 @@ def test_a_sample_depends_only_on_seed_epoch_and_index(shards):
     assert any(not torch.equal(a.target_aug, b.target_aug) for a, b in zip(epoch0, epoch1, strict=True))
 
 
+@pytest.mark.slow
 def test_batches_do_not_depend_on_the_number_of_workers(shards):
     dataset = ShardDataset([shards], seed=3, verify=False)
     runs = []
@@ -210,6 +212,7 @@ def test_a_shard_with_one_flipped_byte_is_refused_by_name(shards):
     assert str(path) in message and "sha256" in message and "\n" not in message
 
 
+@pytest.mark.slow
 def test_foreign_inconsistent_and_empty_folders_are_refused(shards, make_raw_root, tmp_path):
     with pytest.raises(DatasetError, match="no shard folders"):
         ShardDataset([], seed=0)
@@ -241,6 +244,7 @@ def test_foreign_inconsistent_and_empty_folders_are_refused(shards, make_raw_roo
         ShardDataset([shards], seed=-1)
 
 
+@pytest.mark.slow
 def test_sample_images_are_the_bytes_over_255_and_the_inputs_their_jitter_exactly(shards):
     """Originals = uint8 / 255 exactly, jittered inputs = `jitter` of those; collated batches are contiguous NCHW."""
     dataset = ShardDataset([shards], seed=0, verify=False)
@@ -263,6 +267,7 @@ def test_sample_images_are_the_bytes_over_255_and_the_inputs_their_jitter_exactl
     assert all(getattr(batch, name).is_contiguous() for name in IMAGE_FIELDS)
 
 
+@pytest.mark.slow
 def test_a_dataset_at_the_network_size_equals_the_resized_batch_and_jitters_the_small_images(shards):
     """`size=` resizes each sample as `resize_batch` resizes a batch (images, K, key sets, depth
     identical), and the colour jitter is then applied to the resized originals."""

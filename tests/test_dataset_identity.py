@@ -7,10 +7,13 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+import pytest
 
 from indoordepth.cli.prep import main
 from indoordepth.pipeline.shards import content_sha256
 from indoordepth.provenance import sha256_file
+
+pytestmark = pytest.mark.slow
 
 # tiny_raw_root's sampling; one scene (6 frames) per shard.
 BUILD = ["--stride", "2", "--source-offset", "2", "--no-progress", "--shard-frames", "5"]

@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from indoordepth.demo import epochs_for, main
 
 
+@pytest.mark.slow
 def test_demo_runs_every_stage_and_writes_the_report_and_summary(tmp_path, capsys):
     out = tmp_path / "demo"
     assert (

@@ -58,6 +58,7 @@ def expected_abs_rel(net: DepthNet, rgb: np.ndarray, gt: np.ndarray) -> float:
     return compute_depth_metrics(gt[mask], scaled)["abs_rel"]
 
 
+@pytest.mark.slow
 def test_exported_model_end_to_end(nyu_set: Path, model: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     out = tmp_path / "eval"
     rc = main(
@@ -109,6 +110,7 @@ def test_exported_model_end_to_end(nyu_set: Path, model: Path, tmp_path: Path, c
     assert [p.name for p in (out / "ply").iterdir()] == ["0000_nyu_labeled_4.ply"]
 
 
+@pytest.mark.slow
 def test_run_folder_with_training_checkpoint_and_protocol_override(
     tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
@@ -125,6 +127,7 @@ def test_run_folder_with_training_checkpoint_and_protocol_override(
     assert metrics["run"]["checkpoint"] == str((run_dir / "checkpoints" / "last.pt").resolve())
 
 
+@pytest.mark.slow
 def test_checkpoint_of_another_encoder_depth_is_refused(
     nyu_set: Path, tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:

@@ -144,6 +144,7 @@ def test_constant_predictor_gives_the_median_baseline(nyu_set: Path) -> None:
     assert result.protocol["network_K"] == TRAIN_K.tolist()
 
 
+@pytest.mark.slow
 def test_scannet_constant_baseline_and_protocol_override(scannet_set: Path, capsys: pytest.CaptureFixture) -> None:
     with TestSet(scannet_set) as ts:
         gts = ts.depths[:]
@@ -175,6 +176,7 @@ def _read_ply(path: Path) -> tuple[str, np.ndarray, np.ndarray]:
     return fmt, table[:, :3].astype(np.float32), table[:, 3:].astype(np.uint8)
 
 
+@pytest.mark.slow
 def test_outputs_metrics_csv_vis_and_ply(nyu_set: Path, tmp_path: Path) -> None:
     out = tmp_path / "eval"
     with TestSet(nyu_set) as ts:

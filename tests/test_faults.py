@@ -27,6 +27,8 @@ from indoordepth.training import checkpoint as ckpt
 from indoordepth.training.config import TrainConfig
 from indoordepth.training.trainer import TrainingError, train
 
+pytestmark = pytest.mark.slow
+
 
 def one_line(stderr: str, prog: str) -> str:
     err = stderr.strip()

@@ -181,6 +181,7 @@ def test_intrinsics_are_used_per_sample() -> None:
         torch.testing.assert_close(batched[i : i + 1], alone)
 
 
+@pytest.mark.slow
 def test_warp_gradients_match_finite_differences() -> None:
     height, width = 6, 7
     K, K_inv = intrinsics(1, height, width)

@@ -32,6 +32,8 @@ from indoordepth.provenance import sha256_file
 from indoordepth.training import checkpoint as ckpt
 from indoordepth.training.objective import SelfSupervisedObjective
 
+pytestmark = pytest.mark.slow
+
 POSE_FILES = ("pose_encoder.pth", "pose_rec.pth", "pose.pth", "pose_third.pth")
 # A CPU-sized fine-tuning run (the networks stay ResNet-18 with two residual blocks).
 TINY_RUN = [

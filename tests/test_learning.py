@@ -25,6 +25,8 @@ from indoordepth.training.dataset import ShardDataset
 from indoordepth.training.diagnostics import WorldData, depth_through_true_poses, pose_through_true_depth
 from indoordepth.training.trainer import TrainingError, TrainSummary, train
 
+pytestmark = pytest.mark.slow
+
 DEMO_BUILD = [option for option in DEMO_BUILD_OPTIONS if option != "--with-depth"] + ["--workers", "1"]
 WALKS_DEPTH_STEPS = 200
 MIN_LOG_CORRELATION = 0.3

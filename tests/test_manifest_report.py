@@ -11,6 +11,8 @@ import pytest
 from indoordepth.cli.prep import main
 from indoordepth.pipeline.rawio import list_scene, synchronise
 
+pytestmark = pytest.mark.slow
+
 SMALL = ["--stride", "2", "--source-offset", "2", "--no-progress", "--workers", "1"]
 
 

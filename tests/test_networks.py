@@ -203,6 +203,7 @@ def test_imagenet_weights_load_from_a_file_without_batchnorm_counters(tmp_path: 
     assert encoder.bn1.num_batches_tracked.item() == 0
 
 
+@pytest.mark.slow
 def test_pose_encoder_duplicates_and_halves_the_first_conv(tmp_path: Path) -> None:
     """Monodepth2: with both inputs equal, the 6-channel encoder computes the 3-channel one."""
     path = tmp_path / "resnet18.pth"
@@ -223,6 +224,7 @@ def test_a_missing_weights_file_is_named(tmp_path: Path) -> None:
         load_imagenet_weights(ResnetEncoder(18), tmp_path / "nowhere.pth")
 
 
+@pytest.mark.slow
 def test_weights_of_another_architecture_are_rejected_naming_the_keys(tmp_path: Path) -> None:
     path = tmp_path / "resnet34.pth"
     save_imagenet_like_file(path, num_layers=34)
@@ -397,6 +399,7 @@ def test_rewarp_and_compose_agree_for_pure_rotations() -> None:
     assert (rewarp.synthesized[2] - rewarp.synthesized[0])[interior].abs().max() > 0.02
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("pose_chain", ["rewarp", "compose"])
 def test_loss_views_warp_the_original_colours_with_the_transforms_of_the_jittered_inputs(pose_chain: str) -> None:
     torch.manual_seed(9)
@@ -427,6 +430,7 @@ def test_pose_chain_must_be_rewarp_or_compose() -> None:
         net(image, image, stage=1)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("pose_chain", ["rewarp", "compose"])
 def test_gradients_reach_every_pose_head_and_the_depth_net(pose_chain: str) -> None:
     torch.manual_seed(9)

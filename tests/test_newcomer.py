@@ -107,6 +107,7 @@ def printed_texts() -> list[str]:
     return texts
 
 
+@pytest.mark.slow
 def test_every_troubleshooting_message_is_one_the_commands_print() -> None:
     rows = re.findall(r"^\| `([^`]+)`", section("Troubleshooting"), re.MULTILINE)
     assert len(rows) >= 15

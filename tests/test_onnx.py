@@ -32,6 +32,8 @@ from indoordepth.predict_torch import predict_depth as torch_depth
 from indoordepth.provenance import sha256_file
 from indoordepth.training import checkpoint as ckpt
 
+pytestmark = pytest.mark.slow
+
 TINY_RUN = [*TINY_TRAIN, "--max-steps", "2", "--no-progress", "--no-verify-shards"]
 PARITY = 1e-4  # max relative error of the ONNX depth against PyTorch's
 SIZES = ((320, 256), (160, 128))

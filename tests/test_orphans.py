@@ -11,9 +11,13 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 from helpers.paths import REPO
 from helpers.processes import alive, children, wait_for
 from helpers.runs import TINY_NET
+
+pytestmark = pytest.mark.slow
 
 OPTIONS = [
     *TINY_NET,

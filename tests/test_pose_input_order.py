@@ -21,6 +21,7 @@ def twin_nets() -> tuple[PoseNet, PoseNet]:
     return temporal, target_first
 
 
+@pytest.mark.slow
 def test_temporal_order_swaps_and_inverts_for_a_source_before_the_target() -> None:
     temporal, target_first = twin_nets()
     target, view = torch.rand(2, 3, HEIGHT, WIDTH), torch.rand(2, 3, HEIGHT, WIDTH)

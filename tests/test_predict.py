@@ -42,6 +42,7 @@ def one_error_line(capsys: pytest.CaptureFixture) -> str:
     return err
 
 
+@pytest.mark.slow
 def test_png_of_another_size(model: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     image = write_rgb(tmp_path / "room.png", real_rgb((800, 600)))
     out = tmp_path / "out"
@@ -65,6 +66,7 @@ def test_png_of_another_size(model: Path, tmp_path: Path, capsys: pytest.Capture
     assert ply_vertex_count(out / "room.ply") == valid.sum()
 
 
+@pytest.mark.slow
 def test_network_sees_the_whole_image(tmp_path: Path) -> None:
     # At 320×256 nothing is cropped or resampled: depth = 1/disparity of the net, K passed unchanged.
     net = random_depth_net()
@@ -89,6 +91,7 @@ def test_default_intrinsics_are_the_nyu_camera_rescaled() -> None:
     )
 
 
+@pytest.mark.slow
 def test_intrinsics_change_the_result(model: Path, tmp_path: Path) -> None:
     image = write_rgb(tmp_path / "in" / "room.png", real_rgb((400, 300)))
     depth = {}
@@ -98,6 +101,7 @@ def test_intrinsics_change_the_result(model: Path, tmp_path: Path) -> None:
     assert np.median(np.abs(depth["wide"] / depth["default"] - 1)) > 0.01
 
 
+@pytest.mark.slow
 def test_folder_and_video(model: Path, tmp_path: Path) -> None:
     folder = tmp_path / "photos"
     write_rgb(folder / "b.jpg", real_rgb((640, 480), "4"))

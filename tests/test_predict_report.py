@@ -22,6 +22,7 @@ def model(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return write_checkpoint(tmp_path_factory.mktemp("model") / "model.pt", random_depth_net())
 
 
+@pytest.mark.slow
 def test_an_undecodable_input_is_skipped_and_listed_and_the_others_are_written(
     model: Path, tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
@@ -70,6 +71,7 @@ def test_the_colour_picture_spans_the_images_2nd_to_98th_percentile_near_dark_as
     np.testing.assert_array_equal(legend[0, -1], bright)
 
 
+@pytest.mark.slow
 def test_the_picture_written_by_indoor_predict_uses_the_images_own_range(model: Path, tmp_path: Path) -> None:
     image = write_rgb(tmp_path / "room.png", real_rgb((200, 150)))
     out = tmp_path / "out"
@@ -82,6 +84,7 @@ def test_the_picture_written_by_indoor_predict_uses_the_images_own_range(model: 
     assert picture.shape[0] == 150 + LEGEND_HEIGHT
 
 
+@pytest.mark.slow
 def test_the_progress_bar_counts_down_to_a_known_total(
     model: Path, tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:

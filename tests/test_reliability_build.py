@@ -65,6 +65,7 @@ def used_rgb_frame(scene: Path, pair: int) -> Path:
 # ---------------------------------------------------------------- item 4: merge --into another dataset
 
 
+@pytest.mark.slow
 def test_merge_into_a_folder_holding_another_build_is_refused_and_leaves_it_as_it_was(
     partitions, tiny_raw_root, tmp_path, capsys
 ):
@@ -94,6 +95,7 @@ def test_merge_refuses_to_overwrite_a_shard_file_that_no_build_recorded(partitio
     assert snapshot(dest) == {"shards/train-00001.h5": b"mine"}
 
 
+@pytest.mark.slow
 def test_merge_into_a_new_folder_again_and_into_a_partition_folder_still_works(partitions, tmp_path):
     dest = tmp_path / "new" / "merged"
     assert merge(partitions, "--into", str(dest)) == 0
@@ -109,6 +111,7 @@ def test_merge_into_a_new_folder_again_and_into_a_partition_folder_still_works(p
 # ---------------------------------------------------------------- item 5: stale shards of changed raw input
 
 
+@pytest.mark.slow
 def test_a_repaired_frame_is_rebuilt_and_its_samples_come_back(two_scene_root, tmp_path, capsys):
     frame = used_rgb_frame(two_scene_root / "bedroom_0001", 8)
     good = frame.read_bytes()
@@ -133,6 +136,7 @@ def test_a_repaired_frame_is_rebuilt_and_its_samples_come_back(two_scene_root, t
     )
 
 
+@pytest.mark.slow
 def test_with_hash_inputs_a_frame_changed_in_place_is_rebuilt_and_its_sha256_recorded(two_scene_root, tmp_path, capsys):
     out = tmp_path / "out"
     assert build(two_scene_root, out, "--hash-inputs") == 0
@@ -149,6 +153,7 @@ def test_with_hash_inputs_a_frame_changed_in_place_is_rebuilt_and_its_sha256_rec
     assert entry["sha256"] == sha256_file(frame)
 
 
+@pytest.mark.slow
 def test_unchanged_raw_input_is_still_reused_with_hash_inputs(two_scene_root, tmp_path, capsys):
     out = tmp_path / "out"
     assert build(two_scene_root, out, "--hash-inputs") == 0
@@ -176,6 +181,7 @@ def test_a_read_only_out_dir_is_one_line(tiny_raw_root, tmp_path, capsys, monkey
     assert list(out.iterdir()) == []
 
 
+@pytest.mark.slow
 def test_make_demo_into_a_read_only_folder_is_one_line(tmp_path, capsys, monkeypatch):
     out = read_only_folder(monkeypatch, tmp_path / "readonly")
     assert main(["make-demo", str(out), "--scenes", "1", "--frames", "3", "--no-progress"]) == 1
@@ -201,6 +207,7 @@ def test_merge_into_a_file_is_one_line(partitions, tmp_path, capsys):
 # ---------------------------------------------------------------- item 11: a folder in use, other parameters
 
 
+@pytest.mark.slow
 def test_a_build_or_merge_into_a_folder_another_one_holds_names_the_holder_and_the_lock(
     partitions, tiny_raw_root, tmp_path, capsys
 ):
@@ -219,6 +226,7 @@ def test_a_build_or_merge_into_a_folder_another_one_holds_names_the_holder_and_t
     assert main(["build-shards", str(tiny_raw_root), str(out), *TINY_BUILD]) == 0  # released
 
 
+@pytest.mark.slow
 def test_a_build_into_another_datasets_folder_names_the_parameters_that_differ(two_scene_root, tmp_path, capsys):
     out = tmp_path / "out"
     assert build(two_scene_root, out) == 0

@@ -44,6 +44,7 @@ def evaluate(model: Path, testset: Path, out: Path, *options: str) -> int:
     return eval_cli([str(model), str(testset), "--out", str(out), "--no-progress", *options])
 
 
+@pytest.mark.slow
 def test_eval_into_a_folder_another_eval_holds_is_refused(
     models: tuple[Path, Path], nyu_set: Path, tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
@@ -58,6 +59,7 @@ def test_eval_into_a_folder_another_eval_holds_is_refused(
     assert evaluate(models[0], nyu_set, out) == 0  # released
 
 
+@pytest.mark.slow
 def test_eval_into_a_folder_of_another_models_results_is_refused_and_force_replaces_all_of_them(
     models: tuple[Path, Path], nyu_set: Path, tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
@@ -89,6 +91,7 @@ def test_eval_into_a_folder_of_another_models_results_is_refused_and_force_repla
     assert files(out)["ply/0000_nyu_labeled_1.ply"] != before["ply/0000_nyu_labeled_1.ply"]
 
 
+@pytest.mark.slow
 def test_eval_again_of_the_same_model_removes_what_it_no_longer_writes_saying_so(
     models: tuple[Path, Path], nyu_set: Path, tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
@@ -102,6 +105,7 @@ def test_eval_again_of_the_same_model_removes_what_it_no_longer_writes_saying_so
     ) in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_an_eval_interrupted_midway_leaves_the_earlier_results_as_they_were(
     models: tuple[Path, Path],
     nyu_set: Path,
@@ -139,6 +143,7 @@ def test_eval_of_a_test_set_that_is_a_folder_says_so(
     )
 
 
+@pytest.mark.slow
 def test_eval_of_a_runs_checkpoints_folder_evaluates_its_last_checkpoint_into_the_run_folder(
     nyu_set: Path, tmp_path: Path
 ) -> None:

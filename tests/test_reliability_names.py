@@ -24,6 +24,8 @@ from indoordepth.cli.eval import main as eval_cli
 from indoordepth.cli.prep import main as prep_cli
 from indoordepth.cli.train import main as train_cli
 
+pytestmark = pytest.mark.slow
+
 # As in a UTF-8 locale (the test machines' C.UTF-8 escapes what stdout cannot encode; en_US.UTF-8 does not).
 STRICT_STDOUT = {**os.environ, "PYTHONIOENCODING": "utf-8:strict"}
 TRAIN_OPTIONS = [*TINY_TRAIN, "--no-progress", "--max-steps", "1"]

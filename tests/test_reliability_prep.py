@@ -78,6 +78,7 @@ def test_verify_of_a_build_that_did_not_finish_says_to_run_it_again(
     )
 
 
+@pytest.mark.slow
 def test_a_scene_list_with_a_byte_order_mark_keeps_its_first_scene(
     tiny_raw_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
@@ -150,6 +151,7 @@ def test_make_demo_with_too_few_frames_for_any_sample_is_a_usage_error(
     assert not (tmp_path / "world").exists()
 
 
+@pytest.mark.slow
 def test_sigterm_stops_a_build_as_ctrl_c_does(raw_depth: np.ndarray, tmp_path: Path) -> None:
     build, _ = start_two_worker_build(raw_depth, tmp_path, subprocess.PIPE)
     try:

@@ -56,6 +56,7 @@ def test_build_testset_refuses_to_replace_a_test_set_of_other_content_unless_for
     assert sha256_file(out) != built
 
 
+@pytest.mark.slow
 def test_export_refuses_to_replace_a_file_of_other_content_unless_force(
     tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
@@ -74,6 +75,7 @@ def test_export_refuses_to_replace_a_file_of_other_content_unless_force(
     torch.testing.assert_close(torch.load(out, weights_only=True)["depth_net"], random_depth_net(1).state_dict())
 
 
+@pytest.mark.slow
 def test_import_authors_refuses_to_replace_a_file_of_other_content_unless_force(
     tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:

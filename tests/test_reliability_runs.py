@@ -49,6 +49,7 @@ def trained(tiny_raw_root: Path, tmp_path_factory: pytest.TempPathFactory) -> tu
     return folder / "run", terminal.getvalue()
 
 
+@pytest.mark.slow
 def test_a_line_logged_while_the_progress_bar_is_drawn_starts_a_line_of_its_own(trained: tuple[Path, str]) -> None:
     _, written = trained
     before, found, _ = written.partition("validation at step 2: AbsRel ")
@@ -71,6 +72,7 @@ def test_resume_with_max_steps_at_or_below_the_runs_step_is_refused_not_reported
     assert records(run) == before  # run.json's total_steps untouched
 
 
+@pytest.mark.slow
 def test_resume_of_a_run_that_trained_every_epoch_says_so(
     trained: tuple[Path, str], tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
@@ -85,6 +87,7 @@ def test_resume_of_a_run_that_trained_every_epoch_says_so(
     )
 
 
+@pytest.mark.slow
 def test_resume_refuses_a_checkpoint_of_another_run_and_leaves_the_records_as_they_were(
     trained: tuple[Path, str], tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:

@@ -31,6 +31,7 @@ def metrics(run: Path) -> list[dict]:
     return [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
 
 
+@pytest.mark.slow
 def test_a_second_training_into_a_live_run_folder_is_refused(
     tiny_shards: Path, tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
@@ -42,6 +43,7 @@ def test_a_second_training_into_a_live_run_folder_is_refused(
     assert train_cli([str(tiny_shards), "--run", str(run), *OPTIONS, "--max-steps", "1"]) == 0  # released
 
 
+@pytest.mark.slow
 def test_a_new_run_never_appends_to_the_metrics_of_an_interrupted_start(
     tiny_shards: Path, tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
@@ -76,6 +78,7 @@ class FullDiskAfter:
         return getattr(self.file, name)
 
 
+@pytest.mark.slow
 def test_a_full_disk_while_logging_is_one_line_and_the_run_resumes_dropping_the_torn_line(
     tiny_shards: Path, tmp_path: Path, capsys: pytest.CaptureFixture, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -92,6 +95,7 @@ def test_a_full_disk_while_logging_is_one_line_and_the_run_resumes_dropping_the_
     assert [line["step"] for line in metrics(run) if "loss" in line] == [1, 2, 3, 4]
 
 
+@pytest.mark.slow
 def test_a_run_started_with_relative_shards_resumes_from_any_folder(
     tiny_shards: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -108,6 +112,7 @@ def test_a_run_started_with_relative_shards_resumes_from_any_folder(
     assert ckpt.load(ckpt.run_checkpoint_path(work / "run"))["step"] == 3
 
 
+@pytest.mark.slow
 def test_resume_names_the_model_option_it_cannot_change(
     tiny_shards: Path, tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
@@ -118,6 +123,7 @@ def test_resume_names_the_model_option_it_cannot_change(
     assert f"cannot change --residual-blocks when resuming {run}: the run has 0, given 1" in error_line(capsys)
 
 
+@pytest.mark.slow
 def test_init_from_accepts_a_run_folder_like_eval_and_predict(tiny_shards: Path, tmp_path: Path) -> None:
     first, second = tmp_path / "first", tmp_path / "second"
     assert train_cli([str(tiny_shards), "--run", str(first), *OPTIONS, "--max-steps", "1"]) == 0

@@ -152,6 +152,7 @@ def test_what_a_killed_evaluation_left_in_its_folder_is_removed_by_the_next(mode
     assert json.loads((out / "metrics.json").read_text())["counts"]["evaluated"] == 2
 
 
+@pytest.mark.slow
 def test_verify_into_a_closed_pipe_exits_quietly(tiny_shards: Path) -> None:
     read, write = os.pipe()
     os.close(read)

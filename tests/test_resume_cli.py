@@ -37,6 +37,7 @@ def one_error_line(capsys: pytest.CaptureFixture) -> str:
     return err
 
 
+@pytest.mark.slow
 def test_a_run_stopped_by_sigterm_and_resumed_through_the_cli_logs_the_losses_of_an_uninterrupted_run(
     tiny_shards: Path, tmp_path: Path
 ) -> None:
@@ -88,6 +89,7 @@ def run(tiny_shards: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     return folder
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "options, named",
     [
@@ -145,6 +147,7 @@ def test_resume_accepts_the_original_options_and_a_config_file_with_the_runs_val
         resume_config(args.resume, config_overrides(args), args.config, args.run)
 
 
+@pytest.mark.slow
 def test_resume_refuses_shards_whose_dataset_sha256_is_not_the_runs(
     tiny_shards: Path, tiny_raw_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:

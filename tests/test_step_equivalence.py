@@ -25,6 +25,8 @@ from indoordepth.training.batch import TrainBatch
 from indoordepth.training.config import TrainConfig
 from indoordepth.training.objective import SelfSupervisedObjective
 
+pytestmark = pytest.mark.slow
+
 HEIGHT, WIDTH, BATCH = 64, 96, 2
 # float64 throughout; only the order in which shared gradients are summed differs.
 RTOL = 1e-10

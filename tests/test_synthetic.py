@@ -225,6 +225,7 @@ def test_learnable_rooms_are_textured_everywhere_and_furnished_in_the_open() -> 
     assert textureless("learnable") < 0.5 * textureless("nyu-like")
 
 
+@pytest.mark.slow
 def test_streams_are_asynchronous_and_named_like_the_raw_set(tiny_world: Path) -> None:
     listing = list_scene(tiny_world / "raw" / "synthetic_0001")
     assert len(listing.rgb) == len(listing.depth) == len(listing.accel) == TINY["frames"] and not listing.problems
@@ -256,6 +257,7 @@ def test_a_frame_step_keeps_every_kth_frame_of_the_stream_and_half_resolution_re
     assert np.median(np.abs(depth_full[valid].astype(float) - depth_half[valid])) <= 2
 
 
+@pytest.mark.slow
 def test_same_seed_same_bytes_and_other_seed_other_world(tiny_world: Path, tmp_path: Path) -> None:
     make_demo_world(tmp_path / "again", seed=SEED, **TINY)
     make_demo_world(tmp_path / "other", seed=SEED + 1, **TINY)
@@ -310,6 +312,7 @@ def world_shards(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return root
 
 
+@pytest.mark.slow
 def test_build_shards_with_depth_on_a_synthetic_scene(world_shards: Path) -> None:
     out, tmp_path = world_shards / "world", world_shards
     scene = make_scene(SEED, 0, 26, preset="nyu-like")

@@ -196,6 +196,7 @@ def build_with_file_size_limit(labeled: Path, splits: Path, out: Path, limit: in
     )
 
 
+@pytest.mark.slow
 def test_a_test_set_that_fills_the_disk_is_one_line_leaves_no_file_and_does_not_crash(tmp_path: Path) -> None:
     labeled, splits = _nyu_inputs(tmp_path, *nyu_like_frames(6), [1, 3, 4, 5, 6])
     size = build_nyu_testset(labeled, splits, tmp_path / "whole" / "nyu.h5", progress=False)["bytes"]

@@ -30,6 +30,8 @@ from indoordepth.training.runtime import Placement
 from indoordepth.training.trainer import TrainingError, train
 from indoordepth.training.validation import validation_metrics
 
+pytestmark = pytest.mark.slow
+
 # Tiny but real: 64×64 network input, batch 2, two residual blocks, few key sets.
 TINY = dict(
     image_width=64,
