@@ -1,42 +1,21 @@
-"""Shared fixtures: real NYU frames (tests/data) and raw-format scenes written from them."""
+"""Shared fixtures: raw-format scenes written from the real NYU frames (tests/data) and their shards.
+
+Tests import builders from tests/helpers, never from this file."""
 
 from __future__ import annotations
 
-import errno
-import os
 from collections.abc import Callable
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
 
+from helpers.frames import video_frames
+from helpers.paths import RAW_FRAME
+from helpers.rawscenes import write_two_raw_scenes
+from helpers.shards import TINY_BUILD
 from indoordepth.pipeline.rawio import read_pgm
 from indoordepth.pipeline.rawscene import write_raw_scene
-
-DATA = Path(__file__).parent / "data"
-RAW_FRAME = DATA / "nyu_raw_frame"
-VIDEOS = DATA / "nyu_video"
-
-
-def video_frames(name: str) -> list[np.ndarray]:
-    """The 8 real RGB frames of tests/data/nyu_video/<name>, (480, 640, 3) uint8."""
-    return [cv2.cvtColor(cv2.imread(str(p)), cv2.COLOR_BGR2RGB) for p in sorted((VIDEOS / name).glob("*.png"))]
-
-
-def read_only_folder(monkeypatch: pytest.MonkeyPatch, folder: Path) -> Path:
-    """Create `folder`, and make mkdir of anything directly in it fail as in a read-only folder
-    (Permission denied; the tests run as root, which ignores permission bits)."""
-    folder.mkdir(parents=True)
-    real_mkdir = Path.mkdir
-
-    def mkdir(self: Path, *args, **kwargs) -> None:
-        if self.parent == folder:
-            raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), str(self))
-        real_mkdir(self, *args, **kwargs)
-
-    monkeypatch.setattr(Path, "mkdir", mkdir)
-    return folder
 
 
 @pytest.fixture(scope="session")
@@ -64,19 +43,7 @@ def make_raw_root(tmp_path: Path, raw_depth: np.ndarray) -> Callable[..., Path]:
 def tiny_raw_root(tmp_path_factory: pytest.TempPathFactory, raw_depth: np.ndarray) -> Path:
     """Two raw scenes of 12 real frames each (read only: copy it to change it)."""
     root = tmp_path_factory.mktemp("tiny_raw")
-    for k, video in enumerate(("nyu_0", "nyu_1")):
-        frames = video_frames(video)
-        write_raw_scene(
-            root / f"scene_{k:04d}",
-            [frames[i % 8] for i in range(12)],
-            [raw_depth] * 12,
-            start_time=1294851000.0 + 100 * k,
-            seed=k,
-        )
-    return root
-
-
-TINY_BUILD = ["--stride", "2", "--source-offset", "2", "--no-progress", "--workers", "1"]
+    return write_two_raw_scenes(root, raw_depth, 12)
 
 
 @pytest.fixture(scope="session")
@@ -89,44 +56,12 @@ def tiny_shards(tmp_path_factory: pytest.TempPathFactory, tiny_raw_root: Path) -
     return out
 
 
-def synthetic_world_shards(
-    root: Path,
-    *,
-    preset: str,
-    scenes: int,
-    frames: int,
-    seed: int,
-    build_options: list[str],
-    frame_step: int = 1,
-    render_step: int = 1,
-) -> Path:
-    """Render a synthetic world into root/world (one labeled test image) and build root/shards with depth."""
-    from indoordepth.cli.prep import main as prep
-    from indoordepth.synthetic.world import make_demo_world
-
-    make_demo_world(
-        root / "world",
-        scenes=scenes,
-        frames=frames,
-        seed=seed,
-        test_scenes=1,
-        test_frames=1,
-        progress=False,
-        preset=preset,
-        frame_step=frame_step,
-        render_step=render_step,
-    )
-    assert (
-        prep(
-            [
-                "build-shards",
-                str(root / "world" / "raw"),
-                str(root / "shards"),
-                "--with-depth",
-                *build_options,
-                "--no-progress",
-            ]
-        )
-        == 0
-    )
-    return root / "shards"
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """The GPU tests (marker `cuda`) run only when -m names them (`pytest -m cuda`): any other selection,
+    none included, deselects them, so `pytest -m "not slow"` leaves them out as plain `pytest` does."""
+    if "cuda" in config.getoption("markexpr"):
+        return
+    cuda = [item for item in items if item.get_closest_marker("cuda")]
+    if cuda:
+        config.hook.pytest_deselected(items=cuda)
+        items[:] = [item for item in items if not item.get_closest_marker("cuda")]

@@ -2,7 +2,7 @@
 
 `tests/data/authors_forward_golden.npz` holds one float64 forward and backward pass of the
 authors' IndoorDepth code (fcntes/IndoorDepth at 0d56543) on two NYU triplets, one of them flipped,
-with colour jitter and the authors' key sets; `tests/authors_files.py` regenerates its weights
+with colour jitter and the authors' key sets; `tests/helpers/authors_files.py` regenerates its weights
 from the stored fill rule. Here they are written in the authors' file layout, imported with
 `import_authors`, and the project's own objective runs on the same batch in float64 with batch
 norm in train mode.
@@ -24,7 +24,7 @@ import pytest
 import torch
 from torch import Tensor
 
-from authors_files import authors_weights, load_golden, weights_checksum, write_authors_folder
+from helpers.authors_files import authors_weights, load_golden, weights_checksum, write_authors_folder
 from indoordepth.inference import model_file
 from indoordepth.model import geometry, losses
 from indoordepth.model.losses import photometric_error
@@ -34,6 +34,8 @@ from indoordepth.training import objective as training_objective
 from indoordepth.training.authors import import_authors
 from indoordepth.training.batch import TrainBatch
 from indoordepth.training.objective import SelfSupervisedObjective
+
+pytestmark = pytest.mark.slow
 
 SOURCES = ("m2", "p2")  # frame −2 (before the target) and +2 (after)
 STAGE_FILES = ("pose_rec", "pose", "pose_third")  # the authors' stage-0, 1, 2 pose heads

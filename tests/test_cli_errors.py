@@ -17,7 +17,10 @@ import pytest
 import torch
 
 import indoordepth
-from conftest import TINY_BUILD
+from helpers.checkpoints import random_depth_net, write_checkpoint
+from helpers.frames import nyu_frame
+from helpers.shards import TINY_BUILD
+from helpers.testsets import make_nyu_testset
 from indoordepth.cli.eval import build_parser as eval_parser
 from indoordepth.cli.eval import main as eval_cli
 from indoordepth.cli.eval import run as eval_run
@@ -30,8 +33,6 @@ from indoordepth.cli.prep import run_subcommand
 from indoordepth.cli.train import main as train_cli
 from indoordepth.errors import IndoorDepthError
 from indoordepth.inference.model_file import TRAINING_FORMAT
-from test_eval_cli import random_depth_net, write_checkpoint
-from test_testsets import make_nyu_testset, nyu_frame
 
 TRAIN_OPTIONS = [
     "--image-size",
@@ -81,6 +82,7 @@ def test_out_dir_of_build_shards_that_is_a_file_is_refused(
     assert afile.read_text() == "mine"
 
 
+@pytest.mark.slow
 def test_out_and_run_that_are_files_are_refused(
     model: Path, image: Path, nyu_set: Path, tiny_shards: Path, tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
@@ -130,6 +132,7 @@ def damage_compressed_planes(shards: Path) -> Path:
     return path
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("workers", ["0", "1"])  # in the training process, and in a DataLoader worker
 def test_a_shard_chunk_that_does_not_decode_names_the_shard_and_the_dataset(
     tiny_shards: Path, tmp_path: Path, capsys: pytest.CaptureFixture, workers: str
@@ -231,6 +234,7 @@ def diverged_model(path: Path) -> Path:
     return write_checkpoint(path, net)
 
 
+@pytest.mark.slow
 def test_non_finite_predictions_are_refused_naming_the_image(
     image: Path, tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
@@ -242,6 +246,7 @@ def test_non_finite_predictions_are_refused_naming_the_image(
     assert not out.exists() or not list(out.iterdir())
 
 
+@pytest.mark.slow
 def test_evaluating_a_model_that_predicts_nan_is_one_line_naming_the_image(
     nyu_set: Path, tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:

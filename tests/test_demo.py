@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from indoordepth.config import TrainConfig, read_config_file, resolve_config
 from indoordepth.demo.run import DEMO_CONFIG, DEMO_TRAINING, epochs_for, main
 
 
+@pytest.mark.slow
 def test_demo_runs_every_stage_and_writes_the_report_and_summary(tmp_path, capsys):
     out = tmp_path / "demo"
     assert (

@@ -1,7 +1,4 @@
-"""`indoor-eval` end to end: a randomly initialised ResNet-18 DepthNet on a tiny NYU test set.
-
-The helpers that write checkpoints also serve tests/test_predict.py.
-"""
+"""`indoor-eval` end to end: a randomly initialised ResNet-18 DepthNet on a tiny NYU test set."""
 
 from __future__ import annotations
 
@@ -15,41 +12,16 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+from helpers.checkpoints import DATA_SHA, random_depth_net, write_checkpoint
+from helpers.testsets import make_nyu_testset
 from indoordepth.camera import TRAIN_K
 from indoordepth.cli.eval import main
 from indoordepth.config import TrainConfig
 from indoordepth.evaluate import METRIC_NAMES, compute_depth_metrics, median_scale
-from indoordepth.inference.model_file import EXPORT_FORMAT, TRAINING_FORMAT, VERSION, save
+from indoordepth.inference.model_file import EXPORT_FORMAT, TRAINING_FORMAT
 from indoordepth.model.depth_net import DepthNet
 from indoordepth.pipeline.frames import crop, resize_rgb
 from indoordepth.pipeline.testset_reader import TestSet
-from test_testsets import make_nyu_testset
-
-DATA_SHA = ["ab" * 32]  # stands for the sha256 of the training shards' manifest
-
-
-def random_depth_net(seed: int = 0) -> DepthNet:
-    torch.manual_seed(seed)
-    return DepthNet(18).eval()
-
-
-def write_checkpoint(path: Path, net: DepthNet, fmt: str = EXPORT_FORMAT, step: int = 0, **config: object) -> Path:
-    """An exported model (default) or a training checkpoint holding `net`'s weights and TrainConfig.of(**config)."""
-    state: dict[str, object] = {
-        "format": fmt,
-        "version": VERSION,
-        "config": TrainConfig.of(**config).to_dict(),
-        "depth_net": net.state_dict(),
-        "step": step,
-        "epoch": 0,
-        "dataset_sha256": DATA_SHA,
-        "package_version": "0.1.0",
-        "git_commit": "test",
-    }
-    if fmt == TRAINING_FORMAT:
-        state["batches_done"] = 0
-    save(path, state)
-    return path
 
 
 def one_error_line(capsys: pytest.CaptureFixture) -> str:
@@ -86,6 +58,7 @@ def expected_abs_rel(net: DepthNet, rgb: np.ndarray, gt: np.ndarray) -> float:
     return compute_depth_metrics(gt[mask], scaled)["abs_rel"]
 
 
+@pytest.mark.slow
 def test_exported_model_end_to_end(nyu_set: Path, model: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     out = tmp_path / "eval"
     rc = main(
@@ -137,6 +110,7 @@ def test_exported_model_end_to_end(nyu_set: Path, model: Path, tmp_path: Path, c
     assert [p.name for p in (out / "ply").iterdir()] == ["0000_nyu_labeled_4.ply"]
 
 
+@pytest.mark.slow
 def test_run_folder_with_training_checkpoint_and_protocol_override(
     tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
@@ -153,6 +127,7 @@ def test_run_folder_with_training_checkpoint_and_protocol_override(
     assert metrics["run"]["checkpoint"] == str((run_dir / "checkpoints" / "last.pt").resolve())
 
 
+@pytest.mark.slow
 def test_checkpoint_of_another_encoder_depth_is_refused(
     nyu_set: Path, tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:

@@ -14,13 +14,13 @@ import pytest
 import torch
 from torch import Tensor
 
+from helpers.testsets import make_nyu_testset, make_scannet_root, write_labeled_mat, write_list, write_splits_mat
 from indoordepth.camera import TRAIN_K
 from indoordepth.evaluate import PROTOCOLS, EvalResult, evaluate
 from indoordepth.inference.point_cloud import write_ply
 from indoordepth.pipeline.frames import resize_nearest
 from indoordepth.pipeline.testset_builders import build_nyu_testset, build_scannet_testset
 from indoordepth.pipeline.testset_reader import TestSet
-from test_testsets import make_nyu_testset, make_scannet_root, write_labeled_mat, write_list, write_splits_mat
 
 METRICS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "log10", "a1", "a2", "a3", "log_corr")
 
@@ -145,6 +145,7 @@ def test_constant_predictor_gives_the_median_baseline(nyu_set: Path) -> None:
     assert result.protocol["network_K"] == TRAIN_K.tolist()
 
 
+@pytest.mark.slow
 def test_scannet_constant_baseline_and_protocol_override(scannet_set: Path, capsys: pytest.CaptureFixture) -> None:
     with TestSet(scannet_set) as ts:
         gts = ts.depths[:]
@@ -176,6 +177,7 @@ def _read_ply(path: Path) -> tuple[str, np.ndarray, np.ndarray]:
     return fmt, table[:, :3].astype(np.float32), table[:, 3:].astype(np.uint8)
 
 
+@pytest.mark.slow
 def test_outputs_metrics_csv_vis_and_ply(nyu_set: Path, tmp_path: Path) -> None:
     out = tmp_path / "eval"
     with TestSet(nyu_set) as ts:

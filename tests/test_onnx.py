@@ -18,8 +18,9 @@ import onnx
 import pytest
 import torch
 
-from authors_files import authors_weights, load_golden, write_authors_folder
-from conftest import video_frames
+from helpers.authors_files import authors_weights, load_golden, write_authors_folder
+from helpers.frames import video_frames
+from helpers.runs import TINY_TRAIN
 from indoordepth.cli.predict import main as predict_cli
 from indoordepth.cli.train import main as train_cli
 from indoordepth.inference import model_file
@@ -31,22 +32,9 @@ from indoordepth.inference.predict_torch import predict_depth as torch_depth
 from indoordepth.pipeline.frames import resize_rgb
 from indoordepth.provenance import sha256_file
 
-TINY_RUN = [
-    "--image-size",
-    "64x64",
-    "--batch-size",
-    "2",
-    "--residual-blocks",
-    "0",
-    "--workers",
-    "0",
-    "--device",
-    "cpu",
-    "--max-steps",
-    "2",
-    "--no-progress",
-    "--no-verify-shards",
-]
+pytestmark = pytest.mark.slow
+
+TINY_RUN = [*TINY_TRAIN, "--max-steps", "2", "--no-progress", "--no-verify-shards"]
 PARITY = 1e-4  # max relative error of the ONNX depth against PyTorch's
 SIZES = ((320, 256), (160, 128))
 BATCHES = (1, 2)

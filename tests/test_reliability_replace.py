@@ -8,13 +8,13 @@ from pathlib import Path
 import pytest
 import torch
 
-from authors_files import authors_weights, load_golden, write_authors_folder
+from helpers.authors_files import authors_weights, load_golden, write_authors_folder
+from helpers.checkpoints import random_depth_net, write_checkpoint
+from helpers.testsets import make_nyu_testset
 from indoordepth.cli.prep import main as prep_cli
 from indoordepth.cli.train import main as train_cli
 from indoordepth.inference.model_file import TRAINING_FORMAT
 from indoordepth.provenance import sha256_file
-from test_eval_cli import random_depth_net, write_checkpoint
-from test_testsets import make_nyu_testset
 
 
 def one_line(capsys: pytest.CaptureFixture, prog: str) -> str:
@@ -56,6 +56,7 @@ def test_build_testset_refuses_to_replace_a_test_set_of_other_content_unless_for
     assert sha256_file(out) != built
 
 
+@pytest.mark.slow
 def test_export_refuses_to_replace_a_file_of_other_content_unless_force(
     tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
@@ -74,6 +75,7 @@ def test_export_refuses_to_replace_a_file_of_other_content_unless_force(
     torch.testing.assert_close(torch.load(out, weights_only=True)["depth_net"], random_depth_net(1).state_dict())
 
 
+@pytest.mark.slow
 def test_import_authors_refuses_to_replace_a_file_of_other_content_unless_force(
     tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:

@@ -10,7 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from conftest import TINY_BUILD
+from helpers.runs import TINY_TRAIN
+from helpers.shards import TINY_BUILD
 from indoordepth.cli.prep import main as prep_cli
 from indoordepth.cli.train import main as train_cli
 from indoordepth.config import config_from_dict
@@ -20,19 +21,7 @@ from indoordepth.training.objective import SelfSupervisedObjective
 from indoordepth.training.runtime import setup_placement
 from indoordepth.training.setup import build_train_state
 
-OPTIONS = [
-    "--image-size",
-    "64x64",
-    "--batch-size",
-    "2",
-    "--residual-blocks",
-    "0",
-    "--workers",
-    "0",
-    "--device",
-    "cpu",
-    "--no-verify-shards",
-]
+OPTIONS = [*TINY_TRAIN, "--no-verify-shards"]
 
 
 def error_line(capsys: pytest.CaptureFixture) -> str:
@@ -61,6 +50,7 @@ def trained(tiny_raw_root: Path, tmp_path_factory: pytest.TempPathFactory) -> tu
     return folder / "run", terminal.getvalue()
 
 
+@pytest.mark.slow
 def test_a_line_logged_while_the_progress_bar_is_drawn_starts_a_line_of_its_own(trained: tuple[Path, str]) -> None:
     _, written = trained
     before, found, _ = written.partition("validation at step 2: AbsRel ")
@@ -83,6 +73,7 @@ def test_resume_with_max_steps_at_or_below_the_runs_step_is_refused_not_reported
     assert records(run) == before  # run.json's total_steps untouched
 
 
+@pytest.mark.slow
 def test_resume_of_a_run_that_trained_every_epoch_says_so(
     trained: tuple[Path, str], tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
@@ -97,6 +88,7 @@ def test_resume_of_a_run_that_trained_every_epoch_says_so(
     )
 
 
+@pytest.mark.slow
 def test_resume_refuses_a_checkpoint_of_another_run_and_leaves_the_records_as_they_were(
     trained: tuple[Path, str], tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:

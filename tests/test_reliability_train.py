@@ -9,30 +9,16 @@ from pathlib import Path
 
 import pytest
 
-from conftest import read_only_folder
+from helpers.folders import read_only_folder
+from helpers.paths import CONFIGS
+from helpers.runs import TINY_TRAIN
 from indoordepth.cli.train import main as train_cli
 from indoordepth.inference import model_file
 from indoordepth.training import run_folder
 from indoordepth.training.run_folder import run_folder_lock
 
 # Tiny but real: 64×64, batch 2 (8 samples: 4 steps an epoch), no residual pose block, every step logged.
-OPTIONS = [
-    "--image-size",
-    "64x64",
-    "--batch-size",
-    "2",
-    "--residual-blocks",
-    "0",
-    "--workers",
-    "0",
-    "--log-every",
-    "1",
-    "--device",
-    "cpu",
-    "--no-progress",
-    "--no-verify-shards",
-]
-CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+OPTIONS = [*TINY_TRAIN, "--log-every", "1", "--no-progress", "--no-verify-shards"]
 
 
 def error_line(capsys: pytest.CaptureFixture) -> str:
@@ -45,6 +31,7 @@ def metrics(run: Path) -> list[dict]:
     return [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
 
 
+@pytest.mark.slow
 def test_a_second_training_into_a_live_run_folder_is_refused(
     tiny_shards: Path, tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
@@ -56,6 +43,7 @@ def test_a_second_training_into_a_live_run_folder_is_refused(
     assert train_cli([str(tiny_shards), "--run", str(run), *OPTIONS, "--max-steps", "1"]) == 0  # released
 
 
+@pytest.mark.slow
 def test_a_new_run_never_appends_to_the_metrics_of_an_interrupted_start(
     tiny_shards: Path, tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
@@ -90,6 +78,7 @@ class FullDiskAfter:
         return getattr(self.file, name)
 
 
+@pytest.mark.slow
 def test_a_full_disk_while_logging_is_one_line_and_the_run_resumes_dropping_the_torn_line(
     tiny_shards: Path, tmp_path: Path, capsys: pytest.CaptureFixture, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -106,6 +95,7 @@ def test_a_full_disk_while_logging_is_one_line_and_the_run_resumes_dropping_the_
     assert [line["step"] for line in metrics(run) if "loss" in line] == [1, 2, 3, 4]
 
 
+@pytest.mark.slow
 def test_a_run_started_with_relative_shards_resumes_from_any_folder(
     tiny_shards: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -122,6 +112,7 @@ def test_a_run_started_with_relative_shards_resumes_from_any_folder(
     assert model_file.load(model_file.run_checkpoint_path(work / "run"))["step"] == 3
 
 
+@pytest.mark.slow
 def test_resume_names_the_model_option_it_cannot_change(
     tiny_shards: Path, tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
@@ -132,6 +123,7 @@ def test_resume_names_the_model_option_it_cannot_change(
     assert f"cannot change --residual-blocks when resuming {run}: the run has 0, given 1" in error_line(capsys)
 
 
+@pytest.mark.slow
 def test_init_from_accepts_a_run_folder_like_eval_and_predict(tiny_shards: Path, tmp_path: Path) -> None:
     first, second = tmp_path / "first", tmp_path / "second"
     assert train_cli([str(tiny_shards), "--run", str(first), *OPTIONS, "--max-steps", "1"]) == 0

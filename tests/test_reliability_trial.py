@@ -13,32 +13,18 @@ from pathlib import Path
 import pytest
 
 import indoordepth.inference.predict as predict_module
+from helpers.checkpoints import random_depth_net, write_checkpoint
+from helpers.frames import real_rgb, write_rgb
+from helpers.paths import REPO
+from helpers.runs import TINY_TRAIN
+from helpers.testsets import make_nyu_testset
 from indoordepth.cli.eval import main as eval_cli
 from indoordepth.cli.predict import main as predict_cli
 from indoordepth.cli.prep import main as prep_cli
 from indoordepth.cli.train import main as train_cli
 from indoordepth.training import trainer
-from test_eval_cli import random_depth_net, write_checkpoint
-from test_predict import real_rgb, write_rgb
-from test_testsets import make_nyu_testset
 
-REPO = Path(__file__).resolve().parent.parent
-OPTIONS = [
-    "--image-size",
-    "64x64",
-    "--batch-size",
-    "2",
-    "--residual-blocks",
-    "0",
-    "--workers",
-    "0",
-    "--device",
-    "cpu",
-    "--no-progress",
-    "--no-verify-shards",
-    "--max-steps",
-    "1",
-]
+OPTIONS = [*TINY_TRAIN, "--no-progress", "--no-verify-shards", "--max-steps", "1"]
 
 
 def one_line(capsys: pytest.CaptureFixture, prog: str) -> str:
@@ -166,6 +152,7 @@ def test_what_a_killed_evaluation_left_in_its_folder_is_removed_by_the_next(mode
     assert json.loads((out / "metrics.json").read_text())["counts"]["evaluated"] == 2
 
 
+@pytest.mark.slow
 def test_verify_into_a_closed_pipe_exits_quietly(tiny_shards: Path) -> None:
     read, write = os.pipe()
     os.close(read)

@@ -12,7 +12,9 @@ from pathlib import Path
 
 import pytest
 
-from conftest import TINY_BUILD
+from helpers.paths import REPO
+from helpers.runs import TINY_TRAIN
+from helpers.shards import TINY_BUILD
 from indoordepth.cli.prep import main as prep
 from indoordepth.cli.train import main as train_cli
 from indoordepth.config import ConfigError, TrainConfig
@@ -20,22 +22,7 @@ from indoordepth.inference import model_file
 from indoordepth.training.trainer import train
 
 # Tiny but real: 64×64, batch 2 (8 samples: 4 steps an epoch), no residual pose block, every step logged.
-RUN_OPTIONS = [
-    "--image-size",
-    "64x64",
-    "--batch-size",
-    "2",
-    "--residual-blocks",
-    "0",
-    "--workers",
-    "0",
-    "--log-every",
-    "1",
-    "--device",
-    "cpu",
-    "--no-progress",
-]
-REPO = Path(__file__).resolve().parent.parent
+RUN_OPTIONS = [*TINY_TRAIN, "--log-every", "1", "--no-progress"]
 
 
 def losses(run: Path) -> dict[int, dict[str, float]]:
@@ -50,6 +37,7 @@ def one_error_line(capsys: pytest.CaptureFixture) -> str:
     return err
 
 
+@pytest.mark.slow
 def test_a_run_stopped_by_sigterm_and_resumed_through_the_cli_logs_the_losses_of_an_uninterrupted_run(
     tiny_shards: Path, tmp_path: Path
 ) -> None:
@@ -101,6 +89,7 @@ def run(tiny_shards: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     return folder
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "options, named",
     [
@@ -157,6 +146,7 @@ def test_resume_accepts_the_original_options_and_a_config_file_with_the_runs_val
         resume_config(args.resume, config_overrides(args), args.config, args.run)
 
 
+@pytest.mark.slow
 def test_resume_refuses_shards_whose_dataset_sha256_is_not_the_runs(
     tiny_shards: Path, tiny_raw_root: Path, tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
