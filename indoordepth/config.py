@@ -171,6 +171,13 @@ class ModelConfig:
         help="the pose network sees flipped samples mirrored back and mirrors its "
         "transform (flip-equivariant pose; default: it sees the flipped frames, as the authors')",
     )
+    initial_depth: float | None = option(
+        None,
+        help="start the DepthNet at the same near-flat depth at every seed, D metres at the image "
+        "centre (its output conv's weights 0, bias (0, 0, 1/2D))",
+        metavar="D",
+        default_text="random, as the authors",
+    )
     encoder_weights: str | None = option(
         None,
         help="torchvision ImageNet ResNet state dict (.pth), or the authors' encoder.pth, for both encoders",
@@ -190,6 +197,10 @@ class ModelConfig:
             [
                 (0 < self.pose_rotation_scale < math.inf, "pose_rotation_scale must be a finite number > 0"),
                 (0 < self.pose_translation_scale < math.inf, "pose_translation_scale must be a finite number > 0"),
+                (
+                    self.initial_depth is None or 0 < self.initial_depth < math.inf,
+                    "initial_depth must be a finite number > 0",
+                ),
             ],
             self,
         )

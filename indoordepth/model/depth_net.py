@@ -137,3 +137,12 @@ class DepthNet(nn.Module):
             coeff, disparity = coefficients_to_disparity(features.to(rays.dtype), rays)
             depth = 1.0 / (disparity + DISPARITY_EPS)
         return DepthOutput(coeff=coeff, disparity=disparity, depth=depth)
+
+    def start_flat(self, depth: float) -> None:
+        """Make the output conv give raw features (0, 0, b) everywhere, b = 1/(2·depth): disparity
+        b·(1 + |p̂|) (eq. 1), so `depth` metres at the image centre and a little less towards the
+        corners, whatever the seed. The weights start at 0 but get gradients from the first step."""
+        conv = self.decoder.head.conv
+        with torch.no_grad():
+            conv.weight.zero_()
+            conv.bias.copy_(torch.tensor([0.0, 0.0, 0.5 / depth], dtype=conv.bias.dtype))

@@ -53,6 +53,8 @@ class SelfSupervisedObjective(nn.Module):
         super().__init__()
         self.config = config
         self.depth_net = DepthNet(config.model.num_layers)
+        if config.model.initial_depth is not None:
+            self.depth_net.start_flat(config.model.initial_depth)
         self.pose_net = pose_net_of(config)
         self.loss = IndoorDepthLoss(config.loss, compile_error_map=config.runtime.compile == "loss")
 

@@ -86,6 +86,8 @@ def build_objective(
         init_record = ckpt.init_networks(Path(model.init_from), objective.depth_net, objective.pose_net, config)
         if model.encoder_weights and "pose_net" in init_record["networks"]:
             raise TrainingError(f"--encoder-weights has no effect: {model.init_from} replaces both networks")
+        if model.initial_depth is not None and "depth_net" in init_record["networks"]:
+            raise TrainingError(f"--initial-depth has no effect: {model.init_from} replaces the DepthNet")
     objective.to(placement.device)
     if placement.device.type == "cuda" and config.runtime.channels_last:
         objective.to(memory_format=torch.channels_last)  # type: ignore[call-overload]  # Module.to takes it; the stubs omit it
