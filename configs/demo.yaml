@@ -9,6 +9,9 @@ batch_size: 8
 lr: 3.0e-4
 lr_warmup_steps: 20
 lr_schedule: cosine
+# Every seed's DepthNet starts from the same near-flat depth (5 m at the image centre), so that no
+# seed starts with a depth ten times too far, where rotation explains the parallax.
+initial_depth: 5.0
 # Every pose stage weighted, composed rather than re-warped.
 stage_weights: [1.0, 1.0, 1.0]
 pose_chain: compose

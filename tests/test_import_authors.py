@@ -314,6 +314,22 @@ def test_init_from_refuses_resume_other_model_options_and_overwritten_encoder_we
         == 1
     )
     assert "--encoder-weights has no effect" in error_line(capsys, "indoor-train")
+    assert (
+        train_cli(
+            [
+                str(shards),
+                "--run",
+                str(tmp_path / "flat"),
+                "--init-from",
+                str(imported),
+                "--initial-depth",
+                "3",
+                *TINY_RUN,
+            ]
+        )
+        == 1
+    )
+    assert "--initial-depth has no effect" in error_line(capsys, "indoor-train")
     for option, message in (
         (["--pose-input-order", "target-first"], "pose_input_order 'temporal', this run 'target-first'"),
         (["--residual-blocks", "1"], "residual_blocks 2, this run 1 (set --residual-blocks 2)"),

@@ -19,6 +19,7 @@ from helpers.worlds import synthetic_world_shards
 from indoordepth.config import TrainConfig
 from indoordepth.demo.run import DEMO_TRAINING
 from indoordepth.evaluate.metrics import compute_depth_metrics, log_correlation
+from indoordepth.inference.model_file import load_depth_net
 from indoordepth.synthetic.world import DEFAULT_PRESET, demo_build_config
 from indoordepth.training.batch import collate, resize_batch
 from indoordepth.training.dataset import ShardDataset
@@ -29,6 +30,7 @@ pytestmark = pytest.mark.slow
 
 DEMO_BUILD = ["--config", str(demo_build_config()), "--workers", "1"]
 WALKS_DEPTH_STEPS = 200
+FULL_MODEL_STEPS = 150
 MIN_LOG_CORRELATION = 0.3
 MAX_ABS_REL_VS_CONSTANT = 0.95
 POSE_STEPS = 100
@@ -155,12 +157,29 @@ def test_the_depth_net_through_the_true_poses_of_16_walks_orders_their_depth_lik
     """The depth half of the model alone (docs/learning.md, "One room, then many"): the demo's
     DepthNet and the paper's IndoorDepth loss, warped by the 16 walks' exact poses for 200 steps.
     On the walks' own frames it orders the depth like the truth and beats a median-scaled
-    constant (measured: log correlation 0.51, AbsRel 0.158 against 0.185; at 100 steps −0.03)."""
+    constant (measured with the demo's flat depth start: log correlation 0.52, AbsRel 0.147 against
+    0.185; at 100 steps 0.34 and 0.165)."""
     config = TrainConfig.of(**{**DEMO_TRAINING, "batch_size": 4, "seed": 0})
     data = WorldData.open(walks, world_seed=0, preset=DEFAULT_PRESET)
     scores = depth_through_true_poses(
         data, config, WALKS_DEPTH_STEPS, (WALKS_DEPTH_STEPS,), lambda net: room_scores(net, walks)
     )[WALKS_DEPTH_STEPS]
+    assert scores["log_corr"] >= MIN_LOG_CORRELATION, scores
+    assert scores["abs_rel"] < MAX_ABS_REL_VS_CONSTANT * scores["constant"], scores
+
+
+def test_the_full_model_on_16_walks_orders_their_depth_like_the_truth(walks: Path, tmp_path: Path) -> None:
+    """The whole model with the demo's recipe (its flat depth start included), trained by `train`
+    on the 16 walks for 150 steps, pose network and all: on the walks' own frames it orders the
+    depth like the truth and beats a median-scaled constant (measured: log correlation 0.38, AbsRel
+    0.168 against the constant's 0.185; one room alone is not reached, docs/learning.md section 3)."""
+    config = TrainConfig.of(
+        shards=(str(walks),), **{**DEMO_TRAINING, **TINY, "max_steps": FULL_MODEL_STEPS, "epochs": 1000}
+    )
+    summary = train(config, tmp_path / "run", progress=False, log=lambda line: None)
+    assert summary.step == FULL_MODEL_STEPS
+    depth_net, _, _ = load_depth_net(tmp_path / "run" / "checkpoints" / "last.pt")
+    scores = room_scores(depth_net, walks)
     assert scores["log_corr"] >= MIN_LOG_CORRELATION, scores
     assert scores["abs_rel"] < MAX_ABS_REL_VS_CONSTANT * scores["constant"], scores
 

@@ -323,6 +323,25 @@ def test_depth_net_uses_the_intrinsics_of_each_sample() -> None:
             torch.testing.assert_close(batched[i : i + 1], net(images[i : i + 1], K_inv[i : i + 1]).disparity)
 
 
+def test_a_flat_start_gives_every_seed_the_same_depth_and_still_learns() -> None:
+    _, K_inv = intrinsics(2)
+    images = torch.rand(2, 3, HEIGHT, WIDTH)
+    depths = []
+    for seed in (0, 1):
+        torch.manual_seed(seed)
+        net = DepthNet()
+        net.start_flat(2.5)
+        depths.append(net(images, K_inv).depth.detach())
+    torch.testing.assert_close(depths[0], depths[1])
+    # Deepest at the principal point (p̂ = (0, 0, 1)), shallower towards the corners.
+    assert 2.45 < float(depths[0].max()) <= 2.5 and float(depths[0].min()) > 1.5
+    torch.manual_seed(0)
+    net = DepthNet()
+    net.start_flat(2.5)
+    net(images, K_inv).depth.mean().backward()
+    assert net.decoder.head.conv.weight.grad is not None and float(net.decoder.head.conv.weight.grad.abs().sum()) > 0
+
+
 def test_depth_net_rejects_bad_inputs() -> None:
     net = DepthNet()
     _, K_inv = intrinsics(2)

@@ -46,7 +46,7 @@ from indoordepth.synthetic.world import DEFAULT_PRESET, DEMO_SOURCE_OFFSET, PRES
 from indoordepth.training.diagnostics import WorldData, read_pose
 from indoordepth.training.objective import SelfSupervisedObjective
 
-DEMO_STEPS = 500
+DEMO_STEPS = 300
 # The recipe: the TrainConfig fields where the demo deviates from the paper's defaults, each
 # measured (docs/learning.md); a preset that indoor-train's --config also takes.
 DEMO_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "demo.yaml"

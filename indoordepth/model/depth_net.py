@@ -143,6 +143,7 @@ class DepthNet(nn.Module):
         b·(1 + |p̂|) (eq. 1), so `depth` metres at the image centre and a little less towards the
         corners, whatever the seed. The weights start at 0 but get gradients from the first step."""
         conv = self.decoder.head.conv
+        assert conv.bias is not None
         with torch.no_grad():
             conv.weight.zero_()
             conv.bias.copy_(torch.tensor([0.0, 0.0, 0.5 / depth], dtype=conv.bias.dtype))
