@@ -323,7 +323,7 @@ def test_depth_net_uses_the_intrinsics_of_each_sample() -> None:
             torch.testing.assert_close(batched[i : i + 1], net(images[i : i + 1], K_inv[i : i + 1]).disparity)
 
 
-def test_a_flat_start_gives_every_seed_the_same_depth_and_still_learns() -> None:
+def test_a_flat_start_gives_every_seed_the_same_depth_and_a_gradient_to_its_head() -> None:
     _, K_inv = intrinsics(2)
     images = torch.rand(2, 3, HEIGHT, WIDTH)
     depths = []

@@ -70,6 +70,16 @@ def test_a_run_stopped_by_sigterm_and_resumed_through_the_cli_logs_the_losses_of
     assert model_file.load(model_file.run_checkpoint_path(resumed))["step"] == 6
 
 
+@pytest.mark.slow
+def test_a_run_resumed_inside_an_epoch_stops_at_max_steps_there(tiny_shards: Path, tmp_path: Path) -> None:
+    # 4 steps an epoch: resumed at step 5 (epoch 1, one batch done), --max-steps 6 is inside that epoch.
+    run = tmp_path / "run"
+    assert train_cli([str(tiny_shards), "--run", str(run), *RUN_OPTIONS, "--epochs", "2", "--max-steps", "5"]) == 0
+    assert train_cli(["--resume", str(run), "--max-steps", "6", "--no-progress"]) == 0
+    assert model_file.load(model_file.run_checkpoint_path(run))["step"] == 6
+    assert sorted(losses(run)) == [1, 2, 3, 4, 5, 6]
+
+
 @pytest.fixture(scope="module")
 def run(tiny_shards: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A one-step run of the tiny shards with the options of RUN_OPTIONS (read only)."""

@@ -153,6 +153,7 @@ class Session:
     bar: tqdm
     checkpoint_extras: dict[str, Any]  # provenance saved with every checkpoint
     total_steps: int
+    epoch_steps: int  # what --epochs alone gives; len(loader) shrinks in a resumed epoch's skip
     log: Callable[[str], None]
     start_time: float = field(default_factory=time.monotonic)
     interval_start: float = field(default_factory=time.perf_counter)
@@ -163,10 +164,6 @@ class Session:
     @property
     def last_path(self) -> Path:
         return model_file.run_checkpoint_path(self.run_dir)
-
-    @property
-    def steps_per_epoch(self) -> int:
-        return len(self.loader)
 
     def is_log_step(self) -> bool:
         """Whether the step about to run is read back: the first, every `log_every`-th and the last one."""
@@ -273,7 +270,7 @@ class Session:
             out_of_time = runtime.time_limit is not None and time.monotonic() - self.start_time > runtime.time_limit
             if _all_ranks_agree(out_of_time, placement, any_=True):
                 return "time_limit"
-        if self.total_steps <= state.step < self.config.optim.epochs * self.steps_per_epoch:
+        if self.total_steps <= state.step < self.epoch_steps:
             return "max_steps"
         return None
 
@@ -436,6 +433,7 @@ def start_session(
             "init_from": init_record,
         },
         total_steps=total_steps,
+        epoch_steps=config.optim.epochs * len(loader),
         log=log,
     )
 
