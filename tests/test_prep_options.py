@@ -21,8 +21,16 @@ from indoordepth.pipeline.splits import NYU_TEST_RAW_RGB
 from indoordepth.pipeline.testset_builders import SCANNET_TEST_LIST
 from indoordepth.synthetic import world
 
-# The options of each subcommand as they were declared by hand: flag → parsed default.
+# The options of each subcommand as they were declared by hand: flag → parsed default (build-shards' footage
+# options first).
 BUILD_SHARDS = {
+    "--source": "nyu",
+    "--crop": None,
+    "--static-threshold": 1.0,
+    "--intrinsics": None,
+    "--field-of-view": 60.0,
+    "--max-time-difference": 0.02,
+    "--fps": 30.0,
     "--scenes": None,
     "--exclude-scenes": str(NYU_TEST_RAW_RGB),
     "--stride": 5,

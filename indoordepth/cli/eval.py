@@ -1,6 +1,7 @@
 """`indoor-eval`: score a trained model on a test set with the paper's protocol (indoordepth/evaluate/protocols.py).
 
-    indoor-eval CHECKPOINT TESTSET.h5 [--protocol nyu|scannet] [--out DIR] [--save-vis N] [--save-ply N]
+    indoor-eval CHECKPOINT TESTSET.h5 [--protocol nyu|scannet|sequence] [--out DIR] [--save-vis N] [--save-ply N]
+                [--baselines] [--baselines-shards DIR [DIR ...]]
 
 CHECKPOINT is a run folder (its checkpoints/last.pt), a training checkpoint, or a model written by
 `indoor-train export`; it loads without running code and must match this code exactly (a
@@ -14,6 +15,9 @@ step, config and training-data checksums), per_image.csv, vis/{worst,best}.png, 
 written when the evaluation completes. One evaluation at a time writes a folder; a folder holding
 the results of another evaluation (another checkpoint, test set or protocol) is refused unless
 --force; what an earlier evaluation wrote and this one does not (vis/, ply/) is removed, saying so.
+--baselines scores a median-scaled constant on the same images with the same protocol (metrics.json
+`constant`); --baselines-shards adds the layout prior of those training shards (`layout_prior`),
+both printed beneath the model's row (indoordepth/evaluate/baselines.py).
 """
 
 from __future__ import annotations
@@ -30,7 +34,8 @@ from indoordepth.camera import TRAIN_HEIGHT, TRAIN_WIDTH
 from indoordepth.cli.args import HelpFormatter, OneLineParser, UsageError, run_command
 from indoordepth.devices import resolve_device
 from indoordepth.evaluate import PROTOCOLS, evaluate
-from indoordepth.evaluate.runner import EvalError
+from indoordepth.evaluate.baselines import constant_disparity, layout_prior_predictor
+from indoordepth.evaluate.runner import EvalError, Predictor
 from indoordepth.inference.disparity import network_disparity
 from indoordepth.inference.model_file import open_depth_net, resolve_checkpoint
 from indoordepth.options import non_negative_int, positive_int
@@ -81,6 +86,21 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="replace the results of another evaluation (another checkpoint, test set or protocol) in --out",
     )
+    add(
+        "--baselines",
+        action="store_true",
+        help="also score a median-scaled constant on the same images with the same protocol, printed beneath "
+        "the model's row and stored in metrics.json under 'constant'",
+    )
+    add(
+        "--baselines-shards",
+        type=Path,
+        nargs="+",
+        default=None,
+        metavar="DIR",
+        help="training shards built with --with-depth: also score their layout prior (the per-pixel median of "
+        "their normalised depth; all of it is read into memory), stored under 'layout_prior'; implies --baselines",
+    )
     add("--no-progress", action="store_true", help="no progress bar")
     return parser
 
@@ -106,6 +126,11 @@ def run(args: argparse.Namespace) -> int:
     out = args.out if args.out is not None else default_out_dir(checkpoint, args.testset, protocol)
     if out.exists() and not out.is_dir():
         raise EvalError(f"{out}: the output folder (--out) is a file")
+    baselines: dict[str, Predictor] = {}
+    if args.baselines or args.baselines_shards:
+        baselines["constant"] = constant_disparity
+    if args.baselines_shards:
+        baselines["layout_prior"] = layout_prior_predictor(args.baselines_shards)
     model = open_depth_net(checkpoint, device)
     net, config, state, network_size = model.net, model.config, model.state, model.network_size
     print(f"{model.summary()}, {'bf16 autocast' if args.amp else 'float32'}")
@@ -126,6 +151,8 @@ def run(args: argparse.Namespace) -> int:
         "amp": "bf16" if args.amp else "off",
         "checkpoint_source": state.get("source"),  # an `indoor-train import-authors` export: the files' sha256s
     }
+    if args.baselines_shards:
+        meta["baselines_shards"] = [str(folder.resolve()) for folder in args.baselines_shards]
     result = evaluate(
         partial(network_disparity, net, amp_dtype=torch.bfloat16 if args.amp else None, network_size=network_size),
         args.testset,
@@ -138,6 +165,7 @@ def run(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
         meta=meta,
         replace=args.force,
+        baselines=baselines,
     )
     print(result.format_table())
     written = (

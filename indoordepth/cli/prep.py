@@ -10,7 +10,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from indoordepth.cli.args import HelpFormatter, OneLineParser, run_command
+from indoordepth.cli.args import HelpFormatter, OneLineParser, UsageError, run_command
 from indoordepth.cli.config_options import (
     Sections,
     add_section_options,
@@ -22,15 +22,19 @@ from indoordepth.options import positive_int, section_fields
 from indoordepth.pipeline.lines import LineParams
 from indoordepth.pipeline.manifest import MergeOptions, merge, verify
 from indoordepth.pipeline.planes import SuperpixelParams
-from indoordepth.pipeline.planning import PrepConfig, RunOptions, SceneSelection
+from indoordepth.pipeline.planning import PrepConfig, RunOptions, SceneSelection, SourceParams
 from indoordepth.pipeline.preview import write_preview
 from indoordepth.pipeline.sampling import SamplingParams
+from indoordepth.pipeline.sequences import CameraOptions
 from indoordepth.pipeline.testset_builders import (
+    DEFAULT_EVERY,
     NyuSource,
     ScannetSource,
+    SequenceSource,
     WriteOptions,
     build_nyu_testset,
     build_scannet_testset,
+    build_sequence_testset,
 )
 from indoordepth.pipeline.writing import build_shards
 from indoordepth.synthetic.world import DEFAULT_FRAMES, DEMO_BUILD_CONFIG, WorldParams, make_demo_world
@@ -43,6 +47,8 @@ Subcommands = argparse._SubParsersAction  # what `add_subparsers` returns
 # The sections of each command's options: one flag namespace per command, so field names are unique
 # within each (checked here, at import).
 BUILD_SECTIONS: Sections = {
+    "source": SourceParams,
+    "camera": CameraOptions,
     "scenes": SceneSelection,
     "sampling": SamplingParams,
     "shards": PrepConfig,
@@ -54,8 +60,15 @@ BUILD_FIELDS = section_fields(BUILD_SECTIONS)
 MERGE_SECTIONS: Sections = {"merge": MergeOptions}
 NYU_TESTSET_SECTIONS: Sections = {"source": NyuSource, "write": WriteOptions}
 SCANNET_TESTSET_SECTIONS: Sections = {"source": ScannetSource, "write": WriteOptions}
+SEQUENCE_TESTSET_SECTIONS: Sections = {"source": SequenceSource, "camera": CameraOptions, "write": WriteOptions}
 DEMO_SECTIONS: Sections = {"world": WorldParams}
-for _sections in (MERGE_SECTIONS, NYU_TESTSET_SECTIONS, SCANNET_TESTSET_SECTIONS, DEMO_SECTIONS):
+for _sections in (
+    MERGE_SECTIONS,
+    NYU_TESTSET_SECTIONS,
+    SCANNET_TESTSET_SECTIONS,
+    SEQUENCE_TESTSET_SECTIONS,
+    DEMO_SECTIONS,
+):
     section_fields(_sections)
 
 
@@ -80,7 +93,12 @@ def _subcommand(sub: Subcommands, name: str, help: str, description: str, **defa
 
 
 def _build_shards_arguments(b: argparse.ArgumentParser) -> None:
-    b.add_argument("raw_root", type=Path, metavar="RAW_ROOT", help="root of the raw NYUv2 scene folders")
+    b.add_argument(
+        "raw_root",
+        type=Path,
+        metavar="RAW_ROOT",
+        help="root of the raw NYUv2 scene folders (or, with --source, of the sequences, or one sequence itself)",
+    )
     b.add_argument("out_dir", type=Path, metavar="OUT_DIR", help="output folder (shards/, manifest.json)")
     b.add_argument(
         "--config",
@@ -123,9 +141,21 @@ def _build_testset_arguments(t: argparse.ArgumentParser) -> None:
         "(depth uint16 mm, 640×480; 1296×968 colour is area-resized to 640×480).",
         SCANNET_TESTSET_SECTIONS,
     )
-    for name, help_, description, sections in (nyu, scannet):
+    sequence = (
+        "sequence",
+        "frames of RGB-D sequences (TUM RGB-D, 7-Scenes, ScanNet scenes)",
+        f"Every --every-th (default {DEFAULT_EVERY}) of the usable frames --frames A:B of each "
+        "sequence under ROOT (--source: tum SEQ/rgb.txt, depth.txt, rgb/, depth/; 7scenes "
+        "SCENE/frame-NNNNNN.color.png|jpg + .depth.png; scannet SCENE/color/, depth/, intrinsic/), "
+        "undistorted with K kept, area-resized to 640×480 with depth in metres (nearest) and each "
+        "image's K; scored with indoor-eval's sequence protocol (docs/evaluation.md).",
+        SEQUENCE_TESTSET_SECTIONS,
+    )
+    for name, help_, description, sections in (nyu, scannet, sequence):
         q = _subcommand(tsub, name, help_, description, sections=sections)
         add_section_options(q, sections)
+        if name == "sequence":
+            q.add_argument("root", type=Path, metavar="ROOT", help="folder of the sequences, or one sequence itself")
         q.add_argument("out", type=Path, metavar="OUT.h5", help="test set to write (manifest: OUT.json)")
 
 
@@ -141,6 +171,8 @@ def run_build(args: argparse.Namespace) -> int:
     given = section_values(values, BUILD_FIELDS)
     config = PrepConfig(
         sampling=SamplingParams(**given["sampling"]),
+        source=SourceParams(**given["source"]),
+        camera=CameraOptions(**given["camera"]),
         superpixels=SuperpixelParams(**given["superpixels"]),
         lines=LineParams(**given["lines"]),
         **given["shards"],
@@ -203,12 +235,29 @@ def run_preview(args: argparse.Namespace) -> int:
 
 
 def run_build_testset(args: argparse.Namespace) -> int:
-    """build-testset: write the NYUv2 or ScanNet test set and its manifest."""
+    """build-testset: write the NYUv2, ScanNet or sequence test set and its manifest."""
     given = section_values(given_values(args, section_fields(args.sections)), section_fields(args.sections))
     write = WriteOptions(**given["write"])
     if args.testset == "nyu":
         nyu = NyuSource(**given["source"])
         m = build_nyu_testset(nyu.labeled, nyu.splits, args.out, write.compression, write.progress, write.force)
+    elif args.testset == "sequence":
+        sequences = SequenceSource(**given["source"])
+        try:
+            camera = CameraOptions(**given["camera"])
+        except ValueError as err:  # e.g. --field-of-view 0
+            raise UsageError(str(err)) from None
+        m = build_sequence_testset(
+            sequences.source,
+            sequences.root,
+            args.out,
+            sequences.every,
+            sequences.frames,
+            camera,
+            write.compression,
+            write.progress,
+            write.force,
+        )
     else:
         scannet = ScannetSource(**given["source"])
         m = build_scannet_testset(
@@ -239,11 +288,13 @@ SUBCOMMANDS: tuple[
 ] = (
     (
         "build-shards",
-        "raw NYUv2 scenes → HDF5 shards + manifest.json",
+        "raw NYUv2 scenes (or footage) → HDF5 shards + manifest.json",
         "Read the raw NYUv2 scenes under RAW_ROOT (scene folders, or part folders of scene "
         "folders), synchronise, sample targets and sources, undistort, crop, resize to 320×256, "
         "compute superpixel pseudo-planes and LSD lines, and write OUT_DIR/shards/*.h5 and "
-        "OUT_DIR/manifest.json. Re-running on the same OUT_DIR reuses the shards that verify.",
+        "OUT_DIR/manifest.json. Re-running on the same OUT_DIR reuses the shards that verify. "
+        "With --source, RAW_ROOT holds footage instead: TUM RGB-D or 7-Scenes sequences, ScanNet's exported "
+        "frames, folders of images or video files, each with its own camera (docs/footage.md).",
         run_build,
         _build_shards_arguments,
     ),
@@ -273,7 +324,7 @@ SUBCOMMANDS: tuple[
     ),
     (
         "build-testset",
-        "NYUv2 or ScanNet test images → one HDF5",
+        "NYUv2, ScanNet or RGB-D sequence test images → one HDF5",
         "Write an evaluation test set (640×480 RGB, depth in metres, indices, names, protocol "
         "and intrinsics) to OUT.h5 and its checksummed manifest to OUT.json.",
         run_build_testset,

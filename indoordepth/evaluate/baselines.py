@@ -6,6 +6,9 @@
   shards' ground-truth depth maps, each divided by its own median. It captures whatever the
   camera path makes typical (the floor at the bottom, the walk's usual view), so a model must see
   the image to beat it.
+
+`constant_disparity` and `layout_prior_predictor` are the two as predictors, for `evaluate`'s
+`baselines` (`indoor-eval --baselines`: the same images, protocol and pixels as the model's).
 """
 
 from __future__ import annotations
@@ -17,9 +20,10 @@ from pathlib import Path
 import h5py
 import numpy as np
 import torch
+from torch import Tensor
 
 from indoordepth.errors import IndoorDepthError
-from indoordepth.evaluate.runner import EvalResult, evaluate
+from indoordepth.evaluate.runner import EvalResult, Predictor, evaluate
 from indoordepth.pipeline.manifest import load_manifest
 
 
@@ -27,9 +31,14 @@ class BaselineError(IndoorDepthError):
     """A baseline that cannot be computed from the given data."""
 
 
+def constant_disparity(images: Tensor, K: Tensor) -> Tensor:
+    """Disparity 1 everywhere at the input size: median-scaled, each image's median ground-truth depth."""
+    return torch.ones(images.shape[0], 1, *images.shape[2:], device=images.device)
+
+
 def constant_baseline(testset: Path) -> EvalResult:
     """A constant depth on every test image, median-scaled per image."""
-    return evaluate(lambda images, K: torch.ones(images.shape[0], 1, *images.shape[2:]), testset, progress=False)
+    return evaluate(constant_disparity, testset, progress=False)
 
 
 def layout_prior_map(shard_folders: Sequence[Path]) -> np.ndarray:
@@ -56,7 +65,16 @@ def layout_prior_map(shard_folders: Sequence[Path]) -> np.ndarray:
     return np.nan_to_num(prior, nan=1.0).astype(np.float32)
 
 
+def layout_prior_predictor(shard_folders: Sequence[Path]) -> Predictor:
+    """The layout prior of the training shards as a predictor: the same disparity 1/prior for every image."""
+    disparity = torch.from_numpy(1.0 / layout_prior_map(shard_folders))[None, None]
+
+    def predict(images: Tensor, K: Tensor) -> Tensor:
+        return disparity.to(images.device).expand(images.shape[0], 1, *images.shape[2:])
+
+    return predict
+
+
 def layout_prior(shard_folders: Sequence[Path], testset: Path) -> EvalResult:
     """The layout prior of the training shards on every test image."""
-    disparity = torch.from_numpy(1.0 / layout_prior_map(shard_folders))[None, None]
-    return evaluate(lambda images, K: disparity.expand(images.shape[0], 1, *images.shape[2:]), testset, progress=False)
+    return evaluate(layout_prior_predictor(shard_folders), testset, progress=False)

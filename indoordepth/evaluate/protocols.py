@@ -18,6 +18,12 @@ ScanNet:
   output  disparity resized to 640×480 with torch's 'nearest' (source pixel floor(x·in/out), the
           same as cv2.INTER_NEAREST), depth = 1/disparity;
   mask    gt > 0; scale by the median ratio, clamp to [0.1, 10].
+Sequence (RGB-D sequences: TUM RGB-D, 7-Scenes, ScanNet scenes; each image with its own K):
+  input   the 640×480 image centre-cropped to the network's aspect 320/256 = 1.25 (600×480: 20
+          columns off each side, rows kept), area-resized to 320×256; the image's own K cropped and
+          scaled the same way (no half-pixel shift) — what build-shards does for these sources;
+  output  disparity bilinearly resized to 600×480, depth = 1/disparity, placed back (cols 20:620);
+  mask    0.01 < gt < 10 inside the prediction window; median scaling, clamp to [0.01, 10].
 Shards (training's validation, `shards_protocol`):
   input   the shards' target frames, already cropped and resized to the network size: no crop, no
           resize (the frame is the (H, W) batch at the run's image size), K = the shard's;
@@ -34,16 +40,27 @@ from typing import Any, NamedTuple
 import numpy as np
 from torch import Tensor
 
-from indoordepth.camera import CROP, MAX_DEPTH_M, TRAIN_HEIGHT, TRAIN_WIDTH, crop_resize_intrinsics
+from indoordepth.camera import (
+    CROP,
+    MAX_DEPTH_M,
+    RAW_HEIGHT,
+    RAW_WIDTH,
+    TRAIN_HEIGHT,
+    TRAIN_WIDTH,
+    crop_resize_intrinsics,
+    intrinsics_matrix,
+)
 from indoordepth.evaluate.metrics import compute_depth_metrics, median_scale
 from indoordepth.inference.disparity import UPSAMPLE_MODES, disparity_to_depth
-from indoordepth.pipeline.frames import crop, resize_rgb
+from indoordepth.pipeline.frames import resize_rgb
 from indoordepth.pipeline.testset_reader import FRAME_SHAPE, PROTOCOL_NAMES, TestSet
 
 # NYU eval window (docs/evaluation.md): toolbox 1-based mask(45:471, 41:601) → 0-based, end-exclusive.
 NYU_EVAL_WINDOW = (44, 471, 40, 601)  # (top, bottom, left, right) in 640×480
 NYU_DEPTH_RANGE = (0.01, MAX_DEPTH_M)  # metres: valid 0.01 < gt < 10, and the clamp of the prediction
 SCANNET_CLAMP = (0.1, MAX_DEPTH_M)  # metres; ScanNet's valid mask is gt > 0 only
+# (rows, cols) off each side of 640×480 to reach the network's aspect 320/256: 600×480, i.e. (0, 20).
+SEQUENCE_INPUT_CROP = (0, (RAW_WIDTH - round(RAW_HEIGHT * TRAIN_WIDTH / TRAIN_HEIGHT)) // 2)
 SHARDS_PROTOCOL = "shards"  # training's validation on shards with depth; not a test-set protocol
 
 Window = tuple[int, int, int, int]  # (top, bottom, left, right), 0-based, end-exclusive, in the frame
@@ -65,7 +82,8 @@ class Score(NamedTuple):
 class Protocol:
     """How a test set (or validation shards) is fed to the network and scored. Frame = the stored image.
 
-    input_crop: px removed from every side of the frame before the area resize to input_size (W, H);
+    input_crop: px removed from every side of the frame before the area resize to input_size (W, H),
+        or (rows, cols): px removed from the top and the bottom, and from the left and the right;
     upsample_mode: interpolation of the (B, 1, H, W) disparity back to the cropped frame size;
     gt_min, gt_max: valid ground truth gt_min < gt (< gt_max unless None), metres;
     eval_window: (top, bottom, left, right) of the frame scored (None = all of it);
@@ -75,7 +93,7 @@ class Protocol:
     """
 
     name: str
-    input_crop: int
+    input_crop: int | tuple[int, int]
     upsample_mode: str
     gt_min: float
     gt_max: float | None
@@ -91,20 +109,31 @@ class Protocol:
             raise ValueError(f"protocol name must be one of {names}, got {self.name!r}")
         if self.upsample_mode not in UPSAMPLE_MODES:
             raise ValueError(f"upsample_mode must be one of {UPSAMPLE_MODES}, got {self.upsample_mode!r}")
-        if not 0 <= self.input_crop < min(self.frame_shape) // 2:
-            raise ValueError(f"input_crop must be in [0, {min(self.frame_shape) // 2}), got {self.input_crop}")
+        if isinstance(self.input_crop, int):
+            if not 0 <= self.input_crop < min(self.frame_shape) // 2:
+                raise ValueError(f"input_crop must be in [0, {min(self.frame_shape) // 2}), got {self.input_crop}")
+        elif not all(0 <= c < side // 2 for c, side in zip(self.input_crop, self.frame_shape, strict=True)):
+            limits = f"[0, {self.frame_shape[0] // 2}) rows and [0, {self.frame_shape[1] // 2}) cols"
+            raise ValueError(f"input_crop (rows, cols) must be in {limits}, got {self.input_crop}")
         if not 0 < self.clamp[0] < self.clamp[1]:
             raise ValueError(f"clamp must be 0 < low < high, got {self.clamp}")
 
     @property
+    def crop_margins(self) -> tuple[int, int]:
+        """(rows, cols) removed from each side: input_crop as a pair."""
+        c = self.input_crop
+        return (c, c) if isinstance(c, int) else c
+
+    @property
     def prediction_window(self) -> Window:
         """The part of the frame the (upsampled) prediction covers: the input crop."""
-        c = self.input_crop
-        return c, self.frame_shape[0] - c, c, self.frame_shape[1] - c
+        rows, cols = self.crop_margins
+        return rows, self.frame_shape[0] - rows, cols, self.frame_shape[1] - cols
 
     @property
     def prediction_size(self) -> tuple[int, int]:
-        """(W, H) the disparity is upsampled to: the cropped frame (NYU 608×448; ScanNet and shards: all of it)."""
+        """(W, H) the disparity is upsampled to: the cropped frame (NYU 608×448, sequence 600×480; ScanNet and
+        shards: all of it)."""
         top, bottom, left, right = self.prediction_window
         return right - left, bottom - top
 
@@ -118,14 +147,14 @@ class Protocol:
         """(*frame_shape, 3) uint8 frame → crop → area resize → (H, W, 3) uint8 at input_size."""
         if rgb.shape != (*self.frame_shape, 3):
             raise ValueError(f"expected a {(*self.frame_shape, 3)} image, got {rgb.shape}")
-        cropped = crop(rgb, self.input_crop) if self.input_crop else rgb
-        return resize_rgb(np.ascontiguousarray(cropped), self.input_size)
+        top, bottom, left, right = self.prediction_window
+        return resize_rgb(np.ascontiguousarray(rgb[top:bottom, left:right]), self.input_size)
 
     def network_intrinsics(self, frame_K: np.ndarray) -> np.ndarray:
-        """3×3 K at input_size from the frame's K (crop, then scale; `camera.crop_resize_intrinsics`)."""
-        return crop_resize_intrinsics(
-            frame_K, crop=self.input_crop, src_size=self.prediction_size, dst_size=self.input_size
-        )
+        """3×3 K at input_size from the frame's K: cx − cols, cy − rows, then scaled (`crop_resize_intrinsics`)."""
+        rows, cols = self.crop_margins
+        cropped = intrinsics_matrix(frame_K[0, 0], frame_K[1, 1], frame_K[0, 2] - cols, frame_K[1, 2] - rows)
+        return crop_resize_intrinsics(cropped, crop=0, src_size=self.prediction_size, dst_size=self.input_size)
 
     def disparity_to_depth(self, disparity: Tensor) -> Tensor:
         """(B, 1, h, w) predicted disparity → upsample_mode to prediction_size → (B, H, W) depth = 1/disp.
@@ -174,10 +203,16 @@ class Protocol:
     def as_dict(self) -> dict[str, Any]:
         """Every choice, JSON-ready, with the derived windows and sizes spelled out."""
         choices = asdict(self)
+        rows, cols = self.crop_margins
+        width, height = self.prediction_size
+        crop = (
+            f"crop {self.input_crop} px per side"
+            if isinstance(self.input_crop, int)
+            else f"crop {rows} px top and bottom, {cols} px left and right ({width}x{height})"
+        )
         choices.update(
             {
-                "input_resize": f"crop {self.input_crop} px per side, "
-                f"area resize to {self.input_size[0]}x{self.input_size[1]}",
+                "input_resize": f"{crop}, area resize to {self.input_size[0]}x{self.input_size[1]}",
                 "prediction_window": list(self.prediction_window),
                 "prediction_size": list(self.prediction_size),
                 "effective_window": list(self.effective_window),
@@ -222,6 +257,15 @@ PROTOCOLS: dict[str, Protocol] = {
         eval_window=None,
         clamp=SCANNET_CLAMP,
     ),
+    "sequence": Protocol(
+        name="sequence",
+        input_crop=SEQUENCE_INPUT_CROP,
+        upsample_mode="bilinear",
+        gt_min=NYU_DEPTH_RANGE[0],
+        gt_max=NYU_DEPTH_RANGE[1],
+        eval_window=None,
+        clamp=NYU_DEPTH_RANGE,
+    ),
 }
 
 
@@ -242,7 +286,7 @@ def shards_protocol(size: tuple[int, int] = (TRAIN_WIDTH, TRAIN_HEIGHT)) -> Prot
 
 
 def get_protocol(name: str) -> Protocol:
-    """The test-set protocol called `name` ('nyu' | 'scannet'); the shards' is `shards_protocol`."""
+    """The test-set protocol called `name` ('nyu' | 'scannet' | 'sequence'); the shards' is `shards_protocol`."""
     if name not in PROTOCOLS:
         raise ValueError(f"unknown protocol {name!r}; choose one of {', '.join(PROTOCOLS)}")
     return PROTOCOLS[name]

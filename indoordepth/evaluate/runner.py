@@ -6,6 +6,8 @@ per-image metrics. With `out_dir` it writes `metrics.json`, `per_image.csv`, opt
 `vis/worst.png` + `vis/best.png` (grids: input | predicted depth | ground truth | AbsRel error) and
 `ply/*.ply` (the predicted, median-scaled depth as a coloured point cloud), all at once when the
 evaluation completes (`indoordepth.evaluate.outputs`: one evaluation at a time, never two mixed).
+Each image is fed its own K where the test set stores one per image (sequence sets). Baselines
+(`indoordepth.evaluate.baselines`) are scored in the same pass, on the same images and pixels.
 """
 
 from __future__ import annotations
@@ -59,6 +61,7 @@ TABLE_COLUMNS = (
     ("rmse_log", "RMSlog"),
 )
 # IndoorDepth's rows of the paper's tables (§IV-C, §IV-D; docs/evaluation.md); ScanNet: trained on NYUv2 only.
+# The paper has no row for the sequence protocol.
 PAPER_INDOORDEPTH: dict[str, dict[str, float]] = {
     "nyu": {"abs_rel": 0.126, "log10": 0.054, "rmse": 0.494, "a1": 0.845, "a2": 0.965, "a3": 0.991},
     "scannet": {"abs_rel": 0.153, "log10": 0.065, "rmse": 0.373, "a1": 0.786, "a2": 0.950, "a3": 0.988},
@@ -90,6 +93,7 @@ class EvalResult:
     testset: dict[str, Any]
     seconds: float
     meta: dict[str, Any] = field(default_factory=dict)
+    baselines: dict[str, dict[str, float]] = field(default_factory=dict)  # name → means over the same images
 
     @property
     def excluded(self) -> list[str]:
@@ -101,17 +105,22 @@ class EvalResult:
         return len(self.rows) - len(self.excluded)
 
     def format_table(self) -> str:
-        """The paper's table row for these results with the paper's IndoorDepth row beneath."""
+        """The paper's table row for these results, the baselines' rows, and the paper's IndoorDepth row beneath."""
         name = self.protocol["name"]
-        label = f"ours ({name}, {self.num_evaluated} img)"
-        paper = PAPER_INDOORDEPTH[name]
-        width = max(len(label), len("IndoorDepth (paper)"))
-        lines = [
-            " " * width + "".join(f"{title:>10}" for _, title in TABLE_COLUMNS),
-            f"{label:<{width}}" + "".join(f"{self.means[key]:>10.3f}" for key, _ in TABLE_COLUMNS),
-            f"{'IndoorDepth (paper)':<{width}}"
-            + "".join(f"{paper[key]:>10.3f}" if key in paper else f"{'-':>10}" for key, _ in TABLE_COLUMNS),
+        measured = {f"ours ({name}, {self.num_evaluated} img)": self.means}
+        measured.update({f"{key.replace('_', ' ')} baseline": means for key, means in self.baselines.items()})
+        paper = PAPER_INDOORDEPTH.get(name)
+        width = max(*map(len, measured), len("IndoorDepth (paper)"))
+        lines = [" " * width + "".join(f"{title:>10}" for _, title in TABLE_COLUMNS)]
+        lines += [
+            f"{label:<{width}}" + "".join(f"{means[key]:>10.3f}" for key, _ in TABLE_COLUMNS)
+            for label, means in measured.items()
         ]
+        if paper is not None:
+            lines.append(
+                f"{'IndoorDepth (paper)':<{width}}"
+                + "".join(f"{paper[key]:>10.3f}" if key in paper else f"{'-':>10}" for key, _ in TABLE_COLUMNS)
+            )
         if self.excluded:
             lines.append(
                 f"{len(self.excluded)} image(s) without valid ground truth excluded: "
@@ -120,7 +129,7 @@ class EvalResult:
         return "\n".join(lines)
 
     def as_dict(self) -> dict[str, Any]:
-        """The content of metrics.json."""
+        """The content of metrics.json; each baseline's means under its name (`constant`, `layout_prior`)."""
         return {
             "format": FORMAT,
             "means": self.means,
@@ -128,11 +137,12 @@ class EvalResult:
             "testset": self.testset,
             "counts": {"images": len(self.rows), "evaluated": self.num_evaluated, "excluded": len(self.excluded)},
             "excluded": self.excluded,
-            "paper_indoordepth": PAPER_INDOORDEPTH[self.protocol["name"]],
+            "paper_indoordepth": PAPER_INDOORDEPTH.get(self.protocol["name"]),
             "seconds": self.seconds,
             "package_version": __version__,
             "git_commit": git_commit(),
             "run": self.meta,
+            **self.baselines,
         }
 
 
@@ -253,13 +263,17 @@ def _resolve_protocol(protocol: Protocol | str | None, testset: TestSet) -> Prot
     return get_protocol(protocol) if isinstance(protocol, str) else protocol
 
 
-def _predict_depth(predict_disparity: Predictor, protocol: Protocol, images: np.ndarray, K: Tensor) -> np.ndarray:
-    """(B, 480, 640, 3) uint8 frames → network input on K's device → (B, H, W) float32 depth at prediction_size."""
+def _network_input(protocol: Protocol, images: np.ndarray, device: torch.device) -> Tensor:
+    """(B, 480, 640, 3) uint8 frames → (B, 3, H, W) float in [0, 1] at input_size on `device`."""
     prepared = torch.from_numpy(np.stack([protocol.prepare_input(im) for im in images]))
-    batch = to_unit_float(prepared.to(K.device))
+    return to_unit_float(prepared.to(device))
+
+
+def _predict_depth(predict_disparity: Predictor, protocol: Protocol, batch: Tensor, K: Tensor) -> np.ndarray:
+    """Network input (B, 3, H, W) and its K (B, 3, 3) → (B, H, W) float32 depth at prediction_size."""
     width, height = protocol.input_size
     with torch.inference_mode():
-        disparity = predict_disparity(batch, K.expand(len(batch), 3, 3).clone())
+        disparity = predict_disparity(batch, K.clone())
         if tuple(disparity.shape) != (len(batch), 1, height, width):
             raise ValueError(
                 f"predict_disparity returned shape {tuple(disparity.shape)}, expected {(len(batch), 1, height, width)}"
@@ -280,16 +294,20 @@ def evaluate(
     ply_format: str = "binary",
     meta: Mapping[str, Any] | None = None,
     replace: bool = False,
+    baselines: Mapping[str, Predictor] | None = None,
 ) -> EvalResult:
     """Score `predict_disparity` on a test set built by `indoor-prep build-testset`.
 
     predict_disparity(images, K): images (B, 3, 256, 320) float32 in [0, 1] on `device`, K
     (B, 3, 3) float32 at 320×256 → (B, 1, 256, 320) disparity (depth = 1/disparity, any scale);
-    called under `torch.inference_mode()`. protocol: None = the test set's, or 'nyu' | 'scannet'
-    | a Protocol. save_vis = N: the N worst and N best images by AbsRel in vis/{worst,best}.png;
-    save_ply = N: point clouds of the first N evaluated images in ply/ (ply_format 'binary' |
-    'ascii'). meta: free-form run information (e.g. the checkpoint) stored in metrics.json.
+    called under `torch.inference_mode()`; K is each image's own where the test set has per-image
+    K. protocol: None = the test set's, or 'nyu' | 'scannet' | 'sequence' | a Protocol. save_vis =
+    N: the N worst and N best images by AbsRel in vis/{worst,best}.png; save_ply = N: point clouds
+    of the first N evaluated images in ply/ (ply_format 'binary' | 'ascii'). meta: free-form run
+    information (e.g. the checkpoint) stored in metrics.json.
     replace: replace the results of another evaluation in out_dir (`outputs.eval_folder`).
+    baselines: name → predictor (`baselines.constant_disparity`, …), scored on the same images with the
+    same protocol; their means are `result.baselines[name]`, stored in metrics.json under the name.
     The protocol line is printed; the table is `result.format_table()`.
     """
     if batch_size < 1 or save_vis < 0 or save_ply < 0:
@@ -318,8 +336,8 @@ def evaluate(
             if proto.name != testset.protocol:
                 print(f"note: protocol {proto.name!r} overrides the test set's {testset.protocol!r}")
             K_net = proto.network_intrinsics(testset.intrinsics)
-            K_device = torch.as_tensor(K_net, dtype=torch.float32, device=device)
             rows: list[ImageRow] = []
+            baseline_scores: dict[str, list[dict[str, float]]] = {key: [] for key in baselines or {}}
             extremes = _Extremes(save_vis)
             plys_left = save_ply
             bar = tqdm(total=len(testset), unit="image", desc=f"eval {proto.name}", disable=not progress)
@@ -327,7 +345,14 @@ def evaluate(
                 last = min(first + batch_size, len(testset))
                 images = testset.images[first:last]
                 gts = testset.depths[first:last]
-                depths = _predict_depth(predict_disparity, proto, images, K_device)
+                batch = _network_input(proto, images, device)
+                Ks = np.stack([proto.network_intrinsics(testset.image_intrinsics(i)) for i in range(first, last)])
+                K_batch = torch.as_tensor(Ks, dtype=torch.float32, device=device)
+                depths = _predict_depth(predict_disparity, proto, batch, K_batch)
+                baseline_depths = {
+                    key: _predict_depth(predictor, proto, batch, K_batch)
+                    for key, predictor in (baselines or {}).items()
+                }
                 for b, i in enumerate(range(first, last)):
                     if not np.isfinite(depths[b]).all():
                         raise EvalError(
@@ -339,6 +364,10 @@ def evaluate(
                     rows.append(ImageRow(testset.names[i], int(testset.indices[i]), *score))
                     if score.metrics is None:
                         continue
+                    for key, baseline in baseline_depths.items():
+                        scored_baseline = proto.score(gts[b], proto.frame_depth(baseline[b])).metrics
+                        assert scored_baseline is not None  # the same valid pixels as the model's score
+                        baseline_scores[key].append(scored_baseline)
                     if save_vis or plys_left:
                         inside = pred > 0
                         scaled = np.zeros_like(pred)
@@ -346,7 +375,7 @@ def evaluate(
                         extremes.add(i, score.metrics["abs_rel"], scaled)
                         if plys_left:
                             assert folder is not None  # save_ply needs out_dir (checked above)
-                            points, pixels = depth_to_points(scaled, testset.intrinsics)
+                            points, pixels = depth_to_points(scaled, testset.image_intrinsics(i))
                             write_ply(
                                 folder.path(f"ply/{i:04d}_{_safe_name(testset.names[i])}.ply"),
                                 points,
@@ -365,6 +394,8 @@ def evaluate(
             choices = proto.as_dict()
             choices["network_K"] = K_net.tolist()
             choices["frame_K"] = testset.intrinsics.tolist()
+            if testset.image_K is not None:
+                choices["per_image_K"] = True  # each image fed its own; frame_K and network_K are the first's
             choices["batch_size"] = batch_size
             choices["device"] = str(device)
             info = {
@@ -380,6 +411,10 @@ def evaluate(
                 testset=info,
                 seconds=time.perf_counter() - start,
                 meta=dict(meta or {}),
+                baselines={
+                    key: {k: float(np.mean([m[k] for m in scores])) for k in METRIC_NAMES}
+                    for key, scores in baseline_scores.items()
+                },
             )
             if folder is not None:
                 if save_vis:

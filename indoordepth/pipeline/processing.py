@@ -41,10 +41,14 @@ from indoordepth.pipeline.rawio import (
     check_pgm,
     read_pgm,
     read_ppm,
+    text_name,
 )
+from indoordepth.pipeline.sequence_frames import SequencePreparer
+from indoordepth.pipeline.sequences import SequenceFrame, read_image, read_video_frames
 from indoordepth.pipeline.shards import (
     SceneArrays,
 )
+from indoordepth.pipeline.spacing import grey_difference, static_image
 from indoordepth.provenance import sha256_file
 
 
@@ -99,8 +103,12 @@ def file_entry(path: Path, hash_inputs: bool) -> dict[str, Any]:
 
 
 def input_paths(plan: ScenePlan) -> list[Path]:
-    """The raw files a scene's samples depend on: the RGB and depth file of every planned frame, in order."""
-    return [path for frame in plan.frames for path in (frame.rgb.path, frame.depth.path)]
+    """The raw files a scene's samples depend on: the RGB and depth file of every planned frame, in order
+    (footage: each file once, a video once)."""
+    if plan.listing is None:
+        return [path for frame in plan.frames for path in (frame.rgb.path, frame.depth.path)]
+    paths = [path for frame in plan.frames for path in (frame.rgb, frame.depth) if path is not None]
+    return list(dict.fromkeys(paths))
 
 
 def scene_inputs(plan: ScenePlan, hash_inputs: bool) -> list[dict[str, Any]]:
@@ -131,6 +139,8 @@ def input_change(record: dict[str, Any], shard: ShardPlan, hash_inputs: bool) ->
 def process_scene(plan: ScenePlan, config: PrepConfig, hash_inputs: bool = False, strict: bool = False) -> SceneResult:
     """Decode and process the frames of one planned scene; unreadable frames drop the samples using them."""
     cv2.setNumThreads(1)  # one core per worker: parallelism is over scenes
+    if plan.listing is not None:
+        return process_footage(plan, config, hash_inputs, strict)
     process = _frame_processor(config)
     outputs: dict[int, tuple] = {}
     skipped, files = [], []
@@ -173,6 +183,115 @@ def process_scene(plan: ScenePlan, config: PrepConfig, hash_inputs: bool = False
         lines=[outputs[k][2] for k in used],
         samples=np.array([[local[i] for i in s] for s in samples], dtype=np.int32),
         depth=np.stack([outputs[k][3] for k in used]) if config.with_depth else None,
+    )
+    return SceneResult(arrays, record, skipped, inputs)
+
+
+def _decoded_colour(plan: ScenePlan) -> Iterator[tuple[int, np.ndarray | RawDataError]]:
+    """Each planned frame's colour image (or why it does not decode), a video in one pass."""
+    assert plan.listing is not None
+    frames: list[SequenceFrame] = plan.frames
+    if plan.listing.source == "video":
+        decoded = read_video_frames(plan.listing.path, {f.index for f in frames})
+        for k, frame in enumerate(frames):
+            image = decoded.get(frame.index)
+            yield (
+                k,
+                image if image is not None else RawDataError(plan.listing.path, f"frame {frame.index} does not decode"),
+            )
+        return
+    for k, frame in enumerate(frames):
+        try:
+            yield k, read_image(frame.rgb)
+        except RawDataError as err:
+            yield k, err
+
+
+def static_samples(samples: list[tuple[int, int, int]], small: dict[int, np.ndarray], threshold: float) -> set[int]:
+    """The samples (indices into `samples`) whose target differs from a source by less than `threshold`."""
+    if threshold <= 0:
+        return set()
+    still = {k: static_image(image) for k, image in small.items()}
+    return {
+        i
+        for i, (t, b, a) in enumerate(samples)
+        if min(grey_difference(still[t], still[b]), grey_difference(still[t], still[a])) < threshold
+    }
+
+
+def process_footage(plan: ScenePlan, config: PrepConfig, hash_inputs: bool, strict: bool) -> SceneResult:
+    """`process_scene` for a footage sequence: its camera's undistortion, crop, aspect crop and K; static
+    samples dropped (`--static-threshold`)."""
+    assert plan.listing is not None
+    frames: list[SequenceFrame] = plan.frames
+    prepare = SequencePreparer(plan.listing, config.crop)
+    outputs: dict[int, tuple] = {}
+    skipped: list[dict[str, str]] = []
+    inputs = scene_inputs(plan, hash_inputs)
+    for k, decoded in _decoded_colour(plan):
+        frame = frames[k]
+        try:
+            if isinstance(decoded, RawDataError):
+                raise decoded
+            prepared = prepare(frame, decoded, config.with_depth)
+            planes = compute_planes(prepared.crop, config.superpixels)
+            lines = compute_lines(to_gray(prepared.crop), config.lines)
+            outputs[k] = (prepared.small, planes, lines, prepared.depth)
+        except RawDataError as err:
+            if strict:
+                raise BuildError(str(err)) from err
+            # The file that failed, as NYU's scenes record it; a video's frame by its name.
+            bad = frame.name if err.path == plan.listing.path else text_name(err.path.name)
+            skipped.append(skip_entry(f"{plan.name}/{bad}", err.reason))
+    samples = [s for s in plan.samples if all(i in outputs for i in s)]
+    if len(samples) < len(plan.samples):
+        skipped.append(
+            skip_entry(
+                plan.name,
+                f"{len(plan.samples) - len(samples)} of {len(plan.samples)} samples dropped: a frame they use "
+                "is unreadable",
+            )
+        )
+    still = static_samples(samples, {k: out[0] for k, out in outputs.items()}, config.source.static_threshold)
+    if still:
+        skipped.append(
+            skip_entry(
+                plan.name,
+                f"{len(still)} of {len(samples)} samples static and dropped: the target differs from a source by "
+                f"less than --static-threshold {config.source.static_threshold:g} grey levels",
+            )
+        )
+        samples = [s for i, s in enumerate(samples) if i not in still]
+    used = sorted({i for s in samples for i in s})
+    local = {k: j for j, k in enumerate(used)}
+    camera = plan.listing.camera
+    record = {
+        "name": plan.name,
+        "path": plan.rel_path,
+        "num_frames": len(used),
+        "num_samples": len(samples),
+        "files": [
+            entry
+            for path, entry in zip(input_paths(plan), inputs, strict=True)
+            if config.with_depth or path in {f.rgb for f in frames}
+        ],
+        "source": plan.listing.source,
+        "sampling": {"stride": plan.spacing[0], "source_offset": plan.spacing[1]},
+        "camera": {"K": prepare.K.tolist(), "native": camera.as_dict()},
+    }
+    if not samples:
+        skipped.append(skip_entry(plan.name, "no sample left after unreadable and static frames"))
+        return SceneResult(None, record, skipped, inputs)
+    arrays = SceneArrays(
+        name=plan.name,
+        frame_names=[f"{plan.name}/{frames[k].name}" for k in used],
+        frames=np.stack([outputs[k][0] for k in used]),
+        planes=np.stack([outputs[k][1] for k in used]),
+        lines=[outputs[k][2] for k in used],
+        samples=np.array([[local[i] for i in s] for s in samples], dtype=np.int32),
+        depth=np.stack([outputs[k][3] for k in used]) if config.with_depth else None,
+        K=prepare.K,
+        camera_origin=camera.origin,
     )
     return SceneResult(arrays, record, skipped, inputs)
 

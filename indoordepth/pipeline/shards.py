@@ -11,7 +11,12 @@ Layout of one shard (M frames, N samples, L line segments, S scenes), all indice
     scene_names   str     (S,)              the scenes, in order
     scene_offsets int64   (S + 1)           frames of scene j: scene_offsets[j]:scene_offsets[j+1]
     depth         float32 (M, 256, 320)     metres in the RGB camera, 0 = none (only with --with-depth)
+    scene_K       float64 (S, 3, 3)         each scene's K at 320×256 (footage sources only; NYU's is attrs K)
+    scene_cameras str     (S,)              where each scene's K came from (footage sources only)
     attrs: schema_version, K (3×3 at 320×256), image_size (W, H), package_version, params_sha256
+
+A shard of footage (`--source` other than nyu) gives each sample its scene's `scene_K`; NYU
+shards hold none, so that their arrays, and `dataset_sha256`, are what they always were.
 
 A shard's identity is `content_sha256`, over the decoded arrays: the compressed bytes need not
 agree between two builds (h5py's lzf filter leaves its hash table uninitialised, so its output
@@ -58,6 +63,8 @@ class SceneArrays:
     lines: list[np.ndarray]  # M arrays (L_i, 4) float32
     samples: np.ndarray  # (N, 3) int32
     depth: np.ndarray | None = None  # (M, 256, 320) float32
+    K: np.ndarray | None = None  # (3, 3) float64 at 320×256: the scene's camera (footage sources)
+    camera_origin: str = ""  # where K came from (footage sources)
 
 
 def compression_filters(compression: str) -> dict:
@@ -79,9 +86,17 @@ class ShardWriter:
     the flush and crashes when the file is closed.
     """
 
-    def __init__(self, path: Path, compression: str = "lzf", with_depth: bool = False, params_sha256: str = "") -> None:
+    def __init__(
+        self,
+        path: Path,
+        compression: str = "lzf",
+        with_depth: bool = False,
+        params_sha256: str = "",
+        scene_cameras: bool = False,
+    ) -> None:
         self.path = Path(path)
         self.with_depth = with_depth
+        self.scene_cameras = scene_cameras
         filters = compression_filters(compression)
         self._file = h5py.File(self.path, "w", libver="earliest", track_order=False, rdcc_nbytes=0)
         try:
@@ -120,6 +135,8 @@ class ShardWriter:
         # The offset tables grow with the scenes too: nothing is created when the file closes.
         self._line_offsets = table("line_offsets", (), "i8")
         self._scene_offsets = table("scene_offsets", (), "i8")
+        self._scene_K = table("scene_K", (3, 3), "f8") if self.scene_cameras else None
+        self._scene_cameras = table("scene_cameras", (), _STR) if self.scene_cameras else None
         self._append(self._line_offsets, np.zeros(1, np.int64))
         self._append(self._scene_offsets, np.zeros(1, np.int64))
         f.attrs["schema_version"] = SCHEMA_VERSION
@@ -160,6 +177,12 @@ class ShardWriter:
         self._append(self._frame_names, np.array(scene.frame_names, dtype=object))
         self._append(self._scene_names, np.array([scene.name], dtype=object))
         self._append(self._scene_offsets, np.array([base + m], dtype=np.int64))
+        if self._scene_K is not None:
+            if scene.K is None:
+                raise ValueError(f"scene {scene.name}: a shard of footage needs each scene's K")
+            self._append(self._scene_K, np.asarray(scene.K, dtype=np.float64)[None])
+        if self._scene_cameras is not None:
+            self._append(self._scene_cameras, np.array([scene.camera_origin], dtype=object))
 
     def close(self) -> None:
         """Close the finished file."""
@@ -255,6 +278,9 @@ def check_shard_file(f: h5py.File, path: Path) -> None:
         raise ShardFormatError(f"{path}: frames, planes, line_offsets and frame_names disagree in count")
     if "depth" in f and f["depth"].shape[0] != m:
         raise ShardFormatError(f"{path}: depth has {f['depth'].shape[0]} frames, expected {m}")
+    scenes = f["scene_names"].shape[0]
+    if "scene_K" in f and f["scene_K"].shape != (scenes, 3, 3):
+        raise ShardFormatError(f"{path}: scene_K has shape {f['scene_K'].shape}, expected ({scenes}, 3, 3)")
 
 
 class ShardReader:
@@ -275,6 +301,9 @@ class ShardReader:
         self.num_frames = int(f["frames"].shape[0])
         self.has_depth = "depth" in f
         self.K = np.asarray(f.attrs["K"], dtype=np.float64)
+        # Footage: each scene's own K, looked up through the scene of a sample's target.
+        self.scene_K = np.asarray(f["scene_K"][()], dtype=np.float64) if "scene_K" in f else None
+        self.scene_offsets = np.asarray(f["scene_offsets"][()], dtype=np.int64) if "scene_K" in f else None
         self.close()
 
     def _handle(self) -> h5py.File:
@@ -318,10 +347,17 @@ class ShardReader:
             source_after=self._read("frames", a),
             planes=self._read("planes", t),
             lines=self._read("lines", slice(lo, hi)),
-            K=self.K.copy(),
+            K=self.frame_K(t),
             target_name=name.decode() if isinstance(name, bytes) else str(name),
             depth=self._read("depth", t) if self.has_depth else None,
         )
+
+    def frame_K(self, frame: int) -> np.ndarray:
+        """K (3×3 at 320×256) of frame `frame`: its scene's for footage, the shard's otherwise."""
+        if self.scene_K is None or self.scene_offsets is None:
+            return self.K.copy()
+        scene = int(np.searchsorted(self.scene_offsets, frame, side="right")) - 1
+        return self.scene_K[scene].copy()
 
     def _read(self, name: str, rows: int | slice) -> np.ndarray:
         """Rows of one dataset; a chunk that does not decode → ShardFormatError naming shard, dataset and rows."""

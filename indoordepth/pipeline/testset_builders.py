@@ -1,19 +1,26 @@
-"""Building the evaluation test sets (docs/evaluation.md): NYUv2's 654 labeled test images and ScanNet's
-533, each as one HDF5 (read back with `testset_reader.TestSet`).
+"""Building the evaluation test sets (docs/evaluation.md): NYUv2's 654 labeled test images, ScanNet's
+533, and frames of RGB-D sequences (TUM RGB-D, 7-Scenes, ScanNet scenes), each as one HDF5 (read
+back with `testset_reader.TestSet`).
 
-Layout of `OUT.h5` (schema 1), N images, both sets stored at 640×480:
+Layout of `OUT.h5` (schema 1), N images, every set stored at 640×480:
 
     images   uint8   (N, 480, 640, 3)  RGB, one image per chunk
     depths   float32 (N, 480, 640)     ground truth in metres, 0 = no depth
     indices  int64   (N,)              NYU: the 1-based `testNdxs` into the labeled set;
-                                       ScanNet: 0-based position of the entry in the list file
-    names    str     (N,)              NYU: `nyu_labeled_<index>`; ScanNet: the list entry
-    attrs: format, schema_version, protocol ('nyu' | 'scannet'), intrinsics (fx, fy, cx, cy of
-           the stored 640×480 images, pixels), source (JSON: input paths), package_version
+                                       ScanNet: 0-based position of the entry in the list file;
+                                       sequence: 0-based position among its sequence's usable frames
+    names    str     (N,)              NYU: `nyu_labeled_<index>`; ScanNet: the list entry;
+                                       sequence: `<sequence>/<frame file name>`
+    K        float64 (N, 3, 3)         sequence sets only: each image's K at 640×480
+    attrs: format, schema_version, protocol ('nyu' | 'scannet' | 'sequence'), intrinsics (fx, fy,
+           cx, cy of the stored 640×480 images, pixels; a sequence set's first image's), source
+           (JSON: input paths and choices), package_version
 
 `OUT.json` (the manifest, written after `OUT.h5`) records the sha256 and size of `OUT.h5`, the
 counts, the inputs (sha256 of the two .mat files; for ScanNet the list file's sha256 and the
-byte size of every colour and depth file), the package version and the git commit.
+byte size of every colour and depth file; for sequences the source, root, frame choice, each
+sequence's camera and where it came from, and every file read), the package version and the git
+commit.
 
 Every input is checked before anything is written; the HDF5 goes to a temporary name in the
 output folder and is renamed when complete, so a failed build leaves nothing behind. An existing
@@ -31,9 +38,9 @@ import re
 from collections import Counter
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager, suppress
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import cv2
 import h5py
@@ -44,9 +51,12 @@ from tqdm import tqdm
 from indoordepth import __version__
 from indoordepth.camera import RAW_HEIGHT, RAW_WIDTH, RGB_K, crop_resize_intrinsics, intrinsics_matrix
 from indoordepth.files import WriteError, atomic_path, atomic_write_json, check_replace
-from indoordepth.options import option
+from indoordepth.options import option, positive_int
 from indoordepth.pictures import ImageFileError, read_image_file
-from indoordepth.pipeline.frames import resize_rgb
+from indoordepth.pipeline.frames import resize_nearest, resize_rgb
+from indoordepth.pipeline.rawio import RawDataError
+from indoordepth.pipeline.sequence_frames import native_rgbd
+from indoordepth.pipeline.sequences import CameraOptions, SequenceFrame, SequenceListing, find_sequences, list_sequence
 from indoordepth.pipeline.shards import COMPRESSIONS, compression_filters
 from indoordepth.pipeline.splits import DATA_MANIFESTS, list_entries
 from indoordepth.pipeline.testset_reader import (
@@ -58,7 +68,7 @@ from indoordepth.pipeline.testset_reader import (
 )
 from indoordepth.provenance import git_commit, sha256_file
 
-# Both test sets are stored at the Kinect / ScanNet depth resolution.
+# Every test set is stored at the Kinect / ScanNet depth resolution.
 FRAME_SIZE = (RAW_WIDTH, RAW_HEIGHT)  # (W, H), OpenCV order
 _STR = h5py.string_dtype("utf-8")
 
@@ -75,6 +85,12 @@ SCANNET_COLOR_K = intrinsics_matrix(1161.75, 1169.11, 658.042, 486.467)
 SCANNET_K = crop_resize_intrinsics(SCANNET_COLOR_K, crop=0, src_size=SCANNET_COLOR_SIZE, dst_size=FRAME_SIZE)
 SCANNET_MM_PER_M = 1000.0  # ScanNet depth PNGs are uint16 millimetres
 SCANNET_TEST_LIST = DATA_MANIFESTS / "scannet_test_533.txt"  # the authors' 533 test frames
+
+# RGB-D sequences with ground-truth depth (`sequences.SEQUENCE_SOURCES` less the colour-only ones).
+SEQUENCE_TESTSET_SOURCES = ("tum", "7scenes", "scannet")
+# Every 10th usable frame: 3 images a second of 30 Hz footage, neighbours ~1/3 s apart.
+DEFAULT_EVERY = 10
+_FRAME_RANGE = re.compile(r"^\s*(?P<start>-?\d+)?\s*:\s*(?P<stop>-?\d+)?\s*$")
 
 # A list entry: `scene0011_00/color/1860.jpg` (data_manifests/scannet_test_533.txt).
 _SCANNET_ENTRY = re.compile(r"^(?P<scene>[^/\s]+)/color/(?P<frame>[^/\s]+)\.jpg$")
@@ -103,6 +119,37 @@ class ScannetSource:
     )
 
 
+def frame_range(text: str) -> slice:
+    """`A:B` → slice(A, B): Python's slice of the usable frames (0-based, negatives from the end, either end empty)."""
+    match = _FRAME_RANGE.match(text)
+    if match is None:
+        raise ValueError(f"frames must be A:B (a Python slice, e.g. 100:400, :500 or -300:), got {text!r}")
+    return slice(*(None if match[k] is None else int(match[k]) for k in ("start", "stop")))
+
+
+def _checked_frame_range(text: str) -> str:
+    frame_range(text)
+    return text
+
+
+@dataclass(frozen=True)
+class SequenceSource:
+    """The RGB-D sequences that `build_sequence_testset` reads, and which of their frames it keeps."""
+
+    source: str = option(help="the sequences' layout; required", choices=SEQUENCE_TESTSET_SOURCES)
+    root: Path = option(help="folder of the sequences, or one sequence's folder (the ROOT argument)", flag="")
+    every: int = option(
+        DEFAULT_EVERY, help="keep every N-th of the frames --frames selects", argtype=positive_int, metavar="N"
+    )
+    frames: str = option(
+        ":",
+        help="the usable frames of each sequence, time order, as a Python slice A:B (0-based; e.g. 100:400, "
+        ":500, or --frames=-300: for the last 300); the default ':' is all of them",
+        parse=_checked_frame_range,
+        metavar="A:B",
+    )
+
+
 @dataclass(frozen=True)
 class WriteOptions:
     """How a test set is written: its compression and whether it may replace another."""
@@ -113,6 +160,14 @@ class WriteOptions:
         help="replace an OUT.h5 of other content (without it, one is refused; the same content is written again)",
     )
     progress: bool = option(True, help="no progress bar")
+
+
+class StoredFrame(NamedTuple):
+    """One test image as stored: (480, 640, 3) uint8 RGB, (480, 640) float32 metres, its own K (sequence sets)."""
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    K: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -181,16 +236,18 @@ def _write_testset(
     source: dict[str, str],
     names: list[str],
     indices: np.ndarray,
-    frames: Iterator[tuple[np.ndarray, np.ndarray]],
+    frames: Iterator[StoredFrame],
     compression: str,
     progress: bool,
     force: bool,
     log: Callable[[str], None],
+    image_K: bool = False,
 ) -> dict[str, Any]:
     """Write `OUT.h5` through a temporary file and a rename; returns its size and sha256.
 
-    `frames` yields (480, 640, 3) uint8 RGB and (480, 640) float32 metres for each name in order.
-    An OUT.h5 of other bytes is refused unless force (which says it replaces it).
+    `frames` yields one `StoredFrame` for each name in order; image_K: store each frame's K as the
+    (N, 3, 3) dataset `K` (sequence sets; NYU and ScanNet have none). An OUT.h5 of other bytes is
+    refused unless force (which says it replaces it).
     """
     out = Path(out)
     filters = compression_filters(compression)
@@ -210,6 +267,7 @@ def _write_testset(
             )
             f.create_dataset("indices", data=np.asarray(indices, dtype=np.int64), track_times=False)
             f.create_dataset("names", data=np.array(names, dtype=object), dtype=_STR, track_times=False)
+            Ks = f.create_dataset("K", shape=(n, 3, 3), dtype="f8", track_times=False) if image_K else None
             f.attrs["format"] = FORMAT
             f.attrs["schema_version"] = SCHEMA_VERSION
             f.attrs["protocol"] = protocol
@@ -217,9 +275,11 @@ def _write_testset(
             f.attrs["source"] = json.dumps(source, sort_keys=True)
             f.attrs["package_version"] = __version__
             bar = tqdm(frames, total=n, unit="image", desc=f"{protocol} test set", disable=not progress)
-            for i, (rgb, depth) in enumerate(bar):
-                images[i] = rgb
-                depths[i] = depth
+            for i, frame in enumerate(bar):
+                images[i] = frame.rgb
+                depths[i] = frame.depth
+                if Ks is not None:
+                    Ks[i] = frame.K
         record: dict[str, Any] = {"file": out.name, "bytes": tmp.stat().st_size, "sha256": sha256_file(tmp)}
         if check_replace(out, record["sha256"], force):
             log(f"replacing {out}, a test set of other content (--force)")
@@ -326,7 +386,7 @@ def build_nyu_testset(
         _check_nyu_labeled(f, labeled, indices)
         names = [f"nyu_labeled_{i}" for i in indices]
 
-        def frames() -> Iterator[tuple[np.ndarray, np.ndarray]]:
+        def frames() -> Iterator[StoredFrame]:
             for i in indices:
                 try:
                     rgb = np.ascontiguousarray(f["images"][i - 1].transpose(2, 1, 0))
@@ -334,7 +394,7 @@ def build_nyu_testset(
                 except OSError as err:  # a damaged input, not a failure to write OUT
                     reason = (str(err).splitlines() or [type(err).__name__])[0]
                     raise TestSetError(f"{labeled}: cannot read labeled image {i} ({reason})") from None
-                yield rgb, depth
+                yield StoredFrame(rgb, depth)
 
         source = {"labeled": str(labeled.resolve()), "splits": str(splits.resolve())}
         record = _write_testset(out, "nyu", RGB_K, source, names, indices, frames(), compression, progress, force, log)
@@ -441,7 +501,7 @@ def build_scannet_testset(
     frames = resolve_scannet_frames(root, entries, list_file)
     files: list[dict[str, Any]] = []
 
-    def load() -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    def load() -> Iterator[StoredFrame]:
         for frame in frames:
             rgb, depth, size = read_scannet_frame(frame)
             files.append(
@@ -455,7 +515,7 @@ def build_scannet_testset(
                     "depth_bytes": frame.depth.stat().st_size,
                 }
             )
-            yield rgb, depth
+            yield StoredFrame(rgb, depth)
 
     source = {"root": str(root.resolve()), "list": str(list_file.resolve())}
     record = _write_testset(
@@ -468,3 +528,146 @@ def build_scannet_testset(
         "files": files,
     }
     return _write_manifest(out, "scannet", SCANNET_K, entries, record, inputs)
+
+
+# ------------------------------------------------------------------------------------ sequences
+
+
+class ChosenFrame(NamedTuple):
+    """A usable frame of a sequence kept for the test set, and its position among the sequence's usable frames."""
+
+    listing: SequenceListing
+    position: int
+    frame: SequenceFrame
+
+    @property
+    def name(self) -> str:
+        """`<sequence>/<frame file name>`: unique in the test set."""
+        return f"{self.listing.name}/{self.frame.name}"
+
+
+def choose_sequence_frames(listings: list[SequenceListing], frames: slice, every: int) -> list[ChosenFrame]:
+    """Per sequence (in the given order), its usable frames[frames][::every], in time order."""
+    return [
+        ChosenFrame(listing, position, listing.frames[position])
+        for listing in listings
+        for position in range(len(listing.frames))[frames][::every]
+    ]
+
+
+def read_sequence_frame(chosen: ChosenFrame) -> StoredFrame:
+    """RGB area-resized and depth nearest-resized to 640×480, with the image's K scaled alike (no half-pixel
+    shift, as `camera.crop_resize_intrinsics`), from `sequence_frames.native_rgbd` (undistorted, K kept)."""
+    rgb, depth, K = native_rgbd(chosen.listing, chosen.frame)
+    if depth is None:
+        raise RawDataError(chosen.frame.rgb, "no depth image for this frame: a test set needs ground truth")
+    size = (rgb.shape[1], rgb.shape[0])
+    K_frame = crop_resize_intrinsics(K, crop=0, src_size=size, dst_size=FRAME_SIZE)
+    if size != FRAME_SIZE:
+        rgb, depth = resize_rgb(rgb, FRAME_SIZE), resize_nearest(depth, FRAME_SIZE)
+    return StoredFrame(np.ascontiguousarray(rgb), np.ascontiguousarray(depth, dtype=np.float32), K_frame)
+
+
+def _sequence_record(listing: SequenceListing, root: Path, kept: int) -> dict[str, Any]:
+    camera = listing.camera
+    K = crop_resize_intrinsics(camera.matrix(), crop=0, src_size=(camera.width, camera.height), dst_size=FRAME_SIZE)
+    return {
+        "name": listing.name,
+        "path": str(listing.path.relative_to(root)),
+        "usable_frames": len(listing.frames),
+        "kept": kept,
+        "camera": camera.as_dict(),
+        "intrinsics_640x480": _intrinsics_vector(K),
+        "depth_camera": listing.depth_camera.as_dict() if listing.depth_camera is not None else None,
+        "skipped": [{"file": str(path), "reason": reason} for path, reason in listing.problems],
+        "notes": listing.notes,
+        "warnings": listing.warnings,
+    }
+
+
+def build_sequence_testset(
+    source: str,
+    root: Path,
+    out: Path,
+    every: int = DEFAULT_EVERY,
+    frames: str = ":",
+    camera: CameraOptions | None = None,
+    compression: str = "lzf",
+    progress: bool = True,
+    force: bool = False,
+    log: Callable[[str], None] = print,
+) -> dict[str, Any]:
+    """Every `every`-th of the usable frames `frames` ('A:B') of each sequence under `root` → `OUT.h5`; returns
+    the manifest.
+
+    `sequences.find_sequences` / `list_sequence` read the layout (`source`: tum | 7scenes | scannet) and the
+    camera (`camera`: --intrinsics and the rest); each image is stored at 640×480 with its own K (`K`).
+    """
+    root, out = Path(root), Path(out)
+    _check_output_folder(out)
+    if source not in SEQUENCE_TESTSET_SOURCES:
+        raise TestSetError(f"source {source!r}: a sequence test set reads {', '.join(SEQUENCE_TESTSET_SOURCES)}")
+    if every < 1:
+        raise TestSetError(f"every must be >= 1, got {every}")
+    try:
+        selected = frame_range(frames)
+    except ValueError as err:
+        raise TestSetError(str(err)) from None
+    options = camera or CameraOptions()
+    listings = [list_sequence(source, folder, root, options) for folder in find_sequences(source, root)]
+    for listing in listings:
+        if not listing.has_depth:
+            raise RawDataError(
+                listing.path,
+                f"no depth frames ({'; '.join(listing.notes) or 'none found'}): a test set needs ground truth",
+            )
+        for warning in listing.warnings:
+            log(f"warning: {listing.name}: {warning}")
+        if listing.problems:
+            path, reason = listing.problems[0]
+            log(
+                f"{listing.name}: skipped {len(listing.problems)} frame(s), listed in the manifest "
+                f"(first: {path}: {reason})"
+            )
+    chosen = choose_sequence_frames(listings, selected, every)
+    if not chosen:
+        usable = ", ".join(f"{listing.name} {len(listing.frames)}" for listing in listings)
+        raise TestSetError(f"{root}: frames {frames} every {every} keeps no frame (usable frames: {usable})")
+    first = read_sequence_frame(chosen[0])  # a bad first file fails before anything is written
+    assert first.K is not None  # read_sequence_frame always gives K
+    files: list[dict[str, Any]] = []
+
+    def load() -> Iterator[StoredFrame]:
+        for k, item in enumerate(chosen):
+            stored = first if k == 0 else read_sequence_frame(item)
+            depth = item.frame.depth
+            assert depth is not None  # read_sequence_frame refuses a frame without depth
+            files.append(
+                {
+                    "name": item.name,
+                    "rgb": str(item.frame.rgb.relative_to(root)),
+                    "rgb_bytes": item.frame.rgb.stat().st_size,
+                    "depth": str(depth.relative_to(root)),
+                    "depth_bytes": depth.stat().st_size,
+                }
+            )
+            yield stored
+
+    names = [item.name for item in chosen]
+    indices = np.array([item.position for item in chosen])
+    attrs = {"source": source, "root": str(root.resolve()), "frames": frames, "every": str(every)}
+    record = _write_testset(
+        out, "sequence", first.K, attrs, names, indices, load(), compression, progress, force, log, image_K=True
+    )
+    inputs = {
+        "source": source,
+        "root": str(root.resolve()),
+        "frames": frames,
+        "every": every,
+        "camera_options": asdict(options),
+        "sequences": [
+            _sequence_record(listing, root, sum(item.listing is listing for item in chosen)) for listing in listings
+        ],
+        "files": files,
+    }
+    return _write_manifest(out, "sequence", first.K, names, record, inputs)

@@ -16,8 +16,8 @@ from indoordepth.provenance import sha256_file
 
 FORMAT = "indoordepth-testset"
 SCHEMA_VERSION = 1
-PROTOCOL_NAMES = ("nyu", "scannet")
-# Both test sets are stored at the Kinect / ScanNet depth resolution.
+PROTOCOL_NAMES = ("nyu", "scannet", "sequence")
+# Every test set is stored at the Kinect / ScanNet depth resolution.
 FRAME_SHAPE = (RAW_HEIGHT, RAW_WIDTH)  # (H, W)
 
 
@@ -35,9 +35,11 @@ def manifest_path(out: Path) -> Path:
 class TestSet:
     """A test set written by `build_*_testset`, read lazily (the HDF5 opens on first data access).
 
-    Attributes: path, protocol ('nyu' | 'scannet'), intrinsics (3×3 float64 at 640×480),
-    names (list[str]), indices ((N,) int64). `images`/`depths` are the h5py datasets
-    (N, 480, 640, 3) uint8 and (N, 480, 640) float32 metres; `image(i)`/`depth(i)` read one.
+    Attributes: path, protocol ('nyu' | 'scannet' | 'sequence'), intrinsics (3×3 float64 at
+    640×480: the set's one K; a sequence set's first image's), image_K ((N, 3, 3) float64, each
+    image's own K at 640×480, or None where the set has one K: NYU, ScanNet), names (list[str]),
+    indices ((N,) int64). `images`/`depths` are the h5py datasets (N, 480, 640, 3) uint8 and
+    (N, 480, 640) float32 metres; `image(i)`/`depth(i)` read one, `image_intrinsics(i)` its K.
     """
 
     __test__ = False  # the name starts with "Test": keep pytest from collecting it
@@ -62,6 +64,7 @@ class TestSet:
             self.intrinsics = intrinsics_matrix(fx, fy, cx, cy)
             self.names = [n.decode() if isinstance(n, bytes) else str(n) for n in f["names"][()]]
             self.indices = np.asarray(f["indices"][()], dtype=np.int64)
+            self.image_K = np.asarray(f["K"][()], dtype=np.float64) if "K" in f else None
 
     def _check(self, f: h5py.File) -> None:
         if f.attrs.get("format") != FORMAT:
@@ -76,6 +79,8 @@ class TestSet:
             raise TestSetError(f"{self.path}: missing dataset(s) {', '.join(missing)}")
         n = f["images"].shape[0]
         expected = {"images": (n, *FRAME_SHAPE, 3), "depths": (n, *FRAME_SHAPE), "indices": (n,), "names": (n,)}
+        if "K" in f:
+            expected["K"] = (n, 3, 3)
         for key, shape in expected.items():
             if f[key].shape != shape:
                 raise TestSetError(f"{self.path}: '{key}' has shape {f[key].shape}, expected {shape}")
@@ -105,6 +110,10 @@ class TestSet:
     def depth(self, i: int) -> np.ndarray:
         """(480, 640) float32 ground truth of image i in metres, 0 = no depth."""
         return self.depths[i]
+
+    def image_intrinsics(self, i: int) -> np.ndarray:
+        """3×3 float64 K of image i at 640×480: its own where the set stores one per image, else the set's."""
+        return self.image_K[i] if self.image_K is not None else self.intrinsics
 
     @property
     def manifest(self) -> dict[str, Any] | None:

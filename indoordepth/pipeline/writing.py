@@ -37,10 +37,13 @@ from indoordepth.pipeline.planning import (
     PrepConfig,
     RunOptions,
     SceneFilter,
+    ScenePlan,
     ShardPlan,
+    SourceParams,
     make_plan,
 )
 from indoordepth.pipeline.processing import input_change, parallel_results
+from indoordepth.pipeline.sequences import CameraOptions
 from indoordepth.pipeline.shards import (
     ShardWriter,
     content_sha256,
@@ -58,9 +61,40 @@ def _shard_key(shard: ShardPlan, config: PrepConfig, hash_inputs: bool) -> str:
         {
             "params": config.fingerprint(),
             "hash_inputs": hash_inputs,
-            "scenes": [[s.name, [[f.rgb.path.name, f.depth.path.name] for f in s.frames]] for s in shard.scenes],
+            "scenes": [[s.name, s.frame_keys()] for s in shard.scenes],
+            **({"cameras": [_scene_camera(s) for s in shard.scenes]} if config.source.footage else {}),
         }
     )
+
+
+def _scene_camera(scene: ScenePlan) -> list[float]:
+    """A footage scene's native camera (fx, fy, cx, cy, size, distortion): a changed intrinsics file rebuilds it."""
+    assert scene.listing is not None
+    c = scene.listing.camera
+    return [c.fx, c.fy, c.cx, c.cy, c.width, c.height, *c.distortion]
+
+
+def check_source_options(config: PrepConfig) -> None:
+    """BuildError for footage options given to an NYU build (NYU's camera and crop are its calibration's)."""
+    if config.source.footage:
+        return
+    given = [
+        flag
+        for flag, value, default in (
+            ("--crop", config.source.crop, None),
+            ("--static-threshold", config.source.static_threshold, SourceParams().static_threshold),
+            ("--intrinsics", config.camera.intrinsics, None),
+            ("--field-of-view", config.camera.field_of_view, CameraOptions().field_of_view),
+            ("--max-time-difference", config.camera.max_time_difference, CameraOptions().max_time_difference),
+            ("--fps", config.camera.fps, CameraOptions().fps),
+        )
+        if value != default
+    ]
+    if given:
+        raise BuildError(
+            f"{', '.join(given)}: for footage (--source tum|7scenes|scannet|frames|video); the NYU source uses its "
+            "calibrated camera, 16 px crop and every sample"
+        )
 
 
 def reusable_record(
@@ -139,7 +173,9 @@ def write_shards(
             final = shard_dir / f"{shard.name}.h5"
             scene_records, skipped, inputs = [], [], {}
             with atomic_path(final) as tmp:
-                with ShardWriter(tmp, config.compression, config.with_depth, config.fingerprint()) as writer:
+                with ShardWriter(
+                    tmp, config.compression, config.with_depth, config.fingerprint(), config.source.footage
+                ) as writer:
                     for scene in shard.scenes:
                         result = next(results)
                         if result.arrays is not None:
@@ -207,7 +243,7 @@ def build_shards(
     index, count = options.partition
     if not 1 <= index <= count:
         raise BuildError(f"partition {index}/{count}: expected 1 <= I <= N")
-    if not root.is_dir():
+    if not root.is_dir() and not (config.source.source == "video" and root.is_file()):
         raise BuildError(f"{root}: raw root does not exist or is not a folder")
     if out_dir.exists() and not out_dir.is_dir():
         raise BuildError(f"{out_dir}: OUT_DIR is a file, not a folder")
@@ -216,9 +252,12 @@ def build_shards(
             f"{out_dir}: OUT_DIR is inside RAW_ROOT {root}: its shards would be read as raw input; use "
             "an OUT_DIR outside RAW_ROOT"
         )
+    check_source_options(config)
     manifest_path = out_dir / "manifest.json"
     manifest_mod.refuse_foreign_manifest(manifest_path, root, config.as_dict(), options.partition)
     plan = make_plan(root, config, include, exclude, options.strict)
+    for warning in plan.warnings:
+        log(f"warning: {warning}" if warning.startswith("no intrinsics") else warning)
     plan_sha256 = plan.digest()
     if plan.unmatched:
         assert include is not None  # unmatched: names that --scenes gives
