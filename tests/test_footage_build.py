@@ -13,6 +13,7 @@ import h5py
 import numpy as np
 import pytest
 
+from helpers.runs import TINY_TRAIN
 from helpers.sequences import (
     PLANE_M,
     SCANNET_COLOUR,
@@ -32,7 +33,9 @@ from helpers.sequences import (
     write_tum_list,
     write_video,
 )
+from indoordepth.cli.eval import main as eval_main
 from indoordepth.cli.prep import main
+from indoordepth.cli.train import main as train_main
 from indoordepth.pipeline.shards import ShardReader
 from indoordepth.training.dataset import ShardDataset
 
@@ -507,3 +510,28 @@ def test_nyu_source_is_the_default_and_builds_the_same_dataset(
     with h5py.File(sorted((default / "shards").glob("*.h5"))[0]) as f:
         assert "scene_K" not in f
     assert a["totals"]["samples"] == 3
+
+
+@pytest.mark.parametrize("source", ["7scenes", "video"])
+def test_indoor_train_trains_on_footage_and_indoor_eval_scores_its_sequence_test_set(
+    source: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The whole chain: footage shards → indoor-train → (with depth) a sequence test set → indoor-eval
+    --baselines, the model and the constant scored on the same images."""
+    root = write_root(source, tmp_path / "root")
+    shards = tmp_path / "shards"
+    assert build(source, root, shards, *(["--with-depth"] if source in DEPTH_SOURCES else [])) == 0
+    run = tmp_path / "run"
+    args = [str(shards), "--run", str(run), *TINY_TRAIN, "--batch-size", "1", "--max-steps", "1", "--no-progress"]
+    assert train_main(args) == 0
+    assert (run / "checkpoints" / "last.pt").is_file()
+    if source not in DEPTH_SOURCES:
+        return
+    test_set = tmp_path / "test.h5"
+    testset_args = ["build-testset", "sequence", "--source", source, str(root), str(test_set), "--every", "1"]
+    assert main([*testset_args, "--no-progress"]) == 0
+    out = tmp_path / "eval"
+    assert eval_main([str(run), str(test_set), "--baselines", "--out", str(out), "--no-progress"]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["counts"]["evaluated"] == 3 and set(metrics["constant"]) == set(metrics["means"])
+    assert "protocol sequence" in capsys.readouterr().out
