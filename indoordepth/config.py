@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 from indoordepth.camera import FLIP_CONVENTIONS, TRAIN_HEIGHT, TRAIN_WIDTH
 from indoordepth.errors import IndoorDepthError
 from indoordepth.machine import available_cpus
+from indoordepth.model.depth_net import DISPARITY_EPS
 from indoordepth.model.losses import LossConfig, default_stage_weights
 from indoordepth.model.pose_net import (
     POSE_INPUT_DOWNSAMPLES,
@@ -28,7 +29,17 @@ from indoordepth.model.pose_net import (
 from indoordepth.model.resnet import RESNET_DEPTHS
 from indoordepth.model.view_synthesis import POSE_CHAINS
 from indoordepth.network_size import network_size_problem, parse_size
-from indoordepth.options import Option, field_option, flag_of, option, read_config_mapping, section_fields
+from indoordepth.options import (
+    Option,
+    field_option,
+    file_relative_paths,
+    flag_of,
+    flat_config,
+    option,
+    read_config_mapping,
+    section_fields,
+    yaml_boolean_hint,
+)
 
 # The choices of options whose modules sit above this one (training/), declared here so that
 # reading a config (as inference does) loads nothing of training.
@@ -38,6 +49,12 @@ AMP_MODES = ("auto", "bf16", "fp16", "off")
 COMPILE_MODES = ("off", "loss", "all")
 LR_SCHEDULES = ("step", "cosine")
 COLLAPSE_ACTIONS = ("warn", "stop")
+# --initial-depth D sets the DepthNet's output bias to 1/2D (DepthNet.start_flat), a disparity 1/D at the
+# image centre and a depth 1/(1/D + DISPARITY_EPS): beyond 1e5 m that is more than 1 % short of D (a run
+# asked for 1e30 starts from 1e7); below 1e-4 m the bias (5000) nears float16's largest number (65504),
+# which AMP's fp16 decoder output cannot exceed, and its square the float32 range in the disparity.
+MIN_INITIAL_DEPTH = 1e-4
+MAX_INITIAL_DEPTH = float(round(0.01 / DISPARITY_EPS))
 # Key sets drawn per sample (training/keysets.py): planes of 4 points, lines of 3.
 NUM_PLANE_SETS = 512
 NUM_LINE_SETS = 128
@@ -198,8 +215,9 @@ class ModelConfig:
                 (0 < self.pose_rotation_scale < math.inf, "pose_rotation_scale must be a finite number > 0"),
                 (0 < self.pose_translation_scale < math.inf, "pose_translation_scale must be a finite number > 0"),
                 (
-                    self.initial_depth is None or 0 < self.initial_depth < math.inf,
-                    "initial_depth must be a finite number > 0",
+                    self.initial_depth is None or MIN_INITIAL_DEPTH <= self.initial_depth <= MAX_INITIAL_DEPTH,
+                    f"initial_depth must be in [{MIN_INITIAL_DEPTH:g}, {MAX_INITIAL_DEPTH:g}] metres, the depths "
+                    f"the DepthNet's output (disparity + {DISPARITY_EPS:g}) and half precision can start from",
                 ),
             ],
             self,
@@ -454,7 +472,7 @@ def _scalar(name: str, value: Any, kind: str) -> Any:
         "bool": isinstance(value, bool),
     }[kind]
     if not ok:
-        raise ConfigError(f"{name} must be {_KINDS[kind]}, got {value!r}")
+        raise ConfigError(f"{name} must be {_KINDS[kind]}, got {value!r}{yaml_boolean_hint(value, kind)}")
     return float(value) if kind == "float" else value
 
 
@@ -468,16 +486,17 @@ def _flatten(values: dict[str, Any]) -> dict[str, Any]:
 
 
 def read_config_file(path: Path) -> dict[str, Any]:
-    """The flat values of a YAML or JSON experiment file, checked against the config's fields."""
-    values = read_config_mapping(Path(path), ConfigError)
-    values = _flatten(values)
-    unknown = sorted(set(values) - FIELDS.keys())
-    if unknown:
-        raise ConfigError(f"{path}: unknown option(s) {', '.join(unknown)}")
-    try:
-        return {name: field_value(name, value) for name, value in values.items()}
-    except ConfigError as err:
-        raise ConfigError(f"{path}: {err}") from err
+    """The flat values of a YAML or JSON experiment file (`options.flat_config`), checked against the
+    config's fields, the relative paths read from the file's folder (`options.file_relative_paths`)."""
+    flat = flat_config(read_config_mapping(Path(path), ConfigError), SECTIONS, FIELDS, path, ConfigError)
+    values = {}
+    for name, value in flat.items():
+        try:
+            checked = field_value(name, value)
+        except ConfigError as err:
+            raise ConfigError(f"{path}: {err}") from err
+        values[name] = file_relative_paths(name, FIELDS[name][1], checked, path, ConfigError)
+    return values
 
 
 # Fields that name files or folders (`Option.path`): recorded absolute, so that a run resumes from any folder.
@@ -498,13 +517,20 @@ def resolve_config(
 ) -> TrainConfig:
     """defaults (or `base`) → file → flat overrides (None values in overrides mean "not given").
 
-    The paths a file or an override gives are made absolute (from the current folder).
+    The paths an override gives are made absolute from the current folder, a file's from the file's
+    folder. A check that fails on a value of the file (and not of an override) names the file.
     """
-    given = read_config_file(file) if file is not None else {}
-    given.update({k: v for k, v in (overrides or {}).items() if v is not None})
+    from_file = read_config_file(file) if file is not None else {}
+    given_here = {k: v for k, v in (overrides or {}).items() if v is not None}
     values = base.flat() if base is not None else {}
-    values.update({name: absolute_path_value(name, value) for name, value in given.items()})
-    return TrainConfig.of(**values)
+    values.update({name: absolute_path_value(name, value) for name, value in {**from_file, **given_here}.items()})
+    try:
+        return TrainConfig.of(**values)
+    except ConfigError as err:
+        checked = str(err).split(" ", 1)[0]  # each check's message starts with its field, or its flag
+        if any(checked in (name, flag(name)) for name in from_file.keys() - given_here.keys()):
+            raise ConfigError(f"{file}: {err}") from err
+        raise
 
 
 def config_from_dict(values: dict[str, Any]) -> TrainConfig:

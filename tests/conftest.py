@@ -1,10 +1,15 @@
-"""Shared fixtures: raw-format scenes written from the real NYU frames (tests/data) and their shards.
+"""Shared fixtures: raw-format scenes written from the real NYU frames (tests/data) and their shards, and
+the check that the suite leaves no temporary files behind.
 
 Tests import builders from tests/helpers, never from this file."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import multiprocessing.util
+import os
+import shutil
+import tempfile
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +21,57 @@ from helpers.rawscenes import write_two_raw_scenes
 from helpers.shards import TINY_BUILD
 from indoordepth.pipeline.rawio import read_pgm
 from indoordepth.pipeline.rawscene import write_raw_scene
+
+# The suite removes what it creates: a passing test's tmp_path goes when it ends (pyproject.toml:
+# tmp_path_retention_policy), and what the code under test puts in the system's temporary folder
+# (tempfile, and the subprocesses the tests start, through TMPDIR) goes to a folder of this session's own,
+# which must hold at most this many bytes when the session ends.
+LEFTOVER_BYTES = 16 * 2**20
+
+
+def tree_bytes(folder: Path) -> int:
+    """The bytes of the files under `folder` (links not followed; an entry gone meanwhile counts 0)."""
+    total = 0
+    for where, _, files in os.walk(folder):
+        for name in files:
+            try:
+                total += os.lstat(os.path.join(where, name)).st_size
+            except OSError:
+                pass
+    return total
+
+
+@pytest.fixture(scope="session", autouse=True)
+def session_temporary_folder(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+    """The system temporary folder of this session and its subprocesses: a folder of its basetemp that no
+    other process uses, so that what is left in it at the end was left by the suite (an error past
+    LEFTOVER_BYTES, naming the largest entries), and that pytest's retention removes with the basetemp.
+    torch.compile's cache (torchinductor_USER, which torch rebuilds) is removed first, uncounted; this
+    process's multiprocessing folder stays in the system's, which it leaves when it exits, after pytest's cleanup."""
+    folder = tmp_path_factory.mktemp("system_tmp", numbered=False)
+    multiprocessing.util.get_temp_dir()
+    saved = os.environ.get("TMPDIR"), tempfile.tempdir
+    os.environ["TMPDIR"] = tempfile.tempdir = str(folder)
+    try:
+        yield folder
+    finally:
+        if saved[0] is None:
+            os.environ.pop("TMPDIR", None)
+        else:
+            os.environ["TMPDIR"] = saved[0]
+        tempfile.tempdir = saved[1]
+    for cache in folder.glob("torchinductor_*"):
+        shutil.rmtree(cache, ignore_errors=True)
+    left = tree_bytes(folder)
+    if left > LEFTOVER_BYTES:
+        sizes = sorted(((tree_bytes(p) if p.is_dir() else p.lstat().st_size), p.name) for p in folder.iterdir())
+        largest = ", ".join(f"{name} ({size / 2**20:.1f} MiB)" for size, name in sizes[::-1][:3])
+        pytest.fail(
+            f"the suite left {left / 2**20:.1f} MiB in its temporary folder {folder} (at most "
+            f"{LEFTOVER_BYTES / 2**20:.0f} MiB): {largest}; a test, or the code it runs, does not remove "
+            "what it creates there",
+            pytrace=False,
+        )
 
 
 @pytest.fixture(scope="session")

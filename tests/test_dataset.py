@@ -218,7 +218,7 @@ def test_foreign_inconsistent_and_empty_folders_are_refused(shards, make_raw_roo
         ShardDataset([], seed=0)
     with pytest.raises(DatasetError, match="no manifest"):
         ShardDataset([tmp_path], seed=0)
-    with pytest.raises(DatasetError, match="listed twice"):
+    with pytest.raises(DatasetError, match="hold the same dataset"):
         ShardDataset([shards, shards], seed=0, verify=False)
     # Another schema (checked when the shard is opened, also without re-hashing).
     foreign = tmp_path / "foreign"

@@ -104,9 +104,9 @@ def test_resume_refuses_a_checkpoint_of_another_run_and_leaves_the_records_as_th
     before = records(run)
     assert train_cli(["--resume", str(run), "--max-steps", "4", "--no-progress"]) == 1
     err = error_line(capsys)
-    assert err.startswith(f"{path}: a checkpoint of another run, not of {run} (it has --residual-blocks 1 (the run: 0)")
+    assert err.startswith(f"{path} and the records of {run} differ in residual_blocks (checkpoint: 1, config.json: 0)")
     assert err.endswith(
-        f"put back this run's own checkpoint, or start a new run from its weights with --init-from {path} --run NEW"
+        f"put back this run's own, or start a new run from its weights with --init-from {path} --run NEW"
     )
     assert records(run) == before
 

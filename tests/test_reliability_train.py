@@ -206,7 +206,7 @@ def test_a_config_file_naming_one_shard_folder_is_read_as_that_folder(
     preset = tmp_path / "preset.yaml"
     preset.write_text("shards: S\n")  # one folder, not the folders "S"… letter by letter
     assert train_cli(["--run", str(tmp_path / "run"), "--config", str(preset)]) == 1
-    assert f"{Path('S').absolute()}" in error_line(capsys)
+    assert f"shards: S is not there ({tmp_path / 'S'};" in error_line(capsys)  # the config's folder
 
 
 def test_a_run_folder_in_a_read_only_folder_is_one_line(

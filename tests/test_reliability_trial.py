@@ -44,7 +44,7 @@ def test_a_json_config_with_a_byte_order_mark_is_read(
     config = tmp_path / "run.json"
     config.write_text('{"lr": 0}', encoding="utf-8-sig")
     assert train_cli([str(tiny_shards), "--run", str(tmp_path / "run"), "--config", str(config), *OPTIONS]) == 1
-    assert one_line(capsys, "indoor-train") == "lr must be a finite number > 0, got 0.0"  # read, then checked
+    assert one_line(capsys, "indoor-train") == f"{config}: lr must be a finite number > 0, got 0.0"  # read, checked
 
 
 def test_a_config_that_is_not_utf8_text_is_one_line(

@@ -25,12 +25,41 @@ class OneLineParser(argparse.ArgumentParser):
     """argparse whose errors raise UsageError, so that main prints one line and exits 1 (not usage + 2).
 
     The line ends with the --help to read: a subcommand's parser names its own (`indoor-prep verify --help`).
+    Abbreviated options are refused (`allow_abbrev=False`, inherited by the subcommands' parsers, which
+    argparse makes of this class), so that a new option never changes what an old prefix meant.
     """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str) -> NoReturn:
         if message.endswith("expected one argument"):  # e.g. --intrinsics -500,…: argparse took it for an option
             message += "; a value that starts with '-' is written --option=VALUE"
+        if message.startswith("unrecognized arguments: "):
+            message += self._abbreviation_hint(message.removeprefix("unrecognized arguments: ").split())
         raise UsageError(f"{message} (see {self.prog} --help)")
+
+    def _abbreviation_hint(self, given: list[str]) -> str:
+        """'; options are written in full: --a-b?' for the first of `given` that abbreviates options of
+        this parser or its subcommands' ('' if none does)."""
+        flags = set(_option_strings(self))
+        for text in given:
+            name = text.split("=", 1)[0]
+            if name.startswith("--"):
+                meant = sorted(flag for flag in flags if flag.startswith(name))
+                if meant:
+                    return f"; options are written in full: {' or '.join(meant[:3])}?"
+        return ""
+
+
+def _option_strings(parser: argparse.ArgumentParser) -> Iterator[str]:
+    """Every option string of `parser` and of its subcommands' parsers."""
+    for action in parser._actions:
+        yield from action.option_strings
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in set(action.choices.values()):
+                yield from _option_strings(sub)
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):

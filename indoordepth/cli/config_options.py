@@ -16,7 +16,16 @@ from pathlib import Path
 from typing import Any
 
 from indoordepth.errors import IndoorDepthError
-from indoordepth.options import Option, field_option, flag_of, read_config_mapping, section_fields
+from indoordepth.options import (
+    Option,
+    field_option,
+    file_relative_paths,
+    flag_of,
+    flat_config,
+    read_config_mapping,
+    section_fields,
+    yaml_boolean_hint,
+)
 
 Sections = Mapping[str, type]
 # Field name → (section name, dataclass field).
@@ -143,20 +152,27 @@ def section_values(values: Mapping[str, Any], fields: Fields) -> dict[str, dict[
 
 
 def read_options_file(path: Path, sections: Sections, fields: Fields) -> dict[str, Any]:
-    """The flat values of a YAML or JSON file (flat `field: value`, or nested by section), each read
-    as its field's option reads its text; ConfigFileError in one line naming the file."""
-    values = read_config_mapping(Path(path), ConfigFileError)
-    flat = {k: v for k, v in values.items() if k not in sections or not isinstance(v, dict)}
-    for section in sections:
-        if isinstance(values.get(section), dict):
-            flat.update(values[section])
-    unknown = sorted(set(flat) - fields.keys())
-    if unknown:
-        raise ConfigFileError(f"{path}: unknown option(s) {', '.join(unknown)}")
-    try:
-        return {name: _file_value(fields[name][1], value) for name, value in flat.items()}
-    except (ValueError, TypeError, argparse.ArgumentTypeError) as err:
-        raise ConfigFileError(f"{path}: {err}") from None
+    """The flat values of a YAML or JSON file (flat `field: value`, or nested by section: `flat_config`),
+    each read as its field's option reads its text (so checked as on the command line), relative paths
+    from the file's folder (`file_relative_paths`); ConfigFileError in one line naming the file."""
+    flat = flat_config(read_config_mapping(Path(path), ConfigFileError), sections, fields, path, ConfigFileError)
+    values = {}
+    for name, value in flat.items():
+        try:
+            parsed = _file_value(fields[name][1], value)
+        except (ValueError, TypeError, argparse.ArgumentTypeError) as err:
+            raise ConfigFileError(f"{path}: {err}") from None
+        values[name] = file_relative_paths(name, fields[name][1], parsed, path, ConfigFileError)
+    return values
+
+
+_KIND_WORDS = {"int": "an integer", "float": "a number", "str": "a text", "Path": "a path"}
+
+
+def _kind_words(kind: str) -> str:
+    if kind.startswith("tuple["):
+        return f"a list of {_KIND_WORDS.get(kind[6:].split(',')[0], 'value')[2:]}s"
+    return _KIND_WORDS.get(kind, "a value")
 
 
 def _file_value(f: dataclasses.Field, value: Any) -> Any:
@@ -170,14 +186,22 @@ def _file_value(f: dataclasses.Field, value: Any) -> Any:
             raise ValueError(f"{f.name} must be true or false, got {value!r}")
         return value
     if isinstance(value, (dict, bool)) or value is None:
-        raise ValueError(f"{f.name} needs a {kind} value, got {value!r}")
+        raise ValueError(f"{f.name} needs {_kind_words(kind)}, got {value!r}{yaml_boolean_hint(value, kind)}")
     spec = field_option(f) or Option(help="")
+    if isinstance(value, list) and not kind.startswith("tuple["):
+        raise ValueError(f"{f.name} takes one value, not a list; got {value!r}")
+    if isinstance(value, list) and any(isinstance(v, (list, dict)) for v in value):
+        raise ValueError(f"{f.name} needs {_kind_words(kind)}, got {value!r}")
     text = ",".join(str(v) for v in value) if isinstance(value, list) else str(value)
     _, kwargs = _argument(f, spec)
     parse = kwargs.get("type", str)
     try:
         parsed = parse(text)
-    except (ValueError, argparse.ArgumentTypeError) as err:
+    except ValueError:  # Python's words (int(): "invalid literal …"): the option's instead
+        custom = spec.metavar and (spec.parse or spec.argtype or kind not in _KIND_WORDS)
+        what = spec.metavar if custom else _kind_words(kind)
+        raise ValueError(f"{f.name} must be {what}, got {value!r}") from None
+    except argparse.ArgumentTypeError as err:
         raise ValueError(f"{f.name}: {err}") from None
     choices = kwargs.get("choices")
     if choices is not None and parsed not in choices:

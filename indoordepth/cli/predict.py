@@ -17,7 +17,8 @@ and the depth is resized back to the input's size. Per input, in DIR:
 
 An input that cannot be decoded, or is cut short, is skipped and listed; the others are
 written. Inputs whose outputs would have the same name (a.png and a.jpg, or clip_000000.png
-beside clip.avi), and an input folder as DIR, are refused before anything is written.
+beside clip.avi), and an input folder or the folder of an input file as DIR, are refused before
+anything is written, and so is a network size whose batch would not fit the free memory.
 
 SCALE: self-supervised monocular depth is known only up to one global factor. These "metres" are
 the network's own scale; without ground truth no median scaling is possible, so they are not
@@ -35,6 +36,7 @@ from pathlib import Path
 
 from indoordepth.camera import MAX_DEPTH_M
 from indoordepth.cli.args import HelpFormatter, OneLineParser, UsageError, run_command
+from indoordepth.inference.model_size import memory_problem
 from indoordepth.inference.onnx_format import is_onnx_path
 from indoordepth.inference.predict import MAX_PNG_DEPTH_M, DepthFunction, InputError, iter_inputs, predict_inputs
 from indoordepth.network_size import size_text
@@ -105,21 +107,24 @@ def build_parser() -> argparse.ArgumentParser:
 # The PyTorch path imports torch in its functions, not at the top: predicting with an .onnx model must not load it.
 
 
-def load_torch_model(args: argparse.Namespace) -> DepthFunction:
-    """The depth function of a run, checkpoint or .pt export on --device, saying what was loaded."""
+def load_torch_model(args: argparse.Namespace) -> tuple[DepthFunction, tuple[int, int] | None]:
+    """The depth function of a run, checkpoint or .pt export on --device, saying what was loaded, and the
+    size it runs the network at when that takes the machine's memory (on the CPU; else None)."""
     from indoordepth.devices import resolve_device
     from indoordepth.inference.model_file import open_depth_net
     from indoordepth.inference.predict_torch import predict_depth
 
     model = open_depth_net(args.checkpoint, resolve_device(args.device))
     print(model.summary())
-    return partial(
+    depth_of = partial(
         predict_depth, model.net, device=model.device, batch_size=args.batch_size, network_size=model.network_size
     )
+    return depth_of, model.network_size if model.device.type == "cpu" else None
 
 
-def load_onnx_model(args: argparse.Namespace) -> DepthFunction:
-    """The depth function of an exported .onnx model (onnxruntime on the CPU, no torch), saying what was loaded."""
+def load_onnx_model(args: argparse.Namespace) -> tuple[DepthFunction, tuple[int, int] | None]:
+    """The depth function of an exported .onnx model (onnxruntime on the CPU, no torch), saying what was loaded,
+    and the size it runs the network at."""
     from indoordepth.inference.predict_onnx import OnnxDepthModel, predict_depth
 
     if args.device not in ("auto", "cpu"):
@@ -135,7 +140,7 @@ def load_onnx_model(args: argparse.Namespace) -> DepthFunction:
         f"{info.source_format} sha256 {info.source_sha256[:12]}…, ResNet-{info.config['model']['num_layers']} depth "
         f"net at {size_text(info.network_size)}; onnxruntime, CPU"
     )
-    return partial(predict_depth, model, batch_size=args.batch_size)
+    return partial(predict_depth, model, batch_size=args.batch_size), info.network_size
 
 
 def run(args: argparse.Namespace) -> int:
@@ -143,13 +148,25 @@ def run(args: argparse.Namespace) -> int:
     inputs = iter_inputs(args.inputs, args.every)  # checks every path before the model loads
     if args.out.exists() and not args.out.is_dir():
         raise InputError(f"{args.out}: the output folder (--out) is a file")
-    folder = next((path for path in args.inputs if path.is_dir() and path.resolve() == args.out.resolve()), None)
+    out = args.out.resolve()
+    folder = next((path for path in args.inputs if path.is_dir() and path.resolve() == out), None)
     if folder is not None:
         raise InputError(
             f"{args.out}: the output folder (--out) is the input folder {folder}: a later run would take "
             "the depth pictures for photos; choose another --out"
         )
-    depth_of = load_onnx_model(args) if is_onnx_path(args.checkpoint) else load_torch_model(args)
+    beside = next((path for path in args.inputs if path.is_file() and path.resolve().parent == out), None)
+    if beside is not None:
+        raise InputError(
+            f"{args.out}: the output folder (--out) is the folder of the input {beside}: the depth pictures "
+            "would lie beside the photos and a later run on that folder would take them for photos; choose "
+            "another --out"
+        )
+    depth_of, network_size = load_onnx_model(args) if is_onnx_path(args.checkpoint) else load_torch_model(args)
+    if network_size is not None:
+        problem = memory_problem(network_size, args.batch_size)
+        if problem is not None:
+            raise InputError(f"{args.checkpoint}: {problem}; use a smaller --batch-size")
     print(
         "intrinsics: "
         + (

@@ -122,7 +122,8 @@ def _merge_arguments(m: argparse.ArgumentParser) -> None:
 def _preview_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("out_dir", type=Path, metavar="OUT_DIR")
     p.add_argument("--out", type=Path, default=None, help="PNG to write; default: OUT_DIR/preview.png")
-    p.add_argument("--samples", type=positive_int, default=4, help="number of samples (rows)")
+    p.add_argument("--samples", type=positive_int, default=4, help="number of samples (rows), at most 100")
+    p.add_argument("--force", action="store_true", help="replace an --out file that an earlier preview did not write")
 
 
 def _build_testset_arguments(t: argparse.ArgumentParser) -> None:
@@ -229,7 +230,7 @@ def run_merge(args: argparse.Namespace) -> int:
 def run_preview(args: argparse.Namespace) -> int:
     """preview: draw samples of the shards to a PNG."""
     png = args.out or args.out_dir / "preview.png"
-    rows = write_preview(args.out_dir, png, args.samples)
+    rows = write_preview(args.out_dir, png, args.samples, args.force)
     print(f"wrote {png} ({rows} samples)")
     return 0
 

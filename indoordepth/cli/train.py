@@ -7,7 +7,7 @@
     indoor-train export RUN OUT.onnx [--image-size WxH] the depth net as an ONNX graph, for onnxruntime/predict
     indoor-train import-authors FOLDER OUT.pt           the authors' save_model folder (encoder.pth, depth.pth,
                                                         pose_*.pth) as an export, for indoor-eval/predict/--init-from
-    torchrun --nproc_per_node 8 -m indoordepth.cli.train SHARD_DIR...   several GPUs (DDP)
+    torchrun --nproc_per_node 8 -m indoordepth.cli.train SHARD_DIR... --run-dir RUN   several GPUs (DDP)
 """  # fmt: skip  # --help prints this docstring raw; the formatter would dedent the usage lines
 
 from __future__ import annotations
@@ -38,7 +38,15 @@ INTERRUPTED = "interrupted; a run resumes from its last checkpoint (--resume RUN
 def build_parser() -> argparse.ArgumentParser:
     """Training's parser: the run's folder and files, then one option per config field."""
     parser = OneLineParser(prog="indoor-train", formatter_class=HelpFormatter, description=__doc__)
-    parser.add_argument("--run", type=Path, default=None, help="run folder (default: runs/indoordepth-<date>-<time>)")
+    parser.add_argument(
+        "--run",
+        "--run-dir",
+        dest="run",
+        type=Path,
+        default=None,
+        help="run folder (default: runs/indoordepth-<date>-<time>); --run-dir is its spelling under torchrun, "
+        "whose own parser takes --run for its --run-path",
+    )
     parser.add_argument(
         "--resume", type=Path, default=None, metavar="RUN", help="continue the run in RUN from its last checkpoint"
     )

@@ -15,18 +15,25 @@ median-scaled constant depth and with the layout prior (the per-pixel median of 
 depth maps) on the same images, and the learnt pose with the world's true one; OUT/summary.json
 holds the figures.
 
-Usage: python -m indoordepth.demo OUT [--seed N] [--world-seed N] [--threads N] [--steps N] ...
+OUT is a new or empty folder, or an earlier demo's output, which is replaced: the demo knows its own
+output by the marker file OUT/.indoordepth-demo it writes first, and by holding nothing it does not
+write. Any other folder is refused unless --force (which deletes what it holds); a file or a symbolic
+link as OUT is refused. While a demo runs it holds the marker's lock: a second demo into OUT is refused.
+
+Usage: python -m indoordepth.demo OUT [--seed N] [--world-seed N] [--threads N] [--steps N] [--force] ...
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
+import os
 import shutil
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -40,8 +47,9 @@ from indoordepth.config import TrainConfig, parse_size, read_config_file
 from indoordepth.demo.report import metrics_table, plot_training, read_metrics
 from indoordepth.errors import IndoorDepthError
 from indoordepth.evaluate.baselines import constant_baseline, layout_prior
-from indoordepth.files import atomic_write_bytes, atomic_write_json
+from indoordepth.files import LockHeld, atomic_write_bytes, atomic_write_json, hold_lock
 from indoordepth.inference import model_file
+from indoordepth.options import positive_int
 from indoordepth.synthetic.world import DEFAULT_PRESET, DEMO_SOURCE_OFFSET, PRESETS, demo_build_config
 from indoordepth.training.diagnostics import WorldData, read_pose
 from indoordepth.training.objective import SelfSupervisedObjective
@@ -53,10 +61,123 @@ DEMO_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "demo.yaml"
 DEMO_TRAINING: dict[str, Any] = read_config_file(DEMO_CONFIG)
 PAPER_NYU = {"abs_rel": 0.126, "log10": 0.054, "rmse": 0.494, "a1": 0.845, "a2": 0.965, "a3": 0.991}
 PICK = ("abs_rel", "a1", "rmse", "log10", "log_corr")
+# The file by which the demo knows its own output folder: created (and locked for the whole demo) before
+# any stage, so that an interrupted demo's folder is known too.
+MARKER = ".indoordepth-demo"
+# Everything the demo writes directly in OUT, besides the atomic writes' temporaries `.NAME.RANDOM.tmp`.
+OUTPUTS = frozenset(
+    {
+        MARKER,
+        "world",
+        "shards",
+        "nyu_test.h5",
+        "nyu_test.json",
+        "shards_preview.png",
+        "run",
+        "run.recipe.json",
+        "training_curves.png",
+        "report.md",
+        "summary.json",
+    }
+)
+SUMMARY_FORMAT = "indoordepth-demo-summary"
+# What --force never deletes: the folder holding the code that runs (a checkout, or site-packages).
+CODE = Path(__file__).resolve().parents[2]
 
 
 class DemoError(IndoorDepthError):
-    """A stage of the demo failed (its command printed why)."""
+    """A stage of the demo failed (its command printed why), or OUT is not a folder the demo may write."""
+
+
+def _known_output(name: str) -> bool:
+    """Whether a demo writes the entry `name` directly in OUT (an output, or an atomic write's temporary)."""
+    return name in OUTPUTS or (name.startswith(".") and name.endswith(".tmp"))
+
+
+def _demo_summary(path: Path) -> bool:
+    """Whether `path` is a demo's summary.json: how the output of a demo from before the marker is known."""
+    try:
+        if path.is_symlink() or not path.is_file() or path.stat().st_size > 1 << 20:
+            return False
+        summary = json.loads(path.read_bytes())
+    except (OSError, ValueError):
+        return False
+    return isinstance(summary, dict) and summary.get("format") == SUMMARY_FORMAT
+
+
+def not_demo_output(out: Path, entries: Sequence[str]) -> str | None:
+    """Why the folder `out`, holding `entries`, is not an earlier demo's output; None if it is one."""
+    foreign = sorted(name for name in entries if not _known_output(name))
+    if foreign:
+        more = f" and {len(foreign) - 3} more" if len(foreign) > 3 else ""
+        return f"it holds {', '.join(foreign[:3])}{more}, which the demo does not write"
+    marker = out / MARKER
+    if not (marker.is_file() and not marker.is_symlink()) and not _demo_summary(out / "summary.json"):
+        return f"it has neither the demo's {MARKER} nor its summary.json"
+    return None
+
+
+def check_out(out: Path, force: bool) -> None:
+    """Refuse OUT, one line, where the demo must not write: a symbolic link, a file, or (without `force`) a
+    folder holding something that is not an earlier demo's output; with `force`, a folder holding the
+    current folder or the code."""
+    if out.is_symlink():
+        raise DemoError(f"{out}: a symbolic link (to {os.readlink(out)}); give the folder itself")
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise DemoError(f"{out}: not a folder (a file is there); give a new folder or an earlier demo's output")
+    try:
+        entries = os.listdir(out)
+    except OSError as err:
+        raise DemoError(f"{out}: cannot list the folder ({err.strerror or err})") from None
+    reason = not_demo_output(out, entries) if entries else None
+    if reason is None:
+        return
+    if not force:
+        raise DemoError(
+            f"{out}: exists and is not an earlier demo's output ({reason}); give a new or empty folder, "
+            "or add --force to delete what it holds"
+        )
+    where = out.resolve()
+    for what, path in (("the current folder", Path.cwd().resolve()), (f"the code ({CODE})", CODE)):
+        if path.is_relative_to(where):
+            raise DemoError(f"{out}: holds {what}, which --force would delete; give another folder")
+
+
+def _remove(path: Path) -> None:
+    """Delete the file, link (never followed) or folder `path`, or DemoError naming what could not be deleted."""
+    try:
+        if path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path)
+        else:
+            path.unlink()
+    except OSError as err:
+        raise DemoError(
+            f"{err.filename or path}: cannot delete it ({err.strerror or err}); delete it, or give another folder"
+        ) from None
+
+
+@contextlib.contextmanager
+def demo_folder(out: Path, force: bool) -> Iterator[None]:
+    """OUT, checked (`check_out`), created, marked and cleared, its marker's lock held for the block: a second
+    demo into it is refused."""
+    check_out(out, force)
+    marker = out / MARKER
+    if marker.is_symlink() or marker.is_dir():  # not the demo's: the lock would write through a link
+        _remove(marker)
+    with contextlib.ExitStack() as stack:
+        try:
+            stack.enter_context(hold_lock(marker, f"python -m indoordepth.demo (pid {os.getpid()})"))
+        except LockHeld as err:
+            raise DemoError(
+                f"{out}: another demo is writing this folder ({err.holder or 'its pid unknown'}); wait for it "
+                "to end, or give another folder"
+            ) from None
+        for name in sorted(os.listdir(out)):
+            if name != MARKER:
+                _remove(out / name)
+        yield
 
 
 def run_step(name: str, command: Callable[[list[str]], int], argv: list[str]) -> float:
@@ -315,16 +436,19 @@ def write_report(
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="python -m indoordepth.demo", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog="python -m indoordepth.demo",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        allow_abbrev=False,
     )
-    parser.add_argument("out", type=Path, help="demo output folder (replaced)")
+    parser.add_argument("out", type=Path, help="demo output folder: new, empty, or an earlier demo's output (replaced)")
     parser.add_argument("--seed", type=int, default=0, help="training seed (initial weights, shuffle, augmentation)")
     parser.add_argument(
         "--world-seed", type=int, default=0, help="seed of the rendered world (rooms, walks, test rooms)"
     )
     parser.add_argument(
         "--threads",
-        type=int,
+        type=positive_int,
         default=None,
         help="torch threads (default: torch's, one per core); float32 rounding differs with the count",
     )
@@ -335,9 +459,14 @@ def build_parser() -> argparse.ArgumentParser:
         default=f"{DEMO_TRAINING['image_width']}x{DEMO_TRAINING['image_height']}",
         help="network resolution WxH (multiples of 32)",
     )
-    parser.add_argument("--scenes", type=int, default=None, help="training scenes (default: make-demo's)")
+    parser.add_argument("--scenes", type=positive_int, default=None, help="training scenes (default: make-demo's)")
     parser.add_argument(
         "--preset", choices=PRESETS, default=DEFAULT_PRESET, help="synthetic world (make-demo --preset)"
+    )
+    parser.add_argument(
+        "--force",
+        action="store_true",
+        help="replace OUT even when it is not an earlier demo's output: deletes everything it holds",
     )
     return parser
 
@@ -367,25 +496,29 @@ def main(argv: list[str] | None = None) -> int:
         args.preset,
         "--seed",
         str(args.world_seed),
-        *(["--scenes", str(args.scenes)] if args.scenes else []),
+        *(["--scenes", str(args.scenes)] if args.scenes is not None else []),
     ]
-    if args.out.exists():
-        shutil.rmtree(args.out)
-    args.out.mkdir(parents=True)
-    timings: dict[str, float] = {}
     try:
-        world = prepare_world(args.out, timings, world_args=world_args)
-        trained = train_and_evaluate(
-            world, args.out / "run", args.steps, args.recipe, ["--seed", str(args.seed)], timings, "IndoorDepth"
-        )
-    except DemoError as err:
+        with demo_folder(args.out, args.force):
+            run_demo(args, world_args)
+    except IndoorDepthError as err:
         print(f"demo: error: {err}", file=sys.stderr)
         return 1
+    return 0
+
+
+def run_demo(args: argparse.Namespace, world_args: list[str]) -> None:
+    """Every stage into the prepared folder args.out, then the report and summary."""
+    timings: dict[str, float] = {}
+    world = prepare_world(args.out, timings, world_args=world_args)
+    trained = train_and_evaluate(
+        world, args.out / "run", args.steps, args.recipe, ["--seed", str(args.seed)], timings, "IndoorDepth"
+    )
     rows = {"trained": trained, **baselines(world)}
     pose = pose_against_truth(world, args.out / "run")
     report = write_report(args.out, world, rows, args, timings, pose)
     summary = {
-        "format": "indoordepth-demo-summary",
+        "format": SUMMARY_FORMAT,
         "seed": args.seed,
         "world_seed": args.world_seed,
         "threads": torch.get_num_threads(),
@@ -412,4 +545,3 @@ def main(argv: list[str] | None = None) -> int:
         f"AbsRel: trained {trained['abs_rel']:.3f}, constant baseline {rows['constant']['abs_rel']:.3f}, "
         f"layout prior {rows['layout_prior']['abs_rel']:.3f}"
     )
-    return 0

@@ -24,7 +24,11 @@ from torch import Tensor
 
 from indoordepth.errors import IndoorDepthError
 from indoordepth.evaluate.runner import EvalResult, Predictor, evaluate
-from indoordepth.pipeline.manifest import load_manifest
+from indoordepth.pipeline.manifest import load_manifest, shard_path
+from indoordepth.pipeline.shards import check_shard_file
+
+# The most training depth maps the layout prior takes its median over (evenly spaced over the dataset).
+LAYOUT_PRIOR_MAPS = 1024
 
 
 class BaselineError(IndoorDepthError):
@@ -44,19 +48,37 @@ def constant_baseline(testset: Path) -> EvalResult:
 def layout_prior_map(shard_folders: Sequence[Path]) -> np.ndarray:
     """(256, 320) float32: the per-pixel median of the training depth maps, each divided by its median.
 
-    Shards must carry depth (`build-shards --with-depth`); pixels no map sees are 1.
+    Shards must carry depth (`build-shards --with-depth`); pixels no map sees are 1. Of more than
+    LAYOUT_PRIOR_MAPS frames, that many evenly spaced over the dataset are used, so that the memory is
+    bounded (about 330 MB) whatever the dataset's size.
     """
-    normalised = []
+    shards = []
     for folder in shard_folders:
         manifest = load_manifest(Path(folder))
-        for entry in manifest["shards"]:
-            with h5py.File(Path(folder) / entry["file"], "r") as f:
-                if "depth" not in f:
-                    raise BaselineError(f"{folder}: the shards carry no depth (build them with --with-depth)")
-                for depth in f["depth"][:]:
-                    valid = depth > 0
-                    if valid.any():
-                        normalised.append(np.where(valid, depth / np.median(depth[valid]), np.nan))
+        shards += [(Path(folder), shard_path(Path(folder), entry["file"])) for entry in manifest["shards"]]
+    counts = []
+    for folder, path in shards:
+        with h5py.File(path, "r") as f:
+            check_shard_file(f, path)
+            if "depth" not in f:
+                raise BaselineError(f"{folder}: the shards carry no depth (build them with --with-depth)")
+            counts.append(f["depth"].shape[0])
+    total = sum(counts)
+    chosen = (
+        set(np.linspace(0, total - 1, LAYOUT_PRIOR_MAPS).round().astype(int)) if total > LAYOUT_PRIOR_MAPS else None
+    )
+    normalised = []
+    start = 0
+    for (_, path), count in zip(shards, counts, strict=True):
+        rows = [i - start for i in range(start, start + count) if chosen is None or i in chosen]
+        start += count
+        if not rows:
+            continue
+        with h5py.File(path, "r") as f:
+            for depth in f["depth"][rows]:
+                valid = depth > 0
+                if valid.any():
+                    normalised.append(np.where(valid, depth / np.median(depth[valid]), np.nan).astype(np.float32))
     if not normalised:
         raise BaselineError(f"{', '.join(map(str, shard_folders))}: no depth map with a valid pixel")
     with warnings.catch_warnings():  # all-NaN pixels (never seen) warn; they become 1

@@ -34,6 +34,7 @@ from indoordepth.files import (
     lock_holder,
     make_folder,
 )
+from indoordepth.hdf5_checks import open_failure
 from indoordepth.options import option
 from indoordepth.pipeline.shards import SCHEMA_VERSION, ShardFormatError, check_shard_file
 from indoordepth.provenance import git_commit, sha256_file, sha256_json
@@ -41,6 +42,8 @@ from indoordepth.provenance import git_commit, sha256_file, sha256_json
 FORMAT = "indoordepth-shards"
 BUILD_DIR = Path(".build")  # in OUT_DIR: the record of each shard a build wrote there, and the lock
 LOCK = BUILD_DIR / "lock"  # held (flock) by the build-shards or merge writing OUT_DIR
+SHARDS_DIR = "shards"  # in OUT_DIR: the shard files; a manifest names each `shards/NAME.h5`
+_ENTRY_INTEGERS = ("index", "bytes", "num_frames", "num_samples", "num_lines")
 
 
 class ManifestError(IndoorDepthError):
@@ -132,7 +135,8 @@ def make_manifest(build: ManifestInput, records: list[dict[str, Any]]) -> dict[s
 
 
 def load_manifest(out_dir: Path) -> dict[str, Any]:
-    """Read and check OUT_DIR/manifest.json (format and schema version)."""
+    """Read and check OUT_DIR/manifest.json: format, schema version, the fields and types that the commands use,
+    and every shard named once as `shards/NAME.h5` inside OUT_DIR (`shard_path`)."""
     path = Path(out_dir) / "manifest.json"
     if Path(out_dir).is_file():
         raise ManifestError(
@@ -160,7 +164,85 @@ def load_manifest(out_dir: Path) -> dict[str, Any]:
         raise ManifestError(
             f"{path}: schema {manifest.get('schema_version')}, this version reads schema {SCHEMA_VERSION}"
         )
+    _check_structure(path, manifest)
+    names: set[str] = set()
+    for entry in manifest["shards"]:
+        shard_path(out_dir, entry["file"])
+        if entry["file"] in names:
+            raise ManifestError(f"{path}: shard file {entry['file']} is listed twice")
+        names.add(entry["file"])
     return manifest
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _check_structure(path: Path, manifest: dict[str, Any]) -> None:
+    """ManifestError naming the first field of `manifest` (at `path`) that is missing or of the wrong type."""
+
+    def malformed(what: str) -> ManifestError:
+        return ManifestError(f"{path}: malformed manifest: {what}; rebuild it with the same build-shards command")
+
+    shards, plan = manifest.get("shards"), manifest.get("plan")
+    if not isinstance(shards, list):
+        raise malformed("'shards' is not a list")
+    for k, entry in enumerate(shards):
+        if not isinstance(entry, dict):
+            raise malformed(f"shards[{k}] is not an object")
+        for key in _ENTRY_INTEGERS:
+            if not _is_int(entry.get(key)):
+                raise malformed(f"shards[{k}].{key} is missing or not an integer")
+        for key in ("file", "sha256"):
+            if not isinstance(entry.get(key), str):
+                raise malformed(f"shards[{k}].{key} is missing or not a string")
+        if "content_sha256" in entry and not isinstance(entry["content_sha256"], str):
+            raise malformed(f"shards[{k}].content_sha256 is not a string")
+        scenes = entry.get("scenes")
+        if not isinstance(scenes, list) or not all(
+            isinstance(s, dict) and isinstance(s.get("name"), str) for s in scenes
+        ):
+            raise malformed(f"shards[{k}].scenes is missing or not a list of scenes with a name")
+    skipped = manifest.get("skipped")
+    if not isinstance(skipped, list) or not all(
+        isinstance(item, dict) and isinstance(item.get("item"), str) and isinstance(item.get("reason"), str)
+        for item in skipped
+    ):
+        raise malformed("'skipped' is missing or not a list of items with a reason")
+    if not isinstance(manifest.get("totals"), dict):
+        raise malformed("'totals' is missing or not an object")
+    partition = plan.get("partition") if isinstance(plan, dict) else None
+    if not isinstance(plan, dict) or not isinstance(plan.get("sha256"), str):
+        raise malformed("'plan' is missing or has no sha256")
+    if not (isinstance(partition, list) and len(partition) == 2 and all(_is_int(v) and v > 0 for v in partition)):
+        raise malformed("plan.partition is not [I, N]")
+
+
+def shard_path(out_dir: Path, name: str) -> Path:
+    """OUT_DIR/`name` for a shard file name of a manifest, which must be `shards/NAME.h5` inside OUT_DIR.
+
+    ManifestError otherwise: an absolute name, `..`, another folder, or a symlink (the file or
+    shards/) that leads out of OUT_DIR; the tools never read or write outside the folder.
+    """
+    out_dir = Path(out_dir)
+    parts = name.split("/")
+    plain = len(parts) == 2 and parts[0] == SHARDS_DIR and parts[1] not in ("", ".", "..")
+    if not plain or not parts[1].endswith(".h5") or "\\" in name or "\0" in name:
+        raise ManifestError(
+            f"{out_dir / 'manifest.json'}: shard file {json.dumps(name)} is not a plain file name in shards/ "
+            f"(shards/NAME.h5 inside {out_dir}); refusing to read or write outside the folder"
+        )
+    path = out_dir / name
+    try:
+        real, inside = path.resolve(), out_dir.resolve()
+    except (OSError, RuntimeError) as err:  # RuntimeError: a symlink loop (Python < 3.13)
+        raise ManifestError(f"{path}: cannot resolve the shard's path ({err})") from None
+    if not real.is_relative_to(inside):
+        raise ManifestError(
+            f"{path}: a symlink out of {out_dir} (to {real}); a shard folder holds its shard files itself: "
+            f"copy them into {out_dir / 'shards'}"
+        )
+    return path
 
 
 def build_record_path(out_dir: Path, shard_file: str | Path) -> Path:
@@ -280,8 +362,8 @@ def verify(out_dir: Path) -> dict[str, Any]:
     """
     out_dir = Path(out_dir)
     manifest = load_manifest(out_dir)
-    for entry in manifest.get("shards", []):
-        path = out_dir / entry["file"]
+    for entry in manifest["shards"]:
+        path = shard_path(out_dir, entry["file"])
         if not path.is_file():
             raise ManifestError(f"{path}: shard listed in the manifest is missing")
         size = path.stat().st_size
@@ -295,7 +377,8 @@ def verify(out_dir: Path) -> dict[str, Any]:
                 check_shard_file(f, path)
                 scenes = [s.decode() if isinstance(s, bytes) else s for s in f["scene_names"][:]]
         except (OSError, ShardFormatError) as err:
-            raise ManifestError(str(err) if isinstance(err, ShardFormatError) else f"{path}: {err}") from err
+            reason = str(err) if isinstance(err, ShardFormatError) else f"{path}: {open_failure(err)}"
+            raise ManifestError(reason) from err
         counts = shard_counts(path)
         for key, value in counts.items():
             if value != entry[key]:
@@ -339,8 +422,29 @@ def _refuse_to_overwrite(dest: Path, plan: dict[str, Any], sources: list[tuple[P
                 "merge into an empty folder or one of the partition folders"
             )
     for part, entry in sources:
-        if (part / entry["file"]).resolve() != (dest / entry["file"]).resolve():
+        if shard_path(part, entry["file"]).resolve() != shard_path(dest, entry["file"]).resolve():
             refuse_unrecorded_shard(dest, entry["file"], "merge into another folder")
+
+
+def _build_record(out_dir: Path, entry: dict[str, Any]) -> bytes | None:
+    """The bytes of the build record in OUT_DIR/.build of manifest entry `entry`, None if there is none;
+    ManifestError for a record that leads out of OUT_DIR or records another shard."""
+    path = build_record_path(out_dir, entry["file"])
+    if not path.is_file():
+        return None
+    if not path.resolve().is_relative_to(Path(out_dir).resolve()):
+        raise ManifestError(f"{path}: a symlink out of {out_dir} (to {path.resolve()}); a build record is a file")
+    data = path.read_bytes()
+    try:
+        record = json.loads(data)
+    except ValueError:  # not JSON, or not UTF-8 text
+        record = None
+    if not isinstance(record, dict) or (record.get("file"), record.get("sha256")) != (entry["file"], entry["sha256"]):
+        raise ManifestError(
+            f"{path}: not the build record of {entry['file']} (sha256 {entry['sha256'][:12]}…) that "
+            f"{Path(out_dir) / 'manifest.json'} lists; rebuild that partition with the same build-shards command"
+        )
+    return data
 
 
 def _check_partitions(parts: list[tuple[Path, dict[str, Any]]]) -> None:
@@ -386,17 +490,27 @@ def merge(out_dirs: list[Path], dest: Path | None = None) -> dict[str, Any]:
     _check_partitions(parts)
     first = parts[0][1]
     sources = [(d, entry) for d, m in parts for entry in m["shards"]]
+    owner: dict[str, Path] = {}
+    for d, entry in sources:
+        if entry["file"] in owner:
+            raise ManifestError(
+                f"{d / 'manifest.json'}: lists {entry['file']}, as {owner[entry['file']] / 'manifest.json'} does: "
+                "the partitions would overwrite each other's shard"
+            )
+        owner[entry["file"]] = d
+    records = {entry["file"]: _build_record(d, entry) for d, entry in sources}
     with hold_folder(dest, "merge"):
         _refuse_to_overwrite(dest, first, sources)
-        make_folder(dest / "shards")
+        make_folder(dest / SHARDS_DIR)
         for d, entry in sources:
-            src, dst = d / entry["file"], dest / entry["file"]
+            src, dst = shard_path(d, entry["file"]), shard_path(dest, entry["file"])
             if src.resolve() != dst.resolve():
+                # Its build record first, so that build-shards on dest knows (and reuses) the shard, and a
+                # merge killed before the link leaves no shard file that no build recorded (it links it again).
+                record = records[entry["file"]]
+                if record is not None:
+                    atomic_write_bytes(build_record_path(dest, src), record)
                 _link_or_copy(src, dst)
-                # Its build record too, so that build-shards on dest knows (and reuses) the shard.
-                record = build_record_path(d, src)
-                if record.is_file():
-                    atomic_write_bytes(build_record_path(dest, src), record.read_bytes())
         shards = sorted((entry for _, entry in sources), key=lambda e: e["index"])
         skipped = _dedupe([item for _, m in parts for item in m["skipped"]])
         merged = {

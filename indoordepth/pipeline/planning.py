@@ -260,7 +260,7 @@ class BuildPlan:
     skipped: list[dict[str, str]]
     excluded: list[dict[str, str]]  # {"scene", "reason"}: left out by --scenes / --exclude-scenes
     unmatched: list[str]  # names of --scenes that match no scene folder found
-    warnings: list[str] = field(default_factory=list)  # assumptions the build makes (footage without intrinsics)
+    warnings: list[str] = field(default_factory=list)  # footage without intrinsics, scene folders linked twice, …
 
     def digest(self) -> str:
         """Checksum of the shard plan: which frames of which scene go into which shard."""
@@ -459,8 +459,9 @@ def no_sample_message(root: Path, count: int, reasons: Counter[str], sampling: S
     return f"{root}: none of the {count} selected scenes gives a sample ({listed}{more}); {advice}"
 
 
-def _scene_folders(root: Path, config: PrepConfig) -> tuple[list[Path], list[Path], dict[Path, str]]:
-    """(scene folders or video files, frameless folders, each one's scene name) under RAW_ROOT for the source."""
+def _scene_folders(root: Path, config: PrepConfig) -> tuple[list[Path], list[Path], dict[Path, str], list[str]]:
+    """(scene folders or video files, frameless folders, each one's scene name, warnings: the scene folders
+    reached again through a symbolic link and left out) under RAW_ROOT for the source."""
     if config.source.footage:
         scenes = find_sequences(config.source.source, root)
         names = {p: text_name(p.stem if p.is_file() else p.name) for p in scenes}
@@ -469,7 +470,7 @@ def _scene_folders(root: Path, config: PrepConfig) -> tuple[list[Path], list[Pat
             if name in seen:
                 raise BuildError(f"{path}: duplicate scene name {name!r} (also {seen[name]})")
             seen[name] = path
-        return scenes, [], names
+        return scenes, [], names, []
     found = scan_root(root)
     if not found.scenes:
         raise BuildError(
@@ -477,7 +478,8 @@ def _scene_folders(root: Path, config: PrepConfig) -> tuple[list[Path], list[Pat
             "r-*.ppm and d-*.pgm files, directly in RAW_ROOT or in part folders like bedrooms_part1; "
             "footage in another layout: --source, docs/footage.md)"
         )
-    return found.scenes, found.empty, {p: text_name(p.name) for p in found.scenes + found.empty}
+    names = {p: text_name(p.name) for p in found.scenes + found.empty}
+    return found.scenes, found.empty, names, found.alias_warnings()
 
 
 def make_plan(
@@ -486,7 +488,7 @@ def make_plan(
     """Plan a build over the selected scenes of `root` (a root of scene folders or of part folders; for
     footage, of sequences, or one sequence itself)."""
     root = Path(root)
-    found_scenes, found_empty, names = _scene_folders(root, config)
+    found_scenes, found_empty, names, warnings = _scene_folders(root, config)
     scene_dirs, excluded = select_scenes(found_scenes, names, include, exclude)
     unmatched = (
         sorted(n for n in include.names if not any(scene_matches(name, {n}) for name in names.values()))
@@ -506,7 +508,6 @@ def make_plan(
     skipped = [
         skip_entry(p.relative_to(root).as_posix(), "empty scene folder: no r-*.ppm or d-*.pgm file") for p in empty
     ]
-    warnings: list[str] = []
     unlisted: list[str] = []  # footage sequences that could not be listed, why
     reasons: Counter[str] = Counter()
     for path in scene_dirs:

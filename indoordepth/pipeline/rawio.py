@@ -9,6 +9,7 @@ The full set is ~400 GB and has missing or truncated files, so every reader here
 
 from __future__ import annotations
 
+import errno
 import os
 import re
 from collections.abc import Iterable
@@ -139,7 +140,12 @@ def list_scene(scene_dir: Path) -> SceneListing:
         if name == INDEX_NAME or name[:2] not in ("r-", "d-", "a-"):
             continue
         path = scene_dir / name
-        if not entry.is_file():
+        try:
+            regular = entry.is_file()
+        except OSError as err:  # a symbolic link loop
+            problems.append((path, f"cannot read: {_stat_problem(err)}"))
+            continue
+        if not regular:
             problems.append((path, "cannot read: not a regular file (a folder or a broken link)"))
             continue
         try:
@@ -173,10 +179,56 @@ def _has_frames(folder: Path) -> bool:
 
 @dataclass
 class RootScan:
-    """What a raw root holds: its scene folders, sorted by name, and the folders without any frame."""
+    """What a raw root holds: its scene folders, sorted by name, the folders without any frame, and the
+    scene folders reached again through a symbolic link (built once, under the name `scenes` holds)."""
 
     scenes: list[Path]
     empty: list[Path]  # folders where a scene folder would be that hold no r-*.ppm or d-*.pgm, sorted
+    aliases: list[tuple[Path, Path]] = field(default_factory=list)  # (path left out, the scene path it is)
+
+    def alias_warnings(self) -> list[str]:
+        """One `warning:` line per alias: which path was left out as the same folder as which scene."""
+        return [
+            f"warning: {alias}: the same folder as {kept} (a symbolic link), built once as scene {kept.name}"
+            for alias, kept in self.aliases
+        ]
+
+
+def _stat_problem(err: OSError) -> str:
+    """Why an entry cannot be looked at: a symbolic link loop, or the system's reason."""
+    if err.errno == errno.ELOOP:
+        return "a symbolic link loop (too many levels of symbolic links); remove or fix the link"
+    return f"cannot look at it: {err.strerror or err}"
+
+
+def _is_folder(entry: os.DirEntry[str], path: Path) -> bool:
+    """Whether `entry` is a folder (following links); RawDataError naming `path` for a link loop."""
+    try:
+        return entry.is_dir()
+    except OSError as err:
+        raise RawDataError(path, _stat_problem(err)) from None
+
+
+def _through_link(path: Path, root: Path) -> bool:
+    """Whether `path` (inside `root`) is reached through a symbolic link: itself, or its part folder."""
+    parts = path.relative_to(root).parts
+    return any(root.joinpath(*parts[: i + 1]).is_symlink() for i in range(len(parts)))
+
+
+def _one_path_per_folder(paths: list[Path], root: Path) -> tuple[list[Path], list[tuple[Path, Path]]]:
+    """`paths` less those leading to a folder another one leads to (links), and those as (left out, kept):
+    of the paths to one folder, the one not through a link is kept, else the first by name."""
+    by_folder: dict[tuple[int, int], list[Path]] = {}
+    for path in sorted(paths, key=lambda p: (_through_link(p, root), p.name, p)):
+        by_folder.setdefault(_identity(path), []).append(path)
+    kept = [first for first, *_ in by_folder.values()]
+    return kept, sorted((other, first) for first, *others in by_folder.values() for other in others)
+
+
+def _identity(folder: Path) -> tuple[int, int]:
+    """(device, inode) of the folder `folder` leads to: the same through every link to it."""
+    info = folder.stat()
+    return info.st_dev, info.st_ino
 
 
 def scan_root(root: Path) -> RootScan:
@@ -185,36 +237,44 @@ def scan_root(root: Path) -> RootScan:
     `root` holds scene folders (`root/bedroom_0001`) or part folders
     (`root/bedrooms_part1/bedroom_0001`), or a mix. A scene folder is one holding an `r-*.ppm` or
     `d-*.pgm` file. A folder of `root` with neither frames nor scene folders, and a frameless
-    subfolder of a part folder, are `empty` (e.g. a scene whose files were not unpacked). Two
-    scenes with the same name in different parts → RawDataError naming both.
+    subfolder of a part folder, are `empty` (e.g. a scene whose files were not unpacked). A folder
+    reached under several paths (a symbolic link to a scene or to a part folder) is one scene: the
+    path not through a link is kept (else the first by name), the others are `aliases`. Two
+    different scenes with the same name in different parts → RawDataError naming both; a symbolic
+    link loop → RawDataError naming the link.
     """
     root = Path(root)
     if not root.is_dir():
         raise RawDataError(root, "no such folder" if not root.exists() else "not a folder")
-    found: dict[str, Path] = {}
+    candidates: list[Path] = []
     empty: list[Path] = []
+    holders = {_identity(root)}  # the root and its part folders: a link back to one is no scene folder
     for entry in sorted(_scandir(root), key=lambda e: e.name):
-        if not entry.is_dir():
-            continue
-        if entry.name.startswith("."):
-            continue
         child = root / entry.name
+        if entry.name.startswith(".") or not _is_folder(entry, child):
+            continue
         if _has_frames(child):
-            candidates = [child]
-        else:
-            subfolders = [
-                child / sub.name
-                for sub in sorted(_scandir(child), key=lambda e: e.name)
-                if sub.is_dir() and not sub.name.startswith(".")
-            ]
-            candidates = [sub for sub in subfolders if _has_frames(sub)]
-            # A part folder's frameless subfolders, or a frameless folder without subfolders itself.
-            empty += [sub for sub in subfolders if sub not in candidates] if subfolders else [child]
-        for scene in candidates:
-            if scene.name in found:
-                raise RawDataError(scene, f"duplicate scene name (also {found[scene.name]})")
-            found[scene.name] = scene
-    return RootScan([found[name] for name in sorted(found)], sorted(empty, key=lambda p: (p.name, p)))
+            candidates.append(child)
+            continue
+        subfolders = [
+            child / sub.name
+            for sub in sorted(_scandir(child), key=lambda e: e.name)
+            if not sub.name.startswith(".") and _is_folder(sub, child / sub.name)
+        ]
+        if subfolders:
+            holders.add(_identity(child))
+        in_part = [sub for sub in subfolders if _has_frames(sub)]
+        candidates += in_part
+        # A part folder's frameless subfolders, or a frameless folder without subfolders itself.
+        empty += [sub for sub in subfolders if sub not in in_part] if subfolders else [child]
+    scenes, aliases = _one_path_per_folder(candidates, root)
+    found: dict[str, Path] = {}
+    for scene in sorted(scenes, key=lambda p: (p.name, p)):
+        if scene.name in found:
+            raise RawDataError(scene, f"duplicate scene name (also {found[scene.name]})")
+        found[scene.name] = scene
+    empty, _ = _one_path_per_folder([p for p in empty if _identity(p) not in holders], root)
+    return RootScan([found[name] for name in sorted(found)], sorted(empty, key=lambda p: (p.name, p)), aliases)
 
 
 def discover_scenes(root: Path) -> list[Path]:

@@ -37,6 +37,7 @@ import numpy as np
 from indoordepth import __version__
 from indoordepth.camera import TRAIN_HEIGHT, TRAIN_K, TRAIN_WIDTH
 from indoordepth.errors import IndoorDepthError
+from indoordepth.hdf5_checks import check_self_contained, open_failure
 
 SCHEMA_VERSION = 1
 COMPRESSIONS = ("none", "lzf", "gzip")
@@ -240,6 +241,7 @@ def content_sha256(path: Path) -> str:
         digest.update(json.dumps([name, dtype, list(shape)]).encode() + b"\n")
 
     with h5py.File(path, "r") as f:
+        check_shard_file(f, path)
         for name in sorted(f):
             dataset = f[name]
             strings = h5py.check_string_dtype(dataset.dtype) is not None
@@ -260,27 +262,83 @@ def content_sha256(path: Path) -> str:
     return digest.hexdigest()
 
 
+# The layout that check_shard_file holds a shard to: per dataset its kind of values and its shape, in
+# counts M (frames), N (samples), L (lines), S (scenes) and fixed sizes.
+_H, _W = TRAIN_HEIGHT, TRAIN_WIDTH
+_LAYOUT: dict[str, tuple[str, tuple[str | int, ...]]] = {
+    "frames": ("uint8", ("M", _H, _W, 3)),
+    "samples": ("int", ("N", 3)),
+    "planes": ("uint16", ("M", _H, _W)),
+    "lines": ("float", ("L", 4)),
+    "line_offsets": ("int", ("M+1",)),
+    "frame_names": ("str", ("M",)),
+    "scene_names": ("str", ("S",)),
+    "scene_offsets": ("int", ("S+1",)),
+    "depth": ("float32", ("M", _H, _W)),
+    "scene_K": ("float", ("S", 3, 3)),
+    "scene_cameras": ("str", ("S",)),
+}
+_OPTIONAL = ("depth", "scene_K", "scene_cameras")
+
+
+def _kind_matches(dataset: h5py.Dataset, kind: str) -> bool:
+    dtype = dataset.dtype
+    if kind == "str":
+        return h5py.check_string_dtype(dtype) is not None
+    if kind == "int":
+        return dtype.kind in "iu"
+    if kind == "float":
+        return dtype.kind == "f"
+    return dtype == np.dtype(kind)
+
+
+def _ascending(values: np.ndarray, last: int) -> bool:
+    """Whether the offsets `values` run from 0 up to `last`, never decreasing."""
+    return len(values) > 0 and values[0] == 0 and values[-1] == last and bool(np.all(np.diff(values) >= 0))
+
+
 def check_shard_file(f: h5py.File, path: Path) -> None:
-    """Raise ShardFormatError unless `f` is a schema-1 shard at 320×256 with every dataset present."""
-    version = f.attrs.get("schema_version")
-    if version is None:
+    """Raise ShardFormatError unless `f` is a schema-1 shard at 320×256 that holds all its data itself, with
+    every dataset present in the layout above (dtypes, shapes) and every index inside its table."""
+    check_self_contained(f, path, ShardFormatError, "shard")
+    version = np.asarray(f.attrs.get("schema_version", np.array([])))
+    if version.size == 0:
         raise ShardFormatError(f"{path}: not an indoordepth shard (no schema_version attribute)")
-    if int(version) != SCHEMA_VERSION:
-        raise ShardFormatError(f"{path}: shard schema {int(version)}, this version reads schema {SCHEMA_VERSION}")
-    size = tuple(int(v) for v in f.attrs.get("image_size", ()))
-    if size != (TRAIN_WIDTH, TRAIN_HEIGHT):
-        raise ShardFormatError(f"{path}: image size {size}, expected ({TRAIN_WIDTH}, {TRAIN_HEIGHT})")
-    for name in ("frames", "samples", "planes", "lines", "line_offsets", "frame_names", "scene_names", "scene_offsets"):
-        if name not in f:
+    if version.shape != () or version.dtype.kind not in "iu" or int(version) != SCHEMA_VERSION:
+        raise ShardFormatError(f"{path}: shard schema {version}, this version reads schema {SCHEMA_VERSION}")
+    size = np.asarray(f.attrs.get("image_size", np.array([])))
+    if size.shape != (2,) or size.dtype.kind not in "iu" or tuple(int(v) for v in size) != (_W, _H):
+        raise ShardFormatError(f"{path}: image size {size.tolist()}, expected ({_W}, {_H})")
+    K = np.asarray(f.attrs.get("K", np.array([])))
+    if K.shape != (3, 3) or K.dtype.kind != "f" or not np.isfinite(K).all():
+        raise ShardFormatError(f"{path}: attribute K is not a finite 3×3 matrix")
+    for name in f:
+        if not isinstance(f[name], h5py.Dataset):
+            raise ShardFormatError(f"{path}: '{name}' is a group; a shard holds datasets only")
+    for name in _LAYOUT:
+        if name not in f and name not in _OPTIONAL:
             raise ShardFormatError(f"{path}: missing dataset '{name}'")
-    m = f["frames"].shape[0]
-    if f["planes"].shape[0] != m or f["line_offsets"].shape[0] != m + 1 or f["frame_names"].shape[0] != m:
-        raise ShardFormatError(f"{path}: frames, planes, line_offsets and frame_names disagree in count")
-    if "depth" in f and f["depth"].shape[0] != m:
-        raise ShardFormatError(f"{path}: depth has {f['depth'].shape[0]} frames, expected {m}")
-    scenes = f["scene_names"].shape[0]
-    if "scene_K" in f and f["scene_K"].shape != (scenes, 3, 3):
-        raise ShardFormatError(f"{path}: scene_K has shape {f['scene_K'].shape}, expected ({scenes}, 3, 3)")
+    m, n, lines, scenes = (
+        f[name].shape[0] if f[name].shape else -1 for name in ("frames", "samples", "lines", "scene_names")
+    )
+    counts = {"M": m, "M+1": m + 1, "N": n, "L": lines, "S": scenes, "S+1": scenes + 1}
+    for name, (kind, shape) in _LAYOUT.items():
+        if name not in f:
+            continue
+        expected = tuple(counts[d] if isinstance(d, str) else d for d in shape)
+        if f[name].shape != expected or not _kind_matches(f[name], kind):
+            raise ShardFormatError(
+                f"{path}: dataset '{name}' is {f[name].dtype} {f[name].shape}, expected {kind} {expected}"
+            )
+    samples = f["samples"][()]
+    if samples.size and (samples.min() < 0 or samples.max() >= m):
+        raise ShardFormatError(f"{path}: 'samples' indexes frames outside 0..{m - 1}")
+    if not np.isfinite(f["lines"][()]).all():
+        raise ShardFormatError(f"{path}: 'lines' holds non-finite endpoints (NaN or inf)")
+    if not _ascending(f["line_offsets"][()], lines):
+        raise ShardFormatError(f"{path}: 'line_offsets' do not run from 0 to the {lines} lines in order")
+    if not _ascending(f["scene_offsets"][()], m):
+        raise ShardFormatError(f"{path}: 'scene_offsets' do not run from 0 to the {m} frames in order")
 
 
 class ShardReader:
@@ -311,7 +369,7 @@ class ShardReader:
             try:
                 self._file = h5py.File(self.path, "r")
             except OSError as err:
-                raise ShardFormatError(f"{self.path}: cannot open as HDF5 ({err})") from err
+                raise ShardFormatError(f"{self.path}: {open_failure(err)}") from err
             self._pid = os.getpid()
             self._datasets, self._tables = {}, {}
             check_shard_file(self._file, self.path)

@@ -12,6 +12,7 @@ import numpy as np
 
 from indoordepth.camera import RAW_HEIGHT, RAW_WIDTH, intrinsics_matrix
 from indoordepth.errors import IndoorDepthError
+from indoordepth.hdf5_checks import check_self_contained, open_failure
 from indoordepth.provenance import sha256_file
 
 FORMAT = "indoordepth-testset"
@@ -55,18 +56,20 @@ class TestSet:
             raise TestSetError(f"{self.path}: file not found")
         try:
             f = h5py.File(self.path, "r")
-        except OSError:
-            raise TestSetError(f"{self.path}: not an HDF5 file") from None
+        except OSError as err:
+            raise TestSetError(f"{self.path}: {open_failure(err)}") from None
         with f:
             self._check(f)
             self.protocol = str(f.attrs["protocol"])
             fx, fy, cx, cy = (float(v) for v in f.attrs["intrinsics"])
             self.intrinsics = intrinsics_matrix(fx, fy, cx, cy)
-            self.names = [n.decode() if isinstance(n, bytes) else str(n) for n in f["names"][()]]
+            self.names = [n.decode("utf-8", "backslashreplace") for n in f["names"][()]]
+            self._check_names()
             self.indices = np.asarray(f["indices"][()], dtype=np.int64)
             self.image_K = np.asarray(f["K"][()], dtype=np.float64) if "K" in f else None
 
     def _check(self, f: h5py.File) -> None:
+        check_self_contained(f, self.path, TestSetError, "test set")
         if f.attrs.get("format") != FORMAT:
             raise TestSetError(f"{self.path}: not an {FORMAT} file (format attribute {f.attrs.get('format')!r})")
         version = f.attrs.get("schema_version")
@@ -77,17 +80,61 @@ class TestSet:
         missing = [k for k in ("images", "depths", "indices", "names") if k not in f]
         if missing:
             raise TestSetError(f"{self.path}: missing dataset(s) {', '.join(missing)}")
-        n = f["images"].shape[0]
+        groups = [k for k in f if not isinstance(f[k], h5py.Dataset)]
+        if groups:
+            raise TestSetError(f"{self.path}: '{groups[0]}' is a group; a test set holds datasets only")
+        n = f["images"].shape[0] if f["images"].shape else -1
+        if n == 0:
+            raise TestSetError(f"{self.path}: holds no image")
         expected = {"images": (n, *FRAME_SHAPE, 3), "depths": (n, *FRAME_SHAPE), "indices": (n,), "names": (n,)}
         if "K" in f:
             expected["K"] = (n, 3, 3)
         for key, shape in expected.items():
             if f[key].shape != shape:
                 raise TestSetError(f"{self.path}: '{key}' has shape {f[key].shape}, expected {shape}")
+        kinds = {"images": "uint8", "depths": "float (metres)", "indices": "integer", "K": "float"}
+        for key, ok in (
+            ("images", f["images"].dtype == np.uint8),
+            ("depths", f["depths"].dtype.kind == "f"),
+            ("indices", f["indices"].dtype.kind in "iu"),
+            ("K", "K" not in f or f["K"].dtype.kind == "f"),
+        ):
+            if not ok:
+                raise TestSetError(f"{self.path}: '{key}' holds {f[key].dtype} values, expected {kinds[key]}")
+        if h5py.check_string_dtype(f["names"].dtype) is None:
+            raise TestSetError(f"{self.path}: 'names' holds {f['names'].dtype} values, not the images' names (strings)")
+        if "K" in f and not np.isfinite(f["K"][()]).all():
+            raise TestSetError(f"{self.path}: 'K' holds non-finite intrinsics (NaN or inf)")
+        intrinsics = np.asarray(f.attrs.get("intrinsics", np.array([])))
+        if intrinsics.shape != (4,) or intrinsics.dtype.kind not in "iuf" or not np.isfinite(intrinsics).all():
+            raise TestSetError(f"{self.path}: attribute 'intrinsics' is not four finite numbers (fx, fy, cx, cy)")
+
+    def _check_names(self) -> None:
+        """Every image has a name of its own: the per-image CSV and the vis/ and ply/ files are named by it."""
+        empty = [i for i, name in enumerate(self.names) if not name.strip()]
+        if empty:
+            raise TestSetError(
+                f"{self.path}: {len(empty)} image(s) without a name in 'names' (the first: image {empty[0]}); "
+                "rebuild the test set with indoor-prep build-testset"
+            )
+        first: dict[str, int] = {}
+        for i, name in enumerate(self.names):
+            if name in first:
+                raise TestSetError(
+                    f"{self.path}: images {first[name]} and {i} have the same name {name!r} in 'names'; "
+                    "rebuild the test set with indoor-prep build-testset"
+                )
+            first[name] = i
 
     def _h5(self) -> h5py.File:
         if self._file is None:
-            self._file = h5py.File(self.path, "r")
+            f = h5py.File(self.path, "r")
+            try:
+                check_self_contained(f, self.path, TestSetError, "test set")
+            except TestSetError:
+                f.close()
+                raise
+            self._file = f
         return self._file
 
     def __len__(self) -> int:

@@ -32,7 +32,7 @@ from indoordepth.config import NUM_LINE_SETS, NUM_PLANE_SETS
 from indoordepth.errors import IndoorDepthError
 from indoordepth.inference.network_input import resize_with_intrinsics, to_unit_float
 from indoordepth.machine import exit_with
-from indoordepth.pipeline.manifest import ManifestError, load_manifest
+from indoordepth.pipeline.manifest import ManifestError, load_manifest, shard_path
 from indoordepth.pipeline.manifest import verify as verify_manifest
 from indoordepth.pipeline.shards import ShardFormatError, ShardReader
 from indoordepth.provenance import sha256_file
@@ -92,7 +92,8 @@ class ShardDataset(Dataset[TrainSample]):
         # Per folder, from its manifest: what names the training data in run.json and checkpoints.
         self.provenance: list[dict[str, str]] = []
         self.readers: list[ShardReader] = []
-        seen: set[Path] = set()
+        shards: dict[str, Path] = {}  # content_sha256 → the shard file that holds it
+        datasets: dict[str, Path] = {}  # dataset_sha256 → the folder that holds it
         for folder in self.folders:
             try:
                 manifest = verify_manifest(folder) if verify else load_manifest(folder)
@@ -100,6 +101,13 @@ class ShardDataset(Dataset[TrainSample]):
                 raise DatasetError(f"refusing shard folder {folder}: {err}") from err
             if not manifest["shards"]:
                 raise DatasetError(f"refusing shard folder {folder}: no shards in its manifest")
+            digest = str(manifest.get("dataset_sha256", ""))
+            if digest and digest in datasets:
+                raise DatasetError(
+                    f"shard folders {datasets[digest]} and {folder} hold the same dataset (dataset_sha256 "
+                    f"{digest[:12]}…): every frame would be used twice; give each dataset once"
+                )
+            datasets[digest] = folder
             self.provenance.append(
                 {
                     "folder": str(folder.resolve()),
@@ -108,10 +116,15 @@ class ShardDataset(Dataset[TrainSample]):
                 }
             )
             for entry in manifest["shards"]:
-                path = (folder / entry["file"]).resolve()
-                if path in seen:
-                    raise DatasetError(f"shard {path} is listed twice (is a folder given twice?)")
-                seen.add(path)
+                path = shard_path(folder, entry["file"])
+                content = entry.get("content_sha256")
+                if content in shards:
+                    raise DatasetError(
+                        f"{path} holds the same frames as {shards[content]} (content_sha256 {content[:12]}…): "
+                        "they would be used twice; give each shard folder once (a merged folder or its partitions)"
+                    )
+                if content is not None:
+                    shards[content] = path
                 try:
                     reader = ShardReader(path)
                 except ShardFormatError as err:

@@ -24,7 +24,20 @@ from torch import Tensor, nn
 from indoordepth.config import check_image_size
 from indoordepth.files import atomic_write_bytes, check_replace
 from indoordepth.inference.model_file import CheckpointError, load_depth_net, provenance
-from indoordepth.inference.onnx_format import DEPTH, DISPARITY, EXTRA, IMAGE, K_INV, OPSET, ModelInfo, OnnxModelError
+from indoordepth.inference.model_size import memory_problem, size_bound_problem
+from indoordepth.inference.onnx_format import (
+    CHECKSUM,
+    DEPTH,
+    DISPARITY,
+    EXTRA,
+    IMAGE,
+    K_INV,
+    OPSET,
+    ModelInfo,
+    OnnxModelError,
+    content_sha256,
+)
+from indoordepth.network_size import size_text
 from indoordepth.provenance import sha256_file
 
 
@@ -76,14 +89,19 @@ def trace(net: nn.Module, size: tuple[int, int], dynamic: bool) -> bytes:
 
 
 def with_metadata(onnx: ModuleType, graph: bytes, info: ModelInfo) -> bytes:
-    """The model `graph` with `info` as its metadata_props, checked by onnx.checker."""
+    """The model `graph` with `info` as its metadata_props and the CHECKSUM of the rest, checked by onnx.checker."""
     model = onnx.load_from_string(graph)
     del model.metadata_props[:]
     for key, value in info.to_metadata().items():
         entry = model.metadata_props.add()
         entry.key, entry.value = key, value
+    entry = model.metadata_props.add()
+    entry.key, entry.value = CHECKSUM, content_sha256(model.SerializeToString())
     onnx.checker.check_model(model)
-    return model.SerializeToString()
+    data: bytes = model.SerializeToString()
+    if content_sha256(data) != entry.value:
+        raise AssertionError("adding the checksum changed the graph's bytes")
+    return data
 
 
 def model_info(
@@ -115,16 +133,31 @@ def export_onnx(
     """Write the depth net of a training checkpoint or a .pt export (e.g. an authors' import) as ONNX to `out`.
 
     image_size (W, H): fix the graph's H and W (checked as --image-size: multiples of 32, at least
-    64); None: dynamic. An `out` of other content is refused unless force (`files.check_replace`).
-    Without the onnx package: OnnxModelError saying what to install.
+    64); None: dynamic. A fixed size other than the one the run was trained at is written, with a
+    warning through `log`: predict feeds such a graph its own size, and the depth differs from the .pt's,
+    which runs the network at the trained size. An `out` of other content is refused
+    unless force (`files.check_replace`). Without the onnx package: OnnxModelError saying what to install.
     """
     if Path(out).is_dir():
         raise CheckpointError(f"{out}: is a folder; give the file to write, e.g. {Path(out) / 'model.onnx'}")
     onnx = _require_onnx(out)
     if image_size is not None:
         check_image_size(*image_size)
+        problem = size_bound_problem(*image_size)
+        if problem is not None:
+            raise OnnxModelError(f"--image-size {problem}")
     net, config, state = load_depth_net(checkpoint)
     info = model_info(checkpoint, state, config.to_dict(), image_size)
+    problem = memory_problem(info.network_size, 1)
+    if problem is not None:
+        raise OnnxModelError(f"{out}: tracing the graph: {problem}")
+    if image_size is not None and image_size != info.trained_size:
+        log(
+            f"warning: {checkpoint} was trained at {size_text(info.trained_size)}; a graph fixed at "
+            f"{size_text(image_size)} runs the network at that size, so its depth differs from the .pt model's "
+            f"(which resizes to {size_text(info.trained_size)}); export with --image-size "
+            f"{size_text(info.trained_size)}, or without it (dynamic), for the same depth"
+        )
     data = with_metadata(onnx, trace(net, info.network_size, dynamic=image_size is None), info)
     if check_replace(out, hashlib.sha256(data).hexdigest(), force):
         log(f"replacing {out}, which held other content (--force)")

@@ -21,6 +21,8 @@ from indoordepth.config import (
 )
 from indoordepth.errors import IndoorDepthError
 from indoordepth.inference.model_file import checkpoint_config, load, run_checkpoint_path
+from indoordepth.options import field_option
+from indoordepth.training.run_folder import check_resumable
 
 
 def _same_folders(a: tuple[str, ...], b: tuple[str, ...]) -> bool:
@@ -28,7 +30,14 @@ def _same_folders(a: tuple[str, ...], b: tuple[str, ...]) -> bool:
 
 
 def _spelled(name: str, value: Any) -> str:
-    """A value as the command line says it: a switch given or not, WxH, folders by spaces."""
+    """A value as the command line says it: a switch given or not, an option not given (in words: what
+    its default means), WxH, folders by spaces."""
+    if value is None:
+        spec = field_option(FIELDS[name][1])
+        meaning = spec.default_text if spec is not None else None
+        if not meaning:
+            return f"no {flag(name)}"
+        return f"no {flag(name)} ({'the same as ' if meaning.startswith('--') else ''}{meaning})"
     if isinstance(value, bool):
         switched_on = value != FIELDS[name][1].default
         return flag(name) if switched_on else f"no {flag(name)}"
@@ -51,8 +60,9 @@ def _difference(name: str, value: Any, recorded: TrainConfig) -> tuple[str, str]
     return _spelled(name, old), _spelled(name, new)
 
 
-def _changed_options(theirs: TrainConfig, ours: TrainConfig) -> list[str]:
-    """The options outside RESUMABLE that differ, as `--option THEIRS (the run: OURS)` texts."""
+def _changed_options(theirs: TrainConfig, ours: TrainConfig, record: str) -> list[str]:
+    """The fields outside RESUMABLE that differ between the checkpoint's config (`theirs`) and the
+    record's (`ours`), as `field (checkpoint: THEIRS, RECORD: OURS)` texts."""
     changes = []
     ours_flat = ours.flat()
     for name, value in theirs.flat().items():
@@ -63,18 +73,15 @@ def _changed_options(theirs: TrainConfig, ours: TrainConfig) -> list[str]:
             or (name in ("shards", "val_shards") and _same_folders(value, run_value))
         ):
             continue
-        if name == "image_height" and theirs.data.image_width != ours.data.image_width:
-            continue  # one --image-size for both sides
-        if name in ("image_width", "image_height"):
-            changes.append(f"{flag(name)} {_size(theirs)} (the run: {_size(ours)})")
-        else:
-            changes.append(f"{flag(name)} {_spelled(name, value)} (the run: {_spelled(name, run_value)})")
+        changes.append(f"{name} (checkpoint: {_spelled(name, value)}, {record}: {_spelled(name, run_value)})")
     return changes
 
 
 def check_checkpoint_of_run(run_dir: Path, checkpoint: dict[str, Any], path: Path) -> None:
-    """ConfigError unless the checkpoint at `path` is the run's own: its config (the RESUMABLE options
-    aside) must be RUN/config.json's and its shards' dataset_sha256 RUN/run.json's, where they exist."""
+    """ConfigError unless the checkpoint at `path` agrees with the run's records: its config (the
+    RESUMABLE options aside) with RUN/config.json's, its shards' dataset_sha256 with RUN/run.json's,
+    where they exist. The checkpoint is what the run trained with; the records are copies of it (a
+    resume writes them again), so the error names the field, the file and both values."""
     recorded = checkpoint_config(checkpoint, path)
     config_path, run_path = run_dir / "config.json", run_dir / "run.json"
     try:
@@ -84,20 +91,26 @@ def check_checkpoint_of_run(run_dir: Path, checkpoint: dict[str, Any], path: Pat
     except (OSError, ValueError, KeyError, TypeError, IndoorDepthError) as err:
         raise ConfigError(
             f"{run_dir}: its config.json or run.json is unreadable ({type(err).__name__}: {err}), so "
-            f"{path} cannot be checked against the run"
+            f"{path} cannot be checked against the run; delete the damaged record (a resume writes it "
+            "again from the checkpoint)"
         ) from err
-    differences = _changed_options(recorded, run_config) if run_config is not None else []
+    differences = _changed_options(recorded, run_config, "config.json") if run_config is not None else []
+    records = ["config.json"] if differences else []
     theirs = list(checkpoint.get("dataset_sha256", []))
     if run_data is not None and theirs != run_data:
+        records.append("run.json")
         differences.append(
-            f"shards of dataset_sha256 {', '.join(d[:12] + '…' for d in theirs)} (the run: "
+            f"dataset_sha256 (checkpoint: {', '.join(d[:12] + '…' for d in theirs)}, run.json: "
             f"{', '.join(d[:12] + '…' for d in run_data)})"
         )
     if differences:
+        what = "config.json and run.json are records" if len(records) == 2 else f"{records[0]} is a record"
         raise ConfigError(
-            f"{path}: a checkpoint of another run, not of {run_dir} (it has {'; '.join(differences[:3])}"
-            f"{'; …' if len(differences) > 3 else ''}); put back this run's own checkpoint, or start a "
-            f"new run from its weights with --init-from {path} --run NEW"
+            f"{path} and the records of {run_dir} differ in {'; '.join(differences[:3])}"
+            f"{'; …' if len(differences) > 3 else ''}. The checkpoint is what the run trained with, {what} "
+            "of it: if a record was edited, undo the edit or delete the record (a resume writes it again); "
+            f"if the checkpoint is another run's, put back this run's own, or start a new run from its "
+            f"weights with --init-from {path} --run NEW"
         )
 
 
@@ -151,6 +164,7 @@ def resume_config(
         )
     if overrides.get("init_from") is not None:
         raise ConfigError("--init-from starts a new run from a model's weights; --resume continues a run: use one")
+    check_resumable(run_dir)
     path = run_checkpoint_path(run_dir)
     checkpoint = load(path)
     check_checkpoint_of_run(run_dir, checkpoint, path)

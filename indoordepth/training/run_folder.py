@@ -22,14 +22,15 @@ from indoordepth.files import (
     atomic_write_bytes,
     atomic_write_json,
     hold_lock,
+    lock_holder,
     make_folder,
     remove_stale_temporaries,
 )
-from indoordepth.inference.model_file import run_checkpoint_path
+from indoordepth.inference.model_file import RUN_LOCK, run_checkpoint_path
 from indoordepth.training.runtime import TrainingError
 
 RECORDS = ("config.json", "run.json", "metrics.jsonl")
-LOCK = ".lock"
+LOCK = RUN_LOCK
 
 
 def check_run_folder(run_dir: Path, resume: bool, config: TrainConfig) -> None:
@@ -56,6 +57,45 @@ def check_run_folder(run_dir: Path, resume: bool, config: TrainConfig) -> None:
             f"{', …' if len(others) > 3 else ''}) and stopped before its first checkpoint; choose "
             "another --run, or delete the folder to reuse it"
         )
+
+
+def running_training(run_dir: Path) -> str | None:
+    """The pid (as RUN/.lock holds it, "?" if it holds none) of the training running in `run_dir`, None if none is."""
+    holder = lock_holder(Path(run_dir) / LOCK)
+    return None if holder is None else holder or "?"
+
+
+def check_resumable(run_dir: Path) -> None:
+    """TrainingError saying why `run_dir` cannot be resumed, when it cannot be: a training runs in it
+    (its pid), it holds no checkpoint (never started, or stopped before its first: the original
+    command starts it again) or is no run folder at all."""
+    pid = running_training(run_dir)
+    if pid is not None:
+        raise TrainingError(
+            f"cannot resume {run_dir}: a training is running in it (pid {pid}); wait for it to stop "
+            "(or stop it: it checkpoints on Ctrl-C or kill), then resume"
+        )
+    if run_checkpoint_path(run_dir).is_file():
+        return
+    if Path(run_dir).is_file():
+        run = Path(run_dir).parent.parent if Path(run_dir).parent.name == "checkpoints" else None
+        raise TrainingError(
+            f"cannot resume {run_dir}: a file; --resume takes the run folder"
+            + (f" ({run}, whose checkpoint it is)" if run is not None else "")
+        )
+    if not Path(run_dir).is_dir():
+        raise TrainingError(f"cannot resume {run_dir}: no such run folder")
+    if (Path(run_dir) / "config.json").is_file() or (Path(run_dir) / LOCK).is_file():
+        raise TrainingError(
+            f"cannot resume {run_dir}: its training stopped before its first checkpoint "
+            f"({run_checkpoint_path(run_dir)}), so there is nothing to resume; run its original command "
+            f"again (without --resume: indoor-train SHARD_DIR... --run {run_dir} and the same options, "
+            f"recorded in {Path(run_dir) / 'config.json'}) to start it afresh"
+        )
+    raise TrainingError(
+        f"cannot resume {run_dir}: not a run folder (no {run_checkpoint_path(run_dir).relative_to(run_dir)}, "
+        "no config.json); give the --run folder of a training"
+    )
 
 
 @contextmanager
