@@ -1,7 +1,8 @@
-"""Each part of the self-supervised model trained alone against a synthetic world's exact poses and depth.
+"""Each part of the self-supervised model trained alone against known poses and depth.
 
-On a world written by `indoor-prep make-demo` every camera pose and depth is known, so the model
-can be taken apart (docs/learning.md):
+On a world written by `indoor-prep make-demo` every camera pose and depth is known, and an RGB-D
+sequence with recorded poses (7-Scenes' `.pose.txt`) comes close, so the model can be taken apart
+(docs/learning.md; `WorldData.open` for a synthetic world, `WorldData.with_poses` for any pose lookup):
 
   pose_through_true_depth   PoseNet trained by the photometric loss through the ground-truth depth:
                             does it find the camera's motion, and how soon?
@@ -53,8 +54,9 @@ SI_LOG_LAMBDA = 0.85  # the scale-invariant log loss's λ (Eigen et al.)
 
 @dataclass(frozen=True)
 class WorldData:
-    """A synthetic world's training shards: augmented and plain, and every sample's true transforms
-    T_{target→source} (N, 4, 4) for the source before and after, in the dataset's sample order."""
+    """Training shards with known poses (a synthetic world's, or a sequence's recorded ones): augmented
+    and plain, and every sample's true transforms T_{target→source} (N, 4, 4) for the source before
+    and after, in the dataset's sample order."""
 
     dataset: ShardDataset
     plain: ShardDataset
@@ -64,13 +66,19 @@ class WorldData:
     @classmethod
     def open(cls, shards: Path, world_seed: int, preset: str, seed: int = 0) -> WorldData:
         """The shards of world (`world_seed`, `preset`) built --with-depth; `seed` draws the augmentation."""
+        return cls.with_poses(shards, lambda name: ground_truth_pose(name, world_seed, preset), seed)
+
+    @classmethod
+    def with_poses(cls, shards: Path, pose_of: Callable[[str], np.ndarray], seed: int = 0) -> WorldData:
+        """Shards built --with-depth whose frames' camera-to-world 4×4 poses `pose_of(frame name)` gives
+        (a synthetic world's, or a recorded sequence's); `seed` draws the augmentation."""
         dataset = ShardDataset([shards], seed=seed, verify=False)
         before, after = [], []
         for reader in dataset.readers:
             with h5py.File(reader.path, "r") as f:
                 names = [n.decode() for n in f["frame_names"][:]]
                 for t, b, a in f["samples"][:]:
-                    pose = {i: ground_truth_pose(names[i], world_seed, preset) for i in (t, b, a)}
+                    pose = {i: pose_of(names[i]) for i in (t, b, a)}
                     before.append(np.linalg.inv(pose[b]) @ pose[t])
                     after.append(np.linalg.inv(pose[a]) @ pose[t])
         return cls(
