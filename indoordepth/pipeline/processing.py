@@ -136,6 +136,32 @@ def input_change(record: dict[str, Any], shard: ShardPlan, hash_inputs: bool) ->
     return None
 
 
+def scene_arrays(
+    name: str,
+    frame_names: list[str],
+    outputs: dict[int, tuple],
+    samples: list[tuple[int, int, int]],
+    with_depth: bool,
+    K: np.ndarray | None = None,
+    camera_origin: str = "",
+) -> SceneArrays:
+    """The shard arrays of a scene's frames that `samples` use (`outputs`: frame → (rgb, planes, lines,
+    depth); `frame_names`: of those frames, in order), the samples re-indexed onto them."""
+    used = sorted({i for s in samples for i in s})
+    local = {k: j for j, k in enumerate(used)}
+    return SceneArrays(
+        name=name,
+        frame_names=frame_names,
+        frames=np.stack([outputs[k][0] for k in used]),
+        planes=np.stack([outputs[k][1] for k in used]),
+        lines=[outputs[k][2] for k in used],
+        samples=np.array([[local[i] for i in s] for s in samples], dtype=np.int32),
+        depth=np.stack([outputs[k][3] for k in used]) if with_depth else None,
+        K=K,
+        camera_origin=camera_origin,
+    )
+
+
 def process_scene(plan: ScenePlan, config: PrepConfig, hash_inputs: bool = False, strict: bool = False) -> SceneResult:
     """Decode and process the frames of one planned scene; unreadable frames drop the samples using them."""
     cv2.setNumThreads(1)  # one core per worker: parallelism is over scenes
@@ -164,7 +190,6 @@ def process_scene(plan: ScenePlan, config: PrepConfig, hash_inputs: bool = False
             )
         )
     used = sorted({i for s in samples for i in s})
-    local = {k: j for j, k in enumerate(used)}
     record = {
         "name": plan.name,
         "path": plan.rel_path,
@@ -175,16 +200,8 @@ def process_scene(plan: ScenePlan, config: PrepConfig, hash_inputs: bool = False
     if not samples:
         skipped.append(skip_entry(plan.name, "no sample left after unreadable frames"))
         return SceneResult(None, record, skipped, inputs)
-    arrays = SceneArrays(
-        name=plan.name,
-        frame_names=[f"{plan.name}/{plan.frames[k].rgb.path.name}" for k in used],
-        frames=np.stack([outputs[k][0] for k in used]),
-        planes=np.stack([outputs[k][1] for k in used]),
-        lines=[outputs[k][2] for k in used],
-        samples=np.array([[local[i] for i in s] for s in samples], dtype=np.int32),
-        depth=np.stack([outputs[k][3] for k in used]) if config.with_depth else None,
-    )
-    return SceneResult(arrays, record, skipped, inputs)
+    names = [f"{plan.name}/{plan.frames[k].rgb.path.name}" for k in used]
+    return SceneResult(scene_arrays(plan.name, names, outputs, samples, config.with_depth), record, skipped, inputs)
 
 
 def _decoded_colour(plan: ScenePlan) -> Iterator[tuple[int, np.ndarray | RawDataError]]:
@@ -263,8 +280,8 @@ def process_footage(plan: ScenePlan, config: PrepConfig, hash_inputs: bool, stri
         )
         samples = [s for i, s in enumerate(samples) if i not in still]
     used = sorted({i for s in samples for i in s})
-    local = {k: j for j, k in enumerate(used)}
     camera = plan.listing.camera
+    colour_files = {f.rgb for f in frames}
     record = {
         "name": plan.name,
         "path": plan.rel_path,
@@ -273,7 +290,7 @@ def process_footage(plan: ScenePlan, config: PrepConfig, hash_inputs: bool, stri
         "files": [
             entry
             for path, entry in zip(input_paths(plan), inputs, strict=True)
-            if config.with_depth or path in {f.rgb for f in frames}
+            if config.with_depth or path in colour_files
         ],
         "source": plan.listing.source,
         "sampling": {"stride": plan.spacing[0], "source_offset": plan.spacing[1]},
@@ -282,17 +299,8 @@ def process_footage(plan: ScenePlan, config: PrepConfig, hash_inputs: bool, stri
     if not samples:
         skipped.append(skip_entry(plan.name, "no sample left after unreadable and static frames"))
         return SceneResult(None, record, skipped, inputs)
-    arrays = SceneArrays(
-        name=plan.name,
-        frame_names=[f"{plan.name}/{frames[k].name}" for k in used],
-        frames=np.stack([outputs[k][0] for k in used]),
-        planes=np.stack([outputs[k][1] for k in used]),
-        lines=[outputs[k][2] for k in used],
-        samples=np.array([[local[i] for i in s] for s in samples], dtype=np.int32),
-        depth=np.stack([outputs[k][3] for k in used]) if config.with_depth else None,
-        K=prepare.K,
-        camera_origin=camera.origin,
-    )
+    names = [f"{plan.name}/{frames[k].name}" for k in used]
+    arrays = scene_arrays(plan.name, names, outputs, samples, config.with_depth, prepare.K, camera.origin)
     return SceneResult(arrays, record, skipped, inputs)
 
 
