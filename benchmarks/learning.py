@@ -18,7 +18,7 @@ per stage and unwarped) and its pose against the world's exact one.
   curve study (`--study curve`, world seed 0, training seed 0, `--curve-steps` steps, read every
   `--curve-every` steps)
     full                 the full model (one run, its checkpoints kept and each evaluated)
-    known_poses          DepthNet through the true poses (`training/diagnostics.py`)
+    known_poses          DepthNet through the true poses (`studies/diagnostics.py`)
     supervised           DepthNet on the true depth
     → `--plot` PNG (test AbsRel against steps, the constant and the layout prior as lines) and the
       ratio (full model's gain over the constant) / (supervised gain) at each reading
@@ -62,9 +62,9 @@ from indoordepth.inference import model_file
 from indoordepth.inference.disparity import network_disparity
 from indoordepth.model.depth_net import DepthNet
 from indoordepth.pictures import write_png
+from indoordepth.studies.diagnostics import WorldData, depth_supervised, depth_through_true_poses
 from indoordepth.synthetic.world import demo_build_config
 from indoordepth.training import checkpoint
-from indoordepth.training.diagnostics import WorldData, depth_supervised, depth_through_true_poses
 
 PICK = ("abs_rel", "a1", "rmse", "log10", "log_corr")
 

@@ -1,7 +1,7 @@
 """Where does a short CPU run lose depth? Each part of the self-supervised model alone, in the demo's budget.
 
 On the synthetic world every pose and depth is known, so the model can be taken apart
-(`indoordepth/training/diagnostics.py`). Every row trains from random weights on the demo world's
+(`indoordepth/studies/diagnostics.py`). Every row trains from random weights on the demo world's
 shards at the demo's batch, size and learning-rate schedule (warm-up, cosine over the row's steps),
 logs its readings at `--read-at` steps, and prints them:
 
@@ -47,7 +47,7 @@ from indoordepth.evaluate import evaluate
 from indoordepth.evaluate.baselines import constant_baseline, layout_prior
 from indoordepth.inference.disparity import network_disparity
 from indoordepth.model.depth_net import DepthNet
-from indoordepth.training.diagnostics import (
+from indoordepth.studies.diagnostics import (
     WorldData,
     depth_supervised,
     depth_through_true_poses,

@@ -40,12 +40,12 @@ from indoordepth.inference.model_file import (
     resolve_checkpoint,
     save,
 )
+from indoordepth.inference.onnx_export import export_onnx
 from indoordepth.inference.predict import default_intrinsics
 from indoordepth.inference.predict_onnx import OnnxDepthModel
 from indoordepth.inference.predict_onnx import predict_depth as onnx_depth
 from indoordepth.inference.predict_torch import predict_depth as torch_depth
 from indoordepth.model.depth_net import DepthNet
-from indoordepth.training.onnx_export import export_onnx
 
 FRAMES = Path(__file__).resolve().parent.parent / "tests" / "data" / "nyu_video" / "nyu_0"
 

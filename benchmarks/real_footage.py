@@ -68,14 +68,14 @@ from indoordepth.inference import model_file
 from indoordepth.inference.disparity import network_disparity
 from indoordepth.model.depth_net import DepthNet
 from indoordepth.pictures import write_png
-from indoordepth.training import checkpoint
-from indoordepth.training.diagnostics import (
+from indoordepth.studies.diagnostics import (
     WorldData,
     depth_supervised,
     depth_through_true_poses,
     pose_through_true_depth,
     read_pose,
 )
+from indoordepth.training import checkpoint
 from indoordepth.training.objective import SelfSupervisedObjective
 
 ROOT_DIR = Path(__file__).resolve().parents[1]

@@ -1,4 +1,5 @@
-"""The machine a command runs on: how many CPUs it may use; worker processes that end with their owner."""
+"""The machine a command runs on: how many CPUs it may use, the device its --device text names (one
+resolution for training and inference), worker processes that end with their owner."""
 
 from __future__ import annotations
 
@@ -6,13 +7,50 @@ import os
 import select
 import threading
 import time
+from typing import TYPE_CHECKING
 
 from joblib import cpu_count
+
+from indoordepth.errors import IndoorDepthError
+
+if TYPE_CHECKING:
+    import torch
+
+DEVICE_HELP = "auto (CUDA if present), cpu, cuda or cuda:N"
+
+
+class DeviceError(IndoorDepthError):
+    """A --device that names no usable device."""
 
 
 def available_cpus() -> int:
     """CPUs this process may use: affinity (taskset) and container CPU quotas counted, at least 1."""
     return max(cpu_count(), 1)
+
+
+def resolve_device(name: str, local_rank: int = 0, distributed: bool = False) -> torch.device:
+    """'auto' | 'cpu' | 'cuda' | 'cuda:N' → torch.device, or DeviceError saying why it is unusable.
+
+    'auto' and, under torchrun, a bare 'cuda' take the process's LOCAL_RANK GPU.
+    """
+    import torch  # here, not at the top: indoor-prep counts CPUs with this module and loads no torch
+
+    if name == "auto":
+        return torch.device(f"cuda:{local_rank}" if torch.cuda.is_available() else "cpu")
+    try:
+        device = torch.device(name)
+    except RuntimeError:
+        raise DeviceError(f"--device {name}: not a device; use {DEVICE_HELP}") from None
+    if device.type not in ("cpu", "cuda"):
+        raise DeviceError(f"--device {name}: unsupported; use {DEVICE_HELP}")
+    if device.type == "cuda":
+        if not torch.cuda.is_available():
+            raise DeviceError(f"--device {name} asked for, but no CUDA device is available")
+        if device.index is not None and device.index >= torch.cuda.device_count():
+            raise DeviceError(f"--device {name}: only {torch.cuda.device_count()} CUDA device(s) present")
+        if distributed and device.index is None:
+            device = torch.device(f"cuda:{local_rank}")
+    return device
 
 
 def exit_with(pid: int) -> None:

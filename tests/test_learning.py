@@ -2,7 +2,7 @@
 
 The collapse probe's world is the oblique walk, the others the demo's, at a tiny size. The collapse
 runs go through the trainer (`train`); the pose network and the depth network are then each
-trained alone against the world's exact depth or poses (`training/diagnostics.py`). Thresholds
+trained alone against the world's exact depth or poses (`studies/diagnostics.py`). Thresholds
 were chosen from measured runs with a margin (figures beside each test).
 """
 
@@ -20,10 +20,10 @@ from indoordepth.config import TrainConfig
 from indoordepth.demo.run import DEMO_TRAINING
 from indoordepth.evaluate.metrics import compute_depth_metrics, log_correlation
 from indoordepth.inference.model_file import load_depth_net
+from indoordepth.studies.diagnostics import WorldData, depth_through_true_poses, pose_through_true_depth
 from indoordepth.synthetic.world import DEFAULT_PRESET, demo_build_config
 from indoordepth.training.batch import collate, resize_batch
 from indoordepth.training.dataset import ShardDataset
-from indoordepth.training.diagnostics import WorldData, depth_through_true_poses, pose_through_true_depth
 from indoordepth.training.trainer import TrainingError, TrainSummary, train
 
 pytestmark = pytest.mark.slow

@@ -110,9 +110,9 @@ def build_parser() -> argparse.ArgumentParser:
 def load_torch_model(args: argparse.Namespace) -> tuple[DepthFunction, tuple[int, int] | None]:
     """The depth function of a run, checkpoint or .pt export on --device, saying what was loaded, and the
     size it runs the network at when that takes the machine's memory (on the CPU; else None)."""
-    from indoordepth.devices import resolve_device
     from indoordepth.inference.model_file import open_depth_net
     from indoordepth.inference.predict_torch import predict_depth
+    from indoordepth.machine import resolve_device
 
     model = open_depth_net(args.checkpoint, resolve_device(args.device))
     print(model.summary())

@@ -22,11 +22,11 @@ from indoordepth.cli.args import HelpFormatter, OneLineParser, UsageError, run_c
 from indoordepth.cli.train_options import add_config_options, config_overrides
 from indoordepth.config import resolve_config
 from indoordepth.inference.model_file import resolve_checkpoint
+from indoordepth.inference.onnx_export import export_onnx
 from indoordepth.inference.onnx_format import DYNAMIC, SUFFIX, is_onnx_path
 from indoordepth.network_size import parse_size, size_text
 from indoordepth.training.authors import import_authors
 from indoordepth.training.checkpoint import export_depth_model
-from indoordepth.training.onnx_export import export_onnx
 from indoordepth.training.resume import resume_config
 from indoordepth.training.trainer import distributed_cleanup, train
 

@@ -1,6 +1,6 @@
 """The ONNX depth model that `indoor-train export RUN OUT.onnx` writes and `indoor-predict` reads.
 
-Shared by the exporter (training/onnx_export.py) and the runtime (predict_onnx.py); imports neither
+Shared by the exporter (onnx_export.py) and the runtime (predict_onnx.py); imports neither
 torch nor onnx.
 
 Graph, opset `OPSET`:

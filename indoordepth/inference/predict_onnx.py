@@ -33,8 +33,8 @@ from indoordepth.inference.onnx_format import (
     external_data_problem,
 )
 from indoordepth.inference.predict import prepare_input
+from indoordepth.inference.resample import resize
 from indoordepth.network_size import network_size_problem, size_text
-from indoordepth.resample import resize
 
 MAX_MODEL_BYTES = 2**31  # protobuf's limit on one message: a larger .onnx would keep its weights outside
 # onnxruntime's log severity "fatal": a model that loads prints nothing, and an error while it runs is the

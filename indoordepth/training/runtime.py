@@ -8,8 +8,8 @@ from dataclasses import dataclass
 import torch
 import torch.distributed as dist
 
-from indoordepth.devices import resolve_device
 from indoordepth.errors import IndoorDepthError
+from indoordepth.machine import resolve_device
 
 
 class TrainingError(IndoorDepthError):
