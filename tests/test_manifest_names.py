@@ -18,7 +18,8 @@ import pytest
 from helpers.shards import TINY_BUILD
 from indoordepth.cli.prep import main as prep_cli
 from indoordepth.cli.train import main as train_cli
-from indoordepth.pipeline import manifest as manifest_module
+from indoordepth.pipeline import merge as merge_module
+from indoordepth.pipeline.manifest import dataset_digest
 
 SHARD = "shards/train-00000.h5"
 TRAIN = ["--max-steps", "1", "--image-size", "64x64", "--batch-size", "2", "--device", "cpu", "--no-progress"]
@@ -204,7 +205,7 @@ def test_merge_of_two_partitions_that_list_the_same_shard_file_is_refused(
     (p2 / "shards" / "train-00001.h5").rename(p2 / SHARD)  # p2's shard under p1's shard's name
     manifest = read_manifest(p2)
     manifest["shards"][0]["file"] = SHARD
-    manifest["dataset_sha256"] = manifest_module.dataset_digest(manifest["shards"])
+    manifest["dataset_sha256"] = dataset_digest(manifest["shards"])
     (p2 / "manifest.json").write_text(json.dumps(manifest))
     assert prep_cli(["verify", str(p2)]) == 0
     capsys.readouterr()
@@ -247,7 +248,7 @@ def test_a_merge_interrupted_after_its_first_write_runs_again(
     shutil.copytree(partitions[1], p2)
     into = tmp_path / "merged"
     writes = 0
-    real_link, real_write = manifest_module._link_or_copy, manifest_module.atomic_write_bytes
+    real_link, real_write = merge_module._link_or_copy, merge_module.atomic_write_bytes
 
     def interrupted(real: Callable[[Path, Any], None]) -> Callable[[Path, Any], None]:
         def write(path: Path, data: Any) -> None:
@@ -259,10 +260,10 @@ def test_a_merge_interrupted_after_its_first_write_runs_again(
 
         return write
 
-    monkeypatch.setattr(manifest_module, "_link_or_copy", interrupted(real_link))
-    monkeypatch.setattr(manifest_module, "atomic_write_bytes", interrupted(real_write))
+    monkeypatch.setattr(merge_module, "_link_or_copy", interrupted(real_link))
+    monkeypatch.setattr(merge_module, "atomic_write_bytes", interrupted(real_write))
     with pytest.raises(KeyboardInterrupt):
-        manifest_module.merge([p1, p2], into)
+        merge_module.merge([p1, p2], into)
     monkeypatch.undo()
     assert prep_cli(["merge", str(p1), str(p2), "--into", str(into)]) == 0, capsys.readouterr().err
     assert prep_cli(["verify", str(into)]) == 0

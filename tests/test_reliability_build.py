@@ -13,12 +13,12 @@ import pytest
 from helpers.folders import read_only_folder
 from helpers.shards import TINY_BUILD, TWO_SCENES, build
 from indoordepth.cli.prep import main
-from indoordepth.pipeline import manifest as manifest_mod
+from indoordepth.pipeline.build_folder import hold_folder
+from indoordepth.pipeline.manifest import LOCK
 from indoordepth.pipeline.rawio import list_scene, synchronise
 from indoordepth.provenance import sha256_file
 
 PARTS = [*TINY_BUILD, "--shard-frames", "5"]  # tiny_raw_root: one scene per shard, two shards
-LOCK = manifest_mod.LOCK  # in OUT_DIR, held by the build-shards or merge writing there
 
 
 def one_line(capsys: pytest.CaptureFixture, prog: str) -> str:
@@ -212,7 +212,7 @@ def test_a_build_or_merge_into_a_folder_another_one_holds_names_the_holder_and_t
 ):
     out = tmp_path / "out"
     lock = out / LOCK
-    with manifest_mod.hold_folder(out, "build-shards"):
+    with hold_folder(out, "build-shards"):
         assert main(["build-shards", str(tiny_raw_root), str(out), *TINY_BUILD]) == 1
         assert one_line(capsys, "indoor-prep build-shards") == (
             f"{out}: another build-shards (pid {os.getpid()}) holds this folder (lock {lock})"

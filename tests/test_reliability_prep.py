@@ -15,7 +15,7 @@ import pytest
 from helpers.processes import start_two_worker_build
 from helpers.shards import TINY_BUILD
 from indoordepth.cli.prep import main as prep_cli
-from indoordepth.pipeline.manifest import hold_folder
+from indoordepth.pipeline.build_folder import hold_folder
 
 
 def one_line(capsys: pytest.CaptureFixture, prog: str = "indoor-prep build-shards") -> str:

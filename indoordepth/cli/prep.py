@@ -20,7 +20,8 @@ from indoordepth.cli.config_options import (
 )
 from indoordepth.options import positive_int, section_fields
 from indoordepth.pipeline.lines import LineParams
-from indoordepth.pipeline.manifest import MergeOptions, merge, verify
+from indoordepth.pipeline.manifest import verify
+from indoordepth.pipeline.merge import MergeOptions, merge
 from indoordepth.pipeline.planes import SuperpixelParams
 from indoordepth.pipeline.planning import PrepConfig, RunOptions, SceneSelection, SourceParams
 from indoordepth.pipeline.preview import write_preview

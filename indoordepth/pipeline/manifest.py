@@ -1,4 +1,4 @@
-"""The dataset manifest: a versioned, checksummed index of the shards, written last; verify and merge.
+"""The dataset manifest: a versioned, checksummed index of the shards, written last; read and verify.
 
 `OUT_DIR/manifest.json` records the schema and package version, the git commit, every parameter,
 the input root, per scene the raw files used, per shard its file, sha256, counts and scenes,
@@ -6,16 +6,12 @@ every skipped item with its reason, the scenes left out by the scene selection a
 totals. `dataset_sha256` (over the shards' `content_sha256`, their decoded arrays, in order) names
 the dataset in one string: two runs trained on the same frames report the same one, whatever the
 compression and its bytes. The file `sha256` of each shard is for `verify`'s integrity check.
-One build-shards or merge at a time writes a folder (`hold_folder`: the lock `OUT_DIR/.build/lock`).
+The folder's lock and its refusals are in `build_folder`, the join of partitions in `merge`.
 """
 
 from __future__ import annotations
 
 import json
-import os
-import shutil
-from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -24,18 +20,8 @@ import h5py
 
 from indoordepth import __version__
 from indoordepth.errors import IndoorDepthError
-from indoordepth.files import (
-    LockHeld,
-    WriteError,
-    atomic_path,
-    atomic_write_bytes,
-    atomic_write_json,
-    hold_lock,
-    lock_holder,
-    make_folder,
-)
+from indoordepth.files import lock_holder
 from indoordepth.hdf5_checks import open_failure
-from indoordepth.options import option
 from indoordepth.pipeline.shards import SCHEMA_VERSION, ShardFormatError, check_shard_file
 from indoordepth.provenance import git_commit, sha256_file, sha256_json
 
@@ -48,10 +34,6 @@ _ENTRY_INTEGERS = ("index", "bytes", "num_frames", "num_samples", "num_lines")
 
 class ManifestError(IndoorDepthError):
     """A manifest that is missing, unreadable, of another format, or that its shards do not match."""
-
-
-class FolderInUseError(IndoorDepthError):
-    """Another build-shards or merge holds the folder's lock."""
 
 
 @dataclass(frozen=True)
@@ -85,7 +67,7 @@ def dataset_digest(shards: list[dict[str, Any]]) -> str:
     return sha256_json([[s["file"], s["content_sha256"]] for s in shards])
 
 
-def _totals(shards: list[dict[str, Any]], skipped: list[dict]) -> dict[str, int]:
+def manifest_totals(shards: list[dict[str, Any]], skipped: list[dict]) -> dict[str, int]:
     return {
         "shards": len(shards),
         "scenes": sum(len(s["scenes"]) for s in shards),
@@ -97,7 +79,7 @@ def _totals(shards: list[dict[str, Any]], skipped: list[dict]) -> dict[str, int]
     }
 
 
-def _dedupe(items: list[dict[str, str]]) -> list[dict[str, str]]:
+def unique_skipped(items: list[dict[str, str]]) -> list[dict[str, str]]:
     seen, out = set(), []
     for item in items:
         key = (item["item"], item["reason"])
@@ -110,7 +92,7 @@ def _dedupe(items: list[dict[str, str]]) -> list[dict[str, str]]:
 def make_manifest(build: ManifestInput, records: list[dict[str, Any]]) -> dict[str, Any]:
     """The manifest of one partition (the whole dataset when the partition is 1/1)."""
     shards = [{k: v for k, v in r.items() if k not in ("key", "skipped", "inputs")} for r in records]
-    skipped = _dedupe(build.skipped + [item for r in records for item in r["skipped"]])
+    skipped = unique_skipped(build.skipped + [item for r in records for item in r["skipped"]])
     return {
         "format": FORMAT,
         "schema_version": SCHEMA_VERSION,
@@ -129,7 +111,7 @@ def make_manifest(build: ManifestInput, records: list[dict[str, Any]]) -> dict[s
         "shards": shards,
         "skipped": skipped,
         "excluded": build.excluded,
-        "totals": _totals(shards, skipped),
+        "totals": manifest_totals(shards, skipped),
         "dataset_sha256": dataset_digest(shards),
     }
 
@@ -245,116 +227,6 @@ def shard_path(out_dir: Path, name: str) -> Path:
     return path
 
 
-def build_record_path(out_dir: Path, shard_file: str | Path) -> Path:
-    """OUT_DIR/.build/<name>.json: what the build that wrote shard `shard_file` (shards/<name>.h5) recorded."""
-    return Path(out_dir) / BUILD_DIR / f"{Path(shard_file).stem}.json"
-
-
-def refuse_unrecorded_shard(out_dir: Path, shard_file: str, advice: str) -> None:
-    """ManifestError if OUT_DIR holds `shard_file` (relative) but no build of OUT_DIR recorded it: never overwrite
-    it."""
-    path, record = Path(out_dir) / shard_file, build_record_path(out_dir, shard_file)
-    if path.exists() and not record.is_file():
-        raise ManifestError(
-            f"{path}: a shard file that no build of this folder recorded "
-            f"(no {record.relative_to(out_dir)}); refusing to overwrite it: {advice}"
-        )
-
-
-@contextmanager
-def hold_folder(out_dir: Path, command: str) -> Iterator[None]:
-    """Create OUT_DIR and hold its lock (`OUT_DIR/.build/lock`) for the block: one build-shards or merge at a time.
-
-    WriteError naming OUT_DIR if it cannot be created or written, FolderInUseError naming the
-    holder (its command and pid, written into the lock) if another process holds it. The lock
-    (flock) goes with the process, even on kill -9.
-    """
-    out_dir = Path(out_dir)
-    try:
-        make_folder(out_dir / LOCK.parent)
-    except WriteError as err:  # named as OUT_DIR: the folder the user gave cannot be written
-        raise WriteError(out_dir, err.errno, err.reason) from None
-    try:
-        with hold_lock(out_dir / LOCK, f"{command} (pid {os.getpid()})"):
-            yield
-    except LockHeld as held:
-        raise FolderInUseError(
-            f"{out_dir}: another {held.holder or 'build-shards or merge'} holds this folder (lock {out_dir / LOCK})"
-        ) from None
-
-
-def _flat(parameters: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    """{"sampling": {"stride": 2}} → {"sampling.stride": 2}."""
-    flat: dict[str, Any] = {}
-    for key, value in parameters.items():
-        if isinstance(value, dict):
-            flat.update(_flat(value, f"{prefix}{key}."))
-        else:
-            flat[f"{prefix}{key}"] = value
-    return flat
-
-
-def _parameter_differences(recorded: Any, wanted: dict[str, Any], ours: str) -> str:
-    """The parameters that differ, each with the manifest's value and ours."""
-    old, new = _flat(recorded if isinstance(recorded, dict) else {}), _flat(wanted)
-    return ", ".join(
-        f"{key} {json.dumps(old.get(key))} ({ours}: {json.dumps(new.get(key))})"
-        for key in sorted(old.keys() | new.keys())
-        if old.get(key) != new.get(key)
-    )
-
-
-def manifest_differences(
-    manifest: Any,
-    input_root: str,
-    parameters: dict[str, Any],
-    partition: tuple[int, int] | None,
-    plan_sha256: str | None,
-    ours: str = "this build",
-) -> list[str]:
-    """How `manifest` differs from a build of `input_root` with `parameters` (partition and plan when not None).
-
-    ours: whose values these are, in the texts ("this build", "the partitions merged").
-    """
-    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
-        return ["it is not an indoordepth shard manifest"]
-    differences = []
-    if manifest.get("input_root") != input_root:
-        differences.append(f"input root {manifest.get('input_root')} ({ours}: {input_root})")
-    if manifest.get("params_sha256") != sha256_json(parameters):
-        differences.append(f"other parameters: {_parameter_differences(manifest.get('parameters'), parameters, ours)}")
-    plan = manifest.get("plan", {})
-    if partition is not None and list(plan.get("partition", [])) != list(partition):
-        differences.append(
-            f"partition {'/'.join(map(str, plan.get('partition', [])))} ({ours}: {'/'.join(map(str, partition))})"
-        )
-    if plan_sha256 is not None and plan.get("sha256") != plan_sha256:
-        differences.append("another scene/frame selection")
-    return differences
-
-
-def _existing_manifest(path: Path) -> Any:
-    """The JSON of a manifest found where one is to be written, or None if there is none."""
-    if not path.exists():
-        return None
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError) as err:  # ValueError: not JSON, or not UTF-8 text
-        raise ManifestError(f"{path}: existing manifest is unreadable ({err}); use another OUT_DIR") from err
-
-
-def refuse_foreign_manifest(
-    path: Path, root: Path, parameters: dict[str, Any], partition: tuple[int, int], plan_sha256: str | None = None
-) -> None:
-    """Refuse an OUT_DIR whose manifest describes another dataset (root, parameters, plan or partition)."""
-    manifest = _existing_manifest(path)
-    if manifest is None:
-        return
-    differences = manifest_differences(manifest, str(Path(root).resolve()), parameters, partition, plan_sha256)
-    if differences:
-        raise ManifestError(f"{path} describes another dataset ({'; '.join(differences)}); use another OUT_DIR")
-
-
 def verify(out_dir: Path) -> dict[str, Any]:
     """Re-hash every shard and check its schema and counts against the manifest.
 
@@ -385,7 +257,7 @@ def verify(out_dir: Path) -> dict[str, Any]:
                 raise ManifestError(f"{path}: {key} = {value}, manifest says {entry[key]}")
         if scenes != [s["name"] for s in entry["scenes"]]:
             raise ManifestError(f"{path}: scenes differ from the manifest")
-    if manifest["totals"] != _totals(manifest["shards"], manifest["skipped"]):
+    if manifest["totals"] != manifest_totals(manifest["shards"], manifest["skipped"]):
         raise ManifestError(f"{out_dir / 'manifest.json'}: totals do not add up")
     if any("content_sha256" not in s for s in manifest["shards"]):
         raise ManifestError(
@@ -395,137 +267,3 @@ def verify(out_dir: Path) -> dict[str, Any]:
     if manifest.get("dataset_sha256") != dataset_digest(manifest["shards"]):
         raise ManifestError(f"{out_dir / 'manifest.json'}: dataset_sha256 does not match the shard checksums")
     return manifest
-
-
-def _link_or_copy(src: Path, dst: Path) -> None:
-    with atomic_path(dst) as tmp:
-        tmp.unlink()  # os.link creates the name itself
-        try:
-            os.link(src, tmp)
-        except OSError:
-            shutil.copyfile(src, tmp)
-
-
-def _refuse_to_overwrite(dest: Path, plan: dict[str, Any], sources: list[tuple[Path, dict[str, Any]]]) -> None:
-    """Refuse a merge destination holding another dataset's manifest or a shard file no build of it recorded.
-
-    plan: the manifest of a partition being merged; sources: (partition folder, shard entry) of every shard.
-    """
-    existing = _existing_manifest(dest / "manifest.json")
-    if existing is not None:
-        differences = manifest_differences(
-            existing, plan["input_root"], plan["parameters"], None, plan["plan"]["sha256"], ours="the partitions merged"
-        )
-        if differences:
-            raise ManifestError(
-                f"{dest}: its manifest.json describes another dataset ({'; '.join(differences)}); "
-                "merge into an empty folder or one of the partition folders"
-            )
-    for part, entry in sources:
-        if shard_path(part, entry["file"]).resolve() != shard_path(dest, entry["file"]).resolve():
-            refuse_unrecorded_shard(dest, entry["file"], "merge into another folder")
-
-
-def _build_record(out_dir: Path, entry: dict[str, Any]) -> bytes | None:
-    """The bytes of the build record in OUT_DIR/.build of manifest entry `entry`, None if there is none;
-    ManifestError for a record that leads out of OUT_DIR or records another shard."""
-    path = build_record_path(out_dir, entry["file"])
-    if not path.is_file():
-        return None
-    if not path.resolve().is_relative_to(Path(out_dir).resolve()):
-        raise ManifestError(f"{path}: a symlink out of {out_dir} (to {path.resolve()}); a build record is a file")
-    data = path.read_bytes()
-    try:
-        record = json.loads(data)
-    except ValueError:  # not JSON, or not UTF-8 text
-        record = None
-    if not isinstance(record, dict) or (record.get("file"), record.get("sha256")) != (entry["file"], entry["sha256"]):
-        raise ManifestError(
-            f"{path}: not the build record of {entry['file']} (sha256 {entry['sha256'][:12]}…) that "
-            f"{Path(out_dir) / 'manifest.json'} lists; rebuild that partition with the same build-shards command"
-        )
-    return data
-
-
-def _check_partitions(parts: list[tuple[Path, dict[str, Any]]]) -> None:
-    """Refuse (folder, manifest) partitions that are not all N partitions of one plan, each once."""
-    first_dir, first = parts[0]
-    keys = ("input_root", "params_sha256", "hash_inputs")
-    for d, m in parts[1:]:
-        for key in keys:
-            if m.get(key) != first.get(key):
-                raise ManifestError(f"{d / 'manifest.json'}: {key} differs from {first_dir / 'manifest.json'}")
-        if m["plan"]["sha256"] != first["plan"]["sha256"]:
-            raise ManifestError(f"{d / 'manifest.json'}: built from another plan than {first_dir / 'manifest.json'}")
-    count = first["plan"]["partition"][1]
-    have = sorted(m["plan"]["partition"][0] for _, m in parts)
-    if any(m["plan"]["partition"][1] != count for _, m in parts) or len(set(have)) != len(have):
-        raise ManifestError(
-            "partitions overlap or come from different partition counts: "
-            + ", ".join(f"{d} = {'/'.join(map(str, m['plan']['partition']))}" for d, m in parts)
-        )
-    missing = sorted(set(range(1, count + 1)) - set(have))
-    if missing:
-        raise ManifestError(f"missing partition(s) {', '.join(f'{i}/{count}' for i in missing)}")
-
-
-@dataclass(frozen=True)
-class MergeOptions:
-    """Where `merge` joins the partitions."""
-
-    into: Path | None = option(None, help="destination folder; default: the first OUT_DIR")
-
-
-def merge(out_dirs: list[Path], dest: Path | None = None) -> dict[str, Any]:
-    """Join the manifests of all N partitions of one plan into one, in `dest` (default: the first).
-
-    Shards of the other folders are hard-linked (copied across file systems) into dest/shards,
-    their build records copied into dest/.build (a build of dest reuses them); the merged
-    manifest is written last and verified. A dest holding another dataset's manifest, or a shard
-    file that no build of dest recorded, is refused before anything is written.
-    """
-    out_dirs = [Path(d) for d in out_dirs]
-    dest = Path(dest) if dest is not None else out_dirs[0]
-    parts = [(d, verify(d)) for d in out_dirs]
-    _check_partitions(parts)
-    first = parts[0][1]
-    sources = [(d, entry) for d, m in parts for entry in m["shards"]]
-    owner: dict[str, Path] = {}
-    for d, entry in sources:
-        if entry["file"] in owner:
-            raise ManifestError(
-                f"{d / 'manifest.json'}: lists {entry['file']}, as {owner[entry['file']] / 'manifest.json'} does: "
-                "the partitions would overwrite each other's shard"
-            )
-        owner[entry["file"]] = d
-    records = {entry["file"]: _build_record(d, entry) for d, entry in sources}
-    with hold_folder(dest, "merge"):
-        _refuse_to_overwrite(dest, first, sources)
-        make_folder(dest / SHARDS_DIR)
-        for d, entry in sources:
-            src, dst = shard_path(d, entry["file"]), shard_path(dest, entry["file"])
-            if src.resolve() != dst.resolve():
-                # Its build record first, so that build-shards on dest knows (and reuses) the shard, and a
-                # merge killed before the link leaves no shard file that no build recorded (it links it again).
-                record = records[entry["file"]]
-                if record is not None:
-                    atomic_write_bytes(build_record_path(dest, src), record)
-                _link_or_copy(src, dst)
-        shards = sorted((entry for _, entry in sources), key=lambda e: e["index"])
-        skipped = _dedupe([item for _, m in parts for item in m["skipped"]])
-        merged = {
-            **first,
-            "git_commit": git_commit(),
-            "shards": shards,
-            "skipped": skipped,
-            "totals": _totals(shards, skipped),
-            "dataset_sha256": dataset_digest(shards),
-            "plan": {
-                **first["plan"],
-                "partition": [1, 1],
-                "shards": [e["index"] for e in shards],
-                "merged_from": [str(d) for d in out_dirs],
-            },
-        }
-        atomic_write_json(dest / "manifest.json", merged)
-        return verify(dest)

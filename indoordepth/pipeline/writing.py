@@ -12,7 +12,7 @@ Stages:
 
 A re-run skips the shards whose record, checksum and raw input (names and sizes of every planned
 file, and sha256 with --hash-inputs) still match, so a killed build resumes and a changed raw frame
-is rebuilt. One build holds OUT_DIR at a time (`manifest.hold_folder`). A shard file that no record
+is rebuilt. One build holds OUT_DIR at a time (`build_folder.hold_folder`). A shard file that no record
 of this folder describes is never overwritten. A write that fails (a full disk) removes the partial
 shard and stops with one line. The worker processes exit when the build process dies, even by
 kill -9.
@@ -30,7 +30,13 @@ from typing import Any
 from tqdm import tqdm
 
 from indoordepth.files import atomic_path, atomic_write_json, make_folder, remove_stale_temporaries
-from indoordepth.pipeline import manifest as manifest_mod
+from indoordepth.pipeline.build_folder import (
+    build_record_path,
+    hold_folder,
+    refuse_foreign_manifest,
+    refuse_unrecorded_shard,
+)
+from indoordepth.pipeline.manifest import ManifestInput, make_manifest, shard_counts
 from indoordepth.pipeline.planning import (
     BuildError,
     BuildPlan,
@@ -52,7 +58,7 @@ from indoordepth.provenance import sha256_file, sha256_json
 
 
 def _record_path(out_dir: Path, shard: ShardPlan) -> Path:
-    return manifest_mod.build_record_path(out_dir, shard.name)
+    return build_record_path(out_dir, shard.name)
 
 
 def _shard_key(shard: ShardPlan, config: PrepConfig, hash_inputs: bool) -> str:
@@ -154,7 +160,7 @@ def write_shards(
     shard_dir = out_dir / "shards"
     make_folder(shard_dir)
     for shard in todo:
-        manifest_mod.refuse_unrecorded_shard(out_dir, f"shards/{shard.name}.h5", "use another OUT_DIR")
+        refuse_unrecorded_shard(out_dir, f"shards/{shard.name}.h5", "use another OUT_DIR")
         remove_stale_temporaries(shard_dir / f"{shard.name}.h5")
     if records:
         log(f"reusing {len(records)} verified shard(s), building {len(todo)}")
@@ -194,7 +200,7 @@ def write_shards(
                     "sha256": sha256_file(tmp),
                     "content_sha256": content_sha256(tmp),
                     "bytes": tmp.stat().st_size,
-                    **manifest_mod.shard_counts(tmp),
+                    **shard_counts(tmp),
                     "scenes": scene_records,
                     "skipped": skipped,
                     "inputs": inputs,
@@ -208,13 +214,11 @@ def write_shards(
     return [records[i] for i in sorted(records)], len(todo), len(mine) - len(todo)
 
 
-def manifest_input(
-    plan: BuildPlan, plan_sha256: str, config: PrepConfig, options: RunOptions
-) -> manifest_mod.ManifestInput:
+def manifest_input(plan: BuildPlan, plan_sha256: str, config: PrepConfig, options: RunOptions) -> ManifestInput:
     """What the manifest of this partition records about the build besides its shards (`plan_sha256`:
     `plan.digest()`)."""
     index, count = options.partition
-    return manifest_mod.ManifestInput(
+    return ManifestInput(
         input_root=str(Path(plan.root).resolve()),
         parameters=config.as_dict(),
         params_sha256=config.fingerprint(),
@@ -254,7 +258,7 @@ def build_shards(
         )
     check_source_options(config)
     manifest_path = out_dir / "manifest.json"
-    manifest_mod.refuse_foreign_manifest(manifest_path, root, config.as_dict(), options.partition)
+    refuse_foreign_manifest(manifest_path, root, config.as_dict(), options.partition)
     plan = make_plan(root, config, include, exclude, options.strict)
     for warning in plan.warnings:
         log(f"warning: {warning}" if warning.startswith("no intrinsics") else warning)
@@ -266,8 +270,8 @@ def build_shards(
             f"folder under {root} (misspelt, or not unpacked?): {', '.join(plan.unmatched[:10])}"
             + (f", … ({len(plan.unmatched) - 10} more)" if len(plan.unmatched) > 10 else "")
         )
-    with manifest_mod.hold_folder(out_dir, "build-shards"):
-        manifest_mod.refuse_foreign_manifest(manifest_path, root, config.as_dict(), options.partition, plan_sha256)
+    with hold_folder(out_dir, "build-shards"):
+        refuse_foreign_manifest(manifest_path, root, config.as_dict(), options.partition, plan_sha256)
         log(
             f"{len(plan.scenes)} scenes, {sum(len(s.samples) for s in plan.scenes)} planned samples, "
             f"{sum(len(s.frames) for s in plan.scenes)} frames to decode, {len(plan.shards)} shard(s)"
@@ -275,6 +279,6 @@ def build_shards(
         )
         described = manifest_input(plan, plan_sha256, config, options)
         records, written, reused = write_shards(plan, out_dir, config, options, log)
-        manifest = manifest_mod.make_manifest(described, records)
+        manifest = make_manifest(described, records)
         atomic_write_json(manifest_path, manifest)
     return BuildSummary(manifest_path, manifest, written, reused, time.perf_counter() - start)
