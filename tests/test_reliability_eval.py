@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-import indoordepth.evaluate.runner as runner
+import indoordepth.evaluate.scoring as scoring
 from helpers.checkpoints import random_depth_net, write_checkpoint
 from helpers.frames import real_rgb, write_rgb
 from helpers.testsets import make_nyu_testset
@@ -117,7 +117,7 @@ def test_an_eval_interrupted_midway_leaves_the_earlier_results_as_they_were(
     assert evaluate(models[0], nyu_set, out, "--save-ply", "2") == 0
     before = files(out)
     batches = []
-    predict = runner._predict_depth
+    predict = scoring._predict_depth
 
     def ctrl_c_at_the_second_batch(*args, **kwargs):
         batches.append(1)
@@ -125,7 +125,7 @@ def test_an_eval_interrupted_midway_leaves_the_earlier_results_as_they_were(
             raise KeyboardInterrupt
         return predict(*args, **kwargs)
 
-    monkeypatch.setattr(runner, "_predict_depth", ctrl_c_at_the_second_batch)
+    monkeypatch.setattr(scoring, "_predict_depth", ctrl_c_at_the_second_batch)
     capsys.readouterr()
     assert evaluate(models[1], nyu_set, out, "--save-ply", "2", "--batch-size", "1", "--force") == 130
     assert capsys.readouterr().err == (

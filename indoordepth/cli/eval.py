@@ -34,7 +34,7 @@ from indoordepth.camera import TRAIN_HEIGHT, TRAIN_WIDTH
 from indoordepth.cli.args import HelpFormatter, OneLineParser, UsageError, run_command
 from indoordepth.evaluate import PROTOCOLS, evaluate
 from indoordepth.evaluate.baselines import constant_disparity, layout_prior_predictor
-from indoordepth.evaluate.runner import EvalError, Predictor
+from indoordepth.evaluate.scoring import EvalError, Predictor
 from indoordepth.inference.disparity import network_disparity
 from indoordepth.inference.model_file import open_depth_net, resolve_checkpoint
 from indoordepth.machine import resolve_device

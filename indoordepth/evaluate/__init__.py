@@ -2,7 +2,8 @@
 
 from indoordepth.evaluate.metrics import METRIC_NAMES, compute_depth_metrics, median_scale
 from indoordepth.evaluate.protocols import PROTOCOLS, Protocol, get_protocol, protocol_for
-from indoordepth.evaluate.runner import PAPER_INDOORDEPTH, EvalResult, ImageRow, Predictor, evaluate
+from indoordepth.evaluate.runner import PAPER_INDOORDEPTH, EvalResult, evaluate
+from indoordepth.evaluate.scoring import ImageRow, Predictor
 
 __all__ = [
     "METRIC_NAMES",

@@ -23,7 +23,8 @@ import torch
 from torch import Tensor
 
 from indoordepth.errors import IndoorDepthError
-from indoordepth.evaluate.runner import EvalResult, Predictor, evaluate
+from indoordepth.evaluate.runner import EvalResult, evaluate
+from indoordepth.evaluate.scoring import Predictor
 from indoordepth.pipeline.manifest import load_manifest, shard_path
 from indoordepth.pipeline.shards import check_shard_file
 
