@@ -141,7 +141,8 @@ def test_indoor_eval_and_predict_run_on_an_imported_export(
     image = VIDEOS / "nyu_0" / "000.png"
     assert predict_cli([str(imported), str(image), "--out", str(tmp_path / "depth"), "--device", "cpu"]) == 0
     # The depth written is the imported network's own prediction (its weights, not a fresh net's).
-    from indoordepth.inference.predict import default_intrinsics, read_image
+    from indoordepth.inference.input_files import read_image
+    from indoordepth.inference.predict import default_intrinsics
     from indoordepth.inference.predict_torch import predict_depth
 
     net, _, _ = model_file.load_depth_net(imported)

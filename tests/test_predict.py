@@ -13,7 +13,9 @@ from helpers.checkpoints import random_depth_net, write_checkpoint
 from helpers.frames import real_rgb, write_rgb, write_video
 from indoordepth.camera import RGB_K
 from indoordepth.cli.predict import main
-from indoordepth.inference.predict import LEGEND_HEIGHT, InputError, default_intrinsics, depth_to_png_mm, iter_inputs
+from indoordepth.inference.input_files import InputError, iter_inputs
+from indoordepth.inference.output_files import LEGEND_HEIGHT, depth_to_png_mm
+from indoordepth.inference.predict import default_intrinsics
 from indoordepth.inference.predict_torch import predict_depth
 
 

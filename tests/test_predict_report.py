@@ -13,7 +13,7 @@ from helpers.checkpoints import random_depth_net, write_checkpoint
 from helpers.frames import real_rgb, write_rgb, write_video
 from indoordepth.cli.predict import main
 from indoordepth.evaluate.outputs import render_row
-from indoordepth.inference.predict import LEGEND_HEIGHT, depth_picture
+from indoordepth.inference.output_files import LEGEND_HEIGHT, depth_picture
 from indoordepth.pictures import colourise
 
 

@@ -10,7 +10,7 @@ import pytest
 from helpers.checkpoints import random_depth_net, write_checkpoint
 from helpers.frames import real_rgb, write_rgb, write_video
 from indoordepth.cli.predict import main
-from indoordepth.inference.predict import iter_inputs
+from indoordepth.inference.input_files import iter_inputs
 
 
 @pytest.fixture(scope="module")

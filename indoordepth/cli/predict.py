@@ -36,9 +36,11 @@ from pathlib import Path
 
 from indoordepth.camera import MAX_DEPTH_M
 from indoordepth.cli.args import HelpFormatter, OneLineParser, UsageError, run_command
+from indoordepth.inference.input_files import InputError, iter_inputs
 from indoordepth.inference.model_size import memory_problem
 from indoordepth.inference.onnx_format import is_onnx_path
-from indoordepth.inference.predict import MAX_PNG_DEPTH_M, DepthFunction, InputError, iter_inputs, predict_inputs
+from indoordepth.inference.output_files import MAX_PNG_DEPTH_M
+from indoordepth.inference.predict import DepthFunction, predict_inputs
 from indoordepth.network_size import size_text
 from indoordepth.options import positive_int
 

@@ -179,7 +179,7 @@ def eval_folder(
             shutil.rmtree(staging, ignore_errors=True)
 
 
-# ------------------------------------------------------------------------------------ the outputs
+# ------------------------------------------------------------------------------------ what an evaluation writes
 
 
 def _panel(rgb: np.ndarray, caption: str) -> np.ndarray:
