@@ -45,12 +45,11 @@ import torch
 
 from indoordepth.cli.prep import main as prep_main
 from indoordepth.config import TrainConfig
-from indoordepth.demo.report import line_chart, read_metrics
+from indoordepth.demo.report import last_health, line_chart, read_metrics
 from indoordepth.demo.run import (
     DEMO_STEPS,
     DEMO_TRAINING,
     World,
-    last_health,
     pose_against_truth,
     prepare_world,
     run_step,

@@ -1,16 +1,24 @@
-"""Pictures and a markdown report of a run: the training curves as a PNG, the metrics as a table."""
+"""Pictures and a markdown report of a run: the training curves as a PNG, the metrics as a table, and the
+demo's report.md (`write_report`) with its health and pose lines."""
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
 
+from indoordepth.files import atomic_write_bytes
 from indoordepth.pictures import write_png
+from indoordepth.synthetic.world import DEMO_SOURCE_OFFSET
+
+if TYPE_CHECKING:  # the demo's run calls the report: its World for the types only, no import cycle
+    from indoordepth.demo.run import World
 
 METRIC_ORDER = ("abs_rel", "log10", "rmse", "a1", "a2", "a3", "sq_rel", "rmse_log", "log_corr")
 METRIC_LABELS = {
@@ -24,6 +32,7 @@ METRIC_LABELS = {
     "rmse_log": "RMSlog",
     "log_corr": "log corr",
 }
+PAPER_NYU = {"abs_rel": 0.126, "log10": 0.054, "rmse": 0.494, "a1": 0.845, "a2": 0.965, "a3": 0.991}
 COLOURS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75)]
 
 
@@ -120,3 +129,151 @@ def metrics_table(rows: Sequence[tuple[str, dict[str, float]]]) -> str:
         cells = [f"{metrics[k]:.3f}" if k in metrics else "–" for k in METRIC_ORDER]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def last_health(metrics_jsonl: Path) -> dict[str, float]:
+    """The training health of the run's last logging step (`training/health.py`): depth range, pose
+    and photometric loss per stage. A median-scaled metric alone hides a collapsed scale."""
+    logged = [record for record in read_metrics(metrics_jsonl) if "depth_median" in record]
+    return (
+        {
+            key: value
+            for key, value in logged[-1].items()
+            if key == "step" or key.startswith(("depth_", "pose_", "photometric_", "relative_"))
+        }
+        if logged
+        else {}
+    )
+
+
+def health_line(health: dict[str, float]) -> str:
+    """One line: depth p05/median/p95, |t| and rotation per stage, each stage's photometric loss."""
+    stages = sorted(int(k.removeprefix("pose_t_stage")) for k in health if k.startswith("pose_t_stage"))
+
+    def by_stage(prefix: str, spec: str) -> str:
+        return ", ".join(format(health[f"{prefix}{i}"], spec) for i in stages)
+
+    return (
+        f"step {health['step']}: depth {health['depth_p05']:.3g} / {health['depth_median']:.3g} / "
+        f"{health['depth_p95']:.3g} m (p05 / median / p95); |t| by stage {by_stage('pose_t_stage', '.3g')}; "
+        f"rotation by stage {by_stage('pose_rot_deg_stage', '.2f')} deg; photometric by stage "
+        f"{by_stage('photometric_stage', '.3f')} (unwarped {health['photometric_identity']:.3f}); "
+        f"relative translation {health['relative_translation']:.3g}"
+    )
+
+
+def pose_line(pose: dict[str, float]) -> str:
+    return (
+        f"translation direction cosine {pose['translation_cosine']:.3f}, rotation error "
+        f"{pose['rotation_error_deg']:.2f}° for a true {pose['true_rotation_deg']:.2f}° "
+        f"({pose['rotation_error_ratio']:.2f} of it), |t| / |t_true| {pose['translation_ratio']:.2f}"
+    )
+
+
+def write_report(
+    out: Path,
+    world: World,
+    rows: dict[str, dict],
+    args: argparse.Namespace,
+    timings: dict[str, float],
+    pose: dict[str, float],
+) -> Path:
+    """OUT/report.md (and the training curves it shows, OUT/training_curves.png) of a finished demo."""
+    run_dir = out / "run"
+    plot_training(run_dir / "metrics.jsonl", out / "training_curves.png")
+    manifest = json.loads((world.shards / "manifest.json").read_text())
+    lines = [
+        "# indoordepth demo report",
+        "",
+        _chain_paragraph(world, args, timings),
+        "",
+        *_depth_section(rows, last_health(run_dir / "metrics.jsonl"), pose),
+        *_training_and_data_sections(manifest),
+        *_time_section(timings),
+    ]
+    report = out / "report.md"
+    atomic_write_bytes(report, "\n".join(lines).encode())
+    return report
+
+
+def _chain_paragraph(world: World, args: argparse.Namespace, timings: dict[str, float]) -> str:
+    """What ran: the world, its shards, the training and its recipe, the evaluation."""
+    recipe = ", ".join(f"{k} {v}" for k, v in args.recipe.items())
+    return (
+        f"A synthetic NYU-format world (`{world.root}`, preset `{args.preset}`, world seed {args.world_seed}) → "
+        f"shards (every frame with both sources a target, sources ±{DEMO_SOURCE_OFFSET} frames) → "
+        f"{args.steps} training steps (a fixed step count, the same on every machine; "
+        f"{timings['train (IndoorDepth)']:.0f} s "
+        f"here) from random weights, seed {args.seed}, the paper's IndoorDepth loss and two residual pose blocks, "
+        f"with the demo's recipe ({recipe}; `run.recipe.json`) → the NYUv2 evaluation protocol on "
+        f"{world.testset.name}. These are CPU-sized settings (see `indoordepth/demo/run.py`); the paper trains 87,840 "
+        "steps of batch 16 at 320×256 from ImageNet weights."
+    )
+
+
+def _depth_section(rows: dict[str, dict], health: dict[str, float], pose: dict[str, float]) -> list[str]:
+    """The test rooms' metrics against the baselines and the paper, the training health, the pose, the grids."""
+    trained, constant, prior = rows["trained"], rows["constant"], rows["layout_prior"]
+    ratio = trained["abs_rel"] / constant["abs_rel"]
+    return [
+        "## Depth on the held-out test rooms",
+        "",
+        metrics_table(
+            [
+                ("trained IndoorDepth (this demo)", trained),
+                ("constant depth, median-scaled", constant),
+                ("layout prior (per-pixel median of the training depth)", prior),
+                ("IndoorDepth on real NYUv2 (paper)", PAPER_NYU),
+            ]
+        ),
+        "",
+        f"The trained model's AbsRel is {ratio:.2f} × the constant baseline's and "
+        f"{'below' if trained['abs_rel'] < prior['abs_rel'] else 'not below'} the layout prior's; its depth's "
+        f"log correlation with the truth is {trained['log_corr']:.2f} (a constant: 0). "
+        "The paper row is real NYUv2 after 30 epochs from ImageNet weights, for scale only.",
+        "",
+        f"Training health at the end (the networks' own scale; median scaling hides it): {health_line(health)}."
+        if health
+        else "",
+        "",
+        f"The learnt pose against the world's exact one (64 training samples, both sources): {pose_line(pose)}.",
+        "",
+        "Worst and best test images by AbsRel (input | predicted depth | ground truth | error):",
+        "",
+        "![worst](run/eval/vis/worst.png)",
+        "",
+        "![best](run/eval/vis/best.png)",
+        "",
+    ]
+
+
+def _training_and_data_sections(manifest: dict[str, Any]) -> list[str]:
+    """The training curves, and the shards' counts, checksum and preview."""
+    totals = manifest["totals"]
+    return [
+        "## Training",
+        "",
+        "![training curves](training_curves.png)",
+        "",
+        "## Data",
+        "",
+        f"{totals['scenes']} scenes, {totals['frames']} frames, "
+        f"{totals['samples']} samples; dataset sha256 `{manifest['dataset_sha256']}`.",
+        "",
+        "Samples (source −, target, source +, pseudo-planes, lines, depth):",
+        "",
+        "![shards](shards_preview.png)",
+        "",
+    ]
+
+
+def _time_section(timings: dict[str, float]) -> list[str]:
+    """Each stage's seconds."""
+    return [
+        "## Time",
+        "",
+        "| stage | seconds |",
+        "|---|---:|",
+        *[f"| {name} | {seconds:.1f} |" for name, seconds in timings.items()],
+        "",
+    ]

@@ -44,14 +44,14 @@ from indoordepth.cli.eval import main as eval_main
 from indoordepth.cli.prep import main as prep_main
 from indoordepth.cli.train import main as train_main
 from indoordepth.config import TrainConfig, parse_size, read_config_file
-from indoordepth.demo.report import metrics_table, plot_training, read_metrics
+from indoordepth.demo.report import health_line, last_health, pose_line, write_report
 from indoordepth.errors import IndoorDepthError
 from indoordepth.evaluate.baselines import constant_baseline, layout_prior
-from indoordepth.files import LockHeld, atomic_write_bytes, atomic_write_json, hold_lock
+from indoordepth.files import LockHeld, atomic_write_json, hold_lock
 from indoordepth.inference import model_file
 from indoordepth.options import positive_int
 from indoordepth.studies.diagnostics import WorldData, read_pose
-from indoordepth.synthetic.world import DEFAULT_PRESET, DEMO_SOURCE_OFFSET, PRESETS, demo_build_config
+from indoordepth.synthetic.world import DEFAULT_PRESET, PRESETS, demo_build_config
 from indoordepth.training.objective import SelfSupervisedObjective
 
 DEMO_STEPS = 300
@@ -59,7 +59,6 @@ DEMO_STEPS = 300
 # measured (docs/learning.md); a preset that indoor-train's --config also takes.
 DEMO_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "demo.yaml"
 DEMO_TRAINING: dict[str, Any] = read_config_file(DEMO_CONFIG)
-PAPER_NYU = {"abs_rel": 0.126, "log10": 0.054, "rmse": 0.494, "a1": 0.845, "a2": 0.965, "a3": 0.991}
 PICK = ("abs_rel", "a1", "rmse", "log10", "log_corr")
 # The file by which the demo knows its own output folder: created (and locked for the whole demo) before
 # any stage, so that an interrupted demo's folder is known too.
@@ -302,37 +301,6 @@ def baselines(world: World) -> dict[str, dict]:
     }
 
 
-def last_health(metrics_jsonl: Path) -> dict[str, float]:
-    """The training health of the run's last logging step (`training/health.py`): depth range, pose
-    and photometric loss per stage. A median-scaled metric alone hides a collapsed scale."""
-    logged = [record for record in read_metrics(metrics_jsonl) if "depth_median" in record]
-    return (
-        {
-            key: value
-            for key, value in logged[-1].items()
-            if key == "step" or key.startswith(("depth_", "pose_", "photometric_", "relative_"))
-        }
-        if logged
-        else {}
-    )
-
-
-def health_line(health: dict[str, float]) -> str:
-    """One line: depth p05/median/p95, |t| and rotation per stage, each stage's photometric loss."""
-    stages = sorted(int(k.removeprefix("pose_t_stage")) for k in health if k.startswith("pose_t_stage"))
-
-    def by_stage(prefix: str, spec: str) -> str:
-        return ", ".join(format(health[f"{prefix}{i}"], spec) for i in stages)
-
-    return (
-        f"step {health['step']}: depth {health['depth_p05']:.3g} / {health['depth_median']:.3g} / "
-        f"{health['depth_p95']:.3g} m (p05 / median / p95); |t| by stage {by_stage('pose_t_stage', '.3g')}; "
-        f"rotation by stage {by_stage('pose_rot_deg_stage', '.2f')} deg; photometric by stage "
-        f"{by_stage('photometric_stage', '.3f')} (unwarped {health['photometric_identity']:.3f}); "
-        f"relative translation {health['relative_translation']:.3g}"
-    )
-
-
 def pose_against_truth(world: World, run_dir: Path) -> dict[str, float]:
     """The trained pose net's composed transform against the world's exact poses on its first training
     samples (`studies/diagnostics.read_pose`, through the trained depth, median-scaled to the truth)."""
@@ -344,94 +312,6 @@ def pose_against_truth(world: World, run_dir: Path) -> dict[str, float]:
     description = json.loads((world.root / "world.json").read_text())
     data = WorldData.open(world.shards, description["seed"], description["preset"])
     return read_pose(model.pose_net, data, config, depth_net=model.depth_net).as_dict()
-
-
-def pose_line(pose: dict[str, float]) -> str:
-    return (
-        f"translation direction cosine {pose['translation_cosine']:.3f}, rotation error "
-        f"{pose['rotation_error_deg']:.2f}° for a true {pose['true_rotation_deg']:.2f}° "
-        f"({pose['rotation_error_ratio']:.2f} of it), |t| / |t_true| {pose['translation_ratio']:.2f}"
-    )
-
-
-def write_report(
-    out: Path,
-    world: World,
-    rows: dict[str, dict],
-    args: argparse.Namespace,
-    timings: dict[str, float],
-    pose: dict[str, float],
-) -> Path:
-    run_dir = out / "run"
-    plot_training(run_dir / "metrics.jsonl", out / "training_curves.png")
-    manifest = json.loads((world.shards / "manifest.json").read_text())
-    trained, constant, prior = rows["trained"], rows["constant"], rows["layout_prior"]
-    health = last_health(run_dir / "metrics.jsonl")
-    ratio = trained["abs_rel"] / constant["abs_rel"]
-    recipe = ", ".join(f"{k} {v}" for k, v in args.recipe.items())
-    lines = [
-        "# indoordepth demo report",
-        "",
-        f"A synthetic NYU-format world (`{world.root}`, preset `{args.preset}`, world seed {args.world_seed}) → "
-        f"shards (every frame with both sources a target, sources ±{DEMO_SOURCE_OFFSET} frames) → "
-        f"{args.steps} training steps (a fixed step count, the same on every machine; "
-        f"{timings['train (IndoorDepth)']:.0f} s "
-        f"here) from random weights, seed {args.seed}, the paper's IndoorDepth loss and two residual pose blocks, "
-        f"with the demo's recipe ({recipe}; `run.recipe.json`) → the NYUv2 evaluation protocol on "
-        f"{world.testset.name}. These are CPU-sized settings (see `indoordepth/demo/run.py`); the paper trains 87,840 "
-        "steps of batch 16 at 320×256 from ImageNet weights.",
-        "",
-        "## Depth on the held-out test rooms",
-        "",
-        metrics_table(
-            [
-                ("trained IndoorDepth (this demo)", trained),
-                ("constant depth, median-scaled", constant),
-                ("layout prior (per-pixel median of the training depth)", prior),
-                ("IndoorDepth on real NYUv2 (paper)", PAPER_NYU),
-            ]
-        ),
-        "",
-        f"The trained model's AbsRel is {ratio:.2f} × the constant baseline's and "
-        f"{'below' if trained['abs_rel'] < prior['abs_rel'] else 'not below'} the layout prior's; its depth's "
-        f"log correlation with the truth is {trained['log_corr']:.2f} (a constant: 0). "
-        "The paper row is real NYUv2 after 30 epochs from ImageNet weights, for scale only.",
-        "",
-        f"Training health at the end (the networks' own scale; median scaling hides it): {health_line(health)}."
-        if health
-        else "",
-        "",
-        f"The learnt pose against the world's exact one (64 training samples, both sources): {pose_line(pose)}.",
-        "",
-        "Worst and best test images by AbsRel (input | predicted depth | ground truth | error):",
-        "",
-        "![worst](run/eval/vis/worst.png)",
-        "",
-        "![best](run/eval/vis/best.png)",
-        "",
-        "## Training",
-        "",
-        "![training curves](training_curves.png)",
-        "",
-        "## Data",
-        "",
-        f"{manifest['totals']['scenes']} scenes, {manifest['totals']['frames']} frames, "
-        f"{manifest['totals']['samples']} samples; dataset sha256 `{manifest['dataset_sha256']}`.",
-        "",
-        "Samples (source −, target, source +, pseudo-planes, lines, depth):",
-        "",
-        "![shards](shards_preview.png)",
-        "",
-        "## Time",
-        "",
-        "| stage | seconds |",
-        "|---|---:|",
-        *[f"| {name} | {seconds:.1f} |" for name, seconds in timings.items()],
-        "",
-    ]
-    report = out / "report.md"
-    atomic_write_bytes(report, "\n".join(lines).encode())
-    return report
 
 
 def build_parser() -> argparse.ArgumentParser:
