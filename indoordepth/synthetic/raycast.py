@@ -159,10 +159,20 @@ def cast(room: Room, camera_to_world: np.ndarray, rays: RayGrid) -> Hits:
     if np.any(origin <= 0) or np.any(origin >= size):
         raise ValueError(f"camera centre {origin.round(3).tolist()} is outside the room {list(room.size)}")
     directions = ray_directions(camera_to_world, rays)
-    n = directions[0].shape[0]
+    depth, face = _shell_exits(origin, size, directions)
+    box = np.zeros(directions[0].shape[0], dtype=np.int16)
+    won = _cast_furniture(room, camera_to_world, rays, directions, depth, face, box)
+    u, v = _surface_coordinates(room, origin, directions, won, depth, face, box)
+    return Hits(depth=depth, box=box, face=face, u=u, v=v)
 
-    # Room shell: the ray starts inside, so per axis the exit is the positive one of the two plane
-    # distances (+inf along an axis it does not move on), and it leaves at the nearest exit.
+
+def _shell_exits(
+    origin: np.ndarray, size: np.ndarray, directions: tuple[np.ndarray, ...]
+) -> tuple[np.ndarray, np.ndarray]:
+    """(depth, face) per ray where it leaves the room shell from `origin` inside it."""
+    # The ray starts inside, so per axis the exit is the positive one of the two plane distances
+    # (+inf along an axis it does not move on), and it leaves at the nearest exit.
+    n = directions[0].shape[0]
     depth = np.full(n, np.inf, dtype=np.float32)
     face = np.zeros(n, dtype=np.int8)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -172,9 +182,22 @@ def cast(room: Room, camera_to_world: np.ndarray, rays: RayGrid) -> Hits:
             nearer = leave < depth
             np.copyto(face, (2 * a + (directions[a] > 0)).astype(np.int8), where=nearer)
             depth = np.fmin(depth, leave)
-    box = np.zeros(n, dtype=np.int16)
+    return depth, face
 
-    won: list[np.ndarray] = []  # per furniture piece: the rays it was nearest for when cast
+
+def _cast_furniture(
+    room: Room,
+    camera_to_world: np.ndarray,
+    rays: RayGrid,
+    directions: tuple[np.ndarray, ...],
+    depth: np.ndarray,
+    face: np.ndarray,
+    box: np.ndarray,
+) -> list[np.ndarray]:
+    """Each furniture piece cast in turn, nearer hits written into depth, box (1-based) and face; per piece,
+    the rays it was nearest for when cast."""
+    origin = camera_to_world[:3, 3]
+    won: list[np.ndarray] = []
     for index, piece in enumerate(room.furniture, start=1):
         candidates = _cull(piece, camera_to_world, rays)
         if candidates.size == 0:
@@ -191,9 +214,21 @@ def cast(room: Room, camera_to_world: np.ndarray, rays: RayGrid) -> Hits:
         box[winners] = index
         face[winners] = entry_face[hit]
         won.append(winners)
+    return won
 
-    # Surface coordinates: shell faces everywhere first (the shell frame is the world frame with
-    # its min corner at the origin), then each piece's own rays in its frame.
+
+def _surface_coordinates(
+    room: Room,
+    origin: np.ndarray,
+    directions: tuple[np.ndarray, ...],
+    won: list[np.ndarray],
+    depth: np.ndarray,
+    face: np.ndarray,
+    box: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(u, v) of every hit: shell faces everywhere first (the shell frame is the world frame with its min
+    corner at the origin), then each piece's own rays in its frame."""
+    n = directions[0].shape[0]
     u = np.empty(n, dtype=np.float32)
     v = np.empty(n, dtype=np.float32)
     _set_uv(u, v, slice(None), face, origin, directions, depth)
@@ -208,7 +243,7 @@ def cast(room: Room, camera_to_world: np.ndarray, rays: RayGrid) -> Hits:
             typing.cast(np.ndarray, sum(np.float32(rotation[r, a]) * world_dir[r] for r in range(3))) for a in range(3)
         )
         _set_uv(u, v, winners, face, local_origin, box_dir, depth)
-    return Hits(depth=depth, box=box, face=face, u=u, v=v)
+    return u, v
 
 
 def _set_uv(

@@ -316,6 +316,27 @@ def make_room(
     size = np.asarray(size, dtype=np.float64)
     keep_out = np.asarray(keep_out, dtype=np.float64).reshape(-1, 3)
     b = _RoomBuilder(size, rng, keep_out, clearance)
+    shell = _shell(b, style)
+    _add_floor_pieces(b)
+    _add_posters(b, count=(2, 6), width=(0.4, 1.0), lowest=1.0, cell=(0.04, 0.1), colours=(2, 6))
+    _add_wall_shelves(b, count=(1, 4), bottom=(0.9, 1.6))
+    _add_doors(b)
+    _add_table(b)
+    if style == "learnable":
+        _learnable_extras(b)
+    return Room(
+        size=_floats3(size),
+        shell=shell,
+        furniture=tuple(b.boxes),
+        materials=tuple(b.materials),
+        lights=_lights(rng),
+        ambient=0.35,
+    )
+
+
+def _shell(b: _RoomBuilder, style: str) -> Box:
+    """The room's walls, floor and ceiling: pastel or (learnable) wallpapered walls, planks or tiles."""
+    rng, size = b.rng, b.size
     if style == "learnable":
         wall = b.material(
             "wallpaper", _colour(rng, (0.1, 0.45), (0.45, 0.8)), rng.uniform(0.15, 0.3), pattern=int(rng.integers(3))
@@ -328,8 +349,12 @@ def make_room(
         floor = b.material("planks", _wood_colour(rng), rng.uniform(0.12, 0.2))
     else:
         floor = b.material("tiles", _colour(rng, (0.05, 0.4), (0.45, 0.8)), rng.uniform(0.3, 0.6))
-    shell = Box("shell", size / 2, size / 2, 0.0, (wall, wall, wall, wall, floor, ceiling))
+    return Box("shell", size / 2, size / 2, 0.0, (wall, wall, wall, wall, floor, ceiling))
 
+
+def _add_floor_pieces(b: _RoomBuilder) -> None:
+    """4–7 floor-standing pieces against the walls: cabinets, bookshelves with book-spine fronts, sofas, desks."""
+    rng = b.rng
     for _ in range(int(rng.integers(4, 8))):
         kind = str(rng.choice(sorted(_FLOOR_PIECES)))
         ranges, texture = _FLOOR_PIECES[kind]
@@ -346,9 +371,10 @@ def make_room(
             )
         b.place_on_wall(kind, width, depth, height, rng.uniform(0.0, 0.05), 0.0, _faces(body, front))
 
-    _add_posters(b, count=(2, 6), width=(0.4, 1.0), lowest=1.0, cell=(0.04, 0.1), colours=(2, 6))
-    _add_wall_shelves(b, count=(1, 4), bottom=(0.9, 1.6))
 
+def _add_doors(b: _RoomBuilder) -> None:
+    """0–2 doors set into the walls."""
+    rng = b.rng
     for _ in range(int(rng.integers(0, 3))):
         width, height = rng.uniform(0.8, 0.95), rng.uniform(2.0, 2.1)
         leaf = b.material(
@@ -360,6 +386,10 @@ def make_room(
         # 4 cm leaf set into the wall: its centre is on the wall plane, 2 cm protrude.
         b.place_on_wall("door", width, 0.04, height, -0.02, 0.0, _faces(leaf))
 
+
+def _add_table(b: _RoomBuilder) -> None:
+    """With probability 0.7, one free-standing table at a random yaw, where one fits inside the floor."""
+    rng, size = b.rng, b.size
     if rng.uniform() < 0.7:
         top = b.material("wood", _wood_colour(rng), rng.uniform(0.1, 0.3))
         half = np.array([rng.uniform(0.35, 0.6), rng.uniform(0.3, 0.45), rng.uniform(0.36, 0.39)])
@@ -370,24 +400,16 @@ def make_room(
                 b.boxes.append(table)
                 break
 
-    if style == "learnable":
-        _learnable_extras(b)
 
+def _lights(rng: np.random.Generator) -> tuple[Light, ...]:
+    """A key light from above, a fill from a random side and a weak bounce from below (for the ceiling)."""
     key = np.array([rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5), 1.0])
     side = rng.uniform(0, 2 * np.pi)
     fill = np.array([np.cos(side), np.sin(side), rng.uniform(-0.1, 0.4)])
     bounce = np.array([-np.cos(side + 1.0), -np.sin(side + 1.0), -0.8])
-    lights = tuple(
+    return tuple(
         Light(_floats3(d / np.linalg.norm(d)), intensity)
         for d, intensity in ((key, 0.45), (fill, 0.25), (bounce, 0.15))
-    )
-    return Room(
-        size=_floats3(size),
-        shell=shell,
-        furniture=tuple(b.boxes),
-        materials=tuple(b.materials),
-        lights=lights,
-        ambient=0.35,
     )
 
 

@@ -173,23 +173,30 @@ def make_handheld_trajectory(room_size: np.ndarray, rng: np.random.Generator) ->
         speed_phase=float(rng.uniform(0, 2 * np.pi)),
         yaw_start=0.0,
         yaw_sweeps=tuple(_floats3(s) for s in yaw_sweeps),
-        pitch_down=(
-            float(rng.uniform(5, 20) * deg),
-            float(rng.uniform(3, 8) * deg),
-            float(rng.uniform(0.1, 0.4)),
-            float(rng.uniform(0, 2 * np.pi)),
-        ),
-        roll=(
-            float(rng.uniform(-3, 3) * deg),
-            float(rng.uniform(1, 4) * deg),
-            float(rng.uniform(0.2, 0.6)),
-            float(rng.uniform(0, 2 * np.pi)),
-        ),
+        pitch_down=_random_sinusoid(rng, (5, 20), (3, 8), (0.1, 0.4)),
+        roll=_random_sinusoid(rng, (-3, 3), (1, 4), (0.2, 0.6)),
     )
     start = trajectory.position(np.zeros(1))[0]
     heading = max(headings, key=lambda h: _sightline(start[:2], h, size[:2]))
     sweeps_at_start = _sweep(np.zeros(1), *np.array(yaw_sweeps).T)[0]
     return replace(trajectory, yaw_start=float(heading - sweeps_at_start))
+
+
+def _random_sinusoid(
+    rng: np.random.Generator,
+    mean_deg: tuple[float, float],
+    amplitude_deg: tuple[float, float],
+    frequency: tuple[float, float],
+) -> tuple[float, float, float, float]:
+    """(mean, amplitude, frequency, phase) of an angle's sinusoid (`_sinusoid`), drawn in that order: the
+    mean and amplitude uniform in degrees (returned in radians), the frequency in Hz, the phase in [0, 2π)."""
+    deg = np.pi / 180
+    return (
+        float(rng.uniform(*mean_deg) * deg),
+        float(rng.uniform(*amplitude_deg) * deg),
+        float(rng.uniform(*frequency)),
+        float(rng.uniform(0, 2 * np.pi)),
+    )
 
 
 def _sightline(point: np.ndarray, heading: float, floor_size: np.ndarray) -> float:
@@ -357,21 +364,7 @@ def make_walk_trajectory(room_size: np.ndarray, rng: np.random.Generator, style:
     """
     if style not in WALK_STYLES:
         raise ValueError(f"walk style must be one of {WALK_STYLES}, got {style!r}")
-    size = np.asarray(room_size, dtype=np.float64)
-    lo, hi = np.full(2, WALL_CLEARANCE_M), size[:2] - WALL_CLEARANCE_M
-    if np.any(hi - lo <= 0.4):
-        raise ValueError(
-            f"room {size[:2].round(2).tolist()} m is too small for a walk {WALL_CLEARANCE_M} m from the walls"
-        )
-    centre = lo + (hi - lo) * rng.uniform(0.3, 0.7, 2)
-    angle = rng.uniform(-np.pi, np.pi)
-    direction = np.array([np.cos(angle), np.sin(angle)])
-    with np.errstate(divide="ignore"):
-        forward = np.min(np.where(direction > 0, (hi - centre) / direction, (lo - centre) / direction))
-        backward = np.min(np.where(direction < 0, (hi - centre) / -direction, (lo - centre) / -direction))
-    height = rng.uniform(CAMERA_HEIGHT_RANGE_M[0] + 0.05, CAMERA_HEIGHT_RANGE_M[1] - 0.05)
-    a = np.append(centre - backward * direction, height)
-    b = np.append(centre + forward * direction, height)
+    a, b = _walk_segment(np.asarray(room_size, dtype=np.float64), rng)
     length = float(np.linalg.norm(b - a))
     speed = rng.uniform(0.6, 0.9)
     deg = np.pi / 180
@@ -386,28 +379,37 @@ def make_walk_trajectory(room_size: np.ndarray, rng: np.random.Generator, style:
             (float(rng.uniform(4, 10) * deg), float(rng.uniform(0.05, 0.12)), float(rng.uniform(0, 2 * np.pi))),
             (float(rng.uniform(0.5, 1.5) * deg), float(rng.uniform(0.3, 0.5)), float(rng.uniform(0, 2 * np.pi))),
         ),
-        pitch_down=(
-            float(rng.uniform(-2, 4) * deg),
-            float(rng.uniform(0.5, 1.5) * deg),
-            float(rng.uniform(0.05, 0.2)),
-            float(rng.uniform(0, 2 * np.pi)),
-        ),
-        roll=(
-            float(rng.uniform(-2, 2) * deg),
-            float(rng.uniform(0.5, 1.5) * deg),
-            float(rng.uniform(0.1, 0.3)),
-            float(rng.uniform(0, 2 * np.pi)),
-        ),
+        pitch_down=_random_sinusoid(rng, (-2, 4), (0.5, 1.5), (0.05, 0.2)),
+        roll=_random_sinusoid(rng, (-2, 2), (0.5, 1.5), (0.1, 0.3)),
     )
     if style == "oblique" and rng.uniform() < 0.5:
         walk = replace(walk, heading_offset=-walk.heading_offset)
-    if style == "steady":
-        sway = tuple(
-            (WALK_STEADY_SWAY * amplitude, frequency, phase) for amplitude, frequency, phase in walk.yaw_sweeps
+    return _steadied(walk) if style == "steady" else walk
+
+
+def _walk_segment(size: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """The ends (3,) of a walk through a random point of the free floor of a `size` room along a random
+    direction, as far as `WALL_CLEARANCE_M` allows on both sides, at a random camera height."""
+    lo, hi = np.full(2, WALL_CLEARANCE_M), size[:2] - WALL_CLEARANCE_M
+    if np.any(hi - lo <= 0.4):
+        raise ValueError(
+            f"room {size[:2].round(2).tolist()} m is too small for a walk {WALL_CLEARANCE_M} m from the walls"
         )
-        pitch, roll = (
-            (mean, WALK_STEADY_SWAY * amplitude, frequency, phase)
-            for mean, amplitude, frequency, phase in (walk.pitch_down, walk.roll)
-        )
-        walk = replace(walk, yaw_sweeps=sway, pitch_down=pitch, roll=roll)
-    return walk
+    centre = lo + (hi - lo) * rng.uniform(0.3, 0.7, 2)
+    angle = rng.uniform(-np.pi, np.pi)
+    direction = np.array([np.cos(angle), np.sin(angle)])
+    with np.errstate(divide="ignore"):
+        forward = np.min(np.where(direction > 0, (hi - centre) / direction, (lo - centre) / direction))
+        backward = np.min(np.where(direction < 0, (hi - centre) / -direction, (lo - centre) / -direction))
+    height = rng.uniform(CAMERA_HEIGHT_RANGE_M[0] + 0.05, CAMERA_HEIGHT_RANGE_M[1] - 0.05)
+    return np.append(centre - backward * direction, height), np.append(centre + forward * direction, height)
+
+
+def _steadied(walk: WalkTrajectory) -> WalkTrajectory:
+    """`walk` with its yaw, pitch and roll sways scaled by `WALK_STEADY_SWAY` (the steady preset)."""
+    sway = tuple((WALK_STEADY_SWAY * amplitude, frequency, phase) for amplitude, frequency, phase in walk.yaw_sweeps)
+    pitch, roll = (
+        (mean, WALK_STEADY_SWAY * amplitude, frequency, phase)
+        for mean, amplitude, frequency, phase in (walk.pitch_down, walk.roll)
+    )
+    return replace(walk, yaw_sweeps=sway, pitch_down=pitch, roll=roll)

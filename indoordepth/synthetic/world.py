@@ -445,6 +445,102 @@ class WorldParams:
     progress: bool = option(True, help="no progress bar")
 
 
+def _check_world_arguments(
+    out: Path, scenes: int, frames: int, test_scenes: int, test_frames: int, frame_step: int, render_step: int
+) -> None:
+    """ValueError for counts below 1 or an unknown render step, WorldError for an `out` that is not empty."""
+    for name, value in (
+        ("scenes", scenes),
+        ("frames", frames),
+        ("test scenes", test_scenes),
+        ("test frames", test_frames),
+        ("frame step", frame_step),
+    ):
+        if value < 1:
+            raise ValueError(f"number of {name} must be >= 1, got {value}")
+    if render_step not in RENDER_STEPS:
+        raise ValueError(f"render step must be one of {RENDER_STEPS}, got {render_step}")
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise WorldError(f"{out}: exists and is not an empty folder; remove it or choose another")
+
+
+def _render_world(
+    out: Path,
+    train: list[SyntheticScene],
+    items: list[LabeledItem],
+    frames: int,
+    render_step: int,
+    workers: int | None,
+    progress: bool,
+) -> float:
+    """The raw training scenes and the labeled .mat rendered into `out`; the seconds per training scene."""
+    make_folder(out / "labeled")
+    # Scenes are independent and seeded by their index: any worker count writes the same bytes.
+    parallel = Parallel(n_jobs=workers or available_cpus(), return_as="generator")
+    with tqdm(
+        total=2 * frames * len(train) + len(items), unit="frame", desc="synthetic world", disable=not progress
+    ) as bar:
+        scene_started = time.perf_counter()
+        for _ in parallel(delayed(write_scene)(scene, out / "raw", render_step) for scene in train):
+            bar.update(2 * frames)
+        scene_seconds = (time.perf_counter() - scene_started) / len(train)
+
+        def labeled_frames() -> Iterator[tuple[np.ndarray, np.ndarray]]:
+            for frame in parallel(delayed(_render_labeled)(item) for item in items):
+                bar.update(1)
+                yield frame
+
+        write_labeled_mat(out / "labeled" / LABELED_NAME, labeled_frames(), len(items))
+    return scene_seconds
+
+
+def _world_record(
+    seed: int,
+    preset: str,
+    frames: int,
+    frame_step: int,
+    render_step: int,
+    scenes: list[SyntheticScene],
+    items: list[LabeledItem],
+    split_counts: tuple[int, int],
+) -> dict[str, Any]:
+    """world.json: how the world was made, its cameras, every scene and every labeled image.
+
+    split_counts: (test, train) labeled images.
+    """
+    return {
+        "format": FORMAT,
+        "schema_version": SCHEMA_VERSION,
+        "package_version": __version__,
+        "seed": seed,
+        "preset": preset,
+        "frames_per_scene": frames,
+        "fps": KINECT_FPS,
+        "frame_step": frame_step,
+        "render_step": render_step,
+        "timestamp_jitter_s": TIMESTAMP_JITTER_S,
+        "kinect_depth_range_m": [KINECT_MIN_DEPTH_M, MAX_DEPTH_M],
+        "cameras": {
+            "raw_rgb": "RGB_K with RGB_DIST applied (distorted, as the Kinect delivers it)",
+            "raw_depth": "depth camera DEPTH_K with DEPTH_DIST, pose = RGB pose · depth→RGB extrinsics",
+            "labeled": "pinhole RGB_K (undistorted), exact z-depth in the RGB camera, no white border",
+        },
+        "scenes": [_scene_record(s) for s in scenes],
+        "labeled": {
+            "file": f"labeled/{LABELED_NAME}",
+            "splits": f"labeled/{SPLITS_NAME}",
+            "images": len(items),
+            "test": split_counts[0],
+            "train": split_counts[1],
+            # time_s: seconds from the scene's start_time; index: 1-based, as in splits.mat
+            "items": [
+                {"index": k + 1, "scene": item.scene.name, "split": item.split, "time_s": round(item.time, 6)}
+                for k, item in enumerate(items)
+            ],
+        },
+    }
+
+
 def make_demo_world(
     out: Path,
     scenes: int = DEFAULT_SCENES,
@@ -465,78 +561,20 @@ def make_demo_world(
     `out` must not exist or be empty (a half-overwritten world would mix scenes). Deterministic:
     the same arguments give byte-identical files, for any number of workers.
     """
-    for name, value in (
-        ("scenes", scenes),
-        ("frames", frames),
-        ("test scenes", test_scenes),
-        ("test frames", test_frames),
-        ("frame step", frame_step),
-    ):
-        if value < 1:
-            raise ValueError(f"number of {name} must be >= 1, got {value}")
-    if render_step not in RENDER_STEPS:
-        raise ValueError(f"render step must be one of {RENDER_STEPS}, got {render_step}")
     out = Path(out)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise WorldError(f"{out}: exists and is not an empty folder; remove it or choose another")
+    _check_world_arguments(out, scenes, frames, test_scenes, test_frames, frame_step, render_step)
     started = time.perf_counter()
     train = [make_scene(seed, i, frames, "train", preset, frame_step) for i in range(scenes)]
     test = [make_scene(seed, i, 1, "test", preset) for i in range(test_scenes)]
     items = labeled_items(train, test, test_frames, seed)
-    make_folder(out / "labeled")
-    # Scenes are independent and seeded by their index: any worker count writes the same bytes.
-    parallel = Parallel(n_jobs=workers or available_cpus(), return_as="generator")
-    with tqdm(
-        total=2 * frames * scenes + len(items), unit="frame", desc="synthetic world", disable=not progress
-    ) as bar:
-        scene_started = time.perf_counter()
-        for _ in parallel(delayed(write_scene)(scene, out / "raw", render_step) for scene in train):
-            bar.update(2 * frames)
-        scene_seconds = (time.perf_counter() - scene_started) / scenes
-
-        def labeled_frames() -> Iterator[tuple[np.ndarray, np.ndarray]]:
-            for frame in parallel(delayed(_render_labeled)(item) for item in items):
-                bar.update(1)
-                yield frame
-
-        write_labeled_mat(out / "labeled" / LABELED_NAME, labeled_frames(), len(items))
+    scene_seconds = _render_world(out, train, items, frames, render_step, workers, progress)
     test_indices = [k + 1 for k, item in enumerate(items) if item.split == "test"]
     train_indices = [k + 1 for k, item in enumerate(items) if item.split == "train"]
     write_splits_mat(out / "labeled" / SPLITS_NAME, np.array(test_indices), np.array(train_indices))
-    atomic_write_json(
-        out / "world.json",
-        {
-            "format": FORMAT,
-            "schema_version": SCHEMA_VERSION,
-            "package_version": __version__,
-            "seed": seed,
-            "preset": preset,
-            "frames_per_scene": frames,
-            "fps": KINECT_FPS,
-            "frame_step": frame_step,
-            "render_step": render_step,
-            "timestamp_jitter_s": TIMESTAMP_JITTER_S,
-            "kinect_depth_range_m": [KINECT_MIN_DEPTH_M, MAX_DEPTH_M],
-            "cameras": {
-                "raw_rgb": "RGB_K with RGB_DIST applied (distorted, as the Kinect delivers it)",
-                "raw_depth": "depth camera DEPTH_K with DEPTH_DIST, pose = RGB pose · depth→RGB extrinsics",
-                "labeled": "pinhole RGB_K (undistorted), exact z-depth in the RGB camera, no white border",
-            },
-            "scenes": [_scene_record(s) for s in train + test],
-            "labeled": {
-                "file": f"labeled/{LABELED_NAME}",
-                "splits": f"labeled/{SPLITS_NAME}",
-                "images": len(items),
-                "test": len(test_indices),
-                "train": len(train_indices),
-                # time_s: seconds from the scene's start_time; index: 1-based, as in splits.mat
-                "items": [
-                    {"index": k + 1, "scene": item.scene.name, "split": item.split, "time_s": round(item.time, 6)}
-                    for k, item in enumerate(items)
-                ],
-            },
-        },
+    record = _world_record(
+        seed, preset, frames, frame_step, render_step, train + test, items, (len(test_indices), len(train_indices))
     )
+    atomic_write_json(out / "world.json", record)
     return WorldSummary(
         out=out,
         scenes=[s.name for s in train],
