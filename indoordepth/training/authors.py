@@ -114,6 +114,41 @@ def _image_size(encoder: dict[str, Any], path: Path) -> tuple[int, int]:
     return encoder["width"], encoder["height"]
 
 
+def _pose_files_present(folder: Path) -> list[str]:
+    """The pose files in `folder`: all of POSE_FILES or none; CheckpointError naming the first missing one."""
+    pose_present = [name for name in POSE_FILES if (folder / name).exists()]
+    if pose_present and len(pose_present) < len(POSE_FILES):
+        missing = next(name for name in POSE_FILES if name not in pose_present)
+        raise CheckpointError(
+            f"{folder / missing}: no such file (the folder has {', '.join(pose_present)}: a pose net "
+            f"needs all of {', '.join(POSE_FILES)}; without any of them the import is depth-only)"
+        )
+    return pose_present
+
+
+def _authors_config(encoder: dict[str, Any], encoder_path: Path, width: int, height: int) -> TrainConfig:
+    """The config of the authors' networks: the encoder's depth, their pose net, their image size."""
+    try:
+        return TrainConfig.of(
+            num_layers=_encoder_layers(encoder),
+            residual_blocks=AUTHORS_RESIDUAL_BLOCKS,
+            pose_input_order=AUTHORS_POSE_INPUT_ORDER,
+            image_width=width,
+            image_height=height,
+        )
+    except ConfigError as err:
+        raise CheckpointError(f"{encoder_path}: {err}") from err
+
+
+def _pose_state(folder: Path, config: TrainConfig) -> dict[str, Tensor]:
+    """The pose net's state dict from the four pose files of `folder` (their classifier keys dropped)."""
+    pose_files = {name: load_state_dict_file(folder / name) for name in POSE_FILES}
+    pose_files[POSE_ENCODER_FILE] = {
+        k: v for k, v in pose_files[POSE_ENCODER_FILE].items() if not k.startswith(CLASSIFIER_PREFIX)
+    }
+    return _map_state(pose_net_of(config), pose_files, _pose_file, _pose_key, folder)
+
+
 def import_authors(folder: Path, out: Path, force: bool = False, log: Callable[[str], None] = print) -> AuthorsImport:
     """Convert an authors' save_model folder into an export at `out` (atomic write; an `out` of other
     content is refused unless force, `model_file.save_model_file`).
@@ -133,24 +168,8 @@ def import_authors(folder: Path, out: Path, force: bool = False, log: Callable[[
         k: v for k, v in encoder.items() if k not in AUTHORS_ENCODER_EXTRAS and not k.startswith(CLASSIFIER_PREFIX)
     }
     depth = load_state_dict_file(folder / DEPTH_FILE)
-    pose_present = [name for name in POSE_FILES if (folder / name).exists()]
-    if pose_present and len(pose_present) < len(POSE_FILES):
-        missing = next(name for name in POSE_FILES if name not in pose_present)
-        raise CheckpointError(
-            f"{folder / missing}: no such file (the folder has {', '.join(pose_present)}: a pose net "
-            f"needs all of {', '.join(POSE_FILES)}; without any of them the import is depth-only)"
-        )
-    try:
-        config = TrainConfig.of(
-            num_layers=_encoder_layers(encoder),
-            residual_blocks=AUTHORS_RESIDUAL_BLOCKS,
-            pose_input_order=AUTHORS_POSE_INPUT_ORDER,
-            image_width=width,
-            image_height=height,
-        )
-    except ConfigError as err:
-        raise CheckpointError(f"{encoder_path}: {err}") from err
-
+    pose_present = _pose_files_present(folder)
+    config = _authors_config(encoder, encoder_path, width, height)
     depth_net = DepthNet(config.model.num_layers)
     num_stages = len(depth_net.decoder.upconvs_0)
     export: dict[str, Any] = {
@@ -170,12 +189,7 @@ def import_authors(folder: Path, out: Path, force: bool = False, log: Callable[[
     }
     read = [ENCODER_FILE, DEPTH_FILE]
     if pose_present:
-        pose_files = {name: load_state_dict_file(folder / name) for name in POSE_FILES}
-        pose_files[POSE_ENCODER_FILE] = {
-            k: v for k, v in pose_files[POSE_ENCODER_FILE].items() if not k.startswith(CLASSIFIER_PREFIX)
-        }
-        pose_net = pose_net_of(config)
-        export["pose_net"] = _map_state(pose_net, pose_files, _pose_file, _pose_key, folder)
+        export["pose_net"] = _pose_state(folder, config)
         read += list(POSE_FILES)
     export["source"] = {
         "kind": SOURCE_KIND,
