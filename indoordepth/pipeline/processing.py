@@ -180,15 +180,7 @@ def process_scene(plan: ScenePlan, config: PrepConfig, hash_inputs: bool = False
             if strict:
                 raise BuildError(str(err)) from err
             skipped.append(skip_entry(f"{plan.name}/{err.path.name}", err.reason))
-    samples = [s for s in plan.samples if all(i in outputs for i in s)]
-    if len(samples) < len(plan.samples):
-        skipped.append(
-            skip_entry(
-                plan.name,
-                f"{len(plan.samples) - len(samples)} of {len(plan.samples)} samples "
-                "dropped: a frame they use is unreadable",
-            )
-        )
+    samples = _complete_samples(plan, outputs, skipped)
     used = sorted({i for s in samples for i in s})
     record = {
         "name": plan.name,
@@ -202,6 +194,22 @@ def process_scene(plan: ScenePlan, config: PrepConfig, hash_inputs: bool = False
         return SceneResult(None, record, skipped, inputs)
     names = [f"{plan.name}/{plan.frames[k].rgb.path.name}" for k in used]
     return SceneResult(scene_arrays(plan.name, names, outputs, samples, config.with_depth), record, skipped, inputs)
+
+
+def _complete_samples(
+    plan: ScenePlan, outputs: dict[int, tuple], skipped: list[dict[str, str]]
+) -> list[tuple[int, int, int]]:
+    """The planned samples whose frames all processed; the others dropped, saying so in `skipped`."""
+    samples = [s for s in plan.samples if all(i in outputs for i in s)]
+    if len(samples) < len(plan.samples):
+        skipped.append(
+            skip_entry(
+                plan.name,
+                f"{len(plan.samples) - len(samples)} of {len(plan.samples)} samples dropped: a frame they use "
+                "is unreadable",
+            )
+        )
+    return samples
 
 
 def _decoded_colour(plan: ScenePlan) -> Iterator[tuple[int, np.ndarray | RawDataError]]:
@@ -236,6 +244,33 @@ def static_samples(samples: list[tuple[int, int, int]], small: dict[int, np.ndar
     }
 
 
+def _moving_samples(
+    plan: ScenePlan,
+    samples: list[tuple[int, int, int]],
+    outputs: dict[int, tuple],
+    config: PrepConfig,
+    skipped: list[dict[str, str]],
+) -> list[tuple[int, int, int]]:
+    """`samples` without the static ones (`static_samples` under --static-threshold), saying so in `skipped`."""
+    still = static_samples(samples, {k: out[0] for k, out in outputs.items()}, config.source.static_threshold)
+    if not still:
+        return samples
+    skipped.append(
+        skip_entry(
+            plan.name,
+            f"{len(still)} of {len(samples)} samples static and dropped: the target differs from a source by "
+            f"less than --static-threshold {config.source.static_threshold:g} grey levels",
+        )
+    )
+    return [s for i, s in enumerate(samples) if i not in still]
+
+
+def _footage_files(plan: ScenePlan, inputs: list[dict[str, Any]], with_depth: bool) -> list[dict[str, Any]]:
+    """The input records of the files a footage scene's shard uses: its colour files, and depth files with depth."""
+    colour_files = {f.rgb for f in plan.frames}
+    return [entry for path, entry in zip(input_paths(plan), inputs, strict=True) if with_depth or path in colour_files]
+
+
 def process_footage(plan: ScenePlan, config: PrepConfig, hash_inputs: bool, strict: bool) -> SceneResult:
     """`process_scene` for a footage sequence: its camera's undistortion, crop, aspect crop and K; static
     samples dropped (`--static-threshold`)."""
@@ -260,38 +295,15 @@ def process_footage(plan: ScenePlan, config: PrepConfig, hash_inputs: bool, stri
             # The file that failed, as NYU's scenes record it; a video's frame by its name.
             bad = frame.name if err.path == plan.listing.path else text_name(err.path.name)
             skipped.append(skip_entry(f"{plan.name}/{bad}", err.reason))
-    samples = [s for s in plan.samples if all(i in outputs for i in s)]
-    if len(samples) < len(plan.samples):
-        skipped.append(
-            skip_entry(
-                plan.name,
-                f"{len(plan.samples) - len(samples)} of {len(plan.samples)} samples dropped: a frame they use "
-                "is unreadable",
-            )
-        )
-    still = static_samples(samples, {k: out[0] for k, out in outputs.items()}, config.source.static_threshold)
-    if still:
-        skipped.append(
-            skip_entry(
-                plan.name,
-                f"{len(still)} of {len(samples)} samples static and dropped: the target differs from a source by "
-                f"less than --static-threshold {config.source.static_threshold:g} grey levels",
-            )
-        )
-        samples = [s for i, s in enumerate(samples) if i not in still]
+    samples = _moving_samples(plan, _complete_samples(plan, outputs, skipped), outputs, config, skipped)
     used = sorted({i for s in samples for i in s})
     camera = plan.listing.camera
-    colour_files = {f.rgb for f in frames}
     record = {
         "name": plan.name,
         "path": plan.rel_path,
         "num_frames": len(used),
         "num_samples": len(samples),
-        "files": [
-            entry
-            for path, entry in zip(input_paths(plan), inputs, strict=True)
-            if config.with_depth or path in colour_files
-        ],
+        "files": _footage_files(plan, inputs, config.with_depth),
         "source": plan.listing.source,
         "sampling": {"stride": plan.spacing[0], "source_offset": plan.spacing[1]},
         "camera": {"K": prepare.K.tolist(), "native": camera.as_dict()},

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -48,7 +48,7 @@ from indoordepth.pipeline.planning import (
     SourceParams,
     make_plan,
 )
-from indoordepth.pipeline.processing import input_change, parallel_results
+from indoordepth.pipeline.processing import SceneResult, input_change, parallel_results
 from indoordepth.pipeline.sequences import CameraOptions
 from indoordepth.pipeline.shards import (
     ShardWriter,
@@ -142,6 +142,20 @@ class BuildSummary:
     seconds: float
 
 
+@dataclass
+class _Progress:
+    """build-shards' bar over the frames to process, with the scenes done of `scenes` as its postfix."""
+
+    bar: tqdm
+    scenes: int
+    done: int = 0
+
+    def scene_done(self, frames: int) -> None:
+        self.done += 1
+        self.bar.set_postfix(scenes=f"{self.done}/{self.scenes}", refresh=False)
+        self.bar.update(frames)
+
+
 def write_shards(
     plan: BuildPlan, out_dir: Path, config: PrepConfig, options: RunOptions, log: Callable[[str], None] = print
 ) -> tuple[list[dict], int, int]:
@@ -157,11 +171,7 @@ def write_shards(
             records[shard.index] = record
         else:
             todo.append(shard)
-    shard_dir = out_dir / "shards"
-    make_folder(shard_dir)
-    for shard in todo:
-        refuse_unrecorded_shard(out_dir, f"shards/{shard.name}.h5", "use another OUT_DIR")
-        remove_stale_temporaries(shard_dir / f"{shard.name}.h5")
+    _prepare_shard_folder(out_dir, todo)
     if records:
         log(f"reusing {len(records)} verified shard(s), building {len(todo)}")
     scenes = [sc for sh in todo for sc in sh.scenes]
@@ -173,45 +183,64 @@ def write_shards(
         dynamic_ncols=True,
     )
     results = parallel_results(scenes, config, options)
-    done_scenes = 0
+    progress = _Progress(bar, len(scenes))
     try:
         for shard in todo:
-            final = shard_dir / f"{shard.name}.h5"
-            scene_records, skipped, inputs = [], [], {}
-            with atomic_path(final) as tmp:
-                with ShardWriter(
-                    tmp, config.compression, config.with_depth, config.fingerprint(), config.source.footage
-                ) as writer:
-                    for scene in shard.scenes:
-                        result = next(results)
-                        if result.arrays is not None:
-                            writer.add_scene(result.arrays)
-                            scene_records.append({**result.record, "shard": final.name})
-                        skipped += result.skipped
-                        inputs[scene.name] = result.inputs
-                        done_scenes += 1
-                        bar.set_postfix(scenes=f"{done_scenes}/{len(scenes)}", refresh=False)
-                        bar.update(len(scene.frames))
-                # The record first: a kill before the rename leaves a record without its file (rebuilt).
-                record = {
-                    "file": f"shards/{final.name}",
-                    "index": shard.index,
-                    "key": keys[shard.index],
-                    "sha256": sha256_file(tmp),
-                    "content_sha256": content_sha256(tmp),
-                    "bytes": tmp.stat().st_size,
-                    **shard_counts(tmp),
-                    "scenes": scene_records,
-                    "skipped": skipped,
-                    "inputs": inputs,
-                }
-                atomic_write_json(_record_path(out_dir, shard), record)
-            records[shard.index] = record
+            records[shard.index] = _write_shard(out_dir, shard, keys[shard.index], config, results, progress)
     finally:
         bar.close()
         if hasattr(results, "close"):
             results.close()
     return [records[i] for i in sorted(records)], len(todo), len(mine) - len(todo)
+
+
+def _prepare_shard_folder(out_dir: Path, todo: list[ShardPlan]) -> None:
+    """OUT_DIR/shards created; for each shard to build, a file no build recorded refused, stale temporaries removed."""
+    shard_dir = out_dir / "shards"
+    make_folder(shard_dir)
+    for shard in todo:
+        refuse_unrecorded_shard(out_dir, f"shards/{shard.name}.h5", "use another OUT_DIR")
+        remove_stale_temporaries(shard_dir / f"{shard.name}.h5")
+
+
+def _write_shard(
+    out_dir: Path,
+    shard: ShardPlan,
+    key: str,
+    config: PrepConfig,
+    results: Iterator[SceneResult],
+    progress: _Progress,
+) -> dict[str, Any]:
+    """One shard from the next processed scenes of `results`, its build record written before its rename."""
+    final = out_dir / "shards" / f"{shard.name}.h5"
+    scene_records, skipped, inputs = [], [], {}
+    with atomic_path(final) as tmp:
+        with ShardWriter(
+            tmp, config.compression, config.with_depth, config.fingerprint(), config.source.footage
+        ) as writer:
+            for scene in shard.scenes:
+                result = next(results)
+                if result.arrays is not None:
+                    writer.add_scene(result.arrays)
+                    scene_records.append({**result.record, "shard": final.name})
+                skipped += result.skipped
+                inputs[scene.name] = result.inputs
+                progress.scene_done(len(scene.frames))
+        # The record first: a kill before the rename leaves a record without its file (rebuilt).
+        record = {
+            "file": f"shards/{final.name}",
+            "index": shard.index,
+            "key": key,
+            "sha256": sha256_file(tmp),
+            "content_sha256": content_sha256(tmp),
+            "bytes": tmp.stat().st_size,
+            **shard_counts(tmp),
+            "scenes": scene_records,
+            "skipped": skipped,
+            "inputs": inputs,
+        }
+        atomic_write_json(_record_path(out_dir, shard), record)
+    return record
 
 
 def manifest_input(plan: BuildPlan, plan_sha256: str, config: PrepConfig, options: RunOptions) -> ManifestInput:
