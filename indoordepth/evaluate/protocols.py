@@ -238,16 +238,25 @@ class Protocol:
         )
 
 
-PROTOCOLS: dict[str, Protocol] = {
-    "nyu": Protocol(
-        name="nyu",
-        input_crop=CROP,
+def _in_nyu_range(name: str, input_crop: int | tuple[int, int], eval_window: Window | None, **sizes: Any) -> Protocol:
+    """A protocol of NYU's depth range (valid 0.01 < gt < 10 m, the prediction clamped to it), upsampled bilinearly.
+
+    sizes: input_size and frame_shape where they are not the test sets' (`Protocol`).
+    """
+    return Protocol(
+        name=name,
+        input_crop=input_crop,
         upsample_mode="bilinear",
         gt_min=NYU_DEPTH_RANGE[0],
         gt_max=NYU_DEPTH_RANGE[1],
-        eval_window=NYU_EVAL_WINDOW,
+        eval_window=eval_window,
         clamp=NYU_DEPTH_RANGE,
-    ),
+        **sizes,
+    )
+
+
+PROTOCOLS: dict[str, Protocol] = {
+    "nyu": _in_nyu_range("nyu", CROP, NYU_EVAL_WINDOW),
     "scannet": Protocol(
         name="scannet",
         input_crop=0,
@@ -257,32 +266,14 @@ PROTOCOLS: dict[str, Protocol] = {
         eval_window=None,
         clamp=SCANNET_CLAMP,
     ),
-    "sequence": Protocol(
-        name="sequence",
-        input_crop=SEQUENCE_INPUT_CROP,
-        upsample_mode="bilinear",
-        gt_min=NYU_DEPTH_RANGE[0],
-        gt_max=NYU_DEPTH_RANGE[1],
-        eval_window=None,
-        clamp=NYU_DEPTH_RANGE,
-    ),
+    "sequence": _in_nyu_range("sequence", SEQUENCE_INPUT_CROP, None),
 }
 
 
 def shards_protocol(size: tuple[int, int] = (TRAIN_WIDTH, TRAIN_HEIGHT)) -> Protocol:
     """Validation on shards with depth whose frames are (W, H) = size: no crop, NYU's depth range and clamp."""
     width, height = size
-    return Protocol(
-        name=SHARDS_PROTOCOL,
-        input_crop=0,
-        upsample_mode="bilinear",
-        gt_min=NYU_DEPTH_RANGE[0],
-        gt_max=NYU_DEPTH_RANGE[1],
-        eval_window=None,
-        clamp=NYU_DEPTH_RANGE,
-        input_size=(width, height),
-        frame_shape=(height, width),
-    )
+    return _in_nyu_range(SHARDS_PROTOCOL, 0, None, input_size=(width, height), frame_shape=(height, width))
 
 
 def get_protocol(name: str) -> Protocol:

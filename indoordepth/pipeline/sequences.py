@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 import os
 import re
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -524,6 +525,21 @@ def _list_tum(folder: Path, root: Path, options: CameraOptions) -> SequenceListi
     return SequenceListing(name, folder, "tum", frames, camera, None, TUM_DEPTH_PER_M, (0,), problems, notes, warnings)
 
 
+def _frames_with_depth(
+    colour: dict[int, Path], depth_of: Callable[[int], Path], fps: float, problems: list[tuple[Path, str]]
+) -> list[SequenceFrame]:
+    """The colour frames numbered n (at n / fps s), in number order, that have their depth file `depth_of(n)`;
+    each missing depth file added to `problems`."""
+    frames = []
+    for n in sorted(colour):
+        depth = depth_of(n)
+        if not depth.is_file():
+            problems.append((depth, "missing: the colour frame is not used"))
+            continue
+        frames.append(SequenceFrame(colour[n].name, n / fps, colour[n], depth))
+    return frames
+
+
 def _list_seven_scenes(folder: Path, root: Path, options: CameraOptions) -> SequenceListing:
     problems: list[tuple[Path, str]] = []
     numbered: dict[int, Path] = {}
@@ -536,13 +552,7 @@ def _list_seven_scenes(folder: Path, root: Path, options: CameraOptions) -> Sequ
             problems.append((path, f"duplicate frame number {n} (also {numbered[n].name})"))
             continue
         numbered[n] = path
-    frames = []
-    for n in sorted(numbered):
-        depth = folder / f"frame-{n:06d}.depth.png"
-        if not depth.is_file():
-            problems.append((depth, "missing: the colour frame is not used"))
-            continue
-        frames.append(SequenceFrame(numbered[n].name, n / SEVEN_SCENES_FPS, numbered[n], depth))
+    frames = _frames_with_depth(numbered, lambda n: folder / f"frame-{n:06d}.depth.png", SEVEN_SCENES_FPS, problems)
     if not frames:
         raise RawDataError(folder, "no frame with both frame-NNNNNN.color and frame-NNNNNN.depth.png")
     width, height = _image_size(frames)
@@ -559,13 +569,7 @@ def _list_scannet(folder: Path, root: Path, options: CameraOptions) -> SequenceL
     for path in _children(folder / "color"):
         if path.suffix.lower() in IMAGE_SUFFIXES and path.stem.isdigit():
             colour[int(path.stem)] = path
-    frames = []
-    for n in sorted(colour):
-        depth = folder / "depth" / f"{n}.png"
-        if not depth.is_file():
-            problems.append((depth, "missing: the colour frame is not used"))
-            continue
-        frames.append(SequenceFrame(colour[n].name, n / SCANNET_FPS, colour[n], depth))
+    frames = _frames_with_depth(colour, lambda n: folder / "depth" / f"{n}.png", SCANNET_FPS, problems)
     if not frames:
         raise RawDataError(folder, "no frame with both color/N.jpg and depth/N.png")
     width, height = _image_size(frames)

@@ -605,15 +605,74 @@ def build_sequence_testset(
     """
     root, out = Path(root), Path(out)
     _check_output_folder(out)
+    selected = _checked_selection(source, every, frames)
+    options = camera or CameraOptions()
+    listings = _sequences_with_depth(source, root, options, log)
+    chosen = choose_sequence_frames(listings, selected, every)
+    if not chosen:
+        usable = ", ".join(f"{listing.name} {len(listing.frames)}" for listing in listings)
+        raise TestSetError(f"{root}: frames {frames} every {every} keeps no frame (usable frames: {usable})")
+    first = read_sequence_frame(chosen[0])  # a bad first file fails before anything is written
+    assert first.K is not None  # read_sequence_frame always gives K
+    files: list[dict[str, Any]] = []
+    load = _stored_sequence_frames(chosen, first, root, files)
+    names = [item.name for item in chosen]
+    indices = np.array([item.position for item in chosen])
+    attrs = {"source": source, "root": str(root.resolve()), "frames": frames, "every": str(every)}
+    record = _write_testset(
+        out, "sequence", first.K, attrs, names, indices, load, compression, progress, force, log, image_K=True
+    )
+    inputs = {
+        "source": source,
+        "root": str(root.resolve()),
+        "frames": frames,
+        "every": every,
+        "camera_options": asdict(options),
+        "sequences": [
+            _sequence_record(listing, root, sum(item.listing is listing for item in chosen)) for listing in listings
+        ],
+        "files": files,
+    }
+    return _write_manifest(out, "sequence", first.K, names, record, inputs)
+
+
+def _stored_sequence_frames(
+    chosen: list[ChosenFrame], first: StoredFrame, root: Path, files: list[dict[str, Any]]
+) -> Iterator[StoredFrame]:
+    """The chosen frames as stored (the first one already read), each file's record appended to `files`."""
+    for k, item in enumerate(chosen):
+        stored = first if k == 0 else read_sequence_frame(item)
+        depth = item.frame.depth
+        assert depth is not None  # read_sequence_frame refuses a frame without depth
+        files.append(
+            {
+                "name": item.name,
+                "rgb": str(item.frame.rgb.relative_to(root)),
+                "rgb_bytes": item.frame.rgb.stat().st_size,
+                "depth": str(depth.relative_to(root)),
+                "depth_bytes": depth.stat().st_size,
+            }
+        )
+        yield stored
+
+
+def _checked_selection(source: str, every: int, frames: str) -> slice:
+    """The slice of usable frames `frames` names; TestSetError for an unknown source, every < 1 or a bad range."""
     if source not in SEQUENCE_TESTSET_SOURCES:
         raise TestSetError(f"source {source!r}: a sequence test set reads {', '.join(SEQUENCE_TESTSET_SOURCES)}")
     if every < 1:
         raise TestSetError(f"every must be >= 1, got {every}")
     try:
-        selected = frame_range(frames)
+        return frame_range(frames)
     except ValueError as err:
         raise TestSetError(str(err)) from None
-    options = camera or CameraOptions()
+
+
+def _sequences_with_depth(
+    source: str, root: Path, options: CameraOptions, log: Callable[[str], None]
+) -> list[SequenceListing]:
+    """The sequences under `root`, each with depth (RawDataError otherwise); their warnings and skipped
+    frames logged."""
     listings = [list_sequence(source, folder, root, options) for folder in find_sequences(source, root)]
     for listing in listings:
         if not listing.has_depth:
@@ -629,45 +688,4 @@ def build_sequence_testset(
                 f"{listing.name}: skipped {len(listing.problems)} frame(s), listed in the manifest "
                 f"(first: {path}: {reason})"
             )
-    chosen = choose_sequence_frames(listings, selected, every)
-    if not chosen:
-        usable = ", ".join(f"{listing.name} {len(listing.frames)}" for listing in listings)
-        raise TestSetError(f"{root}: frames {frames} every {every} keeps no frame (usable frames: {usable})")
-    first = read_sequence_frame(chosen[0])  # a bad first file fails before anything is written
-    assert first.K is not None  # read_sequence_frame always gives K
-    files: list[dict[str, Any]] = []
-
-    def load() -> Iterator[StoredFrame]:
-        for k, item in enumerate(chosen):
-            stored = first if k == 0 else read_sequence_frame(item)
-            depth = item.frame.depth
-            assert depth is not None  # read_sequence_frame refuses a frame without depth
-            files.append(
-                {
-                    "name": item.name,
-                    "rgb": str(item.frame.rgb.relative_to(root)),
-                    "rgb_bytes": item.frame.rgb.stat().st_size,
-                    "depth": str(depth.relative_to(root)),
-                    "depth_bytes": depth.stat().st_size,
-                }
-            )
-            yield stored
-
-    names = [item.name for item in chosen]
-    indices = np.array([item.position for item in chosen])
-    attrs = {"source": source, "root": str(root.resolve()), "frames": frames, "every": str(every)}
-    record = _write_testset(
-        out, "sequence", first.K, attrs, names, indices, load(), compression, progress, force, log, image_K=True
-    )
-    inputs = {
-        "source": source,
-        "root": str(root.resolve()),
-        "frames": frames,
-        "every": every,
-        "camera_options": asdict(options),
-        "sequences": [
-            _sequence_record(listing, root, sum(item.listing is listing for item in chosen)) for listing in listings
-        ],
-        "files": files,
-    }
-    return _write_manifest(out, "sequence", first.K, names, record, inputs)
+    return listings
