@@ -19,7 +19,7 @@ from indoordepth.camera import TRAIN_K
 from indoordepth.evaluate import PROTOCOLS, EvalResult, evaluate
 from indoordepth.inference.point_cloud import write_ply
 from indoordepth.pipeline.frames import resize_nearest
-from indoordepth.pipeline.testset_builders import build_nyu_testset, build_scannet_testset
+from indoordepth.pipeline.testset_builders import WriteOptions, build_nyu_testset, build_scannet_testset
 from indoordepth.pipeline.testset_reader import TestSet
 
 METRICS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "log10", "a1", "a2", "a3", "log_corr")
@@ -92,7 +92,7 @@ def scannet_set(tmp_path_factory: pytest.TempPathFactory) -> Path:
     tmp = tmp_path_factory.mktemp("scannet")
     root, entries = make_scannet_root(tmp / "root", "flat")
     out = tmp / "scannet.h5"
-    build_scannet_testset(root, write_list(tmp / "list.txt", entries), out, progress=False)
+    build_scannet_testset(root, write_list(tmp / "list.txt", entries), out, write=WriteOptions(progress=False))
     return out
 
 
@@ -106,7 +106,9 @@ def test_plane_scene_is_recovered_exactly(tmp_path: Path) -> None:
     rgbs = rng.integers(0, 256, (3, 480, 640, 3), dtype=np.uint8)
     labeled = write_labeled_mat(tmp_path / "labeled.mat", rgbs, depths)
     out = tmp_path / "plane.h5"
-    build_nyu_testset(labeled, write_splits_mat(tmp_path / "splits.mat", [1, 2, 3], []), out, progress=False)
+    build_nyu_testset(
+        labeled, write_splits_mat(tmp_path / "splits.mat", [1, 2, 3], []), out, write=WriteOptions(progress=False)
+    )
     u_net = 16 + (np.arange(320) + 0.5) * 608 / 320 - 0.5  # network column centres in frame pixels
 
     def disparity(i: int) -> np.ndarray:
@@ -250,7 +252,7 @@ def test_images_without_ground_truth_are_excluded(tmp_path: Path) -> None:
         write_labeled_mat(tmp_path / "l.mat", rgbs, depths),
         write_splits_mat(tmp_path / "s.mat", [1, 2], []),
         out,
-        progress=False,
+        write=WriteOptions(progress=False),
     )
     result = evaluate(constant_predictor, out, out_dir=tmp_path / "eval", progress=False)
     assert result.excluded == ["nyu_labeled_2"] and result.num_evaluated == 1

@@ -35,7 +35,7 @@ from indoordepth.cli.prep import main as prep_main
 from indoordepth.evaluate import METRIC_NAMES, PROTOCOLS, compute_depth_metrics, evaluate
 from indoordepth.evaluate.baselines import constant_disparity, layout_prior
 from indoordepth.pipeline.frames import resize_rgb
-from indoordepth.pipeline.testset_builders import build_sequence_testset
+from indoordepth.pipeline.testset_builders import WriteOptions, build_sequence_testset
 from indoordepth.pipeline.testset_reader import TestSet, TestSetError, manifest_path
 from indoordepth.provenance import sha256_file
 
@@ -161,7 +161,9 @@ def test_nyu_sets_hold_one_k_and_no_per_image_dataset(tmp_path: Path) -> None:
 def test_reader_refuses_a_per_image_k_of_the_wrong_shape(tmp_path: Path) -> None:
     write_seven_scenes(tmp_path / "root" / "chess", 2)
     out = tmp_path / "t.h5"
-    build_sequence_testset("7scenes", tmp_path / "root", out, every=1, progress=False, log=lambda line: None)
+    build_sequence_testset(
+        "7scenes", tmp_path / "root", out, every=1, write=WriteOptions(progress=False), log=lambda line: None
+    )
     with h5py.File(out, "a") as f:
         del f["K"]
         f["K"] = np.zeros((2, 3, 4))
@@ -224,7 +226,9 @@ def test_each_image_is_fed_its_own_k_and_the_constant_baseline_is_scored_alike(t
     write_seven_scenes(tmp_path / "root" / "a", 2, intrinsics=(500.0, 500.0, 300.0, 250.0))
     write_seven_scenes(tmp_path / "root" / "b", 2, intrinsics=(600.0, 610.0, 330.0, 230.0), depth_m=4.0)
     out = tmp_path / "t.h5"
-    build_sequence_testset("7scenes", tmp_path / "root", out, every=1, progress=False, log=lambda line: None)
+    build_sequence_testset(
+        "7scenes", tmp_path / "root", out, every=1, write=WriteOptions(progress=False), log=lambda line: None
+    )
     seen: list[Tensor] = []
 
     def recording(images: Tensor, K: Tensor) -> Tensor:
@@ -281,7 +285,9 @@ def test_indoor_eval_baselines_shards_without_depth_is_one_line(
 ) -> None:
     write_seven_scenes(tmp_path / "root" / "chess", 1)
     testset = tmp_path / "t.h5"
-    build_sequence_testset("7scenes", tmp_path / "root", testset, progress=False, log=lambda line: None)
+    build_sequence_testset(
+        "7scenes", tmp_path / "root", testset, write=WriteOptions(progress=False), log=lambda line: None
+    )
     model = write_checkpoint(tmp_path / "model.pt", random_depth_net())
     assert eval_main([str(model), str(testset), "--baselines-shards", str(tiny_shards), "--no-progress"]) == 1
     assert "the shards carry no depth (build them with --with-depth)" in one_error_line(capsys, "indoor-eval")
@@ -296,7 +302,9 @@ def test_indoor_eval_baselines_shards_stores_the_layout_prior_of_shards_with_dep
     assert prep_main(["build-shards", str(tiny_raw_root), str(shards), *TINY_BUILD, "--with-depth"]) == 0
     write_seven_scenes(tmp_path / "root" / "chess", 2)
     testset = tmp_path / "t.h5"
-    build_sequence_testset("7scenes", tmp_path / "root", testset, every=1, progress=False, log=lambda line: None)
+    build_sequence_testset(
+        "7scenes", tmp_path / "root", testset, every=1, write=WriteOptions(progress=False), log=lambda line: None
+    )
     model = write_checkpoint(tmp_path / "model.pt", random_depth_net())
     out = tmp_path / "eval"
     argv = [str(model), str(testset), "--out", str(out), "--baselines-shards", str(shards), "--no-progress"]

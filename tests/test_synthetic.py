@@ -40,7 +40,7 @@ from indoordepth.pipeline.planning import plan_scene
 from indoordepth.pipeline.rawio import list_scene, read_pgm, read_ppm
 from indoordepth.pipeline.sampling import SamplingParams
 from indoordepth.pipeline.splits import NYU_TEST_RAW_RGB, read_scene_list, scene_matches
-from indoordepth.pipeline.testset_builders import build_nyu_testset
+from indoordepth.pipeline.testset_builders import WriteOptions, build_nyu_testset
 from indoordepth.synthetic.raycast import cast
 from indoordepth.synthetic.room import FURNITURE_CLEARANCE_M
 from indoordepth.synthetic.trajectory import (
@@ -307,7 +307,7 @@ def test_labeled_files_have_the_real_layout(tiny_world: Path, tmp_path: Path) ->
     world = json.loads((tiny_world / "world.json").read_text())
     assert [i["index"] for i in world["labeled"]["items"] if i["split"] == "test"] == sorted(test.ravel().astype(int))
     # build-testset reads it as it reads the real file.
-    manifest = build_nyu_testset(labeled, splits, tmp_path / "nyu.h5", progress=False)
+    manifest = build_nyu_testset(labeled, splits, tmp_path / "nyu.h5", write=WriteOptions(progress=False))
     assert manifest["num_images"] == TINY["test_frames"]
 
 

@@ -31,7 +31,7 @@ from indoordepth.camera import RGB_K
 from indoordepth.cli.prep import main as prep_main
 from indoordepth.files import WriteError
 from indoordepth.pipeline.frames import resize_rgb
-from indoordepth.pipeline.testset_builders import SCANNET_K, build_nyu_testset, build_scannet_testset
+from indoordepth.pipeline.testset_builders import SCANNET_K, WriteOptions, build_nyu_testset, build_scannet_testset
 from indoordepth.pipeline.testset_reader import TestSet, TestSetError, manifest_path
 from indoordepth.provenance import sha256_file
 
@@ -115,7 +115,7 @@ def test_a_test_set_that_cannot_be_written_is_one_line_naming_it_and_leaves_no_t
     out = tmp_path / "out" / "nyu.h5"
     out.mkdir(parents=True)  # a folder where the file belongs
     with pytest.raises(WriteError) as caught:
-        build_nyu_testset(labeled, splits, out, progress=False)
+        build_nyu_testset(labeled, splits, out, write=WriteOptions(progress=False))
     assert str(caught.value) == f"{out}: cannot write (Is a directory)"
     assert_only(out.parent, {"nyu.h5"})
 
@@ -138,7 +138,7 @@ def test_a_damaged_labeled_image_is_an_error_of_that_input_not_of_writing(tmp_pa
     splits = write_splits_mat(tmp_path / "splits.mat", [1, 3], [2])
     out = tmp_path / "out" / "nyu.h5"
     with pytest.raises(TestSetError, match=rf"^{labeled}: cannot read labeled image 3 \(.+\)$"):
-        build_nyu_testset(labeled, splits, out, progress=False)
+        build_nyu_testset(labeled, splits, out, write=WriteOptions(progress=False))
     assert_only(out.parent, set())
 
 
@@ -193,7 +193,9 @@ def build_with_file_size_limit(labeled: Path, splits: Path, out: Path, limit: in
 @pytest.mark.slow
 def test_a_test_set_that_fills_the_disk_is_one_line_leaves_no_file_and_does_not_crash(tmp_path: Path) -> None:
     labeled, splits = _nyu_inputs(tmp_path, *nyu_like_frames(6), [1, 3, 4, 5, 6])
-    size = build_nyu_testset(labeled, splits, tmp_path / "whole" / "nyu.h5", progress=False)["bytes"]
+    size = build_nyu_testset(labeled, splits, tmp_path / "whole" / "nyu.h5", write=WriteOptions(progress=False))[
+        "bytes"
+    ]
     for limit in (size // 3, size * 9 // 10):  # early and late in the images
         out = tmp_path / f"out_{limit}" / "nyu.h5"
         done = build_with_file_size_limit(labeled, splits, out, limit)
@@ -242,7 +244,9 @@ def test_a_test_set_under_a_file_is_one_line_naming_it(tmp_path: Path, capsys: p
         assert capsys.readouterr().err == f"indoor-prep build-testset: error: {out}: cannot write (Not a directory)\n"
     root, entries = make_scannet_root(tmp_path / "root", "flat")
     with pytest.raises(WriteError, match=rf"^{notes / 'scannet.h5'}: cannot write \(Not a directory\)$"):
-        build_scannet_testset(root, write_list(tmp_path / "list.txt", entries), notes / "scannet.h5", progress=False)
+        build_scannet_testset(
+            root, write_list(tmp_path / "list.txt", entries), notes / "scannet.h5", write=WriteOptions(progress=False)
+        )
 
 
 def test_a_test_set_in_a_read_only_folder_is_one_line_naming_it(
@@ -272,7 +276,9 @@ def scannet_sets(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         tmp = tmp_path_factory.mktemp(layout)
         root, entries = make_scannet_root(tmp / "root", layout)
         out[layout] = tmp / "scannet.h5"
-        build_scannet_testset(root, write_list(tmp / "list.txt", entries), out[layout], progress=False)
+        build_scannet_testset(
+            root, write_list(tmp / "list.txt", entries), out[layout], write=WriteOptions(progress=False)
+        )
     return out
 
 
@@ -315,7 +321,7 @@ def test_scannet_missing_entries_are_listed_in_one_line(tmp_path: Path) -> None:
     entries = [*entries, "scene0999_00/color/5.jpg"]
     out = tmp_path / "out.h5"
     with pytest.raises(TestSetError) as err:
-        build_scannet_testset(root, write_list(tmp_path / "list.txt", entries), out, progress=False)
+        build_scannet_testset(root, write_list(tmp_path / "list.txt", entries), out, write=WriteOptions(progress=False))
     message = str(err.value)
     assert "\n" not in message and "list.txt: 2 of 4 entries missing under" in message
     assert "scene0011_00/depth/620.png (depth)" in message and "scene0999_00/color/5.jpg (colour)" in message
@@ -328,11 +334,11 @@ def test_scannet_bad_files_leave_nothing_half_written(tmp_path: Path) -> None:
     cv2.imwrite(str(bad), np.zeros((480, 640), np.uint8))
     out = tmp_path / "out.h5"
     with pytest.raises(TestSetError, match=r"scene0707_00_depth_10\.png: depth must be 640×480 uint16 mm"):
-        build_scannet_testset(root, write_list(tmp_path / "list.txt", entries), out, progress=False)
+        build_scannet_testset(root, write_list(tmp_path / "list.txt", entries), out, write=WriteOptions(progress=False))
     assert_only(tmp_path, {"root", "list.txt"})
     write_list(tmp_path / "list.txt", ["scene0011_00/depth/1860.png"])
     with pytest.raises(TestSetError, match=r"list\.txt:2: expected 'scene/color/<frame>\.jpg'"):
-        build_scannet_testset(root, tmp_path / "list.txt", out, progress=False)
+        build_scannet_testset(root, tmp_path / "list.txt", out, write=WriteOptions(progress=False))
 
 
 def test_reader_refuses_other_files(tmp_path: Path) -> None:

@@ -242,7 +242,7 @@ def run_build_testset(args: argparse.Namespace) -> int:
     write = WriteOptions(**given["write"])
     if args.testset == "nyu":
         nyu = NyuSource(**given["source"])
-        m = build_nyu_testset(nyu.labeled, nyu.splits, args.out, write.compression, write.progress, write.force)
+        m = build_nyu_testset(nyu.labeled, nyu.splits, args.out, write)
     elif args.testset == "sequence":
         sequences = SequenceSource(**given["source"])
         try:
@@ -256,15 +256,11 @@ def run_build_testset(args: argparse.Namespace) -> int:
             sequences.every,
             sequences.frames,
             camera,
-            write.compression,
-            write.progress,
-            write.force,
+            write,
         )
     else:
         scannet = ScannetSource(**given["source"])
-        m = build_scannet_testset(
-            scannet.root, scannet.list_file, args.out, write.compression, write.progress, write.force
-        )
+        m = build_scannet_testset(scannet.root, scannet.list_file, args.out, write)
     print(
         f"wrote {args.out}: {m['num_images']} {m['protocol']} test images, {m['bytes'] / 2**20:.1f} MiB, "
         f"sha256 {m['sha256']}; manifest {args.out.with_suffix('.json')}"

@@ -162,6 +162,9 @@ class WriteOptions:
     progress: bool = option(True, help="no progress bar")
 
 
+DEFAULT_WRITE = WriteOptions()  # build-testset's: lzf, a progress bar, no OUT.h5 of other content replaced
+
+
 class StoredFrame(NamedTuple):
     """One test image as stored: (480, 640, 3) uint8 RGB, (480, 640) float32 metres, its own K (sequence sets)."""
 
@@ -237,9 +240,7 @@ def _write_testset(
     names: list[str],
     indices: np.ndarray,
     frames: Iterator[StoredFrame],
-    compression: str,
-    progress: bool,
-    force: bool,
+    write: WriteOptions,
     log: Callable[[str], None],
     image_K: bool = False,
 ) -> dict[str, Any]:
@@ -250,7 +251,7 @@ def _write_testset(
     refused unless force (which says it replaces it).
     """
     out = Path(out)
-    filters = compression_filters(compression)
+    filters = compression_filters(write.compression)
     n = len(names)
     with atomic_path(out) as tmp:
         with _new_hdf5(tmp) as f:
@@ -274,14 +275,14 @@ def _write_testset(
             f.attrs["intrinsics"] = np.array(_intrinsics_vector(K))
             f.attrs["source"] = json.dumps(source, sort_keys=True)
             f.attrs["package_version"] = __version__
-            bar = tqdm(frames, total=n, unit="image", desc=f"{protocol} test set", disable=not progress)
+            bar = tqdm(frames, total=n, unit="image", desc=f"{protocol} test set", disable=not write.progress)
             for i, frame in enumerate(bar):
                 images[i] = frame.rgb
                 depths[i] = frame.depth
                 if Ks is not None:
                     Ks[i] = frame.K
         record: dict[str, Any] = {"file": out.name, "bytes": tmp.stat().st_size, "sha256": sha256_file(tmp)}
-        if check_replace(out, record["sha256"], force):
+        if check_replace(out, record["sha256"], write.force):
             log(f"replacing {out}, a test set of other content (--force)")
         # A manifest left from an earlier build must never describe the new file.
         manifest_path(out).unlink(missing_ok=True)
@@ -359,13 +360,7 @@ def _check_nyu_labeled(f: h5py.File, labeled: Path, indices: np.ndarray) -> None
 
 
 def build_nyu_testset(
-    labeled: Path,
-    splits: Path,
-    out: Path,
-    compression: str = "lzf",
-    progress: bool = True,
-    force: bool = False,
-    log: Callable[[str], None] = print,
+    labeled: Path, splits: Path, out: Path, write: WriteOptions = DEFAULT_WRITE, log: Callable[[str], None] = print
 ) -> dict[str, Any]:
     """NYUv2 labeled v7.3 `.mat` + v5 `splits.mat` → `OUT.h5` of the `testNdxs` images; returns the manifest.
 
@@ -397,7 +392,7 @@ def build_nyu_testset(
                 yield StoredFrame(rgb, depth)
 
         source = {"labeled": str(labeled.resolve()), "splits": str(splits.resolve())}
-        record = _write_testset(out, "nyu", RGB_K, source, names, indices, frames(), compression, progress, force, log)
+        record = _write_testset(out, "nyu", RGB_K, source, names, indices, frames(), write, log)
     inputs = {"labeled": _file_record(labeled), "splits": _file_record(splits)}
     return _write_manifest(out, "nyu", RGB_K, names, record, inputs)
 
@@ -483,13 +478,7 @@ def read_scannet_frame(frame: ScanNetFrame) -> tuple[np.ndarray, np.ndarray, tup
 
 
 def build_scannet_testset(
-    root: Path,
-    list_file: Path,
-    out: Path,
-    compression: str = "lzf",
-    progress: bool = True,
-    force: bool = False,
-    log: Callable[[str], None] = print,
+    root: Path, list_file: Path, out: Path, write: WriteOptions = DEFAULT_WRITE, log: Callable[[str], None] = print
 ) -> dict[str, Any]:
     """ScanNet frames named by `list_file` under `root` → `OUT.h5`; returns the manifest.
 
@@ -518,9 +507,7 @@ def build_scannet_testset(
             yield StoredFrame(rgb, depth)
 
     source = {"root": str(root.resolve()), "list": str(list_file.resolve())}
-    record = _write_testset(
-        out, "scannet", SCANNET_K, source, entries, np.arange(len(entries)), load(), compression, progress, force, log
-    )
+    record = _write_testset(out, "scannet", SCANNET_K, source, entries, np.arange(len(entries)), load(), write, log)
     inputs = {
         "root": str(root.resolve()),
         "list": _file_record(list_file),
@@ -592,9 +579,7 @@ def build_sequence_testset(
     every: int = DEFAULT_EVERY,
     frames: str = ":",
     camera: CameraOptions | None = None,
-    compression: str = "lzf",
-    progress: bool = True,
-    force: bool = False,
+    write: WriteOptions = DEFAULT_WRITE,
     log: Callable[[str], None] = print,
 ) -> dict[str, Any]:
     """Every `every`-th of the usable frames `frames` ('A:B') of each sequence under `root` → `OUT.h5`; returns
@@ -619,9 +604,7 @@ def build_sequence_testset(
     names = [item.name for item in chosen]
     indices = np.array([item.position for item in chosen])
     attrs = {"source": source, "root": str(root.resolve()), "frames": frames, "every": str(every)}
-    record = _write_testset(
-        out, "sequence", first.K, attrs, names, indices, load, compression, progress, force, log, image_K=True
-    )
+    record = _write_testset(out, "sequence", first.K, attrs, names, indices, load, write, log, image_K=True)
     inputs = {
         "source": source,
         "root": str(root.resolve()),

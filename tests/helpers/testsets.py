@@ -12,7 +12,7 @@ import scipy.io
 
 from helpers.frames import nyu_frame
 from helpers.paths import RGBD
-from indoordepth.pipeline.testset_builders import build_nyu_testset
+from indoordepth.pipeline.testset_builders import WriteOptions, build_nyu_testset
 
 NYU_FRAMES = ("1", "4")
 
@@ -61,7 +61,7 @@ def make_nyu_testset(
     labeled = write_labeled_mat(tmp / "labeled.mat", rgbs, depths)
     splits = write_splits_mat(tmp / "splits.mat", list(test), [i for i in range(1, count + 1) if i not in test])
     out = tmp / "nyu_test.h5"
-    build_nyu_testset(labeled, splits, out, progress=False)
+    build_nyu_testset(labeled, splits, out, write=WriteOptions(progress=False))
     return out, rgbs, depths
 
 
