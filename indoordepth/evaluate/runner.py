@@ -119,10 +119,10 @@ def _resolve_protocol(protocol: Protocol | str | None, testset: TestSet) -> Prot
     return get_protocol(protocol) if isinstance(protocol, str) else protocol
 
 
-def _check_arguments(
-    batch_size: int, save_vis: int, save_ply: int, ply_format: str, out_dir: Path | None
-) -> Path | None:
-    """ValueError or EvalError for arguments `evaluate` cannot run with; the output folder as a Path."""
+def _checked_arguments(
+    batch_size: int, save_vis: int, save_ply: int, ply_format: str, out_dir: Path | None, device: str | torch.device
+) -> tuple[Path | None, torch.device]:
+    """ValueError or EvalError for arguments `evaluate` cannot run with; the output folder and the device."""
     if batch_size < 1 or save_vis < 0 or save_ply < 0:
         raise ValueError(
             f"batch_size must be >= 1 and save_vis, save_ply >= 0, got {batch_size}, {save_vis}, {save_ply}"
@@ -131,10 +131,11 @@ def _check_arguments(
         raise ValueError(f"ply_format must be one of {PLY_FORMATS}, got {ply_format!r}")
     if (save_vis or save_ply) and out_dir is None:
         raise ValueError("save_vis and save_ply need out_dir")
+    device = torch.device(device)
     out_dir = Path(out_dir) if out_dir is not None else None
     if out_dir is not None and out_dir.exists() and not out_dir.is_dir():
         raise EvalError(f"{out_dir}: the output folder (--out) is a file")
-    return out_dir
+    return out_dir, device
 
 
 def _announce(proto: Protocol, testset: TestSet) -> None:
@@ -202,9 +203,8 @@ def evaluate(
     same protocol; their means are `result.baselines[name]`, stored in metrics.json under the name.
     The protocol line is printed; the table is `result.format_table()`.
     """
-    out_dir = _check_arguments(batch_size, save_vis, save_ply, ply_format, out_dir)
     start = time.perf_counter()
-    device = torch.device(device)
+    out_dir, device = _checked_arguments(batch_size, save_vis, save_ply, ply_format, out_dir, device)
     with TestSet(testset_path) as testset:
         manifest = testset.verify()  # the bytes scored are the ones its manifest (and metrics.json) name
         proto = _resolve_protocol(protocol, testset)
