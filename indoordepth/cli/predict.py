@@ -36,9 +36,11 @@ from pathlib import Path
 
 from indoordepth.camera import MAX_DEPTH_M
 from indoordepth.cli.args import HelpFormatter, OneLineParser, UsageError, run_command
+from indoordepth.inference.input_files import InputError, iter_inputs
 from indoordepth.inference.model_size import memory_problem
 from indoordepth.inference.onnx_format import is_onnx_path
-from indoordepth.inference.predict import MAX_PNG_DEPTH_M, DepthFunction, InputError, iter_inputs, predict_inputs
+from indoordepth.inference.output_files import MAX_PNG_DEPTH_M
+from indoordepth.inference.predict import DepthFunction, predict_inputs
 from indoordepth.network_size import size_text
 from indoordepth.options import positive_int
 
@@ -110,9 +112,9 @@ def build_parser() -> argparse.ArgumentParser:
 def load_torch_model(args: argparse.Namespace) -> tuple[DepthFunction, tuple[int, int] | None]:
     """The depth function of a run, checkpoint or .pt export on --device, saying what was loaded, and the
     size it runs the network at when that takes the machine's memory (on the CPU; else None)."""
-    from indoordepth.devices import resolve_device
     from indoordepth.inference.model_file import open_depth_net
     from indoordepth.inference.predict_torch import predict_depth
+    from indoordepth.machine import resolve_device
 
     model = open_depth_net(args.checkpoint, resolve_device(args.device))
     print(model.summary())

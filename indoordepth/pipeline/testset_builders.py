@@ -162,6 +162,9 @@ class WriteOptions:
     progress: bool = option(True, help="no progress bar")
 
 
+DEFAULT_WRITE = WriteOptions()  # build-testset's: lzf, a progress bar, no OUT.h5 of other content replaced
+
+
 class StoredFrame(NamedTuple):
     """One test image as stored: (480, 640, 3) uint8 RGB, (480, 640) float32 metres, its own K (sequence sets)."""
 
@@ -237,9 +240,7 @@ def _write_testset(
     names: list[str],
     indices: np.ndarray,
     frames: Iterator[StoredFrame],
-    compression: str,
-    progress: bool,
-    force: bool,
+    write: WriteOptions,
     log: Callable[[str], None],
     image_K: bool = False,
 ) -> dict[str, Any]:
@@ -250,7 +251,7 @@ def _write_testset(
     refused unless force (which says it replaces it).
     """
     out = Path(out)
-    filters = compression_filters(compression)
+    filters = compression_filters(write.compression)
     n = len(names)
     with atomic_path(out) as tmp:
         with _new_hdf5(tmp) as f:
@@ -274,14 +275,14 @@ def _write_testset(
             f.attrs["intrinsics"] = np.array(_intrinsics_vector(K))
             f.attrs["source"] = json.dumps(source, sort_keys=True)
             f.attrs["package_version"] = __version__
-            bar = tqdm(frames, total=n, unit="image", desc=f"{protocol} test set", disable=not progress)
+            bar = tqdm(frames, total=n, unit="image", desc=f"{protocol} test set", disable=not write.progress)
             for i, frame in enumerate(bar):
                 images[i] = frame.rgb
                 depths[i] = frame.depth
                 if Ks is not None:
                     Ks[i] = frame.K
         record: dict[str, Any] = {"file": out.name, "bytes": tmp.stat().st_size, "sha256": sha256_file(tmp)}
-        if check_replace(out, record["sha256"], force):
+        if check_replace(out, record["sha256"], write.force):
             log(f"replacing {out}, a test set of other content (--force)")
         # A manifest left from an earlier build must never describe the new file.
         manifest_path(out).unlink(missing_ok=True)
@@ -359,13 +360,7 @@ def _check_nyu_labeled(f: h5py.File, labeled: Path, indices: np.ndarray) -> None
 
 
 def build_nyu_testset(
-    labeled: Path,
-    splits: Path,
-    out: Path,
-    compression: str = "lzf",
-    progress: bool = True,
-    force: bool = False,
-    log: Callable[[str], None] = print,
+    labeled: Path, splits: Path, out: Path, write: WriteOptions = DEFAULT_WRITE, log: Callable[[str], None] = print
 ) -> dict[str, Any]:
     """NYUv2 labeled v7.3 `.mat` + v5 `splits.mat` → `OUT.h5` of the `testNdxs` images; returns the manifest.
 
@@ -397,7 +392,7 @@ def build_nyu_testset(
                 yield StoredFrame(rgb, depth)
 
         source = {"labeled": str(labeled.resolve()), "splits": str(splits.resolve())}
-        record = _write_testset(out, "nyu", RGB_K, source, names, indices, frames(), compression, progress, force, log)
+        record = _write_testset(out, "nyu", RGB_K, source, names, indices, frames(), write, log)
     inputs = {"labeled": _file_record(labeled), "splits": _file_record(splits)}
     return _write_manifest(out, "nyu", RGB_K, names, record, inputs)
 
@@ -483,13 +478,7 @@ def read_scannet_frame(frame: ScanNetFrame) -> tuple[np.ndarray, np.ndarray, tup
 
 
 def build_scannet_testset(
-    root: Path,
-    list_file: Path,
-    out: Path,
-    compression: str = "lzf",
-    progress: bool = True,
-    force: bool = False,
-    log: Callable[[str], None] = print,
+    root: Path, list_file: Path, out: Path, write: WriteOptions = DEFAULT_WRITE, log: Callable[[str], None] = print
 ) -> dict[str, Any]:
     """ScanNet frames named by `list_file` under `root` → `OUT.h5`; returns the manifest.
 
@@ -518,9 +507,7 @@ def build_scannet_testset(
             yield StoredFrame(rgb, depth)
 
     source = {"root": str(root.resolve()), "list": str(list_file.resolve())}
-    record = _write_testset(
-        out, "scannet", SCANNET_K, source, entries, np.arange(len(entries)), load(), compression, progress, force, log
-    )
+    record = _write_testset(out, "scannet", SCANNET_K, source, entries, np.arange(len(entries)), load(), write, log)
     inputs = {
         "root": str(root.resolve()),
         "list": _file_record(list_file),
@@ -592,9 +579,7 @@ def build_sequence_testset(
     every: int = DEFAULT_EVERY,
     frames: str = ":",
     camera: CameraOptions | None = None,
-    compression: str = "lzf",
-    progress: bool = True,
-    force: bool = False,
+    write: WriteOptions = DEFAULT_WRITE,
     log: Callable[[str], None] = print,
 ) -> dict[str, Any]:
     """Every `every`-th of the usable frames `frames` ('A:B') of each sequence under `root` → `OUT.h5`; returns
@@ -605,15 +590,72 @@ def build_sequence_testset(
     """
     root, out = Path(root), Path(out)
     _check_output_folder(out)
+    selected = _checked_selection(source, every, frames)
+    options = camera or CameraOptions()
+    listings = _sequences_with_depth(source, root, options, log)
+    chosen = choose_sequence_frames(listings, selected, every)
+    if not chosen:
+        usable = ", ".join(f"{listing.name} {len(listing.frames)}" for listing in listings)
+        raise TestSetError(f"{root}: frames {frames} every {every} keeps no frame (usable frames: {usable})")
+    first = read_sequence_frame(chosen[0])  # a bad first file fails before anything is written
+    assert first.K is not None  # read_sequence_frame always gives K
+    files: list[dict[str, Any]] = []
+    load = _stored_sequence_frames(chosen, first, root, files)
+    names = [item.name for item in chosen]
+    indices = np.array([item.position for item in chosen])
+    attrs = {"source": source, "root": str(root.resolve()), "frames": frames, "every": str(every)}
+    record = _write_testset(out, "sequence", first.K, attrs, names, indices, load, write, log, image_K=True)
+    inputs = {
+        "source": source,
+        "root": str(root.resolve()),
+        "frames": frames,
+        "every": every,
+        "camera_options": asdict(options),
+        "sequences": [
+            _sequence_record(listing, root, sum(item.listing is listing for item in chosen)) for listing in listings
+        ],
+        "files": files,
+    }
+    return _write_manifest(out, "sequence", first.K, names, record, inputs)
+
+
+def _stored_sequence_frames(
+    chosen: list[ChosenFrame], first: StoredFrame, root: Path, files: list[dict[str, Any]]
+) -> Iterator[StoredFrame]:
+    """The chosen frames as stored (the first one already read), each file's record appended to `files`."""
+    for k, item in enumerate(chosen):
+        stored = first if k == 0 else read_sequence_frame(item)
+        depth = item.frame.depth
+        assert depth is not None  # read_sequence_frame refuses a frame without depth
+        files.append(
+            {
+                "name": item.name,
+                "rgb": str(item.frame.rgb.relative_to(root)),
+                "rgb_bytes": item.frame.rgb.stat().st_size,
+                "depth": str(depth.relative_to(root)),
+                "depth_bytes": depth.stat().st_size,
+            }
+        )
+        yield stored
+
+
+def _checked_selection(source: str, every: int, frames: str) -> slice:
+    """The slice of usable frames `frames` names; TestSetError for an unknown source, every < 1 or a bad range."""
     if source not in SEQUENCE_TESTSET_SOURCES:
         raise TestSetError(f"source {source!r}: a sequence test set reads {', '.join(SEQUENCE_TESTSET_SOURCES)}")
     if every < 1:
         raise TestSetError(f"every must be >= 1, got {every}")
     try:
-        selected = frame_range(frames)
+        return frame_range(frames)
     except ValueError as err:
         raise TestSetError(str(err)) from None
-    options = camera or CameraOptions()
+
+
+def _sequences_with_depth(
+    source: str, root: Path, options: CameraOptions, log: Callable[[str], None]
+) -> list[SequenceListing]:
+    """The sequences under `root`, each with depth (RawDataError otherwise); their warnings and skipped
+    frames logged."""
     listings = [list_sequence(source, folder, root, options) for folder in find_sequences(source, root)]
     for listing in listings:
         if not listing.has_depth:
@@ -629,45 +671,4 @@ def build_sequence_testset(
                 f"{listing.name}: skipped {len(listing.problems)} frame(s), listed in the manifest "
                 f"(first: {path}: {reason})"
             )
-    chosen = choose_sequence_frames(listings, selected, every)
-    if not chosen:
-        usable = ", ".join(f"{listing.name} {len(listing.frames)}" for listing in listings)
-        raise TestSetError(f"{root}: frames {frames} every {every} keeps no frame (usable frames: {usable})")
-    first = read_sequence_frame(chosen[0])  # a bad first file fails before anything is written
-    assert first.K is not None  # read_sequence_frame always gives K
-    files: list[dict[str, Any]] = []
-
-    def load() -> Iterator[StoredFrame]:
-        for k, item in enumerate(chosen):
-            stored = first if k == 0 else read_sequence_frame(item)
-            depth = item.frame.depth
-            assert depth is not None  # read_sequence_frame refuses a frame without depth
-            files.append(
-                {
-                    "name": item.name,
-                    "rgb": str(item.frame.rgb.relative_to(root)),
-                    "rgb_bytes": item.frame.rgb.stat().st_size,
-                    "depth": str(depth.relative_to(root)),
-                    "depth_bytes": depth.stat().st_size,
-                }
-            )
-            yield stored
-
-    names = [item.name for item in chosen]
-    indices = np.array([item.position for item in chosen])
-    attrs = {"source": source, "root": str(root.resolve()), "frames": frames, "every": str(every)}
-    record = _write_testset(
-        out, "sequence", first.K, attrs, names, indices, load(), compression, progress, force, log, image_K=True
-    )
-    inputs = {
-        "source": source,
-        "root": str(root.resolve()),
-        "frames": frames,
-        "every": every,
-        "camera_options": asdict(options),
-        "sequences": [
-            _sequence_record(listing, root, sum(item.listing is listing for item in chosen)) for listing in listings
-        ],
-        "files": files,
-    }
-    return _write_manifest(out, "sequence", first.K, names, record, inputs)
+    return listings

@@ -12,7 +12,7 @@ Stages:
 
 A re-run skips the shards whose record, checksum and raw input (names and sizes of every planned
 file, and sha256 with --hash-inputs) still match, so a killed build resumes and a changed raw frame
-is rebuilt. One build holds OUT_DIR at a time (`manifest.hold_folder`). A shard file that no record
+is rebuilt. One build holds OUT_DIR at a time (`build_folder.hold_folder`). A shard file that no record
 of this folder describes is never overwritten. A write that fails (a full disk) removes the partial
 shard and stops with one line. The worker processes exit when the build process dies, even by
 kill -9.
@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -30,7 +30,13 @@ from typing import Any
 from tqdm import tqdm
 
 from indoordepth.files import atomic_path, atomic_write_json, make_folder, remove_stale_temporaries
-from indoordepth.pipeline import manifest as manifest_mod
+from indoordepth.pipeline.build_folder import (
+    build_record_path,
+    hold_folder,
+    refuse_foreign_manifest,
+    refuse_unrecorded_shard,
+)
+from indoordepth.pipeline.manifest import ManifestInput, make_manifest, shard_counts
 from indoordepth.pipeline.planning import (
     BuildError,
     BuildPlan,
@@ -42,7 +48,7 @@ from indoordepth.pipeline.planning import (
     SourceParams,
     make_plan,
 )
-from indoordepth.pipeline.processing import input_change, parallel_results
+from indoordepth.pipeline.processing import SceneResult, input_change, parallel_results
 from indoordepth.pipeline.sequences import CameraOptions
 from indoordepth.pipeline.shards import (
     ShardWriter,
@@ -52,7 +58,7 @@ from indoordepth.provenance import sha256_file, sha256_json
 
 
 def _record_path(out_dir: Path, shard: ShardPlan) -> Path:
-    return manifest_mod.build_record_path(out_dir, shard.name)
+    return build_record_path(out_dir, shard.name)
 
 
 def _shard_key(shard: ShardPlan, config: PrepConfig, hash_inputs: bool) -> str:
@@ -136,6 +142,20 @@ class BuildSummary:
     seconds: float
 
 
+@dataclass
+class _Progress:
+    """build-shards' bar over the frames to process, with the scenes done of `scenes` as its postfix."""
+
+    bar: tqdm
+    scenes: int
+    done: int = 0
+
+    def scene_done(self, frames: int) -> None:
+        self.done += 1
+        self.bar.set_postfix(scenes=f"{self.done}/{self.scenes}", refresh=False)
+        self.bar.update(frames)
+
+
 def write_shards(
     plan: BuildPlan, out_dir: Path, config: PrepConfig, options: RunOptions, log: Callable[[str], None] = print
 ) -> tuple[list[dict], int, int]:
@@ -151,11 +171,7 @@ def write_shards(
             records[shard.index] = record
         else:
             todo.append(shard)
-    shard_dir = out_dir / "shards"
-    make_folder(shard_dir)
-    for shard in todo:
-        manifest_mod.refuse_unrecorded_shard(out_dir, f"shards/{shard.name}.h5", "use another OUT_DIR")
-        remove_stale_temporaries(shard_dir / f"{shard.name}.h5")
+    _prepare_shard_folder(out_dir, todo)
     if records:
         log(f"reusing {len(records)} verified shard(s), building {len(todo)}")
     scenes = [sc for sh in todo for sc in sh.scenes]
@@ -167,40 +183,10 @@ def write_shards(
         dynamic_ncols=True,
     )
     results = parallel_results(scenes, config, options)
-    done_scenes = 0
+    progress = _Progress(bar, len(scenes))
     try:
         for shard in todo:
-            final = shard_dir / f"{shard.name}.h5"
-            scene_records, skipped, inputs = [], [], {}
-            with atomic_path(final) as tmp:
-                with ShardWriter(
-                    tmp, config.compression, config.with_depth, config.fingerprint(), config.source.footage
-                ) as writer:
-                    for scene in shard.scenes:
-                        result = next(results)
-                        if result.arrays is not None:
-                            writer.add_scene(result.arrays)
-                            scene_records.append({**result.record, "shard": final.name})
-                        skipped += result.skipped
-                        inputs[scene.name] = result.inputs
-                        done_scenes += 1
-                        bar.set_postfix(scenes=f"{done_scenes}/{len(scenes)}", refresh=False)
-                        bar.update(len(scene.frames))
-                # The record first: a kill before the rename leaves a record without its file (rebuilt).
-                record = {
-                    "file": f"shards/{final.name}",
-                    "index": shard.index,
-                    "key": keys[shard.index],
-                    "sha256": sha256_file(tmp),
-                    "content_sha256": content_sha256(tmp),
-                    "bytes": tmp.stat().st_size,
-                    **manifest_mod.shard_counts(tmp),
-                    "scenes": scene_records,
-                    "skipped": skipped,
-                    "inputs": inputs,
-                }
-                atomic_write_json(_record_path(out_dir, shard), record)
-            records[shard.index] = record
+            records[shard.index] = _write_shard(out_dir, shard, keys[shard.index], config, results, progress)
     finally:
         bar.close()
         if hasattr(results, "close"):
@@ -208,13 +194,60 @@ def write_shards(
     return [records[i] for i in sorted(records)], len(todo), len(mine) - len(todo)
 
 
-def manifest_input(
-    plan: BuildPlan, plan_sha256: str, config: PrepConfig, options: RunOptions
-) -> manifest_mod.ManifestInput:
+def _prepare_shard_folder(out_dir: Path, todo: list[ShardPlan]) -> None:
+    """OUT_DIR/shards created; for each shard to build, a file no build recorded refused, stale temporaries removed."""
+    shard_dir = out_dir / "shards"
+    make_folder(shard_dir)
+    for shard in todo:
+        refuse_unrecorded_shard(out_dir, f"shards/{shard.name}.h5", "use another OUT_DIR")
+        remove_stale_temporaries(shard_dir / f"{shard.name}.h5")
+
+
+def _write_shard(
+    out_dir: Path,
+    shard: ShardPlan,
+    key: str,
+    config: PrepConfig,
+    results: Iterator[SceneResult],
+    progress: _Progress,
+) -> dict[str, Any]:
+    """One shard from the next processed scenes of `results`, its build record written before its rename."""
+    final = out_dir / "shards" / f"{shard.name}.h5"
+    scene_records, skipped, inputs = [], [], {}
+    with atomic_path(final) as tmp:
+        with ShardWriter(
+            tmp, config.compression, config.with_depth, config.fingerprint(), config.source.footage
+        ) as writer:
+            for scene in shard.scenes:
+                result = next(results)
+                if result.arrays is not None:
+                    writer.add_scene(result.arrays)
+                    scene_records.append({**result.record, "shard": final.name})
+                skipped += result.skipped
+                inputs[scene.name] = result.inputs
+                progress.scene_done(len(scene.frames))
+        # The record first: a kill before the rename leaves a record without its file (rebuilt).
+        record = {
+            "file": f"shards/{final.name}",
+            "index": shard.index,
+            "key": key,
+            "sha256": sha256_file(tmp),
+            "content_sha256": content_sha256(tmp),
+            "bytes": tmp.stat().st_size,
+            **shard_counts(tmp),
+            "scenes": scene_records,
+            "skipped": skipped,
+            "inputs": inputs,
+        }
+        atomic_write_json(_record_path(out_dir, shard), record)
+    return record
+
+
+def manifest_input(plan: BuildPlan, plan_sha256: str, config: PrepConfig, options: RunOptions) -> ManifestInput:
     """What the manifest of this partition records about the build besides its shards (`plan_sha256`:
     `plan.digest()`)."""
     index, count = options.partition
-    return manifest_mod.ManifestInput(
+    return ManifestInput(
         input_root=str(Path(plan.root).resolve()),
         parameters=config.as_dict(),
         params_sha256=config.fingerprint(),
@@ -254,7 +287,7 @@ def build_shards(
         )
     check_source_options(config)
     manifest_path = out_dir / "manifest.json"
-    manifest_mod.refuse_foreign_manifest(manifest_path, root, config.as_dict(), options.partition)
+    refuse_foreign_manifest(manifest_path, root, config.as_dict(), options.partition)
     plan = make_plan(root, config, include, exclude, options.strict)
     for warning in plan.warnings:
         log(f"warning: {warning}" if warning.startswith("no intrinsics") else warning)
@@ -266,8 +299,8 @@ def build_shards(
             f"folder under {root} (misspelt, or not unpacked?): {', '.join(plan.unmatched[:10])}"
             + (f", … ({len(plan.unmatched) - 10} more)" if len(plan.unmatched) > 10 else "")
         )
-    with manifest_mod.hold_folder(out_dir, "build-shards"):
-        manifest_mod.refuse_foreign_manifest(manifest_path, root, config.as_dict(), options.partition, plan_sha256)
+    with hold_folder(out_dir, "build-shards"):
+        refuse_foreign_manifest(manifest_path, root, config.as_dict(), options.partition, plan_sha256)
         log(
             f"{len(plan.scenes)} scenes, {sum(len(s.samples) for s in plan.scenes)} planned samples, "
             f"{sum(len(s.frames) for s in plan.scenes)} frames to decode, {len(plan.shards)} shard(s)"
@@ -275,6 +308,6 @@ def build_shards(
         )
         described = manifest_input(plan, plan_sha256, config, options)
         records, written, reused = write_shards(plan, out_dir, config, options, log)
-        manifest = manifest_mod.make_manifest(described, records)
+        manifest = make_manifest(described, records)
         atomic_write_json(manifest_path, manifest)
     return BuildSummary(manifest_path, manifest, written, reused, time.perf_counter() - start)
