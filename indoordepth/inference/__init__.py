@@ -1,5 +1,5 @@
 """Inference: a trained depth model's files, its input, its depth, and `indoor-predict`'s images in and depth files out.
 
 Nothing here imports training; this file imports nothing, so that the torch-free modules (predict,
-predict_onnx, onnx_format, point_cloud) load without torch.
+input_files, output_files, predict_onnx, onnx_format, resample, point_cloud) load without torch.
 """
