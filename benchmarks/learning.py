@@ -40,6 +40,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import torch
 
@@ -62,7 +63,7 @@ from indoordepth.inference import model_file
 from indoordepth.inference.disparity import network_disparity
 from indoordepth.model.depth_net import DepthNet
 from indoordepth.pictures import write_png
-from indoordepth.synthetic.world import demo_build_config
+from indoordepth.synthetic.world import WorldParams, demo_build_config
 from indoordepth.training import checkpoint
 from indoordepth.training.diagnostics import WorldData, depth_supervised, depth_through_true_poses
 
@@ -74,7 +75,7 @@ def picked(metrics: dict) -> dict:
 
 
 def trained_row(
-    world: World, run_dir: Path, steps: int, extra: list[str], threads: int, timings: dict[str, float]
+    world: World, run_dir: Path, steps: int, extra: dict[str, Any], threads: int, timings: dict[str, float]
 ) -> dict:
     """Train and evaluate one row (reused when run_dir already holds its evaluation), with its health
     and its pose against the truth."""
@@ -91,9 +92,9 @@ def trained_row(
     return row
 
 
-def world_in(folder: Path, world_args: list[str], timings: dict[str, float]) -> World:
+def world_in(folder: Path, params: WorldParams, timings: dict[str, float]) -> World:
     world = World.at(folder)
-    return world if world.exists() else prepare_world(folder, timings, progress=False, world_args=world_args)
+    return world if world.exists() else prepare_world(folder, timings, progress=False, params=params)
 
 
 def floors(world: World) -> dict[str, dict]:
@@ -107,11 +108,11 @@ def seeds_study(out: Path, args: argparse.Namespace, timings: dict[str, float]) 
     rows = {}
     for world_seed in args.world_seeds:
         folder = out / f"world{world_seed}"
-        world = world_in(folder, ["--seed", str(world_seed)], timings)
+        world = world_in(folder, WorldParams(seed=world_seed), timings)
         for threads in args.threads:
             for seed in args.seeds:
                 name = f"world{world_seed}_seed{seed}_threads{threads}"
-                rows[name] = trained_row(world, folder / name, args.steps, ["--seed", str(seed)], threads, timings)
+                rows[name] = trained_row(world, folder / name, args.steps, {"seed": seed}, threads, timings)
         for name, row in floors(world).items():
             rows[f"world{world_seed}_{name}"] = row
     for name, row in rows.items():
@@ -122,7 +123,7 @@ def seeds_study(out: Path, args: argparse.Namespace, timings: dict[str, float]) 
 
 def rooms_study(out: Path, args: argparse.Namespace, timings: dict[str, float]) -> dict[str, dict]:
     folder = out / "rooms_world0"
-    world = world_in(folder, ["--scenes", str(max(args.rooms)), "--frames", str(args.room_frames)], timings)
+    world = world_in(folder, WorldParams(scenes=max(args.rooms), frames=args.room_frames), timings)
     rows = floors(world)
     for count in args.rooms:
         shards = folder / f"shards_{count}rooms"
@@ -148,7 +149,7 @@ def rooms_study(out: Path, args: argparse.Namespace, timings: dict[str, float]) 
             subset,
             folder / f"rooms{count}",
             args.steps,
-            ["--seed", "0", "--val-samples", "64", "--val-shards", str(shards)],
+            {"seed": 0, "val_samples": 64, "val_shards": (str(shards),)},
             max(args.threads),
             timings,
         )
@@ -184,7 +185,7 @@ def test_metrics(depth_net: torch.nn.Module, world: World, size: tuple[int, int]
 
 def curve_study(out: Path, args: argparse.Namespace, timings: dict[str, float]) -> dict[str, dict]:
     folder = out / "world0"
-    world = world_in(folder, ["--seed", "0"], timings)
+    world = world_in(folder, WorldParams(seed=0), timings)
     size = (DEMO_TRAINING["image_width"], DEMO_TRAINING["image_height"])
     read_at = list(range(args.curve_every, args.curve_steps + 1, args.curve_every))
     run_dir = folder / f"curve_full_{args.curve_steps}"
@@ -196,7 +197,7 @@ def curve_study(out: Path, args: argparse.Namespace, timings: dict[str, float]) 
             run_dir,
             args.curve_steps,
             DEMO_TRAINING,
-            ["--seed", "0", "--keep-checkpoints", "--checkpoint-every", str(args.curve_every)],
+            {"seed": 0, "keep_checkpoints": True, "checkpoint_every": args.curve_every},
             timings,
             "curve full",
             progress=False,

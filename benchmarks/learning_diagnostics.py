@@ -47,6 +47,7 @@ from indoordepth.evaluate import evaluate
 from indoordepth.evaluate.baselines import constant_baseline, layout_prior
 from indoordepth.inference.disparity import network_disparity
 from indoordepth.model.depth_net import DepthNet
+from indoordepth.synthetic.world import WorldParams
 from indoordepth.training.diagnostics import (
     WorldData,
     depth_supervised,
@@ -114,7 +115,7 @@ def main() -> None:
         timings: dict[str, float] = {}
         world = World.at(out)
         if not world.exists():
-            world = prepare_world(out, timings, progress=False, world_args=["--seed", str(args.world_seed)])
+            world = prepare_world(out, timings, progress=False, params=WorldParams(seed=args.world_seed))
         description = json.loads((world.root / "world.json").read_text())
         data = WorldData.open(world.shards, description["seed"], description["preset"])
         base = dict(

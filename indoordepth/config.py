@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from indoordepth.camera import FLIP_CONVENTIONS, TRAIN_HEIGHT, TRAIN_WIDTH
+from indoordepth.devices import DEVICE_HELP
 from indoordepth.errors import IndoorDepthError
 from indoordepth.machine import available_cpus
 from indoordepth.model.depth_net import DISPARITY_EPS
@@ -29,17 +30,7 @@ from indoordepth.model.pose_net import (
 from indoordepth.model.resnet import RESNET_DEPTHS
 from indoordepth.model.view_synthesis import POSE_CHAINS
 from indoordepth.network_size import network_size_problem, parse_size
-from indoordepth.options import (
-    Option,
-    field_option,
-    file_relative_paths,
-    flag_of,
-    flat_config,
-    option,
-    read_config_mapping,
-    section_fields,
-    yaml_boolean_hint,
-)
+from indoordepth.options import Option, field_option, flag_of, option, read_options_file, section_fields, typed_value
 
 # The choices of options whose modules sit above this one (training/), declared here so that
 # reading a config (as inference does) loads nothing of training.
@@ -272,7 +263,7 @@ class RuntimeConfig:
     """Where and how a run executes, and when it logs, checkpoints, validates and stops."""
 
     seed: int = option(0, help="run seed (model init, shuffle, augmentation, key sets)")
-    device: str = option("auto", help="auto (CUDA if present), cpu, cuda or cuda:N", resumable=True)
+    device: str = option("auto", help=DEVICE_HELP, resumable=True)
     amp: str = option(
         "auto",
         help="mixed precision: auto = bf16 (fp16 + grad scaler without bf16) on CUDA, off on CPU",
@@ -433,47 +424,12 @@ def flag(name: str) -> str:
     return flag_of(FIELDS[name][1])
 
 
-_KINDS = {"int": "an integer", "float": "a number", "str": "a string", "bool": "true or false"}
-
-
 def field_value(name: str, value: Any) -> Any:
-    """`value` as field `name`'s type (a list as a tuple), or ConfigError naming the field."""
-    kind = str(FIELDS[name][1].type)
-    optional = kind.endswith(" | None")
-    kind = kind.removesuffix(" | None")
-    if value is None:
-        if optional:
-            return None
-        raise ConfigError(f"{name} needs a value, got null")
-    if not kind.startswith("tuple["):
-        value = _scalar(name, value, kind)
-        message = _choice_error(FIELDS[name][1], value)
-        if message is not None:
-            raise ConfigError(message)
-        return value
-    item = kind[len("tuple[") :].split(",")[0]
-    if isinstance(value, str) and item == "str":
-        return (value,)  # one folder
-    if not isinstance(value, (list, tuple)):
-        raise ConfigError(f"{name} must be a list of {item} values, got {value!r}")
-    return tuple(_scalar(name, v, item) for v in value)
-
-
-def _scalar(name: str, value: Any, kind: str) -> Any:
-    if kind == "float" and isinstance(value, str):  # YAML 1.1 reads 1e-4 (no dot) as a string
-        try:
-            value = float(value)
-        except ValueError:
-            pass
-    ok = {
-        "int": isinstance(value, int) and not isinstance(value, bool),
-        "float": isinstance(value, (int, float)) and not isinstance(value, bool),
-        "str": isinstance(value, str),
-        "bool": isinstance(value, bool),
-    }[kind]
-    if not ok:
-        raise ConfigError(f"{name} must be {_KINDS[kind]}, got {value!r}{yaml_boolean_hint(value, kind)}")
-    return float(value) if kind == "float" else value
+    """`value` as field `name`'s type (`options.typed_value`), or ConfigError naming the field."""
+    try:
+        return typed_value(FIELDS[name][1], value)
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
 
 
 def _flatten(values: dict[str, Any]) -> dict[str, Any]:
@@ -486,17 +442,9 @@ def _flatten(values: dict[str, Any]) -> dict[str, Any]:
 
 
 def read_config_file(path: Path) -> dict[str, Any]:
-    """The flat values of a YAML or JSON experiment file (`options.flat_config`), checked against the
-    config's fields, the relative paths read from the file's folder (`options.file_relative_paths`)."""
-    flat = flat_config(read_config_mapping(Path(path), ConfigError), SECTIONS, FIELDS, path, ConfigError)
-    values = {}
-    for name, value in flat.items():
-        try:
-            checked = field_value(name, value)
-        except ConfigError as err:
-            raise ConfigError(f"{path}: {err}") from err
-        values[name] = file_relative_paths(name, FIELDS[name][1], checked, path, ConfigError)
-    return values
+    """The flat values of a YAML or JSON experiment file, checked against the config's fields
+    (`options.read_options_file`)."""
+    return read_options_file(path, SECTIONS, FIELDS, ConfigError)
 
 
 # Fields that name files or folders (`Option.path`): recorded absolute, so that a run resumes from any folder.

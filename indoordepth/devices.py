@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
-import torch
+from typing import TYPE_CHECKING
 
 from indoordepth.errors import IndoorDepthError
 
+if TYPE_CHECKING:
+    import torch
+
+# Every --device option's help; the module loads torch only to resolve a device (indoor-predict's
+# ONNX path never does).
 DEVICE_HELP = "auto (CUDA if present), cpu, cuda or cuda:N"
 
 
@@ -18,6 +23,8 @@ def resolve_device(name: str, local_rank: int = 0, distributed: bool = False) ->
 
     'auto' and, under torchrun, a bare 'cuda' take the process's LOCAL_RANK GPU.
     """
+    import torch
+
     if name == "auto":
         return torch.device(f"cuda:{local_rank}" if torch.cuda.is_available() else "cpu")
     try:

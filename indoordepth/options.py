@@ -27,16 +27,19 @@ class Option:
 
     flag: the option ("--lr"), None for the field's own name ("--" + name with dashes; "--no-…"
     for a boolean whose default is True); "" for a field with no option of its own (set through
-    another's `sets`). parse: text → value (defaults to the field's type). sets: the fields a
-    parsed tuple fills (e.g. --image-size WxH fills image_width, image_height). const: the value of
-    the flag given alone (nargs "?"). shortcuts: extra flags that set the field to a value.
-    resumable: the option may change when a run is resumed. path: its value names files or folders
-    (recorded absolute). networks: the networks whose weights' meaning it decides ("depth_net",
-    "pose_net"): a weights file's value and the run's must agree.
+    another's `sets`); a word without dashes for a positional, its metavar ("SHARD_DIR"). aliases:
+    further spellings of the option. parse: text → value (defaults to the field's type). sets: the
+    fields a parsed tuple fills (e.g. --image-size WxH fills image_width, image_height). const: the
+    value of the flag given alone (nargs "?"). default_text: the default --help shows ("" for none).
+    shortcuts: extra flags that set the field to a value. resumable: the option may change when a
+    run is resumed. path: its value names files or folders (recorded absolute). networks: the
+    networks whose weights' meaning it decides ("depth_net", "pose_net"): a weights file's value and
+    the run's must agree.
     """
 
     help: str
     flag: str | None = None
+    aliases: tuple[str, ...] = ()
     choices: Sequence[Any] | None = None
     metavar: str | None = None
     parse: Callable[[str], Any] | None = None
@@ -318,17 +321,122 @@ def _nearest(key: str, sections: Mapping[str, Any], fields: Mapping[str, tuple[s
     return f" (did you mean {near[0]}?)" if near else ""
 
 
-def yaml_boolean_hint(value: Any, kind: str) -> str:
+def _yaml_boolean_hint(value: Any, kind: str) -> str:
     """' (…)' for a text option given a boolean, which YAML 1.1 reads a bare yes, no, on or off as; '' otherwise."""
     if isinstance(value, bool) and kind == "str":
         return f" (YAML reads a bare yes/no/on/off as true/false: quote the text, e.g. '{'on' if value else 'off'}')"
     return ""
 
 
+def field_kind(f: dataclasses.Field) -> str:
+    """The type of field `f` as text, without its ' | None' ("int", "tuple[str, ...]")."""
+    return str(f.type).removesuffix(" | None")
+
+
+_KIND_WORDS = {"int": "an integer", "float": "a number", "str": "a text", "Path": "a path"}
+
+
+def _kind_words(kind: str) -> str:
+    if kind.startswith("tuple["):
+        return f"a list of {_KIND_WORDS.get(kind[6:].split(',')[0], 'value')[2:]}s"
+    return _KIND_WORDS.get(kind, "a value")
+
+
+def typed_value(f: dataclasses.Field, value: Any) -> Any:
+    """`value` (from a config file, a saved config or code) as field `f`'s type, checked as its option
+    checks the command line's text where it has its own parser; ValueError naming the field.
+
+    None stays None where the field may be None; a bool must be a bool; an int or a float is read as
+    the number it holds (a float from text too: YAML 1.1 reads 1e-4 as text); a text or path takes a
+    text or a number; a list field takes a list, or one value as a list of one.
+    """
+    name, kind, spec = f.name, field_kind(f), field_option(f) or Option(help="")
+    if value is None:
+        if str(f.type).endswith(" | None"):
+            return None
+        raise ValueError(f"{name} needs a value, got null")
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise ValueError(f"{name} must be true or false, got {value!r}")
+        return value
+    if isinstance(value, (dict, bool)):
+        raise ValueError(f"{name} needs {_kind_words(kind)}, got {value!r}{_yaml_boolean_hint(value, kind)}")
+    many = isinstance(value, (list, tuple))
+    if many and not kind.startswith("tuple["):
+        raise ValueError(f"{name} takes one value, not a list; got {value!r}")
+    if many and any(isinstance(v, (list, tuple, dict)) for v in value):
+        raise ValueError(f"{name} needs {_kind_words(kind)}, got {value!r}")
+    parse = spec.argtype or (spec.parse if not spec.sets else None)
+    if parse is not None:
+        parsed = _parsed(f, spec, parse, ",".join(str(v) for v in value) if many else str(value), value)
+    elif kind.startswith("tuple["):
+        item = kind[6:].split(",")[0]
+        parsed = tuple(_scalar(name, v, item) for v in (value if many else (value,)))
+    else:
+        parsed = _scalar(name, value, kind)
+    if spec.choices is not None and parsed not in spec.choices:
+        raise ValueError(f"{name} must be one of {tuple(spec.choices)}, got {parsed!r}")
+    return parsed
+
+
+def _parsed(f: dataclasses.Field, spec: Option, parse: Callable[[str], Any], text: str, value: Any) -> Any:
+    """`text` read by the field's own parser, as the command line's is; ValueError in the option's words."""
+    try:
+        return parse(text)
+    except argparse.ArgumentTypeError as err:
+        raise ValueError(f"{f.name}: {err}") from None
+    except ValueError:  # Python's words (int(): "invalid literal …"): the option's instead
+        if spec.argtype is None:
+            raise ValueError(f"{f.name}: expected {spec.metavar or 'a value'}, got {text!r}") from None
+        what = spec.metavar or _kind_words(field_kind(f))
+        raise ValueError(f"{f.name} must be {what}, got {value!r}") from None
+
+
+def _scalar(name: str, value: Any, kind: str) -> Any:
+    """One value of kind int, float, str or Path (lists and booleans are refused before)."""
+    try:
+        if kind == "int" and isinstance(value, str):
+            return int(value)
+        if kind == "float" and isinstance(value, str):
+            return float(value)
+    except ValueError:
+        pass
+    else:
+        if kind == "str":
+            return str(value)
+        if kind == "Path":
+            return Path(str(value))
+        if kind == "int" and isinstance(value, int):
+            return value
+        if kind == "float" and isinstance(value, (int, float)):
+            return float(value)
+    raise ValueError(f"{name} must be {_KIND_WORDS.get(kind, 'a value')}, got {value!r}")
+
+
+def read_options_file(
+    path: Path,
+    sections: Mapping[str, type],
+    fields: Mapping[str, tuple[str, dataclasses.Field]],
+    error: Callable[[str], Exception],
+) -> dict[str, Any]:
+    """The flat values of a YAML or JSON config file (flat `field: value`, or nested by section:
+    `flat_config`), each read by `typed_value`, relative paths from the file's folder
+    (`file_relative_paths`); `error(message)` in one line naming the file."""
+    flat = flat_config(read_config_mapping(Path(path), error), sections, fields, path, error)
+    values = {}
+    for name, value in flat.items():
+        try:
+            parsed = typed_value(fields[name][1], value)
+        except ValueError as err:
+            raise error(f"{path}: {err}") from None
+        values[name] = file_relative_paths(name, fields[name][1], parsed, path, error)
+    return values
+
+
 def names_file(f: dataclasses.Field) -> bool:
     """Whether field `f`'s value always names a file or folder (`Option.path`, or a Path field)."""
     spec = field_option(f)
-    return (spec is not None and spec.path) or str(f.type).removesuffix(" | None") == "Path"
+    return (spec is not None and spec.path) or field_kind(f) == "Path"
 
 
 def may_name_file(f: dataclasses.Field) -> bool:

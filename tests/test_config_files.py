@@ -11,7 +11,9 @@ from pathlib import Path
 import pytest
 
 from indoordepth.cli import prep, train
+from indoordepth.cli.config_options import ConfigFileError
 from indoordepth.config import read_config_file, resolve_config
+from indoordepth.options import read_options_file, section_fields
 
 
 def prep_error(config: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> str:
@@ -122,9 +124,9 @@ def test_a_build_config_mistake_is_said_in_the_users_words(
     ("text", "message"),
     [
         ("optim: 3\n", "optim is a section of options (batch_size, epochs, lr, pose_lr, …), not a value"),
-        ("lr: [1, 2]\n", "lr must be a number, got [1, 2]"),
+        ("lr: [1, 2]\n", "lr takes one value, not a list; got [1, 2]"),
         ("lr: -1\n", "lr must be a finite number > 0, got -1.0"),
-        ("device: off\n", "device must be a string, got False (YAML reads a bare yes/no/on/off as true/false"),
+        ("device: off\n", "device needs a text, got False (YAML reads a bare yes/no/on/off as true/false"),
         ("data:\n  data: {shards: [x]}\n", "data is a section, and sections do not nest (it is inside data)"),
         ("image_size: 64x64\n", "unknown option(s) image_size (--image-size is the option of image_width and"),
     ],
@@ -205,7 +207,7 @@ def test_a_build_configs_scene_list_is_read_from_its_folder(
     write(tmp_path / "recipes" / "scenes.txt", "bedroom_0001\n")
     config = write(tmp_path / "recipes" / "r.json", json.dumps({"scenes": {"scenes": "scenes.txt"}}))
     monkeypatch.chdir(tmp_path)
-    values = prep.read_options_file(config, prep.BUILD_SECTIONS, prep.BUILD_FIELDS)
+    values = read_options_file(config, prep.BUILD_SECTIONS, section_fields(prep.BUILD_SECTIONS), ConfigFileError)
     assert values == {"scenes": tmp_path / "recipes" / "scenes.txt"}
     write(tmp_path / "recipes" / "r.json", json.dumps({"scenes": "lists.txt"}))
     assert prep_error(config, tmp_path, capsys).startswith(f"{config}: scenes: lists.txt is not there")

@@ -9,10 +9,10 @@ from pathlib import Path
 import pytest
 
 import indoordepth.config as config_mod
-from indoordepth.cli.config_options import read_options_file
+from indoordepth.cli.config_options import options_values
 from indoordepth.cli.eval import main as eval_cli
 from indoordepth.cli.predict import main as predict_cli
-from indoordepth.cli.prep import BUILD_FIELDS, BUILD_SECTIONS
+from indoordepth.cli.prep import BUILD_SECTIONS
 from indoordepth.cli.prep import main as prep_cli
 from indoordepth.cli.train import main as train_cli
 from indoordepth.config import TrainConfig
@@ -68,7 +68,7 @@ def test_make_demo_help_gives_the_build_shards_options_its_worlds_need(capsys: p
     assert 2 * DEMO_SOURCE_OFFSET + 1 <= DEFAULT_FRAMES, "a sample in every scene of the default world"
     # The rule it states covers what `make demo` runs.
     assert "sources ±K frames with 2K + 1 ≤ --frames" in text
-    recipe = read_options_file(demo_build_config(), BUILD_SECTIONS, BUILD_FIELDS)
+    recipe = options_values(demo_build_config(), {}, BUILD_SECTIONS)["sampling"]
     assert recipe["stride"] == 1 and recipe["source_offset"] == DEMO_SOURCE_OFFSET
     assert (
         "indoor-prep build-testset nyu --labeled OUT/labeled/nyu_depth_v2_labeled.mat --splits OUT/labeled/splits.mat"

@@ -22,7 +22,7 @@ from indoordepth.pipeline.testset_builders import SCANNET_TEST_LIST
 from indoordepth.synthetic import world
 
 # The options of each subcommand as they were declared by hand: flag → parsed default (build-shards' footage
-# options first).
+# options first), and the --config FILE every command takes.
 BUILD_SHARDS = {
     "--source": "nyu",
     "--crop": None,
@@ -49,10 +49,11 @@ BUILD_SHARDS = {
 WRITE = {"--compression": "lzf", "--force": False, "--no-progress": False}
 EXPECTED = {
     ("build-shards",): {"--config": None, **BUILD_SHARDS},
-    ("merge",): {"--into": None},
-    ("build-testset", "nyu"): {"--labeled": None, "--splits": None, **WRITE},
-    ("build-testset", "scannet"): {"--root": None, "--list": SCANNET_TEST_LIST, **WRITE},
+    ("merge",): {"--config": None, "--into": None},
+    ("build-testset", "nyu"): {"--config": None, "--labeled": None, "--splits": None, **WRITE},
+    ("build-testset", "scannet"): {"--config": None, "--root": None, "--list": SCANNET_TEST_LIST, **WRITE},
     ("make-demo",): {
+        "--config": None,
         "--scenes": 256,
         "--frames": 3,
         "--test-scenes": 8,
@@ -99,6 +100,8 @@ def test_the_fields_defaults_are_the_hand_written_flags_defaults(words: tuple[st
             continue
         value = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
         flag = flag_of(f)
+        if not flag.startswith("--") or flag == "--config":  # a positional, or the options file
+            continue
         # --no-progress defaulted to False (progress on); the field is progress, True.
         defaults[flag] = None if value is dataclasses.MISSING else (not value if flag.startswith("--no-") else value)
     assert defaults == {k: v for k, v in EXPECTED[words].items() if k != "--config"}
@@ -202,4 +205,4 @@ class _Other:
 def test_field_names_shared_by_two_sections_of_one_command_are_refused() -> None:
     with pytest.raises(ValueError, match="'stride' is in both section 'sampling' and 'other'"):
         section_fields({"sampling": _Sampling, "other": _Other})
-    assert set(prep.BUILD_FIELDS) >= {"stride", "resolution", "max_lines", "workers", "scenes"}
+    assert set(section_fields(prep.BUILD_SECTIONS)) >= {"stride", "resolution", "max_lines", "workers", "scenes"}

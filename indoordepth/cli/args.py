@@ -9,12 +9,12 @@ import signal
 import sys
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from typing import Any, NoReturn, TextIO
+from typing import Any, NoReturn, TextIO, TypeVar
 
 from indoordepth.errors import IndoorDepthError
 
-# Parses a command line (None: sys.argv[1:]), e.g. a parser's bound `parse_args`.
-Parse = Callable[[Sequence[str] | None], argparse.Namespace]
+# What a command runs with: its parsed command line (an argparse.Namespace), or options built in code.
+T = TypeVar("T")
 
 
 class UsageError(IndoorDepthError):
@@ -162,12 +162,12 @@ def _terminate_as_interrupt(enabled: bool) -> Iterator[None]:
 
 def run_command(
     prog: str,
-    parse: Parse,
-    run: Callable[[argparse.Namespace], int],
+    parse: Callable[[Sequence[str] | None], T],
+    run: Callable[[T], int],
     argv: Sequence[str] | None = None,
     interrupted: str | None = None,
 ) -> int:
-    """Parse `argv` and `run` it: the one way a command's `main` turns user errors into exit 1.
+    """Parse `argv` (None: sys.argv[1:]) and `run` it: the one way a command's `main` turns user errors into exit 1.
 
     An IndoorDepthError (a usage error included) is printed as the one line `PROG: error: …` on
     stderr and gives 1; any other exception is a bug and propagates with its traceback. A command
@@ -193,6 +193,12 @@ def run_command(
                 raise
             print(f"{where}: {interrupted}", file=sys.stderr)
             return 130
+
+
+def run_options(prog: str, run: Callable[[T], int], options: T, interrupted: str | None = None) -> int:
+    """`run(options)` as `run_command` runs a command line (one-line errors, exit codes), for options built
+    in code (the demo's steps)."""
+    return run_command(prog, lambda _: options, run, (), interrupted)
 
 
 def _fail(where: str, err: IndoorDepthError) -> int:

@@ -12,22 +12,15 @@ from __future__ import annotations
 import argparse
 import dataclasses
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from indoordepth.errors import IndoorDepthError
-from indoordepth.options import (
-    Option,
-    field_option,
-    file_relative_paths,
-    flag_of,
-    flat_config,
-    read_config_mapping,
-    section_fields,
-    yaml_boolean_hint,
-)
+from indoordepth.options import Option, field_kind, field_option, flag_of, option, read_options_file, section_fields
 
 Sections = Mapping[str, type]
+T = TypeVar("T")
 # Field name → (section name, dataclass field).
 Fields = dict[str, tuple[str, dataclasses.Field]]
 
@@ -73,25 +66,49 @@ def _default_text(f: dataclasses.Field, spec: Option) -> str:
 _SCALARS: dict[str, Callable[[str], Any]] = {"int": int, "float": float, "str": str, "Path": Path}
 
 
-def _kind(f: dataclasses.Field) -> str:
-    return str(f.type).removesuffix(" | None")
+def _help(f: dataclasses.Field, spec: Option, defaults_in_help: bool) -> str:
+    """The option's help, with its default unless it is required, says it, or shows none."""
+    if not defaults_in_help or _required(f) or "default" in spec.help or spec.default_text == "":
+        return spec.help
+    return f"{spec.help} (default: {_default_text(f, spec)})"
 
 
-def _argument(f: dataclasses.Field, spec: Option) -> tuple[list[str], dict[str, Any]]:
+def _named(spec: Option) -> bool:
+    """Whether the option is spelled with dashes (not a positional)."""
+    return spec.flag is None or spec.flag.startswith("-")
+
+
+def _positional(f: dataclasses.Field, spec: Option) -> tuple[list[str], dict[str, Any]]:
+    """The add_argument call of a positional field (`Option.flag` its metavar): one value, or a list."""
+    kind = field_kind(f)
+    kwargs: dict[str, Any] = {"metavar": spec.flag, "help": spec.help or None}
+    if kind.startswith("tuple["):
+        item = kind[6:].split(",")[0]
+        kwargs["nargs"] = "+" if _required(f) else "*"
+        if item != "str":
+            kwargs["type"] = _SCALARS[item]
+    else:
+        kwargs["type"] = spec.argtype or spec.parse or _SCALARS[kind]
+    return [f.name], kwargs
+
+
+def _argument(f: dataclasses.Field, spec: Option, defaults_in_help: bool = True) -> tuple[list[str], dict[str, Any]]:
     """The add_argument call of field `f`: its flags and keywords."""
-    kind = _kind(f)
-    required = _required(f)
-    shown = required or "default" in spec.help
-    help_ = spec.help if shown else f"{spec.help} (default: {_default_text(f, spec)})"
-    kwargs: dict[str, Any] = {"dest": f.name, "default": None, "help": help_}
-    if required:
+    if not _named(spec):
+        return _positional(f, spec)
+    kind = field_kind(f)
+    flags = [flag_of(f), *spec.aliases]
+    kwargs: dict[str, Any] = {"dest": f.name, "default": None, "help": _help(f, spec, defaults_in_help)}
+    if _required(f):
         kwargs["required"] = True
     if kind == "bool":
-        return [flag_of(f)], {**kwargs, "action": "store_false" if f.default else "store_true", "help": spec.help}
+        return flags, {**kwargs, "action": "store_false" if f.default else "store_true", "help": spec.help}
     if spec.argtype is not None:
         kwargs.update(type=spec.argtype, metavar=spec.metavar, choices=spec.choices)
     elif kind == "tuple[str, ...]":
         kwargs.update(nargs="+", metavar=spec.metavar)
+    elif kind == "tuple[Path, ...]":
+        kwargs.update(nargs="+", type=Path, metavar=spec.metavar)
     elif kind.startswith("tuple["):
         kwargs.update(type=_list_of({"int": int, "float": float}[kind[6:].split(",")[0]]), metavar=spec.metavar)
     else:
@@ -101,31 +118,80 @@ def _argument(f: dataclasses.Field, spec: Option) -> tuple[list[str], dict[str, 
         )
     if spec.const is not None:
         kwargs.update(nargs="?", const=spec.const)
-    return [flag_of(f)], kwargs
+    return flags, kwargs
+
+
+@dataclass(frozen=True)
+class ConfigFile:
+    """The --config FILE of a command whose own options declare none."""
+
+    config: Path | None = option(
+        None,
+        metavar="FILE",
+        help="options file (YAML or JSON) whose values the command-line options override",
+        default_text="",
+    )
+
+
+def _add(group: Any, f: dataclasses.Field, spec: Option, defaults_in_help: bool) -> None:
+    """Field `f`'s option and its shortcuts on `group`, each action marked with the field it comes from."""
+    flags, kwargs = _argument(f, spec, defaults_in_help)
+    group.add_argument(*flags, **kwargs).option_field = f
+    for flag, value, help_ in spec.shortcuts:
+        group.add_argument(flag, dest=f.name, action="store_const", const=value, help=help_).option_field = f
 
 
 def add_section_options(
-    parser: argparse.ArgumentParser, sections: Sections, titles: Mapping[str, str] | None = None
+    parser: argparse.ArgumentParser,
+    sections: Sections,
+    titles: Mapping[str, str] | None = None,
+    defaults_in_help: bool = True,
 ) -> Fields:
-    """One option per value field of `sections` (in an argument group per section where `titles`
-    names them), and each field's shortcuts; the fields, checked unique (`section_fields`)."""
+    """One option per value field of `sections` (in an argument group per section that `titles`
+    names), each field's shortcuts, and --config FILE first unless a section declares its own; the
+    fields, checked unique (`section_fields`). Every action is marked with its field (`option_field`)."""
     fields = section_fields(sections)
-    for name, (section, f) in fields.items():
+    if "config" not in fields:
+        (f,) = dataclasses.fields(ConfigFile)
+        _add(parser, f, _spec(f), defaults_in_help)
+    for section, f in fields.values():
         spec = field_option(f)
         if spec is None or spec.flag == "":
             continue
-        if spec.flag is not None and not spec.flag.startswith("-"):  # a positional, e.g. SHARD_DIR...
-            parser.add_argument(name, nargs="*", metavar=spec.flag, help=spec.help)
-            continue
         group: Any = parser
-        if titles is not None:
-            group = next((g for g in parser._action_groups if g.title == titles[section]), None)
-            group = group or parser.add_argument_group(titles[section])
-        flags, kwargs = _argument(f, spec)
-        group.add_argument(*flags, **kwargs)
-        for flag, value, help_ in spec.shortcuts:
-            group.add_argument(flag, dest=name, action="store_const", const=value, help=help_)
+        title = (titles or {}).get(section)
+        if title is not None and _named(spec):  # positionals stay with the parser's own
+            group = next((g for g in parser._action_groups if g.title == title), None)
+            group = group or parser.add_argument_group(title)
+        _add(group, f, spec, defaults_in_help)
     return fields
+
+
+def _spec(f: dataclasses.Field) -> Option:
+    spec = field_option(f)
+    assert spec is not None, f"field {f.name} has no option()"
+    return spec
+
+
+def section_options(args: argparse.Namespace, sections: Sections) -> dict[str, dict[str, Any]]:
+    """The values of `sections`' fields by section: the --config file's, then those given on the
+    command line over them (`options_values`)."""
+    return options_values(args.config, given_values(args, section_fields(sections)), sections)
+
+
+def options_values(config: Path | None, given: Mapping[str, Any], sections: Sections) -> dict[str, dict[str, Any]]:
+    """The values of `sections`' fields by section: those of the file `config` (`read_options_file`,
+    any field but config itself), then the flat `given` over them."""
+    fields = section_fields(sections)
+    in_file = {name: field for name, field in fields.items() if name != "config"}
+    values = read_options_file(config, sections, in_file, ConfigFileError) if config is not None else {}
+    values.update(given)
+    return section_values(values, fields)
+
+
+def command_options(args: argparse.Namespace, name: str, options: type[T]) -> T:
+    """The options dataclass of a command whose options are its one section `name` (`section_options`)."""
+    return options(**section_options(args, {name: options})[name])
 
 
 def given_values(args: argparse.Namespace, fields: Fields) -> dict[str, Any]:
@@ -149,61 +215,3 @@ def section_values(values: Mapping[str, Any], fields: Fields) -> dict[str, dict[
     for name, value in values.items():
         grouped[fields[name][0]][name] = value
     return grouped
-
-
-def read_options_file(path: Path, sections: Sections, fields: Fields) -> dict[str, Any]:
-    """The flat values of a YAML or JSON file (flat `field: value`, or nested by section: `flat_config`),
-    each read as its field's option reads its text (so checked as on the command line), relative paths
-    from the file's folder (`file_relative_paths`); ConfigFileError in one line naming the file."""
-    flat = flat_config(read_config_mapping(Path(path), ConfigFileError), sections, fields, path, ConfigFileError)
-    values = {}
-    for name, value in flat.items():
-        try:
-            parsed = _file_value(fields[name][1], value)
-        except (ValueError, TypeError, argparse.ArgumentTypeError) as err:
-            raise ConfigFileError(f"{path}: {err}") from None
-        values[name] = file_relative_paths(name, fields[name][1], parsed, path, ConfigFileError)
-    return values
-
-
-_KIND_WORDS = {"int": "an integer", "float": "a number", "str": "a text", "Path": "a path"}
-
-
-def _kind_words(kind: str) -> str:
-    if kind.startswith("tuple["):
-        return f"a list of {_KIND_WORDS.get(kind[6:].split(',')[0], 'value')[2:]}s"
-    return _KIND_WORDS.get(kind, "a value")
-
-
-def _file_value(f: dataclasses.Field, value: Any) -> Any:
-    """A file's `value` for field `f`: a bool as a bool, None where the field may be None, anything
-    else read as the field's option reads its text (so checked as on the command line)."""
-    kind = _kind(f)
-    if value is None and str(f.type).endswith(" | None"):
-        return None
-    if kind == "bool":
-        if not isinstance(value, bool):
-            raise ValueError(f"{f.name} must be true or false, got {value!r}")
-        return value
-    if isinstance(value, (dict, bool)) or value is None:
-        raise ValueError(f"{f.name} needs {_kind_words(kind)}, got {value!r}{yaml_boolean_hint(value, kind)}")
-    spec = field_option(f) or Option(help="")
-    if isinstance(value, list) and not kind.startswith("tuple["):
-        raise ValueError(f"{f.name} takes one value, not a list; got {value!r}")
-    if isinstance(value, list) and any(isinstance(v, (list, dict)) for v in value):
-        raise ValueError(f"{f.name} needs {_kind_words(kind)}, got {value!r}")
-    text = ",".join(str(v) for v in value) if isinstance(value, list) else str(value)
-    _, kwargs = _argument(f, spec)
-    parse = kwargs.get("type", str)
-    try:
-        parsed = parse(text)
-    except ValueError:  # Python's words (int(): "invalid literal …"): the option's instead
-        custom = spec.metavar and (spec.parse or spec.argtype or kind not in _KIND_WORDS)
-        what = spec.metavar if custom else _kind_words(kind)
-        raise ValueError(f"{f.name} must be {what}, got {value!r}") from None
-    except argparse.ArgumentTypeError as err:
-        raise ValueError(f"{f.name}: {err}") from None
-    choices = kwargs.get("choices")
-    if choices is not None and parsed not in choices:
-        raise ValueError(f"{f.name} must be one of {tuple(choices)}, got {parsed!r}")
-    return parsed

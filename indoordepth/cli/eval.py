@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 
@@ -32,76 +33,72 @@ import torch
 
 from indoordepth.camera import TRAIN_HEIGHT, TRAIN_WIDTH
 from indoordepth.cli.args import HelpFormatter, OneLineParser, UsageError, run_command
-from indoordepth.devices import resolve_device
+from indoordepth.cli.config_options import add_section_options, command_options
+from indoordepth.devices import DEVICE_HELP, resolve_device
 from indoordepth.evaluate import PROTOCOLS, evaluate
 from indoordepth.evaluate.baselines import constant_disparity, layout_prior_predictor
 from indoordepth.evaluate.runner import EvalError, Predictor
 from indoordepth.inference.disparity import network_disparity
 from indoordepth.inference.model_file import open_depth_net, resolve_checkpoint
-from indoordepth.options import non_negative_int, positive_int
+from indoordepth.options import non_negative_int, option, positive_int
 from indoordepth.pipeline.testset_reader import TestSet
 
 PROG = "indoor-eval"
 INTERRUPTED = "interrupted; nothing was written (the results already in --out are as they were)"
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = OneLineParser(prog=PROG, formatter_class=HelpFormatter, description=__doc__)
-    add = parser.add_argument
-    add("checkpoint", type=Path, metavar="CHECKPOINT", help="run folder, training checkpoint or exported model (.pt)")
-    add("testset", type=Path, metavar="TESTSET.h5", help="test set written by indoor-prep build-testset")
-    add(
-        "--protocol",
-        choices=sorted(PROTOCOLS),
-        default=None,
-        help="evaluation protocol (default: the one the test set was built for)",
+@dataclass(frozen=True)
+class EvalOptions:
+    """What indoor-eval scores, how, and what it writes."""
+
+    checkpoint: Path = option(help="run folder, training checkpoint or exported model (.pt)", flag="CHECKPOINT")
+    testset: Path = option(help="test set written by indoor-prep build-testset", flag="TESTSET.h5")
+    protocol: str | None = option(
+        None, help="evaluation protocol (default: the one the test set was built for)", choices=sorted(PROTOCOLS)
     )
-    add(
-        "--out",
-        type=Path,
-        default=None,
-        metavar="DIR",
+    out: Path | None = option(
+        None,
         help="output folder (default: <run folder or checkpoint folder>/eval-<test set stem>-<protocol>)",
+        metavar="DIR",
     )
-    add("--batch-size", type=positive_int, default=16, help="images per forward pass")
-    add("--device", default="auto", help="auto (CUDA if present), cpu, cuda or cuda:N")
-    add("--amp", action="store_true", help="bf16 autocast on CUDA (default: float32)")
-    add(
-        "--save-vis",
-        type=non_negative_int,
-        default=0,
-        metavar="N",
+    batch_size: int = option(16, help="images per forward pass", argtype=positive_int)
+    device: str = option("auto", help=DEVICE_HELP)
+    amp: bool = option(False, help="bf16 autocast on CUDA (default: float32)")
+    save_vis: int = option(
+        0,
         help="vis/worst.png and vis/best.png: the N worst and N best images by AbsRel "
         "(input | predicted depth | ground truth | AbsRel error)",
-    )
-    add(
-        "--save-ply",
-        type=non_negative_int,
-        default=0,
+        argtype=non_negative_int,
         metavar="N",
+    )
+    save_ply: int = option(
+        0,
         help="ply/*.ply: coloured point clouds of the median-scaled prediction of the first N images",
+        argtype=non_negative_int,
+        metavar="N",
     )
-    add(
-        "--force",
-        action="store_true",
-        help="replace the results of another evaluation (another checkpoint, test set or protocol) in --out",
+    force: bool = option(
+        False, help="replace the results of another evaluation (another checkpoint, test set or protocol) in --out"
     )
-    add(
-        "--baselines",
-        action="store_true",
+    baselines: bool = option(
+        False,
         help="also score a median-scaled constant on the same images with the same protocol, printed beneath "
         "the model's row and stored in metrics.json under 'constant'",
     )
-    add(
-        "--baselines-shards",
-        type=Path,
-        nargs="+",
-        default=None,
-        metavar="DIR",
+    baselines_shards: tuple[Path, ...] | None = option(
+        None,
         help="training shards built with --with-depth: also score their layout prior (the per-pixel median of "
         "their normalised depth; all of it is read into memory), stored under 'layout_prior'; implies --baselines",
+        metavar="DIR",
+        default_text="",
     )
-    add("--no-progress", action="store_true", help="no progress bar")
+    no_progress: bool = option(False, help="no progress bar")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """indoor-eval's parser: one option per `EvalOptions` field."""
+    parser = OneLineParser(prog=PROG, formatter_class=HelpFormatter, description=__doc__)
+    add_section_options(parser, {"eval": EvalOptions})
     return parser
 
 
@@ -117,6 +114,11 @@ def default_out_dir(checkpoint: Path, testset: Path, protocol: str) -> Path:
 
 def run(args: argparse.Namespace) -> int:
     """Score the checkpoint on the test set and write metrics.json and the rest to the output folder."""
+    return evaluate_checkpoint(command_options(args, "eval", EvalOptions))
+
+
+def evaluate_checkpoint(args: EvalOptions) -> int:
+    """indoor-eval with `args`: score, write and print (`run`)."""
     device = resolve_device(args.device)
     if args.amp and device.type != "cuda":
         raise UsageError(f"--amp (bf16 autocast) is for CUDA; the device is {device}")

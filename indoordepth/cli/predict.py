@@ -31,16 +31,19 @@ import argparse
 import math
 import sys
 from collections.abc import Sequence
+from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 
 from indoordepth.camera import MAX_DEPTH_M
 from indoordepth.cli.args import HelpFormatter, OneLineParser, UsageError, run_command
+from indoordepth.cli.config_options import add_section_options, command_options
+from indoordepth.devices import DEVICE_HELP
 from indoordepth.inference.model_size import memory_problem
 from indoordepth.inference.onnx_format import is_onnx_path
 from indoordepth.inference.predict import MAX_PNG_DEPTH_M, DepthFunction, InputError, iter_inputs, predict_inputs
 from indoordepth.network_size import size_text
-from indoordepth.options import positive_int
+from indoordepth.options import option, positive_int
 
 PROG = "indoor-predict"
 INTERRUPTED = (
@@ -70,44 +73,47 @@ def max_depth_arg(text: str) -> float:
     return value
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = OneLineParser(prog=PROG, formatter_class=HelpFormatter, description=__doc__)
-    add = parser.add_argument
-    add(
-        "checkpoint",
-        type=Path,
-        metavar="CHECKPOINT",
+@dataclass(frozen=True)
+class PredictOptions:
+    """The model indoor-predict runs, on what, and what it writes."""
+
+    checkpoint: Path = option(
         help="run folder, training checkpoint or exported model (.pt, or .onnx: onnxruntime, no PyTorch)",
+        flag="CHECKPOINT",
     )
-    add("inputs", type=Path, nargs="+", metavar="INPUT", help="image files, folders of images, or video files")
-    add("--out", type=Path, required=True, metavar="DIR", help="output folder (created if needed)")
-    add(
-        "--intrinsics",
-        type=intrinsics_arg,
-        default=None,
-        metavar="fx,fy,cx,cy",
+    inputs: tuple[Path, ...] = option(help="image files, folders of images, or video files", flag="INPUT")
+    out: Path = option(help="output folder (created if needed)", metavar="DIR")
+    intrinsics: tuple[float, float, float, float] | None = option(
+        None,
         help="camera intrinsics in pixels of the input's own resolution, for every input "
         "(default: the NYU Kinect RGB camera scaled from 640x480 to each input's size)",
+        argtype=intrinsics_arg,
+        metavar="fx,fy,cx,cy",
     )
-    add("--ply", action="store_true", help="also write <name>.ply, the depth back-projected with the intrinsics")
-    add("--every", type=positive_int, default=1, metavar="N", help="videos: every N-th frame")
-    add("--batch-size", type=positive_int, default=8, help="images per forward pass")
-    add("--device", default="auto", help="auto (CUDA if present), cpu, cuda or cuda:N (an .onnx model: auto or cpu)")
-    add(
-        "--max-depth",
-        type=max_depth_arg,
-        default=MAX_DEPTH_M,
-        metavar="METRES",
+    ply: bool = option(False, help="also write <name>.ply, the depth back-projected with the intrinsics")
+    every: int = option(1, help="videos: every N-th frame", argtype=positive_int, metavar="N")
+    batch_size: int = option(8, help="images per forward pass", argtype=positive_int)
+    device: str = option("auto", help=f"{DEVICE_HELP} (an .onnx model: auto or cpu)")
+    max_depth: float = option(
+        MAX_DEPTH_M,
         help="farther pixels are 0 (invalid) in the PNG, the colour map and the PLY (network scale)",
+        argtype=max_depth_arg,
+        metavar="METRES",
     )
-    add("--no-progress", action="store_true", help="no progress bar")
+    no_progress: bool = option(False, help="no progress bar")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """indoor-predict's parser: one option per `PredictOptions` field."""
+    parser = OneLineParser(prog=PROG, formatter_class=HelpFormatter, description=__doc__)
+    add_section_options(parser, {"predict": PredictOptions})
     return parser
 
 
 # The PyTorch path imports torch in its functions, not at the top: predicting with an .onnx model must not load it.
 
 
-def load_torch_model(args: argparse.Namespace) -> tuple[DepthFunction, tuple[int, int] | None]:
+def load_torch_model(args: PredictOptions) -> tuple[DepthFunction, tuple[int, int] | None]:
     """The depth function of a run, checkpoint or .pt export on --device, saying what was loaded, and the
     size it runs the network at when that takes the machine's memory (on the CPU; else None)."""
     from indoordepth.devices import resolve_device
@@ -122,7 +128,7 @@ def load_torch_model(args: argparse.Namespace) -> tuple[DepthFunction, tuple[int
     return depth_of, model.network_size if model.device.type == "cpu" else None
 
 
-def load_onnx_model(args: argparse.Namespace) -> tuple[DepthFunction, tuple[int, int] | None]:
+def load_onnx_model(args: PredictOptions) -> tuple[DepthFunction, tuple[int, int] | None]:
     """The depth function of an exported .onnx model (onnxruntime on the CPU, no torch), saying what was loaded,
     and the size it runs the network at."""
     from indoordepth.inference.predict_onnx import OnnxDepthModel, predict_depth
@@ -145,6 +151,11 @@ def load_onnx_model(args: argparse.Namespace) -> tuple[DepthFunction, tuple[int,
 
 def run(args: argparse.Namespace) -> int:
     """Predict and write the depth of every input to --out, listing the inputs skipped."""
+    return predict(command_options(args, "predict", PredictOptions))
+
+
+def predict(args: PredictOptions) -> int:
+    """indoor-predict with `args` (`run`)."""
     inputs = iter_inputs(args.inputs, args.every)  # checks every path before the model loads
     if args.out.exists() and not args.out.is_dir():
         raise InputError(f"{args.out}: the output folder (--out) is a file")

@@ -6,19 +6,14 @@ import argparse
 import dataclasses
 import sys
 from collections import Counter
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from indoordepth.cli.args import HelpFormatter, OneLineParser, UsageError, run_command
-from indoordepth.cli.config_options import (
-    Sections,
-    add_section_options,
-    given_values,
-    read_options_file,
-    section_values,
-)
-from indoordepth.options import positive_int, section_fields
+from indoordepth.cli.config_options import Sections, add_section_options, command_options, section_options
+from indoordepth.options import option, positive_int, section_fields
 from indoordepth.pipeline.lines import LineParams
 from indoordepth.pipeline.manifest import MergeOptions, merge, verify
 from indoordepth.pipeline.planes import SuperpixelParams
@@ -44,9 +39,65 @@ INTERRUPTED = "interrupted; run the same command again to resume"
 Subcommands = argparse._SubParsersAction  # what `add_subparsers` returns
 
 
+@dataclass(frozen=True)
+class BuildFolders:
+    """Where build-shards reads and writes, and its recipe."""
+
+    raw_root: Path = option(
+        help="root of the raw NYUv2 scene folders (or, with --source, of the sequences, or one sequence itself)",
+        flag="RAW_ROOT",
+    )
+    out_dir: Path = option(help="output folder (shards/, manifest.json)", flag="OUT_DIR")
+    config: Path | None = option(
+        None,
+        help="build recipe (YAML or JSON, e.g. configs/demo_build.yaml); command-line options override it",
+        metavar="FILE",
+        default_text="",
+    )
+
+
+@dataclass(frozen=True)
+class ShardsFolder:
+    """The build that verify re-hashes."""
+
+    out_dir: Path = option(help="", flag="OUT_DIR")
+
+
+@dataclass(frozen=True)
+class MergeFolders:
+    """The partition builds that merge joins."""
+
+    out_dirs: tuple[Path, ...] = option(help="", flag="OUT_DIR")
+
+
+@dataclass(frozen=True)
+class PreviewOptions:
+    """The shards preview draws, and its picture."""
+
+    out_dir: Path = option(help="", flag="OUT_DIR")
+    out: Path | None = option(None, help="PNG to write; default: OUT_DIR/preview.png")
+    samples: int = option(4, help="number of samples (rows), at most 100", argtype=positive_int)
+    force: bool = option(False, help="replace an --out file that an earlier preview did not write")
+
+
+@dataclass(frozen=True)
+class TestsetFile:
+    """The test set build-testset writes."""
+
+    out: Path = option(help="test set to write (manifest: OUT.json)", flag="OUT.h5")
+
+
+@dataclass(frozen=True)
+class DemoFolder:
+    """Where make-demo renders its world."""
+
+    out: Path = option(help="output folder; must not exist or be empty", flag="OUT")
+
+
 # The sections of each command's options: one flag namespace per command, so field names are unique
 # within each (checked here, at import).
 BUILD_SECTIONS: Sections = {
+    "folders": BuildFolders,
     "source": SourceParams,
     "camera": CameraOptions,
     "scenes": SceneSelection,
@@ -56,14 +107,23 @@ BUILD_SECTIONS: Sections = {
     "lines": LineParams,
     "run": RunOptions,
 }
-BUILD_FIELDS = section_fields(BUILD_SECTIONS)
-MERGE_SECTIONS: Sections = {"merge": MergeOptions}
-NYU_TESTSET_SECTIONS: Sections = {"source": NyuSource, "write": WriteOptions}
-SCANNET_TESTSET_SECTIONS: Sections = {"source": ScannetSource, "write": WriteOptions}
-SEQUENCE_TESTSET_SECTIONS: Sections = {"source": SequenceSource, "camera": CameraOptions, "write": WriteOptions}
-DEMO_SECTIONS: Sections = {"world": WorldParams}
+VERIFY_SECTIONS: Sections = {"folder": ShardsFolder}
+MERGE_SECTIONS: Sections = {"folders": MergeFolders, "merge": MergeOptions}
+PREVIEW_SECTIONS: Sections = {"preview": PreviewOptions}
+NYU_TESTSET_SECTIONS: Sections = {"source": NyuSource, "write": WriteOptions, "file": TestsetFile}
+SCANNET_TESTSET_SECTIONS: Sections = {"source": ScannetSource, "write": WriteOptions, "file": TestsetFile}
+SEQUENCE_TESTSET_SECTIONS: Sections = {
+    "source": SequenceSource,
+    "camera": CameraOptions,
+    "write": WriteOptions,
+    "file": TestsetFile,
+}
+DEMO_SECTIONS: Sections = {"folder": DemoFolder, "world": WorldParams}
 for _sections in (
+    BUILD_SECTIONS,
+    VERIFY_SECTIONS,
     MERGE_SECTIONS,
+    PREVIEW_SECTIONS,
     NYU_TESTSET_SECTIONS,
     SCANNET_TESTSET_SECTIONS,
     SEQUENCE_TESTSET_SECTIONS,
@@ -80,8 +140,12 @@ def build_parser() -> argparse.ArgumentParser:
         description="Offline data preparation for IndoorDepth: raw NYU Depth V2 sequences → verified HDF5 shards.",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for name, help_, description, run, add_arguments in SUBCOMMANDS:
-        add_arguments(_subcommand(sub, name, help_, description, run=run))
+    for name, help_, description, run, sections in SUBCOMMANDS:
+        parser_ = _subcommand(sub, name, help_, description, run=run)
+        if sections is None:  # build-testset: a subcommand per test set
+            _build_testset_arguments(parser_)
+        else:
+            add_section_options(parser_, sections)
     return parser
 
 
@@ -90,40 +154,6 @@ def _subcommand(sub: Subcommands, name: str, help: str, description: str, **defa
     parser = sub.add_parser(name, formatter_class=HelpFormatter, help=help, description=description)
     parser.set_defaults(**defaults)
     return parser
-
-
-def _build_shards_arguments(b: argparse.ArgumentParser) -> None:
-    b.add_argument(
-        "raw_root",
-        type=Path,
-        metavar="RAW_ROOT",
-        help="root of the raw NYUv2 scene folders (or, with --source, of the sequences, or one sequence itself)",
-    )
-    b.add_argument("out_dir", type=Path, metavar="OUT_DIR", help="output folder (shards/, manifest.json)")
-    b.add_argument(
-        "--config",
-        type=Path,
-        default=None,
-        metavar="FILE",
-        help="build recipe (YAML or JSON, e.g. configs/demo_build.yaml); command-line options override it",
-    )
-    add_section_options(b, BUILD_SECTIONS)
-
-
-def _verify_arguments(v: argparse.ArgumentParser) -> None:
-    v.add_argument("out_dir", type=Path, metavar="OUT_DIR")
-
-
-def _merge_arguments(m: argparse.ArgumentParser) -> None:
-    m.add_argument("out_dirs", type=Path, nargs="+", metavar="OUT_DIR")
-    add_section_options(m, MERGE_SECTIONS)
-
-
-def _preview_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("out_dir", type=Path, metavar="OUT_DIR")
-    p.add_argument("--out", type=Path, default=None, help="PNG to write; default: OUT_DIR/preview.png")
-    p.add_argument("--samples", type=positive_int, default=4, help="number of samples (rows), at most 100")
-    p.add_argument("--force", action="store_true", help="replace an --out file that an earlier preview did not write")
 
 
 def _build_testset_arguments(t: argparse.ArgumentParser) -> None:
@@ -153,23 +183,16 @@ def _build_testset_arguments(t: argparse.ArgumentParser) -> None:
         SEQUENCE_TESTSET_SECTIONS,
     )
     for name, help_, description, sections in (nyu, scannet, sequence):
-        q = _subcommand(tsub, name, help_, description, sections=sections)
-        add_section_options(q, sections)
-        if name == "sequence":
-            q.add_argument("root", type=Path, metavar="ROOT", help="folder of the sequences, or one sequence itself")
-        q.add_argument("out", type=Path, metavar="OUT.h5", help="test set to write (manifest: OUT.json)")
-
-
-def _make_demo_arguments(d: argparse.ArgumentParser) -> None:
-    d.add_argument("out", type=Path, metavar="OUT", help="output folder; must not exist or be empty")
-    add_section_options(d, DEMO_SECTIONS)
+        add_section_options(_subcommand(tsub, name, help_, description, sections=sections), sections)
 
 
 def run_build(args: argparse.Namespace) -> int:
     """build-shards: build (or reuse) the shards and manifest of OUT_DIR and summarise them."""
-    values = read_options_file(args.config, BUILD_SECTIONS, BUILD_FIELDS) if args.config is not None else {}
-    values.update(given_values(args, BUILD_FIELDS))
-    given = section_values(values, BUILD_FIELDS)
+    return build(section_options(args, BUILD_SECTIONS))
+
+
+def build(given: Mapping[str, Mapping[str, Any]]) -> int:
+    """build-shards with the values of `BUILD_SECTIONS`' fields, by section (`run_build`)."""
     config = PrepConfig(
         sampling=SamplingParams(**given["sampling"]),
         source=SourceParams(**given["source"]),
@@ -179,7 +202,8 @@ def run_build(args: argparse.Namespace) -> int:
         **given["shards"],
     )
     include, exclude = SceneSelection(**given["scenes"]).filters()
-    summary = build_shards(args.raw_root, args.out_dir, config, RunOptions(**given["run"]), include, exclude)
+    folders = BuildFolders(**given["folders"])
+    summary = build_shards(folders.raw_root, folders.out_dir, config, RunOptions(**given["run"]), include, exclude)
     m = summary.manifest
     t = m["totals"]
     print(
@@ -205,11 +229,12 @@ def run_build(args: argparse.Namespace) -> int:
 
 def run_verify(args: argparse.Namespace) -> int:
     """verify: re-hash the shards of OUT_DIR against its manifest."""
-    m = verify(args.out_dir)
+    out_dir = ShardsFolder(**section_options(args, VERIFY_SECTIONS)["folder"]).out_dir
+    m = verify(out_dir)
     t = m["totals"]
     print(
         f"OK: {t['shards']} shard(s), {t['frames']} frames, {t['samples']} samples match "
-        f"{args.out_dir / 'manifest.json'}"
+        f"{out_dir / 'manifest.json'}"
         f" (dataset sha256 {m['dataset_sha256']})"
     )
     return 0
@@ -217,11 +242,12 @@ def run_verify(args: argparse.Namespace) -> int:
 
 def run_merge(args: argparse.Namespace) -> int:
     """merge: join the partition builds into one manifest."""
-    into = MergeOptions(**given_values(args, section_fields(MERGE_SECTIONS))).into
-    m = merge(args.out_dirs, into)
-    dest = into or args.out_dirs[0]
+    given = section_options(args, MERGE_SECTIONS)
+    out_dirs, into = list(MergeFolders(**given["folders"]).out_dirs), MergeOptions(**given["merge"]).into
+    m = merge(out_dirs, into)
+    dest = into or out_dirs[0]
     print(
-        f"merged {len(args.out_dirs)} partition(s) into {dest / 'manifest.json'}: {m['totals']['shards']} shard(s), "
+        f"merged {len(out_dirs)} partition(s) into {dest / 'manifest.json'}: {m['totals']['shards']} shard(s), "
         f"{m['totals']['samples']} samples (dataset sha256 {m['dataset_sha256']})"
     )
     return 0
@@ -229,20 +255,31 @@ def run_merge(args: argparse.Namespace) -> int:
 
 def run_preview(args: argparse.Namespace) -> int:
     """preview: draw samples of the shards to a PNG."""
-    png = args.out or args.out_dir / "preview.png"
-    rows = write_preview(args.out_dir, png, args.samples, args.force)
+    return preview(command_options(args, "preview", PreviewOptions))
+
+
+def preview(options: PreviewOptions) -> int:
+    """preview with `options` (`run_preview`)."""
+    png = options.out or options.out_dir / "preview.png"
+    rows = write_preview(options.out_dir, png, options.samples, options.force)
     print(f"wrote {png} ({rows} samples)")
     return 0
 
 
 def run_build_testset(args: argparse.Namespace) -> int:
     """build-testset: write the NYUv2, ScanNet or sequence test set and its manifest."""
-    given = section_values(given_values(args, section_fields(args.sections)), section_fields(args.sections))
+    return build_testset(args.testset, section_options(args, args.sections))
+
+
+def build_testset(testset: str, given: Mapping[str, Mapping[str, Any]]) -> int:
+    """build-testset `testset` ("nyu", "scannet", "sequence") with the values of its sections' fields
+    (`run_build_testset`)."""
     write = WriteOptions(**given["write"])
-    if args.testset == "nyu":
+    out = TestsetFile(**given["file"]).out
+    if testset == "nyu":
         nyu = NyuSource(**given["source"])
-        m = build_nyu_testset(nyu.labeled, nyu.splits, args.out, write.compression, write.progress, write.force)
-    elif args.testset == "sequence":
+        m = build_nyu_testset(nyu.labeled, nyu.splits, out, write.compression, write.progress, write.force)
+    elif testset == "sequence":
         sequences = SequenceSource(**given["source"])
         try:
             camera = CameraOptions(**given["camera"])
@@ -251,7 +288,7 @@ def run_build_testset(args: argparse.Namespace) -> int:
         m = build_sequence_testset(
             sequences.source,
             sequences.root,
-            args.out,
+            out,
             sequences.every,
             sequences.frames,
             camera,
@@ -261,20 +298,23 @@ def run_build_testset(args: argparse.Namespace) -> int:
         )
     else:
         scannet = ScannetSource(**given["source"])
-        m = build_scannet_testset(
-            scannet.root, scannet.list_file, args.out, write.compression, write.progress, write.force
-        )
+        m = build_scannet_testset(scannet.root, scannet.list_file, out, write.compression, write.progress, write.force)
     print(
-        f"wrote {args.out}: {m['num_images']} {m['protocol']} test images, {m['bytes'] / 2**20:.1f} MiB, "
-        f"sha256 {m['sha256']}; manifest {args.out.with_suffix('.json')}"
+        f"wrote {out}: {m['num_images']} {m['protocol']} test images, {m['bytes'] / 2**20:.1f} MiB, "
+        f"sha256 {m['sha256']}; manifest {out.with_suffix('.json')}"
     )
     return 0
 
 
 def run_make_demo(args: argparse.Namespace) -> int:
     """make-demo: render the synthetic world."""
-    params = WorldParams(**given_values(args, section_fields(DEMO_SECTIONS)))
-    w = make_demo_world(args.out, **dataclasses.asdict(params))
+    given = section_options(args, DEMO_SECTIONS)
+    return make_demo(DemoFolder(**given["folder"]).out, WorldParams(**given["world"]))
+
+
+def make_demo(out: Path, params: WorldParams) -> int:
+    """make-demo: render the world of `params` into `out` (`run_make_demo`)."""
+    w = make_demo_world(out, **dataclasses.asdict(params))
     print(
         f"wrote {len(w.scenes)} raw scene(s) to {w.out / 'raw'}, {w.labeled_images} labeled images "
         f"({len(w.test_scenes)} test scene(s)) to {w.out / 'labeled'}, {w.bytes / 2**20:.1f} MiB in "
@@ -283,10 +323,8 @@ def run_make_demo(args: argparse.Namespace) -> int:
     return 0
 
 
-# name, help, description, handler, arguments
-SUBCOMMANDS: tuple[
-    tuple[str, str, str, Callable[[argparse.Namespace], int], Callable[[argparse.ArgumentParser], None]], ...
-] = (
+# name, help, description, handler, the sections of its options (None: build-testset's subcommands have them)
+SUBCOMMANDS: tuple[tuple[str, str, str, Callable[[argparse.Namespace], int], Sections | None], ...] = (
     (
         "build-shards",
         "raw NYUv2 scenes (or footage) → HDF5 shards + manifest.json",
@@ -297,7 +335,7 @@ SUBCOMMANDS: tuple[
         "With --source, RAW_ROOT holds footage instead: TUM RGB-D or 7-Scenes sequences, ScanNet's exported "
         "frames, folders of images or video files, each with its own camera (docs/footage.md).",
         run_build,
-        _build_shards_arguments,
+        BUILD_SECTIONS,
     ),
     (
         "verify",
@@ -305,7 +343,7 @@ SUBCOMMANDS: tuple[
         "Re-hash every shard of OUT_DIR and check its schema and counts against "
         "OUT_DIR/manifest.json; exits 1 naming the first mismatch.",
         run_verify,
-        _verify_arguments,
+        VERIFY_SECTIONS,
     ),
     (
         "merge",
@@ -313,7 +351,7 @@ SUBCOMMANDS: tuple[
         "Join the manifests of the N partition builds (--partition I/N) of one plan into one "
         "manifest in the first OUT_DIR (or --into), linking the shards there, then verify the result.",
         run_merge,
-        _merge_arguments,
+        MERGE_SECTIONS,
     ),
     (
         "preview",
@@ -321,7 +359,7 @@ SUBCOMMANDS: tuple[
         "Draw, for samples spread over the dataset in OUT_DIR, the source and target frames, the "
         "pseudo-planes, the line segments and (with --with-depth) depth.",
         run_preview,
-        _preview_arguments,
+        PREVIEW_SECTIONS,
     ),
     (
         "build-testset",
@@ -329,7 +367,7 @@ SUBCOMMANDS: tuple[
         "Write an evaluation test set (640×480 RGB, depth in metres, indices, names, protocol "
         "and intrinsics) to OUT.h5 and its checksummed manifest to OUT.json.",
         run_build_testset,
-        _build_testset_arguments,
+        None,
     ),
     (
         "make-demo",
@@ -346,7 +384,7 @@ SUBCOMMANDS: tuple[
         "and indoor-prep build-testset nyu --labeled OUT/labeled/nyu_depth_v2_labeled.mat "
         "--splits OUT/labeled/splits.mat TEST.h5.",
         run_make_demo,
-        _make_demo_arguments,
+        DEMO_SECTIONS,
     ),
 )
 

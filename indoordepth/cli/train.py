@@ -16,14 +16,17 @@ import argparse
 import sys
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 from indoordepth.cli.args import HelpFormatter, OneLineParser, UsageError, run_command
+from indoordepth.cli.config_options import add_section_options, command_options
 from indoordepth.cli.train_options import add_config_options, config_overrides
 from indoordepth.config import resolve_config
 from indoordepth.inference.model_file import resolve_checkpoint
 from indoordepth.inference.onnx_format import DYNAMIC, SUFFIX, is_onnx_path
 from indoordepth.network_size import parse_size, size_text
+from indoordepth.options import option
 from indoordepth.training.authors import import_authors
 from indoordepth.training.checkpoint import export_depth_model
 from indoordepth.training.onnx_export import export_onnx
@@ -36,28 +39,8 @@ INTERRUPTED = "interrupted; a run resumes from its last checkpoint (--resume RUN
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """Training's parser: the run's folder and files, then one option per config field."""
+    """Training's parser: the run's folder and files, then one option per config field (`add_config_options`)."""
     parser = OneLineParser(prog="indoor-train", formatter_class=HelpFormatter, description=__doc__)
-    parser.add_argument(
-        "--run",
-        "--run-dir",
-        dest="run",
-        type=Path,
-        default=None,
-        help="run folder (default: runs/indoordepth-<date>-<time>); --run-dir is its spelling under torchrun, "
-        "whose own parser takes --run for its --run-path",
-    )
-    parser.add_argument(
-        "--resume", type=Path, default=None, metavar="RUN", help="continue the run in RUN from its last checkpoint"
-    )
-    parser.add_argument(
-        "--config",
-        type=Path,
-        default=None,
-        metavar="FILE",
-        help="experiment file (YAML or JSON, e.g. configs/indoordepth.yaml); command-line options override it",
-    )
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_config_options(parser)
     return parser
 
@@ -85,7 +68,39 @@ def image_size_arg(text: str) -> tuple[int, int]:
         raise argparse.ArgumentTypeError(f"expected WxH, got {text!r}") from None
 
 
+FORCE_HELP = "replace an OUT of other content (without it, one is refused; the same content is written again)"
+
+
+@dataclass(frozen=True)
+class ExportOptions:
+    """The run `indoor-train export` writes the depth model of, and the file it writes."""
+
+    run: Path = option(help="run folder or training checkpoint (or, for ONNX, an exported .pt)", flag="RUN")
+    out: Path = option(help="the file to write: OUT.pt, or OUT.onnx", flag="OUT")
+    format: str | None = option(
+        None, help=f"default: onnx for an OUT ending in {SUFFIX}, else pt", choices=EXPORT_FORMATS
+    )
+    image_size: tuple[int, int] | None = option(
+        None,
+        help="ONNX only: fix the graph's image size (each side a multiple of 32, at least 64; default: "
+        f"{DYNAMIC}, any such size, the batch always dynamic)",
+        argtype=image_size_arg,
+        metavar="WxH",
+    )
+    force: bool = option(False, help=FORCE_HELP)
+
+
+@dataclass(frozen=True)
+class ImportAuthorsOptions:
+    """The authors' weights folder `indoor-train import-authors` converts, and the export it writes."""
+
+    folder: Path = option(help="the authors' weights folder (e.g. models/weights_29)", flag="FOLDER")
+    out: Path = option(help="", flag="OUT.pt")
+    force: bool = option(False, help=FORCE_HELP)
+
+
 def export_parser() -> argparse.ArgumentParser:
+    """`indoor-train export`'s parser: one option per `ExportOptions` field."""
     parser = OneLineParser(
         prog="indoor-train export",
         formatter_class=HelpFormatter,
@@ -94,34 +109,11 @@ def export_parser() -> argparse.ArgumentParser:
         'depth out) for onnxruntime and indoor-predict (README, "Export and deploy"). RUN may also '
         "be a .pt export (e.g. of import-authors) when writing ONNX.",
     )
-    parser.add_argument(
-        "run", type=Path, metavar="RUN", help="run folder or training checkpoint (or, for ONNX, an exported .pt)"
-    )
-    parser.add_argument("out", type=Path, metavar="OUT", help="the file to write: OUT.pt, or OUT.onnx")
-    parser.add_argument(
-        "--format", choices=EXPORT_FORMATS, default=None, help=f"default: onnx for an OUT ending in {SUFFIX}, else pt"
-    )
-    parser.add_argument(
-        "--image-size",
-        type=image_size_arg,
-        default=None,
-        metavar="WxH",
-        help="ONNX only: fix the graph's image size (each side a multiple of 32, at least 64; default: "
-        f"{DYNAMIC}, any such size, the batch always dynamic)",
-    )
-    add_force(parser)
+    add_section_options(parser, {"export": ExportOptions})
     return parser
 
 
-def add_force(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--force",
-        action="store_true",
-        help="replace an OUT of other content (without it, one is refused; the same content is written again)",
-    )
-
-
-def export_format(args: argparse.Namespace) -> str:
+def export_format(args: ExportOptions) -> str:
     """'pt' or 'onnx': --format, else OUT's suffix; UsageError where they, or --image-size, contradict it."""
     by_suffix = "onnx" if is_onnx_path(args.out) else "pt"
     chosen = args.format or by_suffix
@@ -138,7 +130,9 @@ def export_format(args: argparse.Namespace) -> str:
     return chosen
 
 
-def export_command(args: argparse.Namespace) -> int:
+def export_command(namespace: argparse.Namespace) -> int:
+    """export: the run's depth model to OUT.pt or OUT.onnx."""
+    args = command_options(namespace, "export", ExportOptions)
     chosen = export_format(args)
     source = resolve_checkpoint(args.run)
     if chosen == "onnx":
@@ -157,6 +151,7 @@ def export_command(args: argparse.Namespace) -> int:
 
 
 def import_authors_parser() -> argparse.ArgumentParser:
+    """`indoor-train import-authors`' parser: one option per `ImportAuthorsOptions` field."""
     parser = OneLineParser(
         prog="indoor-train import-authors",
         description="Convert a folder written by the "
@@ -164,15 +159,13 @@ def import_authors_parser() -> argparse.ArgumentParser:
         "indoor-predict and --init-from. Reads encoder.pth and depth.pth, and pose_encoder.pth, "
         "pose_rec.pth, pose.pth, pose_third.pth when present (adam.pth is not needed).",
     )
-    parser.add_argument(
-        "folder", type=Path, metavar="FOLDER", help="the authors' weights folder (e.g. models/weights_29)"
-    )
-    parser.add_argument("out", type=Path, metavar="OUT.pt")
-    add_force(parser)
+    add_section_options(parser, {"import_authors": ImportAuthorsOptions})
     return parser
 
 
-def import_authors_command(args: argparse.Namespace) -> int:
+def import_authors_command(namespace: argparse.Namespace) -> int:
+    """import-authors: the authors' weights folder as an export OUT.pt."""
+    args = command_options(namespace, "import_authors", ImportAuthorsOptions)
     result = import_authors(args.folder, args.out, args.force)
     model, data = result.config.model, result.config.data
     what = (

@@ -27,32 +27,40 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import math
 import os
 import shutil
-import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import torch
 
-from indoordepth.cli.eval import main as eval_main
-from indoordepth.cli.prep import main as prep_main
-from indoordepth.cli.train import main as train_main
-from indoordepth.config import TrainConfig, parse_size, read_config_file
+from indoordepth.cli import prep
+from indoordepth.cli.args import run_command, run_options
+from indoordepth.cli.config_options import add_section_options, command_options, options_values
+from indoordepth.cli.eval import INTERRUPTED as EVAL_STOPPED
+from indoordepth.cli.eval import EvalOptions, evaluate_checkpoint
+from indoordepth.cli.prep import INTERRUPTED as PREP_STOPPED
+from indoordepth.cli.train import INTERRUPTED as TRAIN_STOPPED
+from indoordepth.config import TrainConfig, parse_size, read_config_file, resolve_config
 from indoordepth.demo.report import metrics_table, plot_training, read_metrics
 from indoordepth.errors import IndoorDepthError
 from indoordepth.evaluate.baselines import constant_baseline, layout_prior
 from indoordepth.files import LockHeld, atomic_write_bytes, atomic_write_json, hold_lock
 from indoordepth.inference import model_file
-from indoordepth.options import positive_int
-from indoordepth.synthetic.world import DEFAULT_PRESET, DEMO_SOURCE_OFFSET, PRESETS, demo_build_config
+from indoordepth.options import option, positive_int
+from indoordepth.synthetic.world import DEFAULT_PRESET, DEMO_SOURCE_OFFSET, PRESETS, WorldParams, demo_build_config
 from indoordepth.training.diagnostics import WorldData, read_pose
 from indoordepth.training.objective import SelfSupervisedObjective
+from indoordepth.training.trainer import train
+
+T = TypeVar("T")
 
 DEMO_STEPS = 300
 # The recipe: the TrainConfig fields where the demo deviates from the paper's defaults, each
@@ -181,12 +189,24 @@ def demo_folder(out: Path, force: bool) -> Iterator[None]:
 
 
 def run_step(name: str, command: Callable[[list[str]], int], argv: list[str]) -> float:
-    """Run one CLI command in-process; returns its seconds, raises DemoError on a non-zero exit."""
-    print(f"\n$ {name} {' '.join(argv)}", flush=True)
+    """Run one CLI command line in-process (a benchmark's step); returns its seconds, raises DemoError on
+    a non-zero exit."""
+    return _timed(f"{name} {' '.join(argv)}", f"{name} {argv[0]}", partial(command, argv))
+
+
+def run_stage(prog: str, shown: str, run: Callable[[T], int], options: T, interrupted: str) -> float:
+    """Run one command's `run` on `options` through the commands' runner (`run_options`: `prog: error: …`
+    lines, exit codes), shown as `shown`; returns its seconds, raises DemoError on a non-zero exit."""
+    return _timed(shown, shown, partial(run_options, prog, run, options, interrupted))
+
+
+def _timed(line: str, name: str, command: Callable[[], int]) -> float:
+    """`command()`, after printing `$ line`; its seconds, or DemoError naming `name` on a non-zero exit."""
+    print(f"\n$ {line}", flush=True)
     start = time.perf_counter()
-    code = command(argv)
+    code = command()
     if code:
-        raise DemoError(f"{name} {argv[0]} failed with exit code {code}")
+        raise DemoError(f"{name} failed with exit code {code}")
     return time.perf_counter() - start
 
 
@@ -208,34 +228,46 @@ class World:
         return json.loads((self.shards / "manifest.json").read_text())["totals"]["samples"]
 
 
-def prepare_world(out: Path, timings: dict[str, float], progress: bool = True, world_args: Sequence[str] = ()) -> World:
-    """Render the synthetic world, build its shards (with depth) and its NYU-protocol test set."""
-    quiet = [] if progress else ["--no-progress"]
+def prepare_world(
+    out: Path, timings: dict[str, float], progress: bool = True, params: WorldParams | None = None
+) -> World:
+    """Render the synthetic world (make-demo's default, or `params`), build its shards (with depth) and its
+    NYU-protocol test set."""
     world = World.at(out)
-    timings["make-demo"] = run_step("indoor-prep", prep_main, ["make-demo", str(world.root), *world_args, *quiet])
-    timings["build-shards"] = run_step(
-        "indoor-prep",
-        prep_main,
-        ["build-shards", str(world.root / "raw"), str(world.shards), "--config", str(demo_build_config()), *quiet],
+    params = dataclasses.replace(params or WorldParams(), progress=progress)
+    timings["make-demo"] = run_stage(
+        "indoor-prep make-demo", "indoor-prep make-demo", partial(prep.make_demo, world.root), params, PREP_STOPPED
     )
-    timings["build-testset"] = run_step(
-        "indoor-prep",
-        prep_main,
-        [
-            "build-testset",
-            "nyu",
-            "--labeled",
-            str(world.root / "labeled" / "nyu_depth_v2_labeled.mat"),
-            "--splits",
-            str(world.root / "labeled" / "splits.mat"),
-            str(world.testset),
-            *quiet,
-        ],
+    recipe = {"raw_root": world.root / "raw", "out_dir": world.shards, "config": demo_build_config()}
+    timings["build-shards"] = run_stage(
+        "indoor-prep build-shards",
+        "indoor-prep build-shards",
+        _build_shards,
+        {**recipe, "progress": progress},
+        PREP_STOPPED,
     )
-    timings["preview"] = run_step(
-        "indoor-prep", prep_main, ["preview", str(world.shards), "--out", str(out / "shards_preview.png")]
+    labeled = world.root / "labeled"
+    testset = {"labeled": labeled / "nyu_depth_v2_labeled.mat", "splits": labeled / "splits.mat", "out": world.testset}
+    timings["build-testset"] = run_stage(
+        "indoor-prep build-testset",
+        "indoor-prep build-testset",
+        _build_nyu_testset,
+        {**testset, "progress": progress},
+        PREP_STOPPED,
     )
+    preview = prep.PreviewOptions(out_dir=world.shards, out=out / "shards_preview.png")
+    timings["preview"] = run_stage("indoor-prep preview", "indoor-prep preview", prep.preview, preview, PREP_STOPPED)
     return world
+
+
+def _build_shards(given: dict[str, Any]) -> int:
+    """build-shards with the flat `given` values over those of its --config file (`given["config"]`)."""
+    return prep.build(options_values(given["config"], given, prep.BUILD_SECTIONS))
+
+
+def _build_nyu_testset(given: dict[str, Any]) -> int:
+    """build-testset nyu with the flat `given` values."""
+    return prep.build_testset("nyu", options_values(None, given, prep.NYU_TESTSET_SECTIONS))
 
 
 def epochs_for(steps: int, samples: int, batch_size: int) -> int:
@@ -248,50 +280,35 @@ def train_and_evaluate(
     run_dir: Path,
     steps: int,
     recipe: dict[str, Any],
-    extra: list[str],
+    extra: dict[str, Any],
     timings: dict[str, float],
     label: str,
     progress: bool = True,
 ) -> dict:
     """Train exactly `steps` steps on the world's shards with `recipe` (TrainConfig fields, written to
-    RUN.recipe.json and given as --config; `extra` options override it), then evaluate on the
-    world's test set; returns the mean metrics."""
-    quiet = [] if progress else ["--no-progress"]
+    RUN.recipe.json and read as indoor-train's --config; `extra` fields override it), then evaluate on
+    the world's test set; returns the mean metrics."""
     recipe_file = run_dir.with_name(run_dir.name + ".recipe.json")
     atomic_write_json(recipe_file, recipe)
     epochs = epochs_for(steps, world.samples(), recipe["batch_size"])
-    timings[f"train ({label})"] = run_step(
-        "indoor-train",
-        train_main,
-        [
-            str(world.shards),
-            "--run",
-            str(run_dir),
-            "--config",
-            str(recipe_file),
-            "--max-steps",
-            str(steps),
-            "--epochs",
-            str(epochs),
-            "--workers",
-            "1",
-            "--log-every",
-            "10",
-            "--val-every",
-            str(max(steps // 4, 1)),
-            "--val-samples",
-            "16",
-            "--checkpoint-every",
-            str(steps),
-            *extra,
-            *quiet,
-        ],
+    schedule = {"max_steps": steps, "epochs": epochs, "workers": 1, "log_every": 10, "val_every": max(steps // 4, 1)}
+    overrides = {"shards": (str(world.shards),), **schedule, "val_samples": 16, "checkpoint_every": steps, **extra}
+    config = resolve_config(recipe_file, overrides)
+    timings[f"train ({label})"] = run_stage(
+        "indoor-train", f"indoor-train {world.shards}", partial(_train, run_dir, progress), config, TRAIN_STOPPED
     )
     eval_dir = run_dir / "eval"
-    timings[f"eval ({label})"] = run_step(
-        "indoor-eval", eval_main, [str(run_dir), str(world.testset), "--out", str(eval_dir), "--save-vis", "3", *quiet]
+    scoring = EvalOptions(checkpoint=run_dir, testset=world.testset, out=eval_dir, save_vis=3, no_progress=not progress)
+    timings[f"eval ({label})"] = run_stage(
+        "indoor-eval", f"indoor-eval {run_dir}", evaluate_checkpoint, scoring, EVAL_STOPPED
     )
     return json.loads((eval_dir / "metrics.json").read_text())["means"]
+
+
+def _train(run_dir: Path, progress: bool, config: TrainConfig) -> int:
+    """A new training run of `config` in `run_dir`, exiting as indoor-train does (130 when a signal stopped it)."""
+    summary = train(config, run_dir, resume=False, progress=progress)
+    return 0 if summary.stopped_by != "signal" else 130
 
 
 def baselines(world: World) -> dict[str, dict]:
@@ -434,109 +451,108 @@ def write_report(
     return report
 
 
+@dataclass(frozen=True)
+class DemoOptions:
+    """What the demo renders and trains, and where it writes."""
+
+    out: Path = option(help="demo output folder: new, empty, or an earlier demo's output (replaced)", flag="out")
+    seed: int = option(0, help="training seed (initial weights, shuffle, augmentation)")
+    world_seed: int = option(0, help="seed of the rendered world (rooms, walks, test rooms)")
+    threads: int | None = option(
+        None,
+        help="torch threads (default: torch's, one per core); float32 rounding differs with the count",
+        argtype=positive_int,
+    )
+    steps: int = option(DEMO_STEPS, help="training steps (exactly)")
+    batch_size: int = option(DEMO_TRAINING["batch_size"], help="training batch size")
+    image_size: str = option(
+        f"{DEMO_TRAINING['image_width']}x{DEMO_TRAINING['image_height']}",
+        help="network resolution WxH (multiples of 32)",
+    )
+    scenes: int | None = option(None, help="training scenes (default: make-demo's)", argtype=positive_int)
+    preset: str = option(DEFAULT_PRESET, help="synthetic world (make-demo --preset)", choices=PRESETS)
+    force: bool = option(
+        False, help="replace OUT even when it is not an earlier demo's output: deletes everything it holds"
+    )
+
+    def recipe(self) -> dict[str, Any]:
+        """configs/demo.yaml's recipe with this batch size and image size, checked as a TrainConfig."""
+        try:
+            width, height = parse_size(self.image_size)
+        except ValueError as err:
+            raise DemoError(str(err)) from None
+        recipe = {**DEMO_TRAINING, "batch_size": self.batch_size, "image_width": width, "image_height": height}
+        TrainConfig.of(**recipe)  # a ConfigError names a bad size or batch before any work
+        return recipe
+
+    def world(self) -> WorldParams:
+        """make-demo's world with this preset, seed and (where given) scenes."""
+        params = WorldParams(preset=self.preset, seed=self.world_seed)
+        return params if self.scenes is None else dataclasses.replace(params, scenes=self.scenes)
+
+
 def build_parser() -> argparse.ArgumentParser:
+    """The demo's parser: one option per `DemoOptions` field (argparse's own usage errors, exit 2)."""
     parser = argparse.ArgumentParser(
         prog="python -m indoordepth.demo",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
         allow_abbrev=False,
     )
-    parser.add_argument("out", type=Path, help="demo output folder: new, empty, or an earlier demo's output (replaced)")
-    parser.add_argument("--seed", type=int, default=0, help="training seed (initial weights, shuffle, augmentation)")
-    parser.add_argument(
-        "--world-seed", type=int, default=0, help="seed of the rendered world (rooms, walks, test rooms)"
-    )
-    parser.add_argument(
-        "--threads",
-        type=positive_int,
-        default=None,
-        help="torch threads (default: torch's, one per core); float32 rounding differs with the count",
-    )
-    parser.add_argument("--steps", type=int, default=DEMO_STEPS, help="training steps (exactly)")
-    parser.add_argument("--batch-size", type=int, default=DEMO_TRAINING["batch_size"], help="training batch size")
-    parser.add_argument(
-        "--image-size",
-        default=f"{DEMO_TRAINING['image_width']}x{DEMO_TRAINING['image_height']}",
-        help="network resolution WxH (multiples of 32)",
-    )
-    parser.add_argument("--scenes", type=positive_int, default=None, help="training scenes (default: make-demo's)")
-    parser.add_argument(
-        "--preset", choices=PRESETS, default=DEFAULT_PRESET, help="synthetic world (make-demo --preset)"
-    )
-    parser.add_argument(
-        "--force",
-        action="store_true",
-        help="replace OUT even when it is not an earlier demo's output: deletes everything it holds",
-    )
+    add_section_options(parser, {"demo": DemoOptions}, defaults_in_help=False)
     return parser
 
 
-def demo_recipe(args: argparse.Namespace) -> dict[str, Any]:
-    """configs/demo.yaml's recipe with the command line's batch size and image size, checked as a TrainConfig."""
-    width, height = parse_size(args.image_size)
-    recipe = {**DEMO_TRAINING, "batch_size": args.batch_size, "image_width": width, "image_height": height}
-    TrainConfig.of(**recipe)  # a ConfigError names a bad size or batch before any work
-    return recipe
-
-
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    try:
-        args.recipe = demo_recipe(args)
-    except (IndoorDepthError, ValueError) as err:
-        print(f"demo: error: {err}", file=sys.stderr)
-        return 1
-    if args.steps < 1:
-        print(f"demo: error: --steps must be >= 1, got {args.steps}", file=sys.stderr)
-        return 1
-    if args.threads is not None:
-        torch.set_num_threads(args.threads)
-    world_args = [
-        "--preset",
-        args.preset,
-        "--seed",
-        str(args.world_seed),
-        *(["--scenes", str(args.scenes)] if args.scenes is not None else []),
-    ]
-    try:
-        with demo_folder(args.out, args.force):
-            run_demo(args, world_args)
-    except IndoorDepthError as err:
-        print(f"demo: error: {err}", file=sys.stderr)
-        return 1
+    """python -m indoordepth.demo: a user error is one line `demo: error: …` and exit 1 (`run_command`)."""
+    return run_command("demo", build_parser().parse_args, demo_command, argv)
+
+
+def demo_command(args: argparse.Namespace) -> int:
+    """The demo of the parsed command line: its options checked, then every stage into OUT (`run_demo`)."""
+    options = command_options(args, "demo", DemoOptions)
+    options.recipe()  # a bad size or batch is named before any work
+    if options.steps < 1:
+        raise DemoError(f"--steps must be >= 1, got {options.steps}")
+    if options.threads is not None:
+        torch.set_num_threads(options.threads)
+    with demo_folder(options.out, options.force):
+        run_demo(options, options.world())
     return 0
 
 
-def run_demo(args: argparse.Namespace, world_args: list[str]) -> None:
-    """Every stage into the prepared folder args.out, then the report and summary."""
+def run_demo(options: DemoOptions, world_params: WorldParams) -> None:
+    """Every stage into the prepared folder options.out, then the report and summary."""
     timings: dict[str, float] = {}
-    world = prepare_world(args.out, timings, world_args=world_args)
-    trained = train_and_evaluate(
-        world, args.out / "run", args.steps, args.recipe, ["--seed", str(args.seed)], timings, "IndoorDepth"
-    )
+    recipe = options.recipe()
+    world = prepare_world(options.out, timings, params=world_params)
+    run_dir = options.out / "run"
+    trained = train_and_evaluate(world, run_dir, options.steps, recipe, {"seed": options.seed}, timings, "IndoorDepth")
     rows = {"trained": trained, **baselines(world)}
-    pose = pose_against_truth(world, args.out / "run")
-    report = write_report(args.out, world, rows, args, timings, pose)
+    pose = pose_against_truth(world, run_dir)
+    # The report reads the options as the namespace a parsed command line is.
+    report_args = argparse.Namespace(**dataclasses.asdict(options), recipe=recipe)
+    report = write_report(options.out, world, rows, report_args, timings, pose)
     summary = {
         "format": SUMMARY_FORMAT,
-        "seed": args.seed,
-        "world_seed": args.world_seed,
+        "seed": options.seed,
+        "world_seed": options.world_seed,
         "threads": torch.get_num_threads(),
-        "preset": args.preset,
-        "steps": args.steps,
-        "batch_size": args.batch_size,
-        "image_size": args.image_size,
-        "recipe": args.recipe,
+        "preset": options.preset,
+        "steps": options.steps,
+        "batch_size": options.batch_size,
+        "image_size": options.image_size,
+        "recipe": recipe,
         **{name: {k: row[k] for k in PICK} for name, row in rows.items()},
         "abs_rel_vs_constant": trained["abs_rel"] / rows["constant"]["abs_rel"],
         "abs_rel_reduction_vs_constant": 1 - trained["abs_rel"] / rows["constant"]["abs_rel"],
         "log_depth_correlation": trained["log_corr"],
-        "training_health": last_health(args.out / "run" / "metrics.jsonl"),
+        "training_health": last_health(options.out / "run" / "metrics.jsonl"),
         "pose_vs_truth": pose,
         "seconds": {**timings, "total": sum(timings.values())},
     }
-    atomic_write_json(args.out / "summary.json", summary)
-    print(f"\nreport: {report}, summary: {args.out / 'summary.json'} ({sum(timings.values()):.0f} s)")
+    atomic_write_json(options.out / "summary.json", summary)
+    print(f"\nreport: {report}, summary: {options.out / 'summary.json'} ({sum(timings.values()):.0f} s)")
     health = summary["training_health"]
     if health:
         print(f"training health at {health_line(health)}")

@@ -137,7 +137,7 @@ class SequenceSource:
     """The RGB-D sequences that `build_sequence_testset` reads, and which of their frames it keeps."""
 
     source: str = option(help="the sequences' layout; required", choices=SEQUENCE_TESTSET_SOURCES)
-    root: Path = option(help="folder of the sequences, or one sequence's folder (the ROOT argument)", flag="")
+    root: Path = option(help="folder of the sequences, or one sequence itself", flag="ROOT")
     every: int = option(
         DEFAULT_EVERY, help="keep every N-th of the frames --frames selects", argtype=positive_int, metavar="N"
     )
