@@ -434,9 +434,9 @@ def read_options_file(
 
 
 def names_file(f: dataclasses.Field) -> bool:
-    """Whether field `f`'s value always names a file or folder (`Option.path`, or a Path field)."""
+    """Whether field `f`'s value always names files or folders (`Option.path`, or a Path field or list)."""
     spec = field_option(f)
-    return (spec is not None and spec.path) or field_kind(f) == "Path"
+    return (spec is not None and spec.path) or field_kind(f) in ("Path", "tuple[Path, ...]")
 
 
 def may_name_file(f: dataclasses.Field) -> bool:
@@ -465,7 +465,5 @@ def file_relative_paths(
                 f"{config}: {name}: {item} is not there ({target}; a relative path in a config is read "
                 "from the config's folder)"
             )
-        resolved.append(str(target) if always or target.exists() else item)
-    if isinstance(value, (str, Path)):
-        return type(value)(resolved[0])
-    return tuple(resolved)
+        resolved.append(type(item)(target) if always or target.exists() else item)
+    return resolved[0] if isinstance(value, (str, Path)) else tuple(resolved)

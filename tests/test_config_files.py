@@ -10,9 +10,11 @@ from pathlib import Path
 
 import pytest
 
+from indoordepth.cli import eval as eval_cli
 from indoordepth.cli import prep, train
-from indoordepth.cli.config_options import ConfigFileError
+from indoordepth.cli.config_options import ConfigFileError, command_options
 from indoordepth.config import read_config_file, resolve_config
+from indoordepth.demo import run as demo
 from indoordepth.options import read_options_file, section_fields
 
 
@@ -230,3 +232,40 @@ def test_the_initial_depth_bounds_are_accepted_and_named_from_a_file(
     assert resolve_config(overrides={"initial_depth": 1e5}).model.initial_depth == 1e5
     config = write(tmp_path / "c.yaml", "initial_depth: 1.0e+30\n")
     assert train_error(["--config", str(config)], capsys).startswith(f"{config}: initial_depth must be in")
+
+
+def test_indoor_eval_takes_its_options_from_a_config_file_and_the_command_line_over_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    (tmp_path / "recipes" / "shards").mkdir(parents=True)
+    config = write(tmp_path / "recipes" / "eval.yaml", "batch_size: 4\nsave_vis: 2\nbaselines_shards: [shards]\n")
+    monkeypatch.chdir(tmp_path)
+    args = eval_cli.build_parser().parse_args(["model.pt", "test.h5", "--config", str(config), "--batch-size", "8"])
+    options = command_options(args, "eval", eval_cli.EvalOptions)
+    assert (options.batch_size, options.save_vis, options.device) == (8, 2, "auto")
+    assert options.baselines_shards == (tmp_path / "recipes" / "shards",)  # read from the file's folder
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("samples: 0\n", "samples: must be >= 1, got 0"),
+        ("sample: 3\n", "unknown option(s) sample (did you mean samples?)"),
+        ("force: yes please\n", "force must be true or false, got 'yes please'"),
+    ],
+)
+def test_a_preview_config_mistake_is_one_line_naming_the_file(
+    text: str, message: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    config = write(tmp_path / "preview.yaml", text)
+    assert prep.main(["preview", str(tmp_path), "--config", str(config)]) == 1
+    assert capsys.readouterr().err == f"indoor-prep preview: error: {config}: {message}\n"
+
+
+def test_the_demos_config_file_is_checked_before_anything_is_written(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    config = write(tmp_path / "demo.json", '{"steps": 0, "seed": 3}')
+    assert demo.main([str(tmp_path / "out"), "--config", str(config)]) == 1
+    assert capsys.readouterr().err == "demo: error: --steps must be >= 1, got 0\n"
+    assert not (tmp_path / "out").exists()

@@ -4,6 +4,7 @@ meant), and the README's multi-GPU command as torchrun reads it."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import re
 import shlex
@@ -20,6 +21,7 @@ from indoordepth.cli import eval as eval_cli
 from indoordepth.cli import predict, prep, train
 from indoordepth.demo import run as demo
 from indoordepth.inference import model_file
+from indoordepth.options import field_option
 
 PARSERS = {
     "indoor-prep": prep.build_parser,
@@ -49,6 +51,23 @@ def test_every_parser_of_every_command_refuses_abbreviations() -> None:
             assert parser.allow_abbrev is False, parser.prog
     assert {"indoor-prep build-shards", "indoor-prep build-testset sequence", "indoor-prep make-demo"} <= set(seen)
     assert len(seen) >= 15
+
+
+def test_every_command_takes_a_config_file_and_only_options_of_dataclass_fields() -> None:
+    commands = []
+    for build in PARSERS.values():
+        for parser in walk(build()):
+            if any(isinstance(a, argparse._SubParsersAction) for a in parser._actions):
+                continue  # a command of subcommands: each subcommand has the options
+            commands.append(parser.prog)
+            assert "--config" in parser._option_string_actions, parser.prog
+            for action in parser._actions:
+                if isinstance(action, argparse._HelpAction):
+                    continue
+                f = getattr(action, "option_field", None)
+                assert isinstance(f, dataclasses.Field) and field_option(f) is not None, (parser.prog, action.dest)
+                assert action.dest == f.name, (parser.prog, action.dest)
+    assert len(commands) == 14 and "python -m indoordepth.demo" in commands, commands
 
 
 def test_a_prefix_of_a_build_shards_option_is_refused_naming_the_option(

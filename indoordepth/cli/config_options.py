@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
+from indoordepth.cli.args import OneLineParser
 from indoordepth.errors import IndoorDepthError
 from indoordepth.options import Option, field_kind, field_option, flag_of, option, read_options_file, section_fields
 
@@ -165,6 +166,14 @@ def add_section_options(
             group = group or parser.add_argument_group(title)
         _add(group, f, spec, defaults_in_help)
     return fields
+
+
+def options_parser(prog: str, description: str | None, sections: Sections, **kwargs: Any) -> argparse.ArgumentParser:
+    """A command's parser (`OneLineParser`, `kwargs` its other arguments) with one option per field of
+    `sections` (`add_section_options`)."""
+    parser = OneLineParser(prog=prog, description=description, **kwargs)
+    add_section_options(parser, sections)
+    return parser
 
 
 def _spec(f: dataclasses.Field) -> Option:

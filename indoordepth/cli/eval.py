@@ -32,8 +32,8 @@ from pathlib import Path
 import torch
 
 from indoordepth.camera import TRAIN_HEIGHT, TRAIN_WIDTH
-from indoordepth.cli.args import HelpFormatter, OneLineParser, UsageError, run_command
-from indoordepth.cli.config_options import add_section_options, command_options
+from indoordepth.cli.args import HelpFormatter, UsageError, run_command
+from indoordepth.cli.config_options import command_options, options_parser
 from indoordepth.devices import DEVICE_HELP, resolve_device
 from indoordepth.evaluate import PROTOCOLS, evaluate
 from indoordepth.evaluate.baselines import constant_disparity, layout_prior_predictor
@@ -97,9 +97,7 @@ class EvalOptions:
 
 def build_parser() -> argparse.ArgumentParser:
     """indoor-eval's parser: one option per `EvalOptions` field."""
-    parser = OneLineParser(prog=PROG, formatter_class=HelpFormatter, description=__doc__)
-    add_section_options(parser, {"eval": EvalOptions})
-    return parser
+    return options_parser(PROG, __doc__, {"eval": EvalOptions}, formatter_class=HelpFormatter)
 
 
 def default_out_dir(checkpoint: Path, testset: Path, protocol: str) -> Path:

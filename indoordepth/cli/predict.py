@@ -36,8 +36,8 @@ from functools import partial
 from pathlib import Path
 
 from indoordepth.camera import MAX_DEPTH_M
-from indoordepth.cli.args import HelpFormatter, OneLineParser, UsageError, run_command
-from indoordepth.cli.config_options import add_section_options, command_options
+from indoordepth.cli.args import HelpFormatter, UsageError, run_command
+from indoordepth.cli.config_options import command_options, options_parser
 from indoordepth.devices import DEVICE_HELP
 from indoordepth.inference.model_size import memory_problem
 from indoordepth.inference.onnx_format import is_onnx_path
@@ -105,9 +105,7 @@ class PredictOptions:
 
 def build_parser() -> argparse.ArgumentParser:
     """indoor-predict's parser: one option per `PredictOptions` field."""
-    parser = OneLineParser(prog=PROG, formatter_class=HelpFormatter, description=__doc__)
-    add_section_options(parser, {"predict": PredictOptions})
-    return parser
+    return options_parser(PROG, __doc__, {"predict": PredictOptions}, formatter_class=HelpFormatter)
 
 
 # The PyTorch path imports torch in its functions, not at the top: predicting with an .onnx model must not load it.

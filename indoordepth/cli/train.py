@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from indoordepth.cli.args import HelpFormatter, OneLineParser, UsageError, run_command
-from indoordepth.cli.config_options import add_section_options, command_options
+from indoordepth.cli.config_options import command_options, options_parser
 from indoordepth.cli.train_options import add_config_options, config_overrides
 from indoordepth.config import resolve_config
 from indoordepth.inference.model_file import resolve_checkpoint
@@ -101,16 +101,15 @@ class ImportAuthorsOptions:
 
 def export_parser() -> argparse.ArgumentParser:
     """`indoor-train export`'s parser: one option per `ExportOptions` field."""
-    parser = OneLineParser(
-        prog="indoor-train export",
-        formatter_class=HelpFormatter,
-        description="Write a run's depth net and config (no optimiser, no pose net) to OUT.pt for "
+    return options_parser(
+        "indoor-train export",
+        "Write a run's depth net and config (no optimiser, no pose net) to OUT.pt for "
         "indoor-eval and indoor-predict, or to OUT.onnx: an ONNX graph (image batch and K^-1 in, "
         'depth out) for onnxruntime and indoor-predict (README, "Export and deploy"). RUN may also '
         "be a .pt export (e.g. of import-authors) when writing ONNX.",
+        {"export": ExportOptions},
+        formatter_class=HelpFormatter,
     )
-    add_section_options(parser, {"export": ExportOptions})
-    return parser
 
 
 def export_format(args: ExportOptions) -> str:
@@ -152,15 +151,14 @@ def export_command(namespace: argparse.Namespace) -> int:
 
 def import_authors_parser() -> argparse.ArgumentParser:
     """`indoor-train import-authors`' parser: one option per `ImportAuthorsOptions` field."""
-    parser = OneLineParser(
-        prog="indoor-train import-authors",
-        description="Convert a folder written by the "
+    return options_parser(
+        "indoor-train import-authors",
+        "Convert a folder written by the "
         "authors' save_model (fcntes/IndoorDepth) into an export OUT.pt for indoor-eval, "
         "indoor-predict and --init-from. Reads encoder.pth and depth.pth, and pose_encoder.pth, "
         "pose_rec.pth, pose.pth, pose_third.pth when present (adam.pth is not needed).",
+        {"import_authors": ImportAuthorsOptions},
     )
-    add_section_options(parser, {"import_authors": ImportAuthorsOptions})
-    return parser
 
 
 def import_authors_command(namespace: argparse.Namespace) -> int:

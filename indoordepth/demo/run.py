@@ -235,29 +235,20 @@ def prepare_world(
     NYU-protocol test set."""
     world = World.at(out)
     params = dataclasses.replace(params or WorldParams(), progress=progress)
-    timings["make-demo"] = run_stage(
-        "indoor-prep make-demo", "indoor-prep make-demo", partial(prep.make_demo, world.root), params, PREP_STOPPED
-    )
+    timings["make-demo"] = _prep_step("make-demo", partial(prep.make_demo, world.root), params)
     recipe = {"raw_root": world.root / "raw", "out_dir": world.shards, "config": demo_build_config()}
-    timings["build-shards"] = run_stage(
-        "indoor-prep build-shards",
-        "indoor-prep build-shards",
-        _build_shards,
-        {**recipe, "progress": progress},
-        PREP_STOPPED,
-    )
+    timings["build-shards"] = _prep_step("build-shards", _build_shards, {**recipe, "progress": progress})
     labeled = world.root / "labeled"
     testset = {"labeled": labeled / "nyu_depth_v2_labeled.mat", "splits": labeled / "splits.mat", "out": world.testset}
-    timings["build-testset"] = run_stage(
-        "indoor-prep build-testset",
-        "indoor-prep build-testset",
-        _build_nyu_testset,
-        {**testset, "progress": progress},
-        PREP_STOPPED,
-    )
+    timings["build-testset"] = _prep_step("build-testset", _build_nyu_testset, {**testset, "progress": progress})
     preview = prep.PreviewOptions(out_dir=world.shards, out=out / "shards_preview.png")
-    timings["preview"] = run_stage("indoor-prep preview", "indoor-prep preview", prep.preview, preview, PREP_STOPPED)
+    timings["preview"] = _prep_step("preview", prep.preview, preview)
     return world
+
+
+def _prep_step(name: str, run: Callable[[T], int], options: T) -> float:
+    """The indoor-prep subcommand `name`'s step (`run_stage`)."""
+    return run_stage(f"indoor-prep {name}", f"indoor-prep {name}", run, options, PREP_STOPPED)
 
 
 def _build_shards(given: dict[str, Any]) -> int:
