@@ -1,9 +1,9 @@
-"""A command's options generated from config fields' `Option` metadata (indoordepth/options.py), and
-the values of a `--config FILE` for them.
+"""Every command's options generated from options dataclasses' `Option` metadata (indoordepth/options.py),
+and the values of the `--config FILE` every command takes.
 
-A command names its config sections (section name → dataclass); every field of theirs that holds a
-value (not another section) is one option, spelled by its `Option`. Every option defaults to None
-("not given"), so that a config file (or a resumed run's own config) stays in force for what the
+A command names its sections (section name → dataclass); every field of theirs that holds a value
+(not another section) is one option or positional, spelled by its `Option`. Every option defaults to
+None ("not given"), so that a config file (or a resumed run's own config) stays in force for what the
 command line leaves out; --help shows the field's default instead.
 """
 
