@@ -54,6 +54,7 @@ from indoordepth.studies.diagnostics import (
     pose_supervised,
     pose_through_true_depth,
 )
+from indoordepth.synthetic.world import WorldParams
 
 PICK = ("abs_rel", "a1", "log_corr")
 DEMO_POSE_OPTIONS = {k: v for k, v in DEMO_TRAINING.items() if k.startswith("pose_")}
@@ -114,7 +115,7 @@ def main() -> None:
         timings: dict[str, float] = {}
         world = World.at(out)
         if not world.exists():
-            world = prepare_world(out, timings, progress=False, world_args=["--seed", str(args.world_seed)])
+            world = prepare_world(out, timings, progress=False, params=WorldParams(seed=args.world_seed))
         description = json.loads((world.root / "world.json").read_text())
         data = WorldData.open(world.shards, description["seed"], description["preset"])
         base = dict(
