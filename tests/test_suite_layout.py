@@ -39,13 +39,13 @@ def test_the_check_flags_imports_of_test_files_and_conftest() -> None:
         "import test_predict\n"
         "from conftest import TINY_BUILD\n"
         "def f():\n"
-        "    from tests.test_faults import alive\n"
+        "    from tests.test_crash_safety import alive\n"
     )
     assert forbidden_imports(source) == [
         "3: test_eval_cli",
         "4: test_predict",
         "5: conftest",
-        "7: tests.test_faults",
+        "7: tests.test_crash_safety",
     ]
 
 

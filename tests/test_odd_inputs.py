@@ -1,4 +1,4 @@
-"""What a trial on new ground found (odd config files and values, a file where a folder is expected, broken
+"""Odd inputs through the commands (odd config files and values, a file where a folder is expected, broken
 links, an output folder that is an input, Ctrl-C outside the training loop, a killed evaluation, a closed
 pipe): each a one-line error or the right result."""
 
