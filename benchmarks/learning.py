@@ -58,12 +58,11 @@ from indoordepth.demo.run import (
 )
 from indoordepth.evaluate import evaluate
 from indoordepth.evaluate.baselines import constant_baseline, layout_prior
-from indoordepth.inference import model_file
 from indoordepth.inference.disparity import network_disparity
 from indoordepth.model.depth_net import DepthNet
 from indoordepth.pictures import write_png
+from indoordepth.run import checkpoint as ckpt
 from indoordepth.synthetic.world import demo_build_config
-from indoordepth.training import checkpoint
 from indoordepth.training.diagnostics import WorldData, depth_supervised, depth_through_true_poses
 
 PICK = ("abs_rel", "a1", "rmse", "log10", "log_corr")
@@ -204,7 +203,7 @@ def curve_study(out: Path, args: argparse.Namespace, timings: dict[str, float]) 
         timings["full"] = time.perf_counter() - started
     full = {}
     for step in read_at:
-        state = model_file.load(checkpoint.kept_checkpoint_path(run_dir, step))
+        state = ckpt.load(ckpt.kept_checkpoint_path(run_dir, step))
         net = DepthNet(TrainConfig().model.num_layers)
         net.load_state_dict(state["depth_net"])
         full[step] = test_metrics(net, world, size)

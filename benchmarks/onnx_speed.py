@@ -32,19 +32,13 @@ import onnxruntime
 import torch
 
 from indoordepth.config import TrainConfig
-from indoordepth.inference.model_file import (
-    EXPORT_FORMAT,
-    VERSION,
-    load_depth_net,
-    provenance,
-    resolve_checkpoint,
-    save,
-)
+from indoordepth.inference.model_file import load_depth_net
 from indoordepth.inference.predict import default_intrinsics
 from indoordepth.inference.predict_onnx import OnnxDepthModel
 from indoordepth.inference.predict_onnx import predict_depth as onnx_depth
 from indoordepth.inference.predict_torch import predict_depth as torch_depth
 from indoordepth.model.depth_net import DepthNet
+from indoordepth.run.checkpoint import EXPORT_FORMAT, VERSION, provenance, resolve_checkpoint, save
 from indoordepth.training.onnx_export import export_onnx
 
 FRAMES = Path(__file__).resolve().parent.parent / "tests" / "data" / "nyu_video" / "nyu_0"

@@ -64,11 +64,10 @@ from indoordepth.demo.run import epochs_for, run_step
 from indoordepth.evaluate import evaluate
 from indoordepth.evaluate.baselines import constant_baseline, layout_prior
 from indoordepth.files import atomic_write_json
-from indoordepth.inference import model_file
 from indoordepth.inference.disparity import network_disparity
 from indoordepth.model.depth_net import DepthNet
 from indoordepth.pictures import write_png
-from indoordepth.training import checkpoint
+from indoordepth.run import checkpoint as ckpt
 from indoordepth.training.diagnostics import (
     WorldData,
     depth_supervised,
@@ -238,7 +237,7 @@ def full_row(footage: Footage, values: dict[str, Any], run_dir: Path, read_at: l
     args = footage.args
     recipe_file = run_dir.with_name(run_dir.name + ".recipe.json")
     atomic_write_json(recipe_file, values)
-    if not model_file.run_checkpoint_path(run_dir).is_file():
+    if not ckpt.run_checkpoint_path(run_dir).is_file():
         run_step(
             "indoor-train",
             train_main,
@@ -269,8 +268,8 @@ def full_row(footage: Footage, values: dict[str, Any], run_dir: Path, read_at: l
     logged = {record["step"]: record for record in read_metrics(run_dir / "metrics.jsonl") if "depth_median" in record}
     readings = {}
     for step in read_at:
-        state = model_file.load(checkpoint.kept_checkpoint_path(run_dir, step))
-        config = model_file.checkpoint_config(state, run_dir)
+        state = ckpt.load(ckpt.kept_checkpoint_path(run_dir, step))
+        config = ckpt.checkpoint_config(state, run_dir)
         model = SelfSupervisedObjective(config)
         model.depth_net.load_state_dict(state["depth_net"])
         model.pose_net.load_state_dict(state["pose_net"])

@@ -10,3 +10,7 @@ from __future__ import annotations
 
 class IndoorDepthError(Exception):
     """A user mistake or an unusable input: the commands print it as one line and exit 1."""
+
+
+class TrainingError(IndoorDepthError):
+    """A run that cannot start or must stop (bad input, a foreign run folder, diverged losses)."""

@@ -25,11 +25,11 @@ import torch
 from torch import Tensor
 
 from helpers.authors_files import authors_weights, load_golden, weights_checksum, write_authors_folder
-from indoordepth.inference import model_file
 from indoordepth.model import geometry, losses
 from indoordepth.model.losses import photometric_error
 from indoordepth.model.view_synthesis import ViewSynthesis, synthesize_views
 from indoordepth.model.weights import load_state_strict
+from indoordepth.run import checkpoint as ckpt
 from indoordepth.training import objective as training_objective
 from indoordepth.training.authors import import_authors
 from indoordepth.training.batch import TrainBatch
@@ -164,7 +164,7 @@ def run_pass(export: dict[str, Any], batch: TrainBatch, *, backward: bool) -> di
     per source the pose head outputs and its ViewSynthesis, the LossResult, and the batch mean and
     variance each pose-encoder call gave its first BatchNorm, in call order.
     """
-    objective = SelfSupervisedObjective(model_file.checkpoint_config(export, Path("export"))).double()
+    objective = SelfSupervisedObjective(ckpt.checkpoint_config(export, Path("export"))).double()
     load_state_strict(objective.depth_net, export["depth_net"], "export: depth_net")
     load_state_strict(objective.pose_net, export["pose_net"], "export: pose_net")
     record: dict[str, Any] = {"objective": objective, "heads": [], "chains": {}, "pose_bn_stats": []}
@@ -219,7 +219,7 @@ def weights(golden: dict[str, Any]) -> dict[str, dict[str, np.ndarray]]:
 def export(weights: dict[str, dict[str, np.ndarray]], tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     root = tmp_path_factory.mktemp("authors")
     import_authors(write_authors_folder(weights, root / "weights"), root / "model.pt")
-    return model_file.load(root / "model.pt")
+    return ckpt.load(root / "model.pt")
 
 
 @pytest.fixture(scope="module")

@@ -32,7 +32,7 @@ from indoordepth.cli.prep import main as prep_cli
 from indoordepth.cli.prep import run_subcommand
 from indoordepth.cli.train import main as train_cli
 from indoordepth.errors import IndoorDepthError
-from indoordepth.inference.model_file import TRAINING_FORMAT
+from indoordepth.run.checkpoint import TRAINING_FORMAT
 
 TRAIN_OPTIONS = [
     "--image-size",

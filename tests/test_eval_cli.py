@@ -18,10 +18,10 @@ from indoordepth.camera import TRAIN_K
 from indoordepth.cli.eval import main
 from indoordepth.config import TrainConfig
 from indoordepth.evaluate import METRIC_NAMES, compute_depth_metrics, median_scale
-from indoordepth.inference.model_file import EXPORT_FORMAT, TRAINING_FORMAT
 from indoordepth.model.depth_net import DepthNet
 from indoordepth.pipeline.frames import crop, resize_rgb
 from indoordepth.pipeline.testset_reader import TestSet
+from indoordepth.run.checkpoint import EXPORT_FORMAT, TRAINING_FORMAT
 
 
 def one_error_line(capsys: pytest.CaptureFixture) -> str:

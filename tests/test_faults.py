@@ -24,7 +24,7 @@ from helpers.shards import TINY_BUILD
 from indoordepth.cli.predict import main as predict_cli
 from indoordepth.cli.train import main as train_cli
 from indoordepth.config import TrainConfig
-from indoordepth.inference import model_file
+from indoordepth.run import checkpoint as ckpt
 from indoordepth.training.trainer import TrainingError, train
 
 pytestmark = pytest.mark.slow
@@ -108,7 +108,7 @@ def test_a_full_disk_while_checkpointing_is_one_line_and_leaves_no_partial_check
         == 1
     )
     assert full.failed == 1
-    last = model_file.run_checkpoint_path(run)
+    last = ckpt.run_checkpoint_path(run)
     assert one_line(capsys.readouterr().err, "indoor-train") == f"{last}: cannot write (No space left on device)"
     assert list(last.parent.iterdir()) == []
 

@@ -30,7 +30,7 @@ from indoordepth.model.resnet import load_imagenet_weights
 from indoordepth.pipeline.rawio import read_pgm
 from indoordepth.pipeline.rawscene import write_raw_scene
 from indoordepth.provenance import sha256_file
-from indoordepth.training import checkpoint as ckpt
+from indoordepth.run import checkpoint as ckpt
 from indoordepth.training.objective import SelfSupervisedObjective
 
 pytestmark = pytest.mark.slow
@@ -112,15 +112,15 @@ def error_line(capsys: pytest.CaptureFixture, prog: str) -> str:
 
 
 def test_import_writes_an_export_with_both_networks_and_their_provenance(folder: Path, imported: Path) -> None:
-    state = model_file.load(imported)
-    assert state["format"] == model_file.EXPORT_FORMAT and {"depth_net", "pose_net"} <= set(state)
+    state = ckpt.load(imported)
+    assert state["format"] == ckpt.EXPORT_FORMAT and {"depth_net", "pose_net"} <= set(state)
     assert (
         state["config"]["model"]["pose_input_order"] == "temporal" and state["config"]["model"]["residual_blocks"] == 2
     )
     assert state["source"]["sha256"] == {
         name: sha256_file(folder / name) for name in ("encoder.pth", "depth.pth", *POSE_FILES)
     }
-    objective = SelfSupervisedObjective(model_file.checkpoint_config(state, imported))
+    objective = SelfSupervisedObjective(ckpt.checkpoint_config(state, imported))
     record = ckpt.init_networks(imported, objective.depth_net, objective.pose_net, objective.config)
     assert record["networks"] == ["depth_net", "pose_net"] and record["sha256"] == sha256_file(imported)
     authors_head = torch.load(folder / "pose_third.pth", weights_only=True)
@@ -134,8 +134,8 @@ def test_indoor_eval_and_predict_run_on_an_imported_export(
     out = tmp_path / "eval"
     assert eval_cli([str(imported), str(testset), "--out", str(out), "--device", "cpu", "--no-progress"]) == 0
     metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["run"]["checkpoint_format"] == model_file.EXPORT_FORMAT
-    assert metrics["run"]["checkpoint_source"] == model_file.load(imported)["source"]
+    assert metrics["run"]["checkpoint_format"] == ckpt.EXPORT_FORMAT
+    assert metrics["run"]["checkpoint_source"] == ckpt.load(imported)["source"]
     assert all(np.isfinite(v) for v in metrics["means"].values())
     assert "AbsRel" in capsys.readouterr().out
     image = VIDEOS / "nyu_0" / "000.png"
@@ -158,7 +158,7 @@ def test_legacy_serialisation_imports_the_same_tensors(
     legacy = write_authors_folder(weights, tmp_path / "legacy", dtype=torch.float32, legacy=True)
     assert not (legacy / "depth.pth").read_bytes().startswith(b"PK")  # not a zip archive
     assert train_cli(["import-authors", str(legacy), str(tmp_path / "legacy.pt")]) == 0
-    ours, reference = model_file.load(tmp_path / "legacy.pt"), model_file.load(imported)
+    ours, reference = ckpt.load(tmp_path / "legacy.pt"), ckpt.load(imported)
     for network in ("depth_net", "pose_net"):
         assert ours[network].keys() == reference[network].keys()
         for key, value in ours[network].items():
@@ -171,7 +171,7 @@ def test_a_depth_only_folder_gives_a_depth_only_export_and_says_so(
     release = linked_folder(folder, tmp_path / "release", ("encoder.pth", "depth.pth"))
     assert train_cli(["import-authors", str(release), str(tmp_path / "depth.pt")]) == 0
     assert "depth net only" in capsys.readouterr().out
-    state = model_file.load(tmp_path / "depth.pt")
+    state = ckpt.load(tmp_path / "depth.pt")
     assert "pose_net" not in state and set(state["source"]["sha256"]) == {"encoder.pth", "depth.pth"}
     net, config, _ = model_file.load_depth_net(tmp_path / "depth.pt")
     assert isinstance(net, DepthNet) and config.model.num_layers == 18
@@ -281,7 +281,7 @@ def test_init_from_starts_training_from_the_files_weights(
     monkeypatch.setattr(SelfSupervisedObjective, "forward", record_first_step)
     run = tmp_path / "finetune"
     assert train_cli([str(shards), "--run", str(run), "--init-from", str(imported), *TINY_RUN]) == 0
-    state = model_file.load(imported)
+    state = ckpt.load(imported)
     start = seen[0]
     for network in ("depth_net", "pose_net"):
         for key, value in state[network].items():
@@ -290,7 +290,7 @@ def test_init_from_starts_training_from_the_files_weights(
     assert record["path"] == str(imported.resolve()) and record["sha256"] == sha256_file(imported)
     assert record["networks"] == ["depth_net", "pose_net"] and record["source"]["kind"].startswith("fcntes/IndoorDepth")
     assert json.loads((run / "config.json").read_text())["model"]["init_from"] == str(imported)
-    assert model_file.load(model_file.run_checkpoint_path(run))["init_from"] == record
+    assert ckpt.load(ckpt.run_checkpoint_path(run))["init_from"] == record
 
 
 def test_init_from_refuses_resume_other_model_options_and_overwritten_encoder_weights(

@@ -18,8 +18,8 @@ from helpers.testsets import make_nyu_testset
 from indoordepth.cli.eval import main as eval_cli
 from indoordepth.cli.predict import main as predict_cli
 from indoordepth.cli.train import main as train_cli
-from indoordepth.inference import model_file
-from indoordepth.inference.model_file import CHECKSUM, TRAINING_FORMAT
+from indoordepth.run import checkpoint as ckpt
+from indoordepth.run.checkpoint import CHECKSUM, TRAINING_FORMAT
 
 
 @pytest.fixture(scope="module")
@@ -99,7 +99,7 @@ def test_an_export_written_before_checksums_existed_predicts_with_a_note(
 
 def test_every_model_file_written_carries_a_checksum_of_its_content(export: Path) -> None:
     state = torch.load(export, weights_only=True)
-    assert state[CHECKSUM] == model_file.content_sha256(state)
+    assert state[CHECKSUM] == ckpt.content_sha256(state)
 
 
 def test_a_model_file_whose_config_names_a_size_of_8000x8000_is_refused_before_anything_is_allocated(
@@ -107,7 +107,7 @@ def test_a_model_file_whose_config_names_a_size_of_8000x8000_is_refused_before_a
 ) -> None:
     state = torch.load(write_checkpoint(tmp_path / "m.pt", random_depth_net()), weights_only=True)
     state["config"]["data"] |= {"image_width": 8000, "image_height": 8000}
-    model_file.save(tmp_path / "huge.pt", state)  # a consistent checksum: the content itself says 8000x8000
+    ckpt.save(tmp_path / "huge.pt", state)  # a consistent checksum: the content itself says 8000x8000
     assert predict_cli([str(tmp_path / "huge.pt"), str(photo), "--out", str(tmp_path / "d"), "--no-progress"]) == 1
     assert one_error(capsys, "indoor-predict") == (
         f"{tmp_path / 'huge.pt'}: its config's network size (data.image_width, image_height) 8000x8000 is out of "
@@ -214,10 +214,10 @@ def test_damage_to_a_training_checkpoints_optimiser_is_refused_where_it_is_read_
     path = write_checkpoint(tmp_path / "last.pt", random_depth_net(), TRAINING_FORMAT)
     state = torch.load(path, weights_only=True)
     state["optimizer"] = {"state": {0: {"exp_avg": torch.ones(3)}}}
-    model_file.save(path, state)
+    ckpt.save(path, state)
     state = torch.load(path, weights_only=True)
     state["optimizer"]["state"][0]["exp_avg"][1] = 2.0  # a flipped value, the checksum the old one's
     torch.save(state, path)
-    with pytest.raises(model_file.CheckpointError, match="damaged"):
-        model_file.load(path)  # --resume reads the optimiser
-    assert model_file.load(path, unread=model_file.TRAINING_ONLY)["step"] == 0  # indoor-eval/predict do not
+    with pytest.raises(ckpt.CheckpointError, match="damaged"):
+        ckpt.load(path)  # --resume reads the optimiser
+    assert ckpt.load(path, unread=ckpt.TRAINING_ONLY)["step"] == 0  # indoor-eval/predict do not

@@ -31,6 +31,7 @@ from indoordepth.inference.predict_onnx import predict_depth as onnx_depth
 from indoordepth.inference.predict_torch import predict_depth as torch_depth
 from indoordepth.pipeline.frames import resize_rgb
 from indoordepth.provenance import sha256_file
+from indoordepth.run import checkpoint as ckpt
 
 pytestmark = pytest.mark.slow
 
@@ -122,7 +123,7 @@ def graph_errors(checkpoint: Path, model: Path) -> dict[tuple[int, int, int], fl
 def test_an_onnx_export_of_a_trained_run_gives_the_torch_depth_within_1e_4_at_two_sizes_and_two_batches(
     run: Path, run_onnx: Path
 ) -> None:
-    errors = graph_errors(model_file.resolve_checkpoint(run), run_onnx)
+    errors = graph_errors(ckpt.resolve_checkpoint(run), run_onnx)
     assert max(errors.values()) <= PARITY, errors
 
 
@@ -144,7 +145,7 @@ def test_indoor_predict_writes_the_same_outputs_from_the_onnx_export_as_from_the
     source: str, request: pytest.FixtureRequest, inputs: list[Path], tmp_path: Path
 ) -> None:
     pt, model = (
-        (model_file.resolve_checkpoint(request.getfixturevalue("run")), request.getfixturevalue("run_onnx"))
+        (ckpt.resolve_checkpoint(request.getfixturevalue("run")), request.getfixturevalue("run_onnx"))
         if source == "run"
         else (request.getfixturevalue("authors_pt"), request.getfixturevalue("authors_onnx"))
     )
@@ -184,8 +185,8 @@ def test_predicting_from_an_onnx_model_imports_no_torch(run_onnx: Path, inputs: 
 def test_the_onnx_metadata_records_the_opset_and_the_checkpoints_sha256_step_and_config(
     run: Path, run_onnx: Path, authors_pt: Path, authors_onnx: Path
 ) -> None:
-    checkpoint = model_file.resolve_checkpoint(run)
-    state = model_file.load(checkpoint)
+    checkpoint = ckpt.resolve_checkpoint(run)
+    state = ckpt.load(checkpoint)
     model = onnx.load(str(run_onnx))
     assert [entry.version for entry in model.opset_import if entry.domain in ("", "ai.onnx")] == [OPSET]
     metadata = {entry.key: entry.value for entry in model.metadata_props}
@@ -196,7 +197,7 @@ def test_the_onnx_metadata_records_the_opset_and_the_checkpoints_sha256_step_and
     assert "dynamo=False" in metadata["exporter"]
     info = OnnxDepthModel.load(authors_onnx).info
     assert info.source_sha256 == sha256_file(authors_pt) and info.step is None
-    assert info.source == model_file.load(authors_pt)["source"] and info.trained_size == (320, 256)
+    assert info.source == ckpt.load(authors_pt)["source"] and info.trained_size == (320, 256)
 
 
 def test_a_fixed_size_export_takes_its_size_only_and_predicts_the_torch_depth_at_it(
@@ -209,7 +210,7 @@ def test_a_fixed_size_export_takes_its_size_only_and_predicts_the_torch_depth_at
     assert model.session.get_inputs()[0].shape == ["N", 3, 128, 160]
     frames = [cv2.resize(frame, (500, 375)) for frame in video_frames("nyu_1")[:2]]
     K_list = [default_intrinsics(500, 375)] * 2
-    net, _, _ = model_file.load_depth_net(model_file.resolve_checkpoint(run))
+    net, _, _ = model_file.load_depth_net(ckpt.resolve_checkpoint(run))
     expected = torch_depth(net, frames, K_list, network_size=(160, 128))  # the .pt model run at 160x128
     for depth, reference in zip(onnx_depth(model, frames, K_list), expected, strict=True):
         assert np.max(np.abs(depth - reference) / reference) <= PARITY

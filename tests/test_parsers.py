@@ -19,7 +19,7 @@ from helpers.runs import TINY_TRAIN
 from indoordepth.cli import eval as eval_cli
 from indoordepth.cli import predict, prep, train
 from indoordepth.demo import run as demo
-from indoordepth.inference import model_file
+from indoordepth.run import checkpoint as ckpt
 
 PARSERS = {
     "indoor-prep": prep.build_parser,
@@ -127,4 +127,4 @@ def test_the_readmes_torchrun_command_trains_on_two_cpu_ranks(tiny_shards: Path,
     )
     assert done.returncode == 0, done.stderr[-2000:]
     assert "batch 1 × 2 rank(s)" in done.stdout
-    assert model_file.load(model_file.run_checkpoint_path(run))["step"] == 1
+    assert ckpt.load(ckpt.run_checkpoint_path(run))["step"] == 1

@@ -15,7 +15,7 @@ from helpers.testsets import make_nyu_testset
 from indoordepth.cli.eval import main as eval_cli
 from indoordepth.cli.predict import main as predict_cli
 from indoordepth.files import hold_lock
-from indoordepth.inference.model_file import TRAINING_FORMAT, load, save
+from indoordepth.run.checkpoint import TRAINING_FORMAT, load, save
 
 
 def one_line(capsys: pytest.CaptureFixture, prog: str = "indoor-eval") -> str:

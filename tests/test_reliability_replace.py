@@ -13,8 +13,8 @@ from helpers.checkpoints import random_depth_net, write_checkpoint
 from helpers.testsets import make_nyu_testset
 from indoordepth.cli.prep import main as prep_cli
 from indoordepth.cli.train import main as train_cli
-from indoordepth.inference.model_file import TRAINING_FORMAT
 from indoordepth.provenance import sha256_file
+from indoordepth.run.checkpoint import TRAINING_FORMAT
 
 
 def one_line(capsys: pytest.CaptureFixture, prog: str) -> str:

@@ -15,8 +15,7 @@ from helpers.shards import TINY_BUILD
 from indoordepth.cli.prep import main as prep_cli
 from indoordepth.cli.train import main as train_cli
 from indoordepth.config import config_from_dict
-from indoordepth.inference import model_file
-from indoordepth.training import checkpoint as ckpt
+from indoordepth.run import checkpoint as ckpt
 from indoordepth.training.objective import SelfSupervisedObjective
 from indoordepth.training.runtime import setup_placement
 from indoordepth.training.setup import build_train_state
@@ -79,9 +78,9 @@ def test_resume_of_a_run_that_trained_every_epoch_says_so(
 ) -> None:
     run = tmp_path / "run"
     shutil.copytree(trained[0], run)
-    state = model_file.load(model_file.run_checkpoint_path(run))
+    state = ckpt.load(ckpt.run_checkpoint_path(run))
     state.update(epoch=30, batches_done=0)  # as the last epoch's end writes it
-    model_file.save(model_file.run_checkpoint_path(run), state)
+    ckpt.save(ckpt.run_checkpoint_path(run), state)
     assert train_cli(["--resume", str(run), "--max-steps", "1000", "--no-progress"]) == 1
     assert error_line(capsys) == (
         f"{run} has trained all its 30 epochs (step 2): nothing left to resume; give a larger --epochs to train on"
@@ -94,11 +93,11 @@ def test_resume_refuses_a_checkpoint_of_another_run_and_leaves_the_records_as_th
 ) -> None:
     run = tmp_path / "run"
     shutil.copytree(trained[0], run)
-    path = model_file.run_checkpoint_path(run)
-    own = model_file.load(path)
+    path = ckpt.run_checkpoint_path(run)
+    own = ckpt.load(path)
     # What another run, with a residual pose block, on the same shards writes at its first checkpoint.
     other = config_from_dict(own["config"]).replace(residual_blocks=1, stage_weights=(0.0, 1.0))
-    state = build_train_state(SelfSupervisedObjective(other), other, setup_placement("cpu", "auto"), None, path)
+    state = build_train_state(SelfSupervisedObjective(other), other, setup_placement("cpu", "auto"), None)
     state.step = 1
     ckpt.save_training(path, state, other, {"dataset_sha256": own["dataset_sha256"], "init_from": None})
     before = records(run)

@@ -13,9 +13,9 @@ from helpers.folders import read_only_folder
 from helpers.paths import CONFIGS
 from helpers.runs import TINY_TRAIN
 from indoordepth.cli.train import main as train_cli
-from indoordepth.inference import model_file
-from indoordepth.training import run_folder
-from indoordepth.training.run_folder import run_folder_lock
+from indoordepth.run import checkpoint as ckpt
+from indoordepth.run import folder as run_folder
+from indoordepth.run.folder import run_folder_lock
 
 # Tiny but real: 64×64, batch 2 (8 samples: 4 steps an epoch), no residual pose block, every step logged.
 OPTIONS = [*TINY_TRAIN, "--log-every", "1", "--no-progress", "--no-verify-shards"]
@@ -50,7 +50,7 @@ def test_a_new_run_never_appends_to_the_metrics_of_an_interrupted_start(
     run = tmp_path / "run"
     # Killed before its first checkpoint: config and metrics, no checkpoint.
     assert train_cli([str(tiny_shards), "--run", str(run), *OPTIONS, "--max-steps", "1"]) == 0
-    model_file.run_checkpoint_path(run).unlink()
+    ckpt.run_checkpoint_path(run).unlink()
     with (run / "metrics.jsonl").open("a") as f:
         f.write(json.dumps({"step": 99, "loss": 1.0}) + "\n")
     assert train_cli([str(tiny_shards), "--run", str(run), *OPTIONS, "--max-steps", "1", "--lr", "3e-4"]) == 1
@@ -89,7 +89,7 @@ def test_a_full_disk_while_logging_is_one_line_and_the_run_resumes_dropping_the_
     assert train_cli(args) == 1
     assert error_line(capsys).endswith(f"{run / 'metrics.jsonl'}: cannot write (No space left on device)")
     monkeypatch.setattr(run_folder.MetricsLog, "_open", original)
-    assert model_file.load(model_file.run_checkpoint_path(run))["step"] == 2
+    assert ckpt.load(ckpt.run_checkpoint_path(run))["step"] == 2
     assert train_cli([*args, "--resume", str(run)]) == 0
     assert f"dropped the torn last line of {run / 'metrics.jsonl'}" in capsys.readouterr().out
     assert [line["step"] for line in metrics(run) if "loss" in line] == [1, 2, 3, 4]
@@ -109,7 +109,7 @@ def test_a_run_started_with_relative_shards_resumes_from_any_folder(
     monkeypatch.chdir(elsewhere)
     assert train_cli(["--resume", str(work / "run"), "--max-steps", "2", "--no-progress"]) == 0
     assert train_cli([str(work / "shards"), "--resume", str(work / "run"), *OPTIONS, "--max-steps", "3"]) == 0
-    assert model_file.load(model_file.run_checkpoint_path(work / "run"))["step"] == 3
+    assert ckpt.load(ckpt.run_checkpoint_path(work / "run"))["step"] == 3
 
 
 @pytest.mark.slow
@@ -132,7 +132,7 @@ def test_init_from_accepts_a_run_folder_like_eval_and_predict(tiny_shards: Path,
         == 0
     )
     record = json.loads((second / "run.json").read_text())["init_from"]
-    assert record["path"] == str(model_file.run_checkpoint_path(first).resolve())
+    assert record["path"] == str(ckpt.run_checkpoint_path(first).resolve())
 
 
 def test_a_preset_with_other_residual_blocks_says_which_stage_weights_to_give(

@@ -18,7 +18,7 @@ from helpers.shards import TINY_BUILD
 from indoordepth.cli.prep import main as prep
 from indoordepth.cli.train import main as train_cli
 from indoordepth.config import ConfigError, TrainConfig
-from indoordepth.inference import model_file
+from indoordepth.run import checkpoint as ckpt
 from indoordepth.training.trainer import train
 
 # Tiny but real: 64×64, batch 2 (8 samples: 4 steps an epoch), no residual pose block, every step logged.
@@ -54,7 +54,7 @@ def test_a_run_stopped_by_sigterm_and_resumed_through_the_cli_logs_the_losses_of
         time.sleep(0.05)
     process.send_signal(signal.SIGTERM)
     assert process.wait(timeout=120) == 130, process.stderr.read() if process.stderr else ""
-    stopped_at = model_file.load(model_file.run_checkpoint_path(resumed))["step"]
+    stopped_at = ckpt.load(ckpt.run_checkpoint_path(resumed))["step"]
     assert 1 <= stopped_at < 6, "stopped early, so the resumed run has steps left"
     # The original command again plus --resume (re-typed options are accepted; --max-steps may change).
     assert (
@@ -67,7 +67,7 @@ def test_a_run_stopped_by_sigterm_and_resumed_through_the_cli_logs_the_losses_of
         assert got[step].keys() == expected[step].keys()
         for key, value in expected[step].items():
             assert got[step][key] == pytest.approx(value, rel=1e-5, abs=1e-7), (step, key)
-    assert model_file.load(model_file.run_checkpoint_path(resumed))["step"] == 6
+    assert ckpt.load(ckpt.run_checkpoint_path(resumed))["step"] == 6
 
 
 @pytest.mark.slow
@@ -76,7 +76,7 @@ def test_a_run_resumed_inside_an_epoch_stops_at_max_steps_there(tiny_shards: Pat
     run = tmp_path / "run"
     assert train_cli([str(tiny_shards), "--run", str(run), *RUN_OPTIONS, "--epochs", "2", "--max-steps", "5"]) == 0
     assert train_cli(["--resume", str(run), "--max-steps", "6", "--no-progress"]) == 0
-    assert model_file.load(model_file.run_checkpoint_path(run))["step"] == 6
+    assert ckpt.load(ckpt.run_checkpoint_path(run))["step"] == 6
     assert sorted(losses(run)) == [1, 2, 3, 4, 5, 6]
 
 
@@ -126,7 +126,7 @@ def test_resume_accepts_the_original_options_and_a_config_file_with_the_runs_val
 ) -> None:
     from indoordepth.cli.train import build_parser
     from indoordepth.cli.train_options import config_overrides
-    from indoordepth.training.resume import resume_config
+    from indoordepth.run.resume import resume_config
 
     preset = tmp_path / "same.yaml"
     preset.write_text("batch_size: 2\nresidual_blocks: 0\n")
@@ -148,12 +148,30 @@ def test_resume_accepts_the_original_options_and_a_config_file_with_the_runs_val
         "--no-verify-shards",
     ]
     args = build_parser().parse_args(argv)
-    config = resume_config(args.resume, config_overrides(args), args.config, args.run)
-    recorded = model_file.checkpoint_config(model_file.load(model_file.run_checkpoint_path(run)), run)
+    config, _ = resume_config(args.resume, config_overrides(args), args.config, args.run)
+    recorded = ckpt.checkpoint_config(ckpt.load(ckpt.run_checkpoint_path(run)), run)
     assert config == recorded.replace(max_steps=3, time_limit=60.0, checkpoint_every=2, verify_shards=False)
     preset.write_text("ssim_k: 3\n")
     with pytest.raises(ConfigError, match=r"cannot change --ssim-k when resuming .*: the run has 5\.0, given 3\.0 "):
         resume_config(args.resume, config_overrides(args), args.config, args.run)
+
+
+def test_a_resume_through_the_cli_reads_the_runs_checkpoint_once(
+    run: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    resumed = tmp_path / "resumed"
+    shutil.copytree(run, resumed)
+    last = ckpt.run_checkpoint_path(resumed)
+    reads: list[Path] = []
+    read_file = ckpt.load_weights
+
+    def counted(path: Path, what: str) -> object:
+        reads.append(Path(path))
+        return read_file(path, what)
+
+    monkeypatch.setattr(ckpt, "load_weights", counted)
+    assert train_cli(["--resume", str(resumed), "--max-steps", "2", "--no-progress"]) == 0
+    assert reads.count(last) == 1
 
 
 @pytest.mark.slow
@@ -171,8 +189,8 @@ def test_resume_refuses_shards_whose_dataset_sha256_is_not_the_runs(
     assert train_cli(["--resume", str(run), "--max-steps", "2"]) == 1
     err = one_error_line(capsys)
     assert f"cannot resume {run}: the shards in {shards} have dataset_sha256" in err
-    assert f"the run was trained on {recorded[:12]}" in err and str(model_file.run_checkpoint_path(run)) in err
-    assert model_file.load(model_file.run_checkpoint_path(run))["step"] == 1
+    assert f"the run was trained on {recorded[:12]}" in err and str(ckpt.run_checkpoint_path(run)) in err
+    assert ckpt.load(ckpt.run_checkpoint_path(run))["step"] == 1
 
 
 def test_the_per_option_rules_are_read_from_the_options_themselves() -> None:

@@ -15,7 +15,7 @@ from helpers.testsets import make_nyu_testset
 from indoordepth.cli import eval as eval_cli
 from indoordepth.cli.train import main as train_cli
 from indoordepth.files import hold_lock
-from indoordepth.inference import model_file
+from indoordepth.run import checkpoint as ckpt
 
 
 def error_line(capsys: pytest.CaptureFixture[str], prog: str) -> str:
@@ -77,7 +77,7 @@ def test_resume_after_editing_config_json_names_the_field_and_the_record(
     (run / "config.json").write_text(json.dumps(config))
     before = records(run)
     assert train_cli(["--resume", str(run), "--max-steps", "2", "--no-progress"]) == 1
-    path = model_file.run_checkpoint_path(run)
+    path = ckpt.run_checkpoint_path(run)
     assert error_line(capsys, "indoor-train") == (
         f"{path} and the records of {run} differ in {said}. The checkpoint is what the run trained with, "
         "config.json is a record of it: if a record was edited, undo the edit or delete the record (a resume "
@@ -100,11 +100,11 @@ def test_resume_of_a_run_stopped_before_its_first_checkpoint_says_the_original_c
     trained: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     run = copy(trained, tmp_path)
-    model_file.run_checkpoint_path(run).unlink()  # as a kill before the first checkpoint leaves it
+    ckpt.run_checkpoint_path(run).unlink()  # as a kill before the first checkpoint leaves it
     assert train_cli(["--resume", str(run), "--max-steps", "2"]) == 1
     assert error_line(capsys, "indoor-train") == (
         f"cannot resume {run}: its training stopped before its first checkpoint "
-        f"({model_file.run_checkpoint_path(run)}), so there is nothing to resume; run its original command "
+        f"({ckpt.run_checkpoint_path(run)}), so there is nothing to resume; run its original command "
         f"again (without --resume: indoor-train SHARD_DIR... --run {run} and the same options, recorded in "
         f"{run / 'config.json'}) to start it afresh"
     )
@@ -118,7 +118,7 @@ def test_resume_of_a_folder_that_is_no_run_says_so(tmp_path: Path, capsys: pytes
 
 
 def test_resume_of_a_checkpoint_file_names_its_run_folder(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    path = model_file.run_checkpoint_path(tmp_path / "run")
+    path = ckpt.run_checkpoint_path(tmp_path / "run")
     path.parent.mkdir(parents=True)
     path.write_bytes(b"")
     assert train_cli(["--resume", str(path)]) == 1

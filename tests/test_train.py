@@ -23,6 +23,8 @@ from indoordepth.inference import model_file
 from indoordepth.model.geometry import resample
 from indoordepth.model.weights import WeightsError
 from indoordepth.pipeline.rawio import read_pgm
+from indoordepth.run import checkpoint as ckpt
+from indoordepth.run.resume import resume_checkpoint
 from indoordepth.training import setup, trainer
 from indoordepth.training.dataset import ShardDataset
 from indoordepth.training.objective import SelfSupervisedObjective
@@ -89,7 +91,7 @@ def tiny(shards: Path, **changes) -> TrainConfig:
 
 
 def parameters(run_dir: Path) -> dict[str, torch.Tensor]:
-    state = model_file.load(model_file.run_checkpoint_path(run_dir))
+    state = ckpt.load(ckpt.run_checkpoint_path(run_dir))
     return {
         **{f"depth.{k}": v for k, v in state["depth_net"].items()},
         **{f"pose.{k}": v for k, v in state["pose_net"].items()},
@@ -99,12 +101,14 @@ def parameters(run_dir: Path) -> dict[str, torch.Tensor]:
 def test_train_refuses_to_resume_a_run_with_another_model_or_no_step_left(shards, tmp_path):
     run = tmp_path / "run"
     train(tiny(shards, max_steps=1), run, progress=False, log=lambda _: None)
-    before = model_file.load(model_file.run_checkpoint_path(run))["step"]
+    before = ckpt.load(ckpt.run_checkpoint_path(run))["step"]
     with pytest.raises(ConfigError, match=r"cannot change --residual-blocks when resuming .*: the run has 2, given 1"):
-        train(tiny(shards, max_steps=2, residual_blocks=1), run, resume=True, progress=False, log=lambda _: None)
+        config = tiny(shards, max_steps=2, residual_blocks=1)
+        train(config, run, resume_checkpoint(run, config), progress=False, log=lambda _: None)
     with pytest.raises(ConfigError, match=r"it is at step 1, and --max-steps 1 stops it there"):
-        train(tiny(shards, max_steps=1), run, resume=True, progress=False, log=lambda _: None)
-    assert model_file.load(model_file.run_checkpoint_path(run))["step"] == before == 1
+        config = tiny(shards, max_steps=1)
+        train(config, run, resume_checkpoint(run, config), progress=False, log=lambda _: None)
+    assert ckpt.load(ckpt.run_checkpoint_path(run))["step"] == before == 1
 
 
 def test_resume_continues_exactly_like_an_uninterrupted_run(shards, tmp_path):
@@ -113,7 +117,8 @@ def test_resume_continues_exactly_like_an_uninterrupted_run(shards, tmp_path):
     assert straight.step == 5
     first = train(tiny(shards, max_steps=3), tmp_path / "resumed", progress=False, log=lambda _: None)
     assert first.stopped_by == "max_steps" and first.step == 3
-    second = train(tiny(shards, max_steps=5), tmp_path / "resumed", resume=True, progress=False, log=lambda _: None)
+    config, resumed = tiny(shards, max_steps=5), tmp_path / "resumed"
+    second = train(config, resumed, resume_checkpoint(resumed, config), progress=False, log=lambda _: None)
     assert second.step == 5 and second.epoch == 1
     a, b = parameters(tmp_path / "straight"), parameters(tmp_path / "resumed")
     assert a.keys() == b.keys()
@@ -192,7 +197,7 @@ def test_two_ddp_ranks_end_with_identical_parameters(shards, tmp_path):
         torch.testing.assert_close(rank0[key], rank1[key], rtol=0, atol=0, msg=key)
         changed |= not torch.equal(rank0[key], initial[key])
     assert changed, "the ranks trained"
-    assert model_file.run_checkpoint_path(tmp_path / "run").is_file()  # written by rank 0
+    assert ckpt.run_checkpoint_path(tmp_path / "run").is_file()  # written by rank 0
 
 
 def test_a_non_finite_loss_on_one_ddp_rank_skips_that_step_on_every_rank(shards, tmp_path):
@@ -235,7 +240,7 @@ def test_nonfinite_losses_are_skipped_and_counted_then_stop_the_run(shards, tmp_
     monkeypatch.setattr(SelfSupervisedObjective, "forward", sometimes_nan)
     with pytest.raises(TrainingError, match="3 consecutive non-finite"):
         train(tiny(shards, max_nonfinite=3, max_steps=8), tmp_path / "run", progress=False, log=lambda _: None)
-    state = model_file.load(model_file.run_checkpoint_path(tmp_path / "run"))
+    state = ckpt.load(ckpt.run_checkpoint_path(tmp_path / "run"))
     assert state["nonfinite_skipped"] == 4 and state["step"] == 6
     logged = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     assert [line["nonfinite_skipped"] for line in logged] == [0, 1, 1, 2, 3]  # step 6 trips before its line
@@ -313,13 +318,13 @@ def test_sigterm_writes_a_checkpoint_and_stops(shards, tmp_path, monkeypatch):
     monkeypatch.setattr(SelfSupervisedObjective, "forward", terminate_on_second_step)
     summary = train(tiny(shards, max_steps=8), tmp_path / "run", progress=False, log=lambda _: None)
     assert summary.stopped_by == "signal" and summary.step == 2
-    assert model_file.load(model_file.run_checkpoint_path(tmp_path / "run"))["step"] == 2
+    assert ckpt.load(ckpt.run_checkpoint_path(tmp_path / "run"))["step"] == 2
 
 
 def test_time_limit_stops_with_a_checkpoint(shards, tmp_path):
     summary = train(tiny(shards, time_limit=1e-3), tmp_path / "run", progress=False, log=lambda _: None)
     assert summary.stopped_by == "time_limit" and summary.step == 1
-    assert model_file.load(model_file.run_checkpoint_path(tmp_path / "run"))["step"] == 1
+    assert ckpt.load(ckpt.run_checkpoint_path(tmp_path / "run"))["step"] == 1
 
 
 def test_kept_checkpoints_hold_the_state_of_their_step_and_last_pt_the_latest(shards, tmp_path):
@@ -327,8 +332,8 @@ def test_kept_checkpoints_hold_the_state_of_their_step_and_last_pt_the_latest(sh
     train(tiny(shards, max_steps=4, checkpoint_every=2, keep_checkpoints=True), run, progress=False, log=lambda _: None)
     kept = sorted((run / "checkpoints").glob("step_*.pt"))
     assert [p.name for p in kept] == ["step_0000002.pt", "step_0000004.pt"]
-    second, fourth = (model_file.load(p) for p in kept)
-    assert (second["step"], fourth["step"], model_file.load(model_file.run_checkpoint_path(run))["step"]) == (2, 4, 4)
+    second, fourth = (ckpt.load(p) for p in kept)
+    assert (second["step"], fourth["step"], ckpt.load(ckpt.run_checkpoint_path(run))["step"]) == (2, 4, 4)
     assert any(not torch.equal(second["depth_net"][k], fourth["depth_net"][k]) for k in second["depth_net"])
 
 
@@ -363,7 +368,7 @@ def test_run_folder_records_config_provenance_and_validation(depth_shards, tmp_p
         if "val_abs_rel" in line
     ]
     # The logged figures are the validation of the final weights, recomputed here.
-    net, _, _ = model_file.load_depth_net(model_file.run_checkpoint_path(tmp_path / "run"))
+    net, _, _ = model_file.load_depth_net(ckpt.run_checkpoint_path(tmp_path / "run"))
     again = validation_metrics(
         net,
         ShardDataset([shards], seed=0, augment=False, verify=False),
@@ -435,12 +440,12 @@ def test_export_holds_the_depth_net_and_loads_safely(shards, tmp_path):
     train(tiny(shards, max_steps=1), tmp_path / "run", progress=False, log=lambda _: None)
     assert train_cli(["export", str(tmp_path / "run"), str(tmp_path / "model.pt")]) == 0
     net, config, state = model_file.load_depth_net(tmp_path / "model.pt")
-    assert state["format"] == model_file.EXPORT_FORMAT and "pose_net" not in state and "optimizer" not in state
-    trained = model_file.load(model_file.run_checkpoint_path(tmp_path / "run"))["depth_net"]
+    assert state["format"] == ckpt.EXPORT_FORMAT and "pose_net" not in state and "optimizer" not in state
+    trained = ckpt.load(ckpt.run_checkpoint_path(tmp_path / "run"))["depth_net"]
     for key, value in net.state_dict().items():
         torch.testing.assert_close(value, trained[key])
     wrong = {**state, "depth_net": {k: v for k, v in state["depth_net"].items() if not k.startswith("decoder")}}
-    model_file.save(tmp_path / "broken.pt", wrong)
+    ckpt.save(tmp_path / "broken.pt", wrong)
     with pytest.raises(WeightsError, match="missing"):
         model_file.load_depth_net(tmp_path / "broken.pt")
 
@@ -494,7 +499,7 @@ def test_a_diverging_run_stops_with_the_non_finite_error_instead_of_crashing(sha
             progress=False,
             log=lambda _: None,
         )
-    assert model_file.run_checkpoint_path(tmp_path / "run").is_file()
+    assert ckpt.run_checkpoint_path(tmp_path / "run").is_file()
 
 
 def test_resampling_a_non_finite_grid_gives_the_edge_and_finite_gradients() -> None:

@@ -12,14 +12,14 @@ import numpy as np
 import pytest
 import torch
 
-from indoordepth.inference import model_file
 from indoordepth.model.resnet import ResnetEncoder, load_imagenet_weights
 from indoordepth.model.weights import WeightsError, check_state
+from indoordepth.run import checkpoint as ckpt
 from indoordepth.training.authors import import_authors
 
 # (name the errors give the file, where a test writes the file, the public loader that reads it)
 LOADERS: dict[str, tuple[str, str, Callable[[Path], object]]] = {
-    "checkpoint": ("checkpoint", "model.pt", model_file.load),
+    "checkpoint": ("checkpoint", "model.pt", ckpt.load),
     "encoder-weights": (
         "PyTorch weights file",
         "resnet18.pth",

@@ -37,9 +37,10 @@ from indoordepth.evaluate import PROTOCOLS, evaluate
 from indoordepth.evaluate.baselines import constant_disparity, layout_prior_predictor
 from indoordepth.evaluate.runner import EvalError, Predictor
 from indoordepth.inference.disparity import network_disparity
-from indoordepth.inference.model_file import open_depth_net, resolve_checkpoint
+from indoordepth.inference.model_file import open_depth_net
 from indoordepth.options import non_negative_int, positive_int
 from indoordepth.pipeline.testset_reader import TestSet
+from indoordepth.run.checkpoint import resolve_checkpoint
 
 PROG = "indoor-eval"
 INTERRUPTED = "interrupted; nothing was written (the results already in --out are as they were)"

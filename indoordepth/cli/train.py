@@ -21,13 +21,12 @@ from pathlib import Path
 from indoordepth.cli.args import HelpFormatter, OneLineParser, UsageError, run_command
 from indoordepth.cli.train_options import add_config_options, config_overrides
 from indoordepth.config import resolve_config
-from indoordepth.inference.model_file import resolve_checkpoint
 from indoordepth.inference.onnx_format import DYNAMIC, SUFFIX, is_onnx_path
 from indoordepth.network_size import parse_size, size_text
+from indoordepth.run.checkpoint import export_depth_model, resolve_checkpoint
+from indoordepth.run.resume import resume_config
 from indoordepth.training.authors import import_authors
-from indoordepth.training.checkpoint import export_depth_model
 from indoordepth.training.onnx_export import export_onnx
-from indoordepth.training.resume import resume_config
 from indoordepth.training.trainer import distributed_cleanup, train
 
 # Ctrl-C in the training loop writes a checkpoint and says so (trainer.StopFlag); this is the line for
@@ -64,13 +63,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def train_command(args: argparse.Namespace) -> int:
     overrides = config_overrides(args)
+    resume = None
     if args.resume is not None:
-        config = resume_config(args.resume, overrides, args.config, args.run)
+        config, resume = resume_config(args.resume, overrides, args.config, args.run)
         run_dir = args.resume
     else:
         config = resolve_config(args.config, overrides)
         run_dir = args.run or Path("runs") / time.strftime("indoordepth-%Y%m%d-%H%M%S")
-    summary = train(config, run_dir, resume=args.resume is not None, progress=not args.no_progress)
+    summary = train(config, run_dir, resume, progress=not args.no_progress)
     return 0 if summary.stopped_by != "signal" else 130
 
 

@@ -28,11 +28,11 @@ from typing import Any
 from torch import Tensor, nn
 
 from indoordepth.config import ConfigError, TrainConfig
-from indoordepth.inference.model_file import EXPORT_FORMAT, VERSION, CheckpointError, provenance, save_model_file
 from indoordepth.model.depth_net import DepthNet
 from indoordepth.model.resnet import AUTHORS_ENCODER_EXTRAS
 from indoordepth.model.weights import check_state, load_state_dict_file
 from indoordepth.provenance import sha256_file
+from indoordepth.run.checkpoint import EXPORT_FORMAT, VERSION, CheckpointError, provenance, save_model_file
 from indoordepth.training.objective import pose_net_of
 
 ENCODER_FILE = "encoder.pth"
@@ -116,7 +116,7 @@ def _image_size(encoder: dict[str, Any], path: Path) -> tuple[int, int]:
 
 def import_authors(folder: Path, out: Path, force: bool = False, log: Callable[[str], None] = print) -> AuthorsImport:
     """Convert an authors' save_model folder into an export at `out` (atomic write; an `out` of other
-    content is refused unless force, `model_file.save_model_file`).
+    content is refused unless force, `run/checkpoint.save_model_file`).
 
     The depth net always; the pose net when all of pose_encoder.pth, pose_rec.pth, pose.pth and
     pose_third.pth are present (none of them: depth-only; some: an error naming the missing one).

@@ -23,7 +23,7 @@ from torch import Tensor, nn
 
 from indoordepth.config import check_image_size
 from indoordepth.files import atomic_write_bytes, check_replace
-from indoordepth.inference.model_file import CheckpointError, load_depth_net, provenance
+from indoordepth.inference.model_file import load_depth_net
 from indoordepth.inference.model_size import memory_problem, size_bound_problem
 from indoordepth.inference.onnx_format import (
     CHECKSUM,
@@ -39,6 +39,7 @@ from indoordepth.inference.onnx_format import (
 )
 from indoordepth.network_size import size_text
 from indoordepth.provenance import sha256_file
+from indoordepth.run.checkpoint import CheckpointError, provenance
 
 
 class DepthGraph(nn.Module):

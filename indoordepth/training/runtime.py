@@ -9,11 +9,7 @@ import torch
 import torch.distributed as dist
 
 from indoordepth.devices import resolve_device
-from indoordepth.errors import IndoorDepthError
-
-
-class TrainingError(IndoorDepthError):
-    """A run that cannot start or must stop (bad input, a foreign run folder, diverged losses)."""
+from indoordepth.errors import TrainingError
 
 
 @dataclass

@@ -15,11 +15,13 @@ from torch import nn
 
 from indoordepth.camera import TRAIN_HEIGHT, TRAIN_WIDTH
 from indoordepth.config import OptimConfig, TrainConfig
-from indoordepth.training import checkpoint as ckpt
+from indoordepth.errors import TrainingError
+from indoordepth.run import checkpoint as ckpt
+from indoordepth.run.resume import RunCheckpoint
 from indoordepth.training.augment import AugmentConfig
 from indoordepth.training.dataset import ShardDataset, loader_sampler, make_loader
 from indoordepth.training.objective import SelfSupervisedObjective
-from indoordepth.training.runtime import Placement, TrainingError
+from indoordepth.training.runtime import Placement
 
 # With fp16 off the grad scaler only skips the steps whose gradients are not finite, on the device:
 # its scale starts at 1 and never grows (a skipped step halves it: powers of two, exact in floats).
@@ -68,7 +70,7 @@ def open_data(config: TrainConfig, placement: Placement) -> Data:
 
 
 def build_objective(
-    config: TrainConfig, placement: Placement, checkpoint: dict[str, Any] | None
+    config: TrainConfig, placement: Placement, resume: RunCheckpoint | None
 ) -> tuple[SelfSupervisedObjective, dict[str, Any] | None]:
     """The networks and loss on the run's device, and where their weights came from (run.json's init_from).
 
@@ -77,12 +79,12 @@ def build_objective(
     """
     model = config.model
     objective = SelfSupervisedObjective(config)
-    init_record = checkpoint.get("init_from") if checkpoint is not None else None
-    if checkpoint is None and model.encoder_weights:
+    init_record = resume.state.get("init_from") if resume is not None else None
+    if resume is None and model.encoder_weights:
         if not Path(model.encoder_weights).is_file():
             raise TrainingError(f"{model.encoder_weights}: --encoder-weights file not found")
         objective.load_encoder_weights(model.encoder_weights)
-    if checkpoint is None and model.init_from:
+    if resume is None and model.init_from:
         init_record = ckpt.init_networks(Path(model.init_from), objective.depth_net, objective.pose_net, config)
         if model.encoder_weights and "pose_net" in init_record["networks"]:
             raise TrainingError(f"--encoder-weights has no effect: {model.init_from} replaces both networks")
@@ -116,15 +118,14 @@ def build_train_state(
     objective: SelfSupervisedObjective,
     config: TrainConfig,
     placement: Placement,
-    checkpoint: dict[str, Any] | None,
-    path: Path,
+    resume: RunCheckpoint | None,
 ) -> ckpt.TrainState:
     """Adam (fused: its step takes the grad scaler's device-side skip flag) and the grad scaler,
-    restored with the networks and counters from `checkpoint` (read from `path`) when resuming."""
+    restored with the networks and counters from the run's checkpoint when resuming."""
     optimizer = torch.optim.Adam(parameter_groups(objective, config.optim), lr=config.optim.lr, fused=True)
     state = ckpt.TrainState(objective.depth_net, objective.pose_net, optimizer, grad_scaler(placement))
-    if checkpoint is not None:
-        ckpt.load_training(checkpoint, state, path)
+    if resume is not None:
+        ckpt.load_training(resume.state, state, resume.path)
     return state
 
 

@@ -28,23 +28,22 @@ from torch import Tensor, nn
 from tqdm import tqdm
 
 from indoordepth.config import TrainConfig
-from indoordepth.inference import model_file
-from indoordepth.training import checkpoint as ckpt
+from indoordepth.errors import TrainingError
+from indoordepth.run import checkpoint as ckpt
+from indoordepth.run.folder import (
+    MetricsLog,
+    check_new_run_folder,
+    remove_interrupted_writes,
+    run_folder_lock,
+    write_run_records,
+)
+from indoordepth.run.resume import RunCheckpoint, check_same_data, check_steps_left
 from indoordepth.training.batch import TrainBatch, prepare_batch
 from indoordepth.training.dataset import ShardDataset, loader_sampler
 from indoordepth.training.health import CollapseDetector
 from indoordepth.training.meter import StepMeter
 from indoordepth.training.objective import SelfSupervisedObjective
-from indoordepth.training.resume import check_resume
-from indoordepth.training.run_folder import (
-    MetricsLog,
-    check_run_folder,
-    check_same_data,
-    remove_interrupted_writes,
-    run_folder_lock,
-    write_run_records,
-)
-from indoordepth.training.runtime import Placement, TrainingError, setup_placement
+from indoordepth.training.runtime import Placement, setup_placement
 from indoordepth.training.schedule import learning_rate
 from indoordepth.training.setup import (
     build_objective,
@@ -163,7 +162,7 @@ class Session:
 
     @property
     def last_path(self) -> Path:
-        return model_file.run_checkpoint_path(self.run_dir)
+        return ckpt.run_checkpoint_path(self.run_dir)
 
     def is_log_step(self) -> bool:
         """Whether the step about to run is read back: the first, every `log_every`-th and the last one."""
@@ -285,15 +284,16 @@ class Session:
 def train(
     config: TrainConfig,
     run_dir: Path,
-    resume: bool = False,
+    resume: RunCheckpoint | None = None,
     progress: bool = True,
     log: Callable[[str], None] = print,
 ) -> TrainSummary:
     """Train (or resume) a run in `run_dir`; returns when done, at a limit, or after a signal.
 
-    resume: continue from RUN/checkpoints/last.pt, which must be the run's own and hold its config,
-    the RESUMABLE options aside (`resume.check_resume`: a ConfigError otherwise), and trained on the
-    same shards (a TrainingError otherwise). `resume.resume_config` gives the config to resume with.
+    resume: continue from the run's last checkpoint, read and checked against the run and `config`
+    by `run/resume.py` (`resume_config` for the command line, `resume_checkpoint` for a whole config);
+    it must leave a step to train (a ConfigError otherwise) and the shards must be the ones it trained
+    on (a TrainingError otherwise).
     """
     run_dir = Path(run_dir)
     # Rank 0 alone holds the lock under torchrun: every rank trains into this one folder.
@@ -363,25 +363,24 @@ def _summary(session: Session, stopped_by: str) -> TrainSummary:
 def start_session(
     config: TrainConfig,
     run_dir: Path,
-    resume: bool,
+    resume: RunCheckpoint | None,
     progress: bool,
     log: Callable[[str], None],
 ) -> Session:
     """Check the run folder, build networks, data, optimiser and loader, restore a resumed run, write its records."""
     placement = setup_placement(config.runtime.device, config.runtime.amp)
-    last_path = model_file.run_checkpoint_path(run_dir)
-    check_run_folder(run_dir, resume, config)
-    checkpoint = model_file.load(last_path) if resume else None
-    if checkpoint is not None:
-        check_resume(run_dir, config, checkpoint, last_path)
+    if resume is None:
+        check_new_run_folder(run_dir, config)
+    else:
+        check_steps_left(resume, config)
     torch.manual_seed(config.runtime.seed)
-    objective, init_record = build_objective(config, placement, checkpoint)
+    objective, init_record = build_objective(config, placement, resume)
     data = open_data(config, placement)
-    if checkpoint is not None:
-        check_same_data(run_dir, data.train.provenance, checkpoint, last_path)
+    if resume is not None:
+        check_same_data(resume, data.train.provenance)
     if placement.is_main:
         remove_interrupted_writes(run_dir, log)
-    state = build_train_state(objective, config, placement, checkpoint, last_path)
+    state = build_train_state(objective, config, placement, resume)
     loader, total_steps = make_train_loader(data.train, config, placement)
     metrics_log = None
     if placement.is_main:
@@ -389,7 +388,7 @@ def start_session(
             run_dir,
             config.to_dict(),
             {
-                **model_file.provenance(),
+                **ckpt.provenance(),
                 "shards": data.train.provenance,
                 "init_from": init_record,
                 "device": str(placement.device),
@@ -400,11 +399,12 @@ def start_session(
                 "total_steps": total_steps,
             },
         )
-        metrics_log = MetricsLog(run_dir, state.step if resume else None, log)
+        metrics_log = MetricsLog(run_dir, state.step if resume is not None else None, log)
         log(
             f"{len(data.train)} samples, {len(loader)} steps/epoch × {config.optim.epochs} epochs "
             f"(batch {config.optim.batch_size} × {placement.world_size} rank(s)) on {placement.device}, "
-            f"amp {placement.amp_name}" + (f"; resuming at step {state.step} (epoch {state.epoch})" if resume else "")
+            f"amp {placement.amp_name}"
+            + (f"; resuming at step {state.step} (epoch {state.epoch})" if resume is not None else "")
         )
     bar = tqdm(
         total=total_steps,

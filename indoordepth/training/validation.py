@@ -9,12 +9,13 @@ import numpy as np
 import torch
 from torch import nn
 
+from indoordepth.errors import TrainingError
 from indoordepth.evaluate.protocols import shards_protocol
 from indoordepth.files import atomic_write_bytes
 from indoordepth.inference.disparity import network_disparity
 from indoordepth.pictures import colour_depth
 from indoordepth.training.dataset import ShardDataset, loader_sampler, make_loader
-from indoordepth.training.runtime import Placement, TrainingError
+from indoordepth.training.runtime import Placement
 
 MAX_BATCH_SIZE = 8  # validation batches: at most the training batch size, this, and val_samples
 MIN_VALID_PIXELS = 10  # an image with fewer valid ground-truth pixels is left out of the means

@@ -7,8 +7,8 @@ from pathlib import Path
 import torch
 
 from indoordepth.config import TrainConfig
-from indoordepth.inference.model_file import EXPORT_FORMAT, TRAINING_FORMAT, VERSION, save
 from indoordepth.model.depth_net import DepthNet
+from indoordepth.run.checkpoint import EXPORT_FORMAT, TRAINING_FORMAT, VERSION, save
 
 DATA_SHA = ["ab" * 32]  # stands for the sha256 of the training shards' manifest
 

@@ -14,31 +14,27 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, TextIO
 
-from indoordepth.config import RESUMABLE, TrainConfig, config_from_dict
-from indoordepth.errors import IndoorDepthError
+from indoordepth.config import TrainConfig, config_from_dict
+from indoordepth.errors import IndoorDepthError, TrainingError
 from indoordepth.files import (
     LockHeld,
     WriteError,
     atomic_write_bytes,
     atomic_write_json,
     hold_lock,
-    lock_holder,
     make_folder,
     remove_stale_temporaries,
 )
-from indoordepth.inference.model_file import RUN_LOCK, run_checkpoint_path
-from indoordepth.training.runtime import TrainingError
+from indoordepth.run.checkpoint import RUN_LOCK, run_checkpoint_path
+from indoordepth.run.resume import changes_run
 
 RECORDS = ("config.json", "run.json", "metrics.jsonl")
-LOCK = RUN_LOCK
 
 
-def check_run_folder(run_dir: Path, resume: bool, config: TrainConfig) -> None:
-    """Refuse a run folder that holds a run when a new one is asked for, or the records of a start
-    stopped before its first checkpoint with other options (a new run replaces the records of its
-    own interrupted start: same options, those a resume may change aside)."""
-    if resume:
-        return
+def check_new_run_folder(run_dir: Path, config: TrainConfig) -> None:
+    """Refuse a run folder for a new run when it holds a run, or the records of a start stopped before
+    its first checkpoint with other options (a new run replaces the records of its own interrupted
+    start: same options, those a resume may change aside, `changes_run`)."""
     if run_checkpoint_path(run_dir).exists():
         raise TrainingError(f"{run_dir} already holds a run; resume it with --resume {run_dir} or choose another --run")
     path = run_dir / "config.json"
@@ -46,9 +42,7 @@ def check_run_folder(run_dir: Path, resume: bool, config: TrainConfig) -> None:
         return
     try:
         recorded = config_from_dict(json.loads(path.read_text())).flat()
-        others = sorted(
-            name for name, value in config.flat().items() if name not in RESUMABLE and recorded[name] != value
-        )
+        others = sorted(name for name, value in config.flat().items() if changes_run(name, recorded[name], value))
     except (OSError, ValueError, IndoorDepthError):  # unreadable records, or a version's this code cannot read
         others = ["its config.json is unreadable"]
     if others:
@@ -57,45 +51,6 @@ def check_run_folder(run_dir: Path, resume: bool, config: TrainConfig) -> None:
             f"{', …' if len(others) > 3 else ''}) and stopped before its first checkpoint; choose "
             "another --run, or delete the folder to reuse it"
         )
-
-
-def running_training(run_dir: Path) -> str | None:
-    """The pid (as RUN/.lock holds it, "?" if it holds none) of the training running in `run_dir`, None if none is."""
-    holder = lock_holder(Path(run_dir) / LOCK)
-    return None if holder is None else holder or "?"
-
-
-def check_resumable(run_dir: Path) -> None:
-    """TrainingError saying why `run_dir` cannot be resumed, when it cannot be: a training runs in it
-    (its pid), it holds no checkpoint (never started, or stopped before its first: the original
-    command starts it again) or is no run folder at all."""
-    pid = running_training(run_dir)
-    if pid is not None:
-        raise TrainingError(
-            f"cannot resume {run_dir}: a training is running in it (pid {pid}); wait for it to stop "
-            "(or stop it: it checkpoints on Ctrl-C or kill), then resume"
-        )
-    if run_checkpoint_path(run_dir).is_file():
-        return
-    if Path(run_dir).is_file():
-        run = Path(run_dir).parent.parent if Path(run_dir).parent.name == "checkpoints" else None
-        raise TrainingError(
-            f"cannot resume {run_dir}: a file; --resume takes the run folder"
-            + (f" ({run}, whose checkpoint it is)" if run is not None else "")
-        )
-    if not Path(run_dir).is_dir():
-        raise TrainingError(f"cannot resume {run_dir}: no such run folder")
-    if (Path(run_dir) / "config.json").is_file() or (Path(run_dir) / LOCK).is_file():
-        raise TrainingError(
-            f"cannot resume {run_dir}: its training stopped before its first checkpoint "
-            f"({run_checkpoint_path(run_dir)}), so there is nothing to resume; run its original command "
-            f"again (without --resume: indoor-train SHARD_DIR... --run {run_dir} and the same options, "
-            f"recorded in {Path(run_dir) / 'config.json'}) to start it afresh"
-        )
-    raise TrainingError(
-        f"cannot resume {run_dir}: not a run folder (no {run_checkpoint_path(run_dir).relative_to(run_dir)}, "
-        "no config.json); give the --run folder of a training"
-    )
 
 
 @contextmanager
@@ -109,12 +64,12 @@ def run_folder_lock(run_dir: Path) -> Iterator[None]:
     created = not run_dir.exists()
     make_folder(run_dir)
     try:
-        with hold_lock(run_dir / LOCK, str(os.getpid())):
+        with hold_lock(run_dir / RUN_LOCK, str(os.getpid())):
             try:
                 yield
             finally:
-                if created and os.listdir(run_dir) == [LOCK]:  # refused before writing: leave no trace
-                    (run_dir / LOCK).unlink()
+                if created and os.listdir(run_dir) == [RUN_LOCK]:  # refused before writing: leave no trace
+                    (run_dir / RUN_LOCK).unlink()
                     run_dir.rmdir()
     except LockHeld as held:
         raise TrainingError(
@@ -128,19 +83,6 @@ def remove_interrupted_writes(run_dir: Path, log: Callable[[str], None]) -> None
     for path in (run_checkpoint_path(run_dir), *(run_dir / name for name in RECORDS)):
         for stale in remove_stale_temporaries(path):
             log(f"removed {stale}, left by an interrupted write")
-
-
-def check_same_data(run_dir: Path, provenance: list[dict[str, str]], checkpoint: dict[str, Any], path: Path) -> None:
-    """Refuse to resume on shards whose dataset_sha256 is not the one the run's checkpoint (at `path`) holds."""
-    recorded = list(checkpoint.get("dataset_sha256", []))
-    for k, shards in enumerate(provenance):
-        now, then = shards["dataset_sha256"], recorded[k] if k < len(recorded) else None
-        if now != then:
-            raise TrainingError(
-                f"cannot resume {run_dir}: the shards in {shards['folder']} have dataset_sha256 "
-                f"{now[:12]}…, the run was trained on {str(then)[:12]}… ({path}); rebuild the run's "
-                "shards or start a new run"
-            )
 
 
 def write_run_records(run_dir: Path, config: dict[str, Any], run: dict[str, Any]) -> None:
