@@ -105,7 +105,7 @@ def time_variant(
         for i in range(4)
     ]
     torch.manual_seed(0)
-    objective = SelfSupervisedObjective(config)
+    objective = SelfSupervisedObjective(config.model, config.loss)
     forward = torch.compile(objective) if variant["compile"] == "all" else objective
     optimiser = torch.optim.Adam(parameter_groups(objective, config.optim), lr=config.optim.lr, fused=True)
 

@@ -270,7 +270,7 @@ def full_row(footage: Footage, values: dict[str, Any], run_dir: Path, read_at: l
     for step in read_at:
         state = ckpt.load(ckpt.kept_checkpoint_path(run_dir, step))
         config = ckpt.checkpoint_config(state, run_dir)
-        model = SelfSupervisedObjective(config)
+        model = SelfSupervisedObjective(config.model, config.loss)
         model.depth_net.load_state_dict(state["depth_net"])
         model.pose_net.load_state_dict(state["pose_net"])
         size = (config.data.image_width, config.data.image_height)

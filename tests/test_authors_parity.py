@@ -164,7 +164,8 @@ def run_pass(export: dict[str, Any], batch: TrainBatch, *, backward: bool) -> di
     per source the pose head outputs and its ViewSynthesis, the LossResult, and the batch mean and
     variance each pose-encoder call gave its first BatchNorm, in call order.
     """
-    objective = SelfSupervisedObjective(ckpt.checkpoint_config(export, Path("export"))).double()
+    config = ckpt.checkpoint_config(export, Path("export"))
+    objective = SelfSupervisedObjective(config.model, config.loss).double()
     load_state_strict(objective.depth_net, export["depth_net"], "export: depth_net")
     load_state_strict(objective.pose_net, export["pose_net"], "export: pose_net")
     record: dict[str, Any] = {"objective": objective, "heads": [], "chains": {}, "pose_bn_stats": []}

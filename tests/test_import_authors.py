@@ -120,8 +120,9 @@ def test_import_writes_an_export_with_both_networks_and_their_provenance(folder:
     assert state["source"]["sha256"] == {
         name: sha256_file(folder / name) for name in ("encoder.pth", "depth.pth", *POSE_FILES)
     }
-    objective = SelfSupervisedObjective(ckpt.checkpoint_config(state, imported))
-    record = ckpt.init_networks(imported, objective.depth_net, objective.pose_net, objective.config)
+    config = ckpt.checkpoint_config(state, imported)
+    objective = SelfSupervisedObjective(config.model, config.loss)
+    record = ckpt.init_networks(imported, objective.depth_net, objective.pose_net, config.model)
     assert record["networks"] == ["depth_net", "pose_net"] and record["sha256"] == sha256_file(imported)
     authors_head = torch.load(folder / "pose_third.pth", weights_only=True)
     torch.testing.assert_close(objective.pose_net.heads[2].out.weight, authors_head["net.3.weight"], rtol=0, atol=0)

@@ -63,7 +63,7 @@ def test_pose_input_order_is_validated_saved_and_defaults_to_the_authors() -> No
     config = TrainConfig.of(pose_input_order="target-first")
     assert config.to_dict()["model"]["pose_input_order"] == "target-first"
     assert config_from_dict(config.to_dict()).model.pose_input_order == "target-first"
-    assert SelfSupervisedObjective(config).pose_net.input_order == "target-first"
+    assert SelfSupervisedObjective(config.model, config.loss).pose_net.input_order == "target-first"
     # Configs saved without the field describe pose nets trained with the target first.
     old = {k: v for k, v in TrainConfig().flat().items() if k != "pose_input_order"}
     assert config_from_dict(old).model.pose_input_order == "target-first"

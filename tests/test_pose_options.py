@@ -11,9 +11,9 @@ import torch.nn.functional as F
 from indoordepth.config import ConfigError, TrainConfig
 from indoordepth.model.conv import SMALL_MAP_POSITIONS, Conv2d, conv2d_as_matmul
 from indoordepth.model.geometry import backproject
-from indoordepth.model.pose_net import POSE_OUTPUT_SCALE, PoseNet
+from indoordepth.model.pose_net import POSE_OUTPUT_SCALE, PoseNet, pose_net_of
 from indoordepth.model.view_synthesis import synthesize_views
-from indoordepth.training.objective import SelfSupervisedObjective, pose_net_of
+from indoordepth.training.objective import SelfSupervisedObjective
 from indoordepth.training.schedule import learning_rate
 from indoordepth.training.setup import parameter_groups
 
@@ -64,9 +64,9 @@ def test_the_output_scales_multiply_rotation_and_translation_apart() -> None:
 
 
 def test_the_pose_options_reach_the_pose_net_and_default_to_monodepth2s() -> None:
-    default = pose_net_of(TrainConfig())
+    default = pose_net_of(TrainConfig().model)
     assert default.heads[0].rotation_scale == default.heads[0].translation_scale == POSE_OUTPUT_SCALE == 0.01
-    tuned = pose_net_of(TrainConfig.of(pose_translation_scale=0.1, pose_rotation_scale=0.02))
+    tuned = pose_net_of(TrainConfig.of(pose_translation_scale=0.1, pose_rotation_scale=0.02).model)
     assert (tuned.heads[-1].rotation_scale, tuned.heads[-1].translation_scale) == (0.02, 0.1)
     with pytest.raises(ConfigError, match="pose_translation_scale must be a finite number > 0"):
         TrainConfig.of(pose_translation_scale=0.0)
@@ -86,7 +86,7 @@ def test_the_objective_hands_the_flips_to_the_pose_net_only_when_asked(monkeypat
     points = backproject(torch.ones(2, 1, 64, 96), torch.linalg.inv(K))
     flipped = torch.tensor([True, False])
     for unflip in (False, True):
-        net = pose_net_of(TrainConfig.of(residual_blocks=0, pose_unflip=unflip))
+        net = pose_net_of(TrainConfig.of(residual_blocks=0, pose_unflip=unflip).model)
         synthesize_views(
             net, target, view, points, K, "compose", source_before=False, flipped=flipped if unflip else None
         )
@@ -95,7 +95,7 @@ def test_the_objective_hands_the_flips_to_the_pose_net_only_when_asked(monkeypat
 
 def test_a_pose_learning_rate_gives_the_pose_net_its_own_group_scaled_by_the_schedule() -> None:
     config = TrainConfig.of(lr=3e-4, pose_lr=1e-3, lr_warmup_steps=10, lr_schedule="cosine", residual_blocks=0)
-    objective = SelfSupervisedObjective(config)
+    objective = SelfSupervisedObjective(config.model, config.loss)
     depth_group, pose_group = parameter_groups(objective, config.optim)
     assert {id(p) for p in depth_group["params"]} == {id(p) for p in objective.depth_net.parameters()}
     assert {id(p) for p in pose_group["params"]} == {id(p) for p in objective.pose_net.parameters()}

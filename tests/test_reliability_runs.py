@@ -97,7 +97,8 @@ def test_resume_refuses_a_checkpoint_of_another_run_and_leaves_the_records_as_th
     own = ckpt.load(path)
     # What another run, with a residual pose block, on the same shards writes at its first checkpoint.
     other = config_from_dict(own["config"]).replace(residual_blocks=1, stage_weights=(0.0, 1.0))
-    state = build_train_state(SelfSupervisedObjective(other), other, setup_placement("cpu", "auto"), None)
+    objective = SelfSupervisedObjective(other.model, other.loss)
+    state = build_train_state(objective, other.optim, setup_placement("cpu", "auto"), None)
     state.step = 1
     ckpt.save_training(path, state, other, {"dataset_sha256": own["dataset_sha256"], "init_from": None})
     before = records(run)

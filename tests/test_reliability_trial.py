@@ -22,7 +22,7 @@ from indoordepth.cli.eval import main as eval_cli
 from indoordepth.cli.predict import main as predict_cli
 from indoordepth.cli.prep import main as prep_cli
 from indoordepth.cli.train import main as train_cli
-from indoordepth.training import trainer
+from indoordepth.training import setup
 
 OPTIONS = [*TINY_TRAIN, "--no-progress", "--no-verify-shards", "--max-steps", "1"]
 
@@ -75,7 +75,7 @@ def test_ctrl_c_before_the_training_loop_is_one_line_not_a_traceback(
     def interrupted(*_args: object) -> None:
         raise KeyboardInterrupt  # while the shards are opened and re-hashed (minutes on the full set)
 
-    monkeypatch.setattr(trainer, "open_data", interrupted)
+    monkeypatch.setattr(setup, "open_data", interrupted)
     assert train_cli([str(tiny_shards), "--run", str(tmp_path / "run"), *OPTIONS]) == 130
     assert capsys.readouterr().err == (
         "indoor-train: interrupted; a run resumes from its last checkpoint (--resume RUN), if it has one\n"

@@ -20,10 +20,10 @@ from indoordepth.camera import TRAIN_HEIGHT, TRAIN_K, TRAIN_WIDTH
 from indoordepth.config import TrainConfig
 from indoordepth.model.depth_net import coefficients_to_disparity
 from indoordepth.model.geometry import backproject, compose_transforms, norm_pix_coords, warp
-from indoordepth.model.losses import LossFrames, LossResult
+from indoordepth.model.losses import LossResult
 from indoordepth.model.view_synthesis import ViewSynthesis
 from indoordepth.training.batch import TrainBatch
-from indoordepth.training.objective import SelfSupervisedObjective
+from indoordepth.training.objective import SelfSupervisedObjective, loss_frames
 
 pytestmark = pytest.mark.slow
 
@@ -74,7 +74,7 @@ def reference_loss(objective: SelfSupervisedObjective, batch: TrainBatch) -> Los
         view, colour, transforms, synthesized = source_aug, source, [], []
         for stage in range(pose_net.num_stages):
             transforms.append(pose_net(batch.target_aug, view, stage, before))
-            if objective.config.model.pose_chain == "rewarp":
+            if objective.pose_chain == "rewarp":
                 view = warp(view, depth.depth, transforms[-1], K, K_inv)
                 colour = warp(colour, depth.depth, transforms[-1], K, K_inv)
             else:
@@ -83,15 +83,7 @@ def reference_loss(objective: SelfSupervisedObjective, batch: TrainBatch) -> Los
                 colour = warp(source, depth.depth, total, K, K_inv)
             synthesized.append(colour)
         chains.append(ViewSynthesis(transforms=transforms, synthesized=synthesized))
-    frames = LossFrames(
-        target=batch.target,
-        sources=(batch.source_before, batch.source_after),
-        plane_keysets=batch.plane_keysets,
-        line_keysets=batch.line_keysets,
-        plane_valid=batch.plane_valid,
-        line_valid=batch.line_valid,
-    )
-    return objective.loss(frames, depth, chains, backproject(depth.depth, K_inv))
+    return objective.loss(loss_frames(batch), depth, chains, backproject(depth.depth, K_inv))
 
 
 def loss_and_gradients(objective: SelfSupervisedObjective, loss: LossResult) -> tuple[LossResult, dict[str, Tensor]]:
@@ -103,7 +95,7 @@ def loss_and_gradients(objective: SelfSupervisedObjective, loss: LossResult) -> 
 def test_shared_back_projection_gives_the_per_warp_loss_and_gradients(pose_chain: str) -> None:
     torch.manual_seed(0)
     config = TrainConfig.of(image_width=WIDTH, image_height=HEIGHT, pose_chain=pose_chain)
-    objective = SelfSupervisedObjective(config).double().train()
+    objective = SelfSupervisedObjective(config.model, config.loss).double().train()
     reference_objective = copy.deepcopy(objective)
     batch = float64_batch(seed=1)
     ours, our_grads = loss_and_gradients(objective, objective(batch))
@@ -120,7 +112,8 @@ def test_shared_back_projection_gives_the_per_warp_loss_and_gradients(pose_chain
 
 def test_leaving_out_the_weight_0_term_changes_neither_the_loss_nor_the_gradients() -> None:
     torch.manual_seed(0)
-    objective = SelfSupervisedObjective(TrainConfig.of(image_width=WIDTH, image_height=HEIGHT)).double().train()
+    config = TrainConfig.of(image_width=WIDTH, image_height=HEIGHT)
+    objective = SelfSupervisedObjective(config.model, config.loss).double().train()
     without_objective = copy.deepcopy(objective)
     batch = float64_batch(seed=2)
     logged, logged_grads = loss_and_gradients(objective, objective(batch, weightless_terms=True))

@@ -191,7 +191,8 @@ def test_two_ddp_ranks_end_with_identical_parameters(shards, tmp_path):
     rank0 = torch.load(tmp_path / "rank0.pt", weights_only=True)["parameters"]
     rank1 = torch.load(tmp_path / "rank1.pt", weights_only=True)["parameters"]
     torch.manual_seed(0)
-    initial = dict(SelfSupervisedObjective(tiny(shards)).named_parameters())
+    config = tiny(shards)
+    initial = dict(SelfSupervisedObjective(config.model, config.loss).named_parameters())
     changed = False
     for key in rank0:
         torch.testing.assert_close(rank0[key], rank1[key], rtol=0, atol=0, msg=key)

@@ -338,7 +338,7 @@ def pose_against_truth(world: World, run_dir: Path) -> dict[str, float]:
     samples (`training/diagnostics.read_pose`, through the trained depth, median-scaled to the truth)."""
     state = ckpt.load(ckpt.run_checkpoint_path(run_dir))
     config = ckpt.checkpoint_config(state, run_dir)
-    model = SelfSupervisedObjective(config)
+    model = SelfSupervisedObjective(config.model, config.loss)
     model.depth_net.load_state_dict(state["depth_net"])
     model.pose_net.load_state_dict(state["pose_net"])
     description = json.loads((world.root / "world.json").read_text())

@@ -33,7 +33,7 @@ import torch
 from torch import nn
 
 from indoordepth import __version__
-from indoordepth.config import ConfigError, TrainConfig, config_from_dict, network_options
+from indoordepth.config import ConfigError, ModelConfig, TrainConfig, config_from_dict, network_options
 from indoordepth.files import atomic_path, atomic_write_bytes, check_replace, lock_holder
 from indoordepth.inference.model_size import size_bound_problem
 from indoordepth.model.weights import WeightsError, load_state_strict, load_weights
@@ -287,10 +287,10 @@ def export_depth_model(
     return export
 
 
-def init_networks(path: Path, depth_net: nn.Module, pose_net: nn.Module, config: TrainConfig) -> dict[str, Any]:
+def init_networks(path: Path, depth_net: nn.Module, pose_net: nn.Module, model: ModelConfig) -> dict[str, Any]:
     """Load every network a training checkpoint or an export holds (strict shapes) for a new run.
 
-    The options that define the file's networks (`network_options`) must equal `config`'s. Returns
+    The options that define the file's networks (`network_options`) must equal `model`'s. Returns
     what run.json records: path, sha256, format, networks and, for an import of the authors'
     weights, its "source". A run folder means its last checkpoint.
     """
@@ -302,7 +302,7 @@ def init_networks(path: Path, depth_net: nn.Module, pose_net: nn.Module, config:
     networks = ["depth_net"] + (["pose_net"] if "pose_net" in state else [])
     defining = network_options("depth_net") + (network_options("pose_net") if "pose_net" in state else ())
     for name in dict.fromkeys(defining):
-        theirs, ours = getattr(file_config.model, name), getattr(config.model, name)
+        theirs, ours = getattr(file_config.model, name), getattr(model, name)
         if theirs != ours:
             raise CheckpointError(
                 f"{path}: its networks have {name} {theirs!r}, this run {ours!r} "

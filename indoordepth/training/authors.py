@@ -29,11 +29,11 @@ from torch import Tensor, nn
 
 from indoordepth.config import ConfigError, TrainConfig
 from indoordepth.model.depth_net import DepthNet
+from indoordepth.model.pose_net import pose_net_of
 from indoordepth.model.resnet import AUTHORS_ENCODER_EXTRAS
 from indoordepth.model.weights import check_state, load_state_dict_file
 from indoordepth.provenance import sha256_file
 from indoordepth.run.checkpoint import EXPORT_FORMAT, VERSION, CheckpointError, provenance, save_model_file
-from indoordepth.training.objective import pose_net_of
 
 ENCODER_FILE = "encoder.pth"
 DEPTH_FILE = "depth.pth"
@@ -174,7 +174,7 @@ def import_authors(folder: Path, out: Path, force: bool = False, log: Callable[[
         pose_files[POSE_ENCODER_FILE] = {
             k: v for k, v in pose_files[POSE_ENCODER_FILE].items() if not k.startswith(CLASSIFIER_PREFIX)
         }
-        pose_net = pose_net_of(config)
+        pose_net = pose_net_of(config.model)
         export["pose_net"] = _map_state(pose_net, pose_files, _pose_file, _pose_key, folder)
         read += list(POSE_FILES)
     export["source"] = {

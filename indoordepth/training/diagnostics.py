@@ -35,14 +35,14 @@ from torch import Tensor
 from indoordepth.config import TrainConfig
 from indoordepth.model.depth_net import DepthNet
 from indoordepth.model.geometry import backproject, compose_transforms, resample, warp, warp_grid
-from indoordepth.model.losses import LossFrames, photometric_error
+from indoordepth.model.losses import photometric_error
 from indoordepth.model.pose_net import MIRROR_X, PoseNet
 from indoordepth.model.view_synthesis import PoseChain, ViewSynthesis, synthesize_views
 from indoordepth.synthetic.world import ground_truth_pose
 from indoordepth.training.batch import TrainBatch, collate, resize_batch
 from indoordepth.training.dataset import ShardDataset, loader_sampler, make_loader
 from indoordepth.training.health import rotation_degrees
-from indoordepth.training.objective import SelfSupervisedObjective
+from indoordepth.training.objective import SelfSupervisedObjective, loss_frames
 from indoordepth.training.schedule import learning_rate
 
 # Where the ground truth has no depth (0) the warps use this depth; those pixels are masked out.
@@ -228,7 +228,7 @@ def train_with_readings(
 
 def _objective(config: TrainConfig) -> SelfSupervisedObjective:
     torch.manual_seed(config.runtime.seed)
-    return SelfSupervisedObjective(config)
+    return SelfSupervisedObjective(config.model, config.loss, compile_error_map=config.runtime.compile == "loss")
 
 
 def _train_pose_net(
@@ -249,6 +249,27 @@ def _train_pose_net(
         steps,
         read_at,
         lambda: read_pose(pose_net, world, config).as_dict(),
+    )
+
+
+def _train_depth_net(
+    depth_net: DepthNet,
+    loss_fn: Callable[[TrainBatch], Tensor],
+    world: WorldData,
+    config: TrainConfig,
+    steps: int,
+    read_at: Sequence[int],
+    read: Callable[[DepthNet], dict[str, float]],
+) -> dict[int, dict[str, float]]:
+    """Adam on the depth net alone, read(depth_net) at every step of read_at."""
+    return train_with_readings(
+        torch.optim.Adam(depth_net.parameters(), lr=config.optim.lr),
+        loss_fn,
+        world,
+        config,
+        steps,
+        read_at,
+        lambda: read(depth_net),
     )
 
 
@@ -325,29 +346,14 @@ def depth_through_true_poses(
     def loss_fn(batch: TrainBatch) -> Tensor:
         K_inv = torch.linalg.inv(batch.K)
         depth = model.depth_net(batch.target_aug, K_inv)
-        frames = LossFrames(
-            target=batch.target,
-            sources=(batch.source_before, batch.source_after),
-            plane_keysets=batch.plane_keysets,
-            line_keysets=batch.line_keysets,
-            plane_valid=batch.plane_valid,
-            line_valid=batch.line_valid,
-        )
+        frames = loss_frames(batch)
         chains = [
             ViewSynthesis(transforms=[T], synthesized=[warp(source, depth.depth, T, batch.K, K_inv)])
             for source, T in zip(frames.sources, world.true_transforms(batch), strict=True)
         ]
         return model.loss(frames, depth, chains, backproject(depth.depth, K_inv)).total
 
-    return train_with_readings(
-        torch.optim.Adam(model.depth_net.parameters(), lr=config.optim.lr),
-        loss_fn,
-        world,
-        config,
-        steps,
-        read_at,
-        lambda: read(model.depth_net),
-    )
+    return _train_depth_net(model.depth_net, loss_fn, world, config, steps, read_at, read)
 
 
 def depth_supervised(
@@ -367,12 +373,4 @@ def depth_supervised(
         log_ratio = torch.log(depth[valid].clamp(min=1e-3)) - torch.log(batch.depth[valid])
         return (log_ratio**2).mean() - SI_LOG_LAMBDA * log_ratio.mean() ** 2
 
-    return train_with_readings(
-        torch.optim.Adam(model.depth_net.parameters(), lr=config.optim.lr),
-        loss_fn,
-        world,
-        config,
-        steps,
-        read_at,
-        lambda: read(model.depth_net),
-    )
+    return _train_depth_net(model.depth_net, loss_fn, world, config, steps, read_at, read)

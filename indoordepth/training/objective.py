@@ -12,11 +12,11 @@ from typing import cast
 import torch
 from torch import Tensor, nn
 
-from indoordepth.config import TrainConfig
+from indoordepth.config import ModelConfig
 from indoordepth.model.depth_net import DepthNet
 from indoordepth.model.geometry import backproject
-from indoordepth.model.losses import IndoorDepthLoss, LossFrames
-from indoordepth.model.pose_net import PoseInputOrder, PoseNet
+from indoordepth.model.losses import IndoorDepthLoss, LossConfig, LossFrames
+from indoordepth.model.pose_net import pose_net_of
 from indoordepth.model.resnet import load_imagenet_weights
 from indoordepth.model.view_synthesis import PoseChain, synthesize_views
 from indoordepth.training.batch import TrainBatch
@@ -33,30 +33,33 @@ class ObjectiveResult:
     health: dict[str, Tensor]
 
 
-def pose_net_of(config: TrainConfig) -> PoseNet:
-    """The PoseNet that `config`'s model options describe."""
-    model = config.model
-    return PoseNet(
-        model.residual_blocks,
-        model.num_layers,
-        cast(PoseInputOrder, model.pose_input_order),
-        model.pose_input_downsample,
-        model.pose_rotation_scale,
-        model.pose_translation_scale,
+def loss_frames(batch: TrainBatch) -> LossFrames:
+    """The frames of a batch that the loss compares: the original colours, and the plane and line keysets."""
+    return LossFrames(
+        target=batch.target,
+        sources=(batch.source_before, batch.source_after),
+        plane_keysets=batch.plane_keysets,
+        line_keysets=batch.line_keysets,
+        plane_valid=batch.plane_valid,
+        line_valid=batch.line_valid,
     )
 
 
 class SelfSupervisedObjective(nn.Module):
-    """forward(batch) → ObjectiveResult (total, every term, health statistics), for the config's model and loss."""
+    """forward(batch) → ObjectiveResult (total, every term, health statistics), for the model and loss options.
 
-    def __init__(self, config: TrainConfig) -> None:
+    compile_error_map: torch.compile the photometric error map (--compile loss).
+    """
+
+    def __init__(self, model: ModelConfig, loss: LossConfig, compile_error_map: bool = False) -> None:
         super().__init__()
-        self.config = config
-        self.depth_net = DepthNet(config.model.num_layers)
-        if config.model.initial_depth is not None:
-            self.depth_net.start_flat(config.model.initial_depth)
-        self.pose_net = pose_net_of(config)
-        self.loss = IndoorDepthLoss(config.loss, compile_error_map=config.runtime.compile == "loss")
+        self.depth_net = DepthNet(model.num_layers)
+        if model.initial_depth is not None:
+            self.depth_net.start_flat(model.initial_depth)
+        self.pose_net = pose_net_of(model)
+        self.pose_unflip = model.pose_unflip
+        self.pose_chain = cast(PoseChain, model.pose_chain)
+        self.loss = IndoorDepthLoss(loss, compile_error_map=compile_error_map)
 
     def load_encoder_weights(self, path: str) -> None:
         """ImageNet weights into both encoders (the pose encoder's first conv duplicated and halved)."""
@@ -72,16 +75,9 @@ class SelfSupervisedObjective(nn.Module):
         depth = self.depth_net(batch.target_aug, K_inv)
         # Every warp of both sources and the plane and line terms share one back-projection.
         points = backproject(depth.depth, K_inv)
-        frames = LossFrames(
-            target=batch.target,
-            sources=(batch.source_before, batch.source_after),
-            plane_keysets=batch.plane_keysets,
-            line_keysets=batch.line_keysets,
-            plane_valid=batch.plane_valid,
-            line_valid=batch.line_valid,
-        )
+        frames = loss_frames(batch)
         source_inputs = (batch.source_before_aug, batch.source_after_aug)
-        flipped = batch.flipped if self.config.model.pose_unflip else None
+        flipped = batch.flipped if self.pose_unflip else None
         chains = [
             synthesize_views(
                 self.pose_net,
@@ -89,7 +85,7 @@ class SelfSupervisedObjective(nn.Module):
                 source_input,
                 points,
                 K,
-                cast(PoseChain, self.config.model.pose_chain),
+                self.pose_chain,
                 source_colour=source,
                 source_before=before,
                 flipped=flipped,

@@ -1,9 +1,9 @@
 """`indoor-train`: the training loop — shards → loader → objective → Adam → checkpoint → validation.
 
-`train` reads top to bottom: `start_session` (run folder, shards, networks, optimiser, the resumed
-`TrainState`, each built by one function of `training/setup.py`), then for each batch `train_step`
-(forward → loss → scaled backward → clip → step → update → zero_grad) and `Session.on_step_end`
-(count, log, checkpoint, validate, decide to stop), and `Session.on_epoch_end`. On CUDA with mixed
+`train` reads top to bottom: `setup.start_session` (run folder, shards, networks, optimiser, the
+resumed `TrainState`: the `Session`), then for each batch `train_step` (forward → loss → scaled
+backward → clip → step → update → zero_grad) and `on_step_end` (count, log, checkpoint, validate,
+decide to stop), and `on_epoch_end`. On CUDA with mixed
 precision and channels_last where a GPU exists, on the CPU otherwise, and on several GPUs or
 machines under torchrun (DDP; rank 0 alone logs and writes checkpoints). The step never waits for
 the device: loss sums and the non-finite guard stay there (`training/meter.py`) and are read on
@@ -18,40 +18,25 @@ import signal
 import time
 from collections.abc import Callable
 from contextlib import nullcontext
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
 import torch.distributed as dist
 from torch import Tensor, nn
-from tqdm import tqdm
 
 from indoordepth.config import TrainConfig
 from indoordepth.errors import TrainingError
 from indoordepth.run import checkpoint as ckpt
-from indoordepth.run.folder import (
-    MetricsLog,
-    check_new_run_folder,
-    remove_interrupted_writes,
-    run_folder_lock,
-    write_run_records,
-)
-from indoordepth.run.resume import RunCheckpoint, check_same_data, check_steps_left
+from indoordepth.run.folder import run_folder_lock
+from indoordepth.run.resume import RunCheckpoint
 from indoordepth.training.batch import TrainBatch, prepare_batch
-from indoordepth.training.dataset import ShardDataset, loader_sampler
-from indoordepth.training.health import CollapseDetector
+from indoordepth.training.dataset import loader_sampler
 from indoordepth.training.meter import StepMeter
-from indoordepth.training.objective import SelfSupervisedObjective
-from indoordepth.training.runtime import Placement, setup_placement
+from indoordepth.training.runtime import Placement
 from indoordepth.training.schedule import learning_rate
-from indoordepth.training.setup import (
-    build_objective,
-    build_train_state,
-    make_train_loader,
-    open_data,
-    wrap_for_training,
-)
+from indoordepth.training.setup import Session, start_session
 from indoordepth.training.validation import validation_metrics
 
 __all__ = ["TrainSummary", "TrainingError", "distributed_cleanup", "train", "train_step"]
@@ -134,151 +119,128 @@ class TrainSummary:
     last_metrics: dict[str, float]
 
 
-@dataclass
-class Session:
-    """Everything the loop reads besides the batch: built once by `start_session`, used by `on_step_end`."""
+def is_log_step(session: Session) -> bool:
+    """Whether the step about to run is read back: the first, every `log_every`-th and the last one."""
+    step = session.state.step + 1
+    return step == 1 or step % session.config.runtime.log_every == 0 or step == session.total_steps
 
-    config: TrainConfig
-    placement: Placement
-    run_dir: Path
-    state: ckpt.TrainState
-    objective: SelfSupervisedObjective
-    forward: nn.Module  # the objective, wrapped in DDP and/or compiled as configured
-    loader: torch.utils.data.DataLoader
-    val_dataset: ShardDataset | None
-    meter: StepMeter
-    collapse: CollapseDetector
-    metrics_log: MetricsLog | None  # rank 0 only
-    bar: tqdm
-    checkpoint_extras: dict[str, Any]  # provenance saved with every checkpoint
-    total_steps: int
-    epoch_steps: int  # what --epochs alone gives; len(loader) shrinks in a resumed epoch's skip
-    log: Callable[[str], None]
-    start_time: float = field(default_factory=time.monotonic)
-    interval_start: float = field(default_factory=time.perf_counter)
-    interval_samples: int = 0
-    last_metrics: dict[str, float] = field(default_factory=dict)
-    validated_step: int | None = None  # a stop right after a scheduled validation does not repeat it
 
-    @property
-    def last_path(self) -> Path:
-        return ckpt.run_checkpoint_path(self.run_dir)
+def set_learning_rate(session: Session) -> None:
+    """The schedule's rate for the step about to run (`training/schedule.py`)."""
+    lr = learning_rate(session.config.optim, session.state.step, session.state.epoch, session.total_steps)
+    for group in session.state.optimizer.param_groups:
+        group["lr"] = lr * group.get("lr_scale", 1.0)
 
-    def is_log_step(self) -> bool:
-        """Whether the step about to run is read back: the first, every `log_every`-th and the last one."""
-        step = self.state.step + 1
-        return step == 1 or step % self.config.runtime.log_every == 0 or step == self.total_steps
 
-    def set_learning_rate(self) -> None:
-        """The schedule's rate for the step about to run (`training/schedule.py`)."""
-        lr = learning_rate(self.config.optim, self.state.step, self.state.epoch, self.total_steps)
-        for group in self.state.optimizer.param_groups:
-            group["lr"] = lr * group.get("lr_scale", 1.0)
+def save_checkpoint(session: Session) -> None:
+    """Write the run's last checkpoint (rank 0)."""
+    if session.placement.is_main:
+        session.state.nonfinite_skipped = int(session.meter.skipped)
+        ckpt.save_training(session.last_path, session.state, session.config, session.checkpoint_extras)
 
-    def save_checkpoint(self) -> None:
-        if self.placement.is_main:
-            self.state.nonfinite_skipped = int(self.meter.skipped)
-            ckpt.save_training(self.last_path, self.state, self.config, self.checkpoint_extras)
 
-    def run_validation(self) -> dict[str, float]:
-        """Validate the depth net now (rank 0, once per step) and log the result."""
-        step = self.state.step
-        if self.val_dataset is None or not self.placement.is_main or step == self.validated_step:
-            return {}
-        self.validated_step = step
-        config = self.config
-        try:
-            results = validation_metrics(
-                self.objective.depth_net,
-                self.val_dataset,
-                (config.data.image_width, config.data.image_height),
-                config.runtime.val_samples,
-                config.optim.batch_size,
-                self.placement,
-                self.run_dir / "val" / f"step_{step:07d}.png",
-            )
-        except TrainingError as err:
-            saved = f"; the last checkpoint is {self.last_path}" if self.last_path.exists() else ""
-            raise TrainingError(f"validation at step {step}: {err}{saved}") from None
-        if results:
-            assert self.metrics_log is not None  # run_validation returns results on rank 0 only
-            self.metrics_log.write({"step": step, "epoch": self.state.epoch, **results})
-            self.log(
-                f"validation at step {step}: AbsRel {results['val_abs_rel']:.3f}, δ1 {results['val_a1']:.3f} "
-                f"({results['val_images']} images)"
-            )
-        return results
-
-    def write_log(self) -> None:
-        """Read the meter (the one host sync), stop on a tripped guard, write metrics.jsonl and the bar."""
-        reading = self.meter.read()
-        state, runtime = self.state, self.config.runtime
-        if reading.tripped:
-            self.save_checkpoint()
-            raise TrainingError(
-                f"{runtime.max_nonfinite} consecutive non-finite losses by step {state.step}; "
-                f"the last good state is in {self.last_path}"
-            )
-        for line in self.collapse.check(state.step, reading.means):
-            if runtime.on_collapse == "stop":
-                self.save_checkpoint()
-                raise TrainingError(f"{line} (stopped by --on-collapse stop; the state is in {self.last_path})")
-            if self.placement.is_main:
-                self.log(f"warning: {line}")
-        if not self.placement.is_main:
-            return
-        elapsed = time.perf_counter() - self.interval_start
-        self.last_metrics = reading.means
-        record = {
-            "step": state.step,
-            "epoch": state.epoch,
-            "lr": state.optimizer.param_groups[0]["lr"],
-            **reading.means,
-            "samples_per_s": self.interval_samples / max(elapsed, 1e-9),
-            "nonfinite_skipped": reading.nonfinite_skipped,
-        }
-        assert self.metrics_log is not None  # rank 0 (the others returned above)
-        self.metrics_log.write(record)
-        self.bar.set_postfix(
-            loss=f"{reading.means.get('loss', math.nan):.4f}",
-            depth=f"{reading.means.get('depth_median', math.nan):.3g}",
-            samples_s=f"{record['samples_per_s']:.1f}",
-            refresh=False,
+def run_validation(session: Session) -> dict[str, float]:
+    """Validate the depth net now (rank 0, once per step) and log the result."""
+    step = session.state.step
+    if session.val_dataset is None or not session.placement.is_main or step == session.validated_step:
+        return {}
+    session.validated_step = step
+    config = session.config
+    try:
+        results = validation_metrics(
+            session.objective.depth_net,
+            session.val_dataset,
+            (config.data.image_width, config.data.image_height),
+            config.runtime.val_samples,
+            config.optim.batch_size,
+            session.placement,
+            session.run_dir / "val" / f"step_{step:07d}.png",
         )
-        self.interval_samples, self.interval_start = 0, time.perf_counter()
+    except TrainingError as err:
+        saved = f"; the last checkpoint is {session.last_path}" if session.last_path.exists() else ""
+        raise TrainingError(f"validation at step {step}: {err}{saved}") from None
+    if results:
+        assert session.metrics_log is not None  # run_validation returns results on rank 0 only
+        session.metrics_log.write({"step": step, "epoch": session.state.epoch, **results})
+        session.log(
+            f"validation at step {step}: AbsRel {results['val_abs_rel']:.3f}, δ1 {results['val_a1']:.3f} "
+            f"({results['val_images']} images)"
+        )
+    return results
 
-    def on_step_end(self, log_step: bool, batch_size: int, stop: StopFlag) -> str | None:
-        """Count the step, then log / checkpoint / validate as scheduled; the reason to stop, if any."""
-        state, runtime, placement = self.state, self.config.runtime, self.placement
-        state.step += 1
-        state.batches_done += 1
-        self.interval_samples += batch_size * placement.world_size
-        self.bar.update(1)
-        if log_step:
-            self.write_log()
-        if state.step % runtime.checkpoint_every == 0:
-            self.save_checkpoint()
-            if runtime.keep_checkpoints and placement.is_main:
-                ckpt.keep_copy(self.last_path, state.step)
-        if runtime.val_every and state.step % runtime.val_every == 0:
-            self.run_validation()
-        # Under DDP the ranks agree on stopping at logging steps only (an all-reduce each).
-        if log_step or not placement.distributed:
-            if _all_ranks_agree(stop.signal is not None, placement, any_=True):
-                return "signal"
-            out_of_time = runtime.time_limit is not None and time.monotonic() - self.start_time > runtime.time_limit
-            if _all_ranks_agree(out_of_time, placement, any_=True):
-                return "time_limit"
-        if self.total_steps <= state.step < self.epoch_steps:
-            return "max_steps"
-        return None
 
-    def on_epoch_end(self) -> None:
-        """Next epoch: checkpoint, validate unless validation is by steps."""
-        self.state.epoch, self.state.batches_done = self.state.epoch + 1, 0
-        self.save_checkpoint()
-        if not self.config.runtime.val_every:
-            self.run_validation()
+def write_log(session: Session) -> None:
+    """Read the meter (the one host sync), stop on a tripped guard, write metrics.jsonl and the bar."""
+    reading = session.meter.read()
+    state, runtime = session.state, session.config.runtime
+    if reading.tripped:
+        save_checkpoint(session)
+        raise TrainingError(
+            f"{runtime.max_nonfinite} consecutive non-finite losses by step {state.step}; "
+            f"the last good state is in {session.last_path}"
+        )
+    for line in session.collapse.check(state.step, reading.means):
+        if runtime.on_collapse == "stop":
+            save_checkpoint(session)
+            raise TrainingError(f"{line} (stopped by --on-collapse stop; the state is in {session.last_path})")
+        if session.placement.is_main:
+            session.log(f"warning: {line}")
+    if not session.placement.is_main:
+        return
+    elapsed = time.perf_counter() - session.interval_start
+    session.last_metrics = reading.means
+    record = {
+        "step": state.step,
+        "epoch": state.epoch,
+        "lr": state.optimizer.param_groups[0]["lr"],
+        **reading.means,
+        "samples_per_s": session.interval_samples / max(elapsed, 1e-9),
+        "nonfinite_skipped": reading.nonfinite_skipped,
+    }
+    assert session.metrics_log is not None  # rank 0 (the others returned above)
+    session.metrics_log.write(record)
+    session.bar.set_postfix(
+        loss=f"{reading.means.get('loss', math.nan):.4f}",
+        depth=f"{reading.means.get('depth_median', math.nan):.3g}",
+        samples_s=f"{record['samples_per_s']:.1f}",
+        refresh=False,
+    )
+    session.interval_samples, session.interval_start = 0, time.perf_counter()
+
+
+def on_step_end(session: Session, log_step: bool, batch_size: int, stop: StopFlag) -> str | None:
+    """Count the step, then log / checkpoint / validate as scheduled; the reason to stop, if any."""
+    state, runtime, placement = session.state, session.config.runtime, session.placement
+    state.step += 1
+    state.batches_done += 1
+    session.interval_samples += batch_size * placement.world_size
+    session.bar.update(1)
+    if log_step:
+        write_log(session)
+    if state.step % runtime.checkpoint_every == 0:
+        save_checkpoint(session)
+        if runtime.keep_checkpoints and placement.is_main:
+            ckpt.keep_copy(session.last_path, state.step)
+    if runtime.val_every and state.step % runtime.val_every == 0:
+        run_validation(session)
+    # Under DDP the ranks agree on stopping at logging steps only (an all-reduce each).
+    if log_step or not placement.distributed:
+        if _all_ranks_agree(stop.signal is not None, placement, any_=True):
+            return "signal"
+        out_of_time = runtime.time_limit is not None and time.monotonic() - session.start_time > runtime.time_limit
+        if _all_ranks_agree(out_of_time, placement, any_=True):
+            return "time_limit"
+    if session.total_steps <= state.step < session.epoch_steps:
+        return "max_steps"
+    return None
+
+
+def on_epoch_end(session: Session) -> None:
+    """Next epoch: checkpoint, validate unless validation is by steps."""
+    session.state.epoch, session.state.batches_done = session.state.epoch + 1, 0
+    save_checkpoint(session)
+    if not session.config.runtime.val_every:
+        run_validation(session)
 
 
 def train(
@@ -315,8 +277,8 @@ def _train_loop(session: Session) -> str | None:
                 loader_sampler(session.loader).set_epoch(state.epoch)
                 loader_sampler(session.loader).skip(state.batches_done * optim.batch_size)
                 for batch in session.loader:
-                    log_step = session.is_log_step()
-                    session.set_learning_rate()
+                    log_step = is_log_step(session)
+                    set_learning_rate(session)
                     batch = prepare_batch(
                         batch,
                         session.placement.device,
@@ -326,15 +288,15 @@ def _train_loop(session: Session) -> str | None:
                     train_step(
                         session.forward, batch, state, session.meter, optim.grad_clip, session.placement, log_step
                     )
-                    stopped_by = session.on_step_end(log_step, len(batch), stop)
+                    stopped_by = on_step_end(session, log_step, len(batch), stop)
                     if stopped_by is not None:
                         break
                 if stopped_by is not None:
-                    session.save_checkpoint()
+                    save_checkpoint(session)
                     break
-                session.on_epoch_end()
+                on_epoch_end(session)
             if stopped_by in ("max_steps", "time_limit"):
-                session.run_validation()
+                run_validation(session)
     finally:
         session.bar.close()
         if session.metrics_log is not None:
@@ -358,95 +320,6 @@ def _summary(session: Session, stopped_by: str) -> TrainSummary:
             + (f"; {nonfinite} non-finite step(s) skipped" if nonfinite else "")
         )
     return TrainSummary(session.run_dir, state.step, state.epoch, stopped_by, nonfinite, session.last_metrics)
-
-
-def start_session(
-    config: TrainConfig,
-    run_dir: Path,
-    resume: RunCheckpoint | None,
-    progress: bool,
-    log: Callable[[str], None],
-) -> Session:
-    """Check the run folder, build networks, data, optimiser and loader, restore a resumed run, write its records."""
-    placement = setup_placement(config.runtime.device, config.runtime.amp)
-    if resume is None:
-        check_new_run_folder(run_dir, config)
-    else:
-        check_steps_left(resume, config)
-    torch.manual_seed(config.runtime.seed)
-    objective, init_record = build_objective(config, placement, resume)
-    data = open_data(config, placement)
-    if resume is not None:
-        check_same_data(resume, data.train.provenance)
-    if placement.is_main:
-        remove_interrupted_writes(run_dir, log)
-    state = build_train_state(objective, config, placement, resume)
-    loader, total_steps = make_train_loader(data.train, config, placement)
-    metrics_log = None
-    if placement.is_main:
-        write_run_records(
-            run_dir,
-            config.to_dict(),
-            {
-                **ckpt.provenance(),
-                "shards": data.train.provenance,
-                "init_from": init_record,
-                "device": str(placement.device),
-                "world_size": placement.world_size,
-                "amp": placement.amp_name,
-                "samples": len(data.train),
-                "steps_per_epoch": len(loader),
-                "total_steps": total_steps,
-            },
-        )
-        metrics_log = MetricsLog(run_dir, state.step if resume is not None else None, log)
-        log(
-            f"{len(data.train)} samples, {len(loader)} steps/epoch × {config.optim.epochs} epochs "
-            f"(batch {config.optim.batch_size} × {placement.world_size} rank(s)) on {placement.device}, "
-            f"amp {placement.amp_name}"
-            + (f"; resuming at step {state.step} (epoch {state.epoch})" if resume is not None else "")
-        )
-    bar = tqdm(
-        total=total_steps,
-        initial=state.step,
-        unit="step",
-        disable=not (progress and placement.is_main),
-        dynamic_ncols=True,
-        desc="indoor-train",
-    )
-    log = _beside_bars(log)
-    return Session(
-        config=config,
-        placement=placement,
-        run_dir=run_dir,
-        state=state,
-        objective=objective,
-        forward=wrap_for_training(objective, config, placement),
-        loader=loader,
-        val_dataset=data.val,
-        meter=StepMeter(placement.device, config.runtime.max_nonfinite, state.nonfinite_skipped),
-        collapse=CollapseDetector(config.model.residual_blocks + 1),
-        metrics_log=metrics_log,
-        bar=bar,
-        checkpoint_extras={
-            "dataset_sha256": [p["dataset_sha256"] for p in data.train.provenance],
-            "init_from": init_record,
-        },
-        total_steps=total_steps,
-        epoch_steps=config.optim.epochs * len(loader),
-        log=log,
-    )
-
-
-def _beside_bars(log: Callable[[str], None]) -> Callable[[str], None]:
-    """`log`, with the progress bars cleared before each line and redrawn after it: a line printed while
-    the bar is drawn (validation, warnings) would otherwise continue the bar's line."""
-
-    def write(line: str) -> None:
-        with tqdm.external_write_mode():
-            log(line)
-
-    return write
 
 
 def distributed_cleanup() -> None:
