@@ -21,6 +21,7 @@ from indoordepth.evaluate import METRIC_NAMES, compute_depth_metrics, median_sca
 from indoordepth.model.depth_net import DepthNet
 from indoordepth.pipeline.frames import crop, resize_rgb
 from indoordepth.pipeline.testset_reader import TestSet
+from indoordepth.run import checkpoint as ckpt
 from indoordepth.run.checkpoint import EXPORT_FORMAT, TRAINING_FORMAT
 
 
@@ -125,6 +126,24 @@ def test_run_folder_with_training_checkpoint_and_protocol_override(
     assert metrics["protocol"]["name"] == "scannet" and metrics["protocol"]["clamp"] == [0.1, 10.0]
     assert metrics["run"]["step"] == 7 and metrics["run"]["checkpoint_format"] == TRAINING_FORMAT
     assert metrics["run"]["checkpoint"] == str((run_dir / "checkpoints" / "last.pt").resolve())
+
+
+def test_indoor_eval_of_a_run_folder_reads_its_checkpoint_once(
+    nyu_set: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    run_dir = tmp_path / "run"
+    (run_dir / "checkpoints").mkdir(parents=True)
+    last = write_checkpoint(run_dir / "checkpoints" / "last.pt", random_depth_net(1), fmt=TRAINING_FORMAT, step=7)
+    reads: list[Path] = []
+    read_file = ckpt.load_weights
+
+    def counted(path: Path, kind: str) -> object:
+        reads.append(Path(path))
+        return read_file(path, kind)
+
+    monkeypatch.setattr(ckpt, "load_weights", counted)
+    assert main([str(run_dir), str(nyu_set), "--out", str(tmp_path / "eval"), "--no-progress"]) == 0
+    assert reads.count(last) == 1
 
 
 @pytest.mark.slow

@@ -15,6 +15,8 @@ from indoordepth.camera import RGB_K
 from indoordepth.cli.predict import main
 from indoordepth.inference.predict import LEGEND_HEIGHT, InputError, default_intrinsics, depth_to_png_mm, iter_inputs
 from indoordepth.inference.predict_torch import predict_depth
+from indoordepth.run import checkpoint as ckpt
+from indoordepth.run.checkpoint import TRAINING_FORMAT
 
 
 @pytest.fixture(scope="module")
@@ -64,6 +66,25 @@ def test_png_of_another_size(model: Path, tmp_path: Path, capsys: pytest.Capture
     np.testing.assert_array_equal(~valid, npy > 5)  # 0 = beyond --max-depth (no depth rounds to 0 mm here)
     assert np.all(vis[~valid] == 0) and np.all(vis[valid].max(axis=1) > 0)
     assert ply_vertex_count(out / "room.ply") == valid.sum()
+
+
+def test_indoor_predict_with_a_run_folder_reads_its_checkpoint_once(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    run_dir = tmp_path / "run"
+    (run_dir / "checkpoints").mkdir(parents=True)
+    last = write_checkpoint(run_dir / "checkpoints" / "last.pt", random_depth_net(), fmt=TRAINING_FORMAT)
+    image = write_rgb(tmp_path / "room.png", real_rgb((320, 256)))
+    reads: list[Path] = []
+    read_file = ckpt.load_weights
+
+    def counted(path: Path, kind: str) -> object:
+        reads.append(Path(path))
+        return read_file(path, kind)
+
+    monkeypatch.setattr(ckpt, "load_weights", counted)
+    assert main([str(run_dir), str(image), "--out", str(tmp_path / "out"), "--no-progress"]) == 0
+    assert reads.count(last) == 1
 
 
 @pytest.mark.slow

@@ -160,8 +160,8 @@ def _ddp_worker(
     models = []
 
     class Capturing(setup_mod.SelfSupervisedObjective):  # keeps a handle on this rank's model
-        def __init__(self, config):
-            super().__init__(config)
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
             models.append(self)
             self.calls = 0
 

@@ -274,6 +274,7 @@ def start_session(
     if placement.is_main:
         remove_interrupted_writes(run_dir, log)
     state = build_train_state(objective, config.optim, placement, resume)
+    forward = wrap_for_training(objective, config.runtime, placement)
     loader, total_steps = make_train_loader(data.train, config.optim, config.runtime, placement)
     metrics_log = None
     if placement.is_main:
@@ -293,7 +294,7 @@ def start_session(
         run_dir=run_dir,
         state=state,
         objective=objective,
-        forward=wrap_for_training(objective, config.runtime, placement),
+        forward=forward,
         loader=loader,
         val_dataset=data.val,
         meter=StepMeter(placement.device, config.runtime.max_nonfinite, state.nonfinite_skipped),

@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 import torch
 from torch import nn
+from torch.utils.data import DataLoader
 
 from indoordepth.errors import TrainingError
 from indoordepth.evaluate.protocols import shards_protocol
@@ -39,7 +40,8 @@ def validation_metrics(
     """
     depth_net.eval()
     try:
-        rows, strip = _scored(depth_net, dataset, network_size, num_samples, batch_size, placement)
+        loader = _in_order(dataset, min(batch_size, MAX_BATCH_SIZE, num_samples))
+        rows, strip = _scored(depth_net, loader, network_size, num_samples, placement)
     finally:
         depth_net.train()
     if png is not None and strip:
@@ -51,24 +53,21 @@ def validation_metrics(
     return {f"val_{k}": float(np.mean([r[k] for r in rows])) for k in rows[0]} | {"val_images": len(rows)}
 
 
+def _in_order(dataset: ShardDataset, batch_size: int) -> DataLoader:
+    """The samples of `dataset` in order, in batches of `batch_size`, in this process."""
+    loader = make_loader(dataset, batch_size=batch_size, shuffle=False, num_workers=0, seed=0, drop_last=False)
+    loader_sampler(loader).set_epoch(0)
+    return loader
+
+
 def _scored(
     depth_net: nn.Module,
-    dataset: ShardDataset,
+    loader: DataLoader,
     network_size: tuple[int, int],
     num_samples: int,
-    batch_size: int,
     placement: Placement,
 ) -> tuple[list[dict[str, float]], list[np.ndarray]]:
-    """The metrics of each scored image, and the PNG strip's rows (`validation_metrics`)."""
-    loader = make_loader(
-        dataset,
-        batch_size=min(batch_size, MAX_BATCH_SIZE, num_samples),
-        shuffle=False,
-        num_workers=0,
-        seed=0,
-        drop_last=False,
-    )
-    loader_sampler(loader).set_epoch(0)
+    """The metrics of each scored image of `loader`, and the PNG strip's rows (`validation_metrics`)."""
     rows: list[dict[str, float]] = []
     strip: list[np.ndarray] = []
     for batch in loader:
