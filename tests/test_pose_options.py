@@ -11,9 +11,9 @@ import torch.nn.functional as F
 from indoordepth.config import ConfigError, TrainConfig
 from indoordepth.model.conv import SMALL_MAP_POSITIONS, Conv2d, conv2d_as_matmul
 from indoordepth.model.geometry import backproject
-from indoordepth.model.pose_net import POSE_OUTPUT_SCALE, PoseNet, pose_net_of
+from indoordepth.model.pose_net import POSE_OUTPUT_SCALE, PoseNet
 from indoordepth.model.view_synthesis import synthesize_views
-from indoordepth.training.objective import SelfSupervisedObjective
+from indoordepth.training.objective import SelfSupervisedObjective, pose_net_of
 from indoordepth.training.schedule import learning_rate
 from indoordepth.training.setup import parameter_groups
 

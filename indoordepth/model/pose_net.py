@@ -15,7 +15,7 @@ Weights trained one way are only meaningful with that order.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Literal, cast
+from typing import Literal
 
 import torch
 import torch.nn.functional as F
@@ -25,9 +25,6 @@ from indoordepth.model.conv import Conv2d
 from indoordepth.model.geometry import invert_transform, pose_vector_to_matrix
 from indoordepth.model.resnet import ResnetEncoder
 from indoordepth.model.shapes import check_shape
-
-if TYPE_CHECKING:  # config.py imports this module's choices
-    from indoordepth.config import ModelConfig
 
 PoseInputOrder = Literal["target-first", "temporal"]
 POSE_INPUT_ORDERS: tuple[str, ...] = ("target-first", "temporal")
@@ -145,15 +142,3 @@ class PoseNet(nn.Module):
             mirror = self.mirror.to(transform.dtype)
             transform = torch.where(flipped[:, None, None], mirror @ transform @ mirror, transform)
         return transform
-
-
-def pose_net_of(model: ModelConfig) -> PoseNet:
-    """The PoseNet that the model options describe."""
-    return PoseNet(
-        model.residual_blocks,
-        model.num_layers,
-        cast(PoseInputOrder, model.pose_input_order),
-        model.pose_input_downsample,
-        model.pose_rotation_scale,
-        model.pose_translation_scale,
-    )

@@ -12,6 +12,9 @@ from indoordepth.config import (
     FIELDS,
     RESUMABLE,
     ConfigError,
+    DataConfig,
+    OptimConfig,
+    RuntimeConfig,
     TrainConfig,
     absolute_path_value,
     config_from_dict,
@@ -67,8 +70,8 @@ def _spelled(name: str, value: Any) -> str:
     return str(value)
 
 
-def _size(config: TrainConfig) -> str:
-    return f"{config.data.image_width}x{config.data.image_height}"
+def _size(data: DataConfig) -> str:
+    return f"{data.image_width}x{data.image_height}"
 
 
 def _difference(name: str, value: Any, recorded: TrainConfig) -> tuple[str, str] | None:
@@ -77,7 +80,7 @@ def _difference(name: str, value: Any, recorded: TrainConfig) -> tuple[str, str]
     if not changes_run(name, old, new):
         return None
     if name in ("image_width", "image_height"):
-        return _size(recorded), _size(recorded.replace(**{name: new}))
+        return _size(recorded.data), _size(recorded.replace(**{name: new}).data)
     return _spelled(name, old), _spelled(name, new)
 
 
@@ -169,11 +172,11 @@ def check_checkpoint_of_run(resumed: RunCheckpoint) -> None:
         )
 
 
-def check_steps_left(resumed: RunCheckpoint, config: TrainConfig) -> None:
-    """ConfigError when resuming the run with `config` would train no step: its --max-steps reached, or
-    every epoch trained."""
+def check_steps_left(resumed: RunCheckpoint, optim: OptimConfig, runtime: RuntimeConfig) -> None:
+    """ConfigError when resuming the run with these options would train no step: its --max-steps
+    reached, or every epoch trained."""
     run_dir, checkpoint = resumed.run_dir, resumed.state
-    step, max_steps, epochs = checkpoint["step"], config.runtime.max_steps, config.optim.epochs
+    step, max_steps, epochs = checkpoint["step"], runtime.max_steps, optim.epochs
     if max_steps is not None and max_steps <= step:
         raise ConfigError(
             f"cannot resume {run_dir}: it is at step {step}, and --max-steps {max_steps} stops it "

@@ -29,11 +29,11 @@ from torch import Tensor, nn
 
 from indoordepth.config import ConfigError, TrainConfig
 from indoordepth.model.depth_net import DepthNet
-from indoordepth.model.pose_net import pose_net_of
 from indoordepth.model.resnet import AUTHORS_ENCODER_EXTRAS
 from indoordepth.model.weights import check_state, load_state_dict_file
 from indoordepth.provenance import sha256_file
 from indoordepth.run.checkpoint import EXPORT_FORMAT, VERSION, CheckpointError, provenance, save_model_file
+from indoordepth.training.objective import pose_net_of
 
 ENCODER_FILE = "encoder.pth"
 DEPTH_FILE = "depth.pth"

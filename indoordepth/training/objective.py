@@ -16,7 +16,7 @@ from indoordepth.config import ModelConfig
 from indoordepth.model.depth_net import DepthNet
 from indoordepth.model.geometry import backproject
 from indoordepth.model.losses import IndoorDepthLoss, LossConfig, LossFrames
-from indoordepth.model.pose_net import pose_net_of
+from indoordepth.model.pose_net import PoseInputOrder, PoseNet
 from indoordepth.model.resnet import load_imagenet_weights
 from indoordepth.model.view_synthesis import PoseChain, synthesize_views
 from indoordepth.training.batch import TrainBatch
@@ -31,6 +31,18 @@ class ObjectiveResult:
     total: Tensor
     terms: dict[str, Tensor]
     health: dict[str, Tensor]
+
+
+def pose_net_of(model: ModelConfig) -> PoseNet:
+    """The PoseNet that the model options describe."""
+    return PoseNet(
+        model.residual_blocks,
+        model.num_layers,
+        cast(PoseInputOrder, model.pose_input_order),
+        model.pose_input_downsample,
+        model.pose_rotation_scale,
+        model.pose_translation_scale,
+    )
 
 
 def loss_frames(batch: TrainBatch) -> LossFrames:

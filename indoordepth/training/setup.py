@@ -265,7 +265,7 @@ def start_session(
     if resume is None:
         check_new_run_folder(run_dir, config)
     else:
-        check_steps_left(resume, config)
+        check_steps_left(resume, config.optim, config.runtime)
     torch.manual_seed(config.runtime.seed)
     objective, init_record = build_objective(config.model, config.loss, config.runtime, placement, resume)
     data = open_data(config.data, config.runtime.seed, placement)
