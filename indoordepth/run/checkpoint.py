@@ -154,6 +154,12 @@ def run_checkpoint_path(run_dir: Path) -> Path:
     return Path(run_dir) / "checkpoints" / "last.pt"
 
 
+def running_training(run_dir: Path) -> str | None:
+    """The pid (as RUN/.lock holds it, "?" if it holds none) of the training running in `run_dir`, None if none is."""
+    holder = lock_holder(Path(run_dir) / RUN_LOCK)
+    return None if holder is None else holder or "?"
+
+
 def resolve_checkpoint(path: Path) -> Path:
     """A run folder means its last checkpoint, RUN/checkpoints/last.pt, and so does RUN/checkpoints; a file is
     itself. CheckpointError for a folder that is neither."""
@@ -163,10 +169,10 @@ def resolve_checkpoint(path: Path) -> Path:
     for candidate in (run_checkpoint_path(path), path / "last.pt"):
         if candidate.is_file():
             return candidate
-    pid = lock_holder(path / RUN_LOCK)
+    pid = running_training(path)
     if pid is not None:
         raise CheckpointError(
-            f"{path}: a training is running in this run folder (pid {pid or '?'}) and has written no "
+            f"{path}: a training is running in this run folder (pid {pid}) and has written no "
             "checkpoint yet; give it again after its first checkpoint (--checkpoint-every steps) or once it stops"
         )
     if (path / "config.json").is_file():

@@ -1,8 +1,8 @@
 """The run folder: RUN/config.json, RUN/run.json, RUN/metrics.jsonl, RUN/checkpoints/last.pt, RUN/.lock.
 
-What may be trained into a folder (a new run into an empty one or one its own interrupted start
-left, a resume into its own, never two live trainings at once), what an interrupted write left
-behind, and the records written at the start of every run.
+What a new run may be trained into (an empty folder or one its own interrupted start left; a
+resume's rules are `run/resume.py`'s), the lock that keeps out a second live training, what an
+interrupted write left behind, and the records written at the start of every run.
 """
 
 from __future__ import annotations

@@ -24,9 +24,8 @@ from indoordepth.config import (
     resolve_config,
 )
 from indoordepth.errors import IndoorDepthError, TrainingError
-from indoordepth.files import lock_holder
 from indoordepth.options import field_option
-from indoordepth.run.checkpoint import RUN_LOCK, checkpoint_config, load, run_checkpoint_path
+from indoordepth.run.checkpoint import RUN_LOCK, checkpoint_config, load, run_checkpoint_path, running_training
 
 FOLDER_LISTS = ("shards", "val_shards")
 
@@ -93,12 +92,6 @@ def _changed_options(theirs: TrainConfig, ours: TrainConfig, record: str) -> lis
         for name, value in theirs.flat().items()
         if changes_run(name, value, ours_flat[name])
     ]
-
-
-def running_training(run_dir: Path) -> str | None:
-    """The pid (as RUN/.lock holds it, "?" if it holds none) of the training running in `run_dir`, None if none is."""
-    holder = lock_holder(Path(run_dir) / RUN_LOCK)
-    return None if holder is None else holder or "?"
 
 
 def check_resumable(run_dir: Path) -> None:
