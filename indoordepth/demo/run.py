@@ -58,8 +58,8 @@ from indoordepth.demo.report import (
 from indoordepth.errors import IndoorDepthError
 from indoordepth.evaluate.baselines import constant_baseline, layout_prior
 from indoordepth.files import LockHeld, atomic_write_json, hold_lock
-from indoordepth.inference import model_file
 from indoordepth.options import option, positive_int
+from indoordepth.run import checkpoint as ckpt
 from indoordepth.studies.diagnostics import WorldData, read_pose
 from indoordepth.synthetic.world import DEFAULT_PRESET, PRESETS, WorldParams, demo_build_config
 from indoordepth.training.objective import SelfSupervisedObjective
@@ -302,7 +302,7 @@ def train_and_evaluate(
 
 def _train(run_dir: Path, progress: bool, config: TrainConfig) -> int:
     """A new training run of `config` in `run_dir`, exiting as indoor-train does (130 when a signal stopped it)."""
-    summary = train(config, run_dir, resume=False, progress=progress)
+    summary = train(config, run_dir, progress=progress)
     return 0 if summary.stopped_by != "signal" else 130
 
 
@@ -317,9 +317,9 @@ def baselines(world: World) -> dict[str, dict]:
 def pose_against_truth(world: World, run_dir: Path) -> dict[str, float]:
     """The trained pose net's composed transform against the world's exact poses on its first training
     samples (`studies/diagnostics.read_pose`, through the trained depth, median-scaled to the truth)."""
-    state = model_file.load(model_file.run_checkpoint_path(run_dir))
-    config = model_file.checkpoint_config(state, run_dir)
-    model = SelfSupervisedObjective(config)
+    state = ckpt.load(ckpt.run_checkpoint_path(run_dir))
+    config = ckpt.checkpoint_config(state, run_dir)
+    model = SelfSupervisedObjective(config.model, config.loss)
     model.depth_net.load_state_dict(state["depth_net"])
     model.pose_net.load_state_dict(state["pose_net"])
     description = json.loads((world.root / "world.json").read_text())

@@ -8,12 +8,8 @@ from dataclasses import dataclass
 import torch
 import torch.distributed as dist
 
-from indoordepth.errors import IndoorDepthError
+from indoordepth.errors import TrainingError
 from indoordepth.machine import resolve_device
-
-
-class TrainingError(IndoorDepthError):
-    """A run that cannot start or must stop (bad input, a foreign run folder, diverged losses)."""
 
 
 @dataclass
