@@ -19,11 +19,10 @@ from helpers.checkpoints import random_depth_net, write_checkpoint
 from helpers.frames import nyu_frame
 from helpers.paths import REPO
 from helpers.processes import alive, children, start_two_worker_build, wait_for
-from helpers.runs import TINY_TRAIN
+from helpers.runs import TINY_TRAIN, tiny_config
 from helpers.shards import TINY_BUILD
 from indoordepth.cli.predict import main as predict_cli
 from indoordepth.cli.train import main as train_cli
-from indoordepth.config import TrainConfig
 from indoordepth.run import checkpoint as ckpt
 from indoordepth.training.trainer import TrainingError, train
 
@@ -168,15 +167,7 @@ def test_a_checkpoint_temporary_left_by_a_killed_write_is_removed_at_the_next_st
     os.close(fd)
     messages: list[str] = []
     # A start that stops before the first step (8 samples, no batch of 16): the removal comes first.
-    config = TrainConfig.of(
-        shards=(str(tiny_shards),),
-        image_width=64,
-        image_height=64,
-        batch_size=16,
-        residual_blocks=0,
-        workers=0,
-        device="cpu",
-    )
+    config = tiny_config(tiny_shards, batch_size=16)
     with pytest.raises(TrainingError, match="no full batch of 16"):
         train(config, run, progress=False, log=messages.append)
     assert list((run / "checkpoints").iterdir()) == []

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from indoordepth.config import TrainConfig
+from helpers.runs import train_config
 from indoordepth.model.depth_net import DepthNet
 from indoordepth.training.trainer import train
 
@@ -55,8 +55,8 @@ def test_training_runs_on_cuda_with_each_precision(amp, tmp_path, make_raw_root)
         )
         == 0
     )
-    config = TrainConfig.of(
-        shards=(str(shards),),
+    config = train_config(
+        shards,
         device="cuda",
         amp=amp,
         batch_size=4,

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import torch
 
+from helpers.runs import train_config
 from helpers.worlds import synthetic_world_shards
 from indoordepth.config import TrainConfig
 from indoordepth.demo.run import DEMO_TRAINING
@@ -69,7 +70,7 @@ def test_the_detector_stops_a_run_whose_scale_collapses_at_lr_2e_3(two_rooms: Pa
     # Measured (96×64, two threads): at step 5 the camera moves 481× the median depth between frames
     # and the depth median has fallen from 5.06 to 0.003 (at 3e-3: 4e3× at step 5; at 1e-3 this run
     # collapses or not by the float rounding of the first steps).
-    config = TrainConfig.of(shards=(str(two_rooms),), lr=2e-3, max_steps=20, on_collapse="stop", **TINY)
+    config = train_config(two_rooms, lr=2e-3, max_steps=20, on_collapse="stop", **TINY)
     with pytest.raises(TrainingError, match=r"scale collapse at step (5|10): .*stopped by --on-collapse stop"):
         train(config, tmp_path / "run", progress=False, log=lambda line: None)
     assert (tmp_path / "run" / "checkpoints" / "last.pt").is_file()
@@ -80,7 +81,7 @@ def paper_lr_run(two_rooms: Path, tmp_path_factory: pytest.TempPathFactory) -> t
     """20 steps of the two rooms at the paper's learning rate, 1e-4: (summary, log lines, run folder)."""
     lines: list[str] = []
     run = tmp_path_factory.mktemp("paper_lr") / "run"
-    config = TrainConfig.of(shards=(str(two_rooms),), lr=1e-4, max_steps=20, on_collapse="stop", **TINY)
+    config = train_config(two_rooms, lr=1e-4, max_steps=20, on_collapse="stop", **TINY)
     return train(config, run, progress=False, log=lines.append), lines, run
 
 
@@ -173,9 +174,7 @@ def test_the_full_model_on_16_walks_orders_their_depth_like_the_truth(walks: Pat
     on the 16 walks for 150 steps, pose network and all: on the walks' own frames it orders the
     depth like the truth and beats a median-scaled constant (measured: log correlation 0.38, AbsRel
     0.168 against the constant's 0.185; one room alone is not reached, docs/learning.md section 3)."""
-    config = TrainConfig.of(
-        shards=(str(walks),), **{**DEMO_TRAINING, **TINY, "max_steps": FULL_MODEL_STEPS, "epochs": 1000}
-    )
+    config = train_config(walks, **{**DEMO_TRAINING, **TINY, "max_steps": FULL_MODEL_STEPS, "epochs": 1000})
     summary = train(config, tmp_path / "run", progress=False, log=lambda line: None)
     assert summary.step == FULL_MODEL_STEPS
     depth_net, _, _ = load_depth_net(tmp_path / "run" / "checkpoints" / "last.pt")

@@ -13,11 +13,11 @@ from pathlib import Path
 import pytest
 
 from helpers.paths import REPO
-from helpers.runs import TINY_TRAIN
+from helpers.runs import TINY_TRAIN, tiny_config
 from helpers.shards import TINY_BUILD
 from indoordepth.cli.prep import main as prep
 from indoordepth.cli.train import main as train_cli
-from indoordepth.config import ConfigError, TrainConfig
+from indoordepth.config import ConfigError
 from indoordepth.run import checkpoint as ckpt
 from indoordepth.training.trainer import train
 
@@ -84,17 +84,7 @@ def test_a_run_resumed_inside_an_epoch_stops_at_max_steps_there(tiny_shards: Pat
 def run(tiny_shards: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A one-step run of the tiny shards with the options of RUN_OPTIONS (read only)."""
     folder = tmp_path_factory.mktemp("run") / "run"
-    config = TrainConfig.of(
-        shards=(str(tiny_shards),),
-        image_width=64,
-        image_height=64,
-        batch_size=2,
-        residual_blocks=0,
-        workers=0,
-        log_every=1,
-        device="cpu",
-        max_steps=1,
-    )
+    config = tiny_config(tiny_shards, log_every=1, max_steps=1)
     train(config, folder, progress=False, log=lambda _: None)
     return folder
 

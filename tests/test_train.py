@@ -16,6 +16,7 @@ import torch.multiprocessing as mp
 
 from helpers.paths import CONFIGS, RAW_FRAME
 from helpers.rawscenes import write_two_raw_scenes
+from helpers.runs import train_config
 from indoordepth.cli.prep import main as prep
 from indoordepth.cli.train import main as train_cli
 from indoordepth.config import ConfigError, TrainConfig, resolve_config
@@ -87,7 +88,7 @@ def depth_shards(raw_root, tmp_path_factory) -> Path:
 
 
 def tiny(shards: Path, **changes) -> TrainConfig:
-    return TrainConfig.of(shards=(str(shards),), **{**TINY, **changes})
+    return train_config(shards, **{**TINY, **changes})
 
 
 def parameters(run_dir: Path) -> dict[str, torch.Tensor]:
@@ -173,7 +174,7 @@ def _ddp_worker(
             return result
 
     setup_mod.SelfSupervisedObjective = Capturing
-    config = TrainConfig.of(shards=(shards,), **{**TINY, "batch_size": 1, "max_steps": steps})
+    config = train_config(shards, **{**TINY, "batch_size": 1, "max_steps": steps})
     summary = train(config, Path(out) / "run", progress=False, log=lambda _: None)
     trainer.distributed_cleanup()
     # Parameters, not buffers: each rank's last forward updates its own BatchNorm statistics.

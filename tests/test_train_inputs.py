@@ -10,11 +10,13 @@ from pathlib import Path
 
 import pytest
 
-from helpers.runs import TINY_TRAIN
+from helpers.runs import TINY_TRAIN, TINY_TRAIN_FIELDS, tiny_config
 from helpers.shards import TINY_BUILD
 from indoordepth.cli.prep import main as prep_cli
 from indoordepth.cli.train import main as train_cli
-from indoordepth.config import config_from_dict
+from indoordepth.cli.train import parse as train_parse
+from indoordepth.cli.train_options import config_overrides
+from indoordepth.config import TrainConfig, config_from_dict
 from indoordepth.run import checkpoint as ckpt
 from indoordepth.training.objective import SelfSupervisedObjective
 from indoordepth.training.runtime import setup_placement
@@ -163,3 +165,9 @@ def test_an_image_size_larger_than_the_shards_is_refused(
         "upsampled, adding no detail; give 320x256 or smaller (e.g. 160x128)"
     )
     assert not (tmp_path / "run").exists()
+
+
+def test_the_tiny_runs_flags_and_its_train_config_are_the_same_run() -> None:
+    given = config_overrides(train_parse(["shards", "--run", "run", *TINY_TRAIN]))
+    assert given == {"shards": ("shards",), **TINY_TRAIN_FIELDS}
+    assert tiny_config("shards") == TrainConfig.of(**given)
