@@ -90,47 +90,7 @@ class ShardDataset(Dataset[TrainSample]):
         self.epoch = 0
         self.folders = [Path(f) for f in folders]
         # Per folder, from its manifest: what names the training data in run.json and checkpoints.
-        self.provenance: list[dict[str, str]] = []
-        self.readers: list[ShardReader] = []
-        shards: dict[str, Path] = {}  # content_sha256 → the shard file that holds it
-        datasets: dict[str, Path] = {}  # dataset_sha256 → the folder that holds it
-        for folder in self.folders:
-            try:
-                manifest = verify_manifest(folder) if verify else load_manifest(folder)
-            except ManifestError as err:
-                raise DatasetError(f"refusing shard folder {folder}: {err}") from err
-            if not manifest["shards"]:
-                raise DatasetError(f"refusing shard folder {folder}: no shards in its manifest")
-            digest = str(manifest.get("dataset_sha256", ""))
-            if digest and digest in datasets:
-                raise DatasetError(
-                    f"shard folders {datasets[digest]} and {folder} hold the same dataset (dataset_sha256 "
-                    f"{digest[:12]}…): every frame would be used twice; give each dataset once"
-                )
-            datasets[digest] = folder
-            self.provenance.append(
-                {
-                    "folder": str(folder.resolve()),
-                    "dataset_sha256": str(manifest.get("dataset_sha256", "")),
-                    "manifest_sha256": sha256_file(folder / "manifest.json"),
-                }
-            )
-            for entry in manifest["shards"]:
-                path = shard_path(folder, entry["file"])
-                content = entry.get("content_sha256")
-                if content in shards:
-                    raise DatasetError(
-                        f"{path} holds the same frames as {shards[content]} (content_sha256 {content[:12]}…): "
-                        "they would be used twice; give each shard folder once (a merged folder or its partitions)"
-                    )
-                if content is not None:
-                    shards[content] = path
-                try:
-                    reader = ShardReader(path)
-                except ShardFormatError as err:
-                    raise DatasetError(f"refusing shard folder {folder}: {err}") from err
-                if len(reader):
-                    self.readers.append(reader)
+        self.provenance, self.readers = _open_shard_folders(self.folders, verify)
         if not self.readers:
             raise DatasetError(f"no samples in {', '.join(map(str, self.folders))}")
         depth = {r.has_depth for r in self.readers}
@@ -348,3 +308,56 @@ def make_loader(
         generator=torch.Generator().manual_seed(seed),
         **workers,
     )
+
+
+def _open_shard_folders(folders: list[Path], verify: bool) -> tuple[list[dict[str, str]], list[ShardReader]]:
+    """Each folder's provenance and the readers of its non-empty shards; a dataset or shard given twice is refused."""
+    provenance: list[dict[str, str]] = []
+    readers: list[ShardReader] = []
+    shards: dict[str, Path] = {}  # content_sha256 → the shard file that holds it
+    datasets: dict[str, Path] = {}  # dataset_sha256 → the folder that holds it
+    for folder in folders:
+        try:
+            manifest = verify_manifest(folder) if verify else load_manifest(folder)
+        except ManifestError as err:
+            raise DatasetError(f"refusing shard folder {folder}: {err}") from err
+        if not manifest["shards"]:
+            raise DatasetError(f"refusing shard folder {folder}: no shards in its manifest")
+        digest = str(manifest.get("dataset_sha256", ""))
+        if digest and digest in datasets:
+            raise DatasetError(
+                f"shard folders {datasets[digest]} and {folder} hold the same dataset (dataset_sha256 "
+                f"{digest[:12]}…): every frame would be used twice; give each dataset once"
+            )
+        datasets[digest] = folder
+        provenance.append(
+            {
+                "folder": str(folder.resolve()),
+                "dataset_sha256": str(manifest.get("dataset_sha256", "")),
+                "manifest_sha256": sha256_file(folder / "manifest.json"),
+            }
+        )
+        readers += _shard_readers(folder, manifest, shards)
+    return provenance, readers
+
+
+def _shard_readers(folder: Path, manifest: dict, shards: dict[str, Path]) -> list[ShardReader]:
+    """The readers of `folder`'s non-empty shards; `shards` (content_sha256 → file) refuses one given twice."""
+    readers = []
+    for entry in manifest["shards"]:
+        path = shard_path(folder, entry["file"])
+        content = entry.get("content_sha256")
+        if content in shards:
+            raise DatasetError(
+                f"{path} holds the same frames as {shards[content]} (content_sha256 {content[:12]}…): "
+                "they would be used twice; give each shard folder once (a merged folder or its partitions)"
+            )
+        if content is not None:
+            shards[content] = path
+        try:
+            reader = ShardReader(path)
+        except ShardFormatError as err:
+            raise DatasetError(f"refusing shard folder {folder}: {err}") from err
+        if len(reader):
+            readers.append(reader)
+    return readers
