@@ -12,7 +12,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from helpers.checkpoints import DATA_SHA, random_depth_net, write_checkpoint
+from helpers.checkpoints import DATA_SHA, count_checkpoint_reads, random_depth_net, write_checkpoint
 from helpers.testsets import make_nyu_testset
 from indoordepth.camera import TRAIN_K
 from indoordepth.cli.eval import main
@@ -21,7 +21,6 @@ from indoordepth.evaluate import METRIC_NAMES, compute_depth_metrics, median_sca
 from indoordepth.model.depth_net import DepthNet
 from indoordepth.pipeline.frames import crop, resize_rgb
 from indoordepth.pipeline.testset_reader import TestSet
-from indoordepth.run import checkpoint as ckpt
 from indoordepth.run.checkpoint import EXPORT_FORMAT, TRAINING_FORMAT
 
 
@@ -134,14 +133,7 @@ def test_indoor_eval_of_a_run_folder_reads_its_checkpoint_once(
     run_dir = tmp_path / "run"
     (run_dir / "checkpoints").mkdir(parents=True)
     last = write_checkpoint(run_dir / "checkpoints" / "last.pt", random_depth_net(1), fmt=TRAINING_FORMAT, step=7)
-    reads: list[Path] = []
-    read_file = ckpt.load_weights
-
-    def counted(path: Path, kind: str) -> object:
-        reads.append(Path(path))
-        return read_file(path, kind)
-
-    monkeypatch.setattr(ckpt, "load_weights", counted)
+    reads = count_checkpoint_reads(monkeypatch)
     assert main([str(run_dir), str(nyu_set), "--out", str(tmp_path / "eval"), "--no-progress"]) == 0
     assert reads.count(last) == 1
 

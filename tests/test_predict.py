@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from helpers.checkpoints import random_depth_net, write_checkpoint
+from helpers.checkpoints import count_checkpoint_reads, random_depth_net, write_checkpoint
 from helpers.frames import real_rgb, write_rgb, write_video
 from indoordepth.camera import RGB_K
 from indoordepth.cli.predict import main
@@ -17,7 +17,6 @@ from indoordepth.inference.input_files import InputError, iter_inputs
 from indoordepth.inference.output_files import LEGEND_HEIGHT, depth_to_png_mm
 from indoordepth.inference.predict import default_intrinsics
 from indoordepth.inference.predict_torch import predict_depth
-from indoordepth.run import checkpoint as ckpt
 from indoordepth.run.checkpoint import TRAINING_FORMAT
 
 
@@ -77,14 +76,7 @@ def test_indoor_predict_with_a_run_folder_reads_its_checkpoint_once(
     (run_dir / "checkpoints").mkdir(parents=True)
     last = write_checkpoint(run_dir / "checkpoints" / "last.pt", random_depth_net(), fmt=TRAINING_FORMAT)
     image = write_rgb(tmp_path / "room.png", real_rgb((320, 256)))
-    reads: list[Path] = []
-    read_file = ckpt.load_weights
-
-    def counted(path: Path, kind: str) -> object:
-        reads.append(Path(path))
-        return read_file(path, kind)
-
-    monkeypatch.setattr(ckpt, "load_weights", counted)
+    reads = count_checkpoint_reads(monkeypatch)
     assert main([str(run_dir), str(image), "--out", str(tmp_path / "out"), "--no-progress"]) == 0
     assert reads.count(last) == 1
 

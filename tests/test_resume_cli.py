@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 
+from helpers.checkpoints import count_checkpoint_reads
 from helpers.paths import REPO
 from helpers.runs import TINY_TRAIN, tiny_config
 from helpers.shards import TINY_BUILD
@@ -152,14 +153,7 @@ def test_a_resume_through_the_cli_reads_the_runs_checkpoint_once(
     resumed = tmp_path / "resumed"
     shutil.copytree(run, resumed)
     last = ckpt.run_checkpoint_path(resumed)
-    reads: list[Path] = []
-    read_file = ckpt.load_weights
-
-    def counted(path: Path, what: str) -> object:
-        reads.append(Path(path))
-        return read_file(path, what)
-
-    monkeypatch.setattr(ckpt, "load_weights", counted)
+    reads = count_checkpoint_reads(monkeypatch)
     assert train_cli(["--resume", str(resumed), "--max-steps", "2", "--no-progress"]) == 0
     assert reads.count(last) == 1
 

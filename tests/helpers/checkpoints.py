@@ -4,10 +4,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
 import torch
 
 from indoordepth.config import TrainConfig
 from indoordepth.model.depth_net import DepthNet
+from indoordepth.run import checkpoint as ckpt
 from indoordepth.run.checkpoint import EXPORT_FORMAT, TRAINING_FORMAT, VERSION, save
 
 DATA_SHA = ["ab" * 32]  # stands for the sha256 of the training shards' manifest
@@ -35,3 +37,16 @@ def write_checkpoint(path: Path, net: DepthNet, fmt: str = EXPORT_FORMAT, step: 
         state["batches_done"] = 0
     save(path, state)
     return path
+
+
+def count_checkpoint_reads(monkeypatch: pytest.MonkeyPatch) -> list[Path]:
+    """The paths of every checkpoint file read from now on (`run.checkpoint.load_weights`), in order."""
+    reads: list[Path] = []
+    read_file = ckpt.load_weights
+
+    def counted(path: Path, kind: str) -> object:
+        reads.append(Path(path))
+        return read_file(path, kind)
+
+    monkeypatch.setattr(ckpt, "load_weights", counted)
+    return reads
