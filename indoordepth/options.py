@@ -32,9 +32,10 @@ class Option:
     fields a parsed tuple fills (e.g. --image-size WxH fills image_width, image_height). const: the
     value of the flag given alone (nargs "?"). default_text: the default --help shows ("" for none).
     shortcuts: extra flags that set the field to a value. resumable: the option may change when a
-    run is resumed. path: its value names files or folders (recorded absolute). networks: the
-    networks whose weights' meaning it decides ("depth_net", "pose_net"): a weights file's value and
-    the run's must agree.
+    run is resumed. path: its value names files or folders (recorded absolute). output: a path the
+    command writes, which a config file may name before it exists. networks: the networks whose
+    weights' meaning it decides ("depth_net", "pose_net"): a weights file's value and the run's must
+    agree.
     """
 
     help: str
@@ -50,6 +51,7 @@ class Option:
     shortcuts: tuple[tuple[str, Any, str], ...] = ()
     resumable: bool = False
     path: bool = False
+    output: bool = False
     networks: tuple[str, ...] = ()
 
 
@@ -450,9 +452,10 @@ def file_relative_paths(
 ) -> Any:
     """A config file's value for field `f` with its relative paths read from the file's folder: a path
     field's (`names_file`) always, as absolute paths, and `error` naming the file, the value and where it
-    was looked for if one does not exist; a `may_name_file` field's where that file exists; others as
-    they are."""
+    was looked for if one does not exist (an `Option.output` may not exist yet); a `may_name_file`
+    field's where that file exists; others as they are."""
     always, maybe = names_file(f), may_name_file(f)
+    written = (spec := field_option(f)) is not None and spec.output
     if value is None or not (always or maybe):
         return value
     folder = Path(config).absolute().parent
@@ -460,7 +463,7 @@ def file_relative_paths(
     resolved = []
     for item in items:
         target = folder / Path(item).expanduser()
-        if always and not target.exists():
+        if always and not written and not target.exists():
             raise error(
                 f"{config}: {name}: {item} is not there ({target}; a relative path in a config is read "
                 "from the config's folder)"

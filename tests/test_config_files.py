@@ -269,3 +269,10 @@ def test_the_demos_config_file_is_checked_before_anything_is_written(
     assert demo.main([str(tmp_path / "out"), "--config", str(config)]) == 1
     assert capsys.readouterr().err == "demo: error: --steps must be >= 1, got 0\n"
     assert not (tmp_path / "out").exists()
+
+
+def test_a_config_file_may_name_an_output_that_does_not_exist_yet(tiny_shards: Path, tmp_path: Path) -> None:
+    settings = tmp_path / "preview.yaml"
+    settings.write_text("out: preview.png\n")
+    assert prep.main(["preview", str(tiny_shards), "--config", str(settings)]) == 0
+    assert (tmp_path / "preview.png").is_file()

@@ -61,6 +61,7 @@ class EvalOptions:
         None,
         help="output folder (default: <run folder or checkpoint folder>/eval-<test set stem>-<protocol>)",
         metavar="DIR",
+        output=True,
     )
     batch_size: int = option(16, help="images per forward pass", argtype=positive_int)
     device: str = option("auto", help=DEVICE_HELP)

@@ -84,7 +84,7 @@ class PredictOptions:
         flag="CHECKPOINT",
     )
     inputs: tuple[Path, ...] = option(help="image files, folders of images, or video files", flag="INPUT")
-    out: Path = option(help="output folder (created if needed)", metavar="DIR")
+    out: Path = option(help="output folder (created if needed)", metavar="DIR", output=True)
     intrinsics: tuple[float, float, float, float] | None = option(
         None,
         help="camera intrinsics in pixels of the input's own resolution, for every input "

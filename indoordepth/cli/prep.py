@@ -48,7 +48,7 @@ class BuildFolders:
         help="root of the raw NYUv2 scene folders (or, with --source, of the sequences, or one sequence itself)",
         flag="RAW_ROOT",
     )
-    out_dir: Path = option(help="output folder (shards/, manifest.json)", flag="OUT_DIR")
+    out_dir: Path = option(help="output folder (shards/, manifest.json)", flag="OUT_DIR", output=True)
     config: Path | None = option(
         None,
         help="build recipe (YAML or JSON, e.g. configs/demo_build.yaml); command-line options override it",
@@ -76,7 +76,7 @@ class PreviewOptions:
     """The shards preview draws, and its picture."""
 
     out_dir: Path = option(help="", flag="OUT_DIR")
-    out: Path | None = option(None, help="PNG to write; default: OUT_DIR/preview.png")
+    out: Path | None = option(None, help="PNG to write; default: OUT_DIR/preview.png", output=True)
     samples: int = option(4, help="number of samples (rows), at most 100", argtype=positive_int)
     force: bool = option(False, help="replace an --out file that an earlier preview did not write")
 
@@ -85,14 +85,14 @@ class PreviewOptions:
 class TestsetFile:
     """The test set build-testset writes."""
 
-    out: Path = option(help="test set to write (manifest: OUT.json)", flag="OUT.h5")
+    out: Path = option(help="test set to write (manifest: OUT.json)", flag="OUT.h5", output=True)
 
 
 @dataclass(frozen=True)
 class DemoFolder:
     """Where make-demo renders its world."""
 
-    out: Path = option(help="output folder; must not exist or be empty", flag="OUT")
+    out: Path = option(help="output folder; must not exist or be empty", flag="OUT", output=True)
 
 
 # The sections of each command's options: one flag namespace per command, so field names are unique

@@ -76,7 +76,7 @@ class ExportOptions:
     """The run `indoor-train export` writes the depth model of, and the file it writes."""
 
     run: Path = option(help="run folder or training checkpoint (or, for ONNX, an exported .pt)", flag="RUN")
-    out: Path = option(help="the file to write: OUT.pt, or OUT.onnx", flag="OUT")
+    out: Path = option(help="the file to write: OUT.pt, or OUT.onnx", flag="OUT", output=True)
     format: str | None = option(
         None, help=f"default: onnx for an OUT ending in {SUFFIX}, else pt", choices=EXPORT_FORMATS
     )
@@ -95,7 +95,7 @@ class ImportAuthorsOptions:
     """The authors' weights folder `indoor-train import-authors` converts, and the export it writes."""
 
     folder: Path = option(help="the authors' weights folder (e.g. models/weights_29)", flag="FOLDER")
-    out: Path = option(help="", flag="OUT.pt")
+    out: Path = option(help="", flag="OUT.pt", output=True)
     force: bool = option(False, help=FORCE_HELP)
 
 

@@ -21,6 +21,7 @@ class RunFolder:
         help="run folder (default: runs/indoordepth-<date>-<time>); --run-dir is its spelling under torchrun, "
         "whose own parser takes --run for its --run-path",
         aliases=("--run-dir",),
+        output=True,
     )
     resume: Path | None = option(
         None, help="continue the run in RUN from its last checkpoint", metavar="RUN", default_text=""

@@ -331,7 +331,9 @@ def pose_against_truth(world: World, run_dir: Path) -> dict[str, float]:
 class DemoOptions:
     """What the demo renders and trains, and where it writes."""
 
-    out: Path = option(help="demo output folder: new, empty, or an earlier demo's output (replaced)", flag="out")
+    out: Path = option(
+        help="demo output folder: new, empty, or an earlier demo's output (replaced)", flag="out", output=True
+    )
     seed: int = option(0, help="training seed (initial weights, shuffle, augmentation)")
     world_seed: int = option(0, help="seed of the rendered world (rooms, walks, test rooms)")
     threads: int | None = option(

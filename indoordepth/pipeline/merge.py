@@ -106,7 +106,7 @@ def _check_partitions(parts: list[tuple[Path, dict[str, Any]]]) -> None:
 class MergeOptions:
     """Where `merge` joins the partitions."""
 
-    into: Path | None = option(None, help="destination folder; default: the first OUT_DIR")
+    into: Path | None = option(None, help="destination folder; default: the first OUT_DIR", output=True)
 
 
 def merge(out_dirs: list[Path], dest: Path | None = None) -> dict[str, Any]:
